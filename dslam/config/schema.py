@@ -1,0 +1,171 @@
+"""Typed, frozen configuration dataclasses.
+
+Conventions: lengths in metres, times in seconds, angles in **degrees** in every
+field whose name ends in ``_deg`` (and in the angular entries of ``control_std``
+and ``pose_std`` as documented); the code converts to radians once.
+
+Range metadata: ``field(metadata={"range": (lo, hi)})`` (inclusive bounds, None =
+open), ``{"positive": True}`` for elementwise > 0, ``{"nonneg": True}`` for >= 0,
+``{"choices": (...)}`` for enumerations. The loader (``dslam.config.loader``)
+validates types and these bounds before any work is done.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+
+def _f(default, **meta):
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Which dataset to run and how to cut it."""
+    spec: str = _f("sim", doc="dataset spec relative to DSLAM_DATA: sim, carpark, victoria_park/full, "
+                              "victoria_park/noassoc, victoria_park/aa3, utias/MRCLAM_DatasetK/RobotN")
+    max_time_s: Optional[float] = _f(None, positive=True, doc="use only the first max_time_s seconds of the log")
+    initial_heading_deg: Optional[float] = _f(None, doc="car park: initial heading; None = from the GPS track")
+    heading_from_gps_s: float = _f(1.0, positive=True, doc="car park: GPS track length used for the heading")
+    pole_radius_m: float = _f(0.0, nonneg=True, doc="car park: add to the beacon range (pole radius correction)")
+    min_intensity: int = _f(1, nonneg=True, doc="car park: laser returns with Intensity >= this are beacon hits")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Built-in car-park-like simulator (the default dataset)."""
+    seed: int = _f(0, nonneg=True)
+    duration_s: float = _f(120.0, positive=True)
+    speed_mps: float = _f(2.5, positive=True)
+    odom_rate_hz: float = _f(40.0, positive=True)
+    laser_rate_hz: float = _f(5.0, positive=True)
+    range_min_m: float = _f(1.0, nonneg=True)
+    range_max_m: float = _f(30.0, positive=True)
+    fov_deg: float = _f(180.0, range=(0.0, 360.0))
+    # true noise used to corrupt the measurements
+    control_std: tuple[float, ...] = _f((0.1, 1.0), nonneg=True,
+                                        doc="true control noise: ackermann [m/s, deg], unicycle [m/s, deg/s], "
+                                            "se2 [m, m, deg]")
+    range_std_m: float = _f(0.1, nonneg=True)
+    bearing_std_deg: float = _f(1.0, nonneg=True)
+    init_std: tuple[float, float, float] = _f((0.0, 0.0, 0.0), nonneg=True,
+                                              doc="std of the initial pose estimate error [m, m, deg]")
+    # systematic errors
+    steer_bias_deg: float = _f(0.0, doc="added to the measured steering angle")
+    speed_scale_error: float = _f(0.0, range=(-0.9, 10.0), doc="measured speed = true * (1 + this)")
+    range_bias_m: float = _f(0.0, doc="added to the measured range")
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    model: str = _f("ackermann", choices=("ackermann", "unicycle", "se2"))
+    wheelbase_m: float = _f(2.83, positive=True, doc="L")
+    encoder_offset_m: float = _f(0.76, nonneg=True, doc="H: rear-axle centre to encoder wheel")
+    laser_forward_m: float = _f(3.78, doc="a: laser ahead of the rear axle")
+    laser_side_m: float = _f(0.50, doc="b: laser beside the rear axle")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    offset_x_m: float = _f(0.0, doc="sensor position in the pose frame (forward)")
+    offset_y_m: float = _f(0.0, doc="sensor position in the pose frame (left)")
+    bearing_offset_deg: float = _f(90.0, doc="added to the geometric bearing (car park: +90)")
+    range_min_m: float = _f(1.0, nonneg=True)
+    range_max_m: float = _f(30.0, positive=True)
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Filter noise (the learnable parameters' initial values)."""
+    control_std: tuple[float, ...] = _f((0.7, 7.0), positive=True,
+                                        doc="ackermann [m/s, deg]; unicycle [m/s, deg/s]; se2 [m, m, deg]")
+    pose_std: tuple[float, float, float] = _f((0.0, 0.0, 0.0), nonneg=True,
+                                              doc="additive pose noise density [m/sqrt(s), m/sqrt(s), deg/sqrt(s)]")
+    range_std_m: float = _f(0.10, positive=True)
+    bearing_std_deg: float = _f(1.0, positive=True)
+    init_std: tuple[float, float, float] = _f((0.1, 0.1, 15.0), nonneg=True,
+                                              doc="initial pose std [m, m, deg]")
+    use_stream_cov: bool = _f(True, doc="if the data carries per-step covariances, use them "
+                                        "(control_std/range/bearing then act as scale factors)")
+
+
+@dataclass(frozen=True)
+class AssocConfig:
+    mode: str = _f("nn", choices=("known", "nn"))
+    gate: float = _f(5.99, positive=True, doc="chi2 gate for an update (2 dof, 95 %)")
+    new_gate: float = _f(40.0, positive=True, doc="outside this gate of every landmark: new landmark")
+    outlier_gate: Optional[float] = _f(None, positive=True,
+                                       doc="known mode: reject updates with NIS above this (None = off)")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    capacity: int = _f(32, range=(1, 4096), doc="N_max landmark slots")
+    max_obs: Optional[int] = _f(None, range=(1, 4096), doc="M; None = the largest frame in the data")
+    dtype: str = _f("float64", choices=("float32", "float64"))
+    chunk: Optional[int] = _f(None, range=(1, 1_000_000),
+                              doc="checkpointed chunk length for gradients (None = one scan)")
+    full_cov: bool = _f(False, doc="store the full joint covariance at every step")
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    root: str = _f("results", doc="results root; runs go to <root>/<name>/")
+    plots: bool = _f(True)
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Neural correction inside the filter (issue: learning)."""
+    motion: bool = _f(False, doc="learn a control correction from (controls, dt)")
+    measurement: bool = _f(False, doc="learn (d range, d bearing) from (range, bearing)")
+    hetero: bool = _f(False, doc="learn per-step noise scale factors")
+    width: int = _f(32, range=(1, 4096))
+    depth: int = _f(2, range=(1, 16))
+    learn_noise: bool = _f(True, doc="train the noise parameters")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    pose: float = _f(1.0, nonneg=True)
+    heading: float = _f(0.0, nonneg=True)
+    landmark: float = _f(0.0, nonneg=True)
+    nll: float = _f(0.0, nonneg=True)
+    innovation_nll: float = _f(0.0, nonneg=True)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    seed: int = _f(0, nonneg=True)
+    epochs: int = _f(50, range=(1, 1_000_000))
+    lr: float = _f(1e-2, positive=True)
+    lr_schedule: str = _f("cosine", choices=("constant", "cosine", "exponential"))
+    lr_decay: float = _f(0.1, positive=True)
+    warmup_steps: int = _f(0, nonneg=True)
+    clip_norm: float = _f(1.0, positive=True)
+    window: int = _f(2000, range=(2, 10_000_000))
+    carry_state: bool = _f(True, doc="carry the filter state across windows (else re-initialise)")
+    batch_size: int = _f(4, range=(1, 4096))
+    patience: int = _f(10, range=(1, 1_000_000))
+    train_data: tuple[str, ...] = _f((), doc="dataset specs to train on (default: data.spec)")
+    val_data: tuple[str, ...] = _f((), doc="dataset specs for validation / early stopping")
+    train_fraction: float = _f(1.0, range=(0.0, 1.0), doc="train on the first fraction of each sequence")
+    val_fraction: float = _f(0.0, range=(0.0, 1.0), doc="validate on the last fraction of each train sequence")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole run configuration."""
+    name: str = _f("sim", doc="run name: results go to <output.root>/<name>/")
+    data: DataConfig = field(default_factory=DataConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    assoc: AssocConfig = field(default_factory=AssocConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    net: NetConfig = field(default_factory=NetConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)

@@ -1,0 +1,85 @@
+"""Fixed-capacity EKF-SLAM state and per-step outputs (pytrees).
+
+Layout of the joint state: ``mean = [x, y, phi, l0x, l0y, l1x, l1y, ...]`` with
+``D = 3 + 2 N`` for ``N`` landmark slots. Inactive slots hold zeros in ``mean``
+and zero rows/columns in ``cov``; every operation keeps them exactly zero, so
+they influence nothing.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+# association decisions, one per observation
+NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED = 0, 1, 2, 3, 4, 5
+DECISION_NAMES = ("none", "update", "new", "ambiguous", "dropped", "rejected")
+
+
+class SlamState(NamedTuple):
+    """Attributes:
+        mean: (D,) joint mean, D = 3 + 2 N.
+        cov: (D, D) joint covariance.
+        active: (N,) bool slot in use.
+        ids: (N,) int32 landmark id per slot (-1 = empty).
+    """
+
+    mean: jnp.ndarray
+    cov: jnp.ndarray
+    active: jnp.ndarray
+    ids: jnp.ndarray
+
+    @property
+    def capacity(self) -> int:
+        return self.active.shape[-1]
+
+    @property
+    def pose(self):
+        return self.mean[..., :3]
+
+    @property
+    def landmarks(self):
+        """(N, 2) landmark means (zeros in inactive slots)."""
+        return self.mean[..., 3:].reshape(self.mean.shape[:-1] + (-1, 2))
+
+
+class StepOutputs(NamedTuple):
+    """Per-step outputs, stacked over time by the scan (leading axis T).
+
+    Attributes:
+        pose: (3,) posterior pose mean after the step.
+        pose_cov: (3, 3) posterior pose covariance.
+        innov: (M, 2) innovation against the associated / nearest landmark.
+        nis: (M,) normalised innovation squared for that landmark.
+        innov_nll: (M,) Gaussian negative log-likelihood of the innovation
+            (updates only, else 0): 0.5 (nis + log det S) + log(2 pi).
+        decision: (M,) int32 association decision (NONE, UPDATE, NEW, AMBIGUOUS,
+            DROPPED, REJECTED).
+        slot: (M,) int32 slot updated or created (-1 otherwise).
+        cov: (D, D) full joint covariance, or a (0,) placeholder when not stored.
+    """
+
+    pose: jnp.ndarray
+    pose_cov: jnp.ndarray
+    innov: jnp.ndarray
+    nis: jnp.ndarray
+    innov_nll: jnp.ndarray
+    decision: jnp.ndarray
+    slot: jnp.ndarray
+    cov: jnp.ndarray
+
+
+class FilterResult(NamedTuple):
+    """``final``: the SlamState after the last step; ``out``: stacked StepOutputs (T, ...)."""
+
+    final: SlamState
+    out: StepOutputs
+
+
+def init_state(pose0, pose_cov0, capacity: int, dtype=jnp.float64) -> SlamState:
+    """Empty map with the pose at ``pose0`` (3,) and covariance ``pose_cov0`` (3, 3)."""
+    D = 3 + 2 * capacity
+    mean = jnp.zeros(D, dtype).at[:3].set(jnp.asarray(pose0, dtype))
+    cov = jnp.zeros((D, D), dtype).at[:3, :3].set(jnp.asarray(pose_cov0, dtype))
+    return SlamState(mean, cov, jnp.zeros(capacity, bool), -jnp.ones(capacity, jnp.int32))

@@ -1,0 +1,57 @@
+"""Range-bearing measurement model with a configurable sensor mounting."""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from dslam.models.geometry import wrap_angle
+
+
+class RangeBearing(eqx.Module):
+    """z = (range, bearing) of landmark l (2,) seen from pose (3,).
+
+    The sensor sits at ``offset`` (forward, left) [m] in the pose frame; the
+    expected bearing is atan2(l - p_s) - phi + ``bearing_offset`` (car park: +pi/2,
+    the scan's 90-degree beam looks forward), wrapped to [-pi, pi).
+    """
+
+    offset_x: float = eqx.field(static=True, default=0.0)
+    offset_y: float = eqx.field(static=True, default=0.0)
+    bearing_offset: float = eqx.field(static=True, default=0.0)
+
+    def sensor_xy(self, pose):
+        """(2,) sensor position in the world."""
+        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        return jnp.stack([pose[0] + c * self.offset_x - s * self.offset_y,
+                          pose[1] + s * self.offset_x + c * self.offset_y])
+
+    def predict(self, pose, lm):
+        """Expected (range, bearing) (2,) of landmark ``lm`` (2,)."""
+        d = lm - self.sensor_xy(pose)
+        r = jnp.sqrt(d[0] ** 2 + d[1] ** 2)
+        b = wrap_angle(jnp.arctan2(d[1], d[0]) - pose[2] + self.bearing_offset)
+        return jnp.stack([r, b])
+
+    def inverse(self, pose, z):
+        """Landmark position (2,) from pose (3,) and observation z (2,)."""
+        ang = pose[2] + z[1] - self.bearing_offset
+        return self.sensor_xy(pose) + z[0] * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
+
+    def safe_landmark(self, pose):
+        """A landmark position 1 m from the sensor: stands in for inactive slots (no 0/0)."""
+        return self.sensor_xy(pose) + jnp.array([1.0, 0.0], dtype=pose.dtype)
+
+
+def innovation(z, zhat):
+    """z - zhat with the bearing wrapped; (..., 2)."""
+    nu = z - zhat
+    return nu.at[..., 1].set(wrap_angle(nu[..., 1]))
+
+
+def make_measurement(cfg) -> RangeBearing:
+    """Measurement model from a :class:`dslam.config.schema.SensorConfig`."""
+    return RangeBearing(offset_x=cfg.offset_x_m, offset_y=cfg.offset_y_m,
+                        bearing_offset=math.radians(cfg.bearing_offset_deg))

@@ -1,0 +1,173 @@
+"""Plain-loop float64 NumPy EKF-SLAM: the reference the JAX filter must match.
+
+Written for clarity, not speed: dense (D, D) Jacobians, the literal Joseph
+form, a Python loop over landmarks for association. Same models, same
+decisions, same outputs as :func:`dslam.filter.scan.run_filter`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dslam.reference.models_np import wrap
+
+NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED = 0, 1, 2, 3, 4, 5
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass
+class NumpyNoise:
+    """Covariances in natural (radian) units.
+
+    control_cov (U,U); pose_cov_rate (3,3) per second; meas_cov (2,2); init_cov (3,3);
+    control_scale (U,) and meas_scale (2,) multiply stream-supplied covariances.
+    """
+
+    control_cov: np.ndarray
+    pose_cov_rate: np.ndarray
+    meas_cov: np.ndarray
+    init_cov: np.ndarray
+    control_scale: np.ndarray
+    meas_scale: np.ndarray
+
+    @classmethod
+    def from_params(cls, params) -> "NumpyNoise":
+        """From a :class:`dslam.models.noise.NoiseParams`."""
+        e2 = lambda a: np.exp(2.0 * np.asarray(a, dtype=np.float64))  # noqa: E731
+        return cls(np.diag(e2(params.log_control_std)), np.diag(e2(params.log_pose_std)),
+                   np.diag(e2(params.log_meas_std)), np.diag(e2(params.log_init_std)),
+                   np.exp(np.asarray(params.log_control_scale, np.float64)),
+                   np.exp(np.asarray(params.log_meas_scale, np.float64)))
+
+
+def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
+                   gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False) -> dict:
+    """Run the reference filter.
+
+    Args:
+        steps: a :class:`dslam.data.stream.Steps` of NumPy arrays (T steps, M obs).
+        pose0: (3,) initial pose.
+        motion, meas: NumPy models from :mod:`dslam.reference.models_np`.
+    Returns:
+        dict with ``pose`` (T,3), ``pose_cov`` (T,3,3), ``innov`` (T,M,2), ``nis`` (T,M),
+        ``innov_nll`` (T,M), ``decision`` (T,M), ``slot`` (T,M), ``mean`` (D,), ``cov`` (D,D),
+        ``active`` (N,), ``ids`` (N,), and ``covs`` (T,D,D) if ``store_cov``.
+    """
+    T, M = steps.z_mask.shape
+    N = capacity
+    D = 3 + 2 * N
+    x = np.zeros(D)
+    x[:3] = pose0
+    P = np.zeros((D, D))
+    P[:3, :3] = noise.init_cov
+    active = np.zeros(N, dtype=bool)
+    ids = -np.ones(N, dtype=np.int64)
+    out = {k: [] for k in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot", "covs")}
+
+    for k in range(T):
+        dt = float(steps.dt[k])
+        u = np.asarray(steps.u[k], dtype=np.float64)
+        # ---- predict
+        new_pose, F, G = motion.step(x[:3], u, dt)
+        if steps.u_cov is not None:
+            s = noise.control_scale
+            Su = np.outer(s, s) * steps.u_cov[k]
+        else:
+            Su = noise.control_cov
+        Ff = np.eye(D)
+        Ff[:3, :3] = F
+        Qf = np.zeros((D, D))
+        Qf[:3, :3] = G @ Su @ G.T + noise.pose_cov_rate * dt
+        P = Ff @ P @ Ff.T + Qf
+        P = 0.5 * (P + P.T)
+        x[:3] = new_pose
+        # ---- observations, one after another
+        row = {"innov": np.zeros((M, 2)), "nis": np.zeros(M), "innov_nll": np.zeros(M),
+               "decision": np.zeros(M, dtype=np.int64), "slot": -np.ones(M, dtype=np.int64)}
+        for m in range(M):
+            if not steps.z_mask[k, m]:
+                continue
+            z = np.asarray(steps.z[k, m], dtype=np.float64)
+            zid = int(steps.z_id[k, m])
+            if steps.z_cov is not None:
+                s = noise.meas_scale
+                R = np.outer(s, s) * steps.z_cov[k, m]
+            else:
+                R = noise.meas_cov
+            # innovation statistics against each active landmark
+            best, best_d, stats = -1, math.inf, {}
+            for j in range(N):
+                if not active[j]:
+                    continue
+                lm = x[3 + 2 * j: 5 + 2 * j]
+                zhat, Hx, Hl = meas.predict(x[:3], lm)
+                H = np.zeros((2, D))
+                H[:, :3] = Hx
+                H[:, 3 + 2 * j: 5 + 2 * j] = Hl
+                S = H @ P @ H.T + R
+                S = 0.5 * (S + S.T)
+                nu = z - zhat
+                nu[1] = wrap(nu[1])
+                d = float(nu @ np.linalg.solve(S, nu))
+                stats[j] = (nu, S, H, d)
+                if d < best_d:
+                    best, best_d = j, d
+            n_active = int(active.sum())
+            free = int(np.argmin(active)) if n_active < N else -1
+            new_or_drop = DROPPED if n_active >= N else NEW
+            if n_active > 0 and best_d < gate:
+                decision = UPDATE
+            elif n_active == 0 or best_d > new_gate:
+                decision = new_or_drop
+            else:
+                decision = AMBIGUOUS
+            j = best
+            if assoc_mode == "known" and zid >= 0:
+                match = [jj for jj in range(N) if active[jj] and ids[jj] == zid]
+                if match:
+                    j = match[0]
+                    decision = UPDATE
+                    if outlier_gate is not None and stats[j][3] > outlier_gate:
+                        decision = REJECTED
+                else:
+                    decision = new_or_drop
+            row["decision"][m] = decision
+            if n_active > 0:
+                row["innov"][m] = stats[j][0]
+                row["nis"][m] = stats[j][3]
+            if decision == UPDATE:
+                nu, S, H, d = stats[j]
+                K = P @ H.T @ np.linalg.inv(S)
+                x = x + K @ nu
+                x[2] = wrap(x[2])
+                A = np.eye(D) - K @ H
+                P = A @ P @ A.T + K @ R @ K.T
+                P = 0.5 * (P + P.T)
+                row["innov_nll"][m] = 0.5 * (d + math.log(np.linalg.det(S))) + LOG_2PI
+                row["slot"][m] = j
+            elif decision == NEW:
+                lm, Gx, Gz = meas.inverse(x[:3], z)
+                i0 = 3 + 2 * free
+                x[i0:i0 + 2] = lm
+                Gfull = np.zeros((2, D))
+                Gfull[:, :3] = Gx
+                cross = Gfull @ P                      # (2, D)
+                P[i0:i0 + 2, :] = cross
+                P[:, i0:i0 + 2] = cross.T
+                P[i0:i0 + 2, i0:i0 + 2] = Gx @ P[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+                P = 0.5 * (P + P.T)
+                active[free] = True
+                ids[free] = zid if (assoc_mode == "known" and zid >= 0) else free
+                row["slot"][m] = free
+        out["pose"].append(x[:3].copy())
+        out["pose_cov"].append(P[:3, :3].copy())
+        for key in ("innov", "nis", "innov_nll", "decision", "slot"):
+            out[key].append(row[key])
+        if store_cov:
+            out["covs"].append(P.copy())
+    res = {k: np.asarray(v) for k, v in out.items() if v}
+    res.update(mean=x, cov=P, active=active, ids=ids)
+    return res
