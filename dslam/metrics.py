@@ -430,8 +430,9 @@ def nees(err, cov) -> np.ndarray:
 
     Works for NEES and NIS alike. Angle components must already be wrapped by
     the caller. Uses a linear solve, not an inverse. Rows with any non-finite
-    entry in ``err`` or ``cov`` give NaN. A singular covariance raises
-    ``numpy.linalg.LinAlgError``.
+    entry in ``err`` or ``cov`` give NaN, and so do rows whose covariance is
+    numerically singular (reciprocal condition number below 1e-12, e.g. an
+    exactly known initial pose): NEES is undefined there.
 
     Args:
         err: (T, d) errors (estimate minus truth, or innovations).
@@ -446,6 +447,8 @@ def nees(err, cov) -> np.ndarray:
         raise ValueError(f"err must be (T, d) and cov (T, d, d); got {err.shape}, {cov.shape}")
     out = np.full(err.shape[0], np.nan)
     ok = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
+    if ok.any():
+        ok[ok] = 1.0 / np.linalg.cond(cov[ok]) > 1e-12
     if ok.any():
         e = err[ok]
         x = np.linalg.solve(cov[ok], e[:, :, None])[:, :, 0]

@@ -8,7 +8,7 @@ and ``jax.vmap`` over a batch of parameters work on the whole model.
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -17,31 +17,46 @@ from dslam.models.noise import NoiseParams
 
 
 class AssocSettings(eqx.Module):
-    """Data association settings (static)."""
+    """Data association structure (static): ``mode`` is "known" or "nn"."""
 
-    mode: str = eqx.field(static=True, default="nn")          # "known" or "nn"
-    gate: float = eqx.field(static=True, default=5.99)
-    new_gate: float = eqx.field(static=True, default=40.0)
-    outlier_gate: Optional[float] = eqx.field(static=True, default=None)
+    mode: str = eqx.field(static=True, default="nn")
+
+
+def make_gates(gate=5.99, new_gate=40.0, outlier_gate=None, dtype=jnp.float64):
+    """(3,) array [update gate, new-landmark gate, known-mode outlier gate (None = off)].
+
+    Gates are array leaves (not static) so that a sweep can vmap over them; they
+    only enter comparisons, so they carry no gradient.
+    """
+    return jnp.asarray([gate, new_gate, GATE_OFF if outlier_gate is None else outlier_gate], dtype)
+
+
+GATE_OFF = 1e30
 
 
 class SlamModel(eqx.Module):
     """The filter's models and parameters.
 
-    ``correction`` is an optional module with methods ``controls(u, dt) -> u'``,
-    ``observations(z) -> z'`` and ``noise_scales(u, dt) -> (q (U,), r (2,))``
-    (see ``dslam.learn.correction``); None means the plain EKF.
+    ``correction`` is an optional module (see ``dslam.learn.correction``) with
+    methods ``init_aux(dtype) -> aux`` (a pytree of recurrent state carried
+    through the scan, e.g. a control lag filter), ``controls(u, dt, aux) ->
+    (u', aux')``, ``observations(z) -> z'``, ``control_scales(u, dt) -> (U,)``
+    and ``meas_scales(z) -> (2,)`` (noise std multipliers). None = the plain EKF.
     """
 
     noise: NoiseParams
+    gates: jnp.ndarray
     motion: Any = eqx.field(static=True)
     meas: Any = eqx.field(static=True)
     assoc: AssocSettings = eqx.field(static=True)
     capacity: int = eqx.field(static=True)
     correction: Any = None
 
-    def controls(self, u, dt):
-        return u if self.correction is None else self.correction.controls(u, dt)
+    def init_aux(self, dtype):
+        return () if self.correction is None else self.correction.init_aux(dtype)
+
+    def controls(self, u, dt, aux):
+        return (u, aux) if self.correction is None else self.correction.controls(u, dt, aux)
 
     def observations(self, z):
         return z if self.correction is None else self.correction.observations(z)
@@ -50,7 +65,7 @@ class SlamModel(eqx.Module):
         Q = self.noise.control_cov(u_cov)
         if self.correction is None:
             return Q
-        q, _ = self.correction.noise_scales(u, dt)
+        q = self.correction.control_scales(u, dt)
         return q[:, None] * Q * q[None, :]
 
     def meas_cov(self, z, z_cov=None):

@@ -22,13 +22,14 @@ from dslam.filter.state import (AMBIGUOUS, DROPPED, NEW, NONE, REJECTED, UPDATE,
 LOG_2PI = 1.8378770664093453
 
 
-def decide(state: SlamState, stats: ekf.AssocStats, assoc, mask, zid):
+def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid):
     """Association decision and slot for one observation.
 
     Returns (decision int32, slot int32 of the matched/nearest landmark, slot
     int32 of the first free slot). Inputs are treated as constants (no gradient).
     """
     d = lax.stop_gradient(stats.d)
+    gate, new_gate, outlier_gate = lax.stop_gradient(gates)
     active = state.active
     n_active = jnp.sum(active)
     dm = jnp.where(active, d, ekf.BIG)
@@ -37,15 +38,13 @@ def decide(state: SlamState, stats: ekf.AssocStats, assoc, mask, zid):
     free = jnp.argmin(active).astype(jnp.int32)           # first inactive slot
     full = n_active >= active.shape[0]
     new_or_drop = jnp.where(full, DROPPED, NEW)
-    nn = jnp.where((n_active > 0) & (dmin < assoc.gate), UPDATE,
-                   jnp.where((n_active == 0) | (dmin > assoc.new_gate), new_or_drop, AMBIGUOUS))
-    if assoc.mode == "known":
+    nn = jnp.where((n_active > 0) & (dmin < gate), UPDATE,
+                   jnp.where((n_active == 0) | (dmin > new_gate), new_or_drop, AMBIGUOUS))
+    if mode == "known":
         match = active & (state.ids == zid)
         found = jnp.any(match)
         j = jnp.argmax(match).astype(jnp.int32)
-        upd = UPDATE
-        if assoc.outlier_gate is not None:
-            upd = jnp.where(d[j] > assoc.outlier_gate, REJECTED, UPDATE)
+        upd = jnp.where(d[j] > outlier_gate, REJECTED, UPDATE)
         known = jnp.where(found, upd, new_or_drop)
         decision = jnp.where(zid >= 0, known, nn)
         slot = jnp.where((zid >= 0) & found, j, nearest)
@@ -62,7 +61,7 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
     Returns (state, (innov (2,), nis, innov_nll, decision, slot)).
     """
     stats = ekf.assoc_stats(state, model.meas, z, R)
-    decision, j, free = decide(state, stats, model.assoc, mask, zid)
+    decision, j, free = decide(state, stats, model.assoc.mode, model.gates, mask, zid)
     nu, S, Hx, Hl = stats.nu[j], stats.S[j], stats.Hx[j], stats.Hl[j]
     new_id = jnp.where(zid >= 0, zid, free) if model.assoc.mode == "known" else free
     had_landmark = jnp.any(state.active)
@@ -82,10 +81,12 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
     return state, (innov, nis, nll, decision, slot)
 
 
-def filter_step(model: SlamModel, state: SlamState, x, full_cov: bool = False):
-    """One step of the stream ``x`` = (dt, u, z (M,2), z_mask (M,), z_id (M,), u_cov, z_cov)."""
+def filter_step(model: SlamModel, carry, x, full_cov: bool = False):
+    """One step: carry = (SlamState, correction aux state);
+    x = (dt, u, z (M,2), z_mask (M,), z_id (M,), u_cov, z_cov)."""
+    state, aux = carry
     dt, u, z, zmask, zid, ucov, zcov = x
-    u = model.controls(u, dt)
+    u, aux = model.controls(u, dt, aux)
     state = ekf.predict(state, model.motion, u, dt, model.control_cov(u, dt, ucov),
                         model.noise.pose_cov_rate())
     M = z.shape[0]
@@ -107,7 +108,7 @@ def filter_step(model: SlamModel, state: SlamState, x, full_cov: bool = False):
     out = StepOutputs(pose=state.mean[:3], pose_cov=state.cov[:3, :3], innov=innov, nis=nis,
                       innov_nll=nll, decision=decision, slot=slot,
                       cov=state.cov if full_cov else jnp.zeros((0,), state.cov.dtype))
-    return state, out
+    return (state, aux), out
 
 
 def _stream_xs(steps):
@@ -115,7 +116,7 @@ def _stream_xs(steps):
 
 
 def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = None,
-               chunk: Optional[int] = None, full_cov: bool = False) -> FilterResult:
+               chunk: Optional[int] = None, full_cov: bool = False, aux0=None) -> FilterResult:
     """Run the EKF-SLAM over a whole stream.
 
     Args:
@@ -127,17 +128,21 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
             rematerialised in the backward pass (memory ~ T/chunk + chunk states).
             T must be a multiple of ``chunk`` (pad with ``dslam.data.stream.pad_steps``).
         full_cov: also stack the full joint covariance per step.
+        aux0: initial correction state (default ``model.init_aux``), e.g. carried
+            over from a previous window with ``state0``.
 
     Returns:
         FilterResult(final SlamState, StepOutputs stacked over T).
     """
+    dtype = model.noise.log_init_std.dtype
     if state0 is None:
-        state0 = init_state(pose0, model.noise.init_cov(), model.capacity, model.noise.log_init_std.dtype)
+        state0 = init_state(pose0, model.noise.init_cov(), model.capacity, dtype)
+    carry0 = (state0, model.init_aux(dtype) if aux0 is None else aux0)
     step = jax.checkpoint(lambda s, x: filter_step(model, s, x, full_cov), prevent_cse=False)
     xs = _stream_xs(steps)
     if chunk is None:
-        final, out = lax.scan(step, state0, xs)
-        return FilterResult(final, out)
+        (final, aux), out = lax.scan(step, carry0, xs)
+        return FilterResult(final, out, aux)
     T = steps.dt.shape[0]
     if T % chunk:
         raise ValueError(f"T={T} is not a multiple of chunk={chunk}; pad the stream with pad_steps")
@@ -147,6 +152,6 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
     def outer(s, xc):
         return lax.scan(step, s, xc)
 
-    final, out = lax.scan(outer, state0, xs_c)
+    (final, aux), out = lax.scan(outer, carry0, xs_c)
     out = jax.tree_util.tree_map(lambda a: a.reshape((T,) + a.shape[2:]), out)
-    return FilterResult(final, out)
+    return FilterResult(final, out, aux)

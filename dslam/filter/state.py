@@ -8,7 +8,7 @@ they influence nothing.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
@@ -71,10 +71,12 @@ class StepOutputs(NamedTuple):
 
 
 class FilterResult(NamedTuple):
-    """``final``: the SlamState after the last step; ``out``: stacked StepOutputs (T, ...)."""
+    """``final``: the SlamState after the last step; ``out``: stacked StepOutputs (T, ...);
+    ``aux``: the correction's recurrent state after the last step (``()`` if none)."""
 
     final: SlamState
     out: StepOutputs
+    aux: Any = ()
 
 
 def init_state(pose0, pose_cov0, capacity: int, dtype=jnp.float64) -> SlamState:

@@ -1,0 +1,224 @@
+"""One filter run end to end: config -> data -> jit-compiled scan -> metrics -> files.
+
+Shared by ``dslam run``, ``dslam eval``, sweeps and the figure scripts.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dslam import metrics
+from dslam.config import config_hash, dump_config
+from dslam.data.stream import DataError, Sequence, Steps, validate_steps
+from dslam.filter.build import build_model, dtype_of
+from dslam.filter.scan import run_filter
+from dslam.filter.state import DECISION_NAMES, FilterResult, NEW, UPDATE
+from dslam.io import write_json, write_npz
+
+
+def enable_x64_if_needed(cfg) -> None:
+    """float64 runs need JAX's x64 mode (harmless for float32 runs)."""
+    jax.config.update("jax_enable_x64", True)
+
+
+def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Sequence:
+    """The dataset named by ``spec`` (default ``cfg.data.spec``), checked against the config."""
+    spec = spec or cfg.data.spec
+    if spec == "sim":
+        from dslam.data.sim import simulate
+        seq = simulate(cfg, seed=seed)
+    else:
+        from dslam.data.registry import load_sequence
+        seq = load_sequence(spec, cfg.data)
+    if seq.control != cfg.motion.model:
+        raise DataError(f"dataset '{spec}' provides '{seq.control}' controls but motion.model is "
+                        f"'{cfg.motion.model}': set --set motion.model={seq.control} (or use a config for this dataset)")
+    validate_steps(seq.steps, where=f"dataset '{spec}'")
+    return seq
+
+
+def to_jax_steps(steps: Steps, dtype, use_stream_cov: bool = True) -> Steps:
+    """NumPy steps -> JAX arrays (floats in ``dtype``); drops stream covariances if not used."""
+    f = lambda a: None if a is None else jnp.asarray(a, dtype)  # noqa: E731
+    return Steps(t=f(steps.t), dt=f(steps.dt), u=f(steps.u), z=f(steps.z),
+                 z_mask=jnp.asarray(steps.z_mask, bool), z_id=jnp.asarray(steps.z_id, jnp.int32),
+                 u_cov=f(steps.u_cov) if use_stream_cov else None,
+                 z_cov=f(steps.z_cov) if use_stream_cov else None)
+
+
+def compile_filter(model, steps: Steps, pose0, **kwargs):
+    """Ahead-of-time compile ``run_filter`` for these shapes.
+
+    Returns (fn(model, steps, pose0) -> FilterResult, compile_seconds).
+    """
+    params, static = eqx.partition(model, eqx.is_array)
+    jitted = jax.jit(lambda p, s, p0: run_filter(eqx.combine(p, static), s, p0, **kwargs))
+    t0 = time.perf_counter()
+    compiled = jitted.lower(params, steps, pose0).compile()
+    compile_s = time.perf_counter() - t0
+
+    def fn(m, s, p0):
+        return compiled(eqx.filter(m, eqx.is_array), s, p0)
+
+    return fn, compile_s
+
+
+def check_finite(result: FilterResult, steps: Steps, where: str) -> None:
+    """Raise naming the first step whose pose or covariance is not finite."""
+    pose = np.asarray(result.out.pose)
+    cov = np.asarray(result.out.pose_cov).reshape(pose.shape[0], -1)
+    bad = ~(np.isfinite(pose).all(1) & np.isfinite(cov).all(1))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise FloatingPointError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s)")
+
+
+def final_map(result: FilterResult):
+    """Active landmarks: (K, 2) means, (K, 2, 2) covariances, (K,) ids."""
+    st = result.final
+    active = np.asarray(st.active)
+    N = active.shape[0]
+    lms = np.asarray(st.mean)[3:].reshape(N, 2)[active]
+    cov = np.asarray(st.cov)[3:, 3:].reshape(N, 2, N, 2)
+    covs = np.stack([cov[j, :, j, :] for j in np.nonzero(active)[0]]) if active.any() else np.zeros((0, 2, 2))
+    return lms, covs, np.asarray(st.ids)[active]
+
+
+def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: Optional[float] = None,
+              match_radius: float = 1.0) -> dict:
+    """``summary.json`` content: accuracy, consistency, association counts, timing."""
+    pose = np.asarray(result.out.pose, np.float64)
+    pose_cov = np.asarray(result.out.pose_cov, np.float64)
+    lms, _, _ = final_map(result)
+    dec = np.asarray(result.out.decision)
+    nis = np.asarray(result.out.nis, np.float64)
+    s: dict = {"dataset": seq.name, "steps": int(pose.shape[0])}
+    none_keys = ["ate_rmse_m", "ate_max_m", "ate_aligned_rmse_m", "ate_aligned_max_m", "ate_heading_rmse_deg",
+                 "landmark_rmse_m", "landmark_mean_m", "landmark_max_m", "landmark_aligned_rmse_m",
+                 "landmarks_true", "landmarks_matched", "landmarks_missed", "landmarks_spurious",
+                 "nees_mean", "nees_lo", "nees_hi", "nees_inside"]
+    s.update({k: None for k in none_keys})
+    truth = seq.truth
+    if truth is not None and truth.pose_mask.any():
+        s.update(metrics.ate_report(pose, truth))
+        n, dof = metrics.pose_nees(pose, pose_cov, truth, return_dof=True)
+        d = int(np.max(dof)) if np.any(dof > 0) else 2
+        sel = dof == d
+        rep = metrics.consistency_report(n[sel], dof=d)
+        s.update(nees_mean=rep["mean"], nees_lo=rep["lo"], nees_hi=rep["hi"], nees_inside=rep["inside"],
+                 nees_dof=d)
+    if truth is not None and len(truth.landmarks):
+        s.update(metrics.landmark_report(lms, truth.landmarks, radius=match_radius))
+    if seq.reference_landmarks is not None and len(seq.reference_landmarks):
+        ref = metrics.landmark_report(lms, seq.reference_landmarks, radius=match_radius)
+        s.update({"reference_" + k: v for k, v in ref.items()})
+    upd = dec == UPDATE
+    s["nis_mean"] = float(nis[upd].mean()) if upd.any() else None
+    lo, hi = metrics.chi2_bounds(2, 1)
+    s["nis_lo"], s["nis_hi"] = lo, hi
+    s["landmarks_estimated"] = int(lms.shape[0])
+    for code, name in enumerate(DECISION_NAMES):
+        if name != "none":
+            s[f"obs_{name}"] = int((dec == code).sum())
+    s["runtime_s"] = float(runtime_s)
+    s["compile_s"] = None if compile_s is None else float(compile_s)
+    s["steps_per_s"] = float(pose.shape[0] / runtime_s) if runtime_s > 0 else None
+    return s
+
+
+def execute(cfg, seq: Sequence, model=None, state0=None):
+    """Compile and run the filter of ``cfg`` (or ``model``) on ``seq``.
+
+    Returns (result, runtime_s, compile_s) with NumPy-convertible JAX outputs.
+    """
+    enable_x64_if_needed(cfg)
+    dtype = dtype_of(cfg)
+    if model is None:
+        model = build_model(cfg)
+    model = model.astype(dtype)
+    steps = to_jax_steps(seq.steps, dtype, cfg.noise.use_stream_cov)
+    pose0 = jnp.asarray(seq.pose0, dtype)
+    fn, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
+    t0 = time.perf_counter()
+    result = jax.block_until_ready(fn(model, steps, pose0))
+    runtime_s = time.perf_counter() - t0
+    check_finite(result, seq.steps, f"dataset '{seq.name}' ({cfg.filter.dtype})")
+    return result, runtime_s, compile_s
+
+
+def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: dict, plots: bool = True,
+                  title: str = "") -> None:
+    """Write summary.json, trajectory.npz, config.yaml and map.png into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lms, lm_cov, ids = final_map(result)
+    pose_cov = np.asarray(result.out.pose_cov, np.float64)
+    arrays = dict(t=seq.steps.t, pose=np.asarray(result.out.pose, np.float64),
+                  pose_cov_diag=np.diagonal(pose_cov, axis1=1, axis2=2), pose_cov=pose_cov,
+                  landmarks=lms, landmark_ids=ids, landmark_cov=lm_cov,
+                  decision=np.asarray(result.out.decision), nis=np.asarray(result.out.nis),
+                  innov=np.asarray(result.out.innov), z_mask=seq.steps.z_mask)
+    if seq.truth is not None:
+        arrays.update(true_pose=seq.truth.pose, true_pose_mask=seq.truth.pose_mask,
+                      true_landmarks=seq.truth.landmarks, true_landmark_ids=seq.truth.landmark_ids)
+    write_npz(out_dir / "trajectory.npz", **arrays)
+    summary = dict(summary, config_hash=config_hash(cfg), run_name=cfg.name)
+    write_json(out_dir / "summary.json", summary)
+    dump_config(cfg, out_dir / "config.yaml")
+    if plots:
+        from dslam.experiments.plots import plot_map
+        t = seq.truth
+        lm_true = None if t is None else t.landmarks
+        rmse = summary.get("landmark_rmse_m")
+        ate_ = summary.get("ate_rmse_m")
+        sub = " ".join(x for x in [
+            f"landmark RMSE {rmse:.3f} m" if rmse is not None else "",
+            f"ATE {ate_:.3f} m" if ate_ is not None else ""] if x)
+        plot_map(out_dir / "map.png", arrays["pose"], lms, lm_cov,
+                 true_pose=None if t is None else t.pose, true_mask=None if t is None else t.pose_mask,
+                 lm_true=lm_true, reference_lm=seq.reference_landmarks,
+                 title=(title or f"{cfg.name} on {seq.name}") + (f"  ({sub})" if sub else ""))
+
+
+SUMMARY_ROWS = [("steps", "steps", "{:d}"), ("ate_rmse_m", "ATE RMSE [m]", "{:.3f}"),
+                ("ate_aligned_rmse_m", "ATE aligned [m]", "{:.3f}"),
+                ("landmark_rmse_m", "landmark RMSE [m]", "{:.3f}"),
+                ("landmarks_matched", "landmarks matched", "{:d}"),
+                ("landmarks_true", "landmarks true", "{:d}"),
+                ("landmarks_spurious", "landmarks spurious", "{:d}"),
+                ("landmarks_estimated", "landmarks estimated", "{:d}"),
+                ("nees_mean", "pose NEES mean", "{:.2f}"), ("nis_mean", "NIS mean", "{:.2f}"),
+                ("obs_update", "updates", "{:d}"), ("obs_new", "new landmarks", "{:d}"),
+                ("obs_ambiguous", "ambiguous", "{:d}"), ("obs_dropped", "dropped (full)", "{:d}"),
+                ("compile_s", "compile [s]", "{:.2f}"), ("runtime_s", "forward [s]", "{:.3f}")]
+
+
+def format_summary(summary: dict) -> str:
+    """A short two-column table for the terminal."""
+    lines = []
+    for key, label, fmt in SUMMARY_ROWS:
+        v = summary.get(key)
+        text = "-" if v is None else fmt.format(v)
+        lines.append(f"  {label:<22} {text:>12}")
+    return "\n".join(lines)
+
+
+def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=print) -> dict:
+    """Everything ``dslam run`` does; returns the summary dict."""
+    seq = load_data(cfg, spec)
+    log(f"[dslam] {seq.name}: {seq.steps.num_steps} steps, up to {seq.steps.max_obs} observations per step, "
+        f"{int(seq.steps.z_mask.sum())} observations; compiling ({cfg.filter.dtype}) ...")
+    result, runtime_s, compile_s = execute(cfg, seq, model=model)
+    summary = summarize(seq, result, runtime_s, compile_s)
+    out_dir = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
+    write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots)
+    log(format_summary(summary))
+    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, config.yaml{', map.png' if cfg.output.plots else ''})")
+    return summary
