@@ -21,6 +21,16 @@ sample in force at ``t0`` is still the first step's control. ``max_time_s`` keep
 events with ``t - t_first <= max_time_s`` where ``t_first`` is the first event of
 the log over all sensors (the reference EKF "first 112 s of the log").
 
+Initial pose: position = the first GPS fix (the GPS positions are those of the
+laser-carrying frame itself: projecting the detections from them with the GPS-track
+heading puts them within ~0.1 m of the surveyed beacons, an antenna at the rear
+axle would put them ~3.8 m off). Heading: ``initial_heading_deg`` if given, else
+from the GPS track over the first ``heading_from_gps_s`` seconds, corrected with the
+dead-reckoned odometry for the turn and the laser frame's side-slip
+(``heading_method="odometry"``, -127.7 deg on the real log; the plain chord
+``atan2`` of ``heading_method="chord"`` gives -99.4 deg; the dataset's reference
+EKF uses -112 deg and fixes it with GPS during the first second).
+
 Landmark truth: ``estbeac`` (15 surveyed beacons), ``landmark_ids = arange(15)``;
 the observations carry no association (``z_id = -1``).
 """

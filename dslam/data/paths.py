@@ -123,7 +123,7 @@ def check_increasing(t: np.ndarray, dataset: str, relpath: str, field: str, *, s
         i = int(bad[0]) + 1
         what = "does not increase" if strict else "goes backwards"
         raise DataError(f"{dataset}: file '{relpath}' field '{field}' {what} at {row_name} {i + row_offset} "
-                        f"({t[i - 1]!r} -> {t[i]!r}): timestamps must be "
+                        f"({float(t[i - 1])!r} -> {float(t[i])!r}): timestamps must be "
                         f"{'strictly increasing' if strict else 'non-decreasing'}")
 
 

@@ -1,0 +1,68 @@
+"""Shared test fixtures.
+
+Real-data tests read the public datasets from the data root (``$DSLAM_DATA``, default
+``data/``); they are skipped, with the reason, only when the root or the dataset's
+files are absent. Synthetic bad-data tests write tiny files under ``tmp_path`` and
+point ``DSLAM_DATA`` there (``tmp_data_root``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from dslam.data.paths import ENV_VAR, data_root as _data_root
+
+#: Files each real dataset needs (relative to the data root).
+DATASET_FILES = {
+    "carpark": ["carpark/data_set.mat", "carpark/beac_juan3.mat"],
+    "victoria_park": ["victoria_park/victoriaPark-full.g2o", "victoria_park/victoriaPark-noassoc.g2o",
+                      "victoria_park/aa3_dr.mat", "victoria_park/aa3_gpsx.mat"],
+    "utias": ["utias/MRCLAM_Dataset1/Barcodes.dat", "utias/MRCLAM_Dataset1/Landmark_Groundtruth.dat"]
+             + [f"utias/MRCLAM_Dataset1/Robot{r}_{k}.dat" for r in range(1, 6)
+                for k in ("Odometry", "Measurement", "Groundtruth")],
+}
+
+
+def require_dataset(name: str) -> Path:
+    """The data root if every file of dataset ``name`` is there, else ``pytest.skip`` saying why."""
+    root = _data_root()
+    if not root.is_dir():
+        pytest.skip(f"data root {root.resolve()} is absent (set {ENV_VAR} to the datasets folder)")
+    missing = [f for f in DATASET_FILES[name] if not (root / f).is_file()]
+    if missing:
+        pytest.skip(f"dataset '{name}' is absent from the data root {root.resolve()}: missing {missing[:3]}"
+                    f"{' ...' if len(missing) > 3 else ''}")
+    return root
+
+
+@pytest.fixture
+def data_root() -> Path:
+    """The data root (skips when it does not exist)."""
+    root = _data_root()
+    if not root.is_dir():
+        pytest.skip(f"data root {root.resolve()} is absent (set {ENV_VAR} to the datasets folder)")
+    return root
+
+
+@pytest.fixture
+def carpark_root() -> Path:
+    return require_dataset("carpark")
+
+
+@pytest.fixture
+def victoria_root() -> Path:
+    return require_dataset("victoria_park")
+
+
+@pytest.fixture
+def utias_root() -> Path:
+    return require_dataset("utias")
+
+
+@pytest.fixture
+def tmp_data_root(tmp_path, monkeypatch) -> Path:
+    """An empty data root under ``tmp_path``, with ``DSLAM_DATA`` pointing at it."""
+    monkeypatch.setenv(ENV_VAR, str(tmp_path))
+    return tmp_path

@@ -1,0 +1,227 @@
+"""UTIAS MRCLAM loader: grid checks, measurement filtering, bad data, real robots."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from dslam.data.stream import DataError, validate_steps
+from dslam.data.utias import check_grid, load_utias, parse_spec, time_tolerance
+
+BARCODES = [(1, 5), (2, 14), (3, 41), (4, 32), (5, 23), (6, 72), (7, 27), (11, 18), (17, 61)]
+LANDMARKS = [(6, 1.0, 2.0), (7, 3.0, -1.0), (11, 5.0, 5.0), (17, -4.0, 0.5)]
+HEADER = "# UTIAS test file\n# produced by a test\n"
+
+
+def write_dataset(root, ds="MRCLAM_Dataset7", robot=1, n=200, meas=None, odo_fmt="%.5g", gt=None,
+                  mutate=None):
+    d = root / "utias" / ds
+    d.mkdir(parents=True, exist_ok=True)
+    files = {}
+    files["Barcodes.dat"] = HEADER + "".join(f"  {s} \t {b} \n" for s, b in BARCODES)
+    files["Landmark_Groundtruth.dat"] = HEADER + "".join(f"{s} {x} {y} 0.001 0.001\n" for s, x, y in LANDMARKS)
+    t = 0.02 * np.arange(n)
+    files[f"Robot{robot}_Odometry.dat"] = "".join(f"{odo_fmt % ti} 0.1 0.05\n" for ti in t)
+    if gt is None:
+        gt = [(ti, 0.1 * ti, -0.2 * ti, 0.3 + 0.05 * ti) for ti in t]
+    files[f"Robot{robot}_Groundtruth.dat"] = "".join(f"{a:.5g} {b:.6f} {c:.6f} {e:.6f}\n" for a, b, c, e in gt)
+    if meas is None:
+        meas = [(0.0, 72, 2.0, 0.1),        # at t0: no update possible -> dropped
+                (0.04, 72, 2.0, 0.1),       # grid 2
+                (0.04, 27, 3.0, -0.2),      # same frame
+                (0.0401, 72, 2.5, 0.3),     # snapped to grid 2 as well
+                (0.06, 5, 1.0, 0.0),        # robot 1 -> dropped
+                (0.08, 99, 1.0, 0.0),       # unknown barcode -> dropped
+                (0.10, 18, 4.0, 0.0),       # subject 11
+                (0.10, 18, 4.0, 0.0),       # exact duplicate row -> dropped
+                (0.50, 18, 4.0, 0.0),       # repeat within 2 s -> kept, counted
+                (1.00, 61, 6.0, 0.5),       # subject 17
+                (50.0, 72, 2.0, 0.1)]       # after the odometry -> dropped
+    files[f"Robot{robot}_Measurement.dat"] = "".join(f"{a:.5g} {b} {c} {e}\n" for a, b, c, e in meas)
+    if mutate:
+        mutate(files)
+    for k, v in files.items():
+        if v is not None:
+            (d / k).write_text(v)
+    return d
+
+
+def test_parse_spec():
+    assert parse_spec("utias/MRCLAM_Dataset1/Robot3") == ("MRCLAM_Dataset1", 3)
+    assert parse_spec("utias/MRCLAM_Dataset9/Robot12/") == ("MRCLAM_Dataset9", 12)
+    for bad in ("utias/MRCLAM_Dataset1", "utias/Dataset1/Robot1", "utias/MRCLAM_Dataset1/robot1",
+                "utias/MRCLAM_DatasetX/Robot1"):
+        with pytest.raises(DataError, match="utias/MRCLAM_DatasetK/RobotN"):
+            parse_spec(bad)
+
+
+def test_time_tolerance_and_grid():
+    np.testing.assert_allclose(time_tolerance(np.array([0.02, 12.34, 999.98, 1000.0, 1499.9])),
+                               [5e-7, 5e-4, 5e-3, 0.05, 0.05], rtol=1e-2)
+    t = np.array([float(f"{0.02 * i:.5g}") for i in range(75000)])
+    check_grid(t, np.arange(1, 75001), "x.dat")              # the printed column of the real files
+    t[60000] = 1200.2                                        # row 60000 is 1200.0 -> off by 0.2
+    with pytest.raises(DataError, match=r"line 60001 \(row 60000\) field 'time': time 1200.2"):
+        check_grid(t, np.arange(1, 75001), "x.dat")
+
+
+def test_synthetic_load(tmp_data_root):
+    write_dataset(tmp_data_root)
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1")
+    st, tr, r = seq.steps, seq.truth, seq.report
+    validate_steps(st)
+    assert seq.control == "unicycle" and st.num_steps == 199
+    np.testing.assert_allclose(st.t, 0.02 * np.arange(1, 200))
+    np.testing.assert_allclose(st.dt, 0.02)
+    np.testing.assert_allclose(st.u, np.tile([0.1, 0.05], (199, 1)))
+    np.testing.assert_allclose(seq.pose0, [0.0, 0.0, 0.3])
+    assert tr.pose_mask.all() and tr.heading_mask.all()
+    np.testing.assert_allclose(tr.pose[:, 2], 0.3 + 0.05 * st.t, atol=1e-6)
+    np.testing.assert_array_equal(tr.landmark_ids, [6, 7, 11, 17])
+    np.testing.assert_allclose(tr.landmarks, [[1, 2], [3, -1], [5, 5], [-4, 0.5]])   # no swap outside Dataset1
+    assert "landmark_swap_fixed" not in r
+    # frames: grid 2 (step 1) holds 3 observations
+    assert st.max_obs == 3
+    np.testing.assert_array_equal(st.z_id[1], [6, 7, 6])
+    np.testing.assert_allclose(st.z[1, 2], [2.5, 0.3])
+    k = np.nonzero(st.z_mask.any(1))[0]
+    np.testing.assert_array_equal(k, [1, 4, 24, 49])
+    np.testing.assert_array_equal(st.z_id[[4, 24, 49], 0], [11, 11, 17])
+    assert r["measurements_robot_dropped"] == 1 and r["measurements_unknown_barcode_dropped"] == 1
+    assert r["measurements_outside_odometry_dropped"] == 1 and r["measurements_at_or_before_t0_dropped"] == 1
+    assert r["duplicate_rows_dropped"] == 1 and r["repeated_measurements_2s"] == 1
+    assert r["measurements"] == 6 and r["measurement_rows"] == 11 and r["groundtruth_on_grid"] == 1
+
+
+def test_dataset1_swap(tmp_data_root):
+    write_dataset(tmp_data_root, ds="MRCLAM_Dataset1", robot=3)
+    seq = load_utias("utias/MRCLAM_Dataset1/Robot3")
+    assert seq.report["landmark_swap_fixed"] == [11, 17]
+    lm = dict(zip(seq.truth.landmark_ids.tolist(), seq.truth.landmarks.tolist()))
+    assert lm[11] == [-4.0, 0.5] and lm[17] == [5.0, 5.0] and lm[6] == [1.0, 2.0]
+
+
+def test_max_time(tmp_data_root):
+    write_dataset(tmp_data_root)
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1", max_time_s=0.5)
+    assert seq.steps.num_steps == 25 and np.isclose(seq.steps.t[-1], 0.5)
+    assert seq.report["odometry_after_max_time"] == 174 and seq.report["measurements_after_max_time"] == 1
+
+
+def test_groundtruth_off_grid_interpolated(tmp_data_root):
+    t = 0.013 + 0.05 * np.arange(80)
+    gt = [(ti, ti, 2 * ti, 3.0 + ti) for ti in t]             # heading wraps through pi
+    write_dataset(tmp_data_root, gt=gt)
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1")
+    tr = seq.truth
+    assert seq.report["groundtruth_on_grid"] == 0
+    g = seq.steps.t
+    inside = (g >= t[0]) & (g <= t[-1])
+    np.testing.assert_array_equal(tr.pose_mask, inside)
+    np.testing.assert_allclose(tr.pose[inside, 1], 2 * g[inside], atol=1e-6)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (tr.pose[inside, 2] - 3.0 - g[inside]))), 0, atol=1e-6)
+    # t0 = first grid time with truth (0.02), pose0 interpolated there
+    assert np.isclose(seq.meta["t0"], 0.02) and np.isclose(seq.pose0[0], 0.02, atol=1e-6)
+
+
+def test_groundtruth_with_gaps_snapped(tmp_data_root):
+    t = 0.02 * np.array([0, 1, 2, 5, 6, 9])
+    write_dataset(tmp_data_root, gt=[(ti, ti, 0.0, 0.0) for ti in t])
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1")
+    assert seq.report["groundtruth_on_grid"] == 2
+    np.testing.assert_array_equal(np.nonzero(seq.truth.pose_mask)[0], [0, 1, 4, 5, 8])
+
+
+def test_missing_files(tmp_data_root):
+    with pytest.raises(DataError, match="datasets present under .*: \\[\\]"):
+        load_utias("utias/MRCLAM_Dataset1/Robot1")
+    write_dataset(tmp_data_root, robot=2)
+    with pytest.raises(DataError, match=r"Robot1_Odometry.dat.*DSLAM_DATA.*robots present in .*\['Robot2'\]"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+    with pytest.raises(DataError, match=r"datasets present under .*\['MRCLAM_Dataset7'\]"):
+        load_utias("utias/MRCLAM_Dataset3/Robot2")
+
+    def no_bar(files):
+        files["Barcodes.dat"] = None
+    write_dataset(tmp_data_root, ds="MRCLAM_Dataset8", mutate=no_bar)
+    with pytest.raises(DataError, match="Barcodes.dat"):
+        load_utias("utias/MRCLAM_Dataset8/Robot1")
+
+
+def test_bad_rows(tmp_data_root):
+    def nan(files):
+        lines = files["Robot1_Measurement.dat"].splitlines()
+        lines[3] = "0.06 72 nan 0.1"
+        files["Robot1_Measurement.dat"] = "\n".join(lines) + "\n"
+    write_dataset(tmp_data_root, mutate=nan)
+    with pytest.raises(DataError, match="Robot1_Measurement.dat' line 4 field 'range': NaN or inf"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+
+    def cols(files):
+        lines = files["Robot1_Odometry.dat"].splitlines()
+        lines[10] = "0.2 0.1"
+        files["Robot1_Odometry.dat"] = "\n".join(lines) + "\n"
+    write_dataset(tmp_data_root, mutate=cols)
+    with pytest.raises(DataError, match="Robot1_Odometry.dat' line 11: 2 columns, expected 3"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+
+    def text(files):
+        files["Landmark_Groundtruth.dat"] = files["Landmark_Groundtruth.dat"].replace("3.0 -1.0", "3.0 abc")
+    write_dataset(tmp_data_root, mutate=text)
+    with pytest.raises(DataError, match="Landmark_Groundtruth.dat' line 4 field 'y': not a number"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+
+    def skipped_row(files):
+        lines = files["Robot1_Odometry.dat"].splitlines()
+        del lines[50]
+        files["Robot1_Odometry.dat"] = "\n".join(lines) + "\n"
+    write_dataset(tmp_data_root, mutate=skipped_row)
+    with pytest.raises(DataError, match=r"line 51 \(row 50\) field 'time'.*not on the 0.02 s grid"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+
+    write_dataset(tmp_data_root, meas=[(0.5, 72, 1.0, 0.0), (0.3, 72, 1.0, 0.0)])
+    with pytest.raises(DataError, match="Robot1_Measurement.dat' field 'time' goes backwards at row 1"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+
+    def empty(files):
+        files["Robot1_Odometry.dat"] = "# nothing\n"
+    write_dataset(tmp_data_root, mutate=empty)
+    with pytest.raises(DataError, match="Robot1_Odometry.dat' has no data rows"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+
+
+def test_no_measurements_is_fine(tmp_data_root):
+    write_dataset(tmp_data_root, meas=[])
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1")
+    assert not seq.steps.z_mask.any() and seq.steps.max_obs == 1
+
+
+# --------------------------------------------------------------------------- real data
+
+@pytest.mark.parametrize("robot", [1, 2, 3, 4, 5])
+def test_real_robot(utias_root, robot):
+    t = time.perf_counter()
+    seq = load_utias(f"utias/MRCLAM_Dataset1/Robot{robot}")
+    assert time.perf_counter() - t < 2.0
+    st, tr, r = seq.steps, seq.truth, seq.report
+    validate_steps(st)
+    assert r["odometry_rows"] == 75000 and st.num_steps == 74999 and r["groundtruth_on_grid"] == 1
+    np.testing.assert_allclose(st.t, 0.02 * np.arange(1, 75000))
+    assert tr.pose_mask.all() and tr.heading_mask.all()
+    assert r["landmark_swap_fixed"] == [11, 17]
+    robot_frac = r["measurements_robot_dropped"] / r["measurement_rows"]
+    assert 0.10 <= robot_frac <= 0.25
+    assert r["measurements_unknown_barcode_dropped"] <= 5 and r["measurements_outside_odometry_dropped"] == 0
+    assert 0.01 <= r["repeated_measurements_2s"] / r["measurements"] <= 0.15
+    ids = st.z_id[st.z_mask]
+    assert ids.min() >= 6 and ids.max() <= 20
+    # measured ranges agree with Vicon truth (after the Dataset1 swap, landmarks 11 and 17 too)
+    k, m = np.nonzero(st.z_mask)
+    lm = dict(zip(tr.landmark_ids.tolist(), tr.landmarks))
+    xy = np.array([lm[int(i)] for i in st.z_id[k, m]])
+    err = st.z[k, m, 0] - np.hypot(*(xy - tr.pose[k, :2]).T)
+    for subject in (11, 17):
+        assert np.median(np.abs(err[st.z_id[k, m] == subject])) < 0.3
+    assert np.median(np.abs(err)) < 0.2
