@@ -18,6 +18,8 @@ from dslam import metrics
 from dslam.config import config_hash, dump_config
 from dslam.data.stream import DataError, Sequence, Steps, validate_steps
 from dslam.filter.build import build_model, dtype_of
+from dslam.filter.groups import group_steps
+from dslam.filter.groups import to_device as groups_to_device
 from dslam.filter.scan import run_filter
 from dslam.filter.state import DECISION_NAMES, FilterResult, NEW, UPDATE
 from dslam.io import write_json, write_npz
@@ -42,6 +44,15 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
                         f"'{cfg.motion.model}': set --set motion.model={seq.control} (or use a config for this dataset)")
     validate_steps(seq.steps, where=f"dataset '{spec}'")
     return seq
+
+
+def prepare_stream(steps: Steps, dtype, use_stream_cov: bool = True, grouped: bool = True):
+    """NumPy steps -> what ``run_filter`` scans: grouped (fast, identical results) or flat, on device."""
+    if not use_stream_cov:
+        steps = steps._replace(u_cov=None, z_cov=None)
+    if not grouped:
+        return to_jax_steps(steps, dtype)
+    return groups_to_device(group_steps(steps), dtype)
 
 
 def to_jax_steps(steps: Steps, dtype, use_stream_cov: bool = True) -> Steps:
@@ -143,7 +154,7 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     if model is None:
         model = build_model(cfg)
     model = model.astype(dtype)
-    steps = to_jax_steps(seq.steps, dtype, cfg.noise.use_stream_cov)
+    steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov)
     pose0 = jnp.asarray(seq.pose0, dtype)
     fn, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
     t0 = time.perf_counter()

@@ -25,6 +25,16 @@ def _sym(a):
     return 0.5 * (a + a.T)
 
 
+def mm(a, b):
+    """Matrix product of small matrices (..., n, k) @ (..., k, m) as a broadcast
+    multiply-sum: XLA fuses it into one loop instead of many tiny dot calls."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def mT(a):
+    return jnp.swapaxes(a, -1, -2)
+
+
 def inv2(S):
     """Closed-form inverse of symmetric 2x2 matrices (..., 2, 2) (no LAPACK call)."""
     a, b, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
@@ -39,21 +49,30 @@ def logdet2(S):
     return jnp.log(S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] ** 2)
 
 
-def predict(state: SlamState, motion, u, dt, control_cov, pose_cov_rate) -> SlamState:
-    """Propagate the pose through ``motion`` for ``dt`` with control ``u`` (U,).
+def predict_blocks(x, Pxx, Pxl, motion, u, dt, control_cov, pose_cov_rate):
+    """Prediction on the pose blocks only (landmark blocks are unchanged by it).
 
-    P_xx <- F P_xx F^T + G Sigma_u G^T + Q_pose dt;  P_xl <- F P_xl.
+    x (3,) pose, Pxx (3, 3), Pxl (3, 2N) -> (x', F Pxx F^T + G Sigma_u G^T + Q dt, F Pxl).
     ``control_cov`` (U, U); ``pose_cov_rate`` (3, 3) per second.
     """
-    pose = state.mean[:3]
-    F, G = jax.jacfwd(motion.step, argnums=(0, 1))(pose, u, dt)
-    new_pose = motion.step(pose, u, dt)
-    P = state.cov
-    P = P.at[:3, :].set(F @ P[:3, :])
-    P = P.at[:, :3].set(P[:, :3] @ F.T)
-    Q = G @ control_cov @ G.T + pose_cov_rate * dt
-    P = P.at[:3, :3].set(_sym(P[:3, :3] + Q))
-    return state._replace(mean=state.mean.at[:3].set(new_pose), cov=P)
+    F, G = jax.jacfwd(motion.step, argnums=(0, 1))(x, u, dt)
+    Q = mm(mm(G, control_cov), G.T) + pose_cov_rate * dt
+    Pxx = _sym(mm(mm(F, Pxx), F.T) + Q)
+    return motion.step(x, u, dt), Pxx, mm(F, Pxl)
+
+
+def with_pose_blocks(state: SlamState, x, Pxx, Pxl) -> SlamState:
+    """Write pose mean and pose rows/columns back into the joint state (P stays symmetric)."""
+    rows = jnp.concatenate([Pxx, Pxl], axis=1)                        # (3, D)
+    P = state.cov.at[:3, :].set(rows).at[:, :3].set(rows.T)
+    return state._replace(mean=state.mean.at[:3].set(x), cov=P)
+
+
+def predict(state: SlamState, motion, u, dt, control_cov, pose_cov_rate) -> SlamState:
+    """Propagate the joint state through ``motion`` for ``dt`` with control ``u`` (U,)."""
+    x, Pxx, Pxl = predict_blocks(state.mean[:3], state.cov[:3, :3], state.cov[:3, 3:], motion, u, dt,
+                                 control_cov, pose_cov_rate)
+    return with_pose_blocks(state, x, Pxx, Pxl)
 
 
 class AssocStats(NamedTuple):
@@ -76,41 +95,51 @@ def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
     pose = state.mean[:3]
     lms = state.mean[3:].reshape(N, 2)
     lms = jnp.where(state.active[:, None], lms, meas.safe_landmark(pose)[None, :])
-    zhat = jax.vmap(meas.predict, in_axes=(None, 0))(pose, lms)
-    Hx, Hl = jax.vmap(jax.jacfwd(meas.predict, argnums=(0, 1)), in_axes=(None, 0))(pose, lms)
+    zhat, Hx, Hl = jax.vmap(meas.predict_and_jacobians, in_axes=(None, 0))(pose, lms)
     P = state.cov
     Pxx = P[:3, :3]
     Pxl = P[:3, 3:].reshape(3, N, 2).transpose(1, 0, 2)            # (N, 3, 2)
     Pll = jnp.diagonal(P[3:, 3:].reshape(N, 2, N, 2), axis1=0, axis2=2).transpose(2, 0, 1)  # (N, 2, 2)
-    HxPxl = Hx @ Pxl @ jnp.swapaxes(Hl, 1, 2)
-    S = Hx @ Pxx @ jnp.swapaxes(Hx, 1, 2) + HxPxl + jnp.swapaxes(HxPxl, 1, 2) \
-        + Hl @ Pll @ jnp.swapaxes(Hl, 1, 2) + R
-    S = 0.5 * (S + jnp.swapaxes(S, 1, 2))
+    HxPxl = mm(mm(Hx, Pxl), mT(Hl))
+    S = mm(mm(Hx, Pxx[None]), mT(Hx)) + HxPxl + mT(HxPxl) + mm(mm(Hl, Pll), mT(Hl)) + R
+    S = 0.5 * (S + mT(S))
     nu = innovation(z[None, :], zhat)
-    d = jnp.einsum("ni,nij,nj->n", nu, inv2(S), nu)
+    d = jnp.sum(nu * mm(inv2(S), nu[..., None])[..., 0], axis=-1)
     return AssocStats(nu, S, d, Hx, Hl)
 
 
-def _slot_cols(M, j):
-    """Columns 3+2j, 3+2j+1 of ``M`` (D, D) -> (D, 2)."""
-    return lax.dynamic_slice_in_dim(M, 3 + 2 * j, 2, axis=1)
+def _slot_rows(M, j):
+    """Rows 3+2j, 3+2j+1 of ``M`` (D, D) -> (2, D) (contiguous; = the columns, by symmetry)."""
+    return lax.dynamic_slice_in_dim(M, 3 + 2 * j, 2, axis=0)
+
+
+def chol2(S):
+    """Lower Cholesky factor of a symmetric positive definite 2x2 matrix."""
+    l00 = jnp.sqrt(S[0, 0])
+    l10 = S[1, 0] / l00
+    l11 = jnp.sqrt(S[1, 1] - l10 * l10)
+    zero = jnp.zeros_like(l00)
+    return jnp.stack([jnp.stack([l00, zero]), jnp.stack([l10, l11])])
 
 
 def update(state: SlamState, j, nu, S, Hx, Hl, R) -> SlamState:
     """Joseph-form EKF update of slot ``j`` with innovation ``nu`` (2,), S (2, 2).
 
-    H = [Hx (2,3) at the pose, Hl (2,2) at slot j]; K = P H^T S^-1;
-    P <- (I - K H) P (I - K H)^T + K R K^T (evaluated in O(D^2)), symmetrised.
+    H = [Hx (2,3) at the pose, Hl (2,2) at slot j], S = H P H^T + R, K = P H^T S^-1.
+    The Joseph form (I - K H) P (I - K H)^T + K R K^T equals, for any gain K,
+    P - K (P H^T)^T - (P H^T) K^T + K S K^T; with S = C C^T and W = K C that is
+    P - K G - G^T K^T + W W^T (G = H P), which is evaluated in one O(D^2) pass and
+    is exactly symmetric by construction (no explicit symmetrisation needed).
     """
     P = state.cov
-    PHt = P[:, :3] @ Hx.T + _slot_cols(P, j) @ Hl.T                 # (D, 2)
-    K = PHt @ inv2(S)
-    mean = state.mean + K @ nu
+    Gt = mm(Hx, P[:3, :]) + mm(Hl, _slot_rows(P, j))                 # (2, D) = H P = (P H^T)^T
+    Kt = mm(inv2(S), Gt)                                              # (2, D) = K^T
+    Wt = mm(chol2(S).T, Kt)                                           # (2, D) = (K C)^T
+    mean = state.mean + nu[0] * Kt[0] + nu[1] * Kt[1]
     mean = mean.at[2].set(wrap_angle(mean[2]))
-    M1 = P - K @ PHt.T                                                # (I - K H) P
-    MHt = M1[:, :3] @ Hx.T + _slot_cols(M1, j) @ Hl.T                 # M1 H^T
-    P = M1 - MHt @ K.T + K @ R @ K.T
-    return state._replace(mean=mean, cov=_sym(P))
+    outer = lambda a, b: a[0][:, None] * b[0][None, :] + a[1][:, None] * b[1][None, :]  # noqa: E731
+    P = P - (outer(Kt, Gt) + outer(Gt, Kt)) + outer(Wt, Wt)
+    return state._replace(mean=mean, cov=P)
 
 
 def initialise(state: SlamState, meas, j, z, R, lm_id) -> SlamState:
@@ -123,8 +152,8 @@ def initialise(state: SlamState, meas, j, z, R, lm_id) -> SlamState:
     lm = meas.inverse(pose, z)
     Gx, Gz = jax.jacfwd(meas.inverse, argnums=(0, 1))(pose, z)
     P = state.cov
-    rows = Gx @ P[:3, :]                                              # (2, D), zero at slot j
-    Pll = Gx @ P[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+    rows = mm(Gx, P[:3, :])                                           # (2, D), zero at slot j
+    Pll = mm(mm(Gx, P[:3, :3]), Gx.T) + mm(mm(Gz, R), Gz.T)
     i0 = (3 + 2 * j).astype(jnp.int32)
     zero = jnp.zeros((), jnp.int32)
     P = lax.dynamic_update_slice(P, rows, (i0, zero))

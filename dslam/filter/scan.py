@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from dslam.filter import ekf
+from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
 from dslam.filter.state import (AMBIGUOUS, DROPPED, NEW, NONE, REJECTED, UPDATE, FilterResult,
                                 SlamState, StepOutputs, init_state)
@@ -81,38 +82,51 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
     return state, (innov, nis, nll, decision, slot)
 
 
-def filter_step(model: SlamModel, carry, x, full_cov: bool = False):
-    """One step: carry = (SlamState, correction aux state);
-    x = (dt, u, z (M,2), z_mask (M,), z_id (M,), u_cov, z_cov)."""
-    state, aux = carry
-    dt, u, z, zmask, zid, ucov, zcov = x
-    u, aux = model.controls(u, dt, aux)
-    state = ekf.predict(state, model.motion, u, dt, model.control_cov(u, dt, ucov),
-                        model.noise.pose_cov_rate())
+def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
+    """Process one frame (M observations, one after another) if it has any."""
     M = z.shape[0]
     zc = model.observations(z)
 
+    def obs(s, o):
+        return process_observation(model, s, o[0], o[1], o[2], model.meas_cov(o[0], o[3]))
+
     def frame(s):
-        if zcov is None:
-            return lax.scan(lambda s, o: process_observation(model, s, o[0], o[1], o[2],
-                                                             model.meas_cov(o[0])), s, (zc, zmask, zid))
-        return lax.scan(lambda s, o: process_observation(model, s, o[0], o[1], o[2],
-                                                         model.meas_cov(o[0], o[3])),
-                        s, (zc, zmask, zid, zcov))
+        return lax.scan(obs, s, (zc, zmask, zid, zcov))
 
     def skip(s):
         zero = jnp.zeros(M, z.dtype)
         return s, (jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32))
 
-    state, (innov, nis, nll, decision, slot) = lax.cond(jnp.any(zmask), frame, skip, state)
-    out = StepOutputs(pose=state.mean[:3], pose_cov=state.cov[:3, :3], innov=innov, nis=nis,
-                      innov_nll=nll, decision=decision, slot=slot,
-                      cov=state.cov if full_cov else jnp.zeros((0,), state.cov.dtype))
-    return (state, aux), out
+    return lax.cond(jnp.any(zmask), frame, skip, state)
 
 
-def _stream_xs(steps):
-    return (steps.dt, steps.u, steps.z, steps.z_mask, steps.z_id, steps.u_cov, steps.z_cov)
+def group_step(model: SlamModel, carry, g, full_cov: bool = False):
+    """One group: up to K predictions on the pose blocks, then the group's frame.
+
+    carry = (SlamState, correction aux); g = (dt (K,), u (K,U), u_cov, valid (K,),
+    z (M,2), z_mask (M,), z_id (M,), z_cov). Returns the new carry and
+    (poses (K,3), pose covs (K,3,3), frame outputs, full cov or placeholder).
+    """
+    state, aux = carry
+    dt, u, ucov, valid, z, zmask, zid, zcov = g
+
+    def sub(c, s):
+        x, Pxx, Pxl, a = c
+        dt_k, u_k, ucov_k, valid_k = s
+        u2, a2 = model.controls(u_k, dt_k, a)
+        new = ekf.predict_blocks(x, Pxx, Pxl, model.motion, u2, dt_k, model.control_cov(u2, dt_k, ucov_k),
+                                 model.noise.pose_cov_rate()) + (a2,)
+        new = jax.tree_util.tree_map(lambda n, o: jnp.where(valid_k, n, o), new, c)
+        return new, (new[0], new[1])
+
+    c0 = (state.mean[:3], state.cov[:3, :3], state.cov[:3, 3:], aux)
+    (x, Pxx, Pxl, aux), (poses, pcovs) = lax.scan(sub, c0, (dt, u, ucov, valid))
+    state = ekf.with_pose_blocks(state, x, Pxx, Pxl)
+    state, obs_out = _frame(model, state, z, zmask, zid, zcov)
+    poses = poses.at[-1].set(state.mean[:3])
+    pcovs = pcovs.at[-1].set(state.cov[:3, :3])
+    cov = state.cov if full_cov else jnp.zeros((0,), state.cov.dtype)
+    return (state, aux), (poses, pcovs, obs_out, cov)
 
 
 def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = None,
@@ -121,37 +135,61 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
 
     Args:
         model: the SlamModel (noise parameters, models, association, capacity).
-        steps: a :class:`dslam.data.stream.Steps` of JAX arrays, T steps.
+        steps: a :class:`dslam.data.stream.Steps` of JAX arrays (T steps, scanned
+            one by one), or the same stream regrouped on the host with
+            :func:`dslam.filter.groups.group_steps` (faster; identical results).
         pose0: (3,) initial pose (used when ``state0`` is None).
         state0: an initial SlamState (e.g. carried over from a previous window).
-        chunk: if set, a two-level scan whose chunks of ``chunk`` steps are
-            rematerialised in the backward pass (memory ~ T/chunk + chunk states).
-            T must be a multiple of ``chunk`` (pad with ``dslam.data.stream.pad_steps``).
-        full_cov: also stack the full joint covariance per step.
+        chunk: if set, a two-level scan whose chunks of ``chunk`` groups are
+            rematerialised in the backward pass (memory ~ G/chunk + chunk states);
+            the groups are padded internally to a multiple of ``chunk``.
+        full_cov: also stack the full joint covariance per step (flat streams only).
         aux0: initial correction state (default ``model.init_aux``), e.g. carried
             over from a previous window with ``state0``.
 
     Returns:
-        FilterResult(final SlamState, StepOutputs stacked over T).
+        FilterResult(final SlamState, StepOutputs stacked over T, final aux).
     """
+    groups = steps if isinstance(steps, GroupedSteps) else flat_groups(steps)
+    K = groups.dt.shape[1]
+    if full_cov and K != 1:
+        raise ValueError("full_cov needs a flat stream (group length 1)")
     dtype = model.noise.log_init_std.dtype
     if state0 is None:
         state0 = init_state(pose0, model.noise.init_cov(), model.capacity, dtype)
     carry0 = (state0, model.init_aux(dtype) if aux0 is None else aux0)
-    step = jax.checkpoint(lambda s, x: filter_step(model, s, x, full_cov), prevent_cse=False)
-    xs = _stream_xs(steps)
+    step = jax.checkpoint(lambda c, g: group_step(model, c, g, full_cov), prevent_cse=False)
+    T = groups.sub_index.shape[0]
+    if chunk is not None:
+        G = groups.dt.shape[0]
+        groups = pad_groups(groups, -(-G // chunk) * chunk)
+    xs = (groups.dt, groups.u, groups.u_cov, groups.valid, groups.z, groups.z_mask, groups.z_id, groups.z_cov)
     if chunk is None:
-        (final, aux), out = lax.scan(step, carry0, xs)
-        return FilterResult(final, out, aux)
-    T = steps.dt.shape[0]
-    if T % chunk:
-        raise ValueError(f"T={T} is not a multiple of chunk={chunk}; pad the stream with pad_steps")
-    xs_c = jax.tree_util.tree_map(lambda a: a.reshape((T // chunk, chunk) + a.shape[1:]), xs)
+        (final, aux), ys = lax.scan(step, carry0, xs)
+    else:
+        G = groups.dt.shape[0]
+        xs_c = jax.tree_util.tree_map(lambda a: a.reshape((G // chunk, chunk) + a.shape[1:]), xs)
 
-    @jax.checkpoint
-    def outer(s, xc):
-        return lax.scan(step, s, xc)
+        @jax.checkpoint
+        def outer(c, xc):
+            return lax.scan(step, c, xc)
 
-    (final, aux), out = lax.scan(outer, carry0, xs_c)
-    out = jax.tree_util.tree_map(lambda a: a.reshape((T,) + a.shape[2:]), out)
+        (final, aux), ys = lax.scan(outer, carry0, xs_c)
+        ys = jax.tree_util.tree_map(lambda a: a.reshape((G,) + a.shape[2:]), ys)
+    poses, pcovs, (innov, nis, nll, decision, slot), covs = ys
+    G = poses.shape[0]
+    pose = poses.reshape(G * K, 3)[groups.sub_index]
+    pose_cov = pcovs.reshape(G * K, 3, 3)[groups.sub_index]
+
+    M = groups.max_obs
+    rows = jnp.broadcast_to(groups.last_step[:, None], groups.obs_col.shape)
+    cols = jnp.where(groups.obs_col >= 0, groups.obs_col, M)            # padding -> dropped
+
+    def per_step(a, fill):
+        base = jnp.full((T, M) + a.shape[2:], fill, a.dtype)
+        return base.at[rows, cols].set(a, mode="drop")
+
+    out = StepOutputs(pose=pose, pose_cov=pose_cov, innov=per_step(innov, 0), nis=per_step(nis, 0),
+                      innov_nll=per_step(nll, 0), decision=per_step(decision, NONE), slot=per_step(slot, -1),
+                      cov=covs[groups.last_step] if full_cov else jnp.zeros((T, 0), dtype))
     return FilterResult(final, out, aux)

@@ -35,6 +35,30 @@ class RangeBearing(eqx.Module):
         b = wrap_angle(jnp.arctan2(d[1], d[0]) - pose[2] + self.bearing_offset)
         return jnp.stack([r, b])
 
+    def predict_and_jacobians(self, pose, lm):
+        """(zhat (2,), Hx (2, 3), Hl (2, 2)) with closed-form Jacobians.
+
+        Cheaper than ``jax.jacfwd`` inside the association loop; a test checks
+        them against autodiff.
+        """
+        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        sx = pose[0] + c * self.offset_x - s * self.offset_y
+        sy = pose[1] + s * self.offset_x + c * self.offset_y
+        dx, dy = lm[0] - sx, lm[1] - sy
+        q = dx * dx + dy * dy
+        r = jnp.sqrt(q)
+        zhat = jnp.stack([r, wrap_angle(jnp.arctan2(dy, dx) - pose[2] + self.bearing_offset)])
+        Hl = jnp.stack([jnp.stack([dx / r, dy / r]), jnp.stack([-dy / q, dx / q])])
+        # d(sensor)/d(phi)
+        jx = -s * self.offset_x - c * self.offset_y
+        jy = c * self.offset_x - s * self.offset_y
+        one = jnp.ones_like(r)
+        Hx = jnp.stack([
+            jnp.stack([-Hl[0, 0], -Hl[0, 1], -(Hl[0, 0] * jx + Hl[0, 1] * jy)]),
+            jnp.stack([-Hl[1, 0], -Hl[1, 1], -(Hl[1, 0] * jx + Hl[1, 1] * jy) - one]),
+        ])
+        return zhat, Hx, Hl
+
     def inverse(self, pose, z):
         """Landmark position (2,) from pose (3,) and observation z (2,)."""
         ang = pose[2] + z[1] - self.bearing_offset
