@@ -150,6 +150,7 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     Returns (result, runtime_s, compile_s) with NumPy-convertible JAX outputs.
     """
     enable_x64_if_needed(cfg)
+    validate_steps(seq.steps, where=f"dataset '{seq.name}'")
     dtype = dtype_of(cfg)
     if model is None:
         model = build_model(cfg)

@@ -17,7 +17,8 @@ def dtype_of(cfg):
 def gates_from_config(cfg):
     a = cfg.assoc
     if a.new_gate < a.gate:
-        raise ValueError(f"assoc.new_gate ({a.new_gate}) must be >= assoc.gate ({a.gate})")
+        from dslam.config import ConfigError
+        raise ConfigError(f"assoc.new_gate = {a.new_gate}: must be >= assoc.gate ({a.gate})")
     return make_gates(a.gate, a.new_gate, a.outlier_gate, dtype_of(cfg))
 
 

@@ -1,0 +1,60 @@
+"""Small builders shared by the engine tests (not a test module)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dslam.config import Config, config_from_dict, config_to_dict
+from dslam.data.sim import simulate
+from dslam.experiments.run import to_jax_steps
+from dslam.filter.build import build_model
+from dslam.filter.groups import group_steps, to_device
+from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
+from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
+
+jax.config.update("jax_enable_x64", True)
+
+CONTROL_STD = {"ackermann": (0.1, 1.0), "unicycle": (0.1, 2.0), "se2": (0.003, 0.003, 0.05)}
+
+
+def sim_config(model="ackermann", mode="nn", duration=20.0, capacity=20, **overrides) -> Config:
+    """A short simulator config; ``overrides`` are dotted keys (``"sim.seed": 3``)."""
+    d = config_to_dict(Config())
+    cs = list(CONTROL_STD[model])
+    d["motion"]["model"] = model
+    d["sim"].update(duration_s=duration, control_std=cs)
+    d["noise"].update(control_std=cs, init_std=[0.05, 0.05, 1.0])
+    d["sim"]["init_std"] = [0.05, 0.05, 1.0]
+    d["assoc"]["mode"] = mode
+    d["filter"]["capacity"] = capacity
+    for k, v in overrides.items():
+        sec, key = k.split(".")
+        d[sec][key] = v
+    return config_from_dict(d)
+
+
+def run_both(cfg, grouped=True, seq=None):
+    """(jax FilterResult, numpy reference dict, sequence) for ``cfg``."""
+    from dslam.filter.scan import run_filter
+    seq = simulate(cfg) if seq is None else seq
+    model = build_model(cfg)
+    steps = to_device(group_steps(seq.steps), jnp.float64) if grouped else to_jax_steps(seq.steps, jnp.float64)
+    res = jax.jit(lambda m, s, p: run_filter(m, s, p))(model, steps, jnp.asarray(seq.pose0))
+    a = cfg.assoc
+    ref = numpy_ekf_slam(seq.steps, seq.pose0, NumpyNoise.from_params(model.noise),
+                         motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor), cfg.filter.capacity,
+                         assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate)
+    return res, ref, seq
+
+
+def rel_err(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+def replace(cfg, **sections):
+    return dataclasses.replace(cfg, **sections)

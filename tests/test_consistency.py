@@ -1,0 +1,76 @@
+"""With the true noise and no systematic error, the filter is consistent (NEES)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dslam import metrics
+from dslam.data.sim import simulate
+from dslam.data.stream import Steps
+from dslam.filter.build import build_model
+from dslam.filter.groups import group_steps, to_device
+from dslam.filter.scan import run_filter
+from helpers_sim import sim_config
+
+N_RUNS = 20
+
+
+def _pad_obs(steps: Steps, M: int) -> Steps:
+    T, m = steps.z_mask.shape
+    z = np.zeros((T, M, 2))
+    z[..., 0] = 1.0
+    z[:, :m] = steps.z
+    zm = np.zeros((T, M), bool)
+    zm[:, :m] = steps.z_mask
+    zid = -np.ones((T, M), np.int32)
+    zid[:, :m] = steps.z_id
+    return steps._replace(z=z, z_mask=zm, z_id=zid)
+
+
+def _time_averaged_nees(mode):
+    """Time average of the run-averaged pose NEES over N_RUNS full-length (120 s)
+    simulator runs with the default noise, the filter told the true noise.
+
+    (With 3x larger odometry noise and a 2-degree initial heading error the same
+    average sits at ~4.0-4.2, on the upper bound: the EKF-SLAM linearisation
+    makes it mildly over-confident, a known property of the method.)"""
+    cfg = sim_config("ackermann", mode, duration=120.0, capacity=16,
+                     **{"sim.control_std": [0.1, 1.0], "noise.control_std": [0.1, 1.0],
+                        "sim.init_std": [0.02, 0.02, 0.5], "noise.init_std": [0.02, 0.02, 0.5]})
+    model = build_model(cfg)
+    run = jax.jit(lambda s, p: run_filter(model, s, p))
+    nees = []
+    for seed in range(N_RUNS):
+        seq = simulate(cfg, seed=seed)
+        steps = to_device(group_steps(_pad_obs(seq.steps, 15), group_len=8, group_obs=8), jnp.float64)
+        res = run(steps, jnp.asarray(seq.pose0))
+        assert (np.asarray(res.out.decision) != 4).all()
+        nees.append(metrics.pose_nees(np.asarray(res.out.pose), np.asarray(res.out.pose_cov), seq.truth))
+    nees = np.stack(nees)                       # (runs, T)
+    per_step = np.nanmean(nees, axis=0)         # average over runs
+    return float(np.nanmean(per_step))
+
+
+def test_pose_nees_inside_95_percent_bounds_known_association():
+    lo, hi = metrics.chi2_bounds(3, N_RUNS)
+    mean = _time_averaged_nees("known")
+    assert lo <= mean <= hi, (mean, lo, hi)
+
+
+def test_pose_nees_inside_95_percent_bounds_nearest_neighbour():
+    lo, hi = metrics.chi2_bounds(3, N_RUNS)
+    mean = _time_averaged_nees("nn")
+    assert lo <= mean <= hi, (mean, lo, hi)
+
+
+def test_nees_detects_overconfidence():
+    """The same check fails when the filter under-states its noise 4x."""
+    cfg = sim_config("ackermann", "known", duration=30.0, capacity=16,
+                     **{"sim.control_std": [0.3, 2.0], "noise.control_std": [0.075, 0.5],
+                        "noise.range_std_m": 0.05, "noise.bearing_std_deg": 0.5})
+    model = build_model(cfg)
+    seq = simulate(cfg)
+    steps = to_device(group_steps(seq.steps), jnp.float64)
+    res = jax.jit(lambda s, p: run_filter(model, s, p))(steps, jnp.asarray(seq.pose0))
+    n = metrics.pose_nees(np.asarray(res.out.pose), np.asarray(res.out.pose_cov), seq.truth)
+    assert np.nanmean(n) > metrics.chi2_bounds(3, N_RUNS)[1]

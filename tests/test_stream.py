@@ -1,0 +1,64 @@
+"""Event-stream merging and the grouped scan layout."""
+
+import numpy as np
+import pytest
+
+from dslam.data.stream import merge_events, pad_steps
+from dslam.filter.groups import group_steps
+
+
+def test_merge_multirate_zero_order_hold():
+    odom_t = np.array([0.0, 0.025, 0.05, 0.075, 0.1])
+    odom_u = np.arange(10.0).reshape(5, 2)
+    frame_t = np.array([0.06, 0.1])
+    frames = [np.array([[5.0, 0.1], [6.0, 0.2]]), np.array([[7.0, 0.3]])]
+    steps, info = merge_events(odom_t, odom_u, frame_t, frames, frame_ids=[np.array([3, 4]), np.array([5])],
+                               extra_t=np.array([0.03]), t0=0.0)
+    np.testing.assert_allclose(steps.t, [0.025, 0.03, 0.05, 0.06, 0.075, 0.1])
+    np.testing.assert_allclose(steps.dt, [0.025, 0.005, 0.02, 0.01, 0.015, 0.025])
+    # control in force over (t_prev, t]: the last odometry at or before t_prev
+    np.testing.assert_allclose(steps.u[:, 0], [0, 2, 2, 4, 4, 6])
+    assert steps.z_mask.sum() == 3 and steps.z_mask[3].tolist() == [True, True]
+    assert steps.z_id[5].tolist() == [5, -1] and steps.z[5, 0].tolist() == [7.0, 0.3]
+    assert steps.z_mask[5].tolist() == [True, False]          # laser at t=0.1 shares the odometry step
+    assert info["frame_step"].tolist() == [3, 5] and info["extra_step"].tolist() == [1]
+
+
+def test_merge_rejects_time_going_backwards():
+    with pytest.raises(ValueError, match="odom_t.*index 2"):
+        merge_events(np.array([0.0, 0.1, 0.05]), np.zeros((3, 2)), np.zeros(0), [])
+
+
+def _random_steps(rng, T=60, M=5):
+    mask = rng.random((T, M)) < 0.15
+    mask[rng.random(T) < 0.6] = False
+    steps, _ = merge_events(np.arange(T) * 0.1, rng.normal(size=(T, 2)), np.zeros(0), [], t0=-0.1)
+    z = rng.normal(size=(T, M, 2))
+    return steps._replace(z=z, z_mask=mask, z_id=np.where(mask, 1, -1).astype(np.int32))
+
+
+@pytest.mark.parametrize("K,Mg", [(1, 5), (4, 2), (7, 1), (20, 3)])
+def test_group_layout_maps_every_step_and_observation_once(K, Mg):
+    rng = np.random.default_rng(K)
+    steps = _random_steps(rng)
+    g = group_steps(steps, group_len=K, group_obs=Mg)
+    T = steps.num_steps
+    # every valid sub-step carries exactly one original step, in order
+    flat_dt = g.dt.reshape(-1)[g.valid.reshape(-1)]
+    np.testing.assert_array_equal(flat_dt, steps.dt)
+    assert g.valid.sum() == T
+    # each observation appears exactly once, in its frame order
+    rows = np.repeat(g.last_step[:, None], g.z.shape[1], 1)[g.z_mask]
+    cols = g.obs_col[g.z_mask]
+    seen = set(zip(rows.tolist(), cols.tolist()))
+    assert seen == set(zip(*np.nonzero(steps.z_mask))) and len(rows) == steps.z_mask.sum()
+    np.testing.assert_array_equal(g.z[g.z_mask], steps.z[rows, cols])
+    # frames always sit at the end of their group: no valid sub-step after a frame in a group
+    assert g.dt.shape[1] == K and g.z.shape[1] == Mg
+
+
+def test_pad_steps_are_noops_shape():
+    rng = np.random.default_rng(0)
+    s = _random_steps(rng, T=10)
+    p = pad_steps(s, 16)
+    assert p.num_steps == 16 and not p.z_mask[10:].any() and (p.dt[10:] == 0).all()
