@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.flatten_util import ravel_pytree
 
 __all__ = [
     "MapMinMax",
@@ -153,25 +154,36 @@ def predict(model: ThesisANN, x) -> jax.Array:
     return model(jnp.asarray(x, dtype=model.net.w1.dtype))
 
 
-def _init_net(key: jax.Array, d_in: int, d_out: int, hidden: int, activation: str,
-              dtype=jnp.float64) -> _Net:
-    """MATLAB ``initnw`` for inputs already in [-1, 1] (Nguyen-Widrow hidden layer,
-    uniform [-1, 1] output layer)."""
-    k1, k2, k3 = jax.random.split(key, 3)
+def _key_bits(keys) -> np.ndarray:
+    """PRNG keys (B,) (typed) or (B, 2) (raw uint32) -> their raw bits as numpy (B, k)."""
+    keys = jnp.asarray(keys) if not isinstance(keys, jax.Array) else keys
+    if jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key):
+        keys = jax.random.key_data(keys)
+    return np.asarray(keys, dtype=np.uint32).reshape(keys.shape[0], -1)
+
+
+def _init_net(key_bits: np.ndarray, d_in: int, d_out: int, hidden: int,
+              activation: str) -> _Net:
+    """MATLAB ``initnw`` for inputs already in [-1, 1]: Nguyen-Widrow hidden layer (row
+    directions random, magnitude 0.7·H^(1/D_in), biases spread over [-mag, mag], then mapped
+    to the transfer function's active input range), uniform [-1, 1] output layer.
+
+    key_bits: the raw bits of one JAX PRNG key; the draws use numpy's PCG64 seeded from
+    them, so the key alone fixes the initial weights (and no threefry program is compiled).
+    """
+    rng = np.random.default_rng(np.asarray(key_bits, dtype=np.uint32).tolist())
     mag = 0.7 * hidden ** (1.0 / d_in)
-    wdir = jax.random.uniform(k1, (hidden, d_in), dtype, -1.0, 1.0)
-    wdir = wdir / jnp.linalg.norm(wdir, axis=1, keepdims=True)
+    wdir = rng.uniform(-1.0, 1.0, size=(hidden, d_in))
+    wdir /= np.linalg.norm(wdir, axis=1, keepdims=True)
     w1 = mag * wdir
-    if hidden == 1:
-        b1 = jnp.zeros((1,), dtype)
-    else:
-        b1 = mag * jnp.linspace(-1.0, 1.0, hidden, dtype=dtype) * jnp.sign(w1[:, 0])
+    b1 = (np.zeros(1) if hidden == 1
+          else mag * np.linspace(-1.0, 1.0, hidden) * np.sign(w1[:, 0]))
     lo, hi = _ACTIVE_RANGE[activation]
     half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
     w1, b1 = half * w1, half * b1 + mid
-    w2 = jax.random.uniform(k2, (d_out, hidden), dtype, -1.0, 1.0)
-    b2 = jax.random.uniform(k3, (d_out,), dtype, -1.0, 1.0)
-    return _Net(w1, b1, w2, b2, activation)
+    w2 = rng.uniform(-1.0, 1.0, size=(d_out, hidden))
+    b2 = rng.uniform(-1.0, 1.0, size=(d_out,))
+    return _Net(*(jnp.asarray(a, dtype=jnp.float64) for a in (w1, b1, w2, b2)), activation)
 
 
 # --------------------------------------------------------------------------- optimiser
@@ -230,47 +242,52 @@ def _train_one(net0: _Net, xn: jax.Array, t: jax.Array, y_norm: MapMinMax, *, ep
                goal: float, reg_ratio: float, min_grad: float, delta0: float):
     """One trainrp run.  Returns (net, perf_hist (epochs+1,), mse_hist (epochs+1,),
     n_epochs (), stop_reason ()); histories are NaN after the stop."""
+    # Parameters travel as one flat vector (fewer, larger ops: faster compiles and epochs).
+    theta0, unravel = ravel_pytree(net0)
     opt = matlab_rprop(delta0=delta0)
-    loss = lambda n: msereg(n, xn, t, y_norm, reg_ratio)
+    loss = lambda th: msereg(unravel(th), xn, t, y_norm, reg_ratio)
     vg = jax.value_and_grad(loss, has_aux=True)
-    nan = jnp.full((epochs + 1,), jnp.nan, dtype=xn.dtype)
 
-    def body(c):
-        net, ost, k, _, ph, mh = c
-        (perf, mse), g = vg(net)
-        gnorm = jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree.leaves(g)))
-        ph, mh = ph.at[k].set(perf), mh.at[k].set(mse)
-        reason = jnp.where(perf <= goal, 1,
-                           jnp.where(gnorm < min_grad, 2, jnp.where(k >= epochs, 3, 0))).astype(jnp.int32)
-        upd, ost2 = opt.update(g, ost, net)
-        net2 = optax.apply_updates(net, upd)
+    # A fixed-length scan (the stop is a mask): a vmapped while_loop would select over the
+    # whole carried history every epoch, which is far slower than the wasted epochs.
+    def step(c, _):
+        th, ost, k, reason = c
+        (perf, mse), g = vg(th)
+        gnorm = jnp.sqrt(jnp.sum(g ** 2))
+        running = reason == 0
+        new_reason = jnp.where(perf <= goal, 1,
+                               jnp.where(gnorm < min_grad, 2,
+                                         jnp.where(k >= epochs, 3, 0))).astype(jnp.int32)
+        reason = jnp.where(running, new_reason, reason)
         go = reason == 0
-        net = jax.tree.map(lambda a, b: jnp.where(go, a, b), net2, net)
+        upd, ost2 = opt.update(g, ost, th)
+        th = jnp.where(go, th + upd, th)
         ost = jax.tree.map(lambda a, b: jnp.where(go, a, b), ost2, ost)
-        return net, ost, k + go.astype(k.dtype), reason, ph, mh
+        nan = jnp.asarray(jnp.nan, perf.dtype)
+        ys = (jnp.where(running, perf, nan), jnp.where(running, mse, nan))
+        return (th, ost, k + go.astype(k.dtype), reason), ys
 
-    c0 = (net0, opt.init(net0), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32), nan, nan)
-    net, _, k, reason, ph, mh = jax.lax.while_loop(lambda c: c[3] == 0, body, c0)
-    return net, ph, mh, k, reason
+    c0 = (theta0, opt.init(theta0), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32))
+    (th, _, k, reason), (ph, mh) = jax.lax.scan(step, c0, None, length=epochs + 1)
+    return unravel(th), ph, mh, k, reason
 
 
 @eqx.filter_jit
-def _fit_batch_jit(x, y, keys, hidden, epochs, goal, reg_ratio, min_grad, delta0, activation):
-    def one(xb, yb, kb):
+def _fit_batch_jit(x, y, net0, epochs, goal, reg_ratio, min_grad, delta0):
+    def one(xb, yb, nb):
         xnorm, ynorm = MapMinMax.fit(xb), MapMinMax.fit(yb)
-        net0 = _init_net(kb, xb.shape[-1], yb.shape[-1], hidden, activation, xb.dtype)
-        net, ph, mh, k, r = _train_one(net0, xnorm.apply(xb), yb, ynorm, epochs=epochs,
+        net, ph, mh, k, r = _train_one(nb, xnorm.apply(xb), yb, ynorm, epochs=epochs,
                                        goal=goal, reg_ratio=reg_ratio, min_grad=min_grad,
                                        delta0=delta0)
         return ThesisANN(net, xnorm, ynorm), ph, mh, k, r
 
-    return jax.vmap(one)(x, y, keys)
+    return jax.vmap(one)(x, y, net0)
 
 
 def fit_thesis_ann_batch(x, y, keys, hidden: int = 30, epochs: int = 50_000,
                          goal: float = 1e-3, reg_ratio: float = 0.9, min_grad: float = 1e-5,
                          delta0: float = 0.07, activation: str = "tansig"):
-    """B independent fits in one compiled, vmapped while-loop.
+    """B independent fits in one compiled, vmapped scan over epochs.
 
     x (B, N, 2) inputs, y (B, N, 2) targets, keys (B,) PRNG keys (one per fit).
     Returns (models, info): ``models`` a :class:`ThesisANN` whose arrays carry a leading
@@ -284,9 +301,16 @@ def fit_thesis_ann_batch(x, y, keys, hidden: int = 30, epochs: int = 50_000,
     x, y = _f64(x), _f64(y)
     if x.ndim != 3 or y.ndim != 3 or x.shape[:2] != y.shape[:2]:
         raise ValueError(f"x (B,N,D_in) and y (B,N,D_out) expected, got {x.shape}, {y.shape}")
-    models, ph, mh, k, r = _fit_batch_jit(x, y, keys, int(hidden), int(epochs), float(goal),
-                                          float(reg_ratio), float(min_grad), float(delta0),
-                                          activation)
+    # goal/ratio/min_grad/delta0 go in as arrays (traced: no recompilation per value);
+    # epochs (and the shapes, hidden size and activation carried by net0) fix the program.
+    dyn = lambda v: jnp.asarray(float(v), dtype=jnp.float64)
+    bits = _key_bits(keys)
+    if bits.shape[0] != x.shape[0]:
+        raise ValueError(f"need one key per fit: {bits.shape[0]} keys for {x.shape[0]} fits")
+    nets = [_init_net(b, x.shape[-1], y.shape[-1], int(hidden), activation) for b in bits]
+    net0 = jax.tree.map(lambda *a: jnp.stack(a), *nets)
+    models, ph, mh, k, r = _fit_batch_jit(x, y, net0, int(epochs), dyn(goal), dyn(reg_ratio),
+                                          dyn(min_grad), dyn(delta0))
     info = {"perf": np.asarray(ph), "mse": np.asarray(mh), "n_epochs": np.asarray(k),
             "stop_reason": np.asarray(r)}
     return models, info
@@ -307,6 +331,7 @@ def fit_thesis_ann(x, y, key: jax.Array, hidden: int = 30, epochs: int = 50_000,
     array of shape (n_epochs + 1,) (epoch 0 = initial network), stopping early at
     ``perf <= goal`` (or gradient norm < ``min_grad``) like MATLAB.
     """
+    _ensure_x64()
     models, info = fit_thesis_ann_batch(_f64(x)[None], _f64(y)[None], jnp.asarray(key)[None],
                                         hidden, epochs, goal, reg_ratio, min_grad, delta0,
                                         activation)
