@@ -184,6 +184,14 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
     summary = dict(summary, config_hash=config_hash(cfg), run_name=cfg.name)
     write_json(out_dir / "summary.json", summary)
     dump_config(cfg, out_dir / "config.yaml")
+    if seq.name == "carpark":
+        from dslam.experiments.thesis_tables import table_5_2_markdown
+        from dslam.io import write_text
+        ate_txt = f"ATE against GPS: {summary['ate_rmse_m']:.3f} m RMSE (max {summary['ate_max_m']:.3f} m; " \
+                  f"{summary['ate_aligned_rmse_m']:.3f} m after SE(2) alignment)." if summary.get("ate_rmse_m") else ""
+        write_text(out_dir / "table_5_2.md", table_5_2_markdown(
+            lms, label=cfg.name, note=f"Run `{cfg.name}` (config hash {config_hash(cfg)}), {summary['steps']} steps. "
+                                      + ate_txt))
     if plots:
         from dslam.experiments.plots import plot_map
         t = seq.truth
