@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
 
     from dslam.config import load_config
-    from dslam.experiments.run import compile_filter, load_data, to_jax_steps
+    from dslam.experiments.run import compile_filter, load_data, prepare_stream
     from dslam.filter.build import build_model, dtype_of
     from dslam.filter.scan import run_filter
     from dslam.io import write_json
@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     seq = load_data(cfg)
     dtype = dtype_of(cfg)
     model = build_model(cfg).astype(dtype)
-    steps = to_jax_steps(seq.steps, dtype)
+    steps = prepare_stream(seq.steps, dtype)
     pose0 = jnp.asarray(seq.pose0, dtype)
     truth = jnp.asarray(seq.truth.pose[:, :2], dtype)
     print(f"[bench] {seq.name}: T={seq.steps.num_steps} steps, M={seq.steps.max_obs}, "

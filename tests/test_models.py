@@ -29,6 +29,10 @@ def test_numpy_motion_jacobians_match_autodiff(jmodel, nmodel, u):
         np.testing.assert_allclose(new, np.asarray(jnew), atol=1e-13)
         np.testing.assert_allclose(F, np.asarray(jF), atol=1e-12)
         np.testing.assert_allclose(G, np.asarray(jG), atol=1e-12)
+        cnew, cF, cG = jmodel.step_and_jacobians(jnp.asarray(pose), jnp.asarray(uu), 0.025)
+        np.testing.assert_allclose(np.asarray(cnew), np.asarray(jnew), atol=1e-13)
+        np.testing.assert_allclose(np.asarray(cF), np.asarray(jF), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(cG), np.asarray(jG), atol=1e-12)
 
 
 def test_ackermann_encoder_conversion_and_laser_offset():

@@ -55,10 +55,14 @@ def predict_blocks(x, Pxx, Pxl, motion, u, dt, control_cov, pose_cov_rate):
     x (3,) pose, Pxx (3, 3), Pxl (3, 2N) -> (x', F Pxx F^T + G Sigma_u G^T + Q dt, F Pxl).
     ``control_cov`` (U, U); ``pose_cov_rate`` (3, 3) per second.
     """
-    F, G = jax.jacfwd(motion.step, argnums=(0, 1))(x, u, dt)
+    if hasattr(motion, "step_and_jacobians"):
+        new, F, G = motion.step_and_jacobians(x, u, dt)
+    else:
+        F, G = jax.jacfwd(motion.step, argnums=(0, 1))(x, u, dt)
+        new = motion.step(x, u, dt)
     Q = mm(mm(G, control_cov), G.T) + pose_cov_rate * dt
     Pxx = _sym(mm(mm(F, Pxx), F.T) + Q)
-    return motion.step(x, u, dt), Pxx, mm(F, Pxl)
+    return new, Pxx, mm(F, Pxl)
 
 
 def with_pose_blocks(state: SlamState, x, Pxx, Pxl) -> SlamState:

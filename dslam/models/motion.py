@@ -1,9 +1,9 @@
 """Pluggable motion models: pose (3,) x control (U,) x dt -> next pose (3,).
 
-Each model is a small ``eqx.Module`` with static (non-learnable) geometry and a
-``step`` method; the filter takes Jacobians with ``jax.jacfwd`` (the NumPy
-reference in ``dslam.reference`` uses hand-derived ones, so the two check each
-other). Control noise enters through the Jacobian with respect to the controls.
+Each model is a small ``eqx.Module`` with static (non-learnable) geometry, a
+``step`` method and a closed-form ``step_and_jacobians`` (cheaper inside the scan;
+tests check it against ``jax.jacfwd`` of ``step`` and against the independent
+NumPy reference in ``dslam.reference``). Control noise enters through the Jacobian with respect to the controls.
 
 Discretisation: Ackermann is Euler-integrated over each step (as in the
 reference EKF published with the car-park dataset); the unicycle uses the
@@ -51,6 +51,31 @@ class Ackermann(eqx.Module):
         new = pose + dt * self.rates(pose, u)
         return new.at[2].set(wrap_angle(new[2]))
 
+    def step_and_jacobians(self, pose, u, dt):
+        """(next pose (3,), F = d/dpose (3,3), G = d/du (3,2)) in closed form
+        (a test checks them against ``jax.jacfwd``)."""
+        L, H, a, b = self.wheelbase, self.encoder_offset, self.laser_forward, self.laser_side
+        s, c = jnp.sin(pose[2]), jnp.cos(pose[2])
+        ve, al = u[0], u[1]
+        k = jnp.tan(al)
+        den = 1.0 - k * H / L
+        vc = ve / den
+        A = c - (k / L) * (a * s + b * c)
+        B = s + (k / L) * (a * c - b * s)
+        new = jnp.stack([pose[0] + dt * vc * A, pose[1] + dt * vc * B, wrap_angle(pose[2] + dt * vc * k / L)])
+        zero, one = jnp.zeros_like(vc), jnp.ones_like(vc)
+        F = jnp.stack([jnp.stack([one, zero, dt * vc * (-s - (k / L) * (a * c - b * s))]),
+                       jnp.stack([zero, one, dt * vc * (c - (k / L) * (a * s + b * c))]),
+                       jnp.stack([zero, zero, one])])
+        sec2 = 1.0 + k * k
+        dvc_dal = ve * (H / L) * sec2 / den ** 2
+        G = jnp.stack([
+            jnp.stack([dt * A / den, dt * (dvc_dal * A - vc * (sec2 / L) * (a * s + b * c))]),
+            jnp.stack([dt * B / den, dt * (dvc_dal * B + vc * (sec2 / L) * (a * c - b * s))]),
+            jnp.stack([dt * k / (L * den), dt * (dvc_dal * k / L + vc * sec2 / L)]),
+        ])
+        return new, F, G
+
 
 class Unicycle(eqx.Module):
     """Differential-drive robot: u = (v [m/s], omega [rad/s]), midpoint heading."""
@@ -64,6 +89,19 @@ class Unicycle(eqx.Module):
         new = jnp.stack([pose[0] + v * dt * jnp.cos(m), pose[1] + v * dt * jnp.sin(m), pose[2] + w * dt])
         return new.at[2].set(wrap_angle(new[2]))
 
+    def step_and_jacobians(self, pose, u, dt):
+        """(next pose, F (3,3), G (3,2)) in closed form."""
+        v, w = u[0], u[1]
+        m = pose[2] + 0.5 * w * dt
+        sm, cm = jnp.sin(m), jnp.cos(m)
+        new = jnp.stack([pose[0] + v * dt * cm, pose[1] + v * dt * sm, wrap_angle(pose[2] + w * dt)])
+        zero, one = jnp.zeros_like(v), jnp.ones_like(v)
+        F = jnp.stack([jnp.stack([one, zero, -v * dt * sm]), jnp.stack([zero, one, v * dt * cm]),
+                       jnp.stack([zero, zero, one])])
+        G = jnp.stack([jnp.stack([dt * cm, -0.5 * v * dt * dt * sm]), jnp.stack([dt * sm, 0.5 * v * dt * dt * cm]),
+                       jnp.stack([zero, dt * one])])
+        return new, F, G
+
 
 class SE2Odometry(eqx.Module):
     """Relative-pose increments u = (dx, dy, dtheta) in the body frame; dt is unused."""
@@ -75,6 +113,16 @@ class SE2Odometry(eqx.Module):
         c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
         new = jnp.stack([pose[0] + c * u[0] - s * u[1], pose[1] + s * u[0] + c * u[1], pose[2] + u[2]])
         return new.at[2].set(wrap_angle(new[2]))
+
+    def step_and_jacobians(self, pose, u, dt):
+        """(next pose, F (3,3), G (3,3)) in closed form."""
+        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        new = jnp.stack([pose[0] + c * u[0] - s * u[1], pose[1] + s * u[0] + c * u[1], wrap_angle(pose[2] + u[2])])
+        zero, one = jnp.zeros_like(c), jnp.ones_like(c)
+        F = jnp.stack([jnp.stack([one, zero, -s * u[0] - c * u[1]]), jnp.stack([zero, one, c * u[0] - s * u[1]]),
+                       jnp.stack([zero, zero, one])])
+        G = jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])])
+        return new, F, G
 
 
 def make_motion(cfg) -> eqx.Module:

@@ -1,0 +1,63 @@
+"""Whole-filter runs on the real datasets (skipped, with the reason, without DSLAM_DATA)."""
+
+import numpy as np
+import pytest
+
+from conftest import require_dataset
+from dslam.config import load_config
+from dslam.experiments.run import execute, final_map, load_data, summarize
+from dslam.experiments.thesis_tables import ORIGINAL, match_to_original
+
+
+def _run(config, overrides=(), spec=None):
+    cfg = load_config(config, list(overrides))
+    seq = load_data(cfg, spec)
+    res, rt, ct = execute(cfg, seq)
+    return cfg, seq, res, summarize(seq, res, rt, ct)
+
+
+def test_carpark_thesis_reproduction_maps_all_beacons():
+    require_dataset("carpark")
+    cfg, seq, res, s = _run("configs/carpark_thesis.yaml")
+    lms, _, _ = final_map(res)
+    est, rep = match_to_original(lms, radius=1.0)
+    assert rep["matched"] == 15                               # each beacon within 1 m
+    assert s["landmark_rmse_m"] <= 0.20                       # thesis 0.462, reference EKF 0.167
+    assert s["landmarks_spurious"] <= 4
+    assert np.all(np.linalg.norm(est - ORIGINAL, axis=1) < 1.0)
+    assert s["ate_rmse_m"] is not None and s["ate_aligned_rmse_m"] <= s["ate_rmse_m"] + 1e-12
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_carpark_runs_in_both_precisions(dtype):
+    require_dataset("carpark")
+    _, _, res, s = _run("configs/carpark_thesis.yaml", [f"filter.dtype={dtype}"])
+    assert np.isfinite(np.asarray(res.out.pose)).all() and np.isfinite(np.asarray(res.final.cov)).all()
+    assert s["landmarks_matched"] == 15
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_victoria_park_full_graph_completes(dtype):
+    require_dataset("victoria_park")
+    cfg, seq, res, s = _run("configs/victoria_park.yaml", [f"filter.dtype={dtype}"])
+    assert s["steps"] == 6968
+    assert np.isfinite(np.asarray(res.out.pose)).all() and np.isfinite(np.asarray(res.final.cov)).all()
+    assert s["landmarks_estimated"] == 151 and s["obs_dropped"] == 0
+    assert cfg.filter.capacity >= 160
+
+
+def test_victoria_park_noassoc_nearest_neighbour_runs():
+    require_dataset("victoria_park")
+    _, _, res, s = _run("configs/victoria_park.yaml", ["assoc.mode=nn", "data.max_time_s=1500"],
+                        spec="victoria_park/noassoc")
+    assert np.isfinite(np.asarray(res.out.pose)).all()
+    assert s["obs_update"] > 0 and s["obs_new"] > 0
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_utias_robot_runs_with_ground_truth(dtype):
+    require_dataset("utias")
+    _, seq, res, s = _run("configs/utias.yaml", [f"filter.dtype={dtype}", "data.max_time_s=400"],
+                          spec="utias/MRCLAM_Dataset1/Robot3")
+    assert np.isfinite(np.asarray(res.out.pose)).all()
+    assert s["ate_rmse_m"] < 1.0 and s["landmarks_matched"] >= 8
