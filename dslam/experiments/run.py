@@ -185,8 +185,11 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
     write_json(out_dir / "summary.json", summary)
     dump_config(cfg, out_dir / "config.yaml")
     if seq.name == "carpark":
-        from dslam.experiments.thesis_tables import table_5_2_markdown
+        from dslam.experiments.thesis_tables import match_to_original, table_5_2_markdown
         from dslam.io import write_text
+        est, _ = match_to_original(lms)
+        write_text(out_dir / "landmarks_thesis_order.csv", "beacon_row,x,y\n" + "".join(
+            f"{i + 1},{x:.6f},{y:.6f}\n" for i, (x, y) in enumerate(est)))
         ate_txt = f"ATE against GPS: {summary['ate_rmse_m']:.3f} m RMSE (max {summary['ate_max_m']:.3f} m; " \
                   f"{summary['ate_aligned_rmse_m']:.3f} m after SE(2) alignment)." if summary.get("ate_rmse_m") else ""
         write_text(out_dir / "table_5_2.md", table_5_2_markdown(
