@@ -70,10 +70,14 @@ def choose_group_len(z_mask: np.ndarray, max_len: int = 32) -> int:
 
 
 def choose_group_obs(z_mask: np.ndarray) -> int:
-    """Observations per group: the 90th percentile of the frame sizes (bigger frames split)."""
+    """Observations per group: the median frame size (bigger frames split over groups).
+
+    Padded observation slots cost almost as much as real ones and a split costs one
+    extra (prediction-free) group; on the simulator and the car park the median
+    measured fastest (scripts/bench.py)."""
     n = np.asarray(z_mask).sum(axis=1)
     n = n[n > 0]
-    return int(max(1, np.ceil(np.percentile(n, 90)))) if n.size else 1
+    return int(max(1, np.ceil(np.percentile(n, 50)))) if n.size else 1
 
 
 def group_steps(steps, group_len: Optional[int] = None, group_obs: Optional[int] = None) -> GroupedSteps:
