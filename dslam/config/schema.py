@@ -124,6 +124,15 @@ class NetConfig:
     width: int = _f(32, range=(1, 4096))
     depth: int = _f(2, range=(1, 16))
     learn_noise: bool = _f(True, doc="train the noise parameters")
+    affine: str = _f("both", choices=("both", "gain", "offset", "physical"),
+                     doc="explicit affine control terms: a gain and an offset on every control (both), only "
+                         "gains, only offsets, or physical: a gain on the linear controls (speed scale error) "
+                         "and an offset on the angular ones (steering / turn-rate bias); at a constant speed a "
+                         "speed gain and a speed offset are indistinguishable")
+    residual: bool = _f(True, doc="an MLP residual on top of the affine motion / measurement terms "
+                                  "(off: affine only, e.g. to identify a bias and a scale error)")
+    lag: bool = _f(False, doc="learn a first-order lag on the controls (u_eff += a (u - u_eff), a = dt/(tau+dt))")
+    lag_init_s: float = _f(0.1, positive=True, doc="initial lag time constant tau [s] (net.lag only)")
 
 
 @dataclass(frozen=True)
@@ -152,6 +161,8 @@ class TrainConfig:
     val_data: tuple[str, ...] = _f((), doc="dataset specs for validation / early stopping")
     train_fraction: float = _f(1.0, range=(0.0, 1.0), doc="train on the first fraction of each sequence")
     val_fraction: float = _f(0.0, range=(0.0, 1.0), doc="validate on the last fraction of each train sequence")
+    group: bool = _f(True, doc="regroup windows into (predictions..., frame) groups (dslam.filter.groups): "
+                               "identical results, fewer full-covariance scan steps")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,293 @@
+"""Learned corrections applied inside the filter, at every step, before the EKF
+equations use their inputs (the ``SlamModel.correction`` interface).
+
+:class:`Correction` has up to five parts, each switched on in the config
+(``net.motion``, ``net.lag``, ``net.measurement``, ``net.hetero``); a part that is
+off is ``None`` in the pytree, so the structure itself records what was trained.
+
+* motion: ``u' = u (1 + w) + (c + mlp([u / u_in, dt / dt_in])) * u_out`` -- a
+  per-control gain ``1 + w`` and offset ``c u_out`` (explicit affine terms, so a
+  speed scale error and a steering bias are exactly representable) plus an MLP
+  residual (``net.residual``) whose last layer starts at zero and has no bias (the
+  offset already is one); with the residual on, the affine terms are not the whole
+  correction (the report gives the affine part). ``net.affine`` picks the affine terms
+  (masks: a masked parameter gets no gradient and stays 0);
+* lag: a first-order lag on the corrected controls, ``u_eff <- (1 - a) u_eff +
+  a u'`` with ``a = dt / (tau + dt)``, ``tau = exp(log_tau)`` (> 0) [s]; the lag
+  state ``(u_eff, started)`` is the scan's aux (the first step with ``dt > 0``
+  starts it at ``u'``, so a re-initialised window does not ramp up from zero);
+* measurement: ``range' = range (1 + w_r) + (c_r + mlp_r) r_out``, ``bearing' =
+  bearing (1 + w_b) + (c_b + mlp_b) b_out``, MLP input ``[range / r_in, sin b, cos b]``;
+* hetero: per-step std multipliers ``exp(mlp(...))`` for the control noise (from
+  ``[u / u_in, dt / dt_in]``) and for the measurement noise (from the observation).
+
+Every parameter starts at the identity: ``w = c = 0``, every MLP's last layer 0, so
+an untrained correction reproduces the plain filter exactly (``lag`` is the one
+exception: ``tau`` starts at ``net.lag_init_s``).
+
+Scales (static): ``u_in``, ``dt_in``, ``r_in`` normalise the MLP inputs (RMS of
+the training data, see :func:`input_scales`); ``u_out``, ``z_out`` are the units
+of the offsets and residuals, by default the same RMS values (bearing: its RMS
+spread ``b_in``), so that one unit of a gain and one unit of an offset move a
+typical input by the same amount (Adam moves every parameter by ~lr per step).
+
+Sign convention (simulator: ``measured = true (1 + scale_error) + bias``): the
+correction learns ``true ~ (measured - bias) / (1 + scale_error)``, i.e. gain
+``g = 1/(1 + s)`` and offset ``o = -b g``; :func:`learned_values` reports the
+equivalent injected ``s = 1/g - 1`` and ``b = -o/g`` in natural units.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence as Seq
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+CONTROL_NAMES = {"ackermann": ("speed", "steer"), "unicycle": ("v", "omega"), "se2": ("dx", "dy", "dtheta")}
+CONTROL_UNITS = {"ackermann": ("m/s", "deg"), "unicycle": ("m/s", "deg/s"), "se2": ("m", "m", "deg")}
+
+
+def zero_mlp(in_size: int, out_size: int, width: int, depth: int, key, dtype, final_bias: bool = True) -> eqx.nn.MLP:
+    """tanh MLP whose last layer is zero: outputs exactly 0 at init. ``final_bias=False``
+    for residuals next to an explicit offset (which would duplicate it exactly)."""
+    mlp = eqx.nn.MLP(in_size, out_size, width, depth, activation=jnp.tanh, use_final_bias=final_bias,
+                     key=key, dtype=dtype)
+    last = mlp.layers[-1]
+    mlp = eqx.tree_at(lambda m: m.layers[-1].weight, mlp, jnp.zeros_like(last.weight))
+    if final_bias:
+        mlp = eqx.tree_at(lambda m: m.layers[-1].bias, mlp, jnp.zeros_like(last.bias))
+    return mlp
+
+
+class Correction(eqx.Module):
+    """Neural / affine correction of the filter's inputs (see the module docstring).
+
+    Array fields are ``None`` when their part is switched off.
+    """
+
+    u_gain: Optional[jnp.ndarray]      # (U,) w: gain 1 + w
+    u_offset: Optional[jnp.ndarray]    # (U,) c: offset c * u_out
+    u_net: Optional[eqx.nn.MLP]        # (U + 1) -> U residual (units of u_out)
+    log_tau: Optional[jnp.ndarray]     # () lag time constant log [s]
+    z_gain: Optional[jnp.ndarray]      # (2,)
+    z_offset: Optional[jnp.ndarray]    # (2,) units of z_out
+    z_net: Optional[eqx.nn.MLP]        # 3 -> 2 residual (units of z_out)
+    q_net: Optional[eqx.nn.MLP]        # (U + 1) -> U log control-noise std multipliers
+    r_net: Optional[eqx.nn.MLP]        # 3 -> 2 log measurement-noise std multipliers
+    u_gain_mask: tuple = eqx.field(static=True)   # (U,) 1.0 where the gain is used (net.affine)
+    u_offset_mask: tuple = eqx.field(static=True)
+    u_in: tuple = eqx.field(static=True)
+    dt_in: float = eqx.field(static=True)
+    r_in: float = eqx.field(static=True)
+    u_out: tuple = eqx.field(static=True)
+    z_out: tuple = eqx.field(static=True)
+    control: str = eqx.field(static=True, default="ackermann")
+    angular: tuple = eqx.field(static=True, default=(1,))
+
+    # ---------------------------------------------------------------- features
+    def _u_features(self, u, dt):
+        s = jnp.asarray(self.u_in, u.dtype)
+        return jnp.concatenate([u / s, jnp.reshape(dt / self.dt_in, (1,))])
+
+    def _z_features(self, z):
+        return jnp.stack([z[0] / self.r_in, jnp.sin(z[1]), jnp.cos(z[1])])
+
+    # ---------------------------------------------------------------- interface
+    def init_aux(self, dtype):
+        if self.log_tau is None:
+            return ()
+        U = len(self.u_in)
+        return (jnp.zeros(U, dtype), jnp.zeros((), dtype))
+
+    def corrected_controls(self, u, dt):
+        """Affine + MLP control correction (no lag)."""
+        if self.u_gain is None:
+            return u
+        out = jnp.asarray(self.u_out, u.dtype)
+        r = self.u_offset * jnp.asarray(self.u_offset_mask, u.dtype)
+        if self.u_net is not None:
+            r = r + self.u_net(self._u_features(u, dt))
+        return u * (1.0 + self.u_gain * jnp.asarray(self.u_gain_mask, u.dtype)) + r * out
+
+    def controls(self, u, dt, aux):
+        uc = self.corrected_controls(u, dt)
+        if self.log_tau is None:
+            return uc, aux
+        u_eff, started = aux
+        tau = jnp.exp(self.log_tau)
+        a = dt / jnp.maximum(tau + dt, 1e-30)               # 0 on no-op steps (dt = 0)
+        prev = jnp.where(started > 0, u_eff, uc)
+        new = (1.0 - a) * prev + a * uc
+        started = jnp.where(dt > 0, jnp.ones_like(started), started)
+        new = jnp.where(started > 0, new, u_eff)
+        return new, (new, started)
+
+    def observations(self, z):
+        """(M, 2) corrected observations (padded slots are transformed too; they stay masked)."""
+        if self.z_gain is None:
+            return z
+        out = jnp.asarray(self.z_out, z.dtype)
+
+        def one(zi):
+            r = self.z_offset
+            if self.z_net is not None:
+                r = r + self.z_net(self._z_features(zi))
+            return zi * (1.0 + self.z_gain) + r * out
+
+        return jax.vmap(one)(z)
+
+    def control_scales(self, u, dt):
+        if self.q_net is None:
+            return jnp.ones(len(self.u_in), u.dtype)
+        return jnp.exp(self.q_net(self._u_features(u, dt)))
+
+    def meas_scales(self, z):
+        if self.r_net is None:
+            return jnp.ones(2, z.dtype)
+        return jnp.exp(self.r_net(self._z_features(z)))
+
+
+# ------------------------------------------------------------------------ construction
+
+
+def input_scales(seqs: Seq, cfg=None) -> dict:
+    """Input normalisers from training sequences: RMS control per dimension (steps with
+    dt > 0), median dt, RMS range of the real observations. Plain floats (JSON-able)."""
+    us, dts, rs, bs = [], [], [], []
+    for seq in seqs:
+        st = seq.steps
+        moving = np.asarray(st.dt) > 0
+        us.append(np.asarray(st.u)[moving])
+        dts.append(np.asarray(st.dt)[moving])
+        rs.append(np.asarray(st.z)[..., 0][np.asarray(st.z_mask)])
+        bs.append(np.asarray(st.z)[..., 1][np.asarray(st.z_mask)])
+    u = np.concatenate(us) if us else np.zeros((0, 1))
+    dt = np.concatenate(dts) if dts else np.zeros(0)
+    r = np.concatenate(rs) if rs else np.zeros(0)
+    b = np.concatenate(bs) if bs else np.zeros(0)
+    u_rms = np.sqrt(np.mean(u ** 2, axis=0)) if u.shape[0] else np.ones(u.shape[1])
+    u_rms = np.where(np.isfinite(u_rms) & (u_rms > 1e-6), u_rms, 1.0)
+    dt_med = float(np.median(dt)) if dt.size else 1.0
+    r_rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 1.0
+    b_std = float(np.std(b)) if b.size else 1.0
+    return {"u_in": [float(x) for x in u_rms], "dt_in": dt_med if dt_med > 0 else 1.0,
+            "r_in": r_rms if r_rms > 1e-6 else 1.0, "b_in": b_std if b_std > 1e-6 else 1.0}
+
+
+def output_scales(scales: dict) -> dict:
+    """Default units of the offsets / residuals: the input RMS values."""
+    return {"u_out": list(scales["u_in"]), "z_out": [scales["r_in"], scales.get("b_in", 1.0)]}
+
+
+def any_part(net_cfg) -> bool:
+    return bool(net_cfg.motion or net_cfg.measurement or net_cfg.hetero or net_cfg.lag)
+
+
+def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Correction]:
+    """The :class:`Correction` of ``cfg.net`` (None if every part is off).
+
+    ``scales``: :func:`input_scales` (``u_in``, ``dt_in``, ``r_in``, ``b_in``), optionally
+    with ``u_out``/``z_out`` (default :func:`output_scales`). ``key`` initialises the MLPs.
+    """
+    net = cfg.net
+    if not any_part(net):
+        return None
+    from dslam.models.motion import make_motion
+    motion = make_motion(cfg.motion)
+    U = motion.control_dim
+    sc = dict(output_scales(scales), **scales)
+    if len(sc["u_in"]) != U or len(sc["u_out"]) != U:
+        raise ValueError(f"correction scales have {len(sc['u_in'])} controls; motion model "
+                         f"{cfg.motion.model!r} has {U}")
+    k_u, k_z, k_q, k_r = jax.random.split(key, 4)
+    lin = [0.0 if i in motion.angular_controls else 1.0 for i in range(U)]
+    gain_mask, offset_mask = {"both": ([1.0] * U, [1.0] * U), "gain": ([1.0] * U, [0.0] * U),
+                              "offset": ([0.0] * U, [1.0] * U),
+                              "physical": (lin, [1.0 - x for x in lin])}[net.affine]
+    W, D = net.width, net.depth
+    zeros = lambda n: jnp.zeros(n, dtype)  # noqa: E731
+    return Correction(
+        u_gain=zeros(U) if net.motion else None,
+        u_offset=zeros(U) if net.motion else None,
+        u_net=zero_mlp(U + 1, U, W, D, k_u, dtype, False) if net.motion and net.residual else None,
+        log_tau=jnp.asarray(math.log(net.lag_init_s), dtype) if net.lag else None,
+        z_gain=zeros(2) if net.measurement else None,
+        z_offset=zeros(2) if net.measurement else None,
+        z_net=zero_mlp(3, 2, W, D, k_z, dtype, False) if net.measurement and net.residual else None,
+        q_net=zero_mlp(U + 1, U, W, D, k_q, dtype) if net.hetero else None,
+        r_net=zero_mlp(3, 2, W, D, k_r, dtype) if net.hetero else None,
+        u_gain_mask=tuple(gain_mask), u_offset_mask=tuple(offset_mask),
+        u_in=tuple(float(x) for x in sc["u_in"]), dt_in=float(sc["dt_in"]), r_in=float(sc["r_in"]),
+        u_out=tuple(float(x) for x in sc["u_out"]), z_out=tuple(float(x) for x in sc["z_out"]),
+        control=cfg.motion.model, angular=tuple(motion.angular_controls))
+
+
+def correction_scales(c: Optional[Correction]) -> Optional[dict]:
+    """The static scales of a correction (what :func:`make_correction` needs to rebuild it)."""
+    if c is None:
+        return None
+    return {"u_in": list(c.u_in), "dt_in": c.dt_in, "r_in": c.r_in, "u_out": list(c.u_out),
+            "z_out": list(c.z_out)}
+
+
+# ------------------------------------------------------------------------ reports
+
+
+def learned_values(model) -> dict:
+    """Learned parameters in natural units (JSON-able): noise stds, affine terms with
+    their equivalent injected scale error / bias, lag tau, hetero flag."""
+    out = {"noise": model.noise.stds()}
+    c = model.correction
+    if c is None:
+        return out
+    deg = 180.0 / math.pi
+    names = CONTROL_NAMES.get(c.control, tuple(f"u{i}" for i in range(len(c.u_in))))
+    units = CONTROL_UNITS.get(c.control, ("",) * len(c.u_in))
+    if c.u_gain is not None:
+        g = 1.0 + np.asarray(c.u_gain, np.float64) * np.asarray(c.u_gain_mask)
+        o = np.asarray(c.u_offset, np.float64) * np.asarray(c.u_offset_mask) * np.asarray(c.u_out)
+        mot = {}
+        for i, n in enumerate(names):
+            f = deg if i in c.angular else 1.0
+            mot[n] = {"gain": float(g[i]), "offset": float(o[i] * f), "unit": units[i],
+                      "equiv_scale_error": float(1.0 / g[i] - 1.0), "equiv_bias": float(-o[i] / g[i] * f)}
+        out["motion"] = mot
+    if c.log_tau is not None:
+        out["lag_tau_s"] = float(np.exp(np.asarray(c.log_tau, np.float64)))
+    if c.z_gain is not None:
+        g = 1.0 + np.asarray(c.z_gain, np.float64)
+        o = np.asarray(c.z_offset, np.float64) * np.asarray(c.z_out)
+        out["measurement"] = {
+            "range": {"gain": float(g[0]), "offset": float(o[0]), "unit": "m",
+                      "equiv_scale_error": float(1.0 / g[0] - 1.0), "equiv_bias": float(-o[0] / g[0])},
+            "bearing": {"gain": float(g[1]), "offset": float(o[1] * deg), "unit": "deg",
+                        "equiv_scale_error": float(1.0 / g[1] - 1.0), "equiv_bias": float(-o[1] / g[1] * deg)}}
+    out["hetero"] = c.q_net is not None
+    return out
+
+
+def key_values(model) -> dict:
+    """A few scalars for the progress line / train_log.csv (flat name -> float)."""
+    v = learned_values(model)
+    out = {}
+    c = model.correction
+    for i, (n, d) in enumerate(v.get("motion", {}).items()):
+        if c.u_gain_mask[i]:
+            out[f"{n}_scale_err"] = d["equiv_scale_error"]
+        if c.u_offset_mask[i]:
+            out[f"{n}_bias"] = d["equiv_bias"]
+    if "lag_tau_s" in v:
+        out["lag_tau_s"] = v["lag_tau_s"]
+    for n, d in v.get("measurement", {}).items():
+        out[f"{n}_bias"] = d["equiv_bias"]
+    ns = v["noise"]
+    ang = tuple(getattr(model.motion, "angular_controls", ()))
+    for i, s in enumerate(ns["control_std"]):
+        out[f"control_std{i}"] = s * (180.0 / math.pi if i in ang else 1.0)
+    out["range_std_m"] = ns["range_std_m"]
+    out["bearing_std_deg"] = ns["bearing_std_deg"]
+    return out

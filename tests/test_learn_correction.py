@@ -1,0 +1,105 @@
+"""The learned correction (dslam.learn.correction): identity at init, lag, reports."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from dslam.config import load_config  # noqa: E402
+from dslam.experiments.run import execute  # noqa: E402
+from dslam.filter.build import build_model  # noqa: E402
+from dslam.learn.correction import input_scales, learned_values, make_correction  # noqa: E402
+from dslam.learn.train import load_spec, trainable_spec  # noqa: E402
+
+BASE = ["sim.duration_s=20", "filter.capacity=16", "net.width=8", "net.depth=2"]
+SCALES = {"u_in": [2.4, 0.3], "dt_in": 0.025, "r_in": 17.0, "b_in": 0.9}
+
+
+def cfg_with(*extra):
+    return load_config("configs/sim.yaml", BASE + list(extra))
+
+
+def test_untrained_correction_is_exactly_the_baseline():
+    cfg = cfg_with("net.motion=true", "net.measurement=true", "net.hetero=true", "net.residual=true",
+                   "sim.steer_bias_deg=2.0", "sim.range_bias_m=0.1")
+    seq = load_spec(cfg, "sim")
+    base, _, _ = execute(cfg, seq)
+    corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(3))
+    assert corr.init_aux(jnp.float64) == ()          # no lag: no recurrent state
+    assert corr.u_net is not None and corr.z_net is not None and corr.q_net is not None
+    learned, _, _ = execute(cfg, seq, model=build_model(cfg, correction=corr))
+    # 1e-12 relative and absolute: the two programs compile differently (XLA may fuse and
+    # reorder differently); the observed differences are ~1e-15 relative (NIS values ~1e3)
+    for name, a, b in zip(base.out._fields, base.out, learned.out):
+        np.testing.assert_allclose(np.asarray(b, float), np.asarray(a, float), rtol=1e-12, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(learned.final.cov, base.final.cov, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(learned.final.ids, base.final.ids)
+    assert learned.aux == ()
+
+
+def test_all_parts_off_gives_no_correction():
+    cfg = cfg_with()
+    assert make_correction(cfg, SCALES, jax.random.PRNGKey(0)) is None
+
+
+def test_affine_correction_and_equivalent_injected_values():
+    cfg = cfg_with("net.motion=true", "net.measurement=true", "net.residual=false")
+    c = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
+    s, b = 0.05, math.radians(2.0)                    # measured = true (1 + s) + b
+    g = 1.0 / (1.0 + s)
+    c = eqx.tree_at(lambda m: (m.u_gain, m.u_offset), c,
+                    (jnp.array([g - 1.0, g - 1.0]), jnp.array([-b * g / 2.4, -b * g / 0.3])))
+    u_true = jnp.array([2.0, 0.1])
+    u_meas = u_true * (1 + s) + b
+    np.testing.assert_allclose(c.corrected_controls(u_meas, 0.025), u_true, atol=1e-12)
+    model = build_model(cfg, correction=c)
+    rep = learned_values(model)["motion"]
+    assert rep["speed"]["equiv_scale_error"] == pytest.approx(s)
+    assert rep["steer"]["equiv_bias"] == pytest.approx(2.0)
+    assert rep["steer"]["unit"] == "deg"
+
+
+def test_physical_affine_masks_gain_and_offset():
+    cfg = cfg_with("net.motion=true", "net.affine=physical", "net.residual=false")
+    c = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
+    assert c.u_gain_mask == (1.0, 0.0) and c.u_offset_mask == (0.0, 1.0)
+    c = eqx.tree_at(lambda m: (m.u_gain, m.u_offset), c, (jnp.array([0.1, 0.1]), jnp.array([0.1, 0.1])))
+    u = jnp.array([2.0, 0.1])
+    np.testing.assert_allclose(c.corrected_controls(u, 0.025), [2.0 * 1.1, 0.1 + 0.1 * 0.3], atol=1e-12)
+
+
+def test_control_lag_first_order_response():
+    cfg = cfg_with("net.lag=true", "net.lag_init_s=0.2")
+    c = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
+    aux = c.init_aux(jnp.float64)
+    # dt = 0 before the start changes nothing and does not start the filter
+    u0, aux = c.controls(jnp.array([5.0, 1.0]), 0.0, aux)
+    assert float(aux[1]) == 0.0
+    # the first real step starts at the command, then a step input is followed at a = dt/(tau+dt)
+    u1, aux = c.controls(jnp.array([1.0, 0.0]), 0.05, aux)
+    np.testing.assert_allclose(u1, [1.0, 0.0], atol=1e-15)
+    a = 0.05 / (0.2 + 0.05)
+    u2, aux = c.controls(jnp.array([2.0, 1.0]), 0.05, aux)
+    np.testing.assert_allclose(u2, [1.0 + a, a], atol=1e-12)
+    u3, aux2 = c.controls(jnp.array([9.0, 9.0]), 0.0, aux)   # a no-op step holds the state
+    np.testing.assert_allclose(u3, u2, atol=0)
+    np.testing.assert_allclose(aux2[0], aux[0], atol=0)
+
+
+def test_trainable_spec_excludes_gates():
+    cfg = cfg_with("net.motion=true")
+    model = build_model(cfg, correction=make_correction(cfg, SCALES, jax.random.PRNGKey(0)))
+    spec = trainable_spec(model, learn_noise=True)
+    assert spec.gates is False
+    assert all(jax.tree_util.tree_leaves(spec.noise))
+    assert spec.correction.u_gain is True
+    spec = trainable_spec(model, learn_noise=False)
+    assert not any(jax.tree_util.tree_leaves(spec.noise))

@@ -1,0 +1,148 @@
+"""Training losses (dslam.learn.losses): values and gradients through the filter.
+
+Every loss term's gradient with respect to every trainable parameter (noise, the
+affine terms, the MLP residuals, the heteroscedastic nets, the lag) matches central
+finite differences on a short window (float64, known association so that no
+discrete decision flips).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from dslam.config import load_config  # noqa: E402
+from dslam.filter.build import build_model  # noqa: E402
+from dslam.filter.scan import run_filter  # noqa: E402
+from dslam.filter.state import FilterResult, SlamState, StepOutputs  # noqa: E402
+from dslam.learn import losses as L  # noqa: E402
+from dslam.learn.correction import input_scales, make_correction  # noqa: E402
+from dslam.learn.train import load_spec, to_jax_steps, to_jax_truth, trainable_spec  # noqa: E402
+from dslam.learn.windows import truth_arrays  # noqa: E402
+
+WINDOW = 160
+
+
+@pytest.fixture(scope="module")
+def problem():
+    cfg = load_config("configs/sim.yaml", [
+        "sim.duration_s=10", "filter.capacity=16", "assoc.mode=known", "sim.steer_bias_deg=1.0",
+        "noise.init_std=[0.1, 0.1, 2.0]", "noise.pose_std=[0.02, 0.02, 0.2]",
+        "net.motion=true", "net.measurement=true", "net.hetero=true", "net.lag=true", "net.residual=true",
+        "net.width=4", "net.depth=1", "net.learn_noise=true"])
+    seq = load_spec(cfg, "sim")
+    corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(1))
+    model = build_model(cfg, correction=corr)
+    spec = trainable_spec(model, True)
+    trainable, static = eqx.partition(model, spec)
+    # move every parameter off its (identity) initial value so that every path has a gradient
+    leaves, tdef = jax.tree_util.tree_flatten(trainable)
+    keys = jax.random.split(jax.random.PRNGKey(7), len(leaves))
+    leaves = [x + 0.05 * jax.random.normal(k, x.shape, x.dtype) for x, k in zip(leaves, keys)]
+    trainable = jax.tree_util.tree_unflatten(tdef, leaves)
+    steps = to_jax_steps(seq.steps.slice(0, WINDOW), jnp.float64)
+    truth = to_jax_truth(truth_arrays(seq, len(seq.truth.landmarks), 0, WINDOW), jnp.float64)
+    pose0 = jnp.asarray(seq.pose0)
+
+    def loss(tr, w):
+        res = run_filter(eqx.combine(tr, static), steps, pose0, chunk=8)
+        m = L.means(L.loss_terms(res, truth, "known"))
+        return sum(w[i] * m[k] for i, k in enumerate(L.TERMS))
+
+    return dict(trainable=trainable, loss=eqx.filter_jit(loss), grad=eqx.filter_jit(eqx.filter_grad(loss)),
+                steps=steps, truth=truth, static=static, pose0=pose0)
+
+
+def _direction(tr, seed):
+    leaves, tdef = jax.tree_util.tree_flatten(tr)
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(leaves))
+    v = [jax.random.normal(k, x.shape, x.dtype) for x, k in zip(leaves, keys)]
+    n = math.sqrt(sum(float(jnp.sum(a ** 2)) for a in v))
+    return jax.tree_util.tree_unflatten(tdef, [a / n for a in v])
+
+
+def _dot(a, b):
+    return sum(float(jnp.sum(x * y)) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+
+
+def _axpy(tr, v, eps):
+    return jax.tree_util.tree_map(lambda x, d: x + eps * d, tr, v)
+
+
+@pytest.mark.parametrize("term", L.TERMS)
+def test_loss_gradient_matches_finite_differences(problem, term):
+    tr = problem["trainable"]
+    w = jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0)
+    value = float(problem["loss"](tr, w))
+    assert np.isfinite(value)
+    g = problem["grad"](tr, w)
+    gl = jax.tree_util.tree_leaves(g)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in gl)
+    assert sum(float(jnp.sum(x ** 2)) for x in gl) > 0.0
+    for seed in (0, 1):
+        v = _direction(tr, seed)
+        dd = _dot(g, v)
+        eps = 1e-5
+        fd = (float(problem["loss"](_axpy(tr, v, eps), w)) - float(problem["loss"](_axpy(tr, v, -eps), w))) / (2 * eps)
+        assert abs(dd - fd) <= 1e-5 * max(abs(dd), 1e-8), (term, seed, dd, fd)
+
+
+def test_every_parameter_group_gets_a_gradient(problem):
+    """Per leaf: the pose loss reaches the noise, the affine terms, every MLP and the lag."""
+    tr = problem["trainable"]
+    w = jnp.zeros(len(L.TERMS)).at[0].set(1.0).at[4].set(1.0)
+    g = problem["grad"](tr, w)
+    c = g.correction
+    for name in ("u_gain", "u_offset", "log_tau", "z_gain", "z_offset"):
+        assert float(jnp.max(jnp.abs(getattr(c, name)))) > 0, name
+    for name in ("u_net", "z_net", "q_net", "r_net"):
+        assert float(jnp.max(jnp.abs(getattr(c, name).layers[0].weight))) > 0, name
+    assert float(jnp.max(jnp.abs(g.noise.log_control_std))) > 0
+    assert float(jnp.max(jnp.abs(g.noise.log_meas_std))) > 0
+
+
+def _result(pose, pose_cov, final_mean, active, ids, decision=None, nll=None):
+    T = pose.shape[0]
+    decision = jnp.zeros((T, 1), jnp.int32) if decision is None else decision
+    nll = jnp.zeros((T, 1)) if nll is None else nll
+    out = StepOutputs(pose=pose, pose_cov=pose_cov, innov=jnp.zeros((T, 1, 2)), nis=jnp.zeros((T, 1)),
+                      innov_nll=nll, decision=decision, slot=-jnp.ones((T, 1), jnp.int32), cov=jnp.zeros((T, 0)))
+    N = active.shape[0]
+    final = SlamState(final_mean, jnp.eye(3 + 2 * N), active, ids)
+    return FilterResult(final, out, ())
+
+
+def test_loss_values_by_hand():
+    pose = jnp.array([[1.0, 0.0, 0.1], [2.0, 1.0, math.pi - 0.05], [0.0, 0.0, 0.0]])
+    tpose = jnp.array([[0.0, 0.0, 0.0], [2.0, 0.0, -math.pi + 0.05], [5.0, 5.0, 1.0]])
+    truth = L.Truth(tpose, jnp.array([True, True, False]), jnp.array([True, False, True]),
+                    jnp.array([[1.0, 1.0], [3.0, 0.0]]), jnp.array([7, 9], jnp.int32), jnp.array([True, True]))
+    # map: slot 0 = id 9 at (3, 1), slot 1 = id 4 (not in the truth), slot 2 inactive
+    mean = jnp.concatenate([jnp.zeros(3), jnp.array([3.0, 1.0, 1.0, 1.5, 0.0, 0.0])])
+    res = _result(pose, jnp.broadcast_to(jnp.eye(3), (3, 3, 3)), mean, jnp.array([True, True, False]),
+                  jnp.array([9, 4, -1], jnp.int32), decision=jnp.array([[1], [0], [1]], jnp.int32),
+                  nll=jnp.array([[2.0], [5.0], [4.0]]))
+    t = L.loss_terms(res, truth, "known")
+    assert float(t["pose"][0]) == pytest.approx(1.0 + 1.0) and float(t["pose"][1]) == 2
+    assert float(t["heading"][0]) == pytest.approx(0.01) and float(t["heading"][1]) == 1   # heading only at step 0
+    assert float(t["landmark"][0]) == pytest.approx(1.0) and float(t["landmark"][1]) == 1  # id 9 only
+    assert float(t["innovation_nll"][0]) == pytest.approx(6.0) and float(t["innovation_nll"][1]) == 2
+    # NLL: step 0 3-D, step 1 2-D (no heading truth), unit covariance (+ jitter)
+    j = 1.0 + L.NLL_JITTER
+    n0 = 0.5 * ((1 + 0.01) / j + 3 * math.log(j) + 3 * L.LOG_2PI)
+    n1 = 0.5 * (1.0 / j + 2 * math.log(j) + 2 * L.LOG_2PI)
+    assert float(t["nll"][0]) == pytest.approx(n0 + n1, rel=1e-12)
+    # NN association: every active slot to its nearest true landmark
+    tn = L.landmark_term(res.final, truth, "nn")
+    assert float(tn[0]) == pytest.approx(1.0 + 0.25) and float(tn[1]) == 2
+    total, parts = L.combine(t, load_config(None, ["loss.pose=2", "loss.heading=0"]).loss)
+    assert float(total) == pytest.approx(2 * 1.0)
+    assert float(parts["innovation_nll"]) == pytest.approx(3.0)

@@ -1,0 +1,199 @@
+"""Training through the filter (dslam.learn.train), checkpoints, resume, NaN stop, CLI.
+
+One short simulator setup (20 s, injected steering bias and speed scale error) is
+shared by every test, so the jitted train step compiles once per session.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from dslam.cli import main  # noqa: E402
+from dslam.config import load_config  # noqa: E402
+from dslam.learn import checkpoint as ckpt  # noqa: E402
+from dslam.learn import train as train_mod  # noqa: E402
+from dslam.learn.windows import WindowSet, epoch_plan, make_windows  # noqa: E402
+
+EPOCHS = 4
+CONFIG = """
+base: BASE
+name: learn_test
+sim: {seed: 0, duration_s: 20.0, steer_bias_deg: 2.0, speed_scale_error: 0.05}
+assoc: {mode: known}
+filter: {capacity: 16, dtype: float64}
+net: {motion: true, affine: physical, residual: false, learn_noise: false}
+loss: {pose: 1.0, heading: 10.0}
+train: {seed: 0, epochs: EPOCHS, lr: 0.02, lr_schedule: cosine, window: 200, batch_size: 2,
+        patience: 100, val_fraction: 0.25}
+output: {plots: false}
+"""
+
+
+@pytest.fixture(scope="module")
+def cfg_path(tmp_path_factory):
+    import os
+    p = tmp_path_factory.mktemp("learn_cfg") / "learn.yaml"
+    p.write_text(CONFIG.replace("BASE", os.path.abspath("configs/sim.yaml")).replace("EPOCHS", str(EPOCHS)))
+    return str(p)
+
+
+@pytest.fixture(scope="module")
+def cfg(cfg_path):
+    return load_config(cfg_path)
+
+
+@pytest.fixture(scope="module")
+def full_run(cfg, tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    summary = train_mod.train(cfg, out_dir=out, log=lambda *a: None)
+    return out, summary
+
+
+def _rows(out):
+    with open(out / "train_log.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_training_reduces_loss_and_moves_bias_and_scale(full_run):
+    out, summary = full_run
+    hist = summary["history"]
+    assert len(hist) == EPOCHS
+    assert hist[-1]["train_loss"] < 0.5 * hist[0]["train_loss"]
+    assert min(h["val_loss"] for h in hist) < hist[0]["val_loss"]
+    mot = summary["learned_last"]["motion"]
+    s, b = mot["speed"]["equiv_scale_error"], mot["steer"]["equiv_bias"]
+    # injected: +5 % speed scale error, +2 deg steering bias; start: 0 and 0
+    assert 0.0 < s < 0.15, s
+    assert 0.5 < b < 3.5, b
+    assert (out / "checkpoint.eqx").exists() and (out / "last.eqx").exists()
+    assert (out / "train_summary.json").exists() and (out / "config.yaml").exists()
+    rows = _rows(out)
+    assert [int(r["epoch"]) for r in rows] == list(range(1, EPOCHS + 1))
+    assert {"train_loss", "val_loss", "lr", "seconds", "speed_scale_err", "steer_bias"} <= set(rows[0])
+
+
+def test_resume_equals_uninterrupted(full_run, cfg, tmp_path):
+    out, summary = full_run
+    first = train_mod.train(cfg, out_dir=tmp_path, log=lambda *a: None, stop_after=2)
+    assert len(first["history"]) == 2
+    header, _ = ckpt.read_header(tmp_path / "last.eqx")
+    assert header["epoch"] == 2 and header["stopped"] is None
+    resumed = train_mod.train(cfg, out_dir=tmp_path, resume=True, log=lambda *a: None)
+    a, b = summary["history"], resumed["history"]
+    assert len(b) == EPOCHS
+    for ra, rb in zip(a, b):
+        for k in ("train_loss", "val_loss", "train_pose", "train_heading", "speed_scale_err", "steer_bias", "lr"):
+            assert abs(ra[k] - rb[k]) <= 1e-10 * max(1.0, abs(ra[k])), (ra["epoch"], k, ra[k], rb[k])
+    _, m_a, _ = ckpt.load_model(out / "last.eqx")
+    _, m_b, _ = ckpt.load_model(tmp_path / "last.eqx")
+    np.testing.assert_allclose(m_a.correction.u_gain, m_b.correction.u_gain, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m_a.correction.u_offset, m_b.correction.u_offset, rtol=0, atol=1e-12)
+
+
+def test_resume_refuses_a_different_config(full_run, cfg_path):
+    out, _ = full_run
+    other = load_config(cfg_path, ["train.lr=0.5"])
+    with pytest.raises(train_mod.TrainingError, match="train.lr"):
+        train_mod.train(other, out_dir=out, resume=True, log=lambda *a: None)
+
+
+def test_nan_stops_training_and_keeps_last_good_checkpoint(cfg, tmp_path, monkeypatch):
+    real = train_mod.gather
+    calls = {"n": 0}
+
+    def poisoned(ws, idx):
+        calls["n"] += 1
+        steps, truth, pose0 = real(ws, idx)
+        if calls["n"] == calls["target"]:
+            steps = steps._replace(u=np.full_like(steps.u, np.nan))
+        return steps, truth, pose0
+
+    setup = train_mod.prepare(cfg, log=lambda *a: None)
+    calls["target"] = setup.steps_per_epoch + 2           # epoch 2, second window (index 1)
+    monkeypatch.setattr(train_mod, "gather", poisoned)
+    with pytest.raises(train_mod.TrainingError) as e:
+        train_mod.train(cfg, out_dir=tmp_path, log=lambda *a: None)
+    msg = str(e.value)
+    assert "epoch 2" in msg and "window 1" in msg and "the loss" in msg, msg
+    header, _ = ckpt.read_header(tmp_path / "last.eqx")
+    assert header["epoch"] == 1
+    _, model, _ = ckpt.load_model(tmp_path / "last.eqx")
+    assert np.all(np.isfinite(np.asarray(model.correction.u_gain)))
+    assert len(_rows(tmp_path)) == 1
+
+
+def test_cli_train_resume_and_eval(cfg_path, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", cfg_path, "--out", str(out), "--stop-after", "1"]) == 0
+    assert ckpt.read_header(out / "last.eqx")[0]["epoch"] == 1
+    ev = tmp_path / "eval"
+    assert main(["eval", "--config", cfg_path, "--checkpoint", str(out / "checkpoint.eqx"), "--data", "sim:3",
+                 "--out", str(ev)]) == 0
+    s = json.loads((ev / "summary.json").read_text())
+    assert s["dataset"] == "sim:3" and s["ate_rmse_m"] is not None
+    assert "motion" in s["learned"] and s["checkpoint"]["epoch"] == 1
+    assert (ev / "trajectory.npz").exists()
+    # a config whose learned structure differs is refused, naming the key
+    rc = main(["eval", "--config", cfg_path, "--checkpoint", str(out / "checkpoint.eqx"),
+               "--set", "net.affine=both", "--set", "net.residual=true", "--out", str(tmp_path / "bad")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "net.residual" in err, err
+
+
+def test_windows_cover_the_sequence_and_carry_plan(cfg):
+    seq = train_mod.load_spec(cfg, "sim")
+    T = seq.steps.num_steps
+    ref = [np.asarray(seq.truth.pose)]
+    ws: WindowSet = make_windows([seq], 300, 300, [T], ref)
+    n = int(np.ceil(T / 300))
+    assert ws.null == n and ws.steps.dt.shape == (n + 1, 300)
+    np.testing.assert_allclose(np.concatenate(list(ws.steps.dt[:n]))[:T], seq.steps.dt)
+    assert not ws.steps.z_mask[n].any() and not ws.truth.pose_mask[n].any() and (ws.steps.dt[n] == 0).all()
+    np.testing.assert_allclose(ws.pose0[1], seq.truth.pose[299])
+    plan = epoch_plan(ws, 4, True, np.arange(1))
+    assert [p[2] for p in plan] == [True] + [False] * (n - 1)
+    plan = epoch_plan(ws, 2, False, np.arange(n)[::-1])
+    assert all(p[1].all() for p in plan) and plan[-1][0][-1] == (ws.null if n % 2 else plan[-1][0][-1])
+
+
+def test_minibatch_of_windows_from_two_sequences_without_carry(cfg_path, tmp_path):
+    import equinox as eqx
+
+    from dslam.learn.losses import combine
+    cfg = load_config(cfg_path, ["train.carry_state=false", 'train.train_data=[sim, "sim:1"]', "train.epochs=1",
+                                 "train.batch_size=2", "train.val_fraction=0.0"])
+    setup = train_mod.prepare(cfg, log=lambda *a: None)
+    ws = setup.windows
+    assert setup.batch_size == 2 and ws.null == 8 and len(ws.per_seq) == 2   # 2 x 800 steps / 200
+    seq1 = train_mod.load_spec(cfg, "sim:1")
+    k = ws.per_seq[1][1]                       # sim:1, second window: re-initialised at the true pose
+    np.testing.assert_allclose(ws.pose0[k], seq1.truth.pose[199])
+    trainable, static = eqx.partition(setup.model, setup.spec)
+    loss_fn = eqx.filter_jit(train_mod.batch_loss)
+    idx = np.array([ws.per_seq[0][2], k])
+    both = loss_fn(trainable, static, train_mod.make_batch(setup, idx, np.ones(2, bool)),
+                   train_mod.zero_carry(setup, setup.model), setup.settings)
+    one = dataclasses_replace(setup, batch_size=1)
+    singles = [loss_fn(trainable, static, train_mod.make_batch(one, idx[i:i + 1], np.ones(1, bool)),
+                       train_mod.zero_carry(one, setup.model), setup.settings)[1][0] for i in range(2)]
+    summed = {t: (singles[0][t][0] + singles[1][t][0], singles[0][t][1] + singles[1][t][1]) for t in singles[0]}
+    total = combine(summed, cfg.loss)[0]
+    np.testing.assert_allclose(float(both[0]), float(total), rtol=1e-12)
+    assert both[1][2][0].mean.shape[0] == 2                   # the final states of both lanes
+    summary = train_mod.train(cfg, out_dir=tmp_path, log=lambda *a: None)
+    assert len(summary["history"]) == 1 and np.isfinite(summary["history"][0]["train_loss"])
+    assert summary["history"][0]["val_loss"] is None       # no validation data: monitors the train loss
+    assert (tmp_path / "checkpoint.eqx").exists()
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+    return dataclasses.replace(obj, **kw)
