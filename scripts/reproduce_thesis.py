@@ -35,8 +35,8 @@ def run_filter_on_carpark(config, checkpoint=None):
     cfg = load_config(config)
     model = None
     if checkpoint is not None:
-        from dslam.learn.checkpoint import load_model_for_eval
-        cfg, model = load_model_for_eval(config, checkpoint)
+        from dslam.learn.train import eval_model
+        model, _, _ = eval_model(cfg, checkpoint)
     seq = load_data(cfg, "carpark")
     res, rt, ct = execute(cfg, seq, model=model)
     return cfg, seq, res, summarize(seq, res, rt, ct)

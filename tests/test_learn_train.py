@@ -197,3 +197,11 @@ def test_minibatch_of_windows_from_two_sequences_without_carry(cfg_path, tmp_pat
 def dataclasses_replace(obj, **kw):
     import dataclasses
     return dataclasses.replace(obj, **kw)
+
+
+def test_split_points_keep_the_test_fraction_out_of_training_and_validation():
+    from dslam.learn.train import split_points
+    stop, vstart, vstop = split_points(1000, 0.55, 0.15, 0.30)
+    assert (stop, vstart, vstop) == (550, 550, 700)
+    stop, vstart, vstop = split_points(1000, 1.0, 0.2, 0.0)
+    assert (stop, vstart, vstop) == (800, 800, 1000)

@@ -160,7 +160,10 @@ class TrainConfig:
     train_data: tuple[str, ...] = _f((), doc="dataset specs to train on (default: data.spec)")
     val_data: tuple[str, ...] = _f((), doc="dataset specs for validation / early stopping")
     train_fraction: float = _f(1.0, range=(0.0, 1.0), doc="train on the first fraction of each sequence")
-    val_fraction: float = _f(0.0, range=(0.0, 1.0), doc="validate on the last fraction of each train sequence")
+    val_fraction: float = _f(0.0, range=(0.0, 1.0), doc="validate on the last fraction of each train sequence "
+                                                        "(before the test_fraction)")
+    test_fraction: float = _f(0.0, range=(0.0, 1.0), doc="hold out the last fraction of each train sequence "
+                                                         "from training AND validation (the held-out test part)")
     group: bool = _f(True, doc="regroup windows into (predictions..., frame) groups (dslam.filter.groups): "
                                "identical results, fewer full-covariance scan steps")
 

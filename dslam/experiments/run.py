@@ -111,7 +111,7 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
     dec = np.asarray(result.out.decision)
     nis = np.asarray(result.out.nis, np.float64)
     s: dict = {"dataset": seq.name, "steps": int(pose.shape[0])}
-    none_keys = ["ate_rmse_m", "ate_max_m", "ate_aligned_rmse_m", "ate_aligned_max_m", "ate_heading_rmse_deg",
+    none_keys = ["ate_rmse_m", "ate_max_m", "ate_last30_rmse_m", "ate_last30_aligned_rmse_m", "ate_aligned_rmse_m", "ate_aligned_max_m", "ate_heading_rmse_deg",
                  "landmark_rmse_m", "landmark_mean_m", "landmark_max_m", "landmark_aligned_rmse_m",
                  "landmarks_true", "landmarks_matched", "landmarks_missed", "landmarks_spurious",
                  "nees_mean", "nees_lo", "nees_hi", "nees_inside"]
@@ -119,6 +119,11 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
     truth = seq.truth
     if truth is not None and truth.pose_mask.any():
         s.update(metrics.ate_report(pose, truth))
+        T = pose.shape[0]
+        tail = truth._replace(pose_mask=truth.pose_mask & (np.arange(T) >= int(round(0.7 * T))))
+        if tail.pose_mask.any():
+            r = metrics.ate_report(pose, tail)
+            s.update(ate_last30_rmse_m=r["ate_rmse_m"], ate_last30_aligned_rmse_m=r["ate_aligned_rmse_m"])
         n, dof = metrics.pose_nees(pose, pose_cov, truth, return_dof=True)
         d = int(np.max(dof)) if np.any(dof > 0) else 2
         sel = dof == d

@@ -74,6 +74,7 @@ SEED_KEY = "sim.seed"
 #: Summary keys of :func:`dslam.experiments.run.summarize` (plus ``reference_*`` variants).
 SUMMARY_KEYS = (
     "dataset", "steps", "ate_rmse_m", "ate_max_m", "ate_aligned_rmse_m", "ate_aligned_max_m", "ate_heading_rmse_deg",
+    "ate_last30_rmse_m", "ate_last30_aligned_rmse_m",
     "ate_n", "landmark_rmse_m", "landmark_mean_m", "landmark_max_m", "landmark_aligned_rmse_m", "landmarks_true",
     "landmarks_matched", "landmarks_missed", "landmarks_spurious", "landmarks_estimated", "nees_mean", "nees_lo",
     "nees_hi", "nees_inside", "nees_dof", "nis_mean", "nis_lo", "nis_hi", "obs_update", "obs_new",

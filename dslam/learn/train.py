@@ -82,15 +82,18 @@ def train_specs(cfg) -> tuple:
     return tuple(cfg.train.train_data) or (cfg.data.spec,)
 
 
-def split_points(T: int, train_fraction: float, val_fraction: float) -> tuple[int, int]:
-    """(train stop, validation start): train on [0, stop), validate on [val_start, T)."""
+def split_points(T: int, train_fraction: float, val_fraction: float,
+                 test_fraction: float = 0.0) -> tuple[int, int, int]:
+    """(train stop, validation start, validation stop): train on [0, stop), validate on
+    [val_start, val_stop); the last ``test_fraction`` [val_stop, T) is never touched."""
+    val_stop = T - int(round(T * test_fraction))
     n_val = int(round(T * val_fraction))
-    val_start = T - n_val
+    val_start = val_stop - n_val
     stop = min(int(math.floor(T * train_fraction)), val_start)
     if stop < 1:
         raise ValueError(f"train.train_fraction={train_fraction} / val_fraction={val_fraction} leave no "
                          f"training steps of {T}")
-    return stop, val_start
+    return stop, val_start, val_stop
 
 
 def to_jax_truth(tr: Truth, dtype) -> Truth:
@@ -316,10 +319,11 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
         U = s.steps.u.shape[1]
     key = jax.random.PRNGKey(tc.seed)
     k_init, key = jax.random.split(key)
-    splits = [split_points(s.steps.num_steps, tc.train_fraction, tc.val_fraction) for s in train_seqs]
+    splits = [split_points(s.steps.num_steps, tc.train_fraction, tc.val_fraction, tc.test_fraction)
+              for s in train_seqs]
     if scales is None:
         scales = input_scales([dataclasses.replace(s, steps=s.steps.slice(0, stop))
-                               for s, (stop, _) in zip(train_seqs, splits)])
+                               for s, (stop, _, _) in zip(train_seqs, splits)])
     corr = make_correction(cfg, scales, k_init, dtype)
     model = build_model(cfg, correction=corr).astype(dtype)
     if corr is None:
@@ -327,7 +331,7 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
     spec = trainable_spec(model, cfg.net.learn_noise)
     if not any(jax.tree_util.tree_leaves(spec)):
         raise ValueError("nothing to train: net.learn_noise is false and every net part is off")
-    stops = [stop for stop, _ in splits]
+    stops = [stop for stop, _, _ in splits]
     window = min(tc.window, max(stops))
     length = window
     if tc.carry_state:  # only each sequence's first window is re-initialised (at its pose0)
@@ -344,9 +348,9 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
     val = []
     for s in val_seqs:
         val.append(_val_set(s, s.name, 0, dtype, cfg, tc.group))
-    for s, (_, vstart) in zip(train_seqs, splits):
-        if vstart < s.steps.num_steps:
-            val.append(_val_set(s, f"{s.name}[{vstart}:]", vstart, dtype, cfg, tc.group))
+    for s, (_, vstart, vstop) in zip(train_seqs, splits):
+        if vstart < vstop:
+            val.append(_val_set(s, f"{s.name}[{vstart}:{vstop}]", vstart, dtype, cfg, tc.group, stop=vstop))
     B = batch_size_of(ws, tc.batch_size, tc.carry_state)
     n_batches = len(epoch_plan(ws, tc.batch_size, tc.carry_state,
                                np.arange(len(ws.per_seq) if tc.carry_state else ws.null)))
@@ -357,11 +361,11 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
                  train_names=tuple(s.name for s in train_seqs), key=key)
 
 
-def _val_set(seq: Sequence, name: str, start: int, dtype, cfg, group: bool) -> ValSet:
+def _val_set(seq: Sequence, name: str, start: int, dtype, cfg, group: bool, stop: Optional[int] = None) -> ValSet:
     from dslam.learn.windows import max_landmarks, stream_cov_policy
     keep_u, keep_z = stream_cov_policy([seq], cfg.noise.use_stream_cov)
     st = seq.steps._replace(u_cov=seq.steps.u_cov if keep_u else None, z_cov=seq.steps.z_cov if keep_z else None)
-    tr = truth_arrays(seq, max_landmarks([seq]), mask_from=start)
+    tr = truth_arrays(seq, max_landmarks([seq]), mask_from=start, mask_to=stop)
     return ValSet(name=name, steps=to_jax_steps(stream_for_filter(st, group), dtype), truth=to_jax_truth(tr, dtype),
                   pose0=jnp.asarray(seq.pose0, dtype))
 

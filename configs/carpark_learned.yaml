@@ -1,0 +1,44 @@
+# Car park, trained through the filter with the GPS trajectory as the ONLY supervision.
+# The surveyed beacons never enter training or model selection. The log is split in
+# time: train on the first 55 %, select (early stopping) on 55-70 %, and the last 30 %
+# is held out entirely; the map is scored against estbeac afterwards.
+#   DSLAM_DATA=... dslam train configs/carpark_learned.yaml
+#   DSLAM_DATA=... dslam eval --config configs/carpark_learned.yaml \
+#       --checkpoint results/carpark_learned/checkpoint.eqx --data carpark
+base: carpark_thesis.yaml
+name: carpark_learned
+data:
+  spec: carpark
+  max_time_s: null             # the whole log (125 s)
+net:
+  motion: true                 # speed gain + steering offset (+ a small MLP residual)
+  affine: physical
+  residual: true
+  measurement: true            # range / bearing bias (+ residual)
+  hetero: false
+  lag: false
+  width: 16
+  depth: 2
+  learn_noise: true
+loss:
+  pose: 1.0                    # GPS positions (no heading truth)
+  heading: 0.0
+  landmark: 0.0                # the beacons are evaluation only
+  nll: 0.05
+  innovation_nll: 0.0
+train:
+  seed: 0
+  epochs: 40
+  lr: 0.003
+  lr_schedule: cosine
+  lr_decay: 0.1
+  clip_norm: 1.0
+  window: 4000
+  carry_state: true
+  batch_size: 1
+  patience: 10
+  train_data: [carpark]
+  val_data: []
+  train_fraction: 0.55
+  val_fraction: 0.15
+  test_fraction: 0.30

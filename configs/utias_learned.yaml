@@ -1,0 +1,39 @@
+# UTIAS MRCLAM, trained through the filter: Dataset1 robots 1-3 train, robot 4 selects
+# (early stopping), robot 5 is the test. The correction learns what the datasets README
+# describes: commanded velocities that lead the truth (a first-order lag) with gains
+# below one, plus per-sensor range / bearing biases and the noise levels.
+#   DSLAM_DATA=... dslam train configs/utias_learned.yaml
+#   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
+#       --checkpoint results/utias_learned/checkpoint.eqx --data utias/MRCLAM_Dataset1/Robot5
+base: utias.yaml
+name: utias_learned
+net:
+  motion: true
+  affine: both                 # gain and offset on v and omega
+  residual: false
+  measurement: true            # range / bearing bias
+  hetero: false
+  lag: true                    # commanded -> achieved velocity lag
+  lag_init_s: 0.1
+  width: 16
+  depth: 2
+  learn_noise: true
+loss:
+  pose: 1.0                    # Vicon positions
+  heading: 1.0                 # Vicon heading [rad^2]
+  landmark: 0.0
+  nll: 0.05                    # keep the covariances honest (held-out NEES)
+  innovation_nll: 0.0
+train:
+  seed: 0
+  epochs: 12
+  lr: 0.01
+  lr_schedule: cosine
+  lr_decay: 0.1
+  clip_norm: 1.0
+  window: 3000
+  carry_state: false           # windows restart at the Vicon pose with an empty map
+  batch_size: 4
+  patience: 4
+  train_data: [utias/MRCLAM_Dataset1/Robot1, utias/MRCLAM_Dataset1/Robot2, utias/MRCLAM_Dataset1/Robot3]
+  val_data: [utias/MRCLAM_Dataset1/Robot4]

@@ -1,0 +1,169 @@
+"""Ablation against the thesis baseline, on the held-out splits of the learning configs.
+
+    DSLAM_DATA=../shared/datasets python scripts/ablation.py [--datasets carpark utias] [--seeds 0 1 2]
+        [--epochs N] [--out results]
+
+Rows: the thesis baseline (our EKF-SLAM with the reference settings), + the thesis's
+post-hoc ANN (leave-one-landmark-out: inputs our SLAM map, targets the other
+landmarks' truth; maps only), + learned noise, + neural motion correction,
++ measurement correction, + all. Columns: landmark RMSE, ATE (held-out part), pose
+NEES, forward runtime; mean ± std over the seeds (``train.seed``: MLP initialisation
+and window order).
+
+Car park: trained on the first 55 % of the log (GPS only), selected on 55-70 %, scored
+on the whole map (beacons) and the ATE of the last 30 %. UTIAS: trained on Dataset1
+robots 1-3, selected on robot 4, scored on robot 5.
+Writes ``results/ablation.md``, ``results/ablation.png`` and per-run folders under
+``results/ablation/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DATASETS = {
+    "carpark": {"config": "configs/carpark_learned.yaml", "test": "carpark", "ate": "ate_last30_rmse_m",
+                "ate_label": "ATE last 30 % [m]", "baseline": "configs/carpark_thesis.yaml",
+                "baseline_set": ["data.max_time_s=null"]},
+    "utias": {"config": "configs/utias_learned.yaml", "test": "utias/MRCLAM_Dataset1/Robot5", "ate": "ate_rmse_m",
+              "ate_label": "ATE robot 5 [m]", "baseline": "configs/utias.yaml", "baseline_set": []},
+}
+OFF = ["net.motion=false", "net.measurement=false", "net.hetero=false", "net.lag=false", "net.learn_noise=false"]
+ROWS = [
+    ("thesis baseline (EKF)", None),
+    ("+ thesis post-hoc ANN", "ann"),
+    ("+ learned noise", OFF + ["net.learn_noise=true"]),
+    ("+ neural motion correction", OFF + ["net.motion=true", "net.residual=true"]),
+    ("+ measurement correction", OFF + ["net.measurement=true", "net.residual=true"]),
+    ("+ all", ["net.residual=true"]),
+]
+
+
+def log(msg):
+    print(f"[ablation] {msg}", flush=True)
+
+
+def _motion_lag(name, overrides):
+    """UTIAS keeps its lag with the motion correction (the README's delay)."""
+    if name == "utias" and "net.motion=true" in overrides:
+        return overrides + ["net.lag=true"]
+    return overrides
+
+
+def baseline_summary(ds):
+    from dslam.config import load_config
+    from dslam.experiments.run import execute, load_data, summarize
+    base = load_config(ds["baseline"], ds["baseline_set"] + ["output.plots=false"])
+    seq = load_data(base, ds["test"])
+    res, rt, ct = execute(base, seq)
+    return base, seq, res, summarize(seq, res, rt, ct)
+
+
+def posthoc_ann(seq, res, seeds, epochs):
+    """LOO thesis-ANN correction of the baseline map: held-out landmark RMSE per seed."""
+    import jax
+    from dslam import metrics
+    from dslam.experiments.run import final_map
+    from dslam.learn import thesis_ann as ta
+    lms, _, _ = final_map(res)
+    rep = metrics.match_landmarks(lms, seq.truth.landmarks, radius=1.0)
+    ie, it = np.array(rep["pairs"]).T
+    out = []
+    for s in seeds:
+        rb = ta.loo_protocol(lms[ie], seq.truth.landmarks[it], jax.random.PRNGKey(100 + s), n_seeds=2, epochs=epochs)
+        out.append(rb["rows"][1]["rmse"][0])
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--datasets", nargs="+", default=list(DATASETS))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--epochs", type=int, default=None, help="override train.epochs (all learned rows)")
+    ap.add_argument("--ann-epochs", type=int, default=20_000)
+    ap.add_argument("--out", default="results")
+    args = ap.parse_args(argv)
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    from dslam.config import load_config
+    from dslam.io import save_figure, write_json, write_text
+    from dslam.learn.train import evaluate, train
+    out = Path(args.out)
+    t0 = time.time()
+    table = {}
+    for name in args.datasets:
+        ds = DATASETS[name]
+        log(f"{name}: baseline ...")
+        _, seq, res, s0 = baseline_summary(ds)
+        rows = {}
+        rows["thesis baseline (EKF)"] = [s0] * len(args.seeds)
+        ann = posthoc_ann(seq, res, args.seeds, args.ann_epochs)
+        rows["+ thesis post-hoc ANN"] = [dict(s0, landmark_rmse_m=a) for a in ann]
+        for label, ov in ROWS[2:]:
+            rows[label] = []
+            for seed in args.seeds:
+                overrides = _motion_lag(name, list(ov)) + [f"train.seed={seed}", "output.plots=false"]
+                if args.epochs is not None:
+                    overrides.append(f"train.epochs={args.epochs}")
+                cfg = load_config(ds["config"], overrides)
+                run_dir = out / "ablation" / name / label.strip("+ ").replace(" ", "_") / f"seed{seed}"
+                log(f"{name} / {label} / seed {seed}: training ({time.time() - t0:.0f} s)")
+                train(cfg, out_dir=run_dir, log=lambda m: None)
+                s = evaluate(cfg, run_dir / "checkpoint.eqx", spec=ds["test"], out_dir=run_dir / "eval",
+                             log=lambda m: None)
+                log(f"    landmark RMSE {s['landmark_rmse_m']}, {ds['ate']} {s[ds['ate']]}, NEES {s['nees_mean']}")
+                rows[label].append(s)
+        table[name] = rows
+        write_json(out / "ablation" / f"{name}.json", {k: v for k, v in rows.items()})
+
+    # ---- markdown + figure
+    cols = [("landmark_rmse_m", "landmark RMSE [m]"), (None, "ATE"), ("nees_mean", "pose NEES"),
+            ("runtime_s", "forward [s]")]
+    lines = ["# Ablation against the thesis baseline", "",
+             f"Command: `DSLAM_DATA=... python scripts/ablation.py --datasets {' '.join(args.datasets)} --seeds "
+             f"{' '.join(map(str, args.seeds))}" + (f" --epochs {args.epochs}" if args.epochs else "") + "`. "
+             "Mean ± std over the seeds; held-out splits (car park: map vs the beacons, ATE on the last 30 % "
+             "never used in training or selection; UTIAS: robot 5). The post-hoc ANN changes only the map "
+             "(leave-one-landmark-out, scored on the held-out landmark).", ""]
+    for name, rows in table.items():
+        ds = DATASETS[name]
+        lines += [f"## {name}", "", "| variant | " + " | ".join(ds["ate_label"] if k is None else lab
+                                                               for k, lab in cols) + " |",
+                  "|---|" + "---|" * len(cols)]
+        for label, ss in rows.items():
+            cells = []
+            for k, _ in cols:
+                vals = np.array([s.get(ds["ate"] if k is None else k) for s in ss], dtype=float)
+                cells.append(f"{np.nanmean(vals):.3f} ± {np.nanstd(vals):.3f}" if np.isfinite(vals).any() else "–")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("")
+    write_text(out / "ablation.md", "\n".join(lines) + "\n")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(len(table), 2, figsize=(12, 3.8 * len(table)), squeeze=False)
+    for r, (name, rows) in enumerate(table.items()):
+        ds = DATASETS[name]
+        labels = list(rows)
+        for c, (key, lab) in enumerate([("landmark_rmse_m", "landmark RMSE [m]"), (ds["ate"], ds["ate_label"])]):
+            vals = [np.array([s.get(key) for s in rows[l]], dtype=float) for l in labels]
+            axes[r, c].bar(range(len(labels)), [np.nanmean(v) for v in vals], yerr=[np.nanstd(v) for v in vals],
+                           color=["0.5", "0.7"] + ["C0"] * (len(labels) - 2), capsize=3)
+            axes[r, c].set_xticks(range(len(labels)))
+            axes[r, c].set_xticklabels([l.replace("+ ", "+\n") for l in labels], fontsize=7)
+            axes[r, c].set_title(f"{name}: {lab}")
+            axes[r, c].grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, out / "ablation.png")
+    plt.close(fig)
+    log(f"wrote {out / 'ablation.md'} and {out / 'ablation.png'} ({time.time() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
