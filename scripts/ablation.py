@@ -84,7 +84,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--datasets", nargs="+", default=list(DATASETS))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--epochs", type=int, default=None, help="override train.epochs (all learned rows)")
+    ap.add_argument("--epochs", nargs="*", default=[], metavar="DATASET=N",
+                    help="override train.epochs per dataset, e.g. utias=4")
     ap.add_argument("--ann-epochs", type=int, default=20_000)
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
@@ -94,6 +95,7 @@ def main(argv=None) -> int:
     from dslam.io import save_figure, write_json, write_text
     from dslam.learn.train import evaluate, train
     out = Path(args.out)
+    epochs = dict(e.split("=") for e in args.epochs)
     t0 = time.time()
     table = {}
     for name in args.datasets:
@@ -108,8 +110,8 @@ def main(argv=None) -> int:
             rows[label] = []
             for seed in args.seeds:
                 overrides = _motion_lag(name, list(ov)) + [f"train.seed={seed}", "output.plots=false"]
-                if args.epochs is not None:
-                    overrides.append(f"train.epochs={args.epochs}")
+                if name in epochs:
+                    overrides.append(f"train.epochs={epochs[name]}")
                 cfg = load_config(ds["config"], overrides)
                 run_dir = out / "ablation" / name / label.strip("+ ").replace(" ", "_") / f"seed{seed}"
                 log(f"{name} / {label} / seed {seed}: training ({time.time() - t0:.0f} s)")
@@ -126,7 +128,7 @@ def main(argv=None) -> int:
             ("runtime_s", "forward [s]")]
     lines = ["# Ablation against the thesis baseline", "",
              f"Command: `DSLAM_DATA=... python scripts/ablation.py --datasets {' '.join(args.datasets)} --seeds "
-             f"{' '.join(map(str, args.seeds))}" + (f" --epochs {args.epochs}" if args.epochs else "") + "`. "
+             f"{' '.join(map(str, args.seeds))}" + (f" --epochs {' '.join(args.epochs)}" if args.epochs else "") + "`. "
              "Mean ± std over the seeds; held-out splits (car park: map vs the beacons, ATE on the last 30 % "
              "never used in training or selection; UTIAS: robot 5). The post-hoc ANN changes only the map "
              "(leave-one-landmark-out, scored on the held-out landmark).", ""]
