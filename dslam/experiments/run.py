@@ -5,6 +5,7 @@ Shared by ``dslam run``, ``dslam eval``, sweeps and the figure scripts.
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 from typing import Optional
@@ -33,9 +34,11 @@ def enable_x64_if_needed(cfg) -> None:
 def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Sequence:
     """The dataset named by ``spec`` (default ``cfg.data.spec``), checked against the config."""
     spec = spec or cfg.data.spec
-    if spec == "sim":
+    m = re.fullmatch(r"sim(?::(\d+))?", spec)
+    if m:                                   # "sim" or "sim:SEED" (another simulator seed)
         from dslam.data.sim import simulate
-        seq = simulate(cfg, seed=seed)
+        seq = simulate(cfg, seed=seed if m.group(1) is None else int(m.group(1)))
+        seq.name = spec
     else:
         from dslam.data.registry import load_sequence
         seq = load_sequence(spec, cfg.data)

@@ -70,11 +70,6 @@ class TrainingError(RuntimeError):
 def load_spec(cfg, spec: str) -> Sequence:
     """A dataset by spec; ``sim`` or ``sim:SEED`` (another simulator seed) for the simulator."""
     from dslam.experiments.run import load_data
-    m = re.fullmatch(r"sim(?::(\d+))?", spec)
-    if m:
-        seq = load_data(cfg, "sim", seed=None if m.group(1) is None else int(m.group(1)))
-        seq.name = spec
-        return seq
     return load_data(cfg, spec)
 
 
