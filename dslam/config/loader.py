@@ -37,7 +37,6 @@ import math
 import numbers
 import os
 import re
-import tempfile
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -585,15 +584,5 @@ def dump_config(cfg: Any, path: str | os.PathLike) -> None:
     text = (f"# dslam config, config_hash: {config_hash(cfg)}\n"
             + yaml.dump(config_to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
                       allow_unicode=True, width=1000))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from dslam.io import write_text
+    write_text(path, text)

@@ -18,7 +18,6 @@ import io
 import json
 import os
 import struct
-import tempfile
 from pathlib import Path
 from typing import Any, Optional
 
@@ -28,6 +27,7 @@ import yaml
 
 from dslam.config import config_from_dict, config_to_dict
 from dslam.config.loader import parse_yaml_value
+from dslam.io import atomic_write_bytes
 
 MAGIC = b"DSLAMCKPT1\n"
 FORMAT_VERSION = 1
@@ -40,19 +40,8 @@ class CheckpointError(ValueError):
 
 
 def atomic_write(path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Atomic write (see :func:`dslam.io.atomic_write_bytes`)."""
+    atomic_write_bytes(path, data)
 
 
 def config_text(cfg) -> str:
