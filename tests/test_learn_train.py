@@ -205,3 +205,22 @@ def test_split_points_keep_the_test_fraction_out_of_training_and_validation():
     assert (stop, vstart, vstop) == (550, 550, 700)
     stop, vstart, vstop = split_points(1000, 1.0, 0.2, 0.0)
     assert (stop, vstart, vstop) == (800, 800, 1000)
+
+
+def test_freeze_association_turns_nn_decisions_into_known_ids():
+    import numpy as np
+    from dslam.config import load_config
+    from dslam.experiments.run import execute, load_data
+    from dslam.learn.train import freeze_association
+    cfg = load_config("configs/sim.yaml", ["sim.duration_s=15", "assoc.mode=nn", "output.plots=false"])
+    seq = load_data(cfg)
+    frozen = freeze_association(cfg, seq, log=lambda m: None)
+    res, _, _ = execute(cfg, seq)
+    dec, slot = np.asarray(res.out.decision), np.asarray(res.out.slot)
+    used = (dec == 1) | (dec == 2)
+    assert (frozen.steps.z_mask == (seq.steps.z_mask & used)).all()
+    assert (frozen.steps.z_id[used] == slot[used]).all() and (frozen.steps.z_id[~used] == -1).all()
+    # the frozen stream in known mode reproduces the nearest-neighbour run exactly
+    known = load_config("configs/sim.yaml", ["sim.duration_s=15", "assoc.mode=known", "output.plots=false"])
+    r2, _, _ = execute(known, frozen)
+    np.testing.assert_allclose(np.asarray(r2.out.pose), np.asarray(res.out.pose), atol=1e-9)

@@ -164,6 +164,9 @@ class TrainConfig:
                                                         "(before the test_fraction)")
     test_fraction: float = _f(0.0, range=(0.0, 1.0), doc="hold out the last fraction of each train sequence "
                                                          "from training AND validation (the held-out test part)")
+    freeze_association: bool = _f(False, doc="nearest-neighbour data: train with the associations fixed to "
+                                             "those the untrained filter makes on the training data (a "
+                                             "smooth loss; evaluation still uses nearest neighbour)")
     group: bool = _f(True, doc="regroup windows into (predictions..., frame) groups (dslam.filter.groups): "
                                "identical results, fewer full-covariance scan steps")
 

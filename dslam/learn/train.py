@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dslam.config import config_to_dict, dump_config, flat_keys
+from dslam.config import replace_path, config_to_dict, dump_config, flat_keys
 from dslam.data.stream import Sequence, Steps
 from dslam.filter.build import build_model, dtype_of
 from dslam.filter.scan import run_filter
@@ -294,6 +294,24 @@ class Setup:
     key: Any                  # loop key (after the MLP-initialisation split)
 
 
+def freeze_association(cfg, seq: Sequence, log=print) -> Sequence:
+    """``seq`` with the untrained filter's nearest-neighbour associations as known ids.
+
+    Observations the filter updated with or initialised from keep their slot as id;
+    ambiguous / dropped ones are masked out. No ground truth is used.
+    """
+    from dslam.experiments.run import execute
+    from dslam.filter.state import NEW, UPDATE
+    res, _, _ = execute(cfg, seq)
+    dec = np.asarray(res.out.decision)
+    slot = np.asarray(res.out.slot)
+    keep = seq.steps.z_mask & ((dec == UPDATE) | (dec == NEW))
+    z_id = np.where(keep, slot, -1).astype(np.int32)
+    log(f"[train] {seq.name}: associations frozen from the untrained filter ({int(keep.sum())} of "
+        f"{int(seq.steps.z_mask.sum())} observations kept, {int((dec == NEW).sum())} landmarks)")
+    return dataclasses.replace(seq, steps=seq.steps._replace(z_id=z_id, z_mask=keep))
+
+
 def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, log=print) -> Setup:
     """Load data (unless given), build the initial model and the windows."""
     from dslam.experiments.run import enable_x64_if_needed
@@ -304,6 +322,11 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
         train_seqs = [load_spec(cfg, s) for s in train_specs(cfg)]
     if val_seqs is None:
         val_seqs = [load_spec(cfg, s) for s in tc.val_data]
+    model_cfg = cfg
+    if tc.freeze_association and cfg.assoc.mode == "nn":
+        train_seqs = [freeze_association(cfg, s, log) for s in train_seqs]
+        val_seqs = [freeze_association(cfg, s, log) for s in val_seqs]
+        model_cfg = replace_path(cfg, "assoc.mode", "known")
     U = None
     for s in list(train_seqs) + list(val_seqs):
         if s.control != cfg.motion.model:
@@ -320,7 +343,7 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
         scales = input_scales([dataclasses.replace(s, steps=s.steps.slice(0, stop))
                                for s, (stop, _, _) in zip(train_seqs, splits)])
     corr = make_correction(cfg, scales, k_init, dtype)
-    model = build_model(cfg, correction=corr).astype(dtype)
+    model = build_model(model_cfg, correction=corr).astype(dtype)
     if corr is None:
         scales = None
     spec = trainable_spec(model, cfg.net.learn_noise)
@@ -349,7 +372,7 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
     B = batch_size_of(ws, tc.batch_size, tc.carry_state)
     n_batches = len(epoch_plan(ws, tc.batch_size, tc.carry_state,
                                np.arange(len(ws.per_seq) if tc.carry_state else ws.null)))
-    settings = StepSettings(loss=cfg.loss, clip_norm=float(tc.clip_norm), chunk=chunk, mode=cfg.assoc.mode,
+    settings = StepSettings(loss=cfg.loss, clip_norm=float(tc.clip_norm), chunk=chunk, mode=model_cfg.assoc.mode,
                             terms=active_terms(cfg.loss))
     return Setup(cfg=cfg, dtype=dtype, model=model, spec=spec, windows=ws, val=val, settings=settings,
                  batch_size=B, steps_per_epoch=n_batches, scales=scales, window=window, length=length, n_iter=n_iter,
