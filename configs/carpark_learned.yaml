@@ -2,6 +2,9 @@
 # The surveyed beacons never enter training or model selection. The log is split in
 # time: train on the first 55 %, select (early stopping) on 55-70 %, and the last 30 %
 # is held out entirely; the map is scored against estbeac afterwards.
+# Model choice: of the ablation variants (scripts/ablation.py: learned noise, motion
+# correction, measurement correction, all; 3 seeds each) the motion correction had the
+# lowest mean validation loss on 55-70 % of the log, so that is this config.
 #   DSLAM_DATA=... dslam train configs/carpark_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/carpark_learned.yaml \
 #       --checkpoint results/carpark_learned/checkpoint.eqx --data carpark
@@ -14,12 +17,12 @@ net:
   motion: true                 # speed gain + steering offset (+ a small MLP residual)
   affine: physical
   residual: true
-  measurement: true            # range / bearing bias (+ residual)
+  measurement: false           # (range / bearing bias: worse on validation)
   hetero: false
   lag: false
   width: 16
   depth: 2
-  learn_noise: true
+  learn_noise: false           # the reference noise settings
 loss:
   pose: 1.0                    # GPS positions (no heading truth)
   heading: 0.0

@@ -89,8 +89,12 @@ def main(argv=None) -> int:
     ap.add_argument("--ann-epochs", type=int, default=20_000)
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
+    import json
     import jax
     jax.config.update("jax_enable_x64", True)
+    # Synchronous CPU dispatch: with async dispatch, long training runs here twice hung
+    # in XLA (every thread asleep in BlockUntilReady) during a 75k-step validation.
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
     from dslam.config import load_config
     from dslam.io import save_figure, write_json, write_text
     from dslam.learn.train import evaluate, train
@@ -123,12 +127,17 @@ def main(argv=None) -> int:
         table[name] = rows
         write_json(out / "ablation" / f"{name}.json", {k: v for k, v in rows.items()})
 
+    for name in DATASETS:                      # earlier runs of the other datasets are kept
+        path = out / "ablation" / f"{name}.json"
+        if name not in table and path.exists():
+            table[name] = json.loads(path.read_text())
+    table = {k: table[k] for k in DATASETS if k in table}
     # ---- markdown + figure
     cols = [("landmark_rmse_m", "landmark RMSE [m]"), (None, "ATE"), ("nees_mean", "pose NEES"),
             ("runtime_s", "forward [s]")]
     lines = ["# Ablation against the thesis baseline", "",
-             f"Command: `DSLAM_DATA=... python scripts/ablation.py --datasets {' '.join(args.datasets)} --seeds "
-             f"{' '.join(map(str, args.seeds))}" + (f" --epochs {' '.join(args.epochs)}" if args.epochs else "") + "`. "
+             "Command: `DSLAM_DATA=... python scripts/ablation.py --datasets carpark utias --seeds 0 1 2 "
+             "--epochs utias=4` (run per dataset; each dataset's runs are in `results/ablation/<dataset>.json`). "
              "Mean ± std over the seeds; held-out splits (car park: map vs the beacons, ATE on the last 30 % "
              "never used in training or selection; UTIAS: robot 5). The post-hoc ANN changes only the map "
              "(leave-one-landmark-out, scored on the held-out landmark).", ""]

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 20b62879946b
+# dslam config, config_hash: 8ef3ac63138a
 name: carpark_learned
 data:
   spec: carpark
@@ -55,11 +55,11 @@ filter:
   full_cov: false
 net:
   motion: true
-  measurement: true
+  measurement: false
   hetero: false
   width: 16
   depth: 2
-  learn_noise: true
+  learn_noise: false
   affine: physical
   residual: true
   lag: false
@@ -87,6 +87,7 @@ train:
   train_fraction: 0.55
   val_fraction: 0.15
   test_fraction: 0.3
+  freeze_association: false
   group: true
 output:
   root: results
