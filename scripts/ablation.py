@@ -118,10 +118,15 @@ def main(argv=None) -> int:
                     overrides.append(f"train.epochs={epochs[name]}")
                 cfg = load_config(ds["config"], overrides)
                 run_dir = out / "ablation" / name / label.strip("+ ").replace(" ", "_") / f"seed{seed}"
-                log(f"{name} / {label} / seed {seed}: training ({time.time() - t0:.0f} s)")
-                train(cfg, out_dir=run_dir, log=lambda m: None)
-                s = evaluate(cfg, run_dir / "checkpoint.eqx", spec=ds["test"], out_dir=run_dir / "eval",
-                             log=lambda m: None)
+                done = run_dir / "eval" / "summary.json"
+                if done.exists():                 # resumable: a finished run is not repeated
+                    s = json.loads(done.read_text())
+                    log(f"{name} / {label} / seed {seed}: done earlier ({done})")
+                else:
+                    log(f"{name} / {label} / seed {seed}: training ({time.time() - t0:.0f} s)")
+                    train(cfg, out_dir=run_dir, log=lambda m: None)
+                    s = evaluate(cfg, run_dir / "checkpoint.eqx", spec=ds["test"], out_dir=run_dir / "eval",
+                                 log=lambda m: None)
                 log(f"    landmark RMSE {s['landmark_rmse_m']}, {ds['ate']} {s[ds['ate']]}, NEES {s['nees_mean']}")
                 rows[label].append(s)
         table[name] = rows
