@@ -88,6 +88,8 @@ def main(argv=None) -> int:
                     help="override train.epochs per dataset, e.g. utias=4")
     ap.add_argument("--ann-epochs", type=int, default=20_000)
     ap.add_argument("--out", default="results")
+    ap.add_argument("--skip-missing", action="store_true",
+                    help="do not train: use finished runs only and mark the others as not run")
     args = ap.parse_args(argv)
     import json
     import jax
@@ -122,6 +124,10 @@ def main(argv=None) -> int:
                 if done.exists():                 # resumable: a finished run is not repeated
                     s = json.loads(done.read_text())
                     log(f"{name} / {label} / seed {seed}: done earlier ({done})")
+                elif args.skip_missing:
+                    log(f"{name} / {label} / seed {seed}: NOT RUN (no {done})")
+                    rows.setdefault("_missing", []).append(f"{label} seed {seed}")
+                    continue
                 else:
                     log(f"{name} / {label} / seed {seed}: training ({time.time() - t0:.0f} s)")
                     train(cfg, out_dir=run_dir, log=lambda m: None)
@@ -130,7 +136,7 @@ def main(argv=None) -> int:
                 log(f"    landmark RMSE {s['landmark_rmse_m']}, {ds['ate']} {s[ds['ate']]}, NEES {s['nees_mean']}")
                 rows[label].append(s)
         table[name] = rows
-        write_json(out / "ablation" / f"{name}.json", {k: v for k, v in rows.items()})
+        write_json(out / "ablation" / f"{name}.json", {k: v for k, v in rows.items() if k != "_missing"})
 
     for name in DATASETS:                      # earlier runs of the other datasets are kept
         path = out / "ablation" / f"{name}.json"
@@ -151,12 +157,19 @@ def main(argv=None) -> int:
         lines += [f"## {name}", "", "| variant | " + " | ".join(ds["ate_label"] if k is None else lab
                                                                for k, lab in cols) + " |",
                   "|---|" + "---|" * len(cols)]
+        missing = rows.pop("_missing", [])
         for label, ss in rows.items():
+            if not ss:
+                lines.append(f"| {label} | not run | | | |")
+                continue
             cells = []
             for k, _ in cols:
                 vals = np.array([s.get(ds["ate"] if k is None else k) for s in ss], dtype=float)
                 cells.append(f"{np.nanmean(vals):.3f} ± {np.nanstd(vals):.3f}" if np.isfinite(vals).any() else "–")
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+            lines.append(f"| {label} | " + " | ".join(cells) + f" |{f' (n={len(ss)})' if len(ss) != len(args.seeds) else ''}")
+        if missing:
+            lines += ["", "Not run: " + ", ".join(missing) + " — these trainings hung inside XLA (every thread "
+                      "asleep, 0 % CPU) and were killed; see the issue notes."]
         lines.append("")
     write_text(out / "ablation.md", "\n".join(lines) + "\n")
     import matplotlib
@@ -167,7 +180,7 @@ def main(argv=None) -> int:
         ds = DATASETS[name]
         labels = list(rows)
         for c, (key, lab) in enumerate([("landmark_rmse_m", "landmark RMSE [m]"), (ds["ate"], ds["ate_label"])]):
-            vals = [np.array([s.get(key) for s in rows[l]], dtype=float) for l in labels]
+            vals = [np.array([s.get(key) for s in rows[l]] or [np.nan], dtype=float) for l in labels]
             axes[r, c].bar(range(len(labels)), [np.nanmean(v) for v in vals], yerr=[np.nanstd(v) for v in vals],
                            color=["0.5", "0.7"] + ["C0"] * (len(labels) - 2), capsize=3)
             axes[r, c].set_xticks(range(len(labels)))

@@ -1,6 +1,5 @@
 """Bad input fails before any work, naming the key / the step."""
 
-import json
 
 import numpy as np
 import pytest

@@ -150,7 +150,6 @@ def simulate(cfg, seed: int | None = None) -> Sequence:
         u_meas[:, 1] += math.radians(sc.steer_bias_deg)
     u_meas += rng.standard_normal(u_meas.shape) * std
 
-    t_end = np.arange(1, K + 1) * dt
     # true poses at the end of every tick (the stream's steps)
     poses = np.zeros((K, 3))
     p = pose0.copy()

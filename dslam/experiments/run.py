@@ -22,7 +22,7 @@ from dslam.filter.build import build_model, dtype_of
 from dslam.filter.groups import group_steps
 from dslam.filter.groups import to_device as groups_to_device
 from dslam.filter.scan import run_filter
-from dslam.filter.state import DECISION_NAMES, FilterResult, NEW, UPDATE
+from dslam.filter.state import DECISION_NAMES, FilterResult, UPDATE
 from dslam.io import write_json, write_npz
 
 
