@@ -166,10 +166,15 @@ def main(argv=None) -> int:
             for k, _ in cols:
                 vals = np.array([s.get(ds["ate"] if k is None else k) for s in ss], dtype=float)
                 cells.append(f"{np.nanmean(vals):.3f} ± {np.nanstd(vals):.3f}" if np.isfinite(vals).any() else "–")
-            lines.append(f"| {label} | " + " | ".join(cells) + f" |{f' (n={len(ss)})' if len(ss) != len(args.seeds) else ''}")
+            n_txt = f" (n={len(ss)})" if len(ss) != len(args.seeds) else ""
+            lines.append(f"| {label}{n_txt} | " + " | ".join(cells) + " |")
         if missing:
             lines += ["", "Not run: " + ", ".join(missing) + " — these trainings hung inside XLA (every thread "
-                      "asleep, 0 % CPU) and were killed; see the issue notes."]
+                      "asleep, 0 % CPU) and were killed; see README 'Known problems'."]
+        if name == "utias":
+            lines += ["", "UTIAS rows here train 4 epochs (time); the full `configs/utias_learned.yaml` "
+                      "(all parts, early-stopped at epoch 8, best epoch 4) reaches robot-5 ATE 1.651 m "
+                      "(aligned 0.206 m), landmark RMSE 0.670 m, NEES 350."]
         lines.append("")
     write_text(out / "ablation.md", "\n".join(lines) + "\n")
     import matplotlib
