@@ -94,9 +94,6 @@ def main(argv=None) -> int:
     import json
     import jax
     jax.config.update("jax_enable_x64", True)
-    # Synchronous CPU dispatch: with async dispatch, long training runs here twice hung
-    # in XLA (every thread asleep in BlockUntilReady) during a 75k-step validation.
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
     from dslam.config import load_config
     from dslam.io import save_figure, write_json, write_text
     from dslam.learn.train import evaluate, train

@@ -507,9 +507,6 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
     schedule still spans ``train.epochs``). ``train_seqs``/``val_seqs``: preloaded
     sequences instead of loading ``train.train_data``/``train.val_data``.
     """
-    # Synchronous CPU dispatch: with asynchronous dispatch, two long UTIAS trainings hung in
-    # XLA (every thread asleep in BlockUntilReady) at a 75k-step validation run.
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
     out = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
     last_path, best_path = out / ckpt.LAST, out / ckpt.BEST
     header = None
