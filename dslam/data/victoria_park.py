@@ -387,6 +387,19 @@ def filter_gps_jumps(t: np.ndarray, x: np.ndarray, y: np.ndarray, travelled: np.
     return keep, stats
 
 
+def _read_timed_vectors(relpath: str, names: tuple) -> list:
+    """Vectors ``names`` of one .mat file, the first a time in ms (returned in s):
+    equal lengths, finite, strictly increasing time (DataError naming file, field, row)."""
+    mat, _ = paths.load_mat(DATASET, relpath)
+    vecs = [paths.mat_var(mat, n, DATASET, relpath, vector=True) for n in names]
+    paths.check_lengths(DATASET, relpath, **dict(zip(names, vecs)))
+    for n, a in zip(names, vecs):
+        paths.check_finite(a, DATASET, relpath, n)
+    paths.check_increasing(vecs[0], DATASET, relpath, names[0], strict=True)
+    vecs[0] = vecs[0] / 1000.0
+    return vecs
+
+
 def load_aa3(max_time_s: Optional[float] = None, jump_m: float = 5.0, heading_window_s: float = 60.0) -> Sequence:
     """Victoria Park raw log: ``aa3_dr.mat`` Ackermann odometry and ``aa3_gpsx.mat`` GPS truth.
 
@@ -401,22 +414,8 @@ def load_aa3(max_time_s: Optional[float] = None, jump_m: float = 5.0, heading_wi
     ``max_time_s`` keeps events with ``t - t_first <= max_time_s``, ``t_first`` the
     first event of either file.
     """
-    dmat, _ = paths.load_mat(DATASET, DR_FILE)
-    t_o = paths.mat_var(dmat, "time", DATASET, DR_FILE, vector=True) / 1000.0
-    v = paths.mat_var(dmat, "speed", DATASET, DR_FILE, vector=True)
-    st = paths.mat_var(dmat, "steering", DATASET, DR_FILE, vector=True)
-    paths.check_lengths(DATASET, DR_FILE, time=t_o, speed=v, steering=st)
-    for n, a in (("time", t_o), ("speed", v), ("steering", st)):
-        paths.check_finite(a, DATASET, DR_FILE, n)
-    paths.check_increasing(t_o, DATASET, DR_FILE, "time", strict=True)
-    gmat, _ = paths.load_mat(DATASET, GPS_FILE)
-    t_g = paths.mat_var(gmat, "timeGps", DATASET, GPS_FILE, vector=True) / 1000.0
-    gx = paths.mat_var(gmat, "Lo_m", DATASET, GPS_FILE, vector=True)
-    gy = paths.mat_var(gmat, "La_m", DATASET, GPS_FILE, vector=True)
-    paths.check_lengths(DATASET, GPS_FILE, timeGps=t_g, Lo_m=gx, La_m=gy)
-    for n, a in (("timeGps", t_g), ("Lo_m", gx), ("La_m", gy)):
-        paths.check_finite(a, DATASET, GPS_FILE, n)
-    paths.check_increasing(t_g, DATASET, GPS_FILE, "timeGps", strict=True)
+    t_o, v, st = _read_timed_vectors(DR_FILE, ("time", "speed", "steering"))
+    t_g, gx, gy = _read_timed_vectors(GPS_FILE, ("timeGps", "Lo_m", "La_m"))
     if t_o.size == 0:
         raise DataError(f"{DATASET}: file '{DR_FILE}' field 'time' is empty: no odometry")
 

@@ -72,13 +72,6 @@ def with_pose_blocks(state: SlamState, x, Pxx, Pxl) -> SlamState:
     return state._replace(mean=state.mean.at[:3].set(x), cov=P)
 
 
-def predict(state: SlamState, motion, u, dt, control_cov, pose_cov_rate) -> SlamState:
-    """Propagate the joint state through ``motion`` for ``dt`` with control ``u`` (U,)."""
-    x, Pxx, Pxl = predict_blocks(state.mean[:3], state.cov[:3, :3], state.cov[:3, 3:], motion, u, dt,
-                                 control_cov, pose_cov_rate)
-    return with_pose_blocks(state, x, Pxx, Pxl)
-
-
 class AssocStats(NamedTuple):
     """Innovation statistics of one observation against every slot (N leading).
 

@@ -109,13 +109,14 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
     """
     state, aux = carry
     dt, u, ucov, valid, z, zmask, zid, zcov = g
+    pose_cov_rate = model.noise.pose_cov_rate()          # loop-invariant: once per group
 
     def sub(c, s):
         x, Pxx, Pxl, a = c
         dt_k, u_k, ucov_k, valid_k = s
         u2, a2 = model.controls(u_k, dt_k, a)
         new = ekf.predict_blocks(x, Pxx, Pxl, model.motion, u2, dt_k, model.control_cov(u2, dt_k, ucov_k),
-                                 model.noise.pose_cov_rate()) + (a2,)
+                                 pose_cov_rate) + (a2,)
         new = jax.tree_util.tree_map(lambda n, o: jnp.where(valid_k, n, o), new, c)
         return new, (new[0], new[1])
 
