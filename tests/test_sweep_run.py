@@ -32,6 +32,22 @@ def comparable(rows):
     return [{k: v for k, v in r.items() if k not in sw.TIMING_KEYS} for r in rows]
 
 
+def assert_rows_close(rows, ref, rtol=1e-9):
+    """Same rows, keys and non-numeric values; numbers equal to float64 rounding (a batch
+    split differently over processes changes the last bits of a fused sum, nothing more)."""
+    a, b = comparable(rows), comparable(ref)
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        assert ra.keys() == rb.keys()
+        for k in ra:
+            try:
+                x, y = float(ra[k]), float(rb[k])
+            except ValueError:
+                assert ra[k] == rb[k], (ra["point"], k)
+                continue
+            assert x == y or abs(x - y) <= rtol * max(abs(x), abs(y)), (ra["point"], k, ra[k], rb[k])
+
+
 # --------------------------------------------------------------------------- batched == separate
 
 
@@ -191,8 +207,9 @@ pose0 = jnp.asarray(seq.pose0)
 multi = BatchEvaluator(models[0], steps, pose0, batch_size=6)
 one = BatchEvaluator(models[0], steps, pose0, batch_size=6, devices=jax.devices()[:1])
 a, b = multi(models), one(models)
-diff = max(float(np.max(np.abs(a.out[k] - b.out[k]))) for k in a.out)
-diff = max(diff, float(np.max(np.abs(a.final.cov - b.final.cov))), float(np.max(np.abs(a.final.mean - b.final.mean))))
+rel = lambda x, y: float(np.max(np.abs(x - y) / (1.0 + np.abs(y))))  # relative above 1, absolute below
+diff = max(rel(a.out[k], b.out[k]) for k in a.out)
+diff = max(diff, rel(a.final.cov, b.final.cov), rel(a.final.mean, b.final.mean))
 print(json.dumps({"devices": len(jax.devices()), "mesh": multi.num_devices, "batch": multi.batch_size,
                   "diff": diff, "same_decisions": bool(np.array_equal(a.out["decision"], b.out["decision"])),
                   "bitwise": bool(all(np.array_equal(a.out[k], b.out[k]) for k in a.out))}))
@@ -334,6 +351,7 @@ def test_two_processes_with_jax_distributed_match_one_process(tmp_path):
         assert p.returncode == 0, e[-3000:]
     single = sw.run_sweep(sw.load_sweep(sweep_file), out_dir=tmp_path / "single", progress=False, plots=False)
     cols, rows = sw.read_points_csv(out / "points.csv")
-    assert len(rows) == 6 and comparable(rows) == comparable(single.rows)
+    assert len(rows) == 6
+    assert_rows_close(rows, single.rows)
     info = json.loads((out / "sweep.json").read_text())
     assert info["processes"] == 2 and info["devices"] == 4

@@ -49,10 +49,12 @@ def logdet2(S):
     return jnp.log(S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] ** 2)
 
 
-def predict_blocks(x, Pxx, Pxl, motion, u, dt, control_cov, pose_cov_rate):
-    """Prediction on the pose blocks only (landmark blocks are unchanged by it).
+def predict_pose(x, Pxx, motion, u, dt, control_cov, pose_cov_rate):
+    """Prediction of the pose block; the landmark blocks are unchanged by it.
 
-    x (3,) pose, Pxx (3, 3), Pxl (3, 2N) -> (x', F Pxx F^T + G Sigma_u G^T + Q dt, F Pxl).
+    x (3,) pose, Pxx (3, 3) -> (x', F Pxx F^T + G Sigma_u G^T + Q dt, F (3, 3)).
+    The pose-landmark cross-covariance becomes F Pxl: the caller multiplies the
+    Jacobians of a run of predictions together and applies them to Pxl once.
     ``control_cov`` (U, U); ``pose_cov_rate`` (3, 3) per second.
     """
     if hasattr(motion, "step_and_jacobians"):
@@ -61,8 +63,7 @@ def predict_blocks(x, Pxx, Pxl, motion, u, dt, control_cov, pose_cov_rate):
         F, G = jax.jacfwd(motion.step, argnums=(0, 1))(x, u, dt)
         new = motion.step(x, u, dt)
     Q = mm(mm(G, control_cov), G.T) + pose_cov_rate * dt
-    Pxx = _sym(mm(mm(F, Pxx), F.T) + Q)
-    return new, Pxx, mm(F, Pxl)
+    return new, _sym(mm(mm(F, Pxx), F.T) + Q), F
 
 
 def with_pose_blocks(state: SlamState, x, Pxx, Pxl) -> SlamState:
@@ -86,6 +87,39 @@ class AssocStats(NamedTuple):
     Hl: jnp.ndarray
 
 
+def innovation_cov(Hx, Hl, Pxx, Pxl, Pll, R):
+    """S = H P_sub H^T + R with H = [Hx, Hl] and P_sub = [[Pxx, Pxl], [Pxl^T, Pll]].
+
+    Hx (..., 2, 3), Hl (..., 2, 2), Pxx (3, 3), Pxl (..., 3, 2), Pll (..., 2, 2),
+    R (2, 2) -> S (..., 2, 2), exactly symmetric. Written as explicit scalar
+    multiply-adds over the leading dimensions (no reductions), so that XLA fuses
+    the whole expression into one loop.
+    """
+    h = [[Hx[..., a, c] for c in range(3)] + [Hl[..., a, e] for e in range(2)] for a in range(2)]
+
+    def q(m, k):                                   # entry (m, k) of P_sub
+        if m < 3 and k < 3:
+            return Pxx[m, k]
+        if m < 3:
+            return Pxl[..., m, k - 3]
+        if k < 3:
+            return Pxl[..., k, m - 3]
+        return Pll[..., m - 3, k - 3]
+
+    u = [[sum(h[a][m] * q(m, k) for m in range(5)) for k in range(5)] for a in range(2)]   # H P_sub
+    s00 = sum(u[0][k] * h[0][k] for k in range(5)) + R[0, 0]
+    s11 = sum(u[1][k] * h[1][k] for k in range(5)) + R[1, 1]
+    s01 = 0.5 * (sum(u[0][k] * h[1][k] for k in range(5)) + sum(u[1][k] * h[0][k] for k in range(5))
+                 + R[0, 1] + R[1, 0])
+    return jnp.stack([jnp.stack([s00, s01], -1), jnp.stack([s01, s11], -1)], -2)
+
+
+def mahalanobis2(nu, S):
+    """nu^T S^-1 nu for nu (..., 2), S (..., 2, 2) symmetric, in closed form."""
+    a, b, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+    return (d * nu[..., 0] ** 2 - 2.0 * b * nu[..., 0] * nu[..., 1] + a * nu[..., 1] ** 2) / (a * d - b * b)
+
+
 def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
     """Innovation, its covariance and Mahalanobis distance for every slot."""
     N = state.capacity
@@ -94,15 +128,34 @@ def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
     lms = jnp.where(state.active[:, None], lms, meas.safe_landmark(pose)[None, :])
     zhat, Hx, Hl = jax.vmap(meas.predict_and_jacobians, in_axes=(None, 0))(pose, lms)
     P = state.cov
-    Pxx = P[:3, :3]
     Pxl = P[:3, 3:].reshape(3, N, 2).transpose(1, 0, 2)            # (N, 3, 2)
-    Pll = jnp.diagonal(P[3:, 3:].reshape(N, 2, N, 2), axis1=0, axis2=2).transpose(2, 0, 1)  # (N, 2, 2)
-    HxPxl = mm(mm(Hx, Pxl), mT(Hl))
-    S = mm(mm(Hx, Pxx[None]), mT(Hx)) + HxPxl + mT(HxPxl) + mm(mm(Hl, Pll), mT(Hl)) + R
-    S = 0.5 * (S + mT(S))
+    dg, off = jnp.diagonal(P)[3:], jnp.diagonal(P, offset=1)[3:]
+    a, b, d = dg[0::2], off[0::2], dg[1::2]                        # the (2, 2) diagonal blocks
+    Pll = jnp.stack([jnp.stack([a, b], -1), jnp.stack([b, d], -1)], -2)   # (N, 2, 2)
+    S = innovation_cov(Hx, Hl, P[:3, :3], Pxl, Pll, R)
     nu = innovation(z[None, :], zhat)
-    d = jnp.sum(nu * mm(inv2(S), nu[..., None])[..., 0], axis=-1)
-    return AssocStats(nu, S, d, Hx, Hl)
+    return AssocStats(nu, S, mahalanobis2(nu, S), Hx, Hl)
+
+
+def slot_stats(state: SlamState, meas, z, R, j):
+    """``assoc_stats`` of slot ``j`` only: (nu (2,), S (2, 2), d (), Hx (2, 3), Hl (2, 2)).
+
+    Plain matrix products; with :func:`update` and :func:`initialise` it is the
+    autodiff reference that the custom VJP of :mod:`dslam.filter.observe` is tested against.
+    """
+    pose = state.mean[:3]
+    i0 = (3 + 2 * j).astype(jnp.int32)
+    lm = jnp.where(state.active[j], lax.dynamic_slice(state.mean, (i0,), (2,)), meas.safe_landmark(pose))
+    zhat, Hx, Hl = meas.predict_and_jacobians(pose, lm)
+    P = state.cov
+    Pxl = lax.dynamic_slice(P, (jnp.zeros((), jnp.int32), i0), (3, 2))
+    Pll = lax.dynamic_slice(P, (i0, i0), (2, 2))
+    HxPxl = mm(mm(Hx, Pxl), Hl.T)
+    S = mm(mm(Hx, P[:3, :3]), Hx.T) + HxPxl + HxPxl.T + mm(mm(Hl, Pll), Hl.T) + R
+    S = 0.5 * (S + S.T)
+    nu = innovation(z, zhat)
+    d = nu @ (inv2(S) @ nu)
+    return nu, S, d, Hx, Hl
 
 
 def _slot_rows(M, j):

@@ -17,69 +17,20 @@ from jax import lax
 from dslam.filter import ekf
 from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
-from dslam.filter.state import (AMBIGUOUS, DROPPED, NEW, NONE, REJECTED, UPDATE, FilterResult,
-                                SlamState, StepOutputs, init_state)
+from dslam.filter.observe import decide, make_observe  # noqa: F401  (decide: re-exported)
+from dslam.filter.state import NONE, FilterResult, SlamState, StepOutputs, init_state
 
-LOG_2PI = 1.8378770664093453
-
-
-def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid):
-    """Association decision and slot for one observation.
-
-    Returns (decision int32, slot int32 of the matched/nearest landmark, slot
-    int32 of the first free slot). Inputs are treated as constants (no gradient).
-    """
-    d = lax.stop_gradient(stats.d)
-    gate, new_gate, outlier_gate = lax.stop_gradient(gates)
-    active = state.active
-    n_active = jnp.sum(active)
-    dm = jnp.where(active, d, ekf.BIG)
-    nearest = jnp.argmin(dm).astype(jnp.int32)
-    dmin = dm[nearest]
-    free = jnp.argmin(active).astype(jnp.int32)           # first inactive slot
-    full = n_active >= active.shape[0]
-    new_or_drop = jnp.where(full, DROPPED, NEW)
-    nn = jnp.where((n_active > 0) & (dmin < gate), UPDATE,
-                   jnp.where((n_active == 0) | (dmin > new_gate), new_or_drop, AMBIGUOUS))
-    if mode == "known":
-        match = active & (state.ids == zid)
-        found = jnp.any(match)
-        j = jnp.argmax(match).astype(jnp.int32)
-        upd = jnp.where(d[j] > outlier_gate, REJECTED, UPDATE)
-        known = jnp.where(found, upd, new_or_drop)
-        decision = jnp.where(zid >= 0, known, nn)
-        slot = jnp.where((zid >= 0) & found, j, nearest)
-    else:
-        decision = nn
-        slot = nearest
-    decision = jnp.where(mask, decision, NONE).astype(jnp.int32)
-    return decision, slot, free
 
 
 def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
-    """One observation: associate, then update / initialise / skip.
+    """One observation: associate, then update / initialise / skip (see :mod:`dslam.filter.observe`).
 
     Returns (state, (innov (2,), nis, innov_nll, decision, slot)).
     """
-    stats = ekf.assoc_stats(state, model.meas, z, R)
-    decision, j, free = decide(state, stats, model.assoc.mode, model.gates, mask, zid)
-    nu, S, Hx, Hl = stats.nu[j], stats.S[j], stats.Hx[j], stats.Hl[j]
-    new_id = jnp.where(zid >= 0, zid, free) if model.assoc.mode == "known" else free
-    had_landmark = jnp.any(state.active)
-
-    branch = jnp.where(decision == UPDATE, 1, jnp.where(decision == NEW, 2, 0))
-    state = lax.switch(branch, [
-        lambda s: s,
-        lambda s: ekf.update(s, j, nu, S, Hx, Hl, R),
-        lambda s: ekf.initialise(s, model.meas, free, z, R, new_id.astype(jnp.int32)),
-    ], state)
-    is_upd = decision == UPDATE
-    seen = (decision != NONE) & had_landmark
-    nis = jnp.where(seen, stats.d[j], 0.0)
-    innov = jnp.where(seen, nu, 0.0)
-    nll = jnp.where(is_upd, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)
-    slot = jnp.where(is_upd, j, jnp.where(decision == NEW, free, -1)).astype(jnp.int32)
-    return state, (innov, nis, nll, decision, slot)
+    observe = make_observe(model.meas, model.assoc.mode)
+    (mean, cov, active, ids), outs = observe(state.mean, state.cov, z, R, state.active, state.ids, mask,
+                                             zid, model.gates)
+    return SlamState(mean, cov, active, ids), outs
 
 
 def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
@@ -112,17 +63,23 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
     pose_cov_rate = model.noise.pose_cov_rate()          # loop-invariant: once per group
 
     def sub(c, s):
-        x, Pxx, Pxl, a = c
+        x, Pxx, F, a = c
         dt_k, u_k, ucov_k, valid_k = s
         u2, a2 = model.controls(u_k, dt_k, a)
-        new = ekf.predict_blocks(x, Pxx, Pxl, model.motion, u2, dt_k, model.control_cov(u2, dt_k, ucov_k),
-                                 pose_cov_rate) + (a2,)
+        x2, Pxx2, F_k = ekf.predict_pose(x, Pxx, model.motion, u2, dt_k, model.control_cov(u2, dt_k, ucov_k),
+                                         pose_cov_rate)
+        new = (x2, Pxx2, ekf.mm(F_k, F), a2)
         new = jax.tree_util.tree_map(lambda n, o: jnp.where(valid_k, n, o), new, c)
         return new, (new[0], new[1])
 
-    c0 = (state.mean[:3], state.cov[:3, :3], state.cov[:3, 3:], aux)
-    (x, Pxx, Pxl, aux), (poses, pcovs) = lax.scan(sub, c0, (dt, u, ucov, valid))
-    state = ekf.with_pose_blocks(state, x, Pxx, Pxl)
+    # The sub-steps carry the pose block and the product of the motion Jacobians;
+    # the (3, 2N) cross-covariance is moved once per group: Pxl' = (F_K ... F_1) Pxl.
+    c0 = (state.mean[:3], state.cov[:3, :3], jnp.eye(3, dtype=state.cov.dtype), aux)
+    # Rematerialised sub-steps: the backward pass keeps only their (small) carries
+    # instead of a dozen residual arrays per sub-step (measured: ~7 % faster gradient).
+    sub_fn = jax.checkpoint(sub, prevent_cse=False)
+    (x, Pxx, F, aux), (poses, pcovs) = lax.scan(sub_fn, c0, (dt, u, ucov, valid))
+    state = ekf.with_pose_blocks(state, x, Pxx, ekf.mm(F, state.cov[:3, 3:]))
     state, obs_out = _frame(model, state, z, zmask, zid, zcov)
     poses = poses.at[-1].set(state.mean[:3])
     pcovs = pcovs.at[-1].set(state.cov[:3, :3])
@@ -142,8 +99,10 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
         pose0: (3,) initial pose (used when ``state0`` is None).
         state0: an initial SlamState (e.g. carried over from a previous window).
         chunk: if set, a two-level scan whose chunks of ``chunk`` groups are
-            rematerialised in the backward pass (memory ~ G/chunk + chunk states);
-            the groups are padded internally to a multiple of ``chunk``.
+            rematerialised in the backward pass: the gradient stores one (D, D)
+            state per chunk plus the O(D) residuals of one chunk, instead of the
+            O(D) residuals of every observation; the groups are padded
+            internally to a multiple of ``chunk``.
         full_cov: also stack the full joint covariance per step (flat streams only).
         aux0: initial correction state (default ``model.init_aux``), e.g. carried
             over from a previous window with ``state0``.
@@ -159,7 +118,10 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
     if state0 is None:
         state0 = init_state(pose0, model.noise.init_cov(), model.capacity, dtype)
     carry0 = (state0, model.init_aux(dtype) if aux0 is None else aux0)
-    step = jax.checkpoint(lambda c, g: group_step(model, c, g, full_cov), prevent_cse=False)
+    # No per-group rematerialisation: with the hand-written VJP of the observation
+    # core the backward pass keeps only O(D) residuals per observation, so storing
+    # them is cheaper in time and memory than saving every group's (D, D) carry.
+    step = lambda c, g: group_step(model, c, g, full_cov)  # noqa: E731
     T = groups.sub_index.shape[0]
     if chunk is not None:
         G = groups.dt.shape[0]
@@ -179,16 +141,26 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
         ys = jax.tree_util.tree_map(lambda a: a.reshape((G,) + a.shape[2:]), ys)
     poses, pcovs, (innov, nis, nll, decision, slot), covs = ys
     G = poses.shape[0]
-    pose = poses.reshape(G * K, 3)[groups.sub_index]
-    pose_cov = pcovs.reshape(G * K, 3, 3)[groups.sub_index]
+    both = jnp.concatenate([poses.reshape(G * K, 3), pcovs.reshape(G * K, 9)], axis=1)[groups.sub_index]
+    pose, pose_cov = both[:, :3], both[:, 3:].reshape(T, 3, 3)       # one gather of (T, 12) rows
 
     M = groups.max_obs
     rows = jnp.broadcast_to(groups.last_step[:, None], groups.obs_col.shape)
     cols = jnp.where(groups.obs_col >= 0, groups.obs_col, M)            # padding -> dropped
 
+    # Map the (G, M') group observations back to (T, M): one integer scatter of
+    # source indices, then a gather per output (XLA CPU gathers are much
+    # cheaper than five float scatters).
+    target = jnp.where(cols < M, rows * M + cols, T * M).reshape(-1)
+    src = jnp.full((T * M + 1,), -1, jnp.int32).at[target].set(
+        jnp.arange(target.shape[0], dtype=jnp.int32), mode="drop")[:T * M]
+    has = src >= 0
+    src = jnp.maximum(src, 0)
+
     def per_step(a, fill):
-        base = jnp.full((T, M) + a.shape[2:], fill, a.dtype)
-        return base.at[rows, cols].set(a, mode="drop")
+        flat = a.reshape((-1,) + a.shape[2:])[src]
+        keep = has.reshape(has.shape + (1,) * (a.ndim - 2))
+        return jnp.where(keep, flat, jnp.asarray(fill, a.dtype)).reshape((T, M) + a.shape[2:])
 
     out = StepOutputs(pose=pose, pose_cov=pose_cov, innov=per_step(innov, 0), nis=per_step(nis, 0),
                       innov_nll=per_step(nll, 0), decision=per_step(decision, NONE), slot=per_step(slot, -1),

@@ -64,6 +64,19 @@ class RangeBearing(eqx.Module):
         ang = pose[2] + z[1] - self.bearing_offset
         return self.sensor_xy(pose) + z[0] * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
 
+    def inverse_and_jacobians(self, pose, z):
+        """(l (2,), Gx (2, 3), Gz (2, 2)): ``inverse`` and its closed-form Jacobians."""
+        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        ang = pose[2] + z[1] - self.bearing_offset
+        ca, sa = jnp.cos(ang), jnp.sin(ang)
+        lm = jnp.stack([pose[0] + c * self.offset_x - s * self.offset_y + z[0] * ca,
+                        pose[1] + s * self.offset_x + c * self.offset_y + z[0] * sa])
+        one, zero = jnp.ones_like(ca), jnp.zeros_like(ca)
+        Gx = jnp.stack([jnp.stack([one, zero, -s * self.offset_x - c * self.offset_y - z[0] * sa]),
+                        jnp.stack([zero, one, c * self.offset_x - s * self.offset_y + z[0] * ca])])
+        Gz = jnp.stack([jnp.stack([ca, -z[0] * sa]), jnp.stack([sa, z[0] * ca])])
+        return lm, Gx, Gz
+
     def safe_landmark(self, pose):
         """A landmark position 1 m from the sensor: stands in for inactive slots (no 0/0)."""
         return self.sensor_xy(pose) + jnp.array([1.0, 0.0], dtype=pose.dtype)

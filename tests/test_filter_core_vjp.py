@@ -1,0 +1,122 @@
+"""The custom VJP of the observation step equals autodiff of the plain functions
+(``ekf.slot_stats`` + ``ekf.update`` / ``ekf.initialise``), for every decision
+and every differentiable input and output."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dslam.filter import ekf
+from dslam.filter.model import make_gates
+from dslam.filter.observe import LOG_2PI, decide, make_observe
+from dslam.filter.state import NEW, NONE, UPDATE, SlamState
+from dslam.models.measurement import RangeBearing
+
+jax.config.update("jax_enable_x64", True)
+
+N = 4
+D = 3 + 2 * N
+MEAS = RangeBearing(offset_x=0.3, offset_y=-0.1, bearing_offset=0.2)
+
+
+def _state(seed, n_active=2):
+    rng = np.random.default_rng(seed)
+    active = np.arange(N) < n_active
+    A = rng.normal(size=(D, D))
+    P = A @ A.T / D + 0.1 * np.eye(D)
+    mask = np.ones(D, bool)
+    for s in np.flatnonzero(~active):                      # inactive slots: zero rows/columns
+        mask[3 + 2 * s:5 + 2 * s] = False
+    P = P * np.outer(mask, mask)
+    mean = np.where(mask, rng.normal(size=D) * 3, 0.0)
+    mean[:3] = [0.5, -0.3, 0.4]
+    ids = np.where(active, np.arange(N), -1).astype(np.int32)
+    return SlamState(jnp.asarray(mean), jnp.asarray(P), jnp.asarray(active), jnp.asarray(ids))
+
+
+def _plain(mean, P, z, R, active, ids, mask, zid, gates):
+    """Autodiff reference built from the plain functions."""
+    st = SlamState(mean, P, active, ids)
+    stats = ekf.assoc_stats(jax.lax.stop_gradient(st), MEAS, jax.lax.stop_gradient(z), jax.lax.stop_gradient(R))
+    decision, j, free = decide(st, stats, "known", gates, mask, zid)
+    nu, S, d, Hx, Hl = ekf.slot_stats(st, MEAS, z, R, j)
+    branch = jnp.where(decision == UPDATE, 1, jnp.where(decision == NEW, 2, 0))
+    new = jax.lax.switch(branch, [lambda: st, lambda: ekf.update(st, j, nu, S, Hx, Hl, R),
+                                  lambda: ekf.initialise(st, MEAS, free, z, R, jnp.where(zid >= 0, zid, free))])
+    seen = (decision != NONE) & jnp.any(active)
+    nis = jnp.where(seen, d, 0.0)
+    nll = jnp.where(decision == UPDATE, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)
+    return new.mean, new.cov, jnp.where(seen, nu, 0.0), nis, nll, decision
+
+
+def _custom(*args):
+    (mean, P, _, _), (innov, nis, nll, decision, _) = make_observe(MEAS, "known")(*args)
+    return mean, P, innov, nis, nll, decision
+
+
+CASES = {  # name: (state seed, active slots, observation id, mask, expected decision)
+    "update": (0, 2, 1, True, UPDATE),
+    "new": (0, 2, 3, True, NEW),
+    "first": (1, 0, 0, True, NEW),
+    "padded": (0, 2, 1, False, NONE),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_observation_vjp_equals_autodiff(case):
+    seed, n_active, zid, mask, expected = CASES[case]
+    st = _state(seed, n_active)
+    z = jnp.asarray([4.0, 0.3])
+    R = jnp.asarray([[0.04, 0.003], [0.003, 0.002]])
+    gates = make_gates(5.99, 40.0, 1e6)
+    rest = (st.active, st.ids, jnp.asarray(mask), jnp.int32(zid), gates)
+
+    def f(fn):
+        return lambda mean, P, z, R: fn(mean, P, z, R, *rest)[:5]
+
+    out_c, vjp_c = jax.vjp(f(_custom), st.mean, st.cov, z, R)
+    out_p, vjp_p = jax.vjp(f(_plain), st.mean, st.cov, z, R)
+    assert int(_custom(st.mean, st.cov, z, R, *rest)[5]) == expected
+    for a, b in zip(out_c, out_p):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    rng = np.random.default_rng(1)
+    cot = tuple(jnp.asarray(rng.normal(size=np.shape(o))) for o in out_c)
+    for name, gc, gp in zip(["mean", "P", "z", "R"], vjp_c(cot), vjp_p(cot)):
+        if name == "R":                    # symmetric input: only the symmetric part of the cotangent matters
+            gc, gp = 0.5 * (gc + gc.T), 0.5 * (gp + gp.T)
+        np.testing.assert_allclose(gc, gp, rtol=1e-9, atol=1e-10, err_msg=f"{case}: d/d{name}")
+    if expected == UPDATE:                 # the update's VJP is far from the identity's
+        g_P = vjp_c(cot)[1]
+        assert float(jnp.abs(g_P - cot[1]).max()) > 1e-3
+
+
+def test_observation_vmap_of_grad_matches_loop():
+    """Batched over different decisions (the switch becomes a select under vmap)."""
+    st = _state(0, 2)
+    z = jnp.asarray([4.0, 0.3])
+    R = jnp.asarray([[0.04, 0.003], [0.003, 0.002]])
+    gates = make_gates(5.99, 40.0, 1e6)
+    obs = make_observe(MEAS, "known")
+
+    def loss(mean, P, zid, mask):
+        (m, P2, _, _), (innov, nis, nll, _, _) = obs(mean, P, z, R, st.active, st.ids, mask, zid, gates)
+        return jnp.sum(m ** 2) + jnp.sum(jnp.sin(P2)) + jnp.sum(innov) + nis + nll
+
+    zids = jnp.asarray([1, 3, 0], jnp.int32)
+    masks = jnp.asarray([True, True, False])
+    gv = jax.vmap(jax.grad(loss, argnums=(0, 1)), in_axes=(None, None, 0, 0))(st.mean, st.cov, zids, masks)
+    for b in range(3):
+        gs = jax.grad(loss, argnums=(0, 1))(st.mean, st.cov, zids[b], masks[b])
+        for x, y in zip(gv, gs):
+            np.testing.assert_allclose(x[b], y, rtol=1e-12, atol=1e-12)
+
+
+def test_inverse_jacobians_match_autodiff():
+    pose = jnp.asarray([1.0, -2.0, 0.7])
+    z = jnp.asarray([5.0, -0.4])
+    lm, Gx, Gz = MEAS.inverse_and_jacobians(pose, z)
+    aGx, aGz = jax.jacfwd(MEAS.inverse, argnums=(0, 1))(pose, z)
+    np.testing.assert_allclose(lm, MEAS.inverse(pose, z), rtol=1e-14)
+    np.testing.assert_allclose(Gx, aGx, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(Gz, aGz, rtol=1e-12, atol=1e-14)
