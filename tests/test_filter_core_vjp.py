@@ -1,5 +1,5 @@
 """The custom VJP of the observation step equals autodiff of the plain functions
-(``ekf.slot_stats`` + ``ekf.update`` / ``ekf.initialise``), for every decision
+(``ekf.slot_stats`` + ``core.update`` / ``core.initialise``), for every decision
 and every differentiable input and output."""
 
 import jax
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dslam.filter import ekf
+from dslam.filter import core, ekf
 from dslam.filter.model import make_gates
 from dslam.filter.observe import LOG_2PI, decide, make_observe
 from dslam.filter.state import NEW, NONE, UPDATE, SlamState
@@ -42,8 +42,8 @@ def _plain(mean, P, z, R, active, ids, mask, zid, gates):
     decision, j, free = decide(st, stats, "known", gates, mask, zid)
     nu, S, d, Hx, Hl = ekf.slot_stats(st, MEAS, z, R, j)
     branch = jnp.where(decision == UPDATE, 1, jnp.where(decision == NEW, 2, 0))
-    new = jax.lax.switch(branch, [lambda: st, lambda: ekf.update(st, j, nu, S, Hx, Hl, R),
-                                  lambda: ekf.initialise(st, MEAS, free, z, R, jnp.where(zid >= 0, zid, free))])
+    new = jax.lax.switch(branch, [lambda: st, lambda: core.update(st, j, nu, S, Hx, Hl, R),
+                                  lambda: core.initialise(st, MEAS, free, z, R, jnp.where(zid >= 0, zid, free))])
     seen = (decision != NONE) & jnp.any(active)
     nis = jnp.where(seen, d, 0.0)
     nll = jnp.where(decision == UPDATE, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)

@@ -1,7 +1,7 @@
 """The O(D^2) part of one observation: forward functions and their hand-written VJPs.
 
-``_update_fwd`` is the Joseph update of :func:`dslam.filter.ekf.update`,
-``_init_fwd`` the initialisation of :func:`dslam.filter.ekf.initialise`; the
+``_update_fwd`` is the Joseph update, ``_init_fwd`` the initialisation of a new
+landmark (``update`` / ``initialise`` wrap them for a SlamState); the
 ``*_bwd`` functions are their vector-Jacobian products, written out so that the
 backward pass of an update is two (6, D) x (D, D) products and a few O(D) row
 updates (autodiff of the same code emits several hundred small XLA operations
@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from dslam.filter.ekf import _sym, chol2, inv2, mm
+from dslam.filter.state import SlamState
 from dslam.models.geometry import wrap_angle
 
 
@@ -41,7 +42,14 @@ def update_rows(P, j):
 
 
 def _update_fwd(mean, P, rows, nu, S, Hx, Hl):
-    """Joseph update (as ``ekf.update``) given ``rows = update_rows(P, j)``."""
+    """Joseph-form EKF update given ``rows = update_rows(P, j)`` and innovation ``nu``, S.
+
+    H = [Hx (2,3) at the pose, Hl (2,2) at slot j], S = H P H^T + R, K = P H^T S^-1.
+    The Joseph form (I - K H) P (I - K H)^T + K R K^T equals, for any gain K,
+    P - K (P H^T)^T - (P H^T) K^T + K S K^T; with S = C C^T and W = K C that is
+    P - K G - G^T K^T + W W^T (G = H P), which is evaluated in one O(D^2) pass and
+    is exactly symmetric by construction (no explicit symmetrisation needed).
+    """
     Gt = mm(Hx, rows[:3]) + mm(Hl, rows[3:])                          # (2, D) = H P
     Kt = mm(inv2(S), Gt)                                              # (2, D) = K^T
     C = chol2(S)
@@ -53,7 +61,11 @@ def _update_fwd(mean, P, rows, nu, S, Hx, Hl):
 
 
 def _init_fwd(mean, P, free, lm, Gx, Gz, R):
-    """Initialisation of slot ``free`` (as ``ekf.initialise``) given lm = g(pose, z) and its Jacobians."""
+    """Put landmark ``lm`` = g(pose, z) into the empty slot ``free``, given the Jacobians of g.
+
+    P_ll = Gx P_xx Gx^T + Gz R Gz^T; P_l,* = Gx P_x,* (cross-covariances with the
+    pose and every landmark).
+    """
     i0 = _index(free)
     zero = jnp.zeros((), jnp.int32)
     Px = P[:3, :]
@@ -63,6 +75,21 @@ def _init_fwd(mean, P, free, lm, Gx, Gz, R):
     P = lax.dynamic_update_slice(P, new_rows.T, (zero, i0))
     P = lax.dynamic_update_slice(P, Pll, (i0, i0))
     return lax.dynamic_update_slice(mean, lm, (i0,)), P
+
+
+def update(state: SlamState, j, nu, S, Hx, Hl, R) -> SlamState:
+    """Joseph update of slot ``j`` of ``state`` (plain JAX; ``R`` is already in S)."""
+    mean, P = _update_fwd(state.mean, state.cov, update_rows(state.cov, j), nu, S, Hx, Hl)
+    return state._replace(mean=mean, cov=P)
+
+
+def initialise(state: SlamState, meas, j, z, R, lm_id) -> SlamState:
+    """Put a new landmark from observation ``z`` (2,) into the empty slot ``j`` (plain JAX;
+    the inverse model's Jacobians by ``jax.jacfwd``)."""
+    pose = state.mean[:3]
+    Gx, Gz = jax.jacfwd(meas.inverse, argnums=(0, 1))(pose, z)
+    mean, P = _init_fwd(state.mean, state.cov, j, meas.inverse(pose, z), Gx, Gz, R)
+    return SlamState(mean, P, state.active.at[j].set(True), state.ids.at[j].set(lm_id))
 
 
 def _update_bwd(g_mean, g_P, j, nu, S, Hx, Hl, rows):

@@ -15,7 +15,6 @@ import jax.numpy as jnp
 from jax import lax
 
 from dslam.filter.state import SlamState
-from dslam.models.geometry import wrap_angle
 from dslam.models.measurement import innovation
 
 BIG = 1e30  # stands for "no landmark" in distance comparisons (finite: no inf * 0 in gradients)
@@ -29,10 +28,6 @@ def mm(a, b):
     """Matrix product of small matrices (..., n, k) @ (..., k, m) as a broadcast
     multiply-sum: XLA fuses it into one loop instead of many tiny dot calls."""
     return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
-
-
-def mT(a):
-    return jnp.swapaxes(a, -1, -2)
 
 
 def inv2(S):
@@ -140,8 +135,9 @@ def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
 def slot_stats(state: SlamState, meas, z, R, j):
     """``assoc_stats`` of slot ``j`` only: (nu (2,), S (2, 2), d (), Hx (2, 3), Hl (2, 2)).
 
-    Plain matrix products; with :func:`update` and :func:`initialise` it is the
-    autodiff reference that the custom VJP of :mod:`dslam.filter.observe` is tested against.
+    Plain matrix products; with :func:`dslam.filter.core.update` and
+    :func:`dslam.filter.core.initialise` it is the autodiff reference that the
+    custom VJP of :mod:`dslam.filter.observe` is tested against.
     """
     pose = state.mean[:3]
     i0 = (3 + 2 * j).astype(jnp.int32)
@@ -158,11 +154,6 @@ def slot_stats(state: SlamState, meas, z, R, j):
     return nu, S, d, Hx, Hl
 
 
-def _slot_rows(M, j):
-    """Rows 3+2j, 3+2j+1 of ``M`` (D, D) -> (2, D) (contiguous; = the columns, by symmetry)."""
-    return lax.dynamic_slice_in_dim(M, 3 + 2 * j, 2, axis=0)
-
-
 def chol2(S):
     """Lower Cholesky factor of a symmetric positive definite 2x2 matrix."""
     l00 = jnp.sqrt(S[0, 0])
@@ -170,44 +161,3 @@ def chol2(S):
     l11 = jnp.sqrt(S[1, 1] - l10 * l10)
     zero = jnp.zeros_like(l00)
     return jnp.stack([jnp.stack([l00, zero]), jnp.stack([l10, l11])])
-
-
-def update(state: SlamState, j, nu, S, Hx, Hl, R) -> SlamState:
-    """Joseph-form EKF update of slot ``j`` with innovation ``nu`` (2,), S (2, 2).
-
-    H = [Hx (2,3) at the pose, Hl (2,2) at slot j], S = H P H^T + R, K = P H^T S^-1.
-    The Joseph form (I - K H) P (I - K H)^T + K R K^T equals, for any gain K,
-    P - K (P H^T)^T - (P H^T) K^T + K S K^T; with S = C C^T and W = K C that is
-    P - K G - G^T K^T + W W^T (G = H P), which is evaluated in one O(D^2) pass and
-    is exactly symmetric by construction (no explicit symmetrisation needed).
-    """
-    P = state.cov
-    Gt = mm(Hx, P[:3, :]) + mm(Hl, _slot_rows(P, j))                 # (2, D) = H P = (P H^T)^T
-    Kt = mm(inv2(S), Gt)                                              # (2, D) = K^T
-    Wt = mm(chol2(S).T, Kt)                                           # (2, D) = (K C)^T
-    mean = state.mean + nu[0] * Kt[0] + nu[1] * Kt[1]
-    mean = mean.at[2].set(wrap_angle(mean[2]))
-    outer = lambda a, b: a[0][:, None] * b[0][None, :] + a[1][:, None] * b[1][None, :]  # noqa: E731
-    P = P - (outer(Kt, Gt) + outer(Gt, Kt)) + outer(Wt, Wt)
-    return state._replace(mean=mean, cov=P)
-
-
-def initialise(state: SlamState, meas, j, z, R, lm_id) -> SlamState:
-    """Put a new landmark from observation ``z`` (2,) into the empty slot ``j``.
-
-    l = g(pose, z) (inverse observation model); P_ll = Gx P_xx Gx^T + Gz R Gz^T;
-    P_l,* = Gx P_x,* (cross-covariances with the pose and every landmark).
-    """
-    pose = state.mean[:3]
-    lm = meas.inverse(pose, z)
-    Gx, Gz = jax.jacfwd(meas.inverse, argnums=(0, 1))(pose, z)
-    P = state.cov
-    rows = mm(Gx, P[:3, :])                                           # (2, D), zero at slot j
-    Pll = mm(mm(Gx, P[:3, :3]), Gx.T) + mm(mm(Gz, R), Gz.T)
-    i0 = (3 + 2 * j).astype(jnp.int32)
-    zero = jnp.zeros((), jnp.int32)
-    P = lax.dynamic_update_slice(P, rows, (i0, zero))
-    P = lax.dynamic_update_slice(P, rows.T, (zero, i0))
-    P = lax.dynamic_update_slice(P, _sym(Pll), (i0, i0))
-    mean = lax.dynamic_update_slice(state.mean, lm, (i0,))
-    return SlamState(mean, P, state.active.at[j].set(True), state.ids.at[j].set(lm_id))

@@ -8,7 +8,7 @@ the five covariance rows the update reads) instead of the ~60 that autodiff
 stacks through the scans, recomputes the O(1) measurement algebra with
 ``jax.vjp`` (so model-specific second derivatives stay automatic) and applies
 the hand-written O(D^2) VJPs of :mod:`dslam.filter.core`. Tests compare it with
-autodiff of the plain ``ekf.update`` / ``ekf.initialise`` / ``ekf.slot_stats``.
+autodiff of the plain ``core.update`` / ``core.initialise`` / ``ekf.slot_stats``.
 
 The association decision carries no gradient; the update it selects does.
 """

@@ -17,7 +17,7 @@ from jax import lax
 from dslam.filter import ekf
 from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
-from dslam.filter.observe import decide, make_observe  # noqa: F401  (decide: re-exported)
+from dslam.filter.observe import make_observe
 from dslam.filter.state import NONE, FilterResult, SlamState, StepOutputs, init_state
 
 
