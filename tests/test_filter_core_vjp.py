@@ -1,6 +1,7 @@
-"""The custom VJP of the observation step equals autodiff of the plain functions
-(``ekf.slot_stats`` + ``core.update`` / ``core.initialise``), for every decision
-and every differentiable input and output."""
+"""The observation step (the low-rank update / initialisation) and its custom VJP
+equal the dense textbook formulas (``ekf.slot_stats`` + ``core.update`` /
+``core.initialise``) and their autodiff, for every decision and every
+differentiable input and output."""
 
 import jax
 import jax.numpy as jnp
@@ -83,8 +84,8 @@ def test_observation_vjp_equals_autodiff(case):
     rng = np.random.default_rng(1)
     cot = tuple(jnp.asarray(rng.normal(size=np.shape(o))) for o in out_c)
     for name, gc, gp in zip(["mean", "P", "z", "R"], vjp_c(cot), vjp_p(cot)):
-        if name == "R":                    # symmetric input: only the symmetric part of the cotangent matters
-            gc, gp = 0.5 * (gc + gc.T), 0.5 * (gp + gp.T)
+        if name in ("P", "R"):             # symmetric inputs: only the symmetric part of the cotangent
+            gc, gp = 0.5 * (gc + gc.T), 0.5 * (gp + gp.T)   # matters (P's tangents are always symmetric)
         np.testing.assert_allclose(gc, gp, rtol=1e-9, atol=1e-10, err_msg=f"{case}: d/d{name}")
     if expected == UPDATE:                 # the update's VJP is far from the identity's
         g_P = vjp_c(cot)[1]

@@ -1,9 +1,9 @@
 """EKF-SLAM building blocks on a fixed-capacity state (pure JAX functions).
 
 All functions exploit the sparsity of the models: prediction touches only the
-pose rows/columns (O(D)); an update is a rank-2 Joseph-form correction (O(D^2));
-an initialisation writes one block row/column (O(D)). No (D, D) matrix product
-is ever formed.
+pose rows/columns (O(D)); an update or an initialisation is one low-rank
+correction of P (O(D^2), :mod:`dslam.filter.core`). No (D, D) matrix product is
+ever formed.
 """
 
 from __future__ import annotations
@@ -153,11 +153,3 @@ def slot_stats(state: SlamState, meas, z, R, j):
     d = nu @ (inv2(S) @ nu)
     return nu, S, d, Hx, Hl
 
-
-def chol2(S):
-    """Lower Cholesky factor of a symmetric positive definite 2x2 matrix."""
-    l00 = jnp.sqrt(S[0, 0])
-    l10 = S[1, 0] / l00
-    l11 = jnp.sqrt(S[1, 1] - l10 * l10)
-    zero = jnp.zeros_like(l00)
-    return jnp.stack([jnp.stack([l00, zero]), jnp.stack([l10, l11])])

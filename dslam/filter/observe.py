@@ -1,14 +1,16 @@
 """One observation of a frame: associate, then update / initialise / skip.
 
 ``make_observe(meas, mode)`` returns the observation step as a function with a
-custom VJP. Forward it is the textbook sequence (statistics against every slot,
-the association decision, then the Joseph update or the initialisation). Its
-backward pass keeps three residual arrays per observation (ints, 11 floats and
-the five covariance rows the update reads) instead of the ~60 that autodiff
-stacks through the scans, recomputes the O(1) measurement algebra with
-``jax.vjp`` (so model-specific second derivatives stay automatic) and applies
-the hand-written O(D^2) VJPs of :mod:`dslam.filter.core`. Tests compare it with
-autodiff of the plain ``core.update`` / ``core.initialise`` / ``ekf.slot_stats``.
+custom VJP. Forward it is the textbook sequence: statistics against every slot,
+the association decision, then the Joseph update or the initialisation, both as
+the one low-rank step of :mod:`dslam.filter.core`. A padded observation computes
+nothing (a cond) and a discarded one skips the O(D^2) pass. The backward pass
+keeps three residual arrays per observation (9 ints, 11 floats and the five
+covariance rows the update reads) instead of the ~60 that autodiff stacks
+through the scans, recomputes the O(1) and O(D) algebra with ``jax.vjp`` (so
+model-specific second derivatives stay automatic) and applies the hand-written
+VJP of the O(D^2) step. Tests compare it with autodiff of the dense textbook
+``core.update`` / ``core.initialise`` and ``ekf.slot_stats``.
 
 The association decision carries no gradient; the update it selects does.
 """
@@ -85,10 +87,19 @@ def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R):
     return (nu, S, Hx, Hl, lm_new, Gx, Gz), (jnp.where(seen, nu, 0.0), nis, nll)
 
 
-def _small_zeros(dtype):
-    """Zeros shaped like ``_small``'s outputs (padded observations)."""
-    z = lambda *shape: jnp.zeros(shape, dtype)  # noqa: E731
-    return (z(2), z(2, 2), z(2, 3), z(2, 2), z(2), z(2, 3), z(2, 2)), (z(2), z(), z())
+def _factors(is_upd, is_new, rows, i0_free, nu, S, Hx, Hl, lm_new, Gx, Gz, R):
+    """(W, Q, a) of :func:`dslam.filter.core.lowrank_apply` for the decision (zeros: no change).
+
+    A switch over O(D) factors: unbatched only the taken branch runs; under ``vmap``
+    (decisions differ across a sweep) all three run and the (2, D) results are
+    selected, never a (D, D) covariance.
+    """
+    D = rows.shape[1]
+    z2 = jnp.zeros((2, D), rows.dtype)
+    branch = jnp.where(is_upd, 1, jnp.where(is_new, 2, 0))
+    return lax.switch(branch, [lambda: (z2, z2, jnp.zeros(2, rows.dtype)),
+                               lambda: core.update_factors(rows, nu, S, Hx, Hl),
+                               lambda: core.init_factors(rows, i0_free, lm_new, Gx, Gz, R)])
 
 
 def _blocks(rows, i0):
@@ -106,89 +117,109 @@ def make_observe(meas, mode: str):
     cov, z and R.
     """
 
-    def forward(mean, P, z, R, active, ids, mask, zid, gates, skip_padding):
-        def associate():
-            state = SlamState(mean, P, active, ids)
-            stats = ekf.assoc_stats(state, meas, z, R)
-            decision, j, free = decide(state, stats, mode, gates, mask, zid)
-            seen = (decision != NONE) & jnp.any(active)
-            i0 = core._index(j)
-            flags = (active[j], seen, decision == UPDATE)
-            small = _small(meas, flags, mean[:3], lax.dynamic_slice(mean, (i0,), (2,)),
-                           *_blocks(core.update_rows(P, j), i0), z, R)
-            return (decision, j, free, seen), small
+    # Residuals of one observation: ints (9,) = [changed, j, free, active_j, seen,
+    # is_update, is_new, decision, mask], floats (11,) = [pose, lm_j, z, R], and the
+    # five rows of P that the update reads (5, D).
 
-        def padding():                             # a padded observation: nothing to compute
-            zero = jnp.zeros((), jnp.int32)
-            return (jnp.int32(NONE), zero, zero, jnp.zeros((), bool)), _small_zeros(P.dtype)
-
-        (decision, j, free, seen), ((nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll)) = \
-            (lax.cond(mask, associate, padding) if skip_padding else associate())
+    def associate(mean, P, z, R, active, ids, mask, zid, gates):
+        state = SlamState(mean, P, active, ids)
+        stats = ekf.assoc_stats(state, meas, z, R)
+        decision, j, free = decide(state, stats, mode, gates, mask, zid)
+        seen = (decision != NONE) & jnp.any(active)
         is_upd, is_new = decision == UPDATE, decision == NEW
         i0 = core._index(j)
         rows = core.update_rows(P, j)
         pose, lm_j = mean[:3], lax.dynamic_slice(mean, (i0,), (2,))
         flags = (active[j], seen, is_upd)
-        branch = jnp.where(is_upd, 1, jnp.where(is_new, 2, 0)).astype(jnp.int32)
-        mean2, P2 = lax.switch(branch, [
-            lambda: (mean, P),
-            lambda: core._update_fwd(mean, P, rows, nu, S, Hx, Hl),
-            lambda: core._init_fwd(mean, P, free, lm_new, Gx, Gz, R),
-        ])
+        (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll) = _small(meas, flags, pose, lm_j,
+                                                                    *_blocks(rows, i0), z, R)
+        W, Q, a = _factors(is_upd, is_new, rows, core._index(free), nu, S, Hx, Hl, lm_new, Gx, Gz, R)
+        ints = jnp.stack([(is_upd | is_new).astype(jnp.int32), j, free, flags[0].astype(jnp.int32),
+                          seen.astype(jnp.int32), is_upd.astype(jnp.int32), is_new.astype(jnp.int32),
+                          decision, mask.astype(jnp.int32)])
+        floats = jnp.concatenate([pose, lm_j, z, R.reshape(4)])
+        return (W, Q, a), (innov, nis, nll), (ints, floats, rows)
+
+    def no_association(mean, P, z, R, active, ids, mask, zid, gates):
+        D = P.shape[0]
+        z2, zero = jnp.zeros((2, D), P.dtype), jnp.zeros((), P.dtype)
+        ints = jnp.zeros(9, jnp.int32)
+        return (z2, z2, jnp.zeros(2, P.dtype)), (jnp.zeros(2, P.dtype), zero, zero), \
+            (ints, jnp.zeros(11, P.dtype), jnp.zeros((5, D), P.dtype))
+
+    def apply(mean, P, active, ids, zid, factors, outs, ints):
+        W, Q, a = factors
+        j, free, is_upd, is_new, decision = ints[1], ints[2], ints[5] > 0, ints[6] > 0, ints[7]
+        mean2, P2 = core.lowrank_apply(mean, P, W, Q, a, is_upd)
         new_id = (jnp.where(zid >= 0, zid, free) if mode == "known" else free).astype(ids.dtype)
         active2 = active.at[free].set(active[free] | is_new)
         ids2 = ids.at[free].set(jnp.where(is_new, new_id, ids[free]))
         slot = jnp.where(is_upd, j, jnp.where(is_new, free, -1)).astype(jnp.int32)
-        outs = ((mean2, P2, active2, ids2), (innov, nis, nll, decision, slot))
-        ints = jnp.stack([branch, j, free, flags[0].astype(jnp.int32), seen.astype(jnp.int32),
-                          is_upd.astype(jnp.int32)])
-        floats = jnp.concatenate([pose, lm_j, z, R.reshape(4)])
-        return outs, (ints, floats, rows)
+        return (mean2, P2, active2, ids2), outs + (decision, slot)
+
+    def kept(mean, P, active, ids, outs, ints):
+        return (mean, P, active, ids), outs + (ints[7], jnp.int32(-1))
 
     @jax.custom_vjp
-    def observe(mean, P, z, R, active, ids, mask, zid, gates):
-        # Not differentiated: padded observations skip the association (a cond).
-        return forward(mean, P, z, R, active, ids, mask, zid, gates, True)[0]
+    def observe(*args):
+        # Not differentiated: a padded observation computes nothing, and a discarded
+        # one (ambiguous, rejected, dropped) skips the O(D^2) pass.
+        mean, P, z, R, active, ids, mask, zid, gates = args
+        factors, outs, (ints, _, _) = lax.cond(mask, lambda: associate(*args), lambda: no_association(*args))
+        return lax.cond(ints[0] > 0, lambda: apply(mean, P, active, ids, zid, factors, outs, ints),
+                        lambda: kept(mean, P, active, ids, outs, ints))
 
-    def fwd(mean, P, z, R, active, ids, mask, zid, gates):
-        # Differentiated: no cond (with it XLA's gradient program is ~1.6x slower on CPU).
-        return forward(mean, P, z, R, active, ids, mask, zid, gates, False)
+    def fwd(*args):
+        # Differentiated: the same without the second cond (an O(D^2) pass with zero
+        # factors is cheaper in XLA's gradient program than a cond over P).
+        mean, P, z, R, active, ids, mask, zid, gates = args
+        factors, outs, res = lax.cond(mask, lambda: associate(*args), lambda: no_association(*args))
+        return apply(mean, P, active, ids, zid, factors, outs, res[0]), res
 
-    def bwd(res, g):
+    def bwd_full(res, g):
         ints, floats, rows = res
         (g_mean, g_P, _, _), (g_innov, g_nis, g_nll, _, _) = g
-        branch, j, free = ints[0], ints[1], ints[2]
-        flags = (ints[3] > 0, ints[4] > 0, ints[5] > 0)
+        changed, j, free = ints[0] > 0, ints[1], ints[2]
+        is_upd, is_new = ints[5] > 0, ints[6] > 0
+        flags = (ints[3] > 0, ints[4] > 0, is_upd)
         pose, lm_j, z, R = floats[:3], floats[3:5], floats[5:7], floats[7:11].reshape(2, 2)
-        i0 = core._index(j)
+        i0, i0f = core._index(j), core._index(free)
         small_in = (pose, lm_j) + _blocks(rows, i0) + (z, R)
-        ((nu, S, Hx, Hl, lm_new, Gx, Gz), _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a), *small_in)
+        (big_in, _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a), *small_in)
 
-        def zeros_like_all():
-            return tuple(jnp.zeros_like(a) for a in (nu, S, Hx, Hl, lm_new, Gx, Gz, R))
+        def unchanged_bwd():
+            return (g_mean, g_P, jnp.zeros_like(rows)) + tuple(jnp.zeros_like(a) for a in big_in + (R,))
 
-        def none():
-            return (g_mean, g_P) + zeros_like_all()
+        def changed_bwd():
+            (W, Q, a), f_vjp = jax.vjp(lambda rows, *small: _factors(is_upd, is_new, rows, i0f, *small),
+                                       rows, *big_in, R)
+            gW, gQ, ga = core.lowrank_bwd(g_mean, g_P, W, Q, a)
+            # A new landmark overwrites its slot: nothing flows to the old (zero) values.
+            keep = jnp.where(is_new, 0.0, 1.0).astype(g_P.dtype)
+            gm = lax.dynamic_update_slice(g_mean, keep * lax.dynamic_slice(g_mean, (i0f,), (2,)), (i0f,))
+            gP = lax.dynamic_update_slice_in_dim(g_P, keep * core._rows(g_P, i0f), i0f, axis=0)
+            gP = lax.dynamic_update_slice_in_dim(
+                gP, keep * lax.dynamic_slice_in_dim(gP, i0f, 2, axis=1), i0f, axis=1)
+            return (gm, gP) + f_vjp((gW, gQ, ga))
 
-        def upd():
-            gm, gP, gnu, gS, gHx, gHl = core._update_bwd(g_mean, g_P, j, nu, S, Hx, Hl, rows)
-            zr = zeros_like_all()
-            return (gm, gP, gnu, gS, gHx, gHl) + zr[4:]
-
-        def init():
-            gm, gP, glm, gGx, gGz, gR = core._init_bwd(g_mean, g_P, free, Gx, Gz, R, rows[:3])
-            return (gm, gP) + zeros_like_all()[:4] + (glm, gGx, gGz, gR)
-
-        gm, gP, gnu, gS, gHx, gHl, glm, gGx, gGz, gR = lax.switch(branch, [none, upd, init])
+        gm, gP, g_rows, gnu, gS, gHx, gHl, glm, gGx, gGz, gR = lax.cond(changed, changed_bwd, unchanged_bwd)
         g_pose, g_lm, g_Pxx, g_Pxl, g_Pll, g_z, g_R = small_vjp(((gnu, gS, gHx, gHl, glm, gGx, gGz),
                                                                  (g_innov, g_nis, g_nll)))
         gm = gm.at[:3].add(g_pose)
         gm = lax.dynamic_update_slice(gm, lax.dynamic_slice(gm, (i0,), (2,)) + g_lm, (i0,))
-        gP = gP.at[:3, :3].add(g_Pxx)
-        zero = jnp.zeros((), jnp.int32)
-        gP = lax.dynamic_update_slice(gP, lax.dynamic_slice(gP, (zero, i0), (3, 2)) + g_Pxl, (zero, i0))
-        gP = lax.dynamic_update_slice(gP, lax.dynamic_slice(gP, (i0, i0), (2, 2)) + g_Pll, (i0, i0))
+        # The blocks' cotangents join the rows' before they are added into gP (two row writes).
+        g_rows = g_rows.at[:3, :3].add(g_Pxx)
+        g_rows = lax.dynamic_update_slice_in_dim(
+            g_rows, lax.dynamic_slice_in_dim(g_rows, i0, 2, axis=1) + jnp.concatenate([g_Pxl, g_Pll]), i0, axis=1)
+        gP = gP.at[:3, :].add(g_rows[:3])
+        gP = lax.dynamic_update_slice_in_dim(gP, core._rows(gP, i0) + g_rows[3:], i0, axis=0)
         return (gm, gP, g_z, gR + g_R, None, None, None, None, None)
+
+    def bwd(res, g):
+        (g_mean, g_P, _, _), _ = g
+        ints = res[0]
+        zeros = (jnp.zeros(2, g_P.dtype), jnp.zeros((2, 2), g_P.dtype), None, None, None, None, None)
+        return lax.cond(ints[8] > 0, lambda: bwd_full(res, g), lambda: (g_mean, g_P) + zeros)
 
     observe.defvjp(fwd, bwd)
     return observe
