@@ -58,6 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
+    if argv is None:            # the console script (not a call from Python): one XLA thread unless
+        from dslam.experiments.cpus import pin_cpus   # DSLAM_CPUS says otherwise (dslam.experiments.cpus)
+        try:
+            pin_cpus("1", slot=getattr(args, "process_id", None))
+        except ValueError as e:
+            print(f"dslam: error: {e}", file=sys.stderr)
+            return 2
     try:
         return int(args.func(args) or 0)
     except (ConfigError, DataError, FileNotFoundError) as e:

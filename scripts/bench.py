@@ -28,7 +28,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--numpy-repeats", type=int, default=1)
     ap.add_argument("--out", default="results/bench.json")
+    from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
+    add_cpus_argument(ap)
     args = ap.parse_args(argv)
+    cpus = pin_from_arg(args.cpus)          # before JAX starts (one XLA thread; see dslam.experiments.cpus)
 
     import equinox as eqx
     import jax
@@ -98,6 +101,7 @@ def main(argv=None) -> int:
         "dtype": cfg.filter.dtype, "dataset": seq.name, "repeats": args.repeats,
         "targets": {"speedup_vs_numpy": ">= 50", "grad_over_forward": "<= 4", "compile_s": "<= 30"},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "pinned_cpus": cpus,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
                     "platform": platform.platform()},
         "command": "python " + " ".join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:])),

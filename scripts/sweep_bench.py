@@ -56,7 +56,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-xla-tuning", action="store_true",
                     help="keep XLA's default CPU fusions (dslam sweep turns the YNN fusions off)")
     ap.add_argument("--out", default="results/sweep_bench.json")
+    sys.path.insert(0, str(ROOT))
+    from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
+    add_cpus_argument(ap)
     args = ap.parse_args(argv)
+    cpus = pin_from_arg(args.cpus)          # as dslam sweep does; before JAX starts
     if args.devices:
         flags = os.environ.get("XLA_FLAGS", "")
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={args.devices}".strip()
@@ -163,7 +167,7 @@ def main(argv=None) -> int:
         "batched_vs_sequential_max_pose_diff": same,
         "targets": {"speedup_vs_sequential": ">= 4", "speedup_vs_numpy": ">= 100"},
         "timing": "wall clock; batched includes the outputs' copy to the host; compile times excluded",
-        "xla_flags": os.environ.get("XLA_FLAGS", ""), "xla_cpu_tuning": tuning,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "xla_cpu_tuning": tuning, "pinned_cpus": cpus,
         "machine": {"cpus": os.cpu_count(), "loadavg_1min": os.getloadavg()[0], "python": platform.python_version(),
                     "jax": jax.__version__, "platform": platform.platform()},
         "command": "python " + " ".join([sys.argv[0]] + (list(argv) if argv is not None else sys.argv[1:])),

@@ -115,7 +115,11 @@ def main(argv=None) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--out", default=str(ROOT / "results" / "train_memory.json"))
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    sys.path.insert(0, str(ROOT))
+    from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
+    add_cpus_argument(p)
     a = p.parse_args(argv)
+    cpus = None if a.child else pin_from_arg(a.cpus)   # the children inherit it (before JAX starts)
     specs = a.spec or ["carpark", "victoria_park/full"]
     windows = a.window or [2000]
     if a.child:
@@ -145,7 +149,7 @@ def main(argv=None) -> int:
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"data_root": os.environ.get("DSLAM_DATA"), "results": results}, indent=2) + "\n")
+    tmp.write_text(json.dumps({"data_root": os.environ.get("DSLAM_DATA"), "pinned_cpus": cpus, "results": results}, indent=2) + "\n")
     os.replace(tmp, out)
     print(f"[train_memory] wrote {out}")
     return 0
