@@ -71,15 +71,13 @@ def with_pose_blocks(state: SlamState, x, Pxx, Pxl) -> SlamState:
 class AssocStats(NamedTuple):
     """Innovation statistics of one observation against every slot (N leading).
 
-    nu (N, 2), S (N, 2, 2), d (N,) Mahalanobis distance, Hx (N, 2, 3), Hl (N, 2, 2).
+    nu (N, 2), S (N, 2, 2), d (N,) Mahalanobis distance.
     Inactive slots are evaluated at a safe stand-in landmark; mask them with ``active``.
     """
 
     nu: jnp.ndarray
     S: jnp.ndarray
     d: jnp.ndarray
-    Hx: jnp.ndarray
-    Hl: jnp.ndarray
 
 
 def innovation_cov(Hx, Hl, Pxx, Pxl, Pll, R):
@@ -129,7 +127,7 @@ def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
     Pll = jnp.stack([jnp.stack([a, b], -1), jnp.stack([b, d], -1)], -2)   # (N, 2, 2)
     S = innovation_cov(Hx, Hl, P[:3, :3], Pxl, Pll, R)
     nu = innovation(z[None, :], zhat)
-    return AssocStats(nu, S, mahalanobis2(nu, S), Hx, Hl)
+    return AssocStats(nu, S, mahalanobis2(nu, S))
 
 
 def slot_stats(state: SlamState, meas, z, R, j):
