@@ -152,8 +152,9 @@ def make_observe(meas, mode: str):
         j, free, is_upd, is_new, decision = ints[1], ints[2], ints[5] > 0, ints[6] > 0, ints[7]
         mean2, P2 = core.lowrank_apply(mean, P, W, Q, a, is_upd)
         new_id = (jnp.where(zid >= 0, zid, free) if mode == "known" else free).astype(ids.dtype)
-        active2 = active.at[free].set(active[free] | is_new)
-        ids2 = ids.at[free].set(jnp.where(is_new, new_id, ids[free]))
+        at_free = is_new & (jnp.arange(active.shape[0]) == free)     # (N,) selects, not scatters
+        active2 = active | at_free
+        ids2 = jnp.where(at_free, new_id, ids)
         slot = jnp.where(is_upd, j, jnp.where(is_new, free, -1)).astype(jnp.int32)
         return (mean2, P2, active2, ids2), outs + (decision, slot)
 
