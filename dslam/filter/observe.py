@@ -102,6 +102,10 @@ def _factors(is_upd, is_new, rows, i0_free, nu, S, Hx, Hl, lm_new, Gx, Gz, R):
                                lambda: core.init_factors(rows, i0_free, lm_new, Gx, Gz, R)])
 
 
+# Layout of the int residuals of one observation (``ints`` (9,)).
+CHANGED, J, FREE, ACTIVE_J, SEEN, IS_UPD, IS_NEW, DECISION, MASK = range(9)
+
+
 def _blocks(rows, i0):
     """(Pxx, Pxl, Pll) of slot j from its update rows (5, D)."""
     return rows[:3, :3], lax.dynamic_slice_in_dim(rows[:3], i0, 2, axis=1), \
@@ -117,9 +121,8 @@ def make_observe(meas, mode: str):
     cov, z and R.
     """
 
-    # Residuals of one observation: ints (9,) = [changed, j, free, active_j, seen,
-    # is_update, is_new, decision, mask], floats (11,) = [pose, lm_j, z, R], and the
-    # five rows of P that the update reads (5, D).
+    # Residuals of one observation: ints (9,) (layout: CHANGED ... MASK above),
+    # floats (11,) = [pose, lm_j, z, R], and the five rows of P the update reads (5, D).
 
     def associate(mean, P, z, R, active, ids, mask, zid, gates):
         state = SlamState(mean, P, active, ids)
@@ -149,7 +152,8 @@ def make_observe(meas, mode: str):
 
     def apply(mean, P, active, ids, zid, factors, outs, ints):
         W, Q, a = factors
-        j, free, is_upd, is_new, decision = ints[1], ints[2], ints[5] > 0, ints[6] > 0, ints[7]
+        j, free, decision = ints[J], ints[FREE], ints[DECISION]
+        is_upd, is_new = ints[IS_UPD] > 0, ints[IS_NEW] > 0
         mean2, P2 = core.lowrank_apply(mean, P, W, Q, a, is_upd)
         new_id = (jnp.where(zid >= 0, zid, free) if mode == "known" else free).astype(ids.dtype)
         at_free = is_new & (jnp.arange(active.shape[0]) == free)     # (N,) selects, not scatters
@@ -159,7 +163,7 @@ def make_observe(meas, mode: str):
         return (mean2, P2, active2, ids2), outs + (decision, slot)
 
     def kept(mean, P, active, ids, outs, ints):
-        return (mean, P, active, ids), outs + (ints[7], jnp.int32(-1))
+        return (mean, P, active, ids), outs + (ints[DECISION], jnp.int32(-1))
 
     @jax.custom_vjp
     def observe(*args):
@@ -167,7 +171,7 @@ def make_observe(meas, mode: str):
         # one (ambiguous, rejected, dropped) skips the O(D^2) pass.
         mean, P, z, R, active, ids, mask, zid, gates = args
         factors, outs, (ints, _, _) = lax.cond(mask, lambda: associate(*args), lambda: no_association(*args))
-        return lax.cond(ints[0] > 0, lambda: apply(mean, P, active, ids, zid, factors, outs, ints),
+        return lax.cond(ints[CHANGED] > 0, lambda: apply(mean, P, active, ids, zid, factors, outs, ints),
                         lambda: kept(mean, P, active, ids, outs, ints))
 
     def fwd(*args):
@@ -180,9 +184,9 @@ def make_observe(meas, mode: str):
     def bwd_full(res, g):
         ints, floats, rows = res
         (g_mean, g_P, _, _), (g_innov, g_nis, g_nll, _, _) = g
-        changed, j, free = ints[0] > 0, ints[1], ints[2]
-        is_upd, is_new = ints[5] > 0, ints[6] > 0
-        flags = (ints[3] > 0, ints[4] > 0, is_upd)
+        changed, j, free = ints[CHANGED] > 0, ints[J], ints[FREE]
+        is_upd, is_new = ints[IS_UPD] > 0, ints[IS_NEW] > 0
+        flags = (ints[ACTIVE_J] > 0, ints[SEEN] > 0, is_upd)
         pose, lm_j, z, R = floats[:3], floats[3:5], floats[5:7], floats[7:11].reshape(2, 2)
         i0, i0f = core._index(j), core._index(free)
         small_in = (pose, lm_j) + _blocks(rows, i0) + (z, R)
@@ -220,7 +224,7 @@ def make_observe(meas, mode: str):
         (g_mean, g_P, _, _), _ = g
         ints = res[0]
         zeros = (jnp.zeros(2, g_P.dtype), jnp.zeros((2, 2), g_P.dtype), None, None, None, None, None)
-        return lax.cond(ints[8] > 0, lambda: bwd_full(res, g), lambda: (g_mean, g_P) + zeros)
+        return lax.cond(ints[MASK] > 0, lambda: bwd_full(res, g), lambda: (g_mean, g_P) + zeros)
 
     observe.defvjp(fwd, bwd)
     return observe
