@@ -150,45 +150,51 @@ def test_missing_files(tmp_data_root):
         load_utias("utias/MRCLAM_Dataset8/Robot1")
 
 
-def test_bad_rows(tmp_data_root):
-    def nan(files):
-        lines = files["Robot1_Measurement.dat"].splitlines()
-        lines[3] = "0.06 72 nan 0.1"
-        files["Robot1_Measurement.dat"] = "\n".join(lines) + "\n"
-    write_dataset(tmp_data_root, mutate=nan)
-    with pytest.raises(DataError, match="Robot1_Measurement.dat' line 4 field 'range': NaN or inf"):
-        load_utias("utias/MRCLAM_Dataset7/Robot1")
+def _edit_line(name, i, line):
+    """A ``write_dataset`` mutation: line ``i`` of file ``name`` becomes ``line`` (None: deleted)."""
+    def mutate(files):
+        lines = files[name].splitlines()
+        if line is None:
+            del lines[i]
+        else:
+            lines[i] = line
+        files[name] = "\n".join(lines) + "\n"
+    return mutate
 
-    def cols(files):
-        lines = files["Robot1_Odometry.dat"].splitlines()
-        lines[10] = "0.2 0.1"
-        files["Robot1_Odometry.dat"] = "\n".join(lines) + "\n"
-    write_dataset(tmp_data_root, mutate=cols)
-    with pytest.raises(DataError, match="Robot1_Odometry.dat' line 11: 2 columns, expected 3"):
-        load_utias("utias/MRCLAM_Dataset7/Robot1")
 
-    def text(files):
-        files["Landmark_Groundtruth.dat"] = files["Landmark_Groundtruth.dat"].replace("3.0 -1.0", "3.0 abc")
-    write_dataset(tmp_data_root, mutate=text)
-    with pytest.raises(DataError, match="Landmark_Groundtruth.dat' line 4 field 'y': not a number"):
-        load_utias("utias/MRCLAM_Dataset7/Robot1")
+def _replace(name, old, new):
+    def mutate(files):
+        files[name] = files[name].replace(old, new)
+    return mutate
 
-    def skipped_row(files):
-        lines = files["Robot1_Odometry.dat"].splitlines()
-        del lines[50]
-        files["Robot1_Odometry.dat"] = "\n".join(lines) + "\n"
-    write_dataset(tmp_data_root, mutate=skipped_row)
-    with pytest.raises(DataError, match=r"line 51 \(row 50\) field 'time'.*not on the 0.02 s grid"):
-        load_utias("utias/MRCLAM_Dataset7/Robot1")
 
-    write_dataset(tmp_data_root, meas=[(0.5, 72, 1.0, 0.0), (0.3, 72, 1.0, 0.0)])
-    with pytest.raises(DataError, match="Robot1_Measurement.dat' field 'time' goes backwards at row 1"):
-        load_utias("utias/MRCLAM_Dataset7/Robot1")
+def _set_file(name, text):
+    def mutate(files):
+        files[name] = text
+    return mutate
 
-    def empty(files):
-        files["Robot1_Odometry.dat"] = "# nothing\n"
-    write_dataset(tmp_data_root, mutate=empty)
-    with pytest.raises(DataError, match="Robot1_Odometry.dat' has no data rows"):
+
+BAD_ROWS = {  # case: (write_dataset keyword arguments, expected message)
+    "NaN": ({"mutate": _edit_line("Robot1_Measurement.dat", 3, "0.06 72 nan 0.1")},
+            "Robot1_Measurement.dat' line 4 field 'range': NaN or inf"),
+    "columns": ({"mutate": _edit_line("Robot1_Odometry.dat", 10, "0.2 0.1")},
+                "Robot1_Odometry.dat' line 11: 2 columns, expected 3"),
+    "text": ({"mutate": _replace("Landmark_Groundtruth.dat", "3.0 -1.0", "3.0 abc")},
+             "Landmark_Groundtruth.dat' line 4 field 'y': not a number"),
+    "skipped row": ({"mutate": _edit_line("Robot1_Odometry.dat", 50, None)},
+                    r"line 51 \(row 50\) field 'time'.*not on the 0.02 s grid"),
+    "time backwards": ({"meas": [(0.5, 72, 1.0, 0.0), (0.3, 72, 1.0, 0.0)]},
+                       "Robot1_Measurement.dat' field 'time' goes backwards at row 1"),
+    "empty": ({"mutate": _set_file("Robot1_Odometry.dat", "# nothing\n")},
+              "Robot1_Odometry.dat' has no data rows"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_ROWS))
+def test_bad_rows(tmp_data_root, case):
+    kwargs, message = BAD_ROWS[case]
+    write_dataset(tmp_data_root, **kwargs)
+    with pytest.raises(DataError, match=message):
         load_utias("utias/MRCLAM_Dataset7/Robot1")
 
 

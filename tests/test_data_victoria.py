@@ -123,41 +123,44 @@ def test_synthetic_noassoc_reference(tmp_data_root):
     assert seq.meta["feature_fields"] == [("0", "2")]
 
 
-def test_g2o_bad_data(tmp_data_root):
+def _set(i, line):
+    def edit(L):
+        L[i] = line
+    return edit
+
+
+def _drop(i):
+    def edit(L):
+        del L[i]
+    return edit
+
+
+G2O_BAD_LINES = {  # case: (edit of full_lines(), expected message)
+    "short edge": (_set(8, "EDGE_SE2 1 2 1 0 0.1 100 0 0"), "line 9: EDGE_SE2 has 8 fields, expected 11"),
+    "NaN": (_set(9, f"EDGE_SE2_XY 2 3 nan 4 {OBS_INFO}"), "line 10: EDGE_SE2_XY has NaN"),
+    "text": (_set(9, "EDGE_SE2_XY 2 3 x 4 1 0 1"), "line 10: EDGE_SE2_XY has a non-numeric"),
+    "odometry gap": (_drop(11), "no odometry edge from pose 2 to pose 4 .*lines 3 and 5"),
+    "information not PD": (_set(7, "EDGE_SE2 0 1 1 0 0 100 0 0 -500 0 500"),
+                           "line 8: EDGE_SE2 information matrix is not positive definite"),
+    "unknown pose": (lambda L: L.append(f"EDGE_SE2_XY 9 3 1 1 {OBS_INFO}"), "line 15: observation of pose 9"),
+}
+
+
+@pytest.mark.parametrize("case", list(G2O_BAD_LINES))
+def test_g2o_bad_line(tmp_data_root, case):
+    edit, message = G2O_BAD_LINES[case]
+    L = full_lines()
+    edit(L)
+    write(tmp_data_root, "victoriaPark-full.g2o", L)
+    with pytest.raises(DataError, match=message):
+        load_g2o("full")
+
+
+def test_g2o_bad_files(tmp_data_root):
     with pytest.raises(DataError, match="victoriaPark-full.g2o.*DSLAM_DATA"):
         load_g2o("full")
     with pytest.raises(DataError, match="variant"):
         load_g2o("bogus")
-    L = full_lines()
-    L[8] = "EDGE_SE2 1 2 1 0 0.1 100 0 0"
-    write(tmp_data_root, "victoriaPark-full.g2o", L)
-    with pytest.raises(DataError, match="line 9: EDGE_SE2 has 8 fields, expected 11"):
-        load_g2o("full")
-    L = full_lines()
-    L[9] = f"EDGE_SE2_XY 2 3 nan 4 {OBS_INFO}"
-    write(tmp_data_root, "victoriaPark-full.g2o", L)
-    with pytest.raises(DataError, match="line 10: EDGE_SE2_XY has NaN"):
-        load_g2o("full")
-    L = full_lines()
-    L[9] = "EDGE_SE2_XY 2 3 x 4 1 0 1"
-    write(tmp_data_root, "victoriaPark-full.g2o", L)
-    with pytest.raises(DataError, match="line 10: EDGE_SE2_XY has a non-numeric"):
-        load_g2o("full")
-    L = full_lines()
-    del L[11]  # the odometry edge 2 -> 4
-    write(tmp_data_root, "victoriaPark-full.g2o", L)
-    with pytest.raises(DataError, match="no odometry edge from pose 2 to pose 4 .*lines 3 and 5"):
-        load_g2o("full")
-    L = full_lines()
-    L[7] = "EDGE_SE2 0 1 1 0 0 100 0 0 -500 0 500"
-    write(tmp_data_root, "victoriaPark-full.g2o", L)
-    with pytest.raises(DataError, match="line 8: EDGE_SE2 information matrix is not positive definite"):
-        load_g2o("full")
-    L = full_lines()
-    L.append(f"EDGE_SE2_XY 9 3 1 1 {OBS_INFO}")
-    write(tmp_data_root, "victoriaPark-full.g2o", L)
-    with pytest.raises(DataError, match="line 15: observation of pose 9"):
-        load_g2o("full")
     write(tmp_data_root, "victoriaPark-full.g2o", ["VERTEX_SE2 0 0 0 0", "VERTEX_XY 1 2 2"])
     with pytest.raises(DataError, match="empty sequence"):
         load_g2o("full")
