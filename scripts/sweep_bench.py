@@ -64,7 +64,6 @@ def main(argv=None) -> int:
     if args.devices:
         flags = os.environ.get("XLA_FLAGS", "")
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={args.devices}".strip()
-    sys.path.insert(0, str(ROOT))
     from dslam.experiments.batch import xla_cpu_tuning
     tuning = None if args.no_xla_tuning else xla_cpu_tuning()  # as dslam sweep does; before JAX starts
 

@@ -22,11 +22,15 @@ class RangeBearing(eqx.Module):
     offset_y: float = eqx.field(static=True, default=0.0)
     bearing_offset: float = eqx.field(static=True, default=0.0)
 
+    def _sensor(self, pose):
+        """Sensor position (sx, sy) in the world and its derivative (jx, jy) by the heading."""
+        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        return (pose[0] + c * self.offset_x - s * self.offset_y, pose[1] + s * self.offset_x + c * self.offset_y,
+                -s * self.offset_x - c * self.offset_y, c * self.offset_x - s * self.offset_y)
+
     def sensor_xy(self, pose):
         """(2,) sensor position in the world."""
-        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-        return jnp.stack([pose[0] + c * self.offset_x - s * self.offset_y,
-                          pose[1] + s * self.offset_x + c * self.offset_y])
+        return jnp.stack(self._sensor(pose)[:2])
 
     def predict(self, pose, lm):
         """Expected (range, bearing) (2,) of landmark ``lm`` (2,)."""
@@ -41,17 +45,12 @@ class RangeBearing(eqx.Module):
         Cheaper than ``jax.jacfwd`` inside the association loop; a test checks
         them against autodiff.
         """
-        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-        sx = pose[0] + c * self.offset_x - s * self.offset_y
-        sy = pose[1] + s * self.offset_x + c * self.offset_y
+        sx, sy, jx, jy = self._sensor(pose)          # (jx, jy) = d(sensor)/d(phi)
         dx, dy = lm[0] - sx, lm[1] - sy
         q = dx * dx + dy * dy
         r = jnp.sqrt(q)
         zhat = jnp.stack([r, wrap_angle(jnp.arctan2(dy, dx) - pose[2] + self.bearing_offset)])
         Hl = jnp.stack([jnp.stack([dx / r, dy / r]), jnp.stack([-dy / q, dx / q])])
-        # d(sensor)/d(phi)
-        jx = -s * self.offset_x - c * self.offset_y
-        jy = c * self.offset_x - s * self.offset_y
         one = jnp.ones_like(r)
         Hx = jnp.stack([
             jnp.stack([-Hl[0, 0], -Hl[0, 1], -(Hl[0, 0] * jx + Hl[0, 1] * jy)]),
@@ -66,14 +65,12 @@ class RangeBearing(eqx.Module):
 
     def inverse_and_jacobians(self, pose, z):
         """(l (2,), Gx (2, 3), Gz (2, 2)): ``inverse`` and its closed-form Jacobians."""
-        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        sx, sy, jx, jy = self._sensor(pose)
         ang = pose[2] + z[1] - self.bearing_offset
         ca, sa = jnp.cos(ang), jnp.sin(ang)
-        lm = jnp.stack([pose[0] + c * self.offset_x - s * self.offset_y + z[0] * ca,
-                        pose[1] + s * self.offset_x + c * self.offset_y + z[0] * sa])
+        lm = jnp.stack([sx + z[0] * ca, sy + z[0] * sa])
         one, zero = jnp.ones_like(ca), jnp.zeros_like(ca)
-        Gx = jnp.stack([jnp.stack([one, zero, -s * self.offset_x - c * self.offset_y - z[0] * sa]),
-                        jnp.stack([zero, one, c * self.offset_x - s * self.offset_y + z[0] * ca])])
+        Gx = jnp.stack([jnp.stack([one, zero, jx - z[0] * sa]), jnp.stack([zero, one, jy + z[0] * ca])])
         Gz = jnp.stack([jnp.stack([ca, -z[0] * sa]), jnp.stack([sa, z[0] * ca])])
         return lm, Gx, Gz
 
