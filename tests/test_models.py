@@ -73,3 +73,24 @@ def test_carpark_bearing_convention():
     z = m.predict(jnp.asarray([1.0, 1.0, 0.3]), jnp.asarray([1.0 + 5 * math.cos(0.3), 1.0 + 5 * math.sin(0.3)]))
     assert float(z[0]) == pytest.approx(5.0)
     assert float(z[1]) == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (3.78, 0.5, math.pi / 2)])
+def test_association_innovations_match_predict_then_wrap(offset):
+    """The all-slot innovations (angle between beam and landmark direction, fast atan2) equal
+    ``innovation(z, predict(...))`` with its two wraps, and carry the same Jacobians."""
+    from dslam.models.measurement import innovation
+    jm = RangeBearing(*offset)
+    for _ in range(5):
+        pose = jnp.asarray(RNG.normal(size=3) * [3, 3, 4])
+        lms = pose[:2] + jnp.asarray(RNG.normal(size=(64, 2)) * 8)
+        z = jnp.asarray([RNG.uniform(1, 20), RNG.uniform(-math.pi, math.pi)])
+        nu, Hx, Hl = jm.innovations_and_jacobians(pose, lms, z)
+        zh, Hx2, Hl2 = jax.vmap(jm.predict_and_jacobians, in_axes=(None, 0))(pose, lms)
+        nu2 = innovation(z[None], zh)
+        db = np.abs(np.asarray(nu[:, 1] - nu2[:, 1]))
+        db = np.minimum(db, 2 * math.pi - db)           # +pi and -pi are the same innovation
+        assert db.max() <= 4e-15
+        np.testing.assert_allclose(np.asarray(nu[:, 0]), np.asarray(nu2[:, 0]), rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(np.asarray(Hx), np.asarray(Hx2))
+        np.testing.assert_array_equal(np.asarray(Hl), np.asarray(Hl2))

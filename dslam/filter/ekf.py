@@ -119,14 +119,13 @@ def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
     pose = state.mean[:3]
     lms = state.mean[3:].reshape(N, 2)
     lms = jnp.where(state.active[:, None], lms, meas.safe_landmark(pose)[None, :])
-    zhat, Hx, Hl = jax.vmap(meas.predict_and_jacobians, in_axes=(None, 0))(pose, lms)
+    nu, Hx, Hl = meas.innovations_and_jacobians(pose, lms, z)
     P = state.cov
     Pxl = P[:3, 3:].reshape(3, N, 2).transpose(1, 0, 2)            # (N, 3, 2)
     dg, off = jnp.diagonal(P)[3:], jnp.diagonal(P, offset=1)[3:]
     a, b, d = dg[0::2], off[0::2], dg[1::2]                        # the (2, 2) diagonal blocks
     Pll = jnp.stack([jnp.stack([a, b], -1), jnp.stack([b, d], -1)], -2)   # (N, 2, 2)
     S = innovation_cov(Hx, Hl, P[:3, :3], Pxl, Pll, R)
-    nu = innovation(z[None, :], zhat)
     return AssocStats(nu, S, mahalanobis2(nu, S))
 
 

@@ -7,6 +7,7 @@ import math
 import equinox as eqx
 import jax.numpy as jnp
 
+from dslam.models import fastmath
 from dslam.models.geometry import wrap_angle
 
 
@@ -57,6 +58,27 @@ class RangeBearing(eqx.Module):
             jnp.stack([-Hl[1, 0], -Hl[1, 1], -(Hl[1, 0] * jx + Hl[1, 1] * jy) - one]),
         ])
         return zhat, Hx, Hl
+
+    def innovations_and_jacobians(self, pose, lms, z):
+        """(nu (N, 2), Hx (N, 2, 3), Hl (N, 2, 2)) of observation z (2,) against landmarks lms (N, 2).
+
+        The association's statistics for every slot, vectorisable: the bearing
+        innovation is the angle from the landmark direction d to the measured beam
+        u = (cos, sin)(phi + z_b - bearing_offset), ``atan2(d x u, d . u)``, already in
+        [-pi, pi] (no wraps), with :func:`dslam.models.fastmath.atan2`. Equals
+        ``innovation(z, predict_and_jacobians(pose, l)[0])`` to a few ulp (tested).
+        """
+        sx, sy, jx, jy = self._sensor(pose)
+        dx, dy = lms[:, 0] - sx, lms[:, 1] - sy
+        q = dx * dx + dy * dy
+        r = jnp.sqrt(q)
+        su, cu = fastmath.sincos(pose[2] + z[1] - self.bearing_offset)
+        nu = jnp.stack([z[0] - r, fastmath.atan2(dx * su - dy * cu, dx * cu + dy * su)], -1)
+        h00, h01, h10, h11 = dx / r, dy / r, -dy / q, dx / q
+        Hl = jnp.stack([jnp.stack([h00, h01], -1), jnp.stack([h10, h11], -1)], -2)
+        Hx = jnp.stack([jnp.stack([-h00, -h01, -(h00 * jx + h01 * jy)], -1),
+                        jnp.stack([-h10, -h11, -(h10 * jx + h11 * jy) - 1.0], -1)], -2)
+        return nu, Hx, Hl
 
     def inverse(self, pose, z):
         """Landmark position (2,) from pose (3,) and observation z (2,)."""

@@ -7,7 +7,9 @@ NumPy reference in ``dslam.reference``). Control noise enters through the Jacobi
 
 Discretisation: Ackermann is Euler-integrated over each step (as in the
 reference EKF published with the car-park dataset); the unicycle uses the
-midpoint heading; SE(2) increments compose exactly.
+midpoint heading; SE(2) increments compose exactly. Trigonometry goes through
+:mod:`dslam.models.fastmath` (vectorisable; a few ulp from libm), because a
+vmap-batched sweep evaluates it for every point at every prediction.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
+from dslam.models import fastmath
 from dslam.models.geometry import wrap_angle
 
 
@@ -40,9 +43,9 @@ class Ackermann(eqx.Module):
         L, H, a, b = self.wheelbase, self.encoder_offset, self.laser_forward, self.laser_side
         phi = pose[2]
         v_e, alpha = u[0], u[1]
-        k = jnp.tan(alpha)
+        k = fastmath.tan(alpha)
         v_c = v_e / (1.0 - k * H / L)
-        s, c = jnp.sin(phi), jnp.cos(phi)
+        s, c = fastmath.sincos(phi)
         w = v_c * k / L
         return jnp.stack([v_c * c - w * (a * s + b * c), v_c * s + w * (a * c - b * s), w])
 
@@ -55,9 +58,9 @@ class Ackermann(eqx.Module):
         """(next pose (3,), F = d/dpose (3,3), G = d/du (3,2)) in closed form
         (a test checks them against ``jax.jacfwd``)."""
         L, H, a, b = self.wheelbase, self.encoder_offset, self.laser_forward, self.laser_side
-        s, c = jnp.sin(pose[2]), jnp.cos(pose[2])
+        s, c = fastmath.sincos(pose[2])
         ve, al = u[0], u[1]
-        k = jnp.tan(al)
+        k = fastmath.tan(al)
         den = 1.0 - k * H / L
         vc = ve / den
         A = c - (k / L) * (a * s + b * c)
@@ -86,14 +89,15 @@ class Unicycle(eqx.Module):
     def step(self, pose, u, dt):
         v, w = u[0], u[1]
         m = pose[2] + 0.5 * w * dt
-        new = jnp.stack([pose[0] + v * dt * jnp.cos(m), pose[1] + v * dt * jnp.sin(m), pose[2] + w * dt])
+        sm, cm = fastmath.sincos(m)
+        new = jnp.stack([pose[0] + v * dt * cm, pose[1] + v * dt * sm, pose[2] + w * dt])
         return new.at[2].set(wrap_angle(new[2]))
 
     def step_and_jacobians(self, pose, u, dt):
         """(next pose, F (3,3), G (3,2)) in closed form."""
         v, w = u[0], u[1]
         m = pose[2] + 0.5 * w * dt
-        sm, cm = jnp.sin(m), jnp.cos(m)
+        sm, cm = fastmath.sincos(m)
         new = jnp.stack([pose[0] + v * dt * cm, pose[1] + v * dt * sm, wrap_angle(pose[2] + w * dt)])
         zero, one = jnp.zeros_like(v), jnp.ones_like(v)
         F = jnp.stack([jnp.stack([one, zero, -v * dt * sm]), jnp.stack([zero, one, v * dt * cm]),
@@ -110,13 +114,13 @@ class SE2Odometry(eqx.Module):
     angular_controls: tuple = eqx.field(static=True, default=(2,))
 
     def step(self, pose, u, dt):
-        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        s, c = fastmath.sincos(pose[2])
         new = jnp.stack([pose[0] + c * u[0] - s * u[1], pose[1] + s * u[0] + c * u[1], pose[2] + u[2]])
         return new.at[2].set(wrap_angle(new[2]))
 
     def step_and_jacobians(self, pose, u, dt):
         """(next pose, F (3,3), G (3,3)) in closed form."""
-        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        s, c = fastmath.sincos(pose[2])
         new = jnp.stack([pose[0] + c * u[0] - s * u[1], pose[1] + s * u[0] + c * u[1], wrap_angle(pose[2] + u[2])])
         zero, one = jnp.zeros_like(c), jnp.ones_like(c)
         F = jnp.stack([jnp.stack([one, zero, -s * u[0] - c * u[1]]), jnp.stack([zero, one, c * u[0] - s * u[1]]),
