@@ -1,7 +1,8 @@
 """Sweep benchmark: an N-point car-park noise sweep three ways, in one run.
 
     python scripts/sweep_bench.py [--points 256] [--data carpark|sim] [--chunks 16,32,64,128]
-                                  [--devices K] [--numpy-runs 3] [--out results/sweep_bench.json]
+                                  [--devices K] [--workers K|all] [--numpy-runs 3]
+                                  [--out results/sweep_bench.json]
 
 The N points are the grid of ``configs/sweeps/carpark_noise.yaml`` (speed std, steering
 std, range std, bearing std; 4 x 4 x 4 x 4 = 256, cycled if N > 256). Data: the car park
@@ -15,6 +16,9 @@ simulator's car-park-length sequence (``configs/sim.yaml``, 120 s); the script p
     and reported separately);
 (b) ``sequential_jit``: N calls of the AOT-compiled single run (``compile_filter``),
     each with ``block_until_ready`` (same stream layout);
+(a') ``batched_workers``: the same chunks on ``--workers`` worker processes, one per CPU
+    (:class:`dslam.experiments.workers.WorkerPool`, as ``dslam sweep --workers``); every
+    worker compiles before the timed pass, and a free worker takes the next chunk;
 (c) ``numpy``: the float64 plain-loop reference (``numpy_ekf_slam``); only
     ``--numpy-runs`` runs are timed and the total is extrapolated to N
     (``numpy_runs_timed`` in the JSON).
@@ -46,6 +50,40 @@ def carpark_available() -> bool:
     return all((root / "carpark" / f).is_file() for f in ("data_set.mat", "beac_juan3.mat"))
 
 
+_WORKER_EVALUATORS: dict = {}
+
+
+def worker_chunk(cfgs, batch_size: int, tag: int = 0):
+    """(In a worker process) one batched call of ``cfgs``' filters, as in (a); returns (seconds, pose of
+    row 0, this worker's peak RSS in MB, ``tag``).
+
+    The evaluator (data, stream, compiled executable) is built on the first call and kept."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    jax.config.update("jax_enable_x64", True)
+    from dslam.experiments.batch import BatchEvaluator, device_stream
+    from dslam.experiments.run import load_data
+    from dslam.filter.build import build_model, dtype_of
+    key = batch_size
+    if key not in _WORKER_EVALUATORS:
+        _WORKER_EVALUATORS.clear()
+        seq = load_data(cfgs[0])
+        dtype = dtype_of(cfgs[0])
+        stream = device_stream(seq.steps, dtype, cfgs[0].noise.use_stream_cov)
+        models = [build_model(c).astype(dtype) for c in cfgs]
+        ev = BatchEvaluator(models[0], stream, jnp.asarray(seq.pose0, dtype), batch_size)
+        ev.compile(models[:batch_size])
+        _WORKER_EVALUATORS[key] = ev
+    ev = _WORKER_EVALUATORS[key]
+    dtype = dtype_of(cfgs[0])
+    models = [build_model(c).astype(dtype) for c in cfgs]
+    t0 = time.perf_counter()
+    out = ev(models)
+    seconds = time.perf_counter() - t0
+    return seconds, np.asarray(out.out["pose"][0]), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, tag
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--points", type=int, default=256)
@@ -55,6 +93,9 @@ def main(argv=None) -> int:
     ap.add_argument("--numpy-runs", type=int, default=3, help="NumPy reference runs timed (extrapolated to N)")
     ap.add_argument("--no-xla-tuning", action="store_true",
                     help="keep XLA's default CPU fusions (dslam sweep turns the YNN fusions off)")
+    ap.add_argument("--workers", default="all", metavar="K|all",
+                    help="also time (a) on K worker processes, one per CPU, as `dslam sweep --workers K` "
+                         "(default all: one per CPU; 1 = skip)")
     ap.add_argument("--out", default="results/sweep_bench.json")
     sys.path.insert(0, str(ROOT))
     from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
@@ -127,6 +168,32 @@ def main(argv=None) -> int:
     best_chunk = min(batched, key=lambda k: batched[k]["seconds"])
     batched_s = batched[best_chunk]["seconds"]
 
+    # (a') batched on worker processes, one per CPU (the CPUs this process had before pinning)
+    from dslam.experiments.cpus import allowed_cpus
+    n_workers = len(allowed_cpus()) if str(args.workers).lower() == "all" else int(args.workers)
+    workers = {}
+    worker_cpus = None
+    if n_workers > 1:
+        from dslam.experiments.workers import WorkerPool
+        with WorkerPool(n_workers) as pool:
+            worker_cpus = pool.cpus
+            for c in chunks:
+                bs = min(c, N)
+                tasks = [(cfgs[s:s + bs], bs, s) for s in range(0, N, bs)]
+                list(pool.map(worker_chunk, tasks[:1] * pool.size))     # every worker compiles first
+                t0 = time.perf_counter()
+                res = list(pool.map(worker_chunk, tasks))
+                total = time.perf_counter() - t0
+                workers[bs] = {"seconds": total, "per_point_ms": 1e3 * total / N, "calls": len(tasks),
+                               "busy_s": sum(r[0] for r in res), "worker_peak_rss_mb": max(r[2] for r in res)}
+                if bs == check[0]:              # the first point's trajectory, against (a)
+                    first_w = next(r[1] for r in res if r[3] == 0)
+                    workers[bs]["first_pose_max_diff_vs_a"] = float(np.max(np.abs(first_w - check[1].out["pose"][0])))
+                print(f"[sweep_bench] (a') batched chunk {bs:4d} on {pool.size} workers (CPUs {pool.cpus}): "
+                      f"{total:7.2f} s ({1e3 * total / N:.1f} ms/point)", flush=True)
+    best_wchunk = min(workers, key=lambda k: workers[k]["seconds"]) if workers else None
+    workers_s = workers[best_wchunk]["seconds"] if workers else None
+
     # (b) sequential jitted single runs
     fn, seq_compile_s = compile_filter(models[0], stream, pose0)
     jax.block_until_ready(fn(models[0], stream, pose0))
@@ -157,6 +224,10 @@ def main(argv=None) -> int:
         "points": N, "batched_s": batched_s, "sequential_jit_s": sequential_s, "numpy_s": numpy_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "speedup_vs_sequential": sequential_s / batched_s, "speedup_vs_numpy": numpy_s / batched_s,
+        "workers": n_workers if workers else 1, "worker_cpus": worker_cpus, "batched_workers_s": workers_s,
+        "workers_chunk_size": best_wchunk, "workers_chunks_tried": {str(k): v for k, v in workers.items()},
+        "speedup_vs_sequential_workers": sequential_s / workers_s if workers else None,
+        "speedup_vs_numpy_workers": numpy_s / workers_s if workers else None,
         "chunk_size": best_chunk, "chunks_tried": {str(k): v for k, v in batched.items()},
         "batched_compile_s": batched[best_chunk]["compile_s"], "sequential_compile_s": seq_compile_s,
         "numpy_runs_timed": k, "numpy_timed_s": numpy_timed, "numpy_extrapolated": k < N,
@@ -165,7 +236,9 @@ def main(argv=None) -> int:
         "capacity": base.filter.capacity, "dtype": base.filter.dtype,
         "batched_vs_sequential_max_pose_diff": same,
         "targets": {"speedup_vs_sequential": ">= 4", "speedup_vs_numpy": ">= 100"},
-        "timing": "wall clock; batched includes the outputs' copy to the host; compile times excluded",
+        "timing": ("wall clock; batched includes the outputs' copy to the host; compile times excluded; "
+                   "(a) batched and (b) sequential run in this process on the pinned CPU(s); (a') on one worker "
+                   "process per CPU"),
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "xla_cpu_tuning": tuning, "pinned_cpus": cpus,
         "machine": {"cpus": os.cpu_count(), "loadavg_1min": os.getloadavg()[0], "python": platform.python_version(),
                     "jax": jax.__version__, "platform": platform.platform()},
@@ -175,6 +248,10 @@ def main(argv=None) -> int:
     print(f"[sweep_bench] batched {batched_s:.2f} s (chunk {best_chunk}) vs sequential {sequential_s:.2f} s: "
           f"{out['speedup_vs_sequential']:.2f}x (target >= 4); vs NumPy {numpy_s:.1f} s: "
           f"{out['speedup_vs_numpy']:.0f}x (target >= 100); peak RSS {out['peak_rss_mb']:.0f} MB")
+    if workers:
+        print(f"[sweep_bench] on {n_workers} worker processes (one per CPU): batched {workers_s:.2f} s "
+              f"(chunk {best_wchunk}) vs sequential {sequential_s:.2f} s (one CPU): "
+              f"{out['speedup_vs_sequential_workers']:.2f}x; vs NumPy {out['speedup_vs_numpy_workers']:.0f}x")
     print(f"[sweep_bench] wrote {args.out}")
     return 0
 

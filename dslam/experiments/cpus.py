@@ -11,7 +11,8 @@ from run to run, which benchmarks need.
 
 ``pin_cpus`` restricts the process to ``n`` CPUs (``DSLAM_CPUS=n``; ``all`` keeps
 every CPU). The benchmark scripts and ``dslam sweep`` call it with a default of 1;
-to use several cores for a sweep, run several processes (see docs/sweeps.md).
+to use several cores for a sweep, give it worker processes (``dslam sweep --workers
+N``, :mod:`dslam.experiments.workers`) or run several processes (docs/sweeps.md).
 """
 
 from __future__ import annotations
@@ -20,6 +21,19 @@ import os
 from typing import Optional
 
 ENV = "DSLAM_CPUS"
+
+#: The CPUs this process was allowed before :func:`pin_cpus` narrowed it (None: never
+#: narrowed), so that :mod:`dslam.experiments.workers` can spread workers over them.
+_ALLOWED_BEFORE_PIN: Optional[list] = None
+
+
+def allowed_cpus() -> list:
+    """CPUs this process may use, as before any :func:`pin_cpus` (empty if unknown: not Linux)."""
+    if _ALLOWED_BEFORE_PIN is not None:
+        return list(_ALLOWED_BEFORE_PIN)
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return []
 
 
 def _current_cpu() -> Optional[int]:
@@ -75,6 +89,9 @@ def pin_cpus(default="1", environ=None, slot: Optional[int] = None) -> Optional[
     else:
         start = allowed.index(cur) if cur in allowed else 0
     cpus = [allowed[(start + k) % len(allowed)] for k in range(n)]
+    global _ALLOWED_BEFORE_PIN
+    if _ALLOWED_BEFORE_PIN is None:
+        _ALLOWED_BEFORE_PIN = allowed
     os.sched_setaffinity(0, cpus)
     return cpus
 

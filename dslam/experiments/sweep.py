@@ -818,7 +818,8 @@ def _quiet(*_a, **_k):
 
 def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = None,
               max_points: Optional[int] = None, progress: bool = True, log: Callable = None,
-              on_chunk: Optional[Callable] = None, devices=None, plots: Optional[bool] = None) -> SweepResult:
+              on_chunk: Optional[Callable] = None, devices=None, plots: Optional[bool] = None,
+              workers: Optional[int] = None) -> SweepResult:
     """Run (or resume) a sweep.
 
     Args:
@@ -832,6 +833,9 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
             (tests use it to interrupt a sweep).
         devices: devices of the batch mesh (default all).
         plots: write the plots (default ``output.plots`` of the base config).
+        workers: evaluate the chunks on this many worker processes, one per CPU
+            (:mod:`dslam.experiments.workers`; None or 1: in this process). Results
+            are identical; points.csv is still written here after every chunk.
 
     Returns a :class:`SweepResult`. All points are validated before anything runs.
     """
@@ -872,6 +876,15 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
         write_text(stale_path, buf.getvalue())
     if max_points is not None:
         pending = pending[:max(0, int(max_points))]
+    n_workers = int(workers or 1)
+    if n_workers < 1:
+        raise SweepError(f"workers must be >= 1, got {workers}")
+    if n_workers > 1 and spec.training:
+        raise SweepError("--workers runs batched filter evaluations; a training sweep runs its points one "
+                         "after another in this process (drop --workers)")
+    if n_workers > 1 and (jax.process_count() > 1 or devices is not None):
+        raise SweepError("--workers cannot be combined with jax.distributed or explicit devices: "
+                         "use one or the other (docs/sweeps.md)")
     if jax.process_count() > 1:
         if spec.training:
             raise SweepError("training sweeps run in one process (every point is its own training run); "
@@ -906,17 +919,34 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
         if on_chunk is not None:
             on_chunk(new_rows)
 
-    for label, gpoints in groups.items():
-        if spec.training:
-            for p in gpoints:
-                run_dir = out / "runs" / f"p{p.index:05d}"
-                log(f"[sweep] point {p.index} ({', '.join(f'{k}={format_value(v)}' for k, v in p.values.items())}): "
-                    f"training -> {run_dir}/")
-                summary = train_fn(p.cfg, out_dir=run_dir, log=_quiet)
-                stats["chunks"] += 1
-                flush([summary_row(p, summary)])
-            continue
-        _run_group(spec, label, gpoints, ppc, devices, cache, stats, flush, log)
+    pool = None
+    try:
+        for label, gpoints in groups.items():
+            if spec.training:
+                for p in gpoints:
+                    run_dir = out / "runs" / f"p{p.index:05d}"
+                    log(f"[sweep] point {p.index} "
+                        f"({', '.join(f'{k}={format_value(v)}' for k, v in p.values.items())}): training -> {run_dir}/")
+                    summary = train_fn(p.cfg, out_dir=run_dir, log=_quiet)
+                    stats["chunks"] += 1
+                    flush([summary_row(p, summary)])
+                continue
+            if n_workers > 1:
+                if pool is None:
+                    from dslam.experiments.workers import WorkerPool
+                    pool = WorkerPool(n_workers)
+                _run_group_on_workers(spec, label, gpoints, ppc, pool, stats, flush, log)
+            else:
+                _run_group(spec, label, gpoints, ppc, devices, cache, stats, flush, log)
+    except BaseException as e:
+        if pool is not None:
+            pool.terminate()
+        from dslam.experiments.workers import WorkerError
+        if isinstance(e, WorkerError):
+            raise SweepError(str(e)) from e
+        raise
+    if pool is not None:
+        pool.close()
 
     rows_list = sorted(rows.values(), key=lambda r: int(r["point"]))
     cols = columns_for(spec, rows_list)
@@ -930,7 +960,7 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
             "training": spec.training, "metrics": [m.name for m in spec.metrics],
             "base_config_hash": config_hash(spec.base_cfg), "points_per_chunk": ppc,
             "devices": len(jax.devices()) if devices is None else len(list(devices)),
-            "processes": jax.process_count(), "complete": best["complete"]}
+            "processes": jax.process_count(), "workers": n_workers, "complete": best["complete"]}
     if is_main:
         write_json(out / "best.json", best)
         write_json(out / "sweep.json", info)
@@ -960,60 +990,108 @@ _EVALUATORS: dict = {}
 _MAX_EVALUATORS = 8
 
 
-def _run_group(spec: SweepSpec, label: str, gpoints: list, ppc: int, devices, cache: dict, stats: dict,
-               flush: Callable, log: Callable) -> None:
-    """One structural group: load the data once, compile once, evaluate in batched chunks."""
+def _group_evaluator(cfg0, n_points: int, ppc: int, devices, cache: dict, data_cache: Optional[dict] = None):
+    """(BatchEvaluator, Sequence, fresh) for a structural group whose first point's config is ``cfg0``.
+
+    Loads the data (from ``data_cache`` when given, keyed by the data-relevant config)
+    and reuses a compiled evaluator from ``cache`` when the structure, stream shapes,
+    batch size and devices agree.
+    """
     import jax
     import jax.numpy as jnp
 
     from dslam.experiments.batch import BatchEvaluator, device_stream, round_up, structure_of
-    from dslam.experiments.run import enable_x64_if_needed, load_data, summarize
+    from dslam.experiments.run import enable_x64_if_needed, load_data
     from dslam.filter.build import build_model, dtype_of
 
-    cfg0 = gpoints[0].cfg
     enable_x64_if_needed(cfg0)
     dtype = dtype_of(cfg0)
-    seq = load_data(cfg0)
+    dkey = config_hash(cfg0)
+    seq = data_cache.get(dkey) if data_cache is not None else None
+    if seq is None:
+        seq = load_data(cfg0)
+        if data_cache is not None:
+            data_cache.clear()                  # one group's data at a time
+            data_cache[dkey] = seq
     steps = device_stream(seq.steps, dtype, cfg0.noise.use_stream_cov)
     pose0 = jnp.asarray(seq.pose0, dtype)
-    models = [build_model(p.cfg).astype(dtype) for p in gpoints]
+    model0 = build_model(cfg0).astype(dtype)
     n_dev = len(jax.devices()) if devices is None else len(list(devices))
-    bs = round_up(min(ppc, len(gpoints)), n_dev)
+    bs = round_up(min(ppc, n_points), n_dev)
     shapes = jax.tree_util.tree_structure(steps), tuple((tuple(a.shape), str(a.dtype))
                                                         for a in jax.tree_util.tree_leaves(steps))
     dev_ids = tuple(d.id for d in (jax.devices() if devices is None else devices))
-    key = (structure_of(models[0]), shapes, bs, dev_ids)
+    key = (structure_of(model0), shapes, bs, dev_ids)
     ev = cache.get(key)
     if ev is None:
-        ev = BatchEvaluator(models[0], steps, pose0, bs, devices=devices)
+        ev = BatchEvaluator(model0, steps, pose0, bs, devices=devices)
         while len(cache) >= _MAX_EVALUATORS:
             cache.pop(next(iter(cache)))
         cache[key] = ev
-        fresh = True
-    else:
-        ev.steps, ev.pose0 = steps, pose0  # same shapes: the compiled executable is reused
-        fresh = False
+        return ev, seq, True
+    ev.steps, ev.pose0 = steps, pose0  # same shapes: the compiled executable is reused
+    return ev, seq, False
+
+
+def evaluate_chunk(ev, seq, chunk: Sequence[Point]) -> tuple[list, float, bool]:
+    """Evaluate ``chunk`` (at most ``ev.batch_size`` points of one group) in one batched call.
+
+    Returns (points.csv rows, wall seconds without compilation, whether it compiled).
+    """
+    from dslam.experiments.run import summarize
+    from dslam.filter.build import build_model, dtype_of
+
+    dtype = dtype_of(chunk[0].cfg)
+    compiled_before = ev.compile_s is not None
+    t0 = time.perf_counter()
+    res = ev([build_model(p.cfg).astype(dtype) for p in chunk])
+    wall = time.perf_counter() - t0
+    if not compiled_before:
+        wall -= ev.compile_s
+    per_point = wall / len(chunk)
+    rows = []
+    for i, p in enumerate(chunk):
+        bad = res.finite(i)
+        if bad is not None:
+            status = f"nonfinite at step {bad} (t={float(seq.steps.t[bad]):.3f} s)"
+            rows.append(summary_row(p, {"dataset": seq.name, "steps": seq.steps.num_steps}, status))
+            continue
+        rows.append(summary_row(p, summarize(seq, res.result(i), per_point, ev.compile_s)))
+    return rows, wall, not compiled_before
+
+
+def _run_group(spec: SweepSpec, label: str, gpoints: list, ppc: int, devices, cache: dict, stats: dict,
+               flush: Callable, log: Callable) -> None:
+    """One structural group: load the data once, compile once, evaluate in batched chunks."""
+    ev, seq, fresh = _group_evaluator(gpoints[0].cfg, len(gpoints), ppc, devices, cache)
     log(f"[sweep] group {label or '(all numeric)'}: {seq.name}, {seq.steps.num_steps} steps, "
         f"{len(gpoints)} points, batch {ev.batch_size} over {ev.num_devices} device(s)"
         + ("" if fresh else " (compiled executable reused)"))
     for start in range(0, len(gpoints), ev.batch_size):
-        chunk = gpoints[start:start + ev.batch_size]
-        compiled_before = ev.compile_s is not None
-        t0 = time.perf_counter()
-        res = ev(models[start:start + len(chunk)])
-        wall = time.perf_counter() - t0
-        if not compiled_before:
-            stats["compiles"] += 1
-            wall -= ev.compile_s
+        new_rows, _, compiled = evaluate_chunk(ev, seq, gpoints[start:start + ev.batch_size])
+        stats["compiles"] += compiled
         stats["chunks"] += 1
-        per_point = wall / len(chunk)
-        new_rows = []
-        for i, p in enumerate(chunk):
-            bad = res.finite(i)
-            if bad is not None:
-                status = f"nonfinite at step {bad} (t={float(seq.steps.t[bad]):.3f} s)"
-                new_rows.append(summary_row(p, {"dataset": seq.name, "steps": seq.steps.num_steps}, status))
-                continue
-            s = summarize(seq, res.result(i), per_point, ev.compile_s)
-            new_rows.append(summary_row(p, s))
         flush(new_rows)
+
+
+def _run_group_on_workers(spec: SweepSpec, label: str, gpoints: list, ppc: int, pool, stats: dict,
+                          flush: Callable, log: Callable) -> None:
+    """One structural group, its chunks handed to the worker processes as they become free."""
+    bs = min(ppc, len(gpoints))
+    chunks = [gpoints[s:s + bs] for s in range(0, len(gpoints), bs)]
+    log(f"[sweep] group {label or '(all numeric)'}: {len(gpoints)} points, {len(chunks)} chunk(s) of up to {bs} "
+        f"on {pool.size} worker process(es) (CPUs {', '.join(map(str, pool.cpus))})")
+    for rows, _, compiled in pool.map(evaluate_chunk_task, [(c[0].cfg, len(gpoints), ppc, c) for c in chunks]):
+        stats["compiles"] += compiled
+        stats["chunks"] += 1
+        flush(rows)
+
+
+#: Per-process caches of a worker (evaluators, the current group's data).
+_WORKER_DATA: dict = {}
+
+
+def evaluate_chunk_task(cfg0, n_points: int, ppc: int, chunk: Sequence[Point]) -> tuple[list, float, bool]:
+    """A worker process's task: :func:`evaluate_chunk` with this process's cached evaluator and data."""
+    ev, seq, _ = _group_evaluator(cfg0, n_points, ppc, None, _EVALUATORS, _WORKER_DATA)
+    return evaluate_chunk(ev, seq, chunk)

@@ -37,7 +37,7 @@ def cmd_sweep(args) -> int:
             jax.distributed.initialize()  # cluster auto-detection (SLURM, Open MPI, TPU pods, ...)
     try:
         res = run_sweep(spec, out_dir=args.out, points_per_chunk=args.points_per_chunk,
-                        max_points=args.max_points, progress=not args.no_progress)
+                        max_points=args.max_points, progress=not args.no_progress, workers=_workers(args.workers))
     except SweepError as e:
         print(f"dslam sweep: error: {e}", file=sys.stderr)
         return 2
@@ -55,6 +55,29 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _workers(value):
+    """``--workers N|all`` -> a count (``all``: one per CPU this process was allowed)."""
+    if value is None:
+        return None
+    if str(value).strip().lower() == "all":
+        from dslam.experiments.cpus import allowed_cpus
+        return max(1, len(allowed_cpus()))
+    return int(value)
+
+
+def _workers_arg(text: str):
+    import argparse
+    if text.strip().lower() == "all":
+        return "all"
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of worker processes or 'all', got {text!r}")
+    return n
+
+
 def add_parsers(subparsers, add_common) -> None:
     p = subparsers.add_parser("sweep", help="run a parameter sweep (batched over numeric filter parameters)")
     p.add_argument("sweep", help="sweep YAML file (e.g. configs/sweeps/sim_noise.yaml)")
@@ -65,6 +88,9 @@ def add_parsers(subparsers, add_common) -> None:
                    help="evaluate at most K new points, then stop (re-run to continue)")
     p.add_argument("--dry-run", action="store_true", help="validate and expand the points, run nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar or log lines on stderr")
+    p.add_argument("--workers", type=_workers_arg, default=None, metavar="N|all",
+                   help="evaluate the chunks on N worker processes, one per CPU ('all': one per CPU); "
+                        "default: in this process on one CPU")
     g = p.add_argument_group("several processes / hosts (jax.distributed; see docs/sweeps.md)")
     g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="jax.distributed coordinator address (process 0's host)")

@@ -1,0 +1,112 @@
+"""Worker processes for sweeps: pinning, results, errors, and sweeps on workers equal in-process ones."""
+
+from __future__ import annotations
+
+import os
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from dslam.experiments import sweep as sw
+from dslam.experiments.cpus import allowed_cpus
+from dslam.experiments.workers import WorkerError, WorkerPool
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM = ROOT / "configs" / "sim.yaml"
+needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs Linux CPU affinity")
+
+SWEEP = """
+    name: w
+    set: [sim.duration_s=10]
+    seeds: [0, 1]
+    points_per_chunk: 4
+    params:
+      noise.range_std_m: [0.05, 0.1, 0.2]
+      noise.bearing_std_deg: [0.5, 2.0]
+"""
+
+
+def write_sweep(tmp_path, body: str = SWEEP) -> Path:
+    p = tmp_path / "s.yaml"
+    p.write_text(f"base: {SIM}\n" + textwrap.dedent(body))
+    return p
+
+
+def comparable(rows):
+    return [{k: v for k, v in r.items() if k not in sw.TIMING_KEYS} for r in rows]
+
+
+@needs_affinity
+def test_pool_pins_each_worker_to_its_cpu_and_returns_every_result():
+    cpus = allowed_cpus()
+    with WorkerPool(2, cpus=[cpus[0], cpus[-1]]) as pool:
+        assert pool.size == 2 and pool.cpus == [cpus[0], cpus[-1]]
+        # each task reports its worker's affinity; two tasks per worker, in completion order
+        got = list(pool.map(os.sched_getaffinity, [(0,)] * 4))
+    assert len(got) == 4
+    assert all(len(a) == 1 for a in got)                     # one CPU each
+    assert {next(iter(a)) for a in got} <= {cpus[0], cpus[-1]}
+
+
+def test_a_failing_task_raises_with_the_workers_traceback():
+    with WorkerPool(1) as pool:
+        with pytest.raises(WorkerError, match=r"(?s)task 1 failed in worker 0.*ValueError: invalid literal"):
+            list(pool.map(int, [("7",), ("not a number",), ("9",)]))
+
+
+def test_pool_rejects_zero_workers():
+    with pytest.raises(ValueError, match="at least 1"):
+        WorkerPool(0)
+
+
+def test_sweep_on_two_workers_equals_in_process_and_resumes(tmp_path):
+    spec = sw.load_sweep(write_sweep(tmp_path))
+    sw._EVALUATORS.clear()
+    ref = sw.run_sweep(spec, out_dir=tmp_path / "one", progress=False, plots=False)
+    assert ref.evaluated == 12 and ref.chunks == 4
+
+    out = tmp_path / "workers"
+    part = sw.run_sweep(spec, out_dir=out, progress=False, plots=False, workers=2, max_points=5)
+    assert part.evaluated == 5 and part.stopped_early
+    rest = sw.run_sweep(spec, out_dir=out, progress=False, plots=False, workers=2)
+    assert rest.skipped == 5 and rest.evaluated == 7 and rest.best["complete"]
+    assert rest.info["workers"] == 2
+
+    cols_a, rows_a = sw.read_points_csv(tmp_path / "one" / "points.csv")
+    cols_b, rows_b = sw.read_points_csv(out / "points.csv")
+    assert cols_a == cols_b
+    assert comparable(rows_a) == comparable(rows_b)       # same batch size, same program: the same bits
+
+
+def test_workers_refuse_training_sweeps_and_report_worker_errors(tmp_path, monkeypatch):
+    train = sw.load_sweep(write_sweep(tmp_path, """
+        name: t
+        params:
+          train.lr: [0.01, 0.02]
+    """))
+    with pytest.raises(sw.SweepError, match="training sweep"):
+        sw.run_sweep(train, out_dir=tmp_path / "t", progress=False, workers=2)
+
+    # the car park with no files under the data root: the loader's error comes back from the worker
+    monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "empty"))
+    spec = sw.load_sweep(write_sweep(tmp_path, """
+        name: missing
+        data: carpark
+        params:
+          noise.range_std_m: [0.05, 0.1]
+    """))
+    with pytest.raises(sw.SweepError, match=r"(?s)failed in worker.*carpark"):
+        sw.run_sweep(spec, out_dir=tmp_path / "m", progress=False, workers=2)
+
+
+def test_cli_workers_argument():
+    import argparse
+
+    from dslam.experiments.sweep_cli import _workers, _workers_arg
+    assert _workers_arg("3") == 3 and _workers_arg("all") == "all"
+    for bad in ("0", "-2", "two"):
+        with pytest.raises(argparse.ArgumentTypeError, match="positive number of worker processes"):
+            _workers_arg(bad)
+    assert _workers(None) is None and _workers(2) == 2
+    assert _workers("all") == max(1, len(allowed_cpus()))
