@@ -81,7 +81,20 @@ def worker_chunk(cfgs, batch_size: int, tag: int = 0):
     t0 = time.perf_counter()
     out = ev(models)
     seconds = time.perf_counter() - t0
-    return seconds, np.asarray(out.out["pose"][0]), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, tag
+    return seconds, np.asarray(out.out["pose"][0]), _peak_rss_mb(), tag
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory [MB]: VmHWM (ru_maxrss survives exec, so a spawned
+    worker would report its parent's)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def main(argv=None) -> int:
@@ -222,7 +235,7 @@ def main(argv=None) -> int:
 
     out = {
         "points": N, "batched_s": batched_s, "sequential_jit_s": sequential_s, "numpy_s": numpy_s,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_rss_mb": _peak_rss_mb(),
         "speedup_vs_sequential": sequential_s / batched_s, "speedup_vs_numpy": numpy_s / batched_s,
         "workers": n_workers if workers else 1, "worker_cpus": worker_cpus, "batched_workers_s": workers_s,
         "workers_chunk_size": best_wchunk, "workers_chunks_tried": {str(k): v for k, v in workers.items()},
