@@ -110,3 +110,27 @@ def test_cli_workers_argument():
             _workers_arg(bad)
     assert _workers(None) is None and _workers(2) == 2
     assert _workers("all") == max(1, len(allowed_cpus()))
+
+
+def test_a_worker_loads_a_groups_data_once_and_compiles_once(tmp_path, monkeypatch):
+    """The group dispatch with an in-process stand-in for the pool (one worker): the data and
+    the compiled evaluator of a group are kept between its chunks."""
+    from dslam.experiments import run
+
+    class InProcessPool:
+        size, cpus = 1, [None]
+
+        def map(self, fn, arg_tuples):
+            return (fn(*a) for a in arg_tuples)
+
+    spec = sw.load_sweep(write_sweep(tmp_path))
+    label, gpoints = next(iter(sw.group_points(sw.expand(spec)).items()))
+    loads = []
+    real = run.load_data
+    monkeypatch.setattr(run, "load_data", lambda cfg, *a, **k: loads.append(1) or real(cfg, *a, **k))
+    sw._EVALUATORS.clear()
+    sw._WORKER_DATA.clear()
+    stats, rows = {"compiles": 0, "chunks": 0}, []
+    sw._run_group_on_workers(spec, label, gpoints, 4, InProcessPool(), stats, rows.extend, lambda *_: None)
+    assert len(gpoints) == 6 and stats == {"compiles": 1, "chunks": 2} and len(loads) == 1
+    assert sorted(int(r["point"]) for r in rows) == [p.index for p in gpoints]

@@ -1081,7 +1081,8 @@ def _run_group_on_workers(spec: SweepSpec, label: str, gpoints: list, ppc: int, 
     chunks = [gpoints[s:s + bs] for s in range(0, len(gpoints), bs)]
     log(f"[sweep] group {label or '(all numeric)'}: {len(gpoints)} points, {len(chunks)} chunk(s) of up to {bs} "
         f"on {pool.size} worker process(es) (CPUs {', '.join(map(str, pool.cpus))})")
-    for rows, _, compiled in pool.map(evaluate_chunk_task, [(c[0].cfg, len(gpoints), ppc, c) for c in chunks]):
+    cfg0 = gpoints[0].cfg                   # the same for every chunk: each worker loads the data once
+    for rows, _, compiled in pool.map(evaluate_chunk_task, [(cfg0, len(gpoints), ppc, c) for c in chunks]):
         stats["compiles"] += compiled
         stats["chunks"] += 1
         flush(rows)
