@@ -239,6 +239,7 @@ def main(argv=None) -> int:
         "speedup_vs_sequential": sequential_s / batched_s, "speedup_vs_numpy": numpy_s / batched_s,
         "workers": n_workers if workers else 1, "worker_cpus": worker_cpus, "batched_workers_s": workers_s,
         "workers_chunk_size": best_wchunk, "workers_chunks_tried": {str(k): v for k, v in workers.items()},
+        "worker_peak_rss_mb": workers[best_wchunk]["worker_peak_rss_mb"] if workers else None,
         "speedup_vs_sequential_workers": sequential_s / workers_s if workers else None,
         "speedup_vs_numpy_workers": numpy_s / workers_s if workers else None,
         "chunk_size": best_chunk, "chunks_tried": {str(k): v for k, v in batched.items()},
@@ -264,7 +265,8 @@ def main(argv=None) -> int:
     if workers:
         print(f"[sweep_bench] on {n_workers} worker processes (one per CPU): batched {workers_s:.2f} s "
               f"(chunk {best_wchunk}) vs sequential {sequential_s:.2f} s (one CPU): "
-              f"{out['speedup_vs_sequential_workers']:.2f}x; vs NumPy {out['speedup_vs_numpy_workers']:.0f}x")
+              f"{out['speedup_vs_sequential_workers']:.2f}x; vs NumPy {out['speedup_vs_numpy_workers']:.0f}x; "
+              f"peak RSS {out['worker_peak_rss_mb']:.0f} MB per worker")
     print(f"[sweep_bench] wrote {args.out}")
     return 0
 
