@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import os
-import textwrap
-from pathlib import Path
 
 import pytest
 
@@ -12,29 +10,9 @@ from dslam.experiments import sweep as sw
 from dslam.experiments.cpus import allowed_cpus
 from dslam.experiments.workers import WorkerError, WorkerPool
 
-ROOT = Path(__file__).resolve().parents[1]
-SIM = ROOT / "configs" / "sim.yaml"
+from test_sweep_run import RESUME_SWEEP as SWEEP, comparable, write_sweep  # noqa: E402 (shared helpers)
+
 needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs Linux CPU affinity")
-
-SWEEP = """
-    name: w
-    set: [sim.duration_s=10]
-    seeds: [0, 1]
-    points_per_chunk: 4
-    params:
-      noise.range_std_m: [0.05, 0.1, 0.2]
-      noise.bearing_std_deg: [0.5, 2.0]
-"""
-
-
-def write_sweep(tmp_path, body: str = SWEEP) -> Path:
-    p = tmp_path / "s.yaml"
-    p.write_text(f"base: {SIM}\n" + textwrap.dedent(body))
-    return p
-
-
-def comparable(rows):
-    return [{k: v for k, v in r.items() if k not in sw.TIMING_KEYS} for r in rows]
 
 
 @needs_affinity
@@ -61,7 +39,7 @@ def test_pool_rejects_zero_workers():
 
 
 def test_sweep_on_two_workers_equals_in_process_and_resumes(tmp_path):
-    spec = sw.load_sweep(write_sweep(tmp_path))
+    spec = sw.load_sweep(write_sweep(tmp_path, SWEEP))
     sw._EVALUATORS.clear()
     ref = sw.run_sweep(spec, out_dir=tmp_path / "one", progress=False, plots=False)
     assert ref.evaluated == 12 and ref.chunks == 4
@@ -123,7 +101,7 @@ def test_a_worker_loads_a_groups_data_once_and_compiles_once(tmp_path, monkeypat
         def map(self, fn, arg_tuples):
             return (fn(*a) for a in arg_tuples)
 
-    spec = sw.load_sweep(write_sweep(tmp_path))
+    spec = sw.load_sweep(write_sweep(tmp_path, SWEEP))
     label, gpoints = next(iter(sw.group_points(sw.expand(spec)).items()))
     loads = []
     real = run.load_data
