@@ -993,8 +993,8 @@ _MAX_EVALUATORS = 8
 def _group_evaluator(cfg0, n_points: int, ppc: int, devices, cache: dict, data_cache: Optional[dict] = None):
     """(BatchEvaluator, Sequence, fresh) for a structural group whose first point's config is ``cfg0``.
 
-    Loads the data (from ``data_cache`` when given, keyed by the data-relevant config)
-    and reuses a compiled evaluator from ``cache`` when the structure, stream shapes,
+    Loads the data and its device stream (from ``data_cache`` when given, keyed by
+    ``cfg0``'s hash) and reuses a compiled evaluator from ``cache`` when the structure, stream shapes,
     batch size and devices agree.
     """
     import jax
@@ -1007,14 +1007,14 @@ def _group_evaluator(cfg0, n_points: int, ppc: int, devices, cache: dict, data_c
     enable_x64_if_needed(cfg0)
     dtype = dtype_of(cfg0)
     dkey = config_hash(cfg0)
-    seq = data_cache.get(dkey) if data_cache is not None else None
-    if seq is None:
+    data = data_cache.get(dkey) if data_cache is not None else None
+    if data is None:
         seq = load_data(cfg0)
+        data = seq, device_stream(seq.steps, dtype, cfg0.noise.use_stream_cov), jnp.asarray(seq.pose0, dtype)
         if data_cache is not None:
             data_cache.clear()                  # one group's data at a time
-            data_cache[dkey] = seq
-    steps = device_stream(seq.steps, dtype, cfg0.noise.use_stream_cov)
-    pose0 = jnp.asarray(seq.pose0, dtype)
+            data_cache[dkey] = data
+    seq, steps, pose0 = data
     model0 = build_model(cfg0).astype(dtype)
     n_dev = len(jax.devices()) if devices is None else len(list(devices))
     bs = round_up(min(ppc, n_points), n_dev)
