@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +13,7 @@ from dslam.experiments.workers import WorkerError, WorkerPool
 
 from test_sweep_run import RESUME_SWEEP as SWEEP, comparable, write_sweep  # noqa: E402 (shared helpers)
 
+ROOT_DIR = Path(__file__).resolve().parents[1]
 needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs Linux CPU affinity")
 
 
@@ -112,3 +114,50 @@ def test_a_worker_loads_a_groups_data_once_and_compiles_once(tmp_path, monkeypat
     sw._run_group_on_workers(spec, label, gpoints, 4, InProcessPool(), stats, rows.extend, lambda *_: None)
     assert len(gpoints) == 6 and stats == {"compiles": 1, "chunks": 2} and len(loads) == 1
     assert sorted(int(r["point"]) for r in rows) == [p.index for p in gpoints]
+
+
+CTRL_C_SCRIPT = r"""
+import signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job may start with SIGINT ignored
+from dslam.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@needs_affinity
+def test_ctrl_c_stops_workers_keeps_finished_chunks_and_a_rerun_completes(tmp_path):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) during a worker sweep:
+    exit 130 with a message, no worker left, the finished chunks kept; the same command resumes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    body = SWEEP.replace("set: [sim.duration_s=10]", "set: [sim.duration_s=30]").replace("points_per_chunk: 4",
+                                                                                          "points_per_chunk: 2")
+    sweep_file = write_sweep(tmp_path, body)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-c", CTRL_C_SCRIPT, "sweep", str(sweep_file), "--out", str(out), "--workers", "2",
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT_DIR, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    csv_path = out / "points.csv"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None and not csv_path.exists():
+        time.sleep(0.2)
+    assert proc.poll() is None, "the sweep ended before it could be interrupted: " + proc.stderr.read()[-2000:]
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-3000:]
+    kept = len(sw.read_points_csv(csv_path)[1])
+    assert 1 <= kept < 12 and f"interrupted; {kept} point(s) are in" in err
+    for _ in range(50):        # multiprocessing's resource tracker exits once its pipe closes
+        alive = subprocess.run(["pgrep", "-a", "-g", str(proc.pid)], capture_output=True, text=True).stdout
+        if not alive.strip():
+            break
+        time.sleep(0.2)
+    assert not alive.strip(), f"processes left in the sweep's group:\n{alive}"
+
+    rc = subprocess.run(cmd, cwd=ROOT_DIR, capture_output=True, text=True, timeout=300)
+    assert rc.returncode == 0, rc.stderr[-3000:]
+    assert len(sw.read_points_csv(csv_path)[1]) == 12

@@ -41,6 +41,15 @@ def cmd_sweep(args) -> int:
     except SweepError as e:
         print(f"dslam sweep: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        from pathlib import Path
+
+        from dslam.experiments.sweep import default_out_dir, read_points_csv
+        out = Path(args.out) if args.out else default_out_dir(spec)
+        done = len(read_points_csv(out / "points.csv")[1])
+        print(f"\ndslam sweep: interrupted; {done} point(s) are in {out / 'points.csv'} "
+              "(re-run the same command to continue)", file=sys.stderr)
+        return 130
     import jax
     if jax.process_index() != 0:
         return 0

@@ -21,6 +21,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
+import signal
 import traceback
 from typing import Callable, Iterator, Optional, Sequence
 
@@ -32,6 +33,9 @@ class WorkerError(RuntimeError):
 
 
 def _worker_main(wid: int, cpu: Optional[int], inbox, outbox) -> None:
+    # Ctrl-C reaches the whole process group: only the parent acts on it (it terminates
+    # the workers and keeps the finished chunks), so a worker does not die mid-result.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cpu})          # before JAX starts: one CPU, one XLA thread
     os.environ["DSLAM_CPUS"] = "all"            # already pinned: nothing below narrows it again
