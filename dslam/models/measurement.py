@@ -11,6 +11,18 @@ from dslam.models import fastmath
 from dslam.models.geometry import wrap_angle
 
 
+def _range_and_jacobians(dx, dy, jx, jy):
+    """(r, Hx (..., 2, 3), Hl (..., 2, 2)) for landmark offsets (dx, dy) (...) from the sensor,
+    whose derivative by the heading is (jx, jy)."""
+    q = dx * dx + dy * dy
+    r = jnp.sqrt(q)
+    h00, h01, h10, h11 = dx / r, dy / r, -dy / q, dx / q
+    Hl = jnp.stack([jnp.stack([h00, h01], -1), jnp.stack([h10, h11], -1)], -2)
+    Hx = jnp.stack([jnp.stack([-h00, -h01, -(h00 * jx + h01 * jy)], -1),
+                    jnp.stack([-h10, -h11, -(h10 * jx + h11 * jy) - 1.0], -1)], -2)
+    return r, Hx, Hl
+
+
 class RangeBearing(eqx.Module):
     """z = (range, bearing) of landmark l (2,) seen from pose (3,).
 
@@ -48,15 +60,8 @@ class RangeBearing(eqx.Module):
         """
         sx, sy, jx, jy = self._sensor(pose)          # (jx, jy) = d(sensor)/d(phi)
         dx, dy = lm[0] - sx, lm[1] - sy
-        q = dx * dx + dy * dy
-        r = jnp.sqrt(q)
+        r, Hx, Hl = _range_and_jacobians(dx, dy, jx, jy)
         zhat = jnp.stack([r, wrap_angle(jnp.arctan2(dy, dx) - pose[2] + self.bearing_offset)])
-        Hl = jnp.stack([jnp.stack([dx / r, dy / r]), jnp.stack([-dy / q, dx / q])])
-        one = jnp.ones_like(r)
-        Hx = jnp.stack([
-            jnp.stack([-Hl[0, 0], -Hl[0, 1], -(Hl[0, 0] * jx + Hl[0, 1] * jy)]),
-            jnp.stack([-Hl[1, 0], -Hl[1, 1], -(Hl[1, 0] * jx + Hl[1, 1] * jy) - one]),
-        ])
         return zhat, Hx, Hl
 
     def innovations_and_jacobians(self, pose, lms, z):
@@ -70,14 +75,9 @@ class RangeBearing(eqx.Module):
         """
         sx, sy, jx, jy = self._sensor(pose)
         dx, dy = lms[:, 0] - sx, lms[:, 1] - sy
-        q = dx * dx + dy * dy
-        r = jnp.sqrt(q)
+        r, Hx, Hl = _range_and_jacobians(dx, dy, jx, jy)
         su, cu = fastmath.sincos(pose[2] + z[1] - self.bearing_offset)
         nu = jnp.stack([z[0] - r, fastmath.atan2(dx * su - dy * cu, dx * cu + dy * su)], -1)
-        h00, h01, h10, h11 = dx / r, dy / r, -dy / q, dx / q
-        Hl = jnp.stack([jnp.stack([h00, h01], -1), jnp.stack([h10, h11], -1)], -2)
-        Hx = jnp.stack([jnp.stack([-h00, -h01, -(h00 * jx + h01 * jy)], -1),
-                        jnp.stack([-h10, -h11, -(h10 * jx + h11 * jy) - 1.0], -1)], -2)
         return nu, Hx, Hl
 
     def inverse(self, pose, z):
