@@ -50,34 +50,18 @@ def carpark_available() -> bool:
     return all((root / "carpark" / f).is_file() for f in ("data_set.mat", "beac_juan3.mat"))
 
 
-_WORKER_EVALUATORS: dict = {}
-
-
-def worker_chunk(cfgs, batch_size: int, tag: int = 0):
+def worker_chunk(cfg0, n_points: int, cfgs, batch_size: int, tag: int = 0):
     """(In a worker process) one batched call of ``cfgs``' filters, as in (a); returns (seconds, pose of
     row 0, this worker's peak RSS in MB, ``tag``).
 
-    The evaluator (data, stream, compiled executable) is built on the first call and kept."""
-    import jax
-    import jax.numpy as jnp
+    The evaluator comes from the sweep engine's per-process caches (data, stream and compiled
+    executable are built on the first call for ``cfg0`` and kept), as in ``dslam sweep --workers``."""
     import numpy as np
-    jax.config.update("jax_enable_x64", True)
-    from dslam.experiments.batch import BatchEvaluator, device_stream
-    from dslam.experiments.run import load_data
+
+    from dslam.experiments import sweep as sw
     from dslam.filter.build import build_model, dtype_of
-    key = batch_size
-    if key not in _WORKER_EVALUATORS:
-        _WORKER_EVALUATORS.clear()
-        seq = load_data(cfgs[0])
-        dtype = dtype_of(cfgs[0])
-        stream = device_stream(seq.steps, dtype, cfgs[0].noise.use_stream_cov)
-        models = [build_model(c).astype(dtype) for c in cfgs]
-        ev = BatchEvaluator(models[0], stream, jnp.asarray(seq.pose0, dtype), batch_size)
-        ev.compile(models[:batch_size])
-        _WORKER_EVALUATORS[key] = ev
-    ev = _WORKER_EVALUATORS[key]
-    dtype = dtype_of(cfgs[0])
-    models = [build_model(c).astype(dtype) for c in cfgs]
+    ev, _, _ = sw.group_evaluator(cfg0, n_points, batch_size, None, sw._EVALUATORS, sw._WORKER_DATA)
+    models = [build_model(c).astype(dtype_of(c)) for c in cfgs]
     t0 = time.perf_counter()
     out = ev(models)
     seconds = time.perf_counter() - t0
@@ -192,7 +176,7 @@ def main(argv=None) -> int:
             worker_cpus = pool.cpus
             for c in chunks:
                 bs = min(c, N)
-                tasks = [(cfgs[s:s + bs], bs, s) for s in range(0, N, bs)]
+                tasks = [(cfgs[0], N, cfgs[s:s + bs], bs, s) for s in range(0, N, bs)]
                 list(pool.map(worker_chunk, tasks[:1] * pool.size))     # every worker compiles first
                 t0 = time.perf_counter()
                 res = list(pool.map(worker_chunk, tasks))

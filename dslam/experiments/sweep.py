@@ -990,7 +990,7 @@ _EVALUATORS: dict = {}
 _MAX_EVALUATORS = 8
 
 
-def _group_evaluator(cfg0, n_points: int, ppc: int, devices, cache: dict, data_cache: Optional[dict] = None):
+def group_evaluator(cfg0, n_points: int, ppc: int, devices, cache: dict, data_cache: Optional[dict] = None):
     """(BatchEvaluator, Sequence, fresh) for a structural group whose first point's config is ``cfg0``.
 
     Loads the data and its device stream (from ``data_cache`` when given, keyed by
@@ -1063,7 +1063,7 @@ def evaluate_chunk(ev, seq, chunk: Sequence[Point]) -> tuple[list, float, bool]:
 def _run_group(spec: SweepSpec, label: str, gpoints: list, ppc: int, devices, cache: dict, stats: dict,
                flush: Callable, log: Callable) -> None:
     """One structural group: load the data once, compile once, evaluate in batched chunks."""
-    ev, seq, fresh = _group_evaluator(gpoints[0].cfg, len(gpoints), ppc, devices, cache)
+    ev, seq, fresh = group_evaluator(gpoints[0].cfg, len(gpoints), ppc, devices, cache)
     log(f"[sweep] group {label or '(all numeric)'}: {seq.name}, {seq.steps.num_steps} steps, "
         f"{len(gpoints)} points, batch {ev.batch_size} over {ev.num_devices} device(s)"
         + ("" if fresh else " (compiled executable reused)"))
@@ -1094,5 +1094,5 @@ _WORKER_DATA: dict = {}
 
 def evaluate_chunk_task(cfg0, n_points: int, ppc: int, chunk: Sequence[Point]) -> tuple[list, float, bool]:
     """A worker process's task: :func:`evaluate_chunk` with this process's cached evaluator and data."""
-    ev, seq, _ = _group_evaluator(cfg0, n_points, ppc, None, _EVALUATORS, _WORKER_DATA)
+    ev, seq, _ = group_evaluator(cfg0, n_points, ppc, None, _EVALUATORS, _WORKER_DATA)
     return evaluate_chunk(ev, seq, chunk)
