@@ -95,6 +95,26 @@ def test_synthetic_load(tmp_data_root):
     assert r["measurements"] == 6 and r["measurement_rows"] == 11 and r["groundtruth_on_grid"] == 1
 
 
+@pytest.mark.parametrize("window, dropped", [(0.3, 0), (0.4, 1), (2.0, 1)])
+def test_drop_repeats(tmp_data_root, window, dropped):
+    """drop_repeats_s drops a row repeating an earlier (barcode, range, bearing) within the
+    window (the 0.50 s repeat of the 0.10 s reading), and only that row; via the registry too."""
+    from dslam.config import load_config
+    from dslam.data.registry import load_sequence
+    write_dataset(tmp_data_root)
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1", drop_repeats_s=window)
+    r = seq.report
+    assert r["repeated_measurements_dropped"] == dropped and r["repeated_measurements_2s"] == 1
+    assert r["measurements"] == 6 - dropped and int(seq.steps.z_mask.sum()) == 6 - dropped
+    k = np.nonzero(seq.steps.z_mask.any(1))[0]
+    np.testing.assert_array_equal(k, [1, 4, 49] if dropped else [1, 4, 24, 49])
+    cfg = load_config(None, ["data.spec=utias/MRCLAM_Dataset7/Robot1", f"data.drop_repeats_s={window}"])
+    assert load_sequence(cfg.data.spec, cfg.data).report["repeated_measurements_dropped"] == dropped
+    assert "repeated_measurements_dropped" not in load_utias("utias/MRCLAM_Dataset7/Robot1").report
+    with pytest.raises(DataError, match="drop_repeats_s must be > 0"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1", drop_repeats_s=0.0)
+
+
 def test_dataset1_swap(tmp_data_root):
     write_dataset(tmp_data_root, ds="MRCLAM_Dataset1", robot=3)
     seq = load_utias("utias/MRCLAM_Dataset1/Robot3")

@@ -30,6 +30,10 @@ class DataConfig:
     heading_from_gps_s: float = _f(1.0, positive=True, doc="car park: GPS track length used for the heading")
     pole_radius_m: float = _f(0.0, nonneg=True, doc="car park: add to the beacon range (pole radius correction)")
     min_intensity: int = _f(1, nonneg=True, doc="car park: laser returns with Intensity >= this are beacon hits")
+    drop_repeats_s: Optional[float] = _f(None, positive=True,
+                                         doc="UTIAS: drop a measurement that exactly repeats an earlier (barcode, "
+                                             "range, bearing) of the same robot within this many seconds (a stale "
+                                             "camera reading; None = keep them)")
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         spec: one of :data:`KNOWN_SPECS` (relative to the data root ``$DSLAM_DATA``).
         data_cfg: cut and extraction options (``max_time_s``; car park:
             ``initial_heading_deg``, ``heading_from_gps_s``, ``pole_radius_m``,
-            ``min_intensity``). Default: ``DataConfig()``.
+            ``min_intensity``; UTIAS: ``drop_repeats_s``). Default: ``DataConfig()``.
         sim_fn: optional callable producing the simulated sequence for ``"sim"``.
 
     Raises:
@@ -73,7 +73,7 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     if s.startswith("utias/") or s == "utias":
         from dslam.data.utias import load_utias, parse_spec
         parse_spec(s)
-        return load_utias(s, max_time_s=cfg.max_time_s)
+        return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s)
     raise DataError(f"unknown dataset spec {spec!r}; valid forms: {_valid_forms()} "
                     f"(K, N integers, e.g. 'utias/MRCLAM_Dataset1/Robot3')")
 

@@ -23,7 +23,10 @@ Stream built by :func:`load_utias` (control ``"unicycle"``, ``u = (v, omega)``):
   grid time form one frame (M = largest frame). Rows that exactly repeat another row
   of the same frame (same time, barcode, range, bearing) are dropped and counted
   (``duplicate_rows_dropped``); repeats of an earlier (barcode, range, bearing) within
-  2 s at a *different* time are kept and counted (``repeated_measurements_2s``).
+  2 s at a *different* time are counted (``repeated_measurements_2s``) and kept, unless
+  ``drop_repeats_s`` is given: then a row repeating an earlier one (kept or not) within
+  that many seconds is dropped (``repeated_measurements_dropped``). Such a repeat is a
+  stale reading: while the robot moves, the true range and bearing change.
 * Landmark truth from ``Landmark_Groundtruth.dat`` (ids = subject). Dataset1 only:
   subjects 11 and 17 are swapped back (report ``landmark_swap_fixed``).
 """
@@ -165,12 +168,17 @@ def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid
     return pose, mask
 
 
-def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[float] = None) -> Sequence:
+def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[float] = None,
+               drop_repeats_s: Optional[float] = None) -> Sequence:
     """Load one MRCLAM robot as a :class:`Sequence` (see the module docstring).
 
     ``max_time_s`` keeps grid times ``t - t_first <= max_time_s`` with ``t_first = 0``
-    (the odometry's first row).
+    (the odometry's first row). ``drop_repeats_s``: drop rows that exactly repeat an
+    earlier (barcode, range, bearing) within this many seconds (None: keep them).
     """
+    if drop_repeats_s is not None and not drop_repeats_s > 0:
+        raise DataError(f"{spec}: drop_repeats_s must be > 0 seconds (or None to keep repeats), "
+                        f"got {drop_repeats_s!r}")
     ds, robot = parse_spec(spec)
     folder = f"{DATASET}/{ds}"
     rn = f"Robot{robot}"
@@ -268,13 +276,19 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     kk = np.nonzero(keep)[0]
     last_seen: dict = {}
     n_rep = 0
+    stale = np.zeros(keep.shape, dtype=bool)
     for j in kk:
         k2 = (int(barcode[j]), int(key[j, 2]), int(key[j, 3]))
         tj = mi[j] * GRID_DT
-        if k2 in last_seen and tj - last_seen[k2] <= REPEAT_WINDOW_S + 1e-9:
-            n_rep += 1
+        if k2 in last_seen:
+            gap = tj - last_seen[k2]
+            n_rep += gap <= REPEAT_WINDOW_S + 1e-9
+            stale[j] = drop_repeats_s is not None and gap <= drop_repeats_s + 1e-9
         last_seen[k2] = tj
     report["repeated_measurements_2s"] = int(n_rep)
+    if drop_repeats_s is not None:
+        keep &= ~stale
+        report["repeated_measurements_dropped"] = int(stale.sum())
 
     # frames: one per grid index with kept measurements
     kk = np.nonzero(keep)[0]
@@ -305,7 +319,9 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
         "files": [str(base / n) for n in ("Barcodes.dat", "Landmark_Groundtruth.dat", f"{rn}_Odometry.dat",
                                           rel_m, f"{rn}_Groundtruth.dat")],
         "barcode_to_subject": b2s, "landmark_std": lmk[:, 3:5].copy(),
-        "bearing_offset_deg": 0.0, "duplicates": "exact same-frame duplicates dropped; earlier repeats kept",
+        "bearing_offset_deg": 0.0,
+        "duplicates": "exact same-frame duplicates dropped; earlier repeats "
+                      + ("kept" if drop_repeats_s is None else f"within {drop_repeats_s} s dropped"),
     }
     return Sequence(name=spec, steps=steps, pose0=pose0, control="unicycle", truth=truth, report=report,
                     meta=meta)
