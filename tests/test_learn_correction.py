@@ -29,12 +29,13 @@ def cfg_with(*extra):
 
 def test_untrained_correction_is_exactly_the_baseline():
     cfg = cfg_with("net.motion=true", "net.measurement=true", "net.hetero=true", "net.residual=true",
-                   "sim.steer_bias_deg=2.0", "sim.range_bias_m=0.1")
+                   "net.range_bearing=3", "sim.steer_bias_deg=2.0", "sim.range_bias_m=0.1")
     seq = load_spec(cfg, "sim")
     base, _, _ = execute(cfg, seq)
     corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(3))
     assert corr.init_aux(jnp.float64) == ()          # no lag: no recurrent state
     assert corr.u_net is not None and corr.z_net is not None and corr.q_net is not None
+    assert corr.z_rb is not None and corr.z_rb.shape == (3,)
     learned, _, _ = execute(cfg, seq, model=build_model(cfg, correction=corr))
     # 1e-12 relative and absolute: the two programs compile differently (XLA may fuse and
     # reorder differently); the observed differences are ~1e-15 relative (NIS values ~1e3)
@@ -43,6 +44,36 @@ def test_untrained_correction_is_exactly_the_baseline():
     np.testing.assert_allclose(learned.final.cov, base.final.cov, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(learned.final.ids, base.final.ids)
     assert learned.aux == ()
+
+
+@pytest.mark.parametrize("with_affine", [False, True])
+def test_range_bearing_polynomial_scales_the_range_only(with_affine):
+    """range' = range (1 + a1 x + a2 x^2), x = bearing / b_in, on top of the affine part;
+    the bearing is untouched by this part; the part alone (net.measurement off) works too."""
+    extra = ["net.measurement=true", "net.residual=false"] if with_affine else []
+    cfg = cfg_with("net.range_bearing=2", *extra)
+    corr = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
+    assert (corr.z_gain is not None) == with_affine and corr.b_in == SCALES["b_in"]
+    z = jnp.array([[10.0, 0.0], [4.0, 0.45], [7.0, -0.9], [1.0, 0.0]])
+    np.testing.assert_array_equal(corr.observations(z), z)            # zero-initialised: identity
+    a1, a2 = 0.02, -0.05
+    corr = eqx.tree_at(lambda c: c.z_rb, corr, jnp.array([a1, a2]))
+    if with_affine:
+        corr = eqx.tree_at(lambda c: c.z_gain, corr, jnp.array([0.1, 0.0]))
+    x = np.asarray(z[:, 1]) / SCALES["b_in"]
+    g = 1.1 if with_affine else 1.0
+    want_r = np.asarray(z[:, 0]) * (g + a1 * x + a2 * x ** 2)
+    got = np.asarray(corr.observations(z))
+    np.testing.assert_allclose(got[:, 0], want_r, rtol=1e-14)
+    np.testing.assert_array_equal(got[:, 1], z[:, 1])
+    v = learned_values(build_model(cfg, correction=corr))["range_bearing"]
+    np.testing.assert_allclose(v["coefficients"], [a1, a2])
+    xb = math.radians(30.0) / SCALES["b_in"]
+    assert v["range_scale_at_deg"]["+30"] == pytest.approx(1 + a1 * xb + a2 * xb ** 2, rel=1e-12)
+    assert v["range_scale_at_deg"]["+0"] == pytest.approx(1.0, abs=1e-15)
+    # a gradient reaches the coefficients through the filter input
+    grad = jax.grad(lambda c: jnp.sum(c.observations(z)[:, 0] ** 2))(corr)
+    assert np.all(np.asarray(grad.z_rb) != 0.0)
 
 
 def test_all_parts_off_gives_no_correction():

@@ -1,7 +1,8 @@
 """Training losses (dslam.learn.losses): values and gradients through the filter.
 
 Every loss term's gradient with respect to every trainable parameter (noise, the
-affine terms, the MLP residuals, the heteroscedastic nets, the lag) matches central
+affine terms, the MLP residuals, the heteroscedastic nets, the lag, the range-bearing
+polynomial) matches central
 finite differences on a short window (float64, known association so that no
 discrete decision flips).
 """
@@ -37,7 +38,7 @@ def problem():
         "sim.duration_s=10", "filter.capacity=16", "assoc.mode=known", "sim.steer_bias_deg=1.0",
         "noise.init_std=[0.1, 0.1, 2.0]", "noise.pose_std=[0.02, 0.02, 0.2]",
         "net.motion=true", "net.measurement=true", "net.hetero=true", "net.lag=true", "net.residual=true",
-        "net.width=4", "net.depth=1", "net.learn_noise=true"])
+        "net.range_bearing=2", "net.width=4", "net.depth=1", "net.learn_noise=true"])
     seq = load_spec(cfg, "sim")
     corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(1))
     model = build_model(cfg, correction=corr)
@@ -101,7 +102,7 @@ def test_every_parameter_group_gets_a_gradient(problem):
     w = jnp.zeros(len(L.TERMS)).at[0].set(1.0).at[4].set(1.0)
     g = problem["grad"](tr, w)
     c = g.correction
-    for name in ("u_gain", "u_offset", "log_tau", "z_gain", "z_offset"):
+    for name in ("u_gain", "u_offset", "log_tau", "z_gain", "z_offset", "z_rb"):
         assert float(jnp.max(jnp.abs(getattr(c, name)))) > 0, name
     for name in ("u_net", "z_net", "q_net", "r_net"):
         assert float(jnp.max(jnp.abs(getattr(c, name).layers[0].weight))) > 0, name

@@ -137,6 +137,10 @@ class NetConfig:
                                   "(off: affine only, e.g. to identify a bias and a scale error)")
     lag: bool = _f(False, doc="learn a first-order lag on the controls (u_eff += a (u - u_eff), a = dt/(tau+dt))")
     lag_init_s: float = _f(0.1, positive=True, doc="initial lag time constant tau [s] (net.lag only)")
+    range_bearing: int = _f(0, range=(0, 8),
+                            doc="degree of a learned range scale polynomial in the bearing, range' = range (1 + "
+                                "sum_k a_k (bearing / b_in)^k), k = 1..degree (a camera whose range error grows "
+                                "towards the image edge); 0 = off")
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """Learned corrections applied inside the filter, at every step, before the EKF
 equations use their inputs (the ``SlamModel.correction`` interface).
 
-:class:`Correction` has up to five parts, each switched on in the config
-(``net.motion``, ``net.lag``, ``net.measurement``, ``net.hetero``); a part that is
-off is ``None`` in the pytree, so the structure itself records what was trained.
+:class:`Correction` has up to six parts, each switched on in the config
+(``net.motion``, ``net.lag``, ``net.measurement``, ``net.range_bearing``,
+``net.hetero``); a part that is off is ``None`` in the pytree, so the structure
+itself records what was trained.
 
 * motion: ``u' = u (1 + w) + (c + mlp([u / u_in, dt / dt_in])) * u_out`` -- a
   per-control gain ``1 + w`` and offset ``c u_out`` (explicit affine terms, so a
@@ -18,6 +19,11 @@ off is ``None`` in the pytree, so the structure itself records what was trained.
   starts it at ``u'``, so a re-initialised window does not ramp up from zero);
 * measurement: ``range' = range (1 + w_r) + (c_r + mlp_r) r_out``, ``bearing' =
   bearing (1 + w_b) + (c_b + mlp_b) b_out``, MLP input ``[range / r_in, sin b, cos b]``;
+* range_bearing (degree K): ``range' <- range' + range sum_k a_k (bearing / b_in)^k``,
+  k = 1..K -- a range scale that depends on where the landmark is in the sensor's
+  field of view (UTIAS: the camera's range, taken from the landmark's apparent size,
+  reads ~3 % long at the image centre and ~10 % short at +-30 deg, on every robot);
+  the polynomial is of the measured bearing, ``b_in`` its RMS spread;
 * hetero: per-step std multipliers ``exp(mlp(...))`` for the control noise (from
   ``[u / u_in, dt / dt_in]``) and for the measurement noise (from the observation).
 
@@ -78,6 +84,7 @@ class Correction(eqx.Module):
     z_net: Optional[eqx.nn.MLP]        # 3 -> 2 residual (units of z_out)
     q_net: Optional[eqx.nn.MLP]        # (U + 1) -> U log control-noise std multipliers
     r_net: Optional[eqx.nn.MLP]        # 3 -> 2 log measurement-noise std multipliers
+    z_rb: Optional[jnp.ndarray]        # (K,) range scale polynomial in bearing / b_in (k = 1..K)
     u_gain_mask: tuple = eqx.field(static=True)   # (U,) 1.0 where the gain is used (net.affine)
     u_offset_mask: tuple = eqx.field(static=True)
     u_in: tuple = eqx.field(static=True)
@@ -85,6 +92,7 @@ class Correction(eqx.Module):
     r_in: float = eqx.field(static=True)
     u_out: tuple = eqx.field(static=True)
     z_out: tuple = eqx.field(static=True)
+    b_in: float = eqx.field(static=True, default=1.0)
     control: str = eqx.field(static=True, default="ackermann")
     angular: tuple = eqx.field(static=True, default=(1,))
 
@@ -126,19 +134,35 @@ class Correction(eqx.Module):
         new = jnp.where(started > 0, new, u_eff)
         return new, (new, started)
 
+    def range_scale(self, bearing):
+        """``sum_k a_k (bearing / b_in)^k`` (0 with the part off); any shape."""
+        if self.z_rb is None:
+            return jnp.zeros_like(bearing)
+        x = bearing / self.b_in
+        acc = jnp.zeros_like(bearing)
+        for a in self.z_rb[::-1]:                       # Horner: x (a_1 + x (a_2 + ...))
+            acc = (acc + a) * x
+        return acc
+
     def observations(self, z):
         """(M, 2) corrected observations (padded slots are transformed too; they stay masked)."""
-        if self.z_gain is None:
+        if self.z_gain is None and self.z_rb is None:
             return z
-        out = jnp.asarray(self.z_out, z.dtype)
+        if self.z_gain is not None:
+            out = jnp.asarray(self.z_out, z.dtype)
 
-        def one(zi):
-            r = self.z_offset
-            if self.z_net is not None:
-                r = r + self.z_net(self._z_features(zi))
-            return zi * (1.0 + self.z_gain) + r * out
+            def one(zi):
+                r = self.z_offset
+                if self.z_net is not None:
+                    r = r + self.z_net(self._z_features(zi))
+                return zi * (1.0 + self.z_gain) + r * out
 
-        return jax.vmap(one)(z)
+            zc = jax.vmap(one)(z)
+        else:
+            zc = z
+        if self.z_rb is not None:
+            zc = zc.at[:, 0].add(z[:, 0] * self.range_scale(z[:, 1]))
+        return zc
 
     def control_scales(self, u, dt):
         if self.q_net is None:
@@ -184,7 +208,7 @@ def output_scales(scales: dict) -> dict:
 
 
 def any_part(net_cfg) -> bool:
-    return bool(net_cfg.motion or net_cfg.measurement or net_cfg.hetero or net_cfg.lag)
+    return bool(net_cfg.motion or net_cfg.measurement or net_cfg.hetero or net_cfg.lag or net_cfg.range_bearing)
 
 
 def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Correction]:
@@ -220,6 +244,8 @@ def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Corre
         z_net=zero_mlp(3, 2, W, D, k_z, dtype, False) if net.measurement and net.residual else None,
         q_net=zero_mlp(U + 1, U, W, D, k_q, dtype) if net.hetero else None,
         r_net=zero_mlp(3, 2, W, D, k_r, dtype) if net.hetero else None,
+        z_rb=zeros(net.range_bearing) if net.range_bearing else None,
+        b_in=float(sc.get("b_in", 1.0)),
         u_gain_mask=tuple(gain_mask), u_offset_mask=tuple(offset_mask),
         u_in=tuple(float(x) for x in sc["u_in"]), dt_in=float(sc["dt_in"]), r_in=float(sc["r_in"]),
         u_out=tuple(float(x) for x in sc["u_out"]), z_out=tuple(float(x) for x in sc["z_out"]),
@@ -230,7 +256,7 @@ def correction_scales(c: Optional[Correction]) -> Optional[dict]:
     """The static scales of a correction (what :func:`make_correction` needs to rebuild it)."""
     if c is None:
         return None
-    return {"u_in": list(c.u_in), "dt_in": c.dt_in, "r_in": c.r_in, "u_out": list(c.u_out),
+    return {"u_in": list(c.u_in), "dt_in": c.dt_in, "r_in": c.r_in, "b_in": c.b_in, "u_out": list(c.u_out),
             "z_out": list(c.z_out)}
 
 
@@ -266,6 +292,12 @@ def learned_values(model) -> dict:
                       "equiv_scale_error": float(1.0 / g[0] - 1.0), "equiv_bias": float(-o[0] / g[0])},
             "bearing": {"gain": float(g[1]), "offset": float(o[1] * deg), "unit": "deg",
                         "equiv_scale_error": float(1.0 / g[1] - 1.0), "equiv_bias": float(-o[1] / g[1] * deg)}}
+    if c.z_rb is not None:
+        at = (-30.0, -15.0, 0.0, 15.0, 30.0)
+        scale = np.asarray(c.range_scale(jnp.asarray(np.radians(at), c.z_rb.dtype)), np.float64)
+        out["range_bearing"] = {"coefficients": [float(a) for a in np.asarray(c.z_rb, np.float64)],
+                                "bearing_unit_deg": float(np.degrees(c.b_in)),
+                                "range_scale_at_deg": {f"{a:+.0f}": float(1.0 + x) for a, x in zip(at, scale)}}
     out["hetero"] = c.q_net is not None
     return out
 
@@ -284,6 +316,9 @@ def key_values(model) -> dict:
         out["lag_tau_s"] = v["lag_tau_s"]
     for n, d in v.get("measurement", {}).items():
         out[f"{n}_bias"] = d["equiv_bias"]
+    for a, x in v.get("range_bearing", {}).get("range_scale_at_deg", {}).items():
+        if a in ("+0", "+30", "-30"):
+            out[f"range_scale_{a}deg"] = x
     ns = v["noise"]
     ang = tuple(getattr(model.motion, "angular_controls", ()))
     for i, s in enumerate(ns["control_std"]):

@@ -469,6 +469,8 @@ def _fmt_values(kv: dict) -> str:
             parts.append(f"{k} {v:+.4g}")
         elif k == "lag_tau_s":
             parts.append(f"tau {v:.3f} s")
+        elif k.startswith("range_scale_"):
+            parts.append(f"range x{v:.3f} at {k[len('range_scale_'):-len('deg')]} deg")
     if not parts:
         parts = [f"{k} {v:.4g}" for k, v in kv.items()]
     return "  ".join(parts)
@@ -480,7 +482,7 @@ def _fmt_values(kv: dict) -> str:
 RESUME_FREE = ("train.epochs", "train.patience", "output.root", "output.plots", "name")
 #: Keys that define the learned structure: eval refuses a config that disagrees.
 STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
-              "net.width", "net.depth", "motion.model")
+              "net.range_bearing", "net.width", "net.depth", "motion.model")
 
 
 def config_diff(a, b, ignore=()) -> list:
