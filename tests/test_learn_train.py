@@ -224,3 +224,41 @@ def test_freeze_association_turns_nn_decisions_into_known_ids():
     known = load_config("configs/sim.yaml", ["sim.duration_s=15", "assoc.mode=known", "output.plots=false"])
     r2, _, _ = execute(known, frozen)
     np.testing.assert_allclose(np.asarray(r2.out.pose), np.asarray(res.out.pose), atol=1e-9)
+
+
+def test_windowed_validation_equals_the_windows_run_one_by_one(cfg_path):
+    """train.val_windows: the validation sequence is cut into windows of train.window steps,
+    each re-initialised at the true pose with an empty map; the validation loss is the
+    loss of those windows (here checked against window_terms run on each window alone),
+    and it differs from the whole-run validation of the same sequence."""
+    from dslam.filter.groups import group_steps
+    from dslam.filter.state import init_state
+    from dslam.learn.losses import combine
+    from dslam.learn.windows import truth_arrays
+    cfg = load_config(cfg_path, ['train.val_data=["sim:1"]', "train.val_windows=true", "train.val_fraction=0.0"])
+    setup = train_mod.prepare(cfg, log=lambda *a: None)
+    (vw,) = setup.val
+    assert isinstance(vw, train_mod.ValWindows) and "windows of 200" in vw.name
+    loss, parts, finite = train_mod.validate(setup, setup.model)
+    assert finite and np.isfinite(loss)
+    seq = train_mod.load_spec(cfg, "sim:1")
+    T = seq.steps.num_steps
+    model = setup.model
+    summed = None
+    for a in range(0, T, 200):
+        b = min(a + 200, T)
+        pose0 = seq.pose0 if a == 0 else seq.truth.pose[a - 1]
+        steps = train_mod.to_jax_steps(group_steps(seq.steps.slice(a, b)), setup.dtype)
+        truth = train_mod.to_jax_truth(truth_arrays(seq, len(seq.truth.landmarks), a, b), setup.dtype)
+        s0 = init_state(jax.numpy.asarray(pose0), model.noise.init_cov(), model.capacity)
+        terms, _ = train_mod.window_terms(model, steps, truth, jax.numpy.asarray(pose0), s0,
+                                          model.init_aux(setup.dtype), jax.numpy.asarray(True), None, "known",
+                                          setup.settings.terms)
+        summed = terms if summed is None else {k: (summed[k][0] + terms[k][0], summed[k][1] + terms[k][1])
+                                               for k in terms}
+    want = float(combine(summed, cfg.loss)[0])
+    np.testing.assert_allclose(loss, want, rtol=1e-9)
+    whole = train_mod.prepare(load_config(cfg_path, ['train.val_data=["sim:1"]', "train.val_fraction=0.0"]),
+                              log=lambda *a: None)
+    assert isinstance(whole.val[0], train_mod.ValSet)
+    assert abs(train_mod.validate(whole, whole.model)[0] - loss) > 1e-6 * abs(loss)

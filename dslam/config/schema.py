@@ -167,6 +167,11 @@ class TrainConfig:
     patience: int = _f(10, range=(1, 1_000_000))
     train_data: tuple[str, ...] = _f((), doc="dataset specs to train on (default: data.spec)")
     val_data: tuple[str, ...] = _f((), doc="dataset specs for validation / early stopping")
+    val_windows: bool = _f(False, doc="validate the val_data sequences in windows of train.window steps, each "
+                                      "re-initialised at the truth like the training windows (carry_state "
+                                      "false), instead of one whole run from the start: the loss then "
+                                      "measures the model over minutes, not one run's accumulated global "
+                                      "heading error (the train sequences' val_fraction tails stay whole)")
     train_fraction: float = _f(1.0, range=(0.0, 1.0), doc="train on the first fraction of each sequence")
     val_fraction: float = _f(0.0, range=(0.0, 1.0), doc="validate on the last fraction of each train sequence "
                                                         "(before the test_fraction)")

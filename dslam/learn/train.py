@@ -142,6 +142,15 @@ class ValSet(eqx.Module):
     pose0: jnp.ndarray
 
 
+@dataclasses.dataclass(frozen=True)
+class ValWindows:
+    """A validation sequence cut into re-initialised windows (``train.val_windows``):
+    ``batches`` is a list of (steps, truth, pose0, reinit) device batches of ``windows``."""
+
+    name: str
+    batches: tuple
+
+
 # ------------------------------------------------------------------------ model / optimiser
 
 
@@ -365,7 +374,10 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
         chunk = None                            # one chunk: a plain (per-step checkpointed) scan
     val = []
     for s in val_seqs:
-        val.append(_val_set(s, s.name, 0, dtype, cfg, tc.group))
+        if tc.val_windows:
+            val.append(_val_windows(s, window, length, cfg, model, dtype, tc.batch_size, tc.group))
+        else:
+            val.append(_val_set(s, s.name, 0, dtype, cfg, tc.group))
     for s, (_, vstart, vstop) in zip(train_seqs, splits):
         if vstart < vstop:
             val.append(_val_set(s, f"{s.name}[{vstart}:{vstop}]", vstart, dtype, cfg, tc.group, stop=vstop))
@@ -388,9 +400,39 @@ def _val_set(seq: Sequence, name: str, start: int, dtype, cfg, group: bool, stop
                   pose0=jnp.asarray(seq.pose0, dtype))
 
 
+def _val_windows(seq: Sequence, window: int, length: int, cfg, model, dtype, batch_size: int,
+                 group: bool) -> ValWindows:
+    """``seq`` as re-initialised windows (at :func:`reference_poses`), in batches of ``batch_size``."""
+    vw = make_windows([seq], window, length, [seq.steps.num_steps], [reference_poses(cfg, seq, model)],
+                      cfg.noise.use_stream_cov)
+    if group:
+        vw = group_windows(vw)
+    n = vw.null
+    B = min(batch_size, n)
+    batches = []
+    for a in range(0, n, B):
+        idx = np.arange(a, min(a + B, n))
+        idx = np.concatenate([idx, np.full(B - idx.size, vw.null)])
+        steps, truth, pose0 = gather(vw, idx)
+        batches.append((to_jax_steps(steps, dtype), to_jax_truth(truth, dtype), jnp.asarray(pose0, dtype),
+                        jnp.ones(B, bool)))
+    return ValWindows(name=f"{seq.name} (windows of {window})", batches=tuple(batches))
+
+
+@eqx.filter_jit
+def val_window_terms(model, batch, carry, settings: StepSettings):
+    """Loss-term sums / counts of one batch of re-initialised validation windows, and
+    whether every final state is finite."""
+    trainable, static = eqx.partition(model, eqx.is_inexact_array)
+    _, (terms, _, finals) = batch_loss(trainable, static, batch, carry, settings)
+    return terms, _all_finite(finals[0].mean) & _all_finite(finals[0].cov)
+
+
 def zero_carry(setup: Setup, model):
-    B = setup.batch_size
-    dtype = setup.dtype
+    return _zero_carry_b(model, setup.batch_size, setup.dtype)
+
+
+def _zero_carry_b(model, B: int, dtype):
     s = init_state(jnp.zeros(3, dtype), jnp.zeros((3, 3), dtype), model.capacity, dtype)
     a = model.init_aux(dtype)
     bc = lambda x: jnp.broadcast_to(x, (B,) + x.shape)  # noqa: E731
@@ -409,11 +451,21 @@ def validate(setup: Setup, model) -> tuple:
         return None, {}, True
     total_terms = None
     finite = True
+    def add(total, terms):
+        return terms if total is None else {k: (total[k][0] + terms[k][0], total[k][1] + terms[k][1])
+                                            for k in terms}
+
     for v in setup.val:
+        if isinstance(v, ValWindows):
+            carry = _zero_carry_b(model, v.batches[0][2].shape[0], setup.dtype)   # unused: all re-initialised
+            for batch in v.batches:
+                terms, ok = val_window_terms(model, batch, carry, setup.settings)
+                finite &= bool(ok)
+                total_terms = add(total_terms, terms)
+            continue
         terms, ok = eval_terms(model, v.steps, v.truth, v.pose0, setup.settings.mode, setup.settings.terms)
         finite &= bool(ok)
-        total_terms = terms if total_terms is None else {
-            k: (total_terms[k][0] + terms[k][0], total_terms[k][1] + terms[k][1]) for k in terms}
+        total_terms = add(total_terms, terms)
     loss, parts = combine(total_terms, setup.cfg.loss)
     return float(loss), {k: float(x) for k, x in parts.items()}, finite and bool(np.isfinite(float(loss)))
 
