@@ -432,7 +432,9 @@ def nees(err, cov) -> np.ndarray:
     the caller. Uses a linear solve, not an inverse. Rows with any non-finite
     entry in ``err`` or ``cov`` give NaN, and so do rows whose covariance is
     numerically singular (reciprocal condition number below 1e-12, e.g. an
-    exactly known initial pose): NEES is undefined there.
+    exactly known initial pose) or not positive definite (a float32 run's
+    near-zero covariance can round to a negative eigenvalue, and its "NEES"
+    to a negative number): NEES is undefined there.
 
     Args:
         err: (T, d) errors (estimate minus truth, or innovations).
@@ -449,6 +451,9 @@ def nees(err, cov) -> np.ndarray:
     ok = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
     if ok.any():
         ok[ok] = 1.0 / np.linalg.cond(cov[ok]) > 1e-12
+    if ok.any():
+        c = cov[ok]
+        ok[ok] = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))[:, 0] > 0.0
     if ok.any():
         e = err[ok]
         x = np.linalg.solve(cov[ok], e[:, :, None])[:, :, 0]

@@ -348,6 +348,8 @@ def test_nees_diagonal_and_nan():
     assert np.isnan(out[1])
     # correlated covariance: [[2,1],[1,2]]^-1 = [[2,-1],[-1,2]]/3 ; e=(1,1) -> 2/3
     assert M.nees([[1.0, 1.0]], [[[2.0, 1.0], [1.0, 2.0]]])[0] == pytest.approx(2 / 3, abs=1e-12)
+    # indefinite (well conditioned, one negative eigenvalue): undefined, not a negative number
+    assert np.isnan(M.nees([[1.0, 1.0]], [[[1.0, 0.0], [0.0, -0.5]]])[0])
 
 
 def test_chi2_bounds_known_values():
