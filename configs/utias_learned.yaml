@@ -1,12 +1,19 @@
 # UTIAS MRCLAM, trained through the filter: Dataset1 robots 1-3 train, robot 4 selects
-# (early stopping), robot 5 is the test. The correction learns what the datasets README
-# describes: commanded velocities that lead the truth (a first-order lag) with gains
-# below one, plus per-sensor range / bearing biases and the noise levels.
+# (early stopping, and the choice below), robot 5 is the test. The correction learns what
+# the datasets README describes: commanded velocities that lead the truth (a first-order
+# lag) with gains below one, per-sensor range / bearing biases and the noise levels; and
+# the cameras' range error that grows towards the image edge (net.range_bearing; see
+# results/utias_range_error.md). Stale repeated readings are dropped (data.drop_repeats_s).
+# Chosen by scripts/utias_select.py (results/utias_select.md): of 8 candidates x 3 seeds,
+# the lowest mean robot-4 ATE (pose NLL weight 0.05, whole-run validation), then the seed
+# with the lowest robot-4 ATE (seed 1). Robot 5 played no part in the choice.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
 #       --checkpoint results/utias_learned/checkpoint.eqx --data utias/MRCLAM_Dataset1/Robot5
 base: utias.yaml
 name: utias_learned
+data:
+  drop_repeats_s: 2.0          # stale camera readings (exact repeats of an earlier reading)
 net:
   motion: true
   affine: both                 # gain and offset on v and omega
@@ -15,6 +22,7 @@ net:
   hetero: false
   lag: true                    # commanded -> achieved velocity lag
   lag_init_s: 0.1
+  range_bearing: 4             # range scale polynomial in the bearing (the camera's range error)
   width: 16
   depth: 2
   learn_noise: true
@@ -25,8 +33,8 @@ loss:
   nll: 0.05                    # keep the covariances honest (held-out NEES)
   innovation_nll: 0.0
 train:
-  seed: 0
-  epochs: 12
+  seed: 1                      # selected on robot 4 (results/utias_select.md)
+  epochs: 20
   lr: 0.01
   lr_schedule: cosine
   lr_decay: 0.1
@@ -34,6 +42,7 @@ train:
   window: 3000
   carry_state: false           # windows restart at the Vicon pose with an empty map
   batch_size: 4
-  patience: 4
+  patience: 8
   train_data: [utias/MRCLAM_Dataset1/Robot1, utias/MRCLAM_Dataset1/Robot2, utias/MRCLAM_Dataset1/Robot3]
   val_data: [utias/MRCLAM_Dataset1/Robot4]
+  val_windows: false           # robot 4 as one whole run (windowed validation: worse on robot 4)

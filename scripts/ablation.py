@@ -33,15 +33,19 @@ DATASETS = {
     "utias": {"config": "configs/utias_learned.yaml", "test": "utias/MRCLAM_Dataset1/Robot5", "ate": "ate_rmse_m",
               "ate_label": "ATE robot 5 [m]", "baseline": "configs/utias.yaml", "baseline_set": []},
 }
-OFF = ["net.motion=false", "net.measurement=false", "net.hetero=false", "net.lag=false", "net.learn_noise=false"]
+OFF = ["net.motion=false", "net.measurement=false", "net.hetero=false", "net.lag=false", "net.learn_noise=false",
+       "net.range_bearing=0"]
 ROWS = [
     ("thesis baseline (EKF)", None),
     ("+ thesis post-hoc ANN", "ann"),
     ("+ learned noise", OFF + ["net.learn_noise=true"]),
     ("+ neural motion correction", OFF + ["net.motion=true", "net.residual=true"]),
     ("+ measurement correction", OFF + ["net.measurement=true", "net.residual=true"]),
+    ("+ range-bearing polynomial", OFF + ["net.range_bearing=4"]),
     ("+ all", ["net.residual=true"]),
 ]
+#: rows that only make sense for some datasets (the camera's range error is UTIAS's)
+ONLY = {"+ range-bearing polynomial": ("utias",)}
 
 
 def log(msg):
@@ -110,6 +114,8 @@ def main(argv=None) -> int:
         ann = posthoc_ann(seq, res, args.seeds, args.ann_epochs)
         rows["+ thesis post-hoc ANN"] = [dict(s0, landmark_rmse_m=a) for a in ann]
         for label, ov in ROWS[2:]:
+            if name not in ONLY.get(label, (name,)):
+                continue
             rows[label] = []
             for seed in args.seeds:
                 overrides = _motion_lag(name, list(ov)) + [f"train.seed={seed}", "output.plots=false"]
@@ -169,9 +175,10 @@ def main(argv=None) -> int:
             lines += ["", "Not run: " + ", ".join(missing) + " — these trainings hung inside XLA (every thread "
                       "asleep, 0 % CPU) and were killed; see README 'Known problems'."]
         if name == "utias":
-            lines += ["", "UTIAS rows here train 4 epochs (time); the full `configs/utias_learned.yaml` "
-                      "(all parts, early-stopped at epoch 8, best epoch 4) reaches robot-5 ATE 1.651 m "
-                      "(aligned 0.206 m), landmark RMSE 0.670 m, NEES 350."]
+            lines += ["", "UTIAS rows here train 4 epochs (time) and all read the data as "
+                      "`configs/utias_learned.yaml` does (stale repeats dropped; the baseline row is the hand-tuned "
+                      "`configs/utias.yaml`, which keeps them). The full config's selection over seeds and its "
+                      "robot-5 numbers are in [utias_select.md](utias_select.md)."]
         lines.append("")
     write_text(out / "ablation.md", "\n".join(lines) + "\n")
     import matplotlib

@@ -61,3 +61,27 @@ def test_utias_robot_runs_with_ground_truth(dtype):
                           spec="utias/MRCLAM_Dataset1/Robot3")
     assert np.isfinite(np.asarray(res.out.pose)).all()
     assert s["ate_rmse_m"] < 1.0 and s["landmarks_matched"] >= 8
+
+
+@pytest.mark.parametrize("config, spec, summary", [
+    ("configs/carpark_learned.yaml", "carpark", "results/carpark_learned/eval_carpark/summary.json"),
+    ("configs/utias_learned.yaml", "utias/MRCLAM_Dataset1/Robot5",
+     "results/utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"),
+])
+def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
+    """`dslam eval` of the committed config + checkpoint gives the committed summary.json
+    (the numbers the README and results/ report) to 1e-6 m / 1e-4 relative NEES."""
+    import json
+    from pathlib import Path
+
+    from dslam.learn.train import evaluate
+    require_dataset(spec.split("/")[0])
+    cfg = load_config(config, ["output.plots=false"])
+    want = json.loads(open(summary).read())
+    got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec,
+                   out_dir=tmp_path, log=lambda m: None)
+    for k in ("ate_rmse_m", "ate_aligned_rmse_m", "ate_last30_rmse_m", "landmark_rmse_m"):
+        assert got[k] == pytest.approx(want[k], abs=1e-6), k
+    for k in ("landmarks_matched", "landmarks_spurious", "obs_update"):
+        assert got[k] == want[k], k
+    assert got["nees_mean"] == pytest.approx(want["nees_mean"], rel=1e-4)

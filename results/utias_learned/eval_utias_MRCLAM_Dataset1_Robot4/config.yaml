@@ -1,4 +1,4 @@
-# dslam config, config_hash: 002dd358705b
+# dslam config, config_hash: a4189ec8563b
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot4
@@ -7,6 +7,7 @@ data:
   heading_from_gps_s: 1.0
   pole_radius_m: 0.0
   min_intensity: 1
+  drop_repeats_s: 2.0
 sim:
   seed: 0
   duration_s: 120.0
@@ -64,6 +65,7 @@ net:
   residual: false
   lag: true
   lag_init_s: 0.1
+  range_bearing: 4
 loss:
   pose: 1.0
   heading: 1.0
@@ -71,8 +73,8 @@ loss:
   nll: 0.05
   innovation_nll: 0.0
 train:
-  seed: 0
-  epochs: 12
+  seed: 1
+  epochs: 20
   lr: 0.01
   lr_schedule: cosine
   lr_decay: 0.1
@@ -81,12 +83,14 @@ train:
   window: 3000
   carry_state: false
   batch_size: 4
-  patience: 4
+  patience: 8
   train_data: [utias/MRCLAM_Dataset1/Robot1, utias/MRCLAM_Dataset1/Robot2, utias/MRCLAM_Dataset1/Robot3]
   val_data: [utias/MRCLAM_Dataset1/Robot4]
+  val_windows: false
   train_fraction: 1.0
   val_fraction: 0.0
   test_fraction: 0.0
+  freeze_association: false
   group: true
 output:
   root: results

@@ -1,0 +1,200 @@
+"""UTIAS model selection on robot 4, test on robot 5, over several seeds.
+
+    DSLAM_DATA=../shared/datasets python scripts/utias_select.py [--seeds 0 1 2] [--jobs 2]
+        [--candidates NAME ...] [--timeout 1200] [--out results]
+
+Every candidate is ``configs/utias_learned.yaml`` plus a few ``--set`` overrides
+(:data:`CANDIDATES`). Each (candidate, seed) is trained on Dataset1 robots 1-3 (robot 4
+early-stops, as in the config) and evaluated on robot 4 and robot 5 with ``dslam eval``.
+The candidate with the lowest mean robot-4 ATE is selected, and within it the seed with
+the lowest robot-4 ATE; robot 5 plays no part in either choice. Robot 5 is reported for
+every run, so the spread over seeds is visible next to the selected run.
+
+Each run is a ``dslam`` subprocess pinned to its own CPU, under a timeout (long UTIAS
+trainings have hung inside XLA; see the README) and re-run once if it fails or times out.
+Finished runs (their ``eval5/summary.json`` exists) are not repeated.
+Writes ``results/utias_select/<candidate>/seed<S>/`` (run folder, ``eval4/``,
+``eval5/``), ``results/utias_select.json`` and ``results/utias_select.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONFIG = "configs/utias_learned.yaml"
+SELECT = "utias/MRCLAM_Dataset1/Robot4"
+TEST = "utias/MRCLAM_Dataset1/Robot5"
+#: name -> (overrides on top of CONFIG, one-line description)
+_BASE = {
+    "no_range_bearing": ["net.range_bearing=0"],
+    "nll0.05": ["loss.nll=0.05"],
+    "nll0.5": ["loss.nll=0.5"],
+    "nll1": ["loss.nll=1.0"],
+}
+CANDIDATES = {**{n: (ov, "whole-run validation on robot 4") for n, ov in _BASE.items()},
+              **{f"{n}+val_windows": (ov + ["train.val_windows=true"], "validation on robot 4 in windows")
+                 for n, ov in _BASE.items()}}
+KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
+        "nees_mean", "nees_inside")
+
+
+def log(msg):
+    print(f"[utias_select] {msg}", flush=True)
+
+
+def run_commands(name, seed, overrides, run_dir: Path):
+    sets = [a for o in overrides + [f"train.seed={seed}", "output.plots=false"] for a in ("--set", o)]
+    dslam = [sys.executable, "-m", "dslam.cli"]
+    cmds = [dslam + ["train", CONFIG, *sets, "--out", str(run_dir)]]
+    for r, spec in ((4, SELECT), (5, TEST)):
+        cmds.append(dslam + ["eval", "--config", CONFIG, *sets, "--checkpoint", str(run_dir / "checkpoint.eqx"),
+                             "--data", spec, "--out", str(run_dir / f"eval{r}")])
+    return cmds
+
+
+def run_job(job, cpu, timeout):
+    """Run one (candidate, seed): train + two evals; True on success."""
+    name, seed, overrides, run_dir = job
+    if (run_dir / "eval5" / "summary.json").exists():
+        return True
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, DSLAM_CPUS="all")          # the affinity below already is one CPU
+    pin = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
+    for attempt in (1, 2):
+        ok = True
+        with open(run_dir / "log.txt", "a") as fh:
+            for cmd in run_commands(name, seed, overrides, run_dir):
+                fh.write(f"$ {' '.join(cmd)}\n")
+                fh.flush()
+                try:
+                    rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, preexec_fn=pin,
+                                        timeout=timeout).returncode
+                except subprocess.TimeoutExpired:
+                    fh.write(f"TIMEOUT after {timeout} s\n")
+                    rc = -1
+                if rc != 0:
+                    ok = False
+                    break
+        if ok:
+            return True
+        log(f"{name} seed {seed}: attempt {attempt} failed (see {run_dir / 'log.txt'})")
+        if attempt == 1:                                   # a fresh start, not a resume of a bad state
+            for f in ("last.eqx", "checkpoint.eqx"):
+                (run_dir / f).unlink(missing_ok=True)
+    return False
+
+
+def summary(run_dir: Path, r: int):
+    s = json.loads((run_dir / f"eval{r}" / "summary.json").read_text())
+    return {k: s.get(k) for k in KEYS} | {"learned": s.get("learned")}
+
+
+def mean_std(xs):
+    a = np.asarray([x for x in xs if x is not None], float)
+    return (float(a.mean()), float(a.std())) if a.size else (None, None)
+
+
+def write_report(out: Path, results: dict, seeds, cmdline: str):
+    from dslam.io import write_json, write_text
+    done = {n: {s: v for s, v in runs.items() if v is not None} for n, runs in results.items()}
+    score = {n: mean_std([v["r4"]["ate_rmse_m"] for v in runs.values()])[0] for n, runs in done.items() if runs}
+    best = min(score, key=lambda n: score[n]) if score else None
+    best_seed = None
+    if best is not None:
+        best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])
+    write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
+                                           "score_robot4_mean_ate": score, "runs": done,
+                                           "candidates": {n: CANDIDATES[n][0] for n in results}})
+    f = lambda m_s: "–" if m_s[0] is None else f"{m_s[0]:.3f} ± {m_s[1]:.3f}"  # noqa: E731
+    lines = ["# UTIAS: model selection on robot 4, test on robot 5", "",
+             f"Command: `{cmdline}`. Every candidate is `{CONFIG}` plus its overrides; each seed is trained "
+             "on Dataset1 robots 1-3 (robot 4 early-stops). Selection: the lowest mean robot-4 ATE over the "
+             "seeds, then the seed with the lowest robot-4 ATE. Robot 5 is never used to choose; it is "
+             "shown for every run. Mean ± std over the seeds.", "",
+             "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
+             "| robot 5 landmark RMSE [m] | robot 5 pose NEES | runs |", "|---|---|---|---|---|---|---|---|"]
+    for n, runs in results.items():
+        d = list(done[n].values())
+        lines.append(f"| {n}{' **(selected)**' if n == best else ''} | `{' '.join(CANDIDATES[n][0])}` | "
+                     f"{f(mean_std([v['r4']['ate_rmse_m'] for v in d]))} | "
+                     f"{f(mean_std([v['r5']['ate_rmse_m'] for v in d]))} | "
+                     f"{f(mean_std([v['r5']['ate_aligned_rmse_m'] for v in d]))} | "
+                     f"{f(mean_std([v['r5']['landmark_rmse_m'] for v in d]))} | "
+                     f"{f(mean_std([v['r5']['nees_mean'] for v in d]))} | {len(d)}/{len(seeds)} |")
+    lines += ["", "Per run (robot 4 ATE / robot 5 ATE / robot 5 aligned / robot 5 NEES):", ""]
+    for n, runs in results.items():
+        cells = []
+        for s in seeds:
+            v = runs.get(s)
+            cells.append(f"seed {s}: " + ("not run (failed twice)" if v is None else
+                                          f"{v['r4']['ate_rmse_m']:.3f} / {v['r5']['ate_rmse_m']:.3f} / "
+                                          f"{v['r5']['ate_aligned_rmse_m']:.3f} / {v['r5']['nees_mean']:.1f}"))
+        lines.append(f"- {n}: " + "; ".join(cells))
+    if best is not None:
+        lines += ["", f"Selected: **{best}**, seed {best_seed} (`results/utias_select/{best}/seed{best_seed}/`)."]
+    write_text(out / "utias_select.md", "\n".join(lines) + "\n")
+    return best, best_seed
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
+    ap.add_argument("--jobs", type=int, default=min(2, len(os.sched_getaffinity(0))),
+                    help="runs side by side, one CPU each")
+    ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per command before it is re-run")
+    ap.add_argument("--out", default="results")
+    args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
+    out = Path(args.out)
+    cpus = sorted(os.sched_getaffinity(0))
+    jobs = queue.Queue()
+    for n in args.candidates:
+        for s in args.seeds:
+            jobs.put((n, s, CANDIDATES[n][0], out / "utias_select" / n / f"seed{s}"))
+    total = jobs.qsize()
+    ok: dict = {}
+    t0 = time.time()
+
+    def worker(i):
+        cpu = cpus[i % len(cpus)] if args.jobs > 1 else None
+        while True:
+            try:
+                job = jobs.get_nowait()
+            except queue.Empty:
+                return
+            log(f"{job[0]} seed {job[1]}: start on CPU {cpu} ({time.time() - t0:.0f} s)")
+            ok[(job[0], job[1])] = run_job(job, cpu, args.timeout)
+            log(f"{job[0]} seed {job[1]}: {'done' if ok[(job[0], job[1])] else 'FAILED'} "
+                f"({len(ok)}/{total}, {time.time() - t0:.0f} s)")
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(args.jobs)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    results = {}
+    for n in args.candidates:
+        results[n] = {}
+        for s in args.seeds:
+            d = out / "utias_select" / n / f"seed{s}"
+            results[n][s] = ({"r4": summary(d, 4), "r5": summary(d, 5)} if ok.get((n, s)) else None)
+    cmdline = "DSLAM_DATA=... python scripts/utias_select.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    best, seed = write_report(out, results, args.seeds, cmdline.strip())
+    log(f"selected {best} seed {seed}; wrote {out / 'utias_select.md'} ({time.time() - t0:.0f} s)")
+    return 0 if all(ok.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
