@@ -1,0 +1,49 @@
+"""scripts/utias_select.py: the selection uses robot 4 only; the report shows every run."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "utias_select.py"
+
+
+@pytest.fixture(scope="module")
+def sel():
+    spec = importlib.util.spec_from_file_location("utias_select", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _run(r4, r5):
+    s = lambda ate: {"ate_rmse_m": ate, "ate_aligned_rmse_m": ate / 2, "landmark_rmse_m": 0.5,  # noqa: E731
+                     "landmarks_matched": 15, "landmarks_spurious": 0, "nees_mean": 3.0, "nees_inside": True}
+    return {"r4": s(r4), "r5": s(r5)}
+
+
+def test_selection_uses_robot4_only_and_reports_every_run(sel, tmp_path):
+    # "nll0.5" is better on robot 5, "nll0.05" on robot 4: robot 4 decides, robot 5 is only shown
+    results = {"nll0.05": {0: _run(0.30, 2.0), 1: _run(0.20, 1.9), 2: _run(0.25, 1.8)},
+               "nll0.5": {0: _run(0.40, 0.3), 1: _run(0.35, 0.2), 2: None}}
+    best, seed = sel.write_report(tmp_path, results, [0, 1, 2], "python scripts/utias_select.py")
+    assert (best, seed) == ("nll0.05", 1)
+    md = (tmp_path / "utias_select.md").read_text()
+    assert "nll0.05 **(selected)**" in md and "not run (failed twice)" in md and "| 2/3 |" in md
+    assert "0.250 ± 0.041" in md                       # robot-4 mean ± std of the selected candidate
+    js = json.loads((tmp_path / "utias_select.json").read_text())
+    assert js["selected"] == "nll0.05" and js["selected_seed"] == 1
+    assert set(js["runs"]["nll0.5"]) == {"0", "1"}
+
+
+def test_run_commands_train_then_evaluate_robots_4_and_5_with_the_same_overrides(sel, tmp_path):
+    cmds = sel.run_commands("nll0.5", 2, ["loss.nll=0.5"], tmp_path)
+    assert [c[3] for c in cmds] == ["train", "eval", "eval"]
+    for c in cmds:
+        i = [k for k, a in enumerate(c) if a == "--set"]
+        assert [c[k + 1] for k in i] == ["loss.nll=0.5", "train.seed=2", "output.plots=false"]
+    assert cmds[1][cmds[1].index("--data") + 1] == sel.SELECT and cmds[2][cmds[2].index("--data") + 1] == sel.TEST
+    assert all(n in sel.CANDIDATES for n in ("nll0.05", "nll0.05+val_windows", "no_range_bearing"))
