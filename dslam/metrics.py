@@ -450,10 +450,9 @@ def nees(err, cov) -> np.ndarray:
     out = np.full(err.shape[0], np.nan)
     ok = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
     if ok.any():
-        ok[ok] = 1.0 / np.linalg.cond(cov[ok]) > 1e-12
-    if ok.any():
         c = cov[ok]
-        ok[ok] = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))[:, 0] > 0.0
+        lam = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))    # ascending
+        ok[ok] = (lam[:, 0] > 0.0) & (lam[:, 0] > 1e-12 * lam[:, -1])  # PD, rcond = lam_min / lam_max
     if ok.any():
         e = err[ok]
         x = np.linalg.solve(cov[ok], e[:, :, None])[:, :, 0]

@@ -34,16 +34,15 @@ import numpy as np
 CONFIG = "configs/utias_learned.yaml"
 SELECT = "utias/MRCLAM_Dataset1/Robot4"
 TEST = "utias/MRCLAM_Dataset1/Robot5"
-#: name -> (overrides on top of CONFIG, one-line description)
 _BASE = {
     "no_range_bearing": ["net.range_bearing=0"],
     "nll0.05": ["loss.nll=0.05"],
     "nll0.5": ["loss.nll=0.5"],
     "nll1": ["loss.nll=1.0"],
 }
-CANDIDATES = {**{n: (ov, "whole-run validation on robot 4") for n, ov in _BASE.items()},
-              **{f"{n}+val_windows": (ov + ["train.val_windows=true"], "validation on robot 4 in windows")
-                 for n, ov in _BASE.items()}}
+#: name -> overrides on top of CONFIG: each base candidate with whole-run validation on
+#: robot 4 (the config's) and with windowed validation (``+val_windows``)
+CANDIDATES = {**_BASE, **{f"{n}+val_windows": ov + ["train.val_windows=true"] for n, ov in _BASE.items()}}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")
 
@@ -114,7 +113,7 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
         best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])
     write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
                                            "score_robot4_mean_ate": score, "runs": done,
-                                           "candidates": {n: CANDIDATES[n][0] for n in results}})
+                                           "candidates": {n: CANDIDATES[n] for n in results}})
     f = lambda m_s: "–" if m_s[0] is None else f"{m_s[0]:.3f} ± {m_s[1]:.3f}"  # noqa: E731
     lines = ["# UTIAS: model selection on robot 4, test on robot 5", "",
              f"Command: `{cmdline}`. Every candidate is `{CONFIG}` plus its overrides; each seed is trained "
@@ -125,7 +124,7 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
              "| robot 5 landmark RMSE [m] | robot 5 pose NEES | runs |", "|---|---|---|---|---|---|---|---|"]
     for n, runs in results.items():
         d = list(done[n].values())
-        lines.append(f"| {n}{' **(selected)**' if n == best else ''} | `{' '.join(CANDIDATES[n][0])}` | "
+        lines.append(f"| {n}{' **(selected)**' if n == best else ''} | `{' '.join(CANDIDATES[n])}` | "
                      f"{f(mean_std([v['r4']['ate_rmse_m'] for v in d]))} | "
                      f"{f(mean_std([v['r5']['ate_rmse_m'] for v in d]))} | "
                      f"{f(mean_std([v['r5']['ate_aligned_rmse_m'] for v in d]))} | "
@@ -162,7 +161,7 @@ def main(argv=None) -> int:
     jobs = queue.Queue()
     for n in args.candidates:
         for s in args.seeds:
-            jobs.put((n, s, CANDIDATES[n][0], out / "utias_select" / n / f"seed{s}"))
+            jobs.put((n, s, CANDIDATES[n], out / "utias_select" / n / f"seed{s}"))
     total = jobs.qsize()
     ok: dict = {}
     t0 = time.time()

@@ -350,6 +350,9 @@ def test_nees_diagonal_and_nan():
     assert M.nees([[1.0, 1.0]], [[[2.0, 1.0], [1.0, 2.0]]])[0] == pytest.approx(2 / 3, abs=1e-12)
     # indefinite (well conditioned, one negative eigenvalue): undefined, not a negative number
     assert np.isnan(M.nees([[1.0, 1.0]], [[[1.0, 0.0], [0.0, -0.5]]])[0])
+    # numerically singular (rcond 1e-14) is undefined; rcond 1e-10 still counts
+    out = M.nees([[1.0, 1.0], [1.0, 1.0]], [np.diag([1.0, 1e-14]), np.diag([1.0, 1e-10])])
+    assert np.isnan(out[0]) and out[1] == pytest.approx(1.0 + 1e10, rel=1e-12)
 
 
 def test_chi2_bounds_known_values():

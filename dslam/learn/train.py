@@ -145,7 +145,7 @@ class ValSet(eqx.Module):
 @dataclasses.dataclass(frozen=True)
 class ValWindows:
     """A validation sequence cut into re-initialised windows (``train.val_windows``):
-    ``batches`` is a list of (steps, truth, pose0, reinit) device batches of ``windows``."""
+    ``batches`` holds (steps, truth, pose0, reinit) device batches of those windows."""
 
     name: str
     batches: tuple
@@ -407,15 +407,11 @@ def _val_windows(seq: Sequence, window: int, length: int, cfg, model, dtype, bat
                       cfg.noise.use_stream_cov)
     if group:
         vw = group_windows(vw)
-    n = vw.null
-    B = min(batch_size, n)
     batches = []
-    for a in range(0, n, B):
-        idx = np.arange(a, min(a + B, n))
-        idx = np.concatenate([idx, np.full(B - idx.size, vw.null)])
+    for idx, reinit, _ in epoch_plan(vw, batch_size, False, np.arange(vw.null)):   # in order, padded
         steps, truth, pose0 = gather(vw, idx)
         batches.append((to_jax_steps(steps, dtype), to_jax_truth(truth, dtype), jnp.asarray(pose0, dtype),
-                        jnp.ones(B, bool)))
+                        jnp.asarray(reinit, bool)))
     return ValWindows(name=f"{seq.name} (windows of {window})", batches=tuple(batches))
 
 
@@ -451,6 +447,7 @@ def validate(setup: Setup, model) -> tuple:
         return None, {}, True
     total_terms = None
     finite = True
+
     def add(total, terms):
         return terms if total is None else {k: (total[k][0] + terms[k][0], total[k][1] + terms[k][1])
                                             for k in terms}
