@@ -47,7 +47,8 @@ def run_both(cfg, grouped=True, seq=None):
     a = cfg.assoc
     ref = numpy_ekf_slam(seq.steps, seq.pose0, NumpyNoise.from_params(model.noise),
                          motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor), cfg.filter.capacity,
-                         assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate)
+                         assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate,
+                         fej=cfg.filter.fej)
     return res, ref, seq
 
 

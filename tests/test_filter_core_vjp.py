@@ -36,24 +36,40 @@ def _state(seed, n_active=2):
     return SlamState(jnp.asarray(mean), jnp.asarray(P), jnp.asarray(active), jnp.asarray(ids))
 
 
-def _plain(mean, P, z, R, active, ids, mask, zid, gates):
-    """Autodiff reference built from the plain functions."""
-    st = SlamState(mean, P, active, ids)
-    stats = ekf.assoc_stats(jax.lax.stop_gradient(st), MEAS, jax.lax.stop_gradient(z), jax.lax.stop_gradient(R))
-    decision, j, free = decide(st, stats, "known", gates, mask, zid)
-    nu, S, d, Hx, Hl = ekf.slot_stats(st, MEAS, z, R, j)
-    branch = jnp.where(decision == UPDATE, 1, jnp.where(decision == NEW, 2, 0))
-    new = jax.lax.switch(branch, [lambda: st, lambda: core.update(st, j, nu, S, Hx, Hl, R),
-                                  lambda: core.initialise(st, MEAS, free, z, R, jnp.where(zid >= 0, zid, free))])
-    seen = (decision != NONE) & jnp.any(active)
-    nis = jnp.where(seen, d, 0.0)
-    nll = jnp.where(decision == UPDATE, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)
-    return new.mean, new.cov, jnp.where(seen, nu, 0.0), nis, nll, decision
+def _plain(fej):
+    """Autodiff reference built from the plain functions (FEJ: Jacobians at ``fe``)."""
+    def plain(mean, P, fe, z, R, active, ids, mask, zid, gates):
+        st = SlamState(mean, P, active, ids)
+        stats = ekf.assoc_stats(jax.lax.stop_gradient(st), MEAS, jax.lax.stop_gradient(z),
+                                jax.lax.stop_gradient(R))
+        decision, j, free = decide(st, stats, "known", gates, mask, zid)
+        nu, S, d, Hx, Hl = ekf.slot_stats(st, MEAS, z, R, j, fe if fej else None)
+        branch = jnp.where(decision == UPDATE, 1, jnp.where(decision == NEW, 2, 0))
+        new = jax.lax.switch(branch, [lambda: st, lambda: core.update(st, j, nu, S, Hx, Hl, R),
+                                      lambda: core.initialise(st, MEAS, free, z, R, jnp.where(zid >= 0, zid, free))])
+        if fej:   # a new landmark's first estimate is its initial mean
+            i0f = core._index(free)
+            fe = jnp.where(decision == NEW, jax.lax.dynamic_update_slice(
+                fe, jax.lax.dynamic_slice(new.mean, (i0f,), (2,)), (i0f,)), fe)
+        seen = (decision != NONE) & jnp.any(active)
+        nis = jnp.where(seen, d, 0.0)
+        nll = jnp.where(decision == UPDATE, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)
+        return new.mean, new.cov, fe, jnp.where(seen, nu, 0.0), nis, nll, decision
+    return plain
 
 
-def _custom(*args):
-    (mean, P, _, _), (innov, nis, nll, decision, _) = make_observe(MEAS, "known")(*args)
-    return mean, P, innov, nis, nll, decision
+def _custom(fej):
+    def custom(*args):
+        (mean, P, fe, _, _), (innov, nis, nll, decision, _) = make_observe(MEAS, "known", fej)(*args)
+        return mean, P, fe, innov, nis, nll, decision
+    return custom
+
+
+def _first_estimates(st, seed):
+    """First estimates near the mean (FEJ): pose and active landmarks moved by ~0.3."""
+    rng = np.random.default_rng(100 + seed)
+    act = np.concatenate([[True] * 3, np.repeat(np.asarray(st.active), 2)])
+    return jnp.asarray(np.where(act, np.asarray(st.mean) + 0.3 * rng.normal(size=D), 0.0))
 
 
 CASES = {  # name: (state seed, active slots, observation id, mask, expected decision)
@@ -64,51 +80,61 @@ CASES = {  # name: (state seed, active slots, observation id, mask, expected dec
 }
 
 
+@pytest.mark.parametrize("fej", [False, True], ids=["ekf", "fej"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_observation_vjp_equals_autodiff(case):
+def test_observation_vjp_equals_autodiff(case, fej):
     seed, n_active, zid, mask, expected = CASES[case]
     st = _state(seed, n_active)
+    fe = _first_estimates(st, seed) if fej else jnp.zeros((0,))
     z = jnp.asarray([4.0, 0.3])
     R = jnp.asarray([[0.04, 0.003], [0.003, 0.002]])
     gates = make_gates(5.99, 40.0, 1e6)
     rest = (st.active, st.ids, jnp.asarray(mask), jnp.int32(zid), gates)
 
     def f(fn):
-        return lambda mean, P, z, R: fn(mean, P, z, R, *rest)[:5]
+        return lambda mean, P, fe, z, R: fn(mean, P, fe, z, R, *rest)[:6]
 
-    out_c, vjp_c = jax.vjp(f(_custom), st.mean, st.cov, z, R)
-    out_p, vjp_p = jax.vjp(f(_plain), st.mean, st.cov, z, R)
-    assert int(_custom(st.mean, st.cov, z, R, *rest)[5]) == expected
+    out_c, vjp_c = jax.vjp(f(_custom(fej)), st.mean, st.cov, fe, z, R)
+    out_p, vjp_p = jax.vjp(f(_plain(fej)), st.mean, st.cov, fe, z, R)
+    assert int(_custom(fej)(st.mean, st.cov, fe, z, R, *rest)[6]) == expected
     for a, b in zip(out_c, out_p):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    if fej and expected == UPDATE:          # the first estimates change the update
+        out_e = f(_custom(False))(st.mean, st.cov, jnp.zeros((0,)), z, R)
+        assert float(jnp.abs(out_e[1] - out_c[1]).max()) > 1e-4
     rng = np.random.default_rng(1)
     cot = tuple(jnp.asarray(rng.normal(size=np.shape(o))) for o in out_c)
-    for name, gc, gp in zip(["mean", "P", "z", "R"], vjp_c(cot), vjp_p(cot)):
+    for name, gc, gp in zip(["mean", "P", "fe", "z", "R"], vjp_c(cot), vjp_p(cot)):
         if name in ("P", "R"):             # symmetric inputs: only the symmetric part of the cotangent
             gc, gp = 0.5 * (gc + gc.T), 0.5 * (gp + gp.T)   # matters (P's tangents are always symmetric)
         np.testing.assert_allclose(gc, gp, rtol=1e-9, atol=1e-10, err_msg=f"{case}: d/d{name}")
     if expected == UPDATE:                 # the update's VJP is far from the identity's
         g_P = vjp_c(cot)[1]
         assert float(jnp.abs(g_P - cot[1]).max()) > 1e-3
+    if fej and mask:                       # a gradient reaches the first estimates
+        assert float(jnp.abs(vjp_c(cot)[2] - cot[2]).max()) > 1e-6
 
 
-def test_observation_vmap_of_grad_matches_loop():
+@pytest.mark.parametrize("fej", [False, True], ids=["ekf", "fej"])
+def test_observation_vmap_of_grad_matches_loop(fej):
     """Batched over different decisions (the switch becomes a select under vmap)."""
     st = _state(0, 2)
+    fe = _first_estimates(st, 0) if fej else jnp.zeros((0,))
     z = jnp.asarray([4.0, 0.3])
     R = jnp.asarray([[0.04, 0.003], [0.003, 0.002]])
     gates = make_gates(5.99, 40.0, 1e6)
-    obs = make_observe(MEAS, "known")
+    obs = make_observe(MEAS, "known", fej)
 
-    def loss(mean, P, zid, mask):
-        (m, P2, _, _), (innov, nis, nll, _, _) = obs(mean, P, z, R, st.active, st.ids, mask, zid, gates)
-        return jnp.sum(m ** 2) + jnp.sum(jnp.sin(P2)) + jnp.sum(innov) + nis + nll
+    def loss(mean, P, fe, zid, mask):
+        (m, P2, fe2, _, _), (innov, nis, nll, _, _) = obs(mean, P, fe, z, R, st.active, st.ids, mask, zid, gates)
+        return jnp.sum(m ** 2) + jnp.sum(jnp.sin(P2)) + jnp.sum(jnp.cos(fe2)) + jnp.sum(innov) + nis + nll
 
     zids = jnp.asarray([1, 3, 0], jnp.int32)
     masks = jnp.asarray([True, True, False])
-    gv = jax.vmap(jax.grad(loss, argnums=(0, 1)), in_axes=(None, None, 0, 0))(st.mean, st.cov, zids, masks)
+    gv = jax.vmap(jax.grad(loss, argnums=(0, 1, 2)), in_axes=(None, None, None, 0, 0))(st.mean, st.cov, fe, zids,
+                                                                                         masks)
     for b in range(3):
-        gs = jax.grad(loss, argnums=(0, 1))(st.mean, st.cov, zids[b], masks[b])
+        gs = jax.grad(loss, argnums=(0, 1, 2))(st.mean, st.cov, fe, zids[b], masks[b])
         for x, y in zip(gv, gs):
             np.testing.assert_allclose(x[b], y, rtol=1e-12, atol=1e-12)
 

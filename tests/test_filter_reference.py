@@ -42,3 +42,42 @@ def test_reference_detects_a_wrong_filter():
     cfg2 = sim_config("ackermann", "known", duration=10.0, **{"noise.range_std_m": 0.11})
     res2, _, _ = run_both(cfg2, seq=seq)
     assert rel_err(res2.final.cov, ref["cov"]) > 1e-6
+
+
+@pytest.mark.parametrize("model", ["ackermann", "unicycle", "se2"])
+@pytest.mark.parametrize("mode", ["known", "nn"])
+def test_fej_matches_numpy_reference(model, mode):
+    """filter.fej: the first-estimates Jacobian EKF equals the NumPy reference's FEJ."""
+    cfg = sim_config(model, mode, duration=20.0, **{"filter.fej": True})
+    res, ref, seq = run_both(cfg)
+    dec = np.asarray(res.out.decision)
+    assert (dec == ref["decision"]).all()
+    assert (dec == 1).sum() > 100
+    assert rel_err(res.out.pose[:, :2], ref["pose"][:, :2]) <= 1e-9
+    assert np.max(np.abs(np.asarray(res.out.pose[:, 2]) - ref["pose"][:, 2])) <= 1e-9
+    assert rel_err(res.out.pose_cov, ref["pose_cov"]) <= 1e-9
+    assert rel_err(res.final.mean, ref["mean"]) <= 1e-9
+    assert rel_err(res.final.cov, ref["cov"]) <= 1e-9
+    assert rel_err(res.out.nis, ref["nis"]) <= 1e-9
+    assert rel_err(res.out.innov_nll, ref["innov_nll"]) <= 1e-9
+    # ... and it is a different filter from the standard EKF on the same data
+    std, _, _ = run_both(sim_config(model, mode, duration=20.0), seq=seq)
+    assert rel_err(res.final.cov, std.final.cov) > 1e-4
+
+
+def test_fej_gains_no_spurious_heading_information():
+    """Range-bearing measurements of landmarks that the filter itself mapped say
+    nothing about the global frame (a rotation and a translation of everything is
+    unobservable), so a consistent filter's heading variance never falls below its
+    initial one: the least variance over the unobservable directions [t; 1] is
+    1 / min_t [t; 1]^T P0^-1 [t; 1] = P0[2, 2]. The standard EKF breaks this (its
+    linearisation points disagree, so it 'observes' the global heading); FEJ keeps it."""
+    over = {"noise.init_std": [0.05, 0.05, 5.0], "sim.init_std": [0.05, 0.05, 5.0]}
+    fej, _, seq = run_both(sim_config("ackermann", "known", duration=40.0, **over, **{"filter.fej": True}))
+    std, _, _ = run_both(sim_config("ackermann", "known", duration=40.0, **over), seq=seq)
+    bound = np.deg2rad(5.0) ** 2
+    v_fej = np.asarray(fej.out.pose_cov[:, 2, 2])
+    v_std = np.asarray(std.out.pose_cov[:, 2, 2])
+    assert (np.asarray(fej.out.decision) == 1).sum() > 500          # many updates, on 15+ landmarks
+    assert v_std.min() < 0.25 * bound, (v_std.min(), bound)        # measured: (1.25 deg)^2 vs (5 deg)^2
+    assert v_fej.min() >= (1.0 - 1e-6) * bound, (v_fej.min(), bound)

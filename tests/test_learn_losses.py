@@ -32,13 +32,12 @@ from dslam.learn.windows import truth_arrays  # noqa: E402
 WINDOW = 160
 
 
-@pytest.fixture(scope="module")
-def problem():
+def _problem(extra=()):
     cfg = load_config("configs/sim.yaml", [
         "sim.duration_s=10", "filter.capacity=16", "assoc.mode=known", "sim.steer_bias_deg=1.0",
         "noise.init_std=[0.1, 0.1, 2.0]", "noise.pose_std=[0.02, 0.02, 0.2]",
         "net.motion=true", "net.measurement=true", "net.hetero=true", "net.lag=true", "net.residual=true",
-        "net.range_bearing=2", "net.width=4", "net.depth=1", "net.learn_noise=true"])
+        "net.range_bearing=2", "net.width=4", "net.depth=1", "net.learn_noise=true", *extra])
     seq = load_spec(cfg, "sim")
     corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(1))
     model = build_model(cfg, correction=corr)
@@ -62,6 +61,19 @@ def problem():
                 steps=steps, truth=truth, static=static, pose0=pose0)
 
 
+@pytest.fixture(scope="module")
+def problem():
+    return _problem()
+
+
+@pytest.fixture(scope="module")
+def problem_fej():
+    """The same with the first-estimates Jacobian EKF (filter.fej): its linearisation
+    points (the propagated pose, the landmarks' first estimates) are functions of the
+    parameters too, and the gradient must follow them."""
+    return _problem(["filter.fej=true"])
+
+
 def _direction(tr, seed):
     leaves, tdef = jax.tree_util.tree_flatten(tr)
     keys = jax.random.split(jax.random.PRNGKey(seed), len(leaves))
@@ -78,8 +90,7 @@ def _axpy(tr, v, eps):
     return jax.tree_util.tree_map(lambda x, d: x + eps * d, tr, v)
 
 
-@pytest.mark.parametrize("term", L.TERMS)
-def test_loss_gradient_matches_finite_differences(problem, term):
+def _check_fd(problem, term):
     tr = problem["trainable"]
     w = jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0)
     value = float(problem["loss"](tr, w))
@@ -94,6 +105,16 @@ def test_loss_gradient_matches_finite_differences(problem, term):
         eps = 1e-5
         fd = (float(problem["loss"](_axpy(tr, v, eps), w)) - float(problem["loss"](_axpy(tr, v, -eps), w))) / (2 * eps)
         assert abs(dd - fd) <= 1e-5 * max(abs(dd), 1e-8), (term, seed, dd, fd)
+
+
+@pytest.mark.parametrize("term", L.TERMS)
+def test_loss_gradient_matches_finite_differences(problem, term):
+    _check_fd(problem, term)
+
+
+@pytest.mark.parametrize("term", ["pose", "nll", "innovation_nll"])
+def test_fej_loss_gradient_matches_finite_differences(problem_fej, term):
+    _check_fd(problem_fej, term)
 
 
 def test_every_parameter_group_gets_a_gradient(problem):

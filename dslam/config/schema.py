@@ -111,6 +111,11 @@ class FilterConfig:
     chunk: Optional[int] = _f(None, range=(1, 1_000_000),
                               doc="checkpointed chunk length for gradients (None = one scan)")
     full_cov: bool = _f(False, doc="store the full joint covariance at every step")
+    fej: bool = _f(False, doc="first-estimates Jacobian EKF (Huang, Mourikis & Roumeliotis): measurement "
+                              "Jacobians at the frame's propagated pose and each landmark's first estimate, the "
+                              "motion Jacobian's heading column from successive propagated positions, so that the "
+                              "linearised filter keeps the true unobservable directions (no spurious heading "
+                              "information)")
 
 
 @dataclass(frozen=True)

@@ -28,4 +28,4 @@ def build_model(cfg, correction=None) -> SlamModel:
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
                      assoc=AssocSettings(mode=cfg.assoc.mode), capacity=cfg.filter.capacity,
-                     correction=correction)
+                     correction=correction, fej=cfg.filter.fej)

@@ -44,19 +44,27 @@ def logdet2(S):
     return jnp.log(S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] ** 2)
 
 
-def predict_pose(x, Pxx, motion, u, dt, control_cov, pose_cov_rate):
+def predict_pose(x, Pxx, motion, u, dt, control_cov, pose_cov_rate, fej_shift=None):
     """Prediction of the pose block; the landmark blocks are unchanged by it.
 
     x (3,) pose, Pxx (3, 3) -> (x', F Pxx F^T + G Sigma_u G^T + Q dt, F (3, 3)).
     The pose-landmark cross-covariance becomes F Pxl: the caller multiplies the
     Jacobians of a run of predictions together and applies them to Pxl once.
     ``control_cov`` (U, U); ``pose_cov_rate`` (3, 3) per second.
+
+    ``fej_shift`` (2,): the position correction that the updates since the last
+    propagation made (first-estimates Jacobian EKF). Every motion model here moves
+    by a body-frame displacement rotated by the heading, so the heading column of F
+    is J (x' - x)[:2] with J a 90 deg rotation; FEJ evaluates it at the propagated
+    positions instead, J (x' - x_propagated)[:2] = F[:2, 2] + J fej_shift.
     """
     if hasattr(motion, "step_and_jacobians"):
         new, F, G = motion.step_and_jacobians(x, u, dt)
     else:
         F, G = jax.jacfwd(motion.step, argnums=(0, 1))(x, u, dt)
         new = motion.step(x, u, dt)
+    if fej_shift is not None:
+        F = F.at[:2, 2].add(jnp.stack([-fej_shift[1], fej_shift[0]]))
     Q = mm(mm(G, control_cov), G.T) + pose_cov_rate * dt
     return new, _sym(mm(mm(F, Pxx), F.T) + Q), F
 
@@ -129,17 +137,21 @@ def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
     return AssocStats(nu, S, mahalanobis2(nu, S))
 
 
-def slot_stats(state: SlamState, meas, z, R, j):
+def slot_stats(state: SlamState, meas, z, R, j, fe=None):
     """``assoc_stats`` of slot ``j`` only: (nu (2,), S (2, 2), d (), Hx (2, 3), Hl (2, 2)).
 
     Plain matrix products; with :func:`dslam.filter.core.update` and
     :func:`dslam.filter.core.initialise` it is the autodiff reference that the
-    custom VJP of :mod:`dslam.filter.observe` is tested against.
+    custom VJP of :mod:`dslam.filter.observe` is tested against. ``fe`` (D,): FEJ,
+    the Jacobians (and so S) at the first estimates, the innovation at the mean.
     """
     pose = state.mean[:3]
     i0 = (3 + 2 * j).astype(jnp.int32)
     lm = jnp.where(state.active[j], lax.dynamic_slice(state.mean, (i0,), (2,)), meas.safe_landmark(pose))
     zhat, Hx, Hl = meas.predict_and_jacobians(pose, lm)
+    if fe is not None:
+        lm_fe = jnp.where(state.active[j], lax.dynamic_slice(fe, (i0,), (2,)), meas.safe_landmark(fe[:3]))
+        _, Hx, Hl = meas.predict_and_jacobians(fe[:3], lm_fe)
     P = state.cov
     Pxl = lax.dynamic_slice(P, (jnp.zeros((), jnp.int32), i0), (3, 2))
     Pll = lax.dynamic_slice(P, (i0, i0), (2, 2))

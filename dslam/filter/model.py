@@ -51,6 +51,7 @@ class SlamModel(eqx.Module):
     assoc: AssocSettings = eqx.field(static=True)
     capacity: int = eqx.field(static=True)
     correction: Any = None
+    fej: bool = eqx.field(static=True, default=False)   # first-estimates Jacobian EKF (filter.fej)
 
     def init_aux(self, dtype):
         return () if self.correction is None else self.correction.init_aux(dtype)

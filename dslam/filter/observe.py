@@ -69,15 +69,21 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid)
     return decision, slot, free
 
 
-def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R):
+def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=None):
     """The O(1) algebra of an observation against slot j (differentiable).
 
     flags = (active_j, seen, is_update) booleans. Returns the core's inputs
     (nu, S, Hx, Hl, lm_new, Gx, Gz) and the outputs (innov (2,), nis, nll).
+    FEJ (``pose_fe`` (3,), ``lm_fe`` (2,) given): the innovation is still taken at
+    the current estimate, the Jacobians Hx, Hl (hence S and the gain) at the first
+    estimates.
     """
     active_j, seen, is_upd = flags
     lm_j = jnp.where(active_j, lm_j, meas.safe_landmark(pose))
     zhat, Hx, Hl = meas.predict_and_jacobians(pose, lm_j)
+    if pose_fe is not None:
+        lm_fe = jnp.where(active_j, lm_fe, meas.safe_landmark(pose_fe))
+        _, Hx, Hl = meas.predict_and_jacobians(pose_fe, lm_fe)
     S = ekf.innovation_cov(Hx, Hl, Pxx, Pxl, Pll, R)
     nu = innovation(z, zhat)
     d = ekf.mahalanobis2(nu, S)
@@ -112,19 +118,27 @@ def _blocks(rows, i0):
         lax.dynamic_slice_in_dim(rows[3:], i0, 2, axis=1)
 
 
-def make_observe(meas, mode: str):
+def make_observe(meas, mode: str, fej: bool = False):
     """The observation step for measurement model ``meas`` and association ``mode``.
 
-    observe(mean (D,), cov (D, D), z (2,), R (2, 2), active (N,), ids (N,),
-    mask (), zid (), gates (3,)) -> ((mean, cov, active, ids),
+    observe(mean (D,), cov (D, D), fe, z (2,), R (2, 2), active (N,), ids (N,),
+    mask (), zid (), gates (3,)) -> ((mean, cov, fe, active, ids),
     (innov (2,), nis, innov_nll, decision, slot)); differentiable in mean,
-    cov, z and R.
+    cov, fe, z and R. ``fe``: the first estimates (D,) of the FEJ filter (``fej``;
+    a new landmark's is written into its slot), else a (0,) placeholder passed
+    through. The association decision uses the Jacobians at the current estimate
+    in both cases (it carries no gradient); FEJ changes the update and its NIS.
     """
 
     # Residuals of one observation: ints (9,) (layout: CHANGED ... MASK above),
-    # floats (11,) = [pose, lm_j, z, R], and the five rows of P the update reads (5, D).
+    # floats (11,) = [pose, lm_j, z, R] (FEJ: (16,), + [pose_fe, lm_fe_j]), and the
+    # five rows of P the update reads (5, D).
+    n_floats = 16 if fej else 11
 
-    def associate(mean, P, z, R, active, ids, mask, zid, gates):
+    def fe_points(fe, i0):
+        return (fe[:3], lax.dynamic_slice(fe, (i0,), (2,))) if fej else ()
+
+    def associate(mean, P, fe, z, R, active, ids, mask, zid, gates):
         state = SlamState(mean, P, active, ids)
         stats = ekf.assoc_stats(state, meas, z, R)
         decision, j, free = decide(state, stats, mode, gates, mask, zid)
@@ -134,66 +148,75 @@ def make_observe(meas, mode: str):
         rows = core.update_rows(P, j)
         pose, lm_j = mean[:3], lax.dynamic_slice(mean, (i0,), (2,))
         flags = (active[j], seen, is_upd)
+        fe_pts = fe_points(fe, i0)
         (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll) = _small(meas, flags, pose, lm_j,
-                                                                    *_blocks(rows, i0), z, R)
+                                                                    *_blocks(rows, i0), z, R, *fe_pts)
         W, Q, a = _factors(is_upd, is_new, rows, core._index(free), nu, S, Hx, Hl, lm_new, Gx, Gz, R)
         ints = jnp.stack([(is_upd | is_new).astype(jnp.int32), j, free, flags[0].astype(jnp.int32),
                           seen.astype(jnp.int32), is_upd.astype(jnp.int32), is_new.astype(jnp.int32),
                           decision, mask.astype(jnp.int32)])
-        floats = jnp.concatenate([pose, lm_j, z, R.reshape(4)])
+        floats = jnp.concatenate([pose, lm_j, z, R.reshape(4), *fe_pts])
         return (W, Q, a), (innov, nis, nll), (ints, floats, rows)
 
-    def no_association(mean, P, z, R, active, ids, mask, zid, gates):
+    def no_association(mean, P, fe, z, R, active, ids, mask, zid, gates):
         D = P.shape[0]
         z2, zero = jnp.zeros((2, D), P.dtype), jnp.zeros((), P.dtype)
         ints = jnp.zeros(9, jnp.int32)
         return (z2, z2, jnp.zeros(2, P.dtype)), (jnp.zeros(2, P.dtype), zero, zero), \
-            (ints, jnp.zeros(11, P.dtype), jnp.zeros((5, D), P.dtype))
+            (ints, jnp.zeros(n_floats, P.dtype), jnp.zeros((5, D), P.dtype))
 
-    def apply(mean, P, active, ids, zid, factors, outs, ints):
+    def new_fe(fe, is_new, i0f, a):
+        """FEJ: a new landmark's first estimate is where it is initialised (``a`` = lm_new)."""
+        if not fej:
+            return fe
+        return lax.dynamic_update_slice(fe, jnp.where(is_new, a, lax.dynamic_slice(fe, (i0f,), (2,))), (i0f,))
+
+    def apply(mean, P, fe, active, ids, zid, factors, outs, ints):
         W, Q, a = factors
         j, free, decision = ints[J], ints[FREE], ints[DECISION]
         is_upd, is_new = ints[IS_UPD] > 0, ints[IS_NEW] > 0
         mean2, P2 = core.lowrank_apply(mean, P, W, Q, a, is_upd)
+        fe2 = new_fe(fe, is_new, core._index(free), a)
         new_id = (jnp.where(zid >= 0, zid, free) if mode == "known" else free).astype(ids.dtype)
         at_free = is_new & (jnp.arange(active.shape[0]) == free)     # (N,) selects, not scatters
         active2 = active | at_free
         ids2 = jnp.where(at_free, new_id, ids)
         slot = jnp.where(is_upd, j, jnp.where(is_new, free, -1)).astype(jnp.int32)
-        return (mean2, P2, active2, ids2), outs + (decision, slot)
+        return (mean2, P2, fe2, active2, ids2), outs + (decision, slot)
 
-    def kept(mean, P, active, ids, outs, ints):
-        return (mean, P, active, ids), outs + (ints[DECISION], jnp.int32(-1))
+    def kept(mean, P, fe, active, ids, outs, ints):
+        return (mean, P, fe, active, ids), outs + (ints[DECISION], jnp.int32(-1))
 
     @jax.custom_vjp
     def observe(*args):
         # Not differentiated: a padded observation computes nothing, and a discarded
         # one (ambiguous, rejected, dropped) skips the O(D^2) pass.
-        mean, P, z, R, active, ids, mask, zid, gates = args
+        mean, P, fe, z, R, active, ids, mask, zid, gates = args
         factors, outs, (ints, _, _) = lax.cond(mask, lambda: associate(*args), lambda: no_association(*args))
-        return lax.cond(ints[CHANGED] > 0, lambda: apply(mean, P, active, ids, zid, factors, outs, ints),
-                        lambda: kept(mean, P, active, ids, outs, ints))
+        return lax.cond(ints[CHANGED] > 0, lambda: apply(mean, P, fe, active, ids, zid, factors, outs, ints),
+                        lambda: kept(mean, P, fe, active, ids, outs, ints))
 
     def fwd(*args):
         # Differentiated: the same without the second cond (an O(D^2) pass with zero
         # factors is cheaper in XLA's gradient program than a cond over P).
-        mean, P, z, R, active, ids, mask, zid, gates = args
+        mean, P, fe, z, R, active, ids, mask, zid, gates = args
         factors, outs, res = lax.cond(mask, lambda: associate(*args), lambda: no_association(*args))
-        return apply(mean, P, active, ids, zid, factors, outs, res[0]), res
+        return apply(mean, P, fe, active, ids, zid, factors, outs, res[0]), res
 
     def bwd_full(res, g):
         ints, floats, rows = res
-        (g_mean, g_P, _, _), (g_innov, g_nis, g_nll, _, _) = g
+        (g_mean, g_P, g_fe, _, _), (g_innov, g_nis, g_nll, _, _) = g
         changed, j, free = ints[CHANGED] > 0, ints[J], ints[FREE]
         is_upd, is_new = ints[IS_UPD] > 0, ints[IS_NEW] > 0
         flags = (ints[ACTIVE_J] > 0, ints[SEEN] > 0, is_upd)
         pose, lm_j, z, R = floats[:3], floats[3:5], floats[5:7], floats[7:11].reshape(2, 2)
+        fe_pts = (floats[11:14], floats[14:16]) if fej else ()
         i0, i0f = core._index(j), core._index(free)
-        small_in = (pose, lm_j) + _blocks(rows, i0) + (z, R)
+        small_in = (pose, lm_j) + _blocks(rows, i0) + (z, R) + fe_pts
         (big_in, _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a), *small_in)
 
         def unchanged_bwd():
-            return (g_mean, g_P, jnp.zeros_like(rows)) + tuple(jnp.zeros_like(a) for a in big_in + (R,))
+            return (g_mean, g_P, g_fe, jnp.zeros_like(rows)) + tuple(jnp.zeros_like(a) for a in big_in + (R,))
 
         def changed_bwd():
             (W, Q, a), f_vjp = jax.vjp(lambda rows, *small: _factors(is_upd, is_new, rows, i0f, *small),
@@ -205,26 +228,35 @@ def make_observe(meas, mode: str):
             gP = lax.dynamic_update_slice_in_dim(g_P, keep * core._rows(g_P, i0f), i0f, axis=0)
             gP = lax.dynamic_update_slice_in_dim(
                 gP, keep * lax.dynamic_slice_in_dim(gP, i0f, 2, axis=1), i0f, axis=1)
-            return (gm, gP) + f_vjp((gW, gQ, ga))
+            gfe = g_fe
+            if fej:  # its first estimate too is overwritten, by a = lm_new
+                g_slot = lax.dynamic_slice(g_fe, (i0f,), (2,))
+                ga = ga + (1.0 - keep) * g_slot
+                gfe = lax.dynamic_update_slice(g_fe, keep * g_slot, (i0f,))
+            return (gm, gP, gfe) + f_vjp((gW, gQ, ga))
 
-        gm, gP, g_rows, gnu, gS, gHx, gHl, glm, gGx, gGz, gR = lax.cond(changed, changed_bwd, unchanged_bwd)
-        g_pose, g_lm, g_Pxx, g_Pxl, g_Pll, g_z, g_R = small_vjp(((gnu, gS, gHx, gHl, glm, gGx, gGz),
-                                                                 (g_innov, g_nis, g_nll)))
+        gm, gP, gfe, g_rows, gnu, gS, gHx, gHl, glm, gGx, gGz, gR = lax.cond(changed, changed_bwd, unchanged_bwd)
+        g_small = small_vjp(((gnu, gS, gHx, gHl, glm, gGx, gGz), (g_innov, g_nis, g_nll)))
+        g_pose, g_lm, g_Pxx, g_Pxl, g_Pll, g_z, g_R = g_small[:7]
         gm = gm.at[:3].add(g_pose)
         gm = lax.dynamic_update_slice(gm, lax.dynamic_slice(gm, (i0,), (2,)) + g_lm, (i0,))
+        if fej:
+            g_pose_fe, g_lm_fe = g_small[7:]
+            gfe = gfe.at[:3].add(g_pose_fe)
+            gfe = lax.dynamic_update_slice(gfe, lax.dynamic_slice(gfe, (i0,), (2,)) + g_lm_fe, (i0,))
         # The blocks' cotangents join the rows' before they are added into gP (two row writes).
         g_rows = g_rows.at[:3, :3].add(g_Pxx)
         g_rows = lax.dynamic_update_slice_in_dim(
             g_rows, lax.dynamic_slice_in_dim(g_rows, i0, 2, axis=1) + jnp.concatenate([g_Pxl, g_Pll]), i0, axis=1)
         gP = gP.at[:3, :].add(g_rows[:3])
         gP = lax.dynamic_update_slice_in_dim(gP, core._rows(gP, i0) + g_rows[3:], i0, axis=0)
-        return (gm, gP, g_z, gR + g_R, None, None, None, None, None)
+        return (gm, gP, gfe, g_z, gR + g_R, None, None, None, None, None)
 
     def bwd(res, g):
-        (g_mean, g_P, _, _), _ = g
+        (g_mean, g_P, g_fe, _, _), _ = g
         ints = res[0]
         zeros = (jnp.zeros(2, g_P.dtype), jnp.zeros((2, 2), g_P.dtype), None, None, None, None, None)
-        return lax.cond(ints[MASK] > 0, lambda: bwd_full(res, g), lambda: (g_mean, g_P) + zeros)
+        return lax.cond(ints[MASK] > 0, lambda: bwd_full(res, g), lambda: (g_mean, g_P, g_fe) + zeros)
 
     observe.defvjp(fwd, bwd)
     return observe

@@ -27,10 +27,11 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
 
     Returns (state, (innov (2,), nis, innov_nll, decision, slot)).
     """
-    observe = make_observe(model.meas, model.assoc.mode)
-    (mean, cov, active, ids), outs = observe(state.mean, state.cov, z, R, state.active, state.ids, mask,
-                                             zid, model.gates)
-    return SlamState(mean, cov, active, ids), outs
+    observe = make_observe(model.meas, model.assoc.mode, model.fej)
+    fe = state.fe if model.fej else jnp.zeros((0,), state.mean.dtype)
+    (mean, cov, fe, active, ids), outs = observe(state.mean, state.cov, fe, z, R, state.active, state.ids, mask,
+                                                 zid, model.gates)
+    return SlamState(mean, cov, active, ids, fe), outs
 
 
 def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
@@ -63,23 +64,30 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
     pose_cov_rate = model.noise.pose_cov_rate()          # loop-invariant: once per group
 
     def sub(c, s):
-        x, Pxx, F, a = c
+        x, Pxx, F, a, shift = c
         dt_k, u_k, ucov_k, valid_k = s
         u2, a2 = model.controls(u_k, dt_k, a)
         x2, Pxx2, F_k = ekf.predict_pose(x, Pxx, model.motion, u2, dt_k, model.control_cov(u2, dt_k, ucov_k),
-                                         pose_cov_rate)
-        new = (x2, Pxx2, ekf.mm(F_k, F), a2)
+                                         pose_cov_rate, shift if model.fej else None)
+        new = (x2, Pxx2, ekf.mm(F_k, F), a2, jnp.zeros_like(shift))      # the shift is used once
         new = jax.tree_util.tree_map(lambda n, o: jnp.where(valid_k, n, o), new, c)
         return new, (new[0], new[1])
 
     # The sub-steps carry the pose block and the product of the motion Jacobians;
     # the (3, 2N) cross-covariance is moved once per group: Pxl' = (F_K ... F_1) Pxl.
-    c0 = (state.mean[:3], state.cov[:3, :3], jnp.eye(3, dtype=state.cov.dtype), aux)
+    # FEJ: ``shift`` is what the last frame's updates moved the position by (posterior
+    # minus propagated); the group's first prediction takes it into its Jacobian.
+    dtype = state.cov.dtype
+    shift = state.mean[:2] - state.fe[:2] if model.fej else jnp.zeros((0,), dtype)
+    c0 = (state.mean[:3], state.cov[:3, :3], jnp.eye(3, dtype=dtype), aux, shift)
     # Rematerialised sub-steps: the backward pass keeps only their (small) carries
     # instead of a dozen residual arrays per sub-step (measured: ~7 % faster gradient).
     sub_fn = jax.checkpoint(sub, prevent_cse=False)
-    (x, Pxx, F, aux), (poses, pcovs) = lax.scan(sub_fn, c0, (dt, u, ucov, valid))
+    (x, Pxx, F, aux, _), (poses, pcovs) = lax.scan(sub_fn, c0, (dt, u, ucov, valid))
     state = ekf.with_pose_blocks(state, x, Pxx, ekf.mm(F, state.cov[:3, 3:]))
+    if model.fej:  # the frame's first estimate of the pose: propagated, before its updates
+        # (a group without a valid prediction keeps the last one, so no shift is lost)
+        state = state._replace(fe=state.fe.at[:3].set(jnp.where(jnp.any(valid), x, state.fe[:3])))
     state, obs_out = _frame(model, state, z, zmask, zid, zcov)
     poses = poses.at[-1].set(state.mean[:3])
     pcovs = pcovs.at[-1].set(state.cov[:3, :3])
@@ -116,7 +124,11 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
         raise ValueError("full_cov needs a flat stream (group length 1)")
     dtype = model.noise.log_init_std.dtype
     if state0 is None:
-        state0 = init_state(pose0, model.noise.init_cov(), model.capacity, dtype)
+        state0 = init_state(pose0, model.noise.init_cov(), model.capacity, dtype, model.fej)
+    elif model.fej and (state0.fe is None or state0.fe.shape != state0.mean.shape):
+        state0 = state0._replace(fe=state0.mean)       # the given estimates are the first ones
+    elif not model.fej and (state0.fe is None or state0.fe.shape[-1] != 0):
+        state0 = state0._replace(fe=jnp.zeros((0,), state0.mean.dtype))
     carry0 = (state0, model.init_aux(dtype) if aux0 is None else aux0)
     # No per-group rematerialisation: with the hand-written VJP of the observation
     # core the backward pass keeps only O(D) residuals per observation, so storing

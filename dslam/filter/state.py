@@ -23,12 +23,17 @@ class SlamState(NamedTuple):
         cov: (D, D) joint covariance.
         active: (N,) bool slot in use.
         ids: (N,) int32 landmark id per slot (-1 = empty).
+        fe: first estimates of the FEJ filter (``filter.fej``), laid out like ``mean``
+            (D,): ``fe[:3]`` the pose propagated to the last frame (before its updates),
+            ``fe[3:]`` each landmark where it was initialised; a (0,) placeholder (or
+            None) for the standard EKF.
     """
 
     mean: jnp.ndarray
     cov: jnp.ndarray
     active: jnp.ndarray
     ids: jnp.ndarray
+    fe: Any = None
 
     @property
     def capacity(self) -> int:
@@ -79,9 +84,11 @@ class FilterResult(NamedTuple):
     aux: Any = ()
 
 
-def init_state(pose0, pose_cov0, capacity: int, dtype=jnp.float64) -> SlamState:
-    """Empty map with the pose at ``pose0`` (3,) and covariance ``pose_cov0`` (3, 3)."""
+def init_state(pose0, pose_cov0, capacity: int, dtype=jnp.float64, fej: bool = False) -> SlamState:
+    """Empty map with the pose at ``pose0`` (3,) and covariance ``pose_cov0`` (3, 3);
+    ``fej``: first estimates (D,) = the mean, else a (0,) placeholder."""
     D = 3 + 2 * capacity
     mean = jnp.zeros(D, dtype).at[:3].set(jnp.asarray(pose0, dtype))
     cov = jnp.zeros((D, D), dtype).at[:3, :3].set(jnp.asarray(pose_cov0, dtype))
-    return SlamState(mean, cov, jnp.zeros(capacity, bool), -jnp.ones(capacity, jnp.int32))
+    return SlamState(mean, cov, jnp.zeros(capacity, bool), -jnp.ones(capacity, jnp.int32),
+                     mean if fej else jnp.zeros((0,), dtype))

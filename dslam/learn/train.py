@@ -226,7 +226,7 @@ def window_terms(model, steps, truth, pose0, state0, aux0, reinit, chunk, mode, 
     """Loss terms of one window: re-initialised at ``pose0`` (empty map) if ``reinit``,
     else continuing from ``(state0, aux0)`` (under stop_gradient)."""
     dtype = model.noise.log_init_std.dtype
-    fresh = init_state(pose0, model.noise.init_cov(), model.capacity, dtype)
+    fresh = init_state(pose0, model.noise.init_cov(), model.capacity, dtype, model.fej)
     s0 = _where_tree(reinit, fresh, jax.lax.stop_gradient(state0))
     a0 = _where_tree(reinit, model.init_aux(dtype), jax.lax.stop_gradient(aux0))
     res = run_filter(model, steps, pose0, state0=s0, chunk=chunk, aux0=a0)
@@ -429,7 +429,7 @@ def zero_carry(setup: Setup, model):
 
 
 def _zero_carry_b(model, B: int, dtype):
-    s = init_state(jnp.zeros(3, dtype), jnp.zeros((3, 3), dtype), model.capacity, dtype)
+    s = init_state(jnp.zeros(3, dtype), jnp.zeros((3, 3), dtype), model.capacity, dtype, model.fej)
     a = model.init_aux(dtype)
     bc = lambda x: jnp.broadcast_to(x, (B,) + x.shape)  # noqa: E731
     return jax.tree_util.tree_map(bc, s), jax.tree_util.tree_map(bc, a)

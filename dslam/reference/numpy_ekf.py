@@ -3,6 +3,13 @@
 Written for clarity, not speed: dense (D, D) Jacobians, the literal Joseph
 form, a Python loop over landmarks for association. Same models, same
 decisions, same outputs as :func:`dslam.filter.scan.run_filter`.
+
+``fej=True`` is the first-estimates Jacobian EKF (Huang, Mourikis & Roumeliotis):
+the measurement Jacobians of an update are evaluated at the step's propagated pose
+and at the landmark's first (initial) estimate, the innovation at the current
+mean; the motion Jacobian's heading column is the 90 deg rotation of the
+displacement between successive *propagated* positions. Association uses the
+Jacobians at the current mean, as the JAX filter does.
 """
 
 from __future__ import annotations
@@ -44,7 +51,7 @@ class NumpyNoise:
 
 
 def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
-                   gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False) -> dict:
+                   gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False) -> dict:
     """Run the reference filter.
 
     Args:
@@ -66,12 +73,17 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
     active = np.zeros(N, dtype=bool)
     ids = -np.ones(N, dtype=np.int64)
     out = {k: [] for k in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot", "covs")}
+    fe = x.copy()                       # FEJ: [propagated pose, first landmark estimates]
 
     for k in range(T):
         dt = float(steps.dt[k])
         u = np.asarray(steps.u[k], dtype=np.float64)
         # ---- predict
         new_pose, F, G = motion.step(x[:3], u, dt)
+        if fej:   # d(new position)/d(heading) = J (new - propagated old), J = rot(90 deg)
+            d = new_pose[:2] - fe[:2]
+            F = F.copy()
+            F[0, 2], F[1, 2] = -d[1], d[0]
         if steps.u_cov is not None:
             s = noise.control_scale
             Su = np.outer(s, s) * steps.u_cov[k]
@@ -84,6 +96,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         P = Ff @ P @ Ff.T + Qf
         P = 0.5 * (P + P.T)
         x[:3] = new_pose
+        fe[:3] = new_pose
         # ---- observations, one after another
         row = {"innov": np.zeros((M, 2)), "nis": np.zeros(M), "innov_nll": np.zeros(M),
                "decision": np.zeros(M, dtype=np.int64), "slot": -np.ones(M, dtype=np.int64)}
@@ -135,6 +148,15 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                 else:
                     decision = new_or_drop
             row["decision"][m] = decision
+            if n_active > 0 and fej:   # the update's statistics with the first-estimates Jacobians
+                nu = stats[j][0]
+                _, Hx, Hl = meas.predict(fe[:3], fe[3 + 2 * j: 5 + 2 * j])
+                H = np.zeros((2, D))
+                H[:, :3] = Hx
+                H[:, 3 + 2 * j: 5 + 2 * j] = Hl
+                S = H @ P @ H.T + R
+                S = 0.5 * (S + S.T)
+                stats[j] = (nu, S, H, float(nu @ np.linalg.solve(S, nu)))
             if n_active > 0:
                 row["innov"][m] = stats[j][0]
                 row["nis"][m] = stats[j][3]
@@ -152,6 +174,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                 lm, Gx, Gz = meas.inverse(x[:3], z)
                 i0 = 3 + 2 * free
                 x[i0:i0 + 2] = lm
+                fe[i0:i0 + 2] = lm
                 Gfull = np.zeros((2, D))
                 Gfull[:, :3] = Gx
                 cross = Gfull @ P                      # (2, D)
