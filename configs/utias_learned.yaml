@@ -4,14 +4,18 @@
 # lag) with gains below one, per-sensor range / bearing biases and the noise levels; and
 # the cameras' range error that grows towards the image edge (net.range_bearing; see
 # results/utias_range_error.md). Stale repeated readings are dropped (data.drop_repeats_s).
-# Chosen by scripts/utias_select.py (results/utias_select.md): of 8 candidates x 3 seeds,
-# the lowest mean robot-4 ATE (pose NLL weight 0.05, whole-run validation), then the seed
-# with the lowest robot-4 ATE (seed 1). Robot 5 played no part in the choice.
+# The filter is the first-estimates Jacobian EKF (filter.fej): it does not gain spurious
+# information on the global heading, which a standard EKF does after long blind stretches.
+# Chosen by scripts/utias_select.py (results/utias_select.md): of 10 candidates x 3 seeds,
+# the lowest mean robot-4 ATE (FEJ, pose NLL weight 0.05, whole-run validation), then the
+# seed with the lowest robot-4 ATE (seed 1). Robot 5 played no part in the choice.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
 #       --checkpoint results/utias_learned/checkpoint.eqx --data utias/MRCLAM_Dataset1/Robot5
 base: utias.yaml
 name: utias_learned
+filter:
+  fej: true                    # first-estimates Jacobian EKF (selected on robot 4)
 data:
   drop_repeats_s: 2.0          # stale camera readings (exact repeats of an earlier reading)
 net:

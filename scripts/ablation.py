@@ -6,7 +6,8 @@
 Rows: the thesis baseline (our EKF-SLAM with the reference settings), + the thesis's
 post-hoc ANN (leave-one-landmark-out: inputs our SLAM map, targets the other
 landmarks' truth; maps only), + learned noise, + neural motion correction,
-+ measurement correction, + all. Columns: landmark RMSE, ATE (held-out part), pose
++ measurement correction, + all (UTIAS also: + range-bearing polynomial, + all with the
+FEJ filter). Columns: landmark RMSE, ATE (held-out part), pose
 NEES, forward runtime; mean ± std over the seeds (``train.seed``: MLP initialisation
 and window order).
 
@@ -35,17 +36,22 @@ DATASETS = {
 }
 OFF = ["net.motion=false", "net.measurement=false", "net.hetero=false", "net.lag=false", "net.learn_noise=false",
        "net.range_bearing=0"]
+#: the learned rows compare the parts on the standard EKF; the FEJ filter (filter.fej, in
+#: configs/utias_learned.yaml) is a row of its own
+EKF = ["filter.fej=false"]
 ROWS = [
     ("thesis baseline (EKF)", None),
     ("+ thesis post-hoc ANN", "ann"),
-    ("+ learned noise", OFF + ["net.learn_noise=true"]),
-    ("+ neural motion correction", OFF + ["net.motion=true", "net.residual=true"]),
-    ("+ measurement correction", OFF + ["net.measurement=true", "net.residual=true"]),
-    ("+ range-bearing polynomial", OFF + ["net.range_bearing=4"]),
-    ("+ all", ["net.residual=true"]),
+    ("+ learned noise", OFF + EKF + ["net.learn_noise=true"]),
+    ("+ neural motion correction", OFF + EKF + ["net.motion=true", "net.residual=true"]),
+    ("+ measurement correction", OFF + EKF + ["net.measurement=true", "net.residual=true"]),
+    ("+ range-bearing polynomial", OFF + EKF + ["net.range_bearing=4"]),
+    ("+ all", EKF + ["net.residual=true"]),
+    ("+ all, FEJ filter", ["filter.fej=true", "net.residual=true"]),
 ]
-#: rows that only make sense for some datasets (the camera's range error is UTIAS's)
-ONLY = {"+ range-bearing polynomial": ("utias",)}
+#: rows that only make sense for some datasets (the camera's range error is UTIAS's; FEJ
+#: was a UTIAS candidate, rejected on the car park's validation loss)
+ONLY = {"+ range-bearing polynomial": ("utias",), "+ all, FEJ filter": ("utias",)}
 
 
 def log(msg):

@@ -42,7 +42,9 @@ _BASE = {
 }
 #: name -> overrides on top of CONFIG: each base candidate with whole-run validation on
 #: robot 4 (the config's) and with windowed validation (``+val_windows``)
-CANDIDATES = {**_BASE, **{f"{n}+val_windows": ov + ["train.val_windows=true"] for n, ov in _BASE.items()}}
+CANDIDATES = {**_BASE, **{f"{n}+val_windows": ov + ["train.val_windows=true"] for n, ov in _BASE.items()},
+              # the first-estimates Jacobian EKF (filter.fej), trained and evaluated with it
+              **{f"{n}+fej": _BASE[n] + ["filter.fej=true"] for n in ("nll0.05", "nll0.5")}}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")
 

@@ -1,4 +1,4 @@
-# dslam config, config_hash: dc02d481ac77
+# dslam config, config_hash: 87214547b359
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot1
@@ -54,6 +54,7 @@ filter:
   dtype: float64
   chunk: null
   full_cov: false
+  fej: true
 net:
   motion: true
   measurement: true

@@ -1,4 +1,4 @@
-# dslam config, config_hash: a4189ec8563b
+# dslam config, config_hash: b53b07e370f1
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot4
@@ -54,6 +54,7 @@ filter:
   dtype: float64
   chunk: null
   full_cov: false
+  fej: true
 net:
   motion: true
   measurement: true

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 7c74be0b40c4
+# dslam config, config_hash: cdba09167f52
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot5
@@ -54,6 +54,7 @@ filter:
   dtype: float64
   chunk: null
   full_cov: false
+  fej: true
 net:
   motion: true
   measurement: true
