@@ -81,3 +81,33 @@ def test_fej_gains_no_spurious_heading_information():
     assert (np.asarray(fej.out.decision) == 1).sum() > 500          # many updates, on 15+ landmarks
     assert v_std.min() < 0.25 * bound, (v_std.min(), bound)        # measured: (1.25 deg)^2 vs (5 deg)^2
     assert v_fej.min() >= (1.0 - 1e-6) * bound, (v_fej.min(), bound)
+
+
+def test_fej_state_carried_across_windows_equals_one_run():
+    """The first estimates travel in the state (SlamState.fe): a run continued from an
+    earlier run's final state (training windows with train.carry_state) equals one run."""
+    import jax
+    import jax.numpy as jnp
+
+    from dslam.data.sim import simulate
+    from dslam.experiments.run import to_jax_steps
+    from dslam.filter.build import build_model
+    from dslam.filter.scan import run_filter
+
+    cfg = sim_config("unicycle", "nn", duration=15.0, **{"filter.fej": True})
+    seq = simulate(cfg)
+    model = build_model(cfg)
+    T = seq.steps.num_steps
+    a = T // 2
+    run = jax.jit(lambda m, s, p, s0: run_filter(m, s, p, state0=s0))
+    pose0 = jnp.asarray(seq.pose0)
+    whole = run(model, to_jax_steps(seq.steps, jnp.float64), pose0, None)
+    first = run(model, to_jax_steps(seq.steps.slice(0, a), jnp.float64), pose0, None)
+    second = run(model, to_jax_steps(seq.steps.slice(a, T), jnp.float64), pose0, first.final)
+    assert first.final.fe.shape == first.final.mean.shape
+    np.testing.assert_allclose(second.out.pose, whole.out.pose[a:], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(second.final.cov, whole.final.cov, rtol=0, atol=1e-12)
+    # restarting with the first estimates reset to the mean is a different filter
+    reset = run(model, to_jax_steps(seq.steps.slice(a, T), jnp.float64), pose0,
+                first.final._replace(fe=first.final.mean))
+    assert float(jnp.abs(reset.final.cov - whole.final.cov).max()) > 1e-9
