@@ -12,6 +12,7 @@ from dslam.filter import core, ekf
 from dslam.filter.model import make_gates
 from dslam.filter.observe import LOG_2PI, decide, make_observe
 from dslam.filter.state import NEW, NONE, UPDATE, SlamState
+from dslam.models.geometry import wrap_angle
 from dslam.models.measurement import RangeBearing
 
 jax.config.update("jax_enable_x64", True)
@@ -36,14 +37,31 @@ def _state(seed, n_active=2):
     return SlamState(jnp.asarray(mean), jnp.asarray(P), jnp.asarray(active), jnp.asarray(ids))
 
 
-def _plain(fej):
-    """Autodiff reference built from the plain functions (FEJ: Jacobians at ``fe``)."""
+def _dense_iekf(st, j, z, R, nu, S, Hx, Hl, iterations):
+    """The iterated EKF on the whole state with dense H: x_{i+1} = x0 + P H_i^T S_i^-1 a_i,
+    a_i = z - h(x_i) - H_i (x0 - x_i). Returns the last (a, S, Hx, Hl)."""
+    x0 = st.mean
+    for _ in range(iterations - 1):
+        H = core._dense_H(D, j, Hx, Hl, x0.dtype)
+        xi = x0 + st.cov @ H.T @ jnp.linalg.solve(S, nu)
+        nu_i, S, _, Hx, Hl = ekf.slot_stats(st._replace(mean=xi), MEAS, z, R, j)
+        dx = (x0 - xi).at[2].set(wrap_angle(x0[2] - xi[2]))
+        nu = nu_i - core._dense_H(D, j, Hx, Hl, x0.dtype) @ dx
+    return nu, S, Hx, Hl
+
+
+def _plain(fej, iterations=1):
+    """Autodiff reference built from the plain functions (FEJ: Jacobians at ``fe``;
+    ``iterations`` > 1: the dense iterated EKF)."""
     def plain(mean, P, fe, z, R, active, ids, mask, zid, gates):
         st = SlamState(mean, P, active, ids)
         stats = ekf.assoc_stats(jax.lax.stop_gradient(st), MEAS, jax.lax.stop_gradient(z),
                                 jax.lax.stop_gradient(R))
         decision, j, free = decide(st, stats, "known", gates, mask, zid)
         nu, S, d, Hx, Hl = ekf.slot_stats(st, MEAS, z, R, j, fe if fej else None)
+        nu0, S0 = nu, S
+        if iterations > 1:
+            nu, S, Hx, Hl = _dense_iekf(st, j, z, R, nu, S, Hx, Hl, iterations)
         branch = jnp.where(decision == UPDATE, 1, jnp.where(decision == NEW, 2, 0))
         new = jax.lax.switch(branch, [lambda: st, lambda: core.update(st, j, nu, S, Hx, Hl, R),
                                       lambda: core.initialise(st, MEAS, free, z, R, jnp.where(zid >= 0, zid, free))])
@@ -53,14 +71,14 @@ def _plain(fej):
                 fe, jax.lax.dynamic_slice(new.mean, (i0f,), (2,)), (i0f,)), fe)
         seen = (decision != NONE) & jnp.any(active)
         nis = jnp.where(seen, d, 0.0)
-        nll = jnp.where(decision == UPDATE, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)
-        return new.mean, new.cov, fe, jnp.where(seen, nu, 0.0), nis, nll, decision
+        nll = jnp.where(decision == UPDATE, 0.5 * (nis + ekf.logdet2(S0)) + LOG_2PI, 0.0)
+        return new.mean, new.cov, fe, jnp.where(seen, nu0, 0.0), nis, nll, decision
     return plain
 
 
-def _custom(fej):
+def _custom(fej, iterations=1):
     def custom(*args):
-        (mean, P, fe, _, _), (innov, nis, nll, decision, _) = make_observe(MEAS, "known", fej)(*args)
+        (mean, P, fe, _, _), (innov, nis, nll, decision, _) = make_observe(MEAS, "known", fej, iterations)(*args)
         return mean, P, fe, innov, nis, nll, decision
     return custom
 
@@ -80,9 +98,10 @@ CASES = {  # name: (state seed, active slots, observation id, mask, expected dec
 }
 
 
-@pytest.mark.parametrize("fej", [False, True], ids=["ekf", "fej"])
+@pytest.mark.parametrize("variant", ["ekf", "fej", "iekf3"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_observation_vjp_equals_autodiff(case, fej):
+def test_observation_vjp_equals_autodiff(case, variant):
+    fej, iterations = variant == "fej", 3 if variant == "iekf3" else 1
     seed, n_active, zid, mask, expected = CASES[case]
     st = _state(seed, n_active)
     fe = _first_estimates(st, seed) if fej else jnp.zeros((0,))
@@ -94,12 +113,12 @@ def test_observation_vjp_equals_autodiff(case, fej):
     def f(fn):
         return lambda mean, P, fe, z, R: fn(mean, P, fe, z, R, *rest)[:6]
 
-    out_c, vjp_c = jax.vjp(f(_custom(fej)), st.mean, st.cov, fe, z, R)
-    out_p, vjp_p = jax.vjp(f(_plain(fej)), st.mean, st.cov, fe, z, R)
-    assert int(_custom(fej)(st.mean, st.cov, fe, z, R, *rest)[6]) == expected
+    out_c, vjp_c = jax.vjp(f(_custom(fej, iterations)), st.mean, st.cov, fe, z, R)
+    out_p, vjp_p = jax.vjp(f(_plain(fej, iterations)), st.mean, st.cov, fe, z, R)
+    assert int(_custom(fej, iterations)(st.mean, st.cov, fe, z, R, *rest)[6]) == expected
     for a, b in zip(out_c, out_p):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
-    if fej and expected == UPDATE:          # the first estimates change the update
+    if (fej or iterations > 1) and expected == UPDATE:   # the first estimates / iterations change the update
         out_e = f(_custom(False))(st.mean, st.cov, jnp.zeros((0,)), z, R)
         assert float(jnp.abs(out_e[1] - out_c[1]).max()) > 1e-4
     rng = np.random.default_rng(1)
@@ -147,3 +166,31 @@ def test_inverse_jacobians_match_autodiff():
     np.testing.assert_allclose(lm, MEAS.inverse(pose, z), rtol=1e-14)
     np.testing.assert_allclose(Gx, aGx, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(Gz, aGz, rtol=1e-12, atol=1e-14)
+
+
+def test_iterated_update_reaches_the_map_estimate():
+    """The iterated EKF is Gauss-Newton on the update's MAP problem, min (x - x0)^T P^-1
+    (x - x0) + (z - h(x))^T R^-1 (z - h(x)): after enough iterations its mean is a
+    stationary point (P^-1 (x - x0) = H(x)^T R^-1 (z - h(x))); one EKF step, with this
+    large an innovation, is not."""
+    st = _state(0, 2)
+    z = jnp.asarray([3.0, 0.9])                       # far from the prediction: a nonlinear update
+    R = jnp.asarray([[0.04, 0.0], [0.0, 0.002]])
+    gates = make_gates(1e6, 2e6, None)                # accept it as an update of landmark 1
+    rest = (st.active, st.ids, jnp.asarray(True), jnp.int32(1), gates)
+
+    def stationarity(iterations):
+        mean = _custom(False, iterations)(st.mean, st.cov, jnp.zeros((0,)), z, R, *rest)[0]
+        nu, _, _, Hx, Hl = ekf.slot_stats(st._replace(mean=mean), MEAS, z, R, jnp.int32(1))
+        H = core._dense_H(D, jnp.int32(1), Hx, Hl, mean.dtype)[:, :a]
+        Pa, dx = st.cov[:a, :a], (mean - st.mean)[:a]     # the pose and the active slots (P is
+        g = jnp.linalg.solve(Pa, dx) - H.T @ jnp.linalg.solve(R, nu)   # singular on empty ones)
+        assert float(jnp.abs((mean - st.mean)[a:]).max()) == 0.0
+        return float(jnp.linalg.norm(g)), float(jnp.linalg.norm(jnp.linalg.solve(Pa, dx)))
+
+    a = 3 + 2 * 2
+
+    g1, scale = stationarity(1)
+    g30, _ = stationarity(30)
+    assert g1 > 1e-2 * scale, (g1, scale)
+    assert g30 < 1e-8 * scale, (g30, scale)

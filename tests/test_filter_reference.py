@@ -111,3 +111,29 @@ def test_fej_state_carried_across_windows_equals_one_run():
     reset = run(model, to_jax_steps(seq.steps.slice(a, T), jnp.float64), pose0,
                 first.final._replace(fe=first.final.mean))
     assert float(jnp.abs(reset.final.cov - whole.final.cov).max()) > 1e-9
+
+
+@pytest.mark.parametrize("model", ["ackermann", "unicycle", "se2"])
+def test_iterated_ekf_matches_numpy_reference(model):
+    """filter.iterations = 3: the iterated EKF (JAX: on the update's 5 entries; NumPy: on
+    the whole state) matches the reference, and differs from the EKF."""
+    cfg = sim_config(model, "nn", duration=20.0, **{"filter.iterations": 3})
+    res, ref, seq = run_both(cfg)
+    dec = np.asarray(res.out.decision)
+    assert (dec == ref["decision"]).all()
+    assert (dec == 1).sum() > 100
+    assert rel_err(res.out.pose[:, :2], ref["pose"][:, :2]) <= 1e-9
+    assert np.max(np.abs(np.asarray(res.out.pose[:, 2]) - ref["pose"][:, 2])) <= 1e-9
+    assert rel_err(res.final.mean, ref["mean"]) <= 1e-9
+    assert rel_err(res.final.cov, ref["cov"]) <= 1e-9
+    assert rel_err(res.out.nis, ref["nis"]) <= 1e-9
+    assert rel_err(res.out.innov_nll, ref["innov_nll"]) <= 1e-9
+    std, _, _ = run_both(sim_config(model, "nn", duration=20.0), seq=seq)
+    assert rel_err(res.final.mean, std.final.mean) > 1e-9
+
+
+def test_iterated_ekf_and_fej_exclude_each_other():
+    from dslam.config import ConfigError
+    from dslam.filter.build import build_model
+    with pytest.raises(ConfigError, match="filter.iterations = 3 with filter.fej"):
+        build_model(sim_config("unicycle", "nn", **{"filter.iterations": 3, "filter.fej": True}))

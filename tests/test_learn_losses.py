@@ -107,6 +107,13 @@ def _check_fd(problem, term):
         assert abs(dd - fd) <= 1e-5 * max(abs(dd), 1e-8), (term, seed, dd, fd)
 
 
+@pytest.fixture(scope="module")
+def problem_iekf():
+    """The same with the iterated EKF (filter.iterations = 3): the gradient goes through
+    the relinearisations."""
+    return _problem(["filter.iterations=3"])
+
+
 @pytest.mark.parametrize("term", L.TERMS)
 def test_loss_gradient_matches_finite_differences(problem, term):
     _check_fd(problem, term)
@@ -168,3 +175,8 @@ def test_loss_values_by_hand():
     total, parts = L.combine(t, load_config(None, ["loss.pose=2", "loss.heading=0"]).loss)
     assert float(total) == pytest.approx(2 * 1.0)
     assert float(parts["innovation_nll"]) == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("term", ["pose", "nll"])
+def test_iterated_ekf_loss_gradient_matches_finite_differences(problem_iekf, term):
+    _check_fd(problem_iekf, term)

@@ -116,6 +116,10 @@ class FilterConfig:
                               "motion Jacobian's heading column from successive propagated positions, so that the "
                               "linearised filter keeps the true unobservable directions (no spurious heading "
                               "information)")
+    iterations: int = _f(1, range=(1, 50), doc="linearisations per update: 1 = the EKF, n > 1 = the iterated "
+                                               "EKF (Gauss-Newton on the update's MAP: the measurement is "
+                                               "relinearised n - 1 times at the updated pose and landmark); "
+                                               "not with filter.fej")
 
 
 @dataclass(frozen=True)

@@ -24,8 +24,13 @@ def gates_from_config(cfg):
 
 def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
+    if cfg.filter.fej and cfg.filter.iterations > 1:
+        from dslam.config import ConfigError
+        raise ConfigError(f"filter.iterations = {cfg.filter.iterations} with filter.fej = true: the iterated EKF "
+                          f"relinearises at the updated estimate, FEJ keeps the first estimates; choose one "
+                          f"(filter.iterations: 1 or filter.fej: false)")
     motion = make_motion(cfg.motion)
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
                      assoc=AssocSettings(mode=cfg.assoc.mode), capacity=cfg.filter.capacity,
-                     correction=correction, fej=cfg.filter.fej)
+                     correction=correction, fej=cfg.filter.fej, iterations=cfg.filter.iterations)

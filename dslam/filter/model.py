@@ -52,6 +52,7 @@ class SlamModel(eqx.Module):
     capacity: int = eqx.field(static=True)
     correction: Any = None
     fej: bool = eqx.field(static=True, default=False)   # first-estimates Jacobian EKF (filter.fej)
+    iterations: int = eqx.field(static=True, default=1)  # linearisations per update (filter.iterations)
 
     def init_aux(self, dtype):
         return () if self.correction is None else self.correction.init_aux(dtype)

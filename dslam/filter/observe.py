@@ -31,6 +31,7 @@ from dslam.filter.state import (
     UPDATE,
     SlamState,
 )
+from dslam.models.geometry import wrap_angle
 from dslam.models.measurement import innovation
 
 LOG_2PI = 1.8378770664093453
@@ -69,14 +70,39 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid)
     return decision, slot, free
 
 
-def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=None):
+def _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations: int, on):
+    """Iterated EKF: relinearise ``iterations - 1`` times (Gauss-Newton on the update's MAP).
+
+    With x0 = (pose, lm_j) and P_sub their (5, 5) block: x_{i+1} = x0 + K_i a_i,
+    K_i = P_sub H_i^T S_i^-1, a_i = z - h(x_i) - H_i (x0 - x_i) (bearing wrapped),
+    H_i, S_i at x_i; a_0 = nu. Only these five entries enter h and H, so the loop
+    is O(1); the update then applies the last (a, S, H) to the whole state (mean +
+    K a is x_n there, and the other entries move with it through P). ``on`` false
+    (not an update) keeps the first linearisation (K masked to zero, no NaN risk).
+    """
+    Psub = jnp.concatenate([jnp.concatenate([Pxx, Pxl], 1), jnp.concatenate([Pxl.T, Pll], 1)], 0)
+    x0 = jnp.concatenate([pose, lm_j])
+    for _ in range(iterations - 1):
+        H = jnp.concatenate([Hx, Hl], 1)                                      # (2, 5)
+        K = jnp.where(on, Psub @ H.T @ ekf.inv2(S), 0.0)                      # (5, 2)
+        xi = x0 + K @ nu
+        zhat, Hx, Hl = meas.predict_and_jacobians(xi[:3], xi[3:])
+        S = ekf.innovation_cov(Hx, Hl, Pxx, Pxl, Pll, R)
+        dx = (x0 - xi).at[2].set(wrap_angle(x0[2] - xi[2]))
+        nu = innovation(z, zhat) - jnp.concatenate([Hx, Hl], 1) @ dx
+    return nu, S, Hx, Hl
+
+
+def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=None, iterations: int = 1):
     """The O(1) algebra of an observation against slot j (differentiable).
 
     flags = (active_j, seen, is_update) booleans. Returns the core's inputs
     (nu, S, Hx, Hl, lm_new, Gx, Gz) and the outputs (innov (2,), nis, nll).
     FEJ (``pose_fe`` (3,), ``lm_fe`` (2,) given): the innovation is still taken at
     the current estimate, the Jacobians Hx, Hl (hence S and the gain) at the first
-    estimates.
+    estimates. ``iterations`` > 1: the iterated EKF (:func:`_iterate`) for the
+    update's (nu, S, Hx, Hl); the outputs (innovation, NIS, NLL) stay those of the
+    first linearisation (the prediction error at the prior mean).
     """
     active_j, seen, is_upd = flags
     lm_j = jnp.where(active_j, lm_j, meas.safe_landmark(pose))
@@ -90,7 +116,10 @@ def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=Non
     lm_new, Gx, Gz = meas.inverse_and_jacobians(pose, z)
     nis = jnp.where(seen, d, 0.0)
     nll = jnp.where(is_upd, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)
-    return (nu, S, Hx, Hl, lm_new, Gx, Gz), (jnp.where(seen, nu, 0.0), nis, nll)
+    innov = jnp.where(seen, nu, 0.0)
+    if iterations > 1:
+        nu, S, Hx, Hl = _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations, is_upd)
+    return (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll)
 
 
 def _factors(is_upd, is_new, rows, i0_free, nu, S, Hx, Hl, lm_new, Gx, Gz, R):
@@ -118,7 +147,7 @@ def _blocks(rows, i0):
         lax.dynamic_slice_in_dim(rows[3:], i0, 2, axis=1)
 
 
-def make_observe(meas, mode: str, fej: bool = False):
+def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1):
     """The observation step for measurement model ``meas`` and association ``mode``.
 
     observe(mean (D,), cov (D, D), fe, z (2,), R (2, 2), active (N,), ids (N,),
@@ -128,7 +157,10 @@ def make_observe(meas, mode: str, fej: bool = False):
     a new landmark's is written into its slot), else a (0,) placeholder passed
     through. The association decision uses the Jacobians at the current estimate
     in both cases (it carries no gradient); FEJ changes the update and its NIS.
+    ``iterations`` > 1: the iterated EKF update (see :func:`_small`; not with FEJ).
     """
+    if fej and iterations > 1:
+        raise ValueError("make_observe: FEJ and the iterated EKF exclude each other")
 
     # Residuals of one observation: ints (9,) (layout: CHANGED ... MASK above),
     # floats (11,) = [pose, lm_j, z, R] (FEJ: (16,), + [pose_fe, lm_fe_j]), and the
@@ -150,7 +182,8 @@ def make_observe(meas, mode: str, fej: bool = False):
         flags = (active[j], seen, is_upd)
         fe_pts = fe_points(fe, i0)
         (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll) = _small(meas, flags, pose, lm_j,
-                                                                    *_blocks(rows, i0), z, R, *fe_pts)
+                                                                    *_blocks(rows, i0), z, R, *fe_pts,
+                                                                    iterations=iterations)
         W, Q, a = _factors(is_upd, is_new, rows, core._index(free), nu, S, Hx, Hl, lm_new, Gx, Gz, R)
         ints = jnp.stack([(is_upd | is_new).astype(jnp.int32), j, free, flags[0].astype(jnp.int32),
                           seen.astype(jnp.int32), is_upd.astype(jnp.int32), is_new.astype(jnp.int32),
@@ -213,7 +246,7 @@ def make_observe(meas, mode: str, fej: bool = False):
         fe_pts = (floats[11:14], floats[14:16]) if fej else ()
         i0, i0f = core._index(j), core._index(free)
         small_in = (pose, lm_j) + _blocks(rows, i0) + (z, R) + fe_pts
-        (big_in, _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a), *small_in)
+        (big_in, _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a, iterations=iterations), *small_in)
 
         def unchanged_bwd():
             return (g_mean, g_P, g_fe, jnp.zeros_like(rows)) + tuple(jnp.zeros_like(a) for a in big_in + (R,))

@@ -10,6 +10,10 @@ and at the landmark's first (initial) estimate, the innovation at the current
 mean; the motion Jacobian's heading column is the 90 deg rotation of the
 displacement between successive *propagated* positions. Association uses the
 Jacobians at the current mean, as the JAX filter does.
+
+``iterations=n > 1`` is the iterated EKF update (Bell & Cathey), written on the whole
+state: x_{i+1} = x0 + K_i (z - h(x_i) - H_i (x0 - x_i)), K_i and H_i at x_i, the
+covariance from the last K, H; the NIS and NLL stay those of the first linearisation.
 """
 
 from __future__ import annotations
@@ -51,7 +55,8 @@ class NumpyNoise:
 
 
 def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
-                   gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False) -> dict:
+                   gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False,
+                   iterations=1) -> dict:
     """Run the reference filter.
 
     Args:
@@ -162,13 +167,27 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                 row["nis"][m] = stats[j][3]
             if decision == UPDATE:
                 nu, S, H, d = stats[j]
+                row["innov_nll"][m] = 0.5 * (d + math.log(np.linalg.det(S))) + LOG_2PI
+                x0, xi = x.copy(), x.copy()
+                for _ in range(iterations - 1):      # iterated EKF: relinearise at the update
+                    xi = x0 + P @ H.T @ np.linalg.solve(S, nu)
+                    zh, Hx, Hl = meas.predict(xi[:3], xi[3 + 2 * j: 5 + 2 * j])
+                    H = np.zeros((2, D))
+                    H[:, :3] = Hx
+                    H[:, 3 + 2 * j: 5 + 2 * j] = Hl
+                    S = H @ P @ H.T + R
+                    S = 0.5 * (S + S.T)
+                    dx = x0 - xi
+                    dx[2] = wrap(dx[2])
+                    nu = z - zh
+                    nu[1] = wrap(nu[1])
+                    nu = nu - H @ dx
                 K = P @ H.T @ np.linalg.inv(S)
                 x = x + K @ nu
                 x[2] = wrap(x[2])
                 A = np.eye(D) - K @ H
                 P = A @ P @ A.T + K @ R @ K.T
                 P = 0.5 * (P + P.T)
-                row["innov_nll"][m] = 0.5 * (d + math.log(np.linalg.det(S))) + LOG_2PI
                 row["slot"][m] = j
             elif decision == NEW:
                 lm, Gx, Gz = meas.inverse(x[:3], z)
