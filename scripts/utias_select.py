@@ -34,17 +34,20 @@ import numpy as np
 CONFIG = "configs/utias_learned.yaml"
 SELECT = "utias/MRCLAM_Dataset1/Robot4"
 TEST = "utias/MRCLAM_Dataset1/Robot5"
+_EKF = ["filter.fej=false"]      # the standard EKF (CONFIG itself now has the FEJ filter)
 _BASE = {
-    "no_range_bearing": ["net.range_bearing=0"],
-    "nll0.05": ["loss.nll=0.05"],
-    "nll0.5": ["loss.nll=0.5"],
-    "nll1": ["loss.nll=1.0"],
+    "no_range_bearing": ["net.range_bearing=0"] + _EKF,
+    "nll0.05": ["loss.nll=0.05"] + _EKF,
+    "nll0.5": ["loss.nll=0.5"] + _EKF,
+    "nll1": ["loss.nll=1.0"] + _EKF,
 }
 #: name -> overrides on top of CONFIG: each base candidate with whole-run validation on
-#: robot 4 (the config's) and with windowed validation (``+val_windows``)
+#: robot 4 and with windowed validation (``+val_windows``); the first-estimates Jacobian
+#: EKF (``+fej``) and the iterated EKF (``+iekf3``, 3 linearisations per update)
 CANDIDATES = {**_BASE, **{f"{n}+val_windows": ov + ["train.val_windows=true"] for n, ov in _BASE.items()},
-              # the first-estimates Jacobian EKF (filter.fej), trained and evaluated with it
-              **{f"{n}+fej": _BASE[n] + ["filter.fej=true"] for n in ("nll0.05", "nll0.5")}}
+              **{f"{n}+fej": [o for o in _BASE[n] if o not in _EKF] + ["filter.fej=true"]
+                 for n in ("nll0.05", "nll0.5")},
+              "nll0.05+iekf3": _BASE["nll0.05"] + ["filter.iterations=3"]}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")
 
