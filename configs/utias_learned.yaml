@@ -6,7 +6,7 @@
 # results/utias_range_error.md). Stale repeated readings are dropped (data.drop_repeats_s).
 # The filter is the first-estimates Jacobian EKF (filter.fej): it does not gain spurious
 # information on the global heading, which a standard EKF does after long blind stretches.
-# Chosen by scripts/utias_select.py (results/utias_select.md): of 10 candidates x 3 seeds,
+# Chosen by scripts/utias_select.py (results/utias_select.md): of 11 candidates x 3 seeds,
 # the lowest mean robot-4 ATE (FEJ, pose NLL weight 0.05, whole-run validation), then the
 # seed with the lowest robot-4 ATE (seed 1). Robot 5 played no part in the choice.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
