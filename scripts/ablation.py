@@ -183,8 +183,9 @@ def main(argv=None) -> int:
         if name == "utias":
             lines += ["", "UTIAS rows here train 4 epochs (time) and all read the data as "
                       "`configs/utias_learned.yaml` does (stale repeats dropped; the baseline row is the hand-tuned "
-                      "`configs/utias.yaml`, which keeps them). The full config's selection over seeds and its "
-                      "robot-5 numbers are in [utias_select.md](utias_select.md)."]
+                      "`configs/utias.yaml`, which keeps them). The learned rows run the standard EKF, the last "
+                      "row the FEJ filter of the config (`filter.fej`). The full config's selection over seeds "
+                      "and its robot-5 numbers are in [utias_select.md](utias_select.md)."]
         lines.append("")
     write_text(out / "ablation.md", "\n".join(lines) + "\n")
     import matplotlib

@@ -110,28 +110,35 @@ def test_observation_vjp_equals_autodiff(case, variant):
     gates = make_gates(5.99, 40.0, 1e6)
     rest = (st.active, st.ids, jnp.asarray(mask), jnp.int32(zid), gates)
 
-    def f(fn):
-        return lambda mean, P, fe, z, R: fn(mean, P, fe, z, R, *rest)[:6]
+    def f(fn):                          # (differentiable outputs, decision)
+        return lambda mean, P, fe, z, R: (lambda o: (o[:6], o[6]))(fn(mean, P, fe, z, R, *rest))
 
-    out_c, vjp_c = jax.vjp(f(_custom(fej, iterations)), st.mean, st.cov, fe, z, R)
-    out_p, vjp_p = jax.vjp(f(_plain(fej, iterations)), st.mean, st.cov, fe, z, R)
-    assert int(_custom(fej, iterations)(st.mean, st.cov, fe, z, R, *rest)[6]) == expected
+    args = (st.mean, st.cov, fe, z, R)
+    rng = np.random.default_rng(1)
+    cot = tuple(jnp.asarray(rng.normal(size=o.shape)) for o in jax.eval_shape(f(_custom(fej, iterations)), *args)[0])
+
+    def outputs_and_vjp(fn):            # one compiled program per function (eager dispatch is slow)
+        def run(a, c):
+            out, vjp, decision = jax.vjp(fn, *a, has_aux=True)
+            return out, vjp(c), decision
+        return jax.jit(run)(args, cot)
+
+    out_c, g_c, dec = outputs_and_vjp(f(_custom(fej, iterations)))
+    out_p, g_p, _ = outputs_and_vjp(f(_plain(fej, iterations)))
+    assert int(dec) == expected
     for a, b in zip(out_c, out_p):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     if (fej or iterations > 1) and expected == UPDATE:   # the first estimates / iterations change the update
-        out_e = f(_custom(False))(st.mean, st.cov, jnp.zeros((0,)), z, R)
+        out_e = jax.jit(f(_custom(False)))(st.mean, st.cov, jnp.zeros((0,)), z, R)[0]
         assert float(jnp.abs(out_e[1] - out_c[1]).max()) > 1e-4
-    rng = np.random.default_rng(1)
-    cot = tuple(jnp.asarray(rng.normal(size=np.shape(o))) for o in out_c)
-    for name, gc, gp in zip(["mean", "P", "fe", "z", "R"], vjp_c(cot), vjp_p(cot)):
+    for name, gc, gp in zip(["mean", "P", "fe", "z", "R"], g_c, g_p):
         if name in ("P", "R"):             # symmetric inputs: only the symmetric part of the cotangent
             gc, gp = 0.5 * (gc + gc.T), 0.5 * (gp + gp.T)   # matters (P's tangents are always symmetric)
         np.testing.assert_allclose(gc, gp, rtol=1e-9, atol=1e-10, err_msg=f"{case}: d/d{name}")
     if expected == UPDATE:                 # the update's VJP is far from the identity's
-        g_P = vjp_c(cot)[1]
-        assert float(jnp.abs(g_P - cot[1]).max()) > 1e-3
+        assert float(jnp.abs(g_c[1] - cot[1]).max()) > 1e-3
     if fej and mask:                       # a gradient reaches the first estimates
-        assert float(jnp.abs(vjp_c(cot)[2] - cot[2]).max()) > 1e-6
+        assert float(jnp.abs(g_c[2] - cot[2]).max()) > 1e-6
 
 
 @pytest.mark.parametrize("fej", [False, True], ids=["ekf", "fej"])
@@ -150,10 +157,11 @@ def test_observation_vmap_of_grad_matches_loop(fej):
 
     zids = jnp.asarray([1, 3, 0], jnp.int32)
     masks = jnp.asarray([True, True, False])
-    gv = jax.vmap(jax.grad(loss, argnums=(0, 1, 2)), in_axes=(None, None, None, 0, 0))(st.mean, st.cov, fe, zids,
-                                                                                         masks)
+    grad = jax.grad(loss, argnums=(0, 1, 2))
+    gv = jax.jit(jax.vmap(grad, in_axes=(None, None, None, 0, 0)))(st.mean, st.cov, fe, zids, masks)
+    grad = jax.jit(grad)
     for b in range(3):
-        gs = jax.grad(loss, argnums=(0, 1, 2))(st.mean, st.cov, fe, zids[b], masks[b])
+        gs = grad(st.mean, st.cov, fe, zids[b], masks[b])
         for x, y in zip(gv, gs):
             np.testing.assert_allclose(x[b], y, rtol=1e-12, atol=1e-12)
 
@@ -180,7 +188,7 @@ def test_iterated_update_reaches_the_map_estimate():
     rest = (st.active, st.ids, jnp.asarray(True), jnp.int32(1), gates)
 
     def stationarity(iterations):
-        mean = _custom(False, iterations)(st.mean, st.cov, jnp.zeros((0,)), z, R, *rest)[0]
+        mean = jax.jit(_custom(False, iterations))(st.mean, st.cov, jnp.zeros((0,)), z, R, *rest)[0]
         nu, _, _, Hx, Hl = ekf.slot_stats(st._replace(mean=mean), MEAS, z, R, jnp.int32(1))
         H = core._dense_H(D, jnp.int32(1), Hx, Hl, mean.dtype)[:, :a]
         Pa, dx = st.cov[:a, :a], (mean - st.mean)[:a]     # the pose and the active slots (P is
