@@ -6,11 +6,8 @@ import pytest
 from helpers_sim import rel_err, run_both, sim_config
 
 
-@pytest.mark.parametrize("model", ["ackermann", "unicycle", "se2"])
-@pytest.mark.parametrize("mode", ["known", "nn"])
-def test_jax_matches_numpy_reference(model, mode):
-    cfg = sim_config(model, mode, duration=25.0)
-    res, ref, seq = run_both(cfg)
+def _assert_matches_reference(res, ref):
+    """The JAX run equals the NumPy reference's: decisions, poses, covariances, map, NIS, NLL."""
     dec = np.asarray(res.out.decision)
     assert (dec == ref["decision"]).all()
     assert (dec == 1).sum() > 100, "the sequence must exercise updates"
@@ -24,6 +21,14 @@ def test_jax_matches_numpy_reference(model, mode):
     assert rel_err(res.out.nis, ref["nis"]) <= 1e-9
     assert rel_err(res.out.innov_nll, ref["innov_nll"]) <= 1e-9
     assert (np.asarray(res.out.slot) == ref["slot"]).all()
+
+
+@pytest.mark.parametrize("model", ["ackermann", "unicycle", "se2"])
+@pytest.mark.parametrize("mode", ["known", "nn"])
+def test_jax_matches_numpy_reference(model, mode):
+    cfg = sim_config(model, mode, duration=25.0)
+    res, ref, seq = run_both(cfg)
+    _assert_matches_reference(res, ref)
 
 
 def test_grouped_and_flat_scans_agree():
@@ -50,16 +55,7 @@ def test_fej_matches_numpy_reference(model, mode):
     """filter.fej: the first-estimates Jacobian EKF equals the NumPy reference's FEJ."""
     cfg = sim_config(model, mode, duration=20.0, **{"filter.fej": True})
     res, ref, seq = run_both(cfg)
-    dec = np.asarray(res.out.decision)
-    assert (dec == ref["decision"]).all()
-    assert (dec == 1).sum() > 100
-    assert rel_err(res.out.pose[:, :2], ref["pose"][:, :2]) <= 1e-9
-    assert np.max(np.abs(np.asarray(res.out.pose[:, 2]) - ref["pose"][:, 2])) <= 1e-9
-    assert rel_err(res.out.pose_cov, ref["pose_cov"]) <= 1e-9
-    assert rel_err(res.final.mean, ref["mean"]) <= 1e-9
-    assert rel_err(res.final.cov, ref["cov"]) <= 1e-9
-    assert rel_err(res.out.nis, ref["nis"]) <= 1e-9
-    assert rel_err(res.out.innov_nll, ref["innov_nll"]) <= 1e-9
+    _assert_matches_reference(res, ref)
     # ... and it is a different filter from the standard EKF on the same data
     std, _, _ = run_both(sim_config(model, mode, duration=20.0), seq=seq)
     assert rel_err(res.final.cov, std.final.cov) > 1e-4
@@ -119,15 +115,7 @@ def test_iterated_ekf_matches_numpy_reference(model):
     the whole state) matches the reference, and differs from the EKF."""
     cfg = sim_config(model, "nn", duration=20.0, **{"filter.iterations": 3})
     res, ref, seq = run_both(cfg)
-    dec = np.asarray(res.out.decision)
-    assert (dec == ref["decision"]).all()
-    assert (dec == 1).sum() > 100
-    assert rel_err(res.out.pose[:, :2], ref["pose"][:, :2]) <= 1e-9
-    assert np.max(np.abs(np.asarray(res.out.pose[:, 2]) - ref["pose"][:, 2])) <= 1e-9
-    assert rel_err(res.final.mean, ref["mean"]) <= 1e-9
-    assert rel_err(res.final.cov, ref["cov"]) <= 1e-9
-    assert rel_err(res.out.nis, ref["nis"]) <= 1e-9
-    assert rel_err(res.out.innov_nll, ref["innov_nll"]) <= 1e-9
+    _assert_matches_reference(res, ref)
     std, _, _ = run_both(sim_config(model, "nn", duration=20.0), seq=seq)
     assert rel_err(res.final.mean, std.final.mean) > 1e-9
 

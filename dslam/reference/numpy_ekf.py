@@ -54,6 +54,15 @@ class NumpyNoise:
                    np.exp(np.asarray(params.log_meas_scale, np.float64)))
 
 
+def _dense_H_S(Hx, Hl, j, P, R):
+    """The dense (2, D) Jacobian of an observation of slot ``j`` and its S = H P H^T + R."""
+    H = np.zeros((2, P.shape[0]))
+    H[:, :3] = Hx
+    H[:, 3 + 2 * j: 5 + 2 * j] = Hl
+    S = H @ P @ H.T + R
+    return H, 0.5 * (S + S.T)
+
+
 def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
                    gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False,
                    iterations=1) -> dict:
@@ -122,11 +131,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                     continue
                 lm = x[3 + 2 * j: 5 + 2 * j]
                 zhat, Hx, Hl = meas.predict(x[:3], lm)
-                H = np.zeros((2, D))
-                H[:, :3] = Hx
-                H[:, 3 + 2 * j: 5 + 2 * j] = Hl
-                S = H @ P @ H.T + R
-                S = 0.5 * (S + S.T)
+                H, S = _dense_H_S(Hx, Hl, j, P, R)
                 nu = z - zhat
                 nu[1] = wrap(nu[1])
                 d = float(nu @ np.linalg.solve(S, nu))
@@ -156,11 +161,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             if n_active > 0 and fej:   # the update's statistics with the first-estimates Jacobians
                 nu = stats[j][0]
                 _, Hx, Hl = meas.predict(fe[:3], fe[3 + 2 * j: 5 + 2 * j])
-                H = np.zeros((2, D))
-                H[:, :3] = Hx
-                H[:, 3 + 2 * j: 5 + 2 * j] = Hl
-                S = H @ P @ H.T + R
-                S = 0.5 * (S + S.T)
+                H, S = _dense_H_S(Hx, Hl, j, P, R)
                 stats[j] = (nu, S, H, float(nu @ np.linalg.solve(S, nu)))
             if n_active > 0:
                 row["innov"][m] = stats[j][0]
@@ -168,15 +169,11 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             if decision == UPDATE:
                 nu, S, H, d = stats[j]
                 row["innov_nll"][m] = 0.5 * (d + math.log(np.linalg.det(S))) + LOG_2PI
-                x0, xi = x.copy(), x.copy()
+                x0 = x.copy()
                 for _ in range(iterations - 1):      # iterated EKF: relinearise at the update
                     xi = x0 + P @ H.T @ np.linalg.solve(S, nu)
                     zh, Hx, Hl = meas.predict(xi[:3], xi[3 + 2 * j: 5 + 2 * j])
-                    H = np.zeros((2, D))
-                    H[:, :3] = Hx
-                    H[:, 3 + 2 * j: 5 + 2 * j] = Hl
-                    S = H @ P @ H.T + R
-                    S = 0.5 * (S + S.T)
+                    H, S = _dense_H_S(Hx, Hl, j, P, R)
                     dx = x0 - xi
                     dx[2] = wrap(dx[2])
                     nu = z - zh
