@@ -12,7 +12,8 @@ every run, so the spread over seeds is visible next to the selected run.
 
 Each run is a ``dslam`` subprocess pinned to its own CPU, under a timeout (long UTIAS
 trainings have hung inside XLA; see the README) and re-run once if it fails or times out.
-Finished runs (their ``eval5/summary.json`` exists) are not repeated.
+Finished runs (their ``eval5/summary.json`` exists) are not repeated, unless their
+``config.yaml`` differs from the candidate's config (then they are run again).
 Writes ``results/utias_select/<candidate>/seed<S>/`` (run folder, ``eval4/``,
 ``eval5/``), ``results/utias_select.json`` and ``results/utias_select.md``.
 """
@@ -66,11 +67,26 @@ def run_commands(name, seed, overrides, run_dir: Path):
     return cmds
 
 
+def stale_config(run_dir: Path, seed, overrides) -> list:
+    """Config keys on which a finished run's ``config.yaml`` differs from what the candidate
+    asks for now (``[]``: the run can be reused)."""
+    from dslam.config import load_config
+    from dslam.learn.train import config_diff
+    want = load_config(CONFIG, overrides + [f"train.seed={seed}", "output.plots=false"])
+    return config_diff(want, load_config(str(run_dir / "config.yaml")), ignore=("output.root", "name"))
+
+
 def run_job(job, cpu, timeout):
-    """Run one (candidate, seed): train + two evals; True on success."""
+    """Run one (candidate, seed): train + two evals; True on success. A finished run is
+    reused only if it was trained with the candidate's current config."""
     name, seed, overrides, run_dir = job
     if (run_dir / "eval5" / "summary.json").exists():
-        return True
+        diff = stale_config(run_dir, seed, overrides)
+        if not diff:
+            return True
+        log(f"{name} seed {seed}: the finished run's config differs ({', '.join(diff)}): running it again")
+        for f in ("last.eqx", "checkpoint.eqx", "eval5/summary.json"):
+            (run_dir / f).unlink(missing_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, DSLAM_CPUS="all")          # the affinity below already is one CPU
     pin = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None

@@ -47,3 +47,13 @@ def test_run_commands_train_then_evaluate_robots_4_and_5_with_the_same_overrides
         assert [c[k + 1] for k in i] == ["loss.nll=0.5", "train.seed=2", "output.plots=false"]
     assert cmds[1][cmds[1].index("--data") + 1] == sel.SELECT and cmds[2][cmds[2].index("--data") + 1] == sel.TEST
     assert all(n in sel.CANDIDATES for n in ("nll0.05", "nll0.05+val_windows", "no_range_bearing"))
+
+
+def test_a_finished_run_is_reused_only_with_the_candidates_config(sel, tmp_path):
+    from dslam.config import dump_config, load_config
+    run = tmp_path / "run"
+    run.mkdir()
+    dump_config(load_config(sel.CONFIG, ["loss.nll=0.5", "train.seed=2", "output.plots=false"]), run / "config.yaml")
+    assert sel.stale_config(run, 2, ["loss.nll=0.5"]) == []
+    assert sel.stale_config(run, 2, ["loss.nll=0.5", "filter.fej=false"]) == ["filter.fej"]
+    assert sel.stale_config(run, 1, ["loss.nll=0.5"]) == ["train.seed"]

@@ -82,14 +82,15 @@ def _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations: i
     """
     Psub = jnp.concatenate([jnp.concatenate([Pxx, Pxl], 1), jnp.concatenate([Pxl.T, Pll], 1)], 0)
     x0 = jnp.concatenate([pose, lm_j])
+    H = jnp.concatenate([Hx, Hl], 1)                                          # (2, 5)
     for _ in range(iterations - 1):
-        H = jnp.concatenate([Hx, Hl], 1)                                      # (2, 5)
         K = jnp.where(on, Psub @ H.T @ ekf.inv2(S), 0.0)                      # (5, 2)
         xi = x0 + K @ nu
         zhat, Hx, Hl = meas.predict_and_jacobians(xi[:3], xi[3:])
+        H = jnp.concatenate([Hx, Hl], 1)
         S = ekf.innovation_cov(Hx, Hl, Pxx, Pxl, Pll, R)
         dx = (x0 - xi).at[2].set(wrap_angle(x0[2] - xi[2]))
-        nu = innovation(z, zhat) - jnp.concatenate([Hx, Hl], 1) @ dx
+        nu = innovation(z, zhat) - H @ dx
     return nu, S, Hx, Hl
 
 

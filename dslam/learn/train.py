@@ -529,10 +529,10 @@ def _fmt_values(kv: dict) -> str:
 
 #: Config keys that may differ between a checkpoint and a resumed run.
 RESUME_FREE = ("train.epochs", "train.patience", "output.root", "output.plots", "name")
-#: Keys that define the learned structure: eval refuses a config that disagrees.
-#: filter settings that change the filter a model was trained through (not its structure:
-#: ``dslam eval`` may run another, and says so)
+#: Filter settings that change the filter a model was trained through (not its structure:
+#: ``dslam eval`` may run another, and says so).
 FILTER_VARIANT = ("fej", "iterations")
+#: Keys that define the learned structure: eval refuses a config that disagrees.
 STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
               "net.range_bearing", "net.width", "net.depth", "motion.model")
 
