@@ -125,3 +125,17 @@ def test_iterated_ekf_and_fej_exclude_each_other():
     from dslam.filter.build import build_model
     with pytest.raises(ConfigError, match="filter.iterations = 3 with filter.fej"):
         build_model(sim_config("unicycle", "nn", **{"filter.iterations": 3, "filter.fej": True}))
+
+
+@pytest.mark.parametrize("model,mode", [("unicycle", "known"), ("ackermann", "nn"), ("se2", "nn")])
+def test_deferred_initialisation_matches_numpy_reference(model, mode):
+    """assoc.defer_new: the deferral decisions (and so everything after them) equal the
+    NumPy reference's, which takes the relative heading variance by a dense solve. A small
+    factor makes the simulator defer often; both decisions must occur."""
+    cfg = sim_config(model, mode, duration=20.0, **{"assoc.defer_new": 0.01})
+    res, ref, seq = run_both(cfg)
+    _assert_matches_reference(res, ref)
+    dec = np.asarray(res.out.decision)
+    assert (dec == 6).sum() >= 20 and (dec == 2).sum() >= 10, ((dec == 6).sum(), (dec == 2).sum())
+    std, _, _ = run_both(sim_config(model, mode, duration=20.0), seq=seq)
+    assert (np.asarray(std.out.decision) == 6).sum() == 0           # off by default

@@ -23,7 +23,7 @@ import pytest  # noqa: E402
 from dslam.config import load_config  # noqa: E402
 from dslam.filter.build import build_model  # noqa: E402
 from dslam.filter.scan import run_filter  # noqa: E402
-from dslam.filter.state import FilterResult, SlamState, StepOutputs  # noqa: E402
+from dslam.filter.state import DEFERRED, FilterResult, SlamState, StepOutputs  # noqa: E402
 from dslam.learn import losses as L  # noqa: E402
 from dslam.learn.correction import input_scales, make_correction  # noqa: E402
 from dslam.learn.train import load_spec, to_jax_steps, to_jax_truth, trainable_spec  # noqa: E402
@@ -112,6 +112,21 @@ def problem_iekf():
     """The same with the iterated EKF (filter.iterations = 3): the gradient goes through
     the relinearisations."""
     return _problem(["filter.iterations=3"])
+
+
+@pytest.fixture(scope="module")
+def problem_defer():
+    """The same with deferred landmark initialisation (assoc.defer_new; a small factor, so
+    that the window defers): a deferred observation changes nothing and has no gradient."""
+    return _problem(["assoc.defer_new=0.01"])
+
+
+@pytest.mark.parametrize("term", ["pose", "nll"])
+def test_deferred_initialisation_loss_gradient_matches_finite_differences(problem_defer, term):
+    p = problem_defer
+    res = eqx.filter_jit(run_filter)(eqx.combine(p["trainable"], p["static"]), p["steps"], p["pose0"])
+    assert int(jnp.sum(res.out.decision == DEFERRED)) > 0
+    _check_fd(p, term)
 
 
 @pytest.mark.parametrize("term", L.TERMS)

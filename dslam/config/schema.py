@@ -101,6 +101,13 @@ class AssocConfig:
     new_gate: float = _f(40.0, positive=True, doc="outside this gate of every landmark: new landmark")
     outlier_gate: Optional[float] = _f(None, positive=True,
                                        doc="known mode: reject updates with NIS above this (None = off)")
+    defer_new: Optional[float] = _f(None, positive=True,
+                                    doc="defer initialising a new landmark (decision 'deferred': the observation "
+                                        "is discarded) while the second-order error of its initialisation at a "
+                                        "2-sigma heading error relative to the map, 2 r sigma^2, exceeds this "
+                                        "many range stds; None = off. Against the misplaced landmarks of a long "
+                                        "blind stretch; a robot that never re-observes a mapped landmark maps "
+                                        "nothing new while it holds")
 
 
 @dataclass(frozen=True)

@@ -228,6 +228,7 @@ SUMMARY_ROWS = [("steps", "steps", "{:d}"), ("ate_rmse_m", "ATE RMSE [m]", "{:.3
                 ("nees_mean", "pose NEES mean", "{:.2f}"), ("nis_mean", "NIS mean", "{:.2f}"),
                 ("obs_update", "updates", "{:d}"), ("obs_new", "new landmarks", "{:d}"),
                 ("obs_ambiguous", "ambiguous", "{:d}"), ("obs_dropped", "dropped (full)", "{:d}"),
+                ("obs_rejected", "rejected (outlier)", "{:d}"), ("obs_deferred", "deferred (new)", "{:d}"),
                 ("compile_s", "compile [s]", "{:.2f}"), ("runtime_s", "forward [s]", "{:.3f}")]
 
 

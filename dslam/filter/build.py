@@ -32,5 +32,5 @@ def build_model(cfg, correction=None) -> SlamModel:
     motion = make_motion(cfg.motion)
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
-                     assoc=AssocSettings(mode=cfg.assoc.mode), capacity=cfg.filter.capacity,
+                     assoc=AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new), capacity=cfg.filter.capacity,
                      correction=correction, fej=cfg.filter.fej, iterations=cfg.filter.iterations)

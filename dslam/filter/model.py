@@ -8,7 +8,7 @@ and ``jax.vmap`` over a batch of parameters work on the whole model.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Optional
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -17,9 +17,12 @@ from dslam.models.noise import NoiseParams
 
 
 class AssocSettings(eqx.Module):
-    """Data association structure (static): ``mode`` is "known" or "nn"."""
+    """Data association structure (static): ``mode`` is "known" or "nn"; ``defer_new``:
+    the deferred-initialisation factor (``assoc.defer_new``, see
+    :func:`dslam.filter.observe.defer_initialisation`), None = off."""
 
     mode: str = eqx.field(static=True, default="nn")
+    defer_new: Optional[float] = eqx.field(static=True, default=None)
 
 
 def make_gates(gate=5.99, new_gate=40.0, outlier_gate=None, dtype=jnp.float64):

@@ -24,6 +24,7 @@ from jax import lax
 from dslam.filter import core, ekf
 from dslam.filter.state import (
     AMBIGUOUS,
+    DEFERRED,
     DROPPED,
     NEW,
     NONE,
@@ -37,11 +38,49 @@ from dslam.models.measurement import innovation
 LOG_2PI = 1.8378770664093453
 
 
-def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid):
+def relative_heading_var(P, active):
+    """Variance of the heading given the mapped landmarks (the active slots), ().
+
+    ``P``: (D, D) joint covariance, ``active``: (N,). The Schur complement
+    ``P_hh - P_hL P_LL^-1 P_Lh``, taken as the square of the last pivot of a Cholesky
+    factorisation of the [landmarks, heading] block (inactive slots stand in as unit
+    variances; they are exact zeros otherwise). The heading's own variance also holds
+    the uncertainty of the map's frame, which a new landmark shares; what a blind stretch
+    adds, and what misplaces a new landmark in the map, is this relative part.
+    """
+    act2 = jnp.repeat(active, 2)
+    PLL = P[3:, 3:] + jnp.diag(jnp.where(act2, 0.0, 1.0).astype(P.dtype))
+    b = P[3:, 2]
+    A = jnp.block([[PLL, b[:, None]], [b[None, :], P[2:3, 2:3]]])
+    scale = jnp.maximum(jnp.max(jnp.diag(A)), jnp.finfo(P.dtype).tiny)
+    jitter = 10.0 * jnp.finfo(P.dtype).eps * scale
+    L = jnp.linalg.cholesky(A + jitter * jnp.eye(A.shape[0], dtype=P.dtype))
+    v = L[-1, -1] ** 2
+    return jnp.where(jnp.isfinite(v), v, 0.0)     # a failed factorisation never defers
+
+
+def defer_initialisation(P, active, z, R, factor):
+    """True if initialising a landmark from ``z`` (2,) now would misplace it (bool ()).
+
+    The initialisation is linear in the heading; at a heading error ``d`` relative to the
+    map its second-order error is ``r d^2 / 2``. Deferred while that error at ``d`` = 2
+    sigma, ``2 r sigma^2`` (sigma^2: :func:`relative_heading_var`), exceeds ``factor``
+    range standard deviations ``sqrt(R[0, 0])``. Only with two or more mapped landmarks:
+    one point fixes no orientation, so against a map of one the heading never becomes
+    known and waiting would map nothing more. ``R``: (2, 2).
+    """
+    var = relative_heading_var(P, active)
+    return (jnp.sum(active) >= 2) & (2.0 * z[0] * var > factor * jnp.sqrt(R[0, 0]))
+
+
+def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid, z=None, R=None,
+           defer_new=None):
     """Association decision and slot for one observation.
 
     Returns (decision int32, slot int32 of the matched/nearest landmark, slot
     int32 of the first free slot). Inputs are treated as constants (no gradient).
+    ``defer_new`` (a float, with ``z`` (2,) and ``R`` (2, 2)): a NEW decision becomes
+    DEFERRED (the observation is discarded) where :func:`defer_initialisation` says so.
     """
     d = lax.stop_gradient(stats.d)
     gate, new_gate, outlier_gate = lax.stop_gradient(gates)
@@ -66,6 +105,11 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid)
     else:
         decision = nn
         slot = nearest
+    if defer_new is not None:
+        P, zz, RR = lax.stop_gradient((state.cov, z, R))
+        defer = lax.cond(decision == NEW, lambda: defer_initialisation(P, active, zz, RR, defer_new),
+                         lambda: jnp.asarray(False))
+        decision = jnp.where(defer, DEFERRED, decision)
     decision = jnp.where(mask, decision, NONE).astype(jnp.int32)
     return decision, slot, free
 
@@ -148,7 +192,7 @@ def _blocks(rows, i0):
         lax.dynamic_slice_in_dim(rows[3:], i0, 2, axis=1)
 
 
-def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1):
+def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_new=None):
     """The observation step for measurement model ``meas`` and association ``mode``.
 
     observe(mean (D,), cov (D, D), fe, z (2,), R (2, 2), active (N,), ids (N,),
@@ -159,6 +203,7 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1):
     through. The association decision uses the Jacobians at the current estimate
     in both cases (it carries no gradient); FEJ changes the update and its NIS.
     ``iterations`` > 1: the iterated EKF update (see :func:`_small`; not with FEJ).
+    ``defer_new``: deferred landmark initialisation (see :func:`decide`), None = off.
     """
     if fej and iterations > 1:
         raise ValueError("make_observe: FEJ and the iterated EKF exclude each other")
@@ -174,7 +219,7 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1):
     def associate(mean, P, fe, z, R, active, ids, mask, zid, gates):
         state = SlamState(mean, P, active, ids)
         stats = ekf.assoc_stats(state, meas, z, R)
-        decision, j, free = decide(state, stats, mode, gates, mask, zid)
+        decision, j, free = decide(state, stats, mode, gates, mask, zid, z, R, defer_new)
         seen = (decision != NONE) & jnp.any(active)
         is_upd, is_new = decision == UPDATE, decision == NEW
         i0 = core._index(j)

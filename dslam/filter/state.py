@@ -13,8 +13,8 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 # association decisions, one per observation
-NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED = 0, 1, 2, 3, 4, 5
-DECISION_NAMES = ("none", "update", "new", "ambiguous", "dropped", "rejected")
+NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED, DEFERRED = 0, 1, 2, 3, 4, 5, 6
+DECISION_NAMES = ("none", "update", "new", "ambiguous", "dropped", "rejected", "deferred")
 
 
 class SlamState(NamedTuple):
@@ -60,7 +60,7 @@ class StepOutputs(NamedTuple):
         innov_nll: (M,) Gaussian negative log-likelihood of the innovation
             (updates only, else 0): 0.5 (nis + log det S) + log(2 pi).
         decision: (M,) int32 association decision (NONE, UPDATE, NEW, AMBIGUOUS,
-            DROPPED, REJECTED).
+            DROPPED, REJECTED, DEFERRED).
         slot: (M,) int32 slot updated or created (-1 otherwise).
         cov: (D, D) full joint covariance, or a (0,) placeholder when not stored.
     """

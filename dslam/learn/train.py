@@ -529,9 +529,9 @@ def _fmt_values(kv: dict) -> str:
 
 #: Config keys that may differ between a checkpoint and a resumed run.
 RESUME_FREE = ("train.epochs", "train.patience", "output.root", "output.plots", "name")
-#: Filter settings that change the filter a model was trained through (not its structure:
+#: Filter and association settings that change the filter a model was trained through (not its structure:
 #: ``dslam eval`` may run another, and says so).
-FILTER_VARIANT = ("fej", "iterations")
+FILTER_VARIANT = ("filter.fej", "filter.iterations", "assoc.defer_new")
 #: Keys that define the learned structure: eval refuses a config that disagrees.
 STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
               "net.range_bearing", "net.width", "net.depth", "motion.model")
@@ -747,17 +747,17 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     spec = spec or cfg.data.spec
     seq = load_spec(cfg, spec)
     # the filter variant is an evaluation choice, but the parameters were trained through one
-    changed = {k: (getattr(ck_cfg.filter, k), getattr(cfg.filter, k)) for k in FILTER_VARIANT
-               if getattr(ck_cfg.filter, k) != getattr(cfg.filter, k)}
-    for k, (a, b) in changed.items():
-        log(f"[eval] note: the checkpoint was trained with filter.{k}={a}; this evaluation runs filter.{k}={b}")
+    fc, fk = flat_keys(cfg), flat_keys(ck_cfg)
+    for k in FILTER_VARIANT:
+        if fk[k] != fc[k]:
+            log(f"[eval] note: the checkpoint was trained with {k}={fk[k]}; this evaluation runs {k}={fc[k]}")
     log(f"[eval] {checkpoint_path} (epoch {header['epoch']}) on {seq.name}: {seq.steps.num_steps} steps ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
     summary = summarize(seq, result, runtime_s, compile_s)
     summary["learned"] = learned_values(model)
     summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
                              "best_val": header["best_val"], "train_data": header.get("train_data"),
-                             "trained_filter": {k: getattr(ck_cfg.filter, k) for k in FILTER_VARIANT}}
+                             "trained_filter": {k: fk[k] for k in FILTER_VARIANT}}
     if out_dir is None:
         safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
         out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"

@@ -14,6 +14,10 @@ Jacobians at the current mean, as the JAX filter does.
 ``iterations=n > 1`` is the iterated EKF update (Bell & Cathey), written on the whole
 state: x_{i+1} = x0 + K_i (z - h(x_i) - H_i (x0 - x_i)), K_i and H_i at x_i, the
 covariance from the last K, H; the NIS and NLL stay those of the first linearisation.
+
+``defer_new=f`` defers a new landmark (decision DEFERRED, the observation discarded) while
+``2 r var > f sigma_r``, ``var`` the heading variance given the mapped landmarks (a dense
+solve here), with two or more landmarks mapped.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 
 from dslam.reference.models_np import wrap
 
-NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED = 0, 1, 2, 3, 4, 5
+NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED, DEFERRED = 0, 1, 2, 3, 4, 5, 6
 LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -65,7 +69,7 @@ def _dense_H_S(Hx, Hl, j, P, R):
 
 def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
                    gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False,
-                   iterations=1) -> dict:
+                   iterations=1, defer_new=None) -> dict:
     """Run the reference filter.
 
     Args:
@@ -157,6 +161,13 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                         decision = REJECTED
                 else:
                     decision = new_or_drop
+            if defer_new is not None and decision == NEW and n_active >= 2:
+                # deferred initialisation: the heading variance given the mapped landmarks
+                idx = [3 + 2 * jj + c for jj in range(N) if active[jj] for c in (0, 1)]
+                b = P[idx, 2]
+                var = P[2, 2] - b @ np.linalg.solve(P[np.ix_(idx, idx)], b)
+                if 2.0 * z[0] * var > defer_new * math.sqrt(R[0, 0]):
+                    decision = DEFERRED
             row["decision"][m] = decision
             if n_active > 0 and fej:   # the update's statistics with the first-estimates Jacobians
                 nu = stats[j][0]
