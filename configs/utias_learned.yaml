@@ -6,9 +6,12 @@
 # results/utias_range_error.md). Stale repeated readings are dropped (data.drop_repeats_s).
 # The filter is the first-estimates Jacobian EKF (filter.fej): it does not gain spurious
 # information on the global heading, which a standard EKF does after long blind stretches.
-# Chosen by scripts/utias_select.py (results/utias_select.md): of 11 candidates x 3 seeds,
-# the lowest mean robot-4 ATE (FEJ, pose NLL weight 0.05, whole-run validation), then the
-# seed with the lowest robot-4 ATE (seed 1). Robot 5 played no part in the choice.
+# New landmarks wait while the heading is poorly known against the map (assoc.defer_new:
+# after a blind stretch they would be placed in the drifted frame).
+# Chosen by scripts/utias_select.py (results/utias_select.md): of 15 candidates x 3 seeds,
+# the lowest mean robot-4 ATE (FEJ, deferred initialisation, pose NLL weight 0.05, whole-run
+# validation), then the seed with the lowest robot-4 ATE (seed 1). Robot 5 played no part in
+# the choice.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
 #       --checkpoint results/utias_learned/checkpoint.eqx --data utias/MRCLAM_Dataset1/Robot5
@@ -16,6 +19,8 @@ base: utias.yaml
 name: utias_learned
 filter:
   fej: true                    # first-estimates Jacobian EKF (selected on robot 4)
+assoc:
+  defer_new: 1.0               # deferred landmark initialisation (factor fixed a priori; selected on robot 4)
 data:
   drop_repeats_s: 2.0          # stale camera readings (exact repeats of an earlier reading)
 net:

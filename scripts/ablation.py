@@ -37,8 +37,9 @@ DATASETS = {
 OFF = ["net.motion=false", "net.measurement=false", "net.hetero=false", "net.lag=false", "net.learn_noise=false",
        "net.range_bearing=0"]
 #: the learned rows compare the parts on the standard EKF; the FEJ filter (filter.fej, in
-#: configs/utias_learned.yaml) is a row of its own
-EKF = ["filter.fej=false"]
+#: configs/utias_learned.yaml) is a row of its own, and so is the deferred landmark
+#: initialisation (assoc.defer_new, also in that config)
+EKF = ["filter.fej=false", "assoc.defer_new=null"]
 ROWS = [
     ("thesis baseline (EKF)", None),
     ("+ thesis post-hoc ANN", "ann"),
@@ -47,11 +48,13 @@ ROWS = [
     ("+ measurement correction", OFF + EKF + ["net.measurement=true", "net.residual=true"]),
     ("+ range-bearing polynomial", OFF + EKF + ["net.range_bearing=4"]),
     ("+ all", EKF + ["net.residual=true"]),
-    ("+ all, FEJ filter", ["filter.fej=true", "net.residual=true"]),
+    ("+ all, FEJ filter", ["filter.fej=true", "assoc.defer_new=null", "net.residual=true"]),
+    ("+ all, FEJ filter, deferred init", ["filter.fej=true", "assoc.defer_new=1.0", "net.residual=true"]),
 ]
 #: rows that only make sense for some datasets (the camera's range error is UTIAS's; FEJ
 #: was a UTIAS candidate, rejected on the car park's validation loss)
-ONLY = {"+ range-bearing polynomial": ("utias",), "+ all, FEJ filter": ("utias",)}
+ONLY = {"+ range-bearing polynomial": ("utias",), "+ all, FEJ filter": ("utias",),
+        "+ all, FEJ filter, deferred init": ("utias",)}
 
 
 def log(msg):
@@ -184,7 +187,8 @@ def main(argv=None) -> int:
             lines += ["", "UTIAS rows here train 4 epochs (time) and all read the data as "
                       "`configs/utias_learned.yaml` does (stale repeats dropped; the baseline row is the hand-tuned "
                       "`configs/utias.yaml`, which keeps them). The learned rows run the standard EKF, the last "
-                      "row the FEJ filter of the config (`filter.fej`). The full config's selection over seeds "
+                      "two the FEJ filter of the config (`filter.fej`), without and with its deferred landmark "
+                      "initialisation (`assoc.defer_new`). The full config's selection over seeds "
                       "and its robot-5 numbers are in [utias_select.md](utias_select.md)."]
         lines.append("")
     write_text(out / "ablation.md", "\n".join(lines) + "\n")

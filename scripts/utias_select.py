@@ -36,6 +36,7 @@ CONFIG = "configs/utias_learned.yaml"
 SELECT = "utias/MRCLAM_Dataset1/Robot4"
 TEST = "utias/MRCLAM_Dataset1/Robot5"
 _EKF = ["filter.fej=false"]      # the standard EKF (CONFIG itself now has the FEJ filter)
+_NODEFER = ["assoc.defer_new=null"]  # (and deferred landmark initialisation)
 _BASE = {
     "no_range_bearing": ["net.range_bearing=0"] + _EKF,
     "nll0.05": ["loss.nll=0.05"] + _EKF,
@@ -44,11 +45,16 @@ _BASE = {
 }
 #: name -> overrides on top of CONFIG: each base candidate with whole-run validation on
 #: robot 4 and with windowed validation (``+val_windows``); the first-estimates Jacobian
-#: EKF (``+fej``) and the iterated EKF (``+iekf3``, 3 linearisations per update)
+#: EKF (``+fej``) and the iterated EKF (``+iekf3``, 3 linearisations per update); and
+#: four of them with deferred landmark initialisation (``+defer``)
 CANDIDATES = {**_BASE, **{f"{n}+val_windows": ov + ["train.val_windows=true"] for n, ov in _BASE.items()},
               **{f"{n}+fej": [o for o in _BASE[n] if o not in _EKF] + ["filter.fej=true"]
                  for n in ("nll0.05", "nll0.5")},
               "nll0.05+iekf3": _BASE["nll0.05"] + ["filter.iterations=3"]}
+#: deferred landmark initialisation (``assoc.defer_new``, factor 1 fixed beforehand, not tuned)
+_DEFER = ["assoc.defer_new=1.0"]
+CANDIDATES = {n: ov + _NODEFER for n, ov in CANDIDATES.items()} | {
+    f"{n}+defer": CANDIDATES[n] + _DEFER for n in ("nll0.05", "nll0.5", "nll0.05+fej", "nll0.05+iekf3")}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")
 

@@ -1,4 +1,4 @@
-# dslam config, config_hash: b53b07e370f1
+# dslam config, config_hash: 6d2bdc58de3a
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot4
@@ -48,6 +48,7 @@ assoc:
   gate: 5.99
   new_gate: 40.0
   outlier_gate: 36.0
+  defer_new: 1.0
 filter:
   capacity: 20
   max_obs: null
@@ -55,6 +56,7 @@ filter:
   chunk: null
   full_cov: false
   fej: true
+  iterations: 1
 net:
   motion: true
   measurement: true
