@@ -215,6 +215,11 @@ def test_grouping_numeric_vs_structural(tmp_path):
     assert {p.values["noise.range_std_m"] for p in groups["filter.capacity=16,assoc.mode=nn,sim.seed=1"]} == {0.1, 0.2}
     assert not spec.training
 
+    # deferred initialisation is static structure (a group per value; None reads "null")
+    spec = sw.load_sweep(write_sweep(tmp_path, "params:\n  assoc.defer_new: [null, 1.0]\n  noise.range_std_m: [0.1, 0.2]\n"))
+    groups = sw.group_points(sw.expand(spec))
+    assert list(groups) == ["assoc.defer_new=null", "assoc.defer_new=1.0"] and all(len(g) == 2 for g in groups.values())
+
     spec = sw.load_sweep(write_sweep(tmp_path, "params:\n  train.lr: [0.01, 0.001]\n  net.width: [8]\n"))
     assert spec.training and all(p.training for p in sw.expand(spec))
 

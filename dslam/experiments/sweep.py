@@ -506,7 +506,7 @@ def format_value(v) -> str:
 def group_label(spec: SweepSpec, values: dict) -> str:
     """The structural part of a point: the swept keys that are not numeric filter parameters
     (``""`` if there are none: the whole sweep is one batched group)."""
-    parts = [f"{k}={format_value(v)}" for k, v in values.items()
+    parts = [f"{k}={'null' if v is None else format_value(v)}" for k, v in values.items()
              if not (k != SEED_KEY and is_numeric_key(_path_of(spec, k)))]
     return ",".join(parts)
 
