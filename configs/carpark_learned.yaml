@@ -4,7 +4,10 @@
 # is held out entirely; the map is scored against estbeac afterwards.
 # Model choice: of the ablation variants (scripts/ablation.py: learned noise, motion
 # correction, measurement correction, all; 3 seeds each) the motion correction had the
-# lowest mean validation loss on 55-70 % of the log, so that is this config.
+# lowest mean validation loss on 55-70 % of the log, so that is this config. A 3 x 3 sweep of
+# train.lr x net.width (3 seeds each; configs/sweeps/carpark_learned_select.yaml, ranked by
+# scripts/sweep_select.py -> results/carpark_learned_select.md) keeps lr 0.003 and width 16;
+# the seed is the one with the lowest validation loss of the three (as on UTIAS).
 #   DSLAM_DATA=... dslam train configs/carpark_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/carpark_learned.yaml \
 #       --checkpoint results/carpark_learned/checkpoint.eqx --data carpark
@@ -30,7 +33,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.0
 train:
-  seed: 0
+  seed: 2                      # lowest validation loss of seeds 0-2 (results/carpark_learned_select.md)
   epochs: 40
   lr: 0.003
   lr_schedule: cosine

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 8ef3ac63138a
+# dslam config, config_hash: 077079841b35
 name: carpark_learned
 data:
   spec: carpark
@@ -7,6 +7,7 @@ data:
   heading_from_gps_s: 1.0
   pole_radius_m: 0.0
   min_intensity: 1
+  drop_repeats_s: null
 sim:
   seed: 0
   duration_s: 120.0
@@ -47,12 +48,15 @@ assoc:
   gate: 5.99
   new_gate: 40.0
   outlier_gate: null
+  defer_new: null
 filter:
   capacity: 32
   max_obs: null
   dtype: float64
   chunk: null
   full_cov: false
+  fej: false
+  iterations: 1
 net:
   motion: true
   measurement: false
@@ -64,6 +68,7 @@ net:
   residual: true
   lag: false
   lag_init_s: 0.1
+  range_bearing: 0
 loss:
   pose: 1.0
   heading: 0.0
@@ -71,7 +76,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.0
 train:
-  seed: 0
+  seed: 2
   epochs: 40
   lr: 0.003
   lr_schedule: cosine
@@ -84,6 +89,7 @@ train:
   patience: 10
   train_data: [carpark]
   val_data: []
+  val_windows: false
   train_fraction: 0.55
   val_fraction: 0.15
   test_fraction: 0.3
