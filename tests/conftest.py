@@ -25,6 +25,16 @@ DATASET_FILES = {
 }
 
 
+def load_script(name: str):
+    """The module of ``scripts/<name>.py`` (scripts are not a package), freshly executed."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(f"script_{name}", Path(__file__).resolve().parents[1]
+                                                  / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def require_dataset(name: str) -> Path:
     """The data root if every file of dataset ``name`` is there, else ``pytest.skip`` saying why."""
     root = _data_root()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import jax
@@ -10,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import load_script
 from dslam.learn import thesis_ann as ta
 
 REPO = Path(__file__).resolve().parents[1]
@@ -194,9 +194,7 @@ def test_sim_to_real_uses_only_sim_targets():
 
 
 def test_script_smoke(tmp_path):
-    spec = importlib.util.spec_from_file_location("thesis_ann_script", REPO / "scripts" / "thesis_ann.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("thesis_ann")
     tdir = tmp_path / "thesis"
     tdir.mkdir()
     hdr = "beacon_row,original_x,original_y,thesis_slam_x,thesis_slam_y,thesis_ann_x,thesis_ann_y\n"
