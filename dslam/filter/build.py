@@ -31,6 +31,7 @@ def build_model(cfg, correction=None) -> SlamModel:
                           f"(filter.iterations: 1 or filter.fej: false)")
     motion = make_motion(cfg.motion)
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
+    assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new)
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
-                     assoc=AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new), capacity=cfg.filter.capacity,
-                     correction=correction, fej=cfg.filter.fej, iterations=cfg.filter.iterations)
+                     assoc=assoc, capacity=cfg.filter.capacity, correction=correction, fej=cfg.filter.fej,
+                     iterations=cfg.filter.iterations)

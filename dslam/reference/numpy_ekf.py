@@ -76,6 +76,8 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         steps: a :class:`dslam.data.stream.Steps` of NumPy arrays (T steps, M obs).
         pose0: (3,) initial pose.
         motion, meas: NumPy models from :mod:`dslam.reference.models_np`.
+        fej, iterations, defer_new: the filter variants of the module docstring
+            (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``).
     Returns:
         dict with ``pose`` (T,3), ``pose_cov`` (T,3,3), ``innov`` (T,M,2), ``nis`` (T,M),
         ``innov_nll`` (T,M), ``decision`` (T,M), ``slot`` (T,M), ``mean`` (D,), ``cov`` (D,D),
