@@ -8,10 +8,11 @@
 # information on the global heading, which a standard EKF does after long blind stretches.
 # New landmarks wait while the heading is poorly known against the map (assoc.defer_new:
 # after a blind stretch they would be placed in the drifted frame).
-# Chosen by scripts/utias_select.py (results/utias_select.md): of 15 candidates x 3 seeds,
-# the lowest mean robot-4 ATE (FEJ, deferred initialisation, pose NLL weight 0.05, whole-run
-# validation), then the seed with the lowest robot-4 ATE (seed 1). Robot 5 played no part in
-# the choice.
+# The process and measurement noise get per-step scales from a small net (net.hetero).
+# Chosen by scripts/utias_select.py (results/utias_select.md): of 17 candidates x 3 seeds,
+# the lowest mean robot-4 ATE (FEJ, deferred initialisation, heteroscedastic noise, pose NLL
+# weight 0.05, whole-run validation), then the seed with the lowest robot-4 ATE (seed 2).
+# Robot 5 played no part in the choice.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
 #       --checkpoint results/utias_learned/checkpoint.eqx --data utias/MRCLAM_Dataset1/Robot5
@@ -28,7 +29,7 @@ net:
   affine: both                 # gain and offset on v and omega
   residual: false
   measurement: true            # range / bearing bias
-  hetero: false
+  hetero: true                 # per-step noise scales (selected on robot 4)
   lag: true                    # commanded -> achieved velocity lag
   lag_init_s: 0.1
   range_bearing: 4             # range scale polynomial in the bearing (the camera's range error)
@@ -42,7 +43,7 @@ loss:
   nll: 0.05                    # keep the covariances honest (held-out NEES)
   innovation_nll: 0.0
 train:
-  seed: 1                      # selected on robot 4 (results/utias_select.md)
+  seed: 2                      # selected on robot 4 (results/utias_select.md)
   epochs: 20
   lr: 0.01
   lr_schedule: cosine

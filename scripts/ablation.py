@@ -47,9 +47,10 @@ ROWS = [
     ("+ neural motion correction", OFF + EKF + ["net.motion=true", "net.residual=true"]),
     ("+ measurement correction", OFF + EKF + ["net.measurement=true", "net.residual=true"]),
     ("+ range-bearing polynomial", OFF + EKF + ["net.range_bearing=4"]),
-    ("+ all", EKF + ["net.residual=true"]),
-    ("+ all, FEJ filter", ["filter.fej=true", "assoc.defer_new=null", "net.residual=true"]),
-    ("+ all, FEJ filter, deferred init", ["filter.fej=true", "assoc.defer_new=1.0", "net.residual=true"]),
+    ("+ all", EKF + ["net.residual=true", "net.hetero=false"]),
+    ("+ all, FEJ filter", ["filter.fej=true", "assoc.defer_new=null", "net.residual=true", "net.hetero=false"]),
+    ("+ all, FEJ filter, deferred init", ["filter.fej=true", "assoc.defer_new=1.0", "net.residual=true",
+                                          "net.hetero=false"]),
 ]
 #: rows that only make sense for some datasets (the camera's range error is UTIAS's; FEJ
 #: was a UTIAS candidate, rejected on the car park's validation loss)
@@ -188,7 +189,8 @@ def main(argv=None) -> int:
                       "`configs/utias_learned.yaml` does (stale repeats dropped; the baseline row is the hand-tuned "
                       "`configs/utias.yaml`, which keeps them). The learned rows run the standard EKF, the last "
                       "two the FEJ filter of the config (`filter.fej`), without and with its deferred landmark "
-                      "initialisation (`assoc.defer_new`). The full config's selection over seeds "
+                      "initialisation (`assoc.defer_new`). \"+ all\" leaves out the heteroscedastic noise "
+                      "(`net.hetero`), which the config has. The full config's selection over seeds "
                       "and its robot-5 numbers are in [utias_select.md](utias_select.md)."]
         lines.append("")
     write_text(out / "ablation.md", "\n".join(lines) + "\n")

@@ -55,6 +55,12 @@ CANDIDATES = {**_BASE, **{f"{n}+val_windows": ov + ["train.val_windows=true"] fo
 _DEFER = ["assoc.defer_new=1.0"]
 CANDIDATES = {n: ov + _NODEFER for n, ov in CANDIDATES.items()} | {
     f"{n}+defer": CANDIDATES[n] + _DEFER for n in ("nll0.05", "nll0.5", "nll0.05+fej", "nll0.05+iekf3")}
+#: ... and with the heteroscedastic noise net (per-step noise scales from the controls and
+#: the measurement; the others say net.hetero=false, as the config now has it on)
+_HETERO = ["net.hetero=true"]
+CANDIDATES = {n: ov + ["net.hetero=false"] for n, ov in CANDIDATES.items()} | {
+    "nll0.05+fej+defer+hetero": CANDIDATES["nll0.05+fej+defer"] + _HETERO,
+    "nll0.5+fej+defer+hetero": ["loss.nll=0.5", "filter.fej=true"] + _DEFER + _HETERO}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")
 

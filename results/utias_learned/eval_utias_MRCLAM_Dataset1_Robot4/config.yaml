@@ -1,4 +1,4 @@
-# dslam config, config_hash: 6d2bdc58de3a
+# dslam config, config_hash: aa16fc0cdb4d
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot4
@@ -60,7 +60,7 @@ filter:
 net:
   motion: true
   measurement: true
-  hetero: false
+  hetero: true
   width: 16
   depth: 2
   learn_noise: true
@@ -76,7 +76,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.0
 train:
-  seed: 1
+  seed: 2
   epochs: 20
   lr: 0.01
   lr_schedule: cosine
