@@ -35,32 +35,38 @@ import numpy as np
 CONFIG = "configs/utias_learned.yaml"
 SELECT = "utias/MRCLAM_Dataset1/Robot4"
 TEST = "utias/MRCLAM_Dataset1/Robot5"
-_EKF = ["filter.fej=false"]      # the standard EKF (CONFIG itself now has the FEJ filter)
-_NODEFER = ["assoc.defer_new=null"]  # (and deferred landmark initialisation)
-_BASE = {
-    "no_range_bearing": ["net.range_bearing=0"] + _EKF,
-    "nll0.05": ["loss.nll=0.05"] + _EKF,
-    "nll0.5": ["loss.nll=0.5"] + _EKF,
-    "nll1": ["loss.nll=1.0"] + _EKF,
+
+
+def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
+               hetero=False) -> list:
+    """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
+    ``net.hetero``) is always spelled out, so that a candidate does not change when CONFIG's
+    own choice does (finished runs are reused only if their config is unchanged)."""
+    ov = [] if range_bearing is None else [f"net.range_bearing={range_bearing}"]
+    ov += [] if nll is None else [f"loss.nll={nll}"]
+    ov += [f"filter.fej={str(fej).lower()}"] + ([f"filter.iterations={iterations}"] if iterations > 1 else [])
+    ov += ["train.val_windows=true"] if val_windows else []
+    ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]   # factor 1 fixed beforehand, not tuned
+    return ov + [f"net.hetero={str(hetero).lower()}"]
+
+
+_BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
+         "nll1": dict(nll=1.0)}
+_VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
+    **_BASE, **{f"{n}+val_windows": dict(kw, val_windows=True) for n, kw in _BASE.items()},
+    "nll0.05+fej": dict(nll=0.05, fej=True), "nll0.5+fej": dict(nll=0.5, fej=True),
+    "nll0.05+iekf3": dict(nll=0.05, iterations=3),
+    "nll0.05+defer": dict(nll=0.05, defer=True), "nll0.5+defer": dict(nll=0.5, defer=True),
+    "nll0.05+fej+defer": dict(nll=0.05, fej=True, defer=True),
+    "nll0.05+iekf3+defer": dict(nll=0.05, iterations=3, defer=True),
+    "nll0.05+fej+defer+hetero": dict(nll=0.05, fej=True, defer=True, hetero=True),
+    "nll0.5+fej+defer+hetero": dict(nll=0.5, fej=True, defer=True, hetero=True),
 }
-#: name -> overrides on top of CONFIG: each base candidate with whole-run validation on
-#: robot 4 and with windowed validation (``+val_windows``); the first-estimates Jacobian
-#: EKF (``+fej``) and the iterated EKF (``+iekf3``, 3 linearisations per update); and
-#: four of them with deferred landmark initialisation (``+defer``)
-CANDIDATES = {**_BASE, **{f"{n}+val_windows": ov + ["train.val_windows=true"] for n, ov in _BASE.items()},
-              **{f"{n}+fej": [o for o in _BASE[n] if o not in _EKF] + ["filter.fej=true"]
-                 for n in ("nll0.05", "nll0.5")},
-              "nll0.05+iekf3": _BASE["nll0.05"] + ["filter.iterations=3"]}
-#: deferred landmark initialisation (``assoc.defer_new``, factor 1 fixed beforehand, not tuned)
-_DEFER = ["assoc.defer_new=1.0"]
-CANDIDATES = {n: ov + _NODEFER for n, ov in CANDIDATES.items()} | {
-    f"{n}+defer": CANDIDATES[n] + _DEFER for n in ("nll0.05", "nll0.5", "nll0.05+fej", "nll0.05+iekf3")}
-#: ... and with the heteroscedastic noise net (per-step noise scales from the controls and
-#: the measurement; the others say net.hetero=false, as the config now has it on)
-_HETERO = ["net.hetero=true"]
-CANDIDATES = {n: ov + ["net.hetero=false"] for n, ov in CANDIDATES.items()} | {
-    "nll0.05+fej+defer+hetero": CANDIDATES["nll0.05+fej+defer"] + _HETERO,
-    "nll0.5+fej+defer+hetero": ["loss.nll=0.5", "filter.fej=true"] + _DEFER + _HETERO}
+#: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
+#: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),
+#: the iterated EKF (``+iekf3``, 3 linearisations per update), deferred landmark initialisation
+#: (``+defer``) and the heteroscedastic noise net (``+hetero``); the rest the standard EKF.
+CANDIDATES = {n: _overrides(**kw) for n, kw in _VARIANTS.items()}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")
 

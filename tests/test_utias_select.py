@@ -8,7 +8,6 @@ import pytest
 from conftest import load_script
 
 
-
 @pytest.fixture(scope="module")
 def sel():
     return load_script("utias_select")
