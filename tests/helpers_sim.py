@@ -48,7 +48,8 @@ def run_both(cfg, grouped=True, seq=None):
     ref = numpy_ekf_slam(seq.steps, seq.pose0, NumpyNoise.from_params(model.noise),
                          motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor), cfg.filter.capacity,
                          assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate,
-                         fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new)
+                         fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
+                         iterate_when=cfg.filter.iterate_when)
     return res, ref, seq
 
 

@@ -11,7 +11,7 @@ from dslam.config import config_from_dict, config_to_dict, Config
 from dslam.data.stream import Steps
 from dslam.experiments.run import to_jax_steps
 from dslam.filter.build import build_model
-from dslam.filter.observe import defer_initialisation, relative_heading_var
+from dslam.filter.observe import poorly_linearised, relative_heading_var
 from dslam.filter.scan import run_filter
 from dslam.filter.state import DEFERRED, NEW, UPDATE
 from dslam.reference.models_np import meas_np_from_config
@@ -52,10 +52,10 @@ def test_defer_needs_two_mapped_landmarks_and_a_large_enough_error():
     var = float(relative_heading_var(jnp.asarray(P), jnp.asarray(act)))
     r_edge = 1.0 * 0.1 / (2.0 * var)                 # 2 r var = factor * sigma_r
     P, act = jnp.asarray(P), jnp.asarray(act)
-    assert bool(defer_initialisation(P, act, jnp.asarray([1.01 * r_edge, 0.0]), R, 1.0))
-    assert not bool(defer_initialisation(P, act, jnp.asarray([0.99 * r_edge, 0.0]), R, 1.0))
+    assert bool(poorly_linearised(P, act, jnp.asarray([1.01 * r_edge, 0.0]), R, 1.0))
+    assert not bool(poorly_linearised(P, act, jnp.asarray([0.99 * r_edge, 0.0]), R, 1.0))
     one = act.at[1].set(False)                        # one landmark fixes no orientation
-    assert not bool(defer_initialisation(P, one, jnp.asarray([1e3 * r_edge, 0.0]), R, 1.0))
+    assert not bool(poorly_linearised(P, one, jnp.asarray([1e3 * r_edge, 0.0]), R, 1.0))
 
 
 def _blind_stretch(defer_new):

@@ -129,6 +129,22 @@ def test_deferred_initialisation_loss_gradient_matches_finite_differences(proble
     _check_fd(p, term)
 
 
+@pytest.fixture(scope="module")
+def problem_iterate_when():
+    """The same with the FEJ filter iterating only its poorly linearised updates
+    (filter.iterate_when; a small factor, so that the window has both kinds)."""
+    return _problem(["filter.fej=true", "filter.iterations=3", "filter.iterate_when=0.01"])
+
+
+@pytest.mark.parametrize("term", ["pose", "nll"])
+def test_adaptive_iteration_loss_gradient_matches_finite_differences(problem_iterate_when, problem_fej, term):
+    p = problem_iterate_when
+    w = jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0)
+    # some updates of the window iterate (else it would be the FEJ problem's loss)
+    assert abs(float(p["loss"](p["trainable"], w)) - float(problem_fej["loss"](problem_fej["trainable"], w))) > 1e-9
+    _check_fd(p, term)
+
+
 @pytest.mark.parametrize("term", L.TERMS)
 def test_loss_gradient_matches_finite_differences(problem, term):
     _check_fd(problem, term)

@@ -148,7 +148,7 @@ def test_cli_train_resume_and_eval(cfg_path, tmp_path, capsys):
     assert rc == 2 and "net.residual" in err, err
     # another filter variant is allowed (an evaluation choice), and said so
     assert s["checkpoint"]["trained_filter"] == {"filter.fej": False, "filter.iterations": 1,
-                                                 "assoc.defer_new": None}
+                                                 "filter.iterate_when": None, "assoc.defer_new": None}
     assert main(["eval", "--config", cfg_path, "--checkpoint", str(out / "checkpoint.eqx"), "--data", "sim:3",
                  "--set", "filter.fej=true", "--out", str(tmp_path / "fej")]) == 0
     assert "the checkpoint was trained with filter.fej=False; this evaluation runs filter.fej=True" in \

@@ -126,7 +126,13 @@ class FilterConfig:
     iterations: int = _f(1, range=(1, 50), doc="linearisations per update: 1 = the EKF, n > 1 = the iterated "
                                                "EKF (Gauss-Newton on the update's MAP: the measurement is "
                                                "relinearised n - 1 times at the updated pose and landmark); "
-                                               "not with filter.fej")
+                                               "not with filter.fej (but see filter.iterate_when)")
+    iterate_when: Optional[float] = _f(None, positive=True,
+                                       doc="iterate (filter.iterations linearisations) only the updates made "
+                                           "while the heading is poorly known against the map: the criterion of "
+                                           "assoc.defer_new, 2 r sigma^2 above this many range stds; the other "
+                                           "updates keep one linearisation (FEJ's with filter.fej). None = "
+                                           "iterate every update (filter.iterations > 1)")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from dslam.models.noise import NoiseParams
 class AssocSettings(eqx.Module):
     """Data association structure (static): ``mode`` is "known" or "nn"; ``defer_new``:
     the deferred-initialisation factor (``assoc.defer_new``, see
-    :func:`dslam.filter.observe.defer_initialisation`), None = off."""
+    :func:`dslam.filter.observe.poorly_linearised`), None = off."""
 
     mode: str = eqx.field(static=True, default="nn")
     defer_new: Optional[float] = eqx.field(static=True, default=None)
@@ -56,6 +56,7 @@ class SlamModel(eqx.Module):
     correction: Any = None
     fej: bool = eqx.field(static=True, default=False)   # first-estimates Jacobian EKF (filter.fej)
     iterations: int = eqx.field(static=True, default=1)  # linearisations per update (filter.iterations)
+    iterate_when: Optional[float] = eqx.field(static=True, default=None)  # filter.iterate_when
 
     def init_aux(self, dtype):
         return () if self.correction is None else self.correction.init_aux(dtype)

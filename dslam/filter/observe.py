@@ -5,7 +5,7 @@ custom VJP. Forward it is the textbook sequence: statistics against every slot,
 the association decision, then the Joseph update or the initialisation, both as
 the one low-rank step of :mod:`dslam.filter.core`. A padded observation computes
 nothing (a cond) and a discarded one skips the O(D^2) pass. The backward pass
-keeps three residual arrays per observation (9 ints, 11 floats and the five
+keeps three residual arrays per observation (10 ints, 11 floats and the five
 covariance rows the update reads) instead of the ~60 that autodiff stacks
 through the scans, recomputes the O(1) and O(D) algebra with ``jax.vjp`` (so
 model-specific second derivatives stay automatic) and applies the hand-written
@@ -59,15 +59,16 @@ def relative_heading_var(P, active):
     return jnp.where(jnp.isfinite(v), v, 0.0)     # a failed factorisation never defers
 
 
-def defer_initialisation(P, active, z, R, factor):
-    """True if initialising a landmark from ``z`` (2,) now would misplace it (bool ()).
+def poorly_linearised(P, active, z, R, factor):
+    """True if the heading is too poorly known against the map to linearise ``z`` (2,) (bool ()).
 
-    The initialisation is linear in the heading; at a heading error ``d`` relative to the
-    map its second-order error is ``r d^2 / 2``. Deferred while that error at ``d`` = 2
+    Initialisation and update are linear in the heading; at a heading error ``d`` relative
+    to the map their second-order error is ``r d^2 / 2``. True while that error at ``d`` = 2
     sigma, ``2 r sigma^2`` (sigma^2: :func:`relative_heading_var`), exceeds ``factor``
     range standard deviations ``sqrt(R[0, 0])``. Only with two or more mapped landmarks:
     one point fixes no orientation, so against a map of one the heading never becomes
-    known and waiting would map nothing more. ``R``: (2, 2).
+    known and waiting would map nothing more. ``R``: (2, 2). Used to defer a new landmark
+    (``assoc.defer_new``) and to iterate an update (``filter.iterate_when``).
     """
     var = relative_heading_var(P, active)
     return (jnp.sum(active) >= 2) & (2.0 * z[0] * var > factor * jnp.sqrt(R[0, 0]))
@@ -80,7 +81,7 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid,
     Returns (decision int32, slot int32 of the matched/nearest landmark, slot
     int32 of the first free slot). Inputs are treated as constants (no gradient).
     ``defer_new`` (a float, with ``z`` (2,) and ``R`` (2, 2)): a NEW decision becomes
-    DEFERRED (the observation is discarded) where :func:`defer_initialisation` says so.
+    DEFERRED (the observation is discarded) where :func:`poorly_linearised` says so.
     """
     d = lax.stop_gradient(stats.d)
     gate, new_gate, outlier_gate = lax.stop_gradient(gates)
@@ -107,7 +108,7 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid,
         slot = nearest
     if defer_new is not None:
         P, zz, RR = lax.stop_gradient((state.cov, z, R))
-        defer = lax.cond(decision == NEW, lambda: defer_initialisation(P, active, zz, RR, defer_new),
+        defer = lax.cond(decision == NEW, lambda: poorly_linearised(P, active, zz, RR, defer_new),
                          lambda: jnp.asarray(False))
         decision = jnp.where(defer, DEFERRED, decision)
     decision = jnp.where(mask, decision, NONE).astype(jnp.int32)
@@ -138,7 +139,8 @@ def _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations: i
     return nu, S, Hx, Hl
 
 
-def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=None, iterations: int = 1):
+def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=None, iterations: int = 1,
+           iterate=None):
     """The O(1) algebra of an observation against slot j (differentiable).
 
     flags = (active_j, seen, is_update) booleans. Returns the core's inputs
@@ -147,11 +149,15 @@ def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=Non
     the current estimate, the Jacobians Hx, Hl (hence S and the gain) at the first
     estimates. ``iterations`` > 1: the iterated EKF (:func:`_iterate`) for the
     update's (nu, S, Hx, Hl); the outputs (innovation, NIS, NLL) stay those of the
-    first linearisation (the prediction error at the prior mean).
+    first linearisation (the prediction error at the prior mean). ``iterate`` (bool (),
+    with ``iterations`` > 1): iterate only if true, else the one (FEJ or standard)
+    linearisation; the iterated update starts from the current estimate's Jacobians
+    in both filters.
     """
     active_j, seen, is_upd = flags
     lm_j = jnp.where(active_j, lm_j, meas.safe_landmark(pose))
     zhat, Hx, Hl = meas.predict_and_jacobians(pose, lm_j)
+    Hx_cur, Hl_cur = Hx, Hl
     if pose_fe is not None:
         lm_fe = jnp.where(active_j, lm_fe, meas.safe_landmark(pose_fe))
         _, Hx, Hl = meas.predict_and_jacobians(pose_fe, lm_fe)
@@ -162,8 +168,13 @@ def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=Non
     nis = jnp.where(seen, d, 0.0)
     nll = jnp.where(is_upd, 0.5 * (nis + ekf.logdet2(S)) + LOG_2PI, 0.0)
     innov = jnp.where(seen, nu, 0.0)
-    if iterations > 1:
+    if iterations > 1 and iterate is None:
         nu, S, Hx, Hl = _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations, is_upd)
+    elif iterations > 1:
+        S_cur = S if pose_fe is None else ekf.innovation_cov(Hx_cur, Hl_cur, Pxx, Pxl, Pll, R)
+        it = _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S_cur, Hx_cur, Hl_cur, iterations,
+                      is_upd & iterate)
+        nu, S, Hx, Hl = (jnp.where(iterate, a, b) for a, b in zip(it, (nu, S, Hx, Hl)))
     return (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll)
 
 
@@ -182,8 +193,9 @@ def _factors(is_upd, is_new, rows, i0_free, nu, S, Hx, Hl, lm_new, Gx, Gz, R):
                                lambda: core.init_factors(rows, i0_free, lm_new, Gx, Gz, R)])
 
 
-# Layout of the int residuals of one observation (``ints`` (9,)).
-CHANGED, J, FREE, ACTIVE_J, SEEN, IS_UPD, IS_NEW, DECISION, MASK = range(9)
+# Layout of the int residuals of one observation (``ints`` (10,)).
+CHANGED, J, FREE, ACTIVE_J, SEEN, IS_UPD, IS_NEW, DECISION, MASK, ITERATE = range(10)
+N_INTS = 10
 
 
 def _blocks(rows, i0):
@@ -192,7 +204,7 @@ def _blocks(rows, i0):
         lax.dynamic_slice_in_dim(rows[3:], i0, 2, axis=1)
 
 
-def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_new=None):
+def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_new=None, iterate_when=None):
     """The observation step for measurement model ``meas`` and association ``mode``.
 
     observe(mean (D,), cov (D, D), fe, z (2,), R (2, 2), active (N,), ids (N,),
@@ -202,13 +214,19 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
     a new landmark's is written into its slot), else a (0,) placeholder passed
     through. The association decision uses the Jacobians at the current estimate
     in both cases (it carries no gradient); FEJ changes the update and its NIS.
-    ``iterations`` > 1: the iterated EKF update (see :func:`_small`; not with FEJ).
+    ``iterations`` > 1: the iterated EKF update (see :func:`_small`; with FEJ only
+    together with ``iterate_when``). ``iterate_when`` (a float, with ``iterations`` > 1):
+    iterate only the updates for which :func:`poorly_linearised` holds with that factor
+    (a decision: no gradient), the others keep one (FEJ or standard) linearisation.
     ``defer_new``: deferred landmark initialisation (see :func:`decide`), None = off.
     """
-    if fej and iterations > 1:
-        raise ValueError("make_observe: FEJ and the iterated EKF exclude each other")
+    if fej and iterations > 1 and iterate_when is None:
+        raise ValueError("make_observe: FEJ and the iterated EKF on every update exclude each other")
+    if iterate_when is not None and iterations < 2:
+        raise ValueError("make_observe: iterate_when needs iterations > 1")
+    adaptive = iterate_when is not None
 
-    # Residuals of one observation: ints (9,) (layout: CHANGED ... MASK above),
+    # Residuals of one observation: ints (10,) (layout: CHANGED ... ITERATE above),
     # floats (11,) = [pose, lm_j, z, R] (FEJ: (16,), + [pose_fe, lm_fe_j]), and the
     # five rows of P the update reads (5, D).
     n_floats = 16 if fej else 11
@@ -227,20 +245,27 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         pose, lm_j = mean[:3], lax.dynamic_slice(mean, (i0,), (2,))
         flags = (active[j], seen, is_upd)
         fe_pts = fe_points(fe, i0)
+        if adaptive:
+            Pc, zc, Rc = lax.stop_gradient((P, z, R))
+            iterate = lax.cond(is_upd, lambda: poorly_linearised(Pc, active, zc, Rc, iterate_when),
+                               lambda: jnp.asarray(False))
+        else:
+            iterate = jnp.asarray(False)
         (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll) = _small(meas, flags, pose, lm_j,
                                                                     *_blocks(rows, i0), z, R, *fe_pts,
-                                                                    iterations=iterations)
+                                                                    iterations=iterations,
+                                                                    iterate=iterate if adaptive else None)
         W, Q, a = _factors(is_upd, is_new, rows, core._index(free), nu, S, Hx, Hl, lm_new, Gx, Gz, R)
         ints = jnp.stack([(is_upd | is_new).astype(jnp.int32), j, free, flags[0].astype(jnp.int32),
                           seen.astype(jnp.int32), is_upd.astype(jnp.int32), is_new.astype(jnp.int32),
-                          decision, mask.astype(jnp.int32)])
+                          decision, mask.astype(jnp.int32), iterate.astype(jnp.int32)])
         floats = jnp.concatenate([pose, lm_j, z, R.reshape(4), *fe_pts])
         return (W, Q, a), (innov, nis, nll), (ints, floats, rows)
 
     def no_association(mean, P, fe, z, R, active, ids, mask, zid, gates):
         D = P.shape[0]
         z2, zero = jnp.zeros((2, D), P.dtype), jnp.zeros((), P.dtype)
-        ints = jnp.zeros(9, jnp.int32)
+        ints = jnp.zeros(N_INTS, jnp.int32)
         return (z2, z2, jnp.zeros(2, P.dtype)), (jnp.zeros(2, P.dtype), zero, zero), \
             (ints, jnp.zeros(n_floats, P.dtype), jnp.zeros((5, D), P.dtype))
 
@@ -292,7 +317,9 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         fe_pts = (floats[11:14], floats[14:16]) if fej else ()
         i0, i0f = core._index(j), core._index(free)
         small_in = (pose, lm_j) + _blocks(rows, i0) + (z, R) + fe_pts
-        (big_in, _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a, iterations=iterations), *small_in)
+        iterate = ints[ITERATE] > 0 if adaptive else None
+        (big_in, _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a, iterations=iterations, iterate=iterate),
+                                         *small_in)
 
         def unchanged_bwd():
             return (g_mean, g_P, g_fe, jnp.zeros_like(rows)) + tuple(jnp.zeros_like(a) for a in big_in + (R,))

@@ -27,7 +27,8 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
 
     Returns (state, (innov (2,), nis, innov_nll, decision, slot)).
     """
-    observe = make_observe(model.meas, model.assoc.mode, model.fej, model.iterations, model.assoc.defer_new)
+    observe = make_observe(model.meas, model.assoc.mode, model.fej, model.iterations, model.assoc.defer_new,
+                           model.iterate_when)
     fe = state.fe if model.fej else jnp.zeros((0,), state.mean.dtype)
     (mean, cov, fe, active, ids), outs = observe(state.mean, state.cov, fe, z, R, state.active, state.ids, mask,
                                                  zid, model.gates)

@@ -531,7 +531,7 @@ def _fmt_values(kv: dict) -> str:
 RESUME_FREE = ("train.epochs", "train.patience", "output.root", "output.plots", "name")
 #: Filter and association settings that change the filter a model was trained through (not its structure:
 #: ``dslam eval`` may run another, and says so).
-FILTER_VARIANT = ("filter.fej", "filter.iterations", "assoc.defer_new")
+FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new")
 #: Keys that define the learned structure: eval refuses a config that disagrees.
 STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
               "net.range_bearing", "net.width", "net.depth", "motion.model")

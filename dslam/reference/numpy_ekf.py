@@ -15,6 +15,10 @@ Jacobians at the current mean, as the JAX filter does.
 state: x_{i+1} = x0 + K_i (z - h(x_i) - H_i (x0 - x_i)), K_i and H_i at x_i, the
 covariance from the last K, H; the NIS and NLL stay those of the first linearisation.
 
+``iterate_when=f`` (with ``iterations`` > 1) iterates only the updates for which the same
+criterion as ``defer_new`` holds (with factor f), starting from the current estimate's
+Jacobians also in the FEJ filter; the other updates keep one (FEJ or standard) linearisation.
+
 ``defer_new=f`` defers a new landmark (decision DEFERRED, the observation discarded) while
 ``2 r var > f sigma_r``, ``var`` the heading variance given the mapped landmarks (a dense
 solve here), with two or more landmarks mapped.
@@ -67,20 +71,32 @@ def _dense_H_S(Hx, Hl, j, P, R):
     return H, 0.5 * (S + S.T)
 
 
+def _poorly_linearised(P, active, z, R, factor) -> bool:
+    """``2 r var > factor sigma_r`` with two or more landmarks mapped, ``var`` the heading
+    variance given the mapped landmarks (a dense solve)."""
+    if int(active.sum()) < 2:
+        return False
+    idx = [3 + 2 * jj + c for jj in range(active.shape[0]) if active[jj] for c in (0, 1)]
+    b = P[idx, 2]
+    var = P[2, 2] - b @ np.linalg.solve(P[np.ix_(idx, idx)], b)
+    return bool(2.0 * z[0] * var > factor * math.sqrt(R[0, 0]))
+
+
 def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
                    gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False,
-                   iterations=1, defer_new=None) -> dict:
+                   iterations=1, defer_new=None, iterate_when=None) -> dict:
     """Run the reference filter.
 
     Args:
         steps: a :class:`dslam.data.stream.Steps` of NumPy arrays (T steps, M obs).
         pose0: (3,) initial pose.
         motion, meas: NumPy models from :mod:`dslam.reference.models_np`.
-        fej, iterations, defer_new: the filter variants of the module docstring
-            (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``).
+        fej, iterations, defer_new, iterate_when: the filter variants of the module docstring
+            (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``, ``filter.iterate_when``).
     Returns:
         dict with ``pose`` (T,3), ``pose_cov`` (T,3,3), ``innov`` (T,M,2), ``nis`` (T,M),
-        ``innov_nll`` (T,M), ``decision`` (T,M), ``slot`` (T,M), ``mean`` (D,), ``cov`` (D,D),
+        ``innov_nll`` (T,M), ``decision`` (T,M), ``slot`` (T,M), ``iterated`` (T,M) (bool: an
+        iterated update), ``mean`` (D,), ``cov`` (D,D),
         ``active`` (N,), ``ids`` (N,), and ``covs`` (T,D,D) if ``store_cov``.
     """
     T, M = steps.z_mask.shape
@@ -92,7 +108,8 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
     P[:3, :3] = noise.init_cov
     active = np.zeros(N, dtype=bool)
     ids = -np.ones(N, dtype=np.int64)
-    out = {k: [] for k in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot", "covs")}
+    out = {k: [] for k in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot", "iterated",
+                           "covs")}
     fe = x.copy()                       # FEJ: [propagated pose, first landmark estimates]
 
     for k in range(T):
@@ -119,7 +136,8 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         fe[:3] = new_pose
         # ---- observations, one after another
         row = {"innov": np.zeros((M, 2)), "nis": np.zeros(M), "innov_nll": np.zeros(M),
-               "decision": np.zeros(M, dtype=np.int64), "slot": -np.ones(M, dtype=np.int64)}
+               "decision": np.zeros(M, dtype=np.int64), "slot": -np.ones(M, dtype=np.int64),
+               "iterated": np.zeros(M, dtype=bool)}
         for m in range(M):
             if not steps.z_mask[k, m]:
                 continue
@@ -163,14 +181,12 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                         decision = REJECTED
                 else:
                     decision = new_or_drop
-            if defer_new is not None and decision == NEW and n_active >= 2:
-                # deferred initialisation: the heading variance given the mapped landmarks
-                idx = [3 + 2 * jj + c for jj in range(N) if active[jj] for c in (0, 1)]
-                b = P[idx, 2]
-                var = P[2, 2] - b @ np.linalg.solve(P[np.ix_(idx, idx)], b)
-                if 2.0 * z[0] * var > defer_new * math.sqrt(R[0, 0]):
-                    decision = DEFERRED
+            if defer_new is not None and decision == NEW and _poorly_linearised(P, active, z, R, defer_new):
+                decision = DEFERRED       # deferred initialisation
             row["decision"][m] = decision
+            iterate = iterations > 1 and (iterate_when is None or (
+                decision == UPDATE and _poorly_linearised(P, active, z, R, iterate_when)))
+            cur = stats[j] if n_active > 0 else None
             if n_active > 0 and fej:   # the update's statistics with the first-estimates Jacobians
                 nu = stats[j][0]
                 _, Hx, Hl = meas.predict(fe[:3], fe[3 + 2 * j: 5 + 2 * j])
@@ -182,8 +198,11 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             if decision == UPDATE:
                 nu, S, H, d = stats[j]
                 row["innov_nll"][m] = 0.5 * (d + math.log(np.linalg.det(S))) + LOG_2PI
+                if iterate:                          # from the current estimate's linearisation
+                    nu, S, H, _ = cur
+                    row["iterated"][m] = True
                 x0 = x.copy()
-                for _ in range(iterations - 1):      # iterated EKF: relinearise at the update
+                for _ in range(iterations - 1 if iterate else 0):   # iterated EKF: relinearise at the update
                     xi = x0 + P @ H.T @ np.linalg.solve(S, nu)
                     zh, Hx, Hl = meas.predict(xi[:3], xi[3 + 2 * j: 5 + 2 * j])
                     H, S = _dense_H_S(Hx, Hl, j, P, R)
@@ -216,7 +235,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                 row["slot"][m] = free
         out["pose"].append(x[:3].copy())
         out["pose_cov"].append(P[:3, :3].copy())
-        for key in ("innov", "nis", "innov_nll", "decision", "slot"):
+        for key in ("innov", "nis", "innov_nll", "decision", "slot", "iterated"):
             out[key].append(row[key])
         if store_cov:
             out["covs"].append(P.copy())
