@@ -7,7 +7,9 @@
 # lowest mean validation loss on 55-70 % of the log, so that is this config. A 3 x 3 sweep of
 # train.lr x net.width (3 seeds each; configs/sweeps/carpark_learned_select.yaml, ranked by
 # scripts/sweep_select.py -> results/carpark_learned_select.md) keeps lr 0.003 and width 16;
-# the seed is the one with the lowest validation loss of the three (as on UTIAS).
+# the seed is the one with the lowest validation loss of the three (as on UTIAS). A 2 x 2 sweep of
+# filter.iterations x net.hetero (configs/sweeps/carpark_filter_select.yaml -> results/carpark_filter_select.md)
+# adds the heteroscedastic noise net (the iterated EKF lost).
 #   DSLAM_DATA=... dslam train configs/carpark_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/carpark_learned.yaml \
 #       --checkpoint results/carpark_learned/checkpoint.eqx --data carpark
@@ -21,7 +23,7 @@ net:
   affine: physical
   residual: true
   measurement: false           # (range / bearing bias: worse on validation)
-  hetero: false
+  hetero: true                 # per-step noise scales (chosen by validation: results/carpark_filter_select.md)
   lag: false
   width: 16
   depth: 2

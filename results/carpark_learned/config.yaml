@@ -1,4 +1,4 @@
-# dslam config, config_hash: 077079841b35
+# dslam config, config_hash: 4cc0f8c0952d
 name: carpark_learned
 data:
   spec: carpark
@@ -57,10 +57,11 @@ filter:
   full_cov: false
   fej: false
   iterations: 1
+  iterate_when: null
 net:
   motion: true
   measurement: false
-  hetero: false
+  hetero: true
   width: 16
   depth: 2
   learn_noise: false
