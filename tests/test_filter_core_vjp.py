@@ -78,7 +78,7 @@ def _plain(fej, iterations=1):
 
 def _custom(fej, iterations=1):
     def custom(*args):
-        (mean, P, fe, _, _), (innov, nis, nll, decision, _) = make_observe(MEAS, "known", fej, iterations)(*args)
+        (mean, P, fe, _, _), (innov, nis, nll, decision, _, _) = make_observe(MEAS, "known", fej, iterations)(*args)
         return mean, P, fe, innov, nis, nll, decision
     return custom
 
@@ -152,7 +152,7 @@ def test_observation_vmap_of_grad_matches_loop(fej):
     obs = make_observe(MEAS, "known", fej)
 
     def loss(mean, P, fe, zid, mask):
-        (m, P2, fe2, _, _), (innov, nis, nll, _, _) = obs(mean, P, fe, z, R, st.active, st.ids, mask, zid, gates)
+        (m, P2, fe2, _, _), (innov, nis, nll, _, _, _) = obs(mean, P, fe, z, R, st.active, st.ids, mask, zid, gates)
         return jnp.sum(m ** 2) + jnp.sum(jnp.sin(P2)) + jnp.sum(jnp.cos(fe2)) + jnp.sum(innov) + nis + nll
 
     zids = jnp.asarray([1, 3, 0], jnp.int32)

@@ -99,3 +99,18 @@ def test_iterating_the_poorly_linearised_update_stops_the_heading_overshoot():
         # iterated: within 1.5 deg (the filter's own std is ~1 deg) and half the position error
         assert abs(np.degrees(e_it[2])) < 1.5 and abs(e_it[2]) < 2.0 * s_it, (e_it, s_it)
         assert np.hypot(*e_it[:2]) < 0.6 * np.hypot(*e_lin[:2]), (e_lin, e_it)
+
+
+def test_the_filter_reports_which_updates_it_iterated():
+    """StepOutputs.iterated is the reference's record, and summary.json counts it."""
+    from dslam.experiments.run import summarize
+    cfg = sim_config("unicycle", "nn", duration=20.0, **{
+        "filter.iterations": 3, "filter.iterate_when": 0.01, "filter.fej": True})
+    res, ref, seq = run_both(cfg)
+    it = np.asarray(res.out.iterated)
+    assert ((it > 0) == ref["iterated"]).all() and it.sum() >= 10
+    assert summarize(seq, res, 1.0, None)["obs_iterated"] == int(ref["iterated"].sum())
+    every, ref_e, _ = run_both(sim_config("unicycle", "nn", duration=20.0, **{"filter.iterations": 3}), seq=seq)
+    assert ((np.asarray(every.out.iterated) > 0) == (np.asarray(every.out.decision) == 1)).all()
+    one, _, _ = run_both(sim_config("unicycle", "nn", duration=20.0), seq=seq)
+    assert int(np.asarray(one.out.iterated).sum()) == 0

@@ -21,6 +21,7 @@ def _assert_matches_reference(res, ref):
     assert rel_err(res.out.nis, ref["nis"]) <= 1e-9
     assert rel_err(res.out.innov_nll, ref["innov_nll"]) <= 1e-9
     assert (np.asarray(res.out.slot) == ref["slot"]).all()
+    assert ((np.asarray(res.out.iterated) > 0) == ref["iterated"]).all()
 
 
 @pytest.mark.parametrize("model", ["ackermann", "unicycle", "se2"])

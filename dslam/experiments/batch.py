@@ -46,7 +46,7 @@ NUMERIC_KEYS = frozenset({
 })
 
 #: Per-step outputs brought back to the host (``summarize`` needs these and the final state).
-SUMMARY_OUTPUTS = ("pose", "pose_cov", "nis", "decision")
+SUMMARY_OUTPUTS = ("pose", "pose_cov", "nis", "decision", "iterated")
 
 BATCH_AXIS = "batch"
 

@@ -209,7 +209,7 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
 
     observe(mean (D,), cov (D, D), fe, z (2,), R (2, 2), active (N,), ids (N,),
     mask (), zid (), gates (3,)) -> ((mean, cov, fe, active, ids),
-    (innov (2,), nis, innov_nll, decision, slot)); differentiable in mean,
+    (innov (2,), nis, innov_nll, decision, slot, iterated)); differentiable in mean,
     cov, fe, z and R. ``fe``: the first estimates (D,) of the FEJ filter (``fej``;
     a new landmark's is written into its slot), else a (0,) placeholder passed
     through. The association decision uses the Jacobians at the current estimate
@@ -249,8 +249,8 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
             Pc, zc, Rc = lax.stop_gradient((P, z, R))
             iterate = lax.cond(is_upd, lambda: poorly_linearised(Pc, active, zc, Rc, iterate_when),
                                lambda: jnp.asarray(False))
-        else:
-            iterate = jnp.asarray(False)
+        else:                                   # every update, or none
+            iterate = is_upd & (iterations > 1)
         (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll) = _small(meas, flags, pose, lm_j,
                                                                     *_blocks(rows, i0), z, R, *fe_pts,
                                                                     iterations=iterations,
@@ -286,10 +286,10 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         active2 = active | at_free
         ids2 = jnp.where(at_free, new_id, ids)
         slot = jnp.where(is_upd, j, jnp.where(is_new, free, -1)).astype(jnp.int32)
-        return (mean2, P2, fe2, active2, ids2), outs + (decision, slot)
+        return (mean2, P2, fe2, active2, ids2), outs + (decision, slot, ints[ITERATE])
 
     def kept(mean, P, fe, active, ids, outs, ints):
-        return (mean, P, fe, active, ids), outs + (ints[DECISION], jnp.int32(-1))
+        return (mean, P, fe, active, ids), outs + (ints[DECISION], jnp.int32(-1), ints[ITERATE])
 
     @jax.custom_vjp
     def observe(*args):
@@ -309,7 +309,7 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
 
     def bwd_full(res, g):
         ints, floats, rows = res
-        (g_mean, g_P, g_fe, _, _), (g_innov, g_nis, g_nll, _, _) = g
+        (g_mean, g_P, g_fe, _, _), (g_innov, g_nis, g_nll, _, _, _) = g
         changed, j, free = ints[CHANGED] > 0, ints[J], ints[FREE]
         is_upd, is_new = ints[IS_UPD] > 0, ints[IS_NEW] > 0
         flags = (ints[ACTIVE_J] > 0, ints[SEEN] > 0, is_upd)

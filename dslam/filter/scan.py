@@ -25,7 +25,7 @@ from dslam.filter.state import NONE, FilterResult, SlamState, StepOutputs, init_
 def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
     """One observation: associate, then update / initialise / skip (see :mod:`dslam.filter.observe`).
 
-    Returns (state, (innov (2,), nis, innov_nll, decision, slot)).
+    Returns (state, (innov (2,), nis, innov_nll, decision, slot, iterated)).
     """
     observe = make_observe(model.meas, model.assoc.mode, model.fej, model.iterations, model.assoc.defer_new,
                            model.iterate_when)
@@ -48,7 +48,8 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
 
     def skip(s):
         zero = jnp.zeros(M, z.dtype)
-        return s, (jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32))
+        return s, (jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32),
+                   jnp.zeros(M, jnp.int32))
 
     return lax.cond(jnp.any(zmask), frame, skip, state)
 
@@ -152,7 +153,7 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
 
         (final, aux), ys = lax.scan(outer, carry0, xs_c)
         ys = jax.tree_util.tree_map(lambda a: a.reshape((G,) + a.shape[2:]), ys)
-    poses, pcovs, (innov, nis, nll, decision, slot), covs = ys
+    poses, pcovs, (innov, nis, nll, decision, slot, iterated), covs = ys
     G = poses.shape[0]
     both = jnp.concatenate([poses.reshape(G * K, 3), pcovs.reshape(G * K, 9)], axis=1)[groups.sub_index]
     pose, pose_cov = both[:, :3], both[:, 3:].reshape(T, 3, 3)       # one gather of (T, 12) rows
@@ -177,5 +178,6 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
 
     out = StepOutputs(pose=pose, pose_cov=pose_cov, innov=per_step(innov, 0), nis=per_step(nis, 0),
                       innov_nll=per_step(nll, 0), decision=per_step(decision, NONE), slot=per_step(slot, -1),
-                      cov=covs[groups.last_step] if full_cov else jnp.zeros((T, 0), dtype))
+                      cov=covs[groups.last_step] if full_cov else jnp.zeros((T, 0), dtype),
+                      iterated=per_step(iterated, 0))
     return FilterResult(final, out, aux)

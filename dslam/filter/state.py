@@ -8,7 +8,7 @@ they influence nothing.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Optional
 
 import jax.numpy as jnp
 
@@ -63,6 +63,9 @@ class StepOutputs(NamedTuple):
             DROPPED, REJECTED, DEFERRED).
         slot: (M,) int32 slot updated or created (-1 otherwise).
         cov: (D, D) full joint covariance, or a (0,) placeholder when not stored.
+        iterated: (M,) int32, 1 where the update was iterated (``filter.iterations`` > 1,
+            with ``filter.iterate_when`` only the poorly linearised ones), else 0; None
+            where not given (a hand-made result).
     """
 
     pose: jnp.ndarray
@@ -73,6 +76,7 @@ class StepOutputs(NamedTuple):
     decision: jnp.ndarray
     slot: jnp.ndarray
     cov: jnp.ndarray
+    iterated: Optional[jnp.ndarray] = None
 
 
 class FilterResult(NamedTuple):
