@@ -10,7 +10,7 @@ import pytest
 
 from dslam.config import Config, ConfigError, config_from_dict, config_to_dict
 from dslam.data.stream import Steps
-from dslam.experiments.run import to_jax_steps
+from dslam.experiments.run import summarize, to_jax_steps
 from dslam.filter.build import build_model
 from dslam.filter.scan import run_filter
 from dslam.reference.models_np import meas_np_from_config
@@ -23,13 +23,15 @@ jax.config.update("jax_enable_x64", True)
 @pytest.mark.parametrize("model,fej", [("unicycle", True), ("ackermann", False), ("se2", True)])
 def test_adaptive_iteration_matches_numpy_reference(model, fej):
     """A small factor makes some updates iterate and leaves others alone (the reference
-    says which); the JAX filter takes the same branch at each, so it equals the reference,
-    and differs from both the one-linearisation filter and the iterated-everywhere one."""
+    says which); the JAX filter takes the same branch at each (its ``iterated`` record is the
+    reference's), so it equals the reference, and differs from both the one-linearisation
+    filter and the iterated-everywhere one."""
     over = {"filter.iterations": 3, "filter.iterate_when": 0.01, "filter.fej": fej}
     res, ref, seq = run_both(sim_config(model, "nn", duration=20.0, **over))
     _assert_matches_reference(res, ref)
     n_upd, n_it = int((ref["decision"] == 1).sum()), int(ref["iterated"].sum())
     assert 10 <= n_it <= n_upd - 10, (n_it, n_upd)
+    assert summarize(seq, res, 1.0, None)["obs_iterated"] == n_it     # what summary.json reports
     one, _, _ = run_both(sim_config(model, "nn", duration=20.0, **{"filter.fej": fej}), seq=seq)
     assert rel_err(res.final.mean, one.final.mean) > 1e-9
     if not fej:
@@ -100,17 +102,3 @@ def test_iterating_the_poorly_linearised_update_stops_the_heading_overshoot():
         assert abs(np.degrees(e_it[2])) < 1.5 and abs(e_it[2]) < 2.0 * s_it, (e_it, s_it)
         assert np.hypot(*e_it[:2]) < 0.6 * np.hypot(*e_lin[:2]), (e_lin, e_it)
 
-
-def test_the_filter_reports_which_updates_it_iterated():
-    """StepOutputs.iterated is the reference's record, and summary.json counts it."""
-    from dslam.experiments.run import summarize
-    cfg = sim_config("unicycle", "nn", duration=20.0, **{
-        "filter.iterations": 3, "filter.iterate_when": 0.01, "filter.fej": True})
-    res, ref, seq = run_both(cfg)
-    it = np.asarray(res.out.iterated)
-    assert ((it > 0) == ref["iterated"]).all() and it.sum() >= 10
-    assert summarize(seq, res, 1.0, None)["obs_iterated"] == int(ref["iterated"].sum())
-    every, ref_e, _ = run_both(sim_config("unicycle", "nn", duration=20.0, **{"filter.iterations": 3}), seq=seq)
-    assert ((np.asarray(every.out.iterated) > 0) == (np.asarray(every.out.decision) == 1)).all()
-    one, _, _ = run_both(sim_config("unicycle", "nn", duration=20.0), seq=seq)
-    assert int(np.asarray(one.out.iterated).sum()) == 0

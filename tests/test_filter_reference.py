@@ -119,6 +119,8 @@ def test_iterated_ekf_matches_numpy_reference(model):
     _assert_matches_reference(res, ref)
     std, _, _ = run_both(sim_config(model, "nn", duration=20.0), seq=seq)
     assert rel_err(res.final.mean, std.final.mean) > 1e-9
+    assert ((np.asarray(res.out.iterated) > 0) == (np.asarray(res.out.decision) == 1)).all()   # every update
+    assert int(np.asarray(std.out.iterated).sum()) == 0
 
 
 def test_iterated_ekf_and_fej_exclude_each_other():
