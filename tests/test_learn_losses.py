@@ -23,7 +23,7 @@ import pytest  # noqa: E402
 from dslam.config import load_config  # noqa: E402
 from dslam.filter.build import build_model  # noqa: E402
 from dslam.filter.scan import run_filter  # noqa: E402
-from dslam.filter.state import DEFERRED, FilterResult, SlamState, StepOutputs  # noqa: E402
+from dslam.filter.state import DEFERRED, UPDATE, FilterResult, SlamState, StepOutputs  # noqa: E402
 from dslam.learn import losses as L  # noqa: E402
 from dslam.learn.correction import input_scales, make_correction  # noqa: E402
 from dslam.learn.train import load_spec, to_jax_steps, to_jax_truth, trainable_spec  # noqa: E402
@@ -137,11 +137,11 @@ def problem_iterate_when():
 
 
 @pytest.mark.parametrize("term", ["pose", "nll"])
-def test_adaptive_iteration_loss_gradient_matches_finite_differences(problem_iterate_when, problem_fej, term):
+def test_adaptive_iteration_loss_gradient_matches_finite_differences(problem_iterate_when, term):
     p = problem_iterate_when
-    w = jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0)
-    # some updates of the window iterate (else it would be the FEJ problem's loss)
-    assert abs(float(p["loss"](p["trainable"], w)) - float(problem_fej["loss"](problem_fej["trainable"], w))) > 1e-9
+    res = eqx.filter_jit(run_filter)(eqx.combine(p["trainable"], p["static"]), p["steps"], p["pose0"])
+    n_it, n_upd = int(jnp.sum(res.out.iterated)), int(jnp.sum(res.out.decision == UPDATE))
+    assert 0 < n_it < n_upd, (n_it, n_upd)          # the window has both kinds of update
     _check_fd(p, term)
 
 

@@ -24,20 +24,19 @@ def gates_from_config(cfg):
 
 def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
+    from dslam.config import ConfigError
     f = cfg.filter
     if f.fej and f.iterations > 1 and f.iterate_when is None:
-        from dslam.config import ConfigError
         raise ConfigError(f"filter.iterations = {f.iterations} with filter.fej = true: the iterated EKF "
                           f"relinearises at the updated estimate, FEJ keeps the first estimates; choose one "
                           f"(filter.iterations: 1 or filter.fej: false), or iterate only the poorly "
                           f"linearised updates (filter.iterate_when)")
     if f.iterate_when is not None and f.iterations < 2:
-        from dslam.config import ConfigError
         raise ConfigError(f"filter.iterate_when = {f.iterate_when} with filter.iterations = {f.iterations}: "
                           f"there is nothing to iterate; set filter.iterations >= 2 (or iterate_when: null)")
     motion = make_motion(cfg.motion)
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
     assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new)
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
-                     assoc=assoc, capacity=cfg.filter.capacity, correction=correction, fej=cfg.filter.fej,
+                     assoc=assoc, capacity=f.capacity, correction=correction, fej=f.fej,
                      iterations=f.iterations, iterate_when=f.iterate_when)
