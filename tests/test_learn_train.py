@@ -269,3 +269,57 @@ def test_windowed_validation_equals_the_windows_run_one_by_one(cfg_path):
                               log=lambda *a: None)
     assert isinstance(whole.val[0], train_mod.ValSet)
     assert abs(train_mod.validate(whole, whole.model)[0] - loss) > 1e-6 * abs(loss)
+
+
+# ------------------------------------------------------------------ fine-tuning (init_checkpoint, freeze)
+
+
+def _ft_cfg(cfg_path, full_run, *over):
+    out, _ = full_run
+    return load_config(cfg_path, [f"train.init_checkpoint={out / 'checkpoint.eqx'}", *over])
+
+
+def test_init_checkpoint_starts_from_the_trained_parameters(cfg_path, full_run):
+    out, _ = full_run
+    header, trained, _ = ckpt.load_model(out / "checkpoint.eqx")
+    # another seed would draw another (zero-initialised) net: the checkpoint's parameters win
+    setup = train_mod.prepare(_ft_cfg(cfg_path, full_run, "train.seed=7"), log=lambda *a: None)
+    assert setup.scales == header["scales"]
+    for name in ("u_gain", "u_offset"):
+        got, want = getattr(setup.model.correction, name), getattr(trained.correction, name)
+        assert np.any(want != 0.0), name                     # trained, not the zero initialisation
+        np.testing.assert_array_equal(got, want)
+
+
+def test_freeze_keeps_the_frozen_group_and_trains_the_rest(cfg_path, full_run, tmp_path):
+    out, _ = full_run
+    _, trained, _ = ckpt.load_model(out / "checkpoint.eqx")
+    # noise learned now, the motion correction frozen at the checkpoint's values
+    cfg = _ft_cfg(cfg_path, full_run, "net.learn_noise=true", "train.freeze=[motion]", "train.epochs=1")
+    base = train_mod.prepare(cfg, log=lambda *a: None).model
+    s = train_mod.train(cfg, out_dir=tmp_path / "a", log=lambda *a: None)
+    assert len(s["history"]) == 1
+    _, m, _ = ckpt.load_model(tmp_path / "a" / "last.eqx")
+    np.testing.assert_array_equal(m.correction.u_gain, trained.correction.u_gain)
+    np.testing.assert_array_equal(m.correction.u_offset, trained.correction.u_offset)
+    moved = [np.any(np.asarray(a) != np.asarray(b)) for a, b in
+             zip(jax.tree_util.tree_leaves(m.noise), jax.tree_util.tree_leaves(base.noise))]
+    assert any(moved)
+    # the converse: the noise frozen, the motion correction trained on
+    cfg = _ft_cfg(cfg_path, full_run, "net.learn_noise=true", "train.freeze=[noise]", "train.epochs=1")
+    train_mod.train(cfg, out_dir=tmp_path / "b", log=lambda *a: None)
+    _, m, _ = ckpt.load_model(tmp_path / "b" / "last.eqx")
+    for a, b in zip(jax.tree_util.tree_leaves(m.noise), jax.tree_util.tree_leaves(base.noise)):
+        np.testing.assert_array_equal(a, b)
+    assert np.any(m.correction.u_gain != trained.correction.u_gain)
+
+
+def test_fine_tuning_refusals(cfg_path, full_run):
+    from dslam.config import ConfigError
+    with pytest.raises(ConfigError, match=r"train\.freeze.*bogus"):
+        load_config(cfg_path, ["train.freeze=[bogus]"])
+    # the checkpoint's learned structure must be this config's
+    with pytest.raises(ckpt.CheckpointError, match=r"net\.affine: checkpoint 'physical' vs config 'both'"):
+        train_mod.prepare(_ft_cfg(cfg_path, full_run, "net.affine=both"), log=lambda *a: None)
+    with pytest.raises(ValueError, match="nothing to train"):
+        train_mod.prepare(_ft_cfg(cfg_path, full_run, "train.freeze=[motion]"), log=lambda *a: None)

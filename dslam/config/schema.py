@@ -204,6 +204,15 @@ class TrainConfig:
                                              "smooth loss; evaluation still uses nearest neighbour)")
     group: bool = _f(True, doc="regroup windows into (predictions..., frame) groups (dslam.filter.groups): "
                                "identical results, fewer full-covariance scan steps")
+    init_checkpoint: Optional[str] = _f(None, doc="start from the learned parameters (noise, correction) of "
+                                                  "this checkpoint instead of the zero-initialised net; its "
+                                                  "net.* structure must equal this config's (fine-tuning, "
+                                                  "e.g. unsupervised adaptation with loss.innovation_nll)")
+    freeze: tuple[str, ...] = _f((), choices=("noise", "motion", "measurement", "hetero"),
+                                 doc="parameter groups kept fixed while training (with init_checkpoint: "
+                                     "adapt only the rest): noise = the noise parameters, motion = the "
+                                     "control correction (gains, offsets, lag, residual), measurement = "
+                                     "the range / bearing correction, hetero = the noise-scale nets")
 
 
 @dataclass(frozen=True)

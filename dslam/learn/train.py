@@ -154,14 +154,27 @@ class ValWindows:
 # ------------------------------------------------------------------------ model / optimiser
 
 
-def trainable_spec(model, learn_noise: bool):
-    """Boolean filter spec: the noise arrays (if ``learn_noise``) and the correction's arrays."""
+#: ``train.freeze`` groups -> the Correction fields they hold (``noise`` is the model's noise).
+FREEZE_GROUPS = {"motion": ("u_gain", "u_offset", "u_net", "log_tau"),
+                 "measurement": ("z_gain", "z_offset", "z_net", "z_rb"),
+                 "hetero": ("q_net", "r_net")}
+
+
+def trainable_spec(model, learn_noise: bool, freeze=()):
+    """Boolean filter spec: the noise arrays (if ``learn_noise`` and not frozen) and the
+    correction's arrays, less the ``freeze`` groups (see :data:`FREEZE_GROUPS`)."""
     spec = jax.tree_util.tree_map(lambda _: False, model)
-    if learn_noise:
+    if learn_noise and "noise" not in freeze:
         spec = eqx.tree_at(lambda m: m.noise, spec, jax.tree_util.tree_map(eqx.is_inexact_array, model.noise))
-    if model.correction is not None:
-        spec = eqx.tree_at(lambda m: m.correction, spec,
-                           jax.tree_util.tree_map(eqx.is_inexact_array, model.correction))
+    c = model.correction
+    if c is not None:
+        cs = jax.tree_util.tree_map(eqx.is_inexact_array, c)
+        for g in freeze:
+            for name in FREEZE_GROUPS.get(g, ()):
+                if getattr(c, name) is not None:
+                    cs = eqx.tree_at(lambda x: getattr(x, name), cs,
+                                     jax.tree_util.tree_map(lambda _: False, getattr(c, name)))
+        spec = eqx.tree_at(lambda m: m.correction, spec, cs)
     return spec
 
 
@@ -200,7 +213,7 @@ def make_optimizer(clip_norm: float) -> optax.GradientTransformation:
 def optimiser_skeleton(header: dict, model_like):
     """An optimiser state skeleton for a checkpoint (structure only)."""
     cfg = ckpt.config_from_text(header["config_yaml"])
-    trainable, _ = eqx.partition(model_like, trainable_spec(model_like, cfg.net.learn_noise))
+    trainable, _ = eqx.partition(model_like, trainable_spec(model_like, cfg.net.learn_noise, cfg.train.freeze))
     return make_optimizer(cfg.train.clip_norm).init(trainable)
 
 
@@ -348,16 +361,27 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
     k_init, key = jax.random.split(key)
     splits = [split_points(s.steps.num_steps, tc.train_fraction, tc.val_fraction, tc.test_fraction)
               for s in train_seqs]
-    if scales is None:
-        scales = input_scales([dataclasses.replace(s, steps=s.steps.slice(0, stop))
-                               for s, (stop, _, _) in zip(train_seqs, splits)])
-    corr = make_correction(cfg, scales, k_init, dtype)
-    model = build_model(model_cfg, correction=corr).astype(dtype)
-    if corr is None:
+    if tc.init_checkpoint is not None:
+        # fine-tuning: the learned parts (and the correction's input scales) of a trained model
+        if not Path(tc.init_checkpoint).is_file():
+            raise FileNotFoundError(f"train.init_checkpoint: {tc.init_checkpoint} does not exist (give the "
+                                    f"checkpoint.eqx of a finished run)")
+        model, init_header, _ = eval_model(model_cfg, tc.init_checkpoint)
+        scales = init_header["scales"]
+        log(f"[train] starting from {tc.init_checkpoint} (epoch {init_header['epoch']}, trained on "
+            f"{', '.join(init_header.get('train_data') or ['?'])})")
+    else:
+        if scales is None:
+            scales = input_scales([dataclasses.replace(s, steps=s.steps.slice(0, stop))
+                                   for s, (stop, _, _) in zip(train_seqs, splits)])
+        corr = make_correction(cfg, scales, k_init, dtype)
+        model = build_model(model_cfg, correction=corr).astype(dtype)
+    if model.correction is None:
         scales = None
-    spec = trainable_spec(model, cfg.net.learn_noise)
+    spec = trainable_spec(model, cfg.net.learn_noise, tc.freeze)
     if not any(jax.tree_util.tree_leaves(spec)):
-        raise ValueError("nothing to train: net.learn_noise is false and every net part is off")
+        raise ValueError("nothing to train: net.learn_noise is false or train.freeze holds 'noise', and every "
+                         "net part is off or frozen (train.freeze)")
     stops = [stop for stop, _, _ in splits]
     window = min(tc.window, max(stops))
     length = window
