@@ -85,3 +85,36 @@ def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, su
     for k in ("landmarks_matched", "landmarks_spurious", "obs_update"):
         assert got[k] == want[k], k
     assert got["nees_mean"] == pytest.approx(want["nees_mean"], rel=1e-4)
+
+
+def test_learned_utias_eval_runs_unchanged_on_another_mrclam_dataset(tmp_path, monkeypatch):
+    """The committed UTIAS model evaluates on any ``MRCLAM_DatasetK`` folder: robot 4 of
+    Dataset1, linked as ``MRCLAM_Dataset4/Robot2``, gives exactly the Dataset1 numbers
+    through the CLI (the landmark metric matches by position, so Dataset1's swapped
+    landmark subjects do not enter it)."""
+    import json
+
+    from dslam.cli import main
+    from dslam.learn.train import evaluate
+    root = require_dataset("utias")
+    src = root / "utias" / "MRCLAM_Dataset1"
+    dst = tmp_path / "data" / "utias" / "MRCLAM_Dataset4"
+    dst.mkdir(parents=True)
+    for f in ("Barcodes.dat", "Landmark_Groundtruth.dat"):
+        (dst / f).symlink_to(src / f)
+    for k in ("Odometry", "Measurement", "Groundtruth"):
+        (dst / f"Robot2_{k}.dat").symlink_to(src / f"Robot4_{k}.dat")
+    sets = ["data.max_time_s=300", "output.plots=false"]
+    want = evaluate(load_config("configs/utias_learned.yaml", sets), "results/utias_learned/checkpoint.eqx",
+                    spec="utias/MRCLAM_Dataset1/Robot4", out_dir=tmp_path / "d1", log=lambda m: None)
+    monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
+    argv = ["eval", "--config", "configs/utias_learned.yaml", "--checkpoint", "results/utias_learned/checkpoint.eqx",
+            "--data", "utias/MRCLAM_Dataset4/Robot2", "--out", str(tmp_path / "d4")]
+    assert main(argv + [x for s in sets for x in ("--set", s)]) == 0
+    got = json.loads((tmp_path / "d4" / "summary.json").read_text())
+    assert got["dataset"] != want["dataset"]
+    assert want["landmarks_matched"] >= 8
+    for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean"):
+        assert got[k] == pytest.approx(want[k], rel=1e-9), k
+    for k in ("landmarks_matched", "obs_update", "steps"):
+        assert got[k] == want[k], k
