@@ -63,11 +63,15 @@ def test_utias_robot_runs_with_ground_truth(dtype):
     assert s["ate_rmse_m"] < 1.0 and s["landmarks_matched"] >= 8
 
 
-@pytest.mark.parametrize("config, spec, summary", [
+#: (config, spec, committed summary.json) of the committed trained models
+COMMITTED = [
     ("configs/carpark_learned.yaml", "carpark", "results/carpark_learned/eval_carpark/summary.json"),
     ("configs/utias_learned.yaml", "utias/MRCLAM_Dataset1/Robot5",
      "results/utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"),
-])
+]
+
+
+@pytest.mark.parametrize("config, spec, summary", COMMITTED)
 def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
     """`dslam eval` of the committed config + checkpoint gives the committed summary.json
     (the numbers the README and results/ report) to 1e-6 m / 1e-4 relative NEES."""
@@ -85,6 +89,27 @@ def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, su
     for k in ("landmarks_matched", "landmarks_spurious", "obs_update"):
         assert got[k] == want[k], k
     assert got["nees_mean"] == pytest.approx(want["nees_mean"], rel=1e-4)
+
+
+@pytest.mark.parametrize("config, spec, summary", COMMITTED)
+def test_committed_checkpoints_run_in_float32(config, spec, summary, tmp_path):
+    """The trained models (trained in float64) also run in float32: no NaN/inf anywhere in
+    the trajectory, the same landmarks matched and the ATE within 1 cm of the float64 one."""
+    import json
+    from pathlib import Path
+
+    from dslam.learn.train import evaluate
+    require_dataset(spec.split("/")[0])
+    cfg = load_config(config, ["output.plots=false", "filter.dtype=float32"])
+    want = json.loads(open(summary).read())
+    got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec,
+                   out_dir=tmp_path, log=lambda m: None)
+    tr = np.load(tmp_path / "trajectory.npz")
+    for k in ("pose", "pose_cov", "landmarks", "landmark_cov"):
+        assert np.isfinite(tr[k]).all(), k
+    assert got["landmarks_matched"] == want["landmarks_matched"]
+    for k in ("ate_rmse_m", "ate_aligned_rmse_m"):
+        assert abs(got[k] - want[k]) < 0.01, (k, got[k], want[k])
 
 
 def test_learned_utias_eval_runs_unchanged_on_another_mrclam_dataset(tmp_path, monkeypatch):
