@@ -168,6 +168,33 @@ def test_synthetic_heading_while_turning(tmp_data_root):
         load_carpark(heading_method="bogus")
 
 
+def test_heading_fit_uses_every_fix(tmp_data_root):
+    """heading_method 'fit' rotates the dead-reckoned track onto all fixes in the window:
+    exact on a noise-free turning track, and with GPS noise closer to the truth than the
+    last-fix estimate on average (one fix's noise against the window's)."""
+    from dslam.data.carpark import heading_from_track
+    data = write_carpark(tmp_data_root, steer=0.28, phi0=-2.2)
+    fit = load_carpark(heading_method="fit", heading_from_gps_s=3.0)
+    assert abs(np.angle(np.exp(1j * (fit.pose0[2] + 2.2)))) < 1e-9
+    assert fit.meta["initial_heading_source"] == "gps_track_3.0s_fit"
+    t_g, gx, gy = (data[k].ravel() for k in ("TimeGPS", "GPSLon", "GPSLat"))
+    odo = tuple(data[k].ravel() for k in ("Time_VS", "Velocity", "Steering"))
+    rng = np.random.default_rng(0)
+    err = {"last": [], "fit": []}
+    for _ in range(200):
+        nx, ny = gx + rng.normal(0, 0.02, gx.shape), gy + rng.normal(0, 0.02, gy.shape)
+        nx[0], ny[0] = gx[0], gy[0]                      # the first fix is the origin of both
+        for k, f in (("last", False), ("fit", True)):
+            h = heading_from_track(t_g, nx, ny, 3.0, odo, fit=f)
+            err[k].append(np.angle(np.exp(1j * (h + 2.2))))
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    assert rms["fit"] < 0.8 * rms["last"], rms
+    with pytest.raises(ValueError, match="needs the odometry"):
+        heading_from_track(t_g, gx, gy, 3.0, None, fit=True)
+    with pytest.raises(DataError, match="data.heading_from_gps_s"):
+        heading_from_track(t_g, gx, gy, 0.01, odo, fit=True)
+
+
 def test_synthetic_max_time(tmp_data_root):
     write_carpark(tmp_data_root)
     seq = load_carpark(max_time_s=2.0)

@@ -28,6 +28,11 @@ class DataConfig:
     max_time_s: Optional[float] = _f(None, positive=True, doc="use only the first max_time_s seconds of the log")
     initial_heading_deg: Optional[float] = _f(None, doc="car park: initial heading; None = from the GPS track")
     heading_from_gps_s: float = _f(1.0, positive=True, doc="car park: GPS track length used for the heading")
+    heading_method: str = _f("odometry", choices=("odometry", "fit", "chord"),
+                             doc="car park: initial heading from the GPS track's last fix in the window against "
+                                 "the dead-reckoned one (odometry, the default), from the least-squares rotation "
+                                 "of the dead-reckoned track onto every fix in it (fit), or the plain GPS chord "
+                                 "(chord; biased by the turn and the laser frame's side-slip)")
     pole_radius_m: float = _f(0.0, nonneg=True, doc="car park: add to the beacon range (pole radius correction)")
     min_intensity: int = _f(1, nonneg=True, doc="car park: laser returns with Intensity >= this are beacon hits")
     drop_repeats_s: Optional[float] = _f(None, positive=True,

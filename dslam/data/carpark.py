@@ -27,8 +27,10 @@ heading puts them within ~0.1 m of the surveyed beacons, an antenna at the rear
 axle would put them ~3.8 m off). Heading: ``initial_heading_deg`` if given, else
 from the GPS track over the first ``heading_from_gps_s`` seconds, corrected with the
 dead-reckoned odometry for the turn and the laser frame's side-slip
-(``heading_method="odometry"``, -127.7 deg on the real log; the plain chord
-``atan2`` of ``heading_method="chord"`` gives -99.4 deg; the dataset's reference
+(``heading_method="odometry"``, -127.7 deg on the real log over 1 s; the
+least-squares fit of the dead-reckoned track to every fix of the window,
+``heading_method="fit"``, -127.6 / -127.4 / -127.4 deg over 1 / 3 / 5 s; the plain
+chord ``atan2`` of ``heading_method="chord"`` gives -99.4 deg; the dataset's reference
 EKF uses -112 deg and fixes it with GPS during the first second).
 
 Landmark truth: ``estbeac`` (15 surveyed beacons), ``landmark_ids = arange(15)``;
@@ -121,6 +123,8 @@ def extract_beacons(
 
 #: Timestamp jitter allowed at the end of the heading window [s] (a fix at 1.001 s counts for 1 s).
 WINDOW_TOL_S = 0.01
+#: ``heading_method`` values of :func:`load_carpark` (see :func:`heading_from_track`).
+HEADING_METHODS = ("odometry", "fit", "chord")
 
 
 def dead_reckon_track(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: float,
@@ -175,7 +179,7 @@ def dead_reckon(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: 
 
 def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: float,
                        odometry: Optional[tuple] = None, vehicle: Optional[dict] = None,
-                       min_displacement: float = 0.1) -> float:
+                       min_displacement: float = 0.1, fit: bool = False) -> float:
     """Initial heading [rad] at ``t[0]`` from the GPS track over the first ``duration_s``.
 
     Uses the displacement from the first fix to the last fix within the window.
@@ -186,8 +190,25 @@ def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: 
     both the turn during the window and the laser frame's side-slip (the laser sits
     a = 3.78 m ahead of the rear axle, so while steering it does not move along its
     heading: about 22 deg at the car park's start).
+
+    ``fit`` (needs ``odometry``): instead of the last fix alone, every fix in the window:
+    the rotation about the first fix that best maps the dead-reckoned track (started at
+    heading 0) onto the GPS track in least squares, ``atan2(sum d x g, sum d . g)`` with
+    ``d``, ``g`` the dead-reckoned and GPS displacements from the first fix. With n fixes
+    the GPS noise enters about sqrt(n) times less than through one chord.
     """
     sel = np.nonzero(t - t[0] <= duration_s + WINDOW_TOL_S)[0]
+    if fit:
+        if odometry is None:
+            raise ValueError("heading_from_track: fit=True needs the odometry")
+        g = np.stack([x[sel] - x[0], y[sel] - y[0]], axis=1)
+        if sel.shape[0] < 2 or np.hypot(*g[-1]) < min_displacement:
+            raise DataError(
+                f"{DATASET}: file '{DATA_FILE}' fields 'GPSLon'/'GPSLat': the GPS track moves "
+                f"{np.hypot(*g[-1]):.3f} m over the first {duration_s} s ({sel.shape[0]} fixes), too little to "
+                f"fix the initial heading; set data.initial_heading_deg or a longer data.heading_from_gps_s")
+        d = dead_reckon_track(*odometry, float(t[0]), t[sel], vehicle)[:, :2]
+        return float(np.arctan2(np.sum(d[:, 0] * g[:, 1] - d[:, 1] * g[:, 0]), np.sum(d * g)))
     j = int(sel[-1])
     d = np.hypot(x[j] - x[0], y[j] - y[0])
     if j == 0 or d < min_displacement:
@@ -226,9 +247,10 @@ def load_carpark(
             ``heading_from_gps_s`` seconds (see ``heading_method``).
         heading_method: ``"odometry"`` (default): chord of the GPS track minus the
             dead-reckoned chord over the same window, i.e. the laser frame's true heading
-            (about -127.5 deg on the real log); ``"chord"``: the plain ``atan2`` of the GPS
-            displacement (about -100 deg on the real log, biased by the turn and the
-            laser frame's side-slip). See :func:`heading_from_track`.
+            (about -127.5 deg on the real log); ``"fit"``: the least-squares rotation of the
+            dead-reckoned track onto every GPS fix in the window; ``"chord"``: the plain
+            ``atan2`` of the GPS displacement (about -100 deg on the real log, biased by the
+            turn and the laser frame's side-slip). See :func:`heading_from_track`.
         pole_radius_m, min_intensity, range_min, range_max, range_jump: beacon extraction,
             see :func:`extract_beacons`.
     """
@@ -291,10 +313,10 @@ def load_carpark(
         phi0 = float(np.deg2rad(initial_heading_deg))
         heading_src = "config"
     else:
-        if heading_method not in ("odometry", "chord"):
-            raise ValueError(f"heading_method must be 'odometry' or 'chord', got {heading_method!r}")
-        odo = (t_vs, vel, steer) if heading_method == "odometry" else None
-        phi0 = heading_from_track(t_g, gx, gy, heading_from_gps_s, odo)
+        if heading_method not in HEADING_METHODS:
+            raise ValueError(f"heading_method must be one of {', '.join(HEADING_METHODS)}, got {heading_method!r}")
+        odo = None if heading_method == "chord" else (t_vs, vel, steer)
+        phi0 = heading_from_track(t_g, gx, gy, heading_from_gps_s, odo, fit=heading_method == "fit")
         heading_src = f"gps_track_{heading_from_gps_s}s_{heading_method}"
     pose0 = np.array([gx[0], gy[0], phi0])
 

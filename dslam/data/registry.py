@@ -44,7 +44,7 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     Args:
         spec: one of :data:`KNOWN_SPECS` (relative to the data root ``$DSLAM_DATA``).
         data_cfg: cut and extraction options (``max_time_s``; car park:
-            ``initial_heading_deg``, ``heading_from_gps_s``, ``pole_radius_m``,
+            ``initial_heading_deg``, ``heading_from_gps_s``, ``heading_method``, ``pole_radius_m``,
             ``min_intensity``; UTIAS: ``drop_repeats_s``). Default: ``DataConfig()``.
         sim_fn: optional callable producing the simulated sequence for ``"sim"``.
 
@@ -62,7 +62,8 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     if s == "carpark":
         from dslam.data.carpark import load_carpark
         return load_carpark(max_time_s=cfg.max_time_s, initial_heading_deg=cfg.initial_heading_deg,
-                            heading_from_gps_s=cfg.heading_from_gps_s, pole_radius_m=cfg.pole_radius_m,
+                            heading_from_gps_s=cfg.heading_from_gps_s,
+                            heading_method=cfg.heading_method, pole_radius_m=cfg.pole_radius_m,
                             min_intensity=cfg.min_intensity)
     if s in ("victoria_park/full", "victoria_park/noassoc"):
         from dslam.data.victoria_park import load_g2o
