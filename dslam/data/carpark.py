@@ -177,6 +177,12 @@ def dead_reckon(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: 
     return dead_reckon_track(t_odo, v_e, steer, t_start, np.array([t_end]), vehicle)[0]
 
 
+def track_rotation(d: np.ndarray, g: np.ndarray) -> float:
+    """The rotation [rad] about the origin that best maps the displacements ``d`` (n, 2)
+    onto ``g`` (n, 2) in least squares: ``atan2(sum d x g, sum d . g)``."""
+    return float(np.arctan2(np.sum(d[:, 0] * g[:, 1] - d[:, 1] * g[:, 0]), np.sum(d * g)))
+
+
 def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: float,
                        odometry: Optional[tuple] = None, vehicle: Optional[dict] = None,
                        min_displacement: float = 0.1, fit: bool = False) -> float:
@@ -207,8 +213,7 @@ def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: 
                 f"{DATASET}: file '{DATA_FILE}' fields 'GPSLon'/'GPSLat': the GPS track moves "
                 f"{np.hypot(*g[-1]):.3f} m over the first {duration_s} s ({sel.shape[0]} fixes), too little to "
                 f"fix the initial heading; set data.initial_heading_deg or a longer data.heading_from_gps_s")
-        d = dead_reckon_track(*odometry, float(t[0]), t[sel], vehicle)[:, :2]
-        return float(np.arctan2(np.sum(d[:, 0] * g[:, 1] - d[:, 1] * g[:, 0]), np.sum(d * g)))
+        return track_rotation(dead_reckon_track(*odometry, float(t[0]), t[sel], vehicle)[:, :2], g)
     j = int(sel[-1])
     d = np.hypot(x[j] - x[0], y[j] - y[0])
     if j == 0 or d < min_displacement:

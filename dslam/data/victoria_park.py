@@ -28,7 +28,7 @@ from typing import Optional
 import numpy as np
 
 from dslam.data import paths
-from dslam.data.carpark import dead_reckon_track
+from dslam.data.carpark import dead_reckon_track, track_rotation
 from dslam.data.stream import (PAD_RANGE, DataError, GroundTruth, Sequence, Steps, merge_events,
                                validate_steps)
 
@@ -455,10 +455,7 @@ def load_aa3(max_time_s: Optional[float] = None, jump_m: float = 5.0, heading_wi
     phi0 = 0.0
     if win.sum() >= 2:
         dr = dead_reckon_track(t_o, v, st, t0, t_g[win], VEHICLE)
-        gxw, gyw = gx[win] - xy0[0], gy[win] - xy0[1]
-        cross = np.sum(dr[:, 0] * gyw - dr[:, 1] * gxw)
-        dot = np.sum(dr[:, 0] * gxw + dr[:, 1] * gyw)
-        phi0 = float(np.arctan2(cross, dot))
+        phi0 = track_rotation(dr[:, :2], np.stack([gx[win] - xy0[0], gy[win] - xy0[1]], axis=1))
         report["heading_fit_fixes"] = int(win.sum())
     else:
         report["heading_fit_fixes"] = 0
