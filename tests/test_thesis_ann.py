@@ -205,12 +205,13 @@ def test_script_smoke(tmp_path):
         f"{i + 1},{x + 0.1:.4f},{y:.4f}\n" for i, (x, y) in enumerate(TRUE)))
     out = tmp_path / "res"
     rc = mod.main(["--thesis-dir", str(tdir), "--slam-csv", str(ours), "--out", str(out),
-                   "--seeds", "2", "--epochs", "50", "--sweep-ratios", "0.5", "--sweep-seeds", "2"])
+                   "--seeds", "2", "--epochs", "50", "--sweep-ratios", "0.5", "--sweep-seeds", "2",
+                   "--sim-maps", "2"])
     assert rc == 0
     md = (out / "thesis_ann.md").read_text()
     assert "(a) The published protocol" in md and "Leave-one-beacon-out" in md
     assert "ours (ours.csv)" in md
-    assert "not run:" in md or "sim-to-real ANN" in md
+    assert "sim-to-real ANN" in md and "not run:" not in md      # the simulator is built in
     for f in ("error_histogram.png", "training_performance.png"):
         assert (out / "thesis_ann" / f).stat().st_size > 1000
     with pytest.raises(SystemExit, match="thesis table not found"):
