@@ -366,7 +366,13 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
         if not Path(tc.init_checkpoint).is_file():
             raise FileNotFoundError(f"train.init_checkpoint: {tc.init_checkpoint} does not exist (give the "
                                     f"checkpoint.eqx of a finished run)")
-        model, init_header, _ = eval_model(model_cfg, tc.init_checkpoint)
+        model, init_header, init_cfg = eval_model(model_cfg, tc.init_checkpoint)
+        if init_cfg.net.learn_noise and not cfg.net.learn_noise:
+            # the fine-tuned checkpoint would hold the learned noise, but say net.learn_noise false,
+            # and dslam eval would then run the config's noise instead
+            raise ValueError(f"train.init_checkpoint: {tc.init_checkpoint} learned its noise (net.learn_noise "
+                             f"true) but this config has net.learn_noise false; keep it true and put 'noise' "
+                             f"in train.freeze to hold the learned noise fixed")
         scales = init_header["scales"]
         log(f"[train] starting from {tc.init_checkpoint} (epoch {init_header['epoch']}, trained on "
             f"{', '.join(init_header.get('train_data') or ['?'])})")
