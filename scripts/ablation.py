@@ -40,6 +40,7 @@ OFF = ["net.motion=false", "net.measurement=false", "net.hetero=false", "net.lag
 #: configs/utias_learned.yaml) is a row of its own, and so is the deferred landmark
 #: initialisation (assoc.defer_new, also in that config)
 EKF = ["filter.fej=false", "assoc.defer_new=null"]
+ALL = ["net.motion=true", "net.measurement=true", "net.learn_noise=true", "net.residual=true", "net.hetero=false"]
 ROWS = [
     ("thesis baseline (EKF)", None),
     ("+ thesis post-hoc ANN", "ann"),
@@ -47,7 +48,9 @@ ROWS = [
     ("+ neural motion correction", OFF + EKF + ["net.motion=true", "net.residual=true"]),
     ("+ measurement correction", OFF + EKF + ["net.measurement=true", "net.residual=true"]),
     ("+ range-bearing polynomial", OFF + EKF + ["net.range_bearing=4"]),
-    ("+ all", EKF + ["net.residual=true", "net.hetero=false"]),
+    # every part on, whatever the dataset's config leaves out (the car park's has no measurement
+    # correction and fixed noise), less the heteroscedastic net
+    ("+ all", EKF + ALL),
     ("+ all, FEJ filter", ["filter.fej=true", "assoc.defer_new=null", "net.residual=true", "net.hetero=false"]),
     ("+ all, FEJ filter, deferred init", ["filter.fej=true", "assoc.defer_new=1.0", "net.residual=true",
                                           "net.hetero=false"]),
@@ -108,7 +111,7 @@ def main(argv=None) -> int:
     import json
     import jax
     jax.config.update("jax_enable_x64", True)
-    from dslam.config import load_config
+    from dslam.config import config_hash, load_config
     from dslam.io import save_figure, write_json, write_text
     from dslam.learn.train import evaluate, train
     out = Path(args.out)
@@ -134,7 +137,12 @@ def main(argv=None) -> int:
                 cfg = load_config(ds["config"], overrides)
                 run_dir = out / "ablation" / name / label.strip("+ ").replace(" ", "_") / f"seed{seed}"
                 done = run_dir / "eval" / "summary.json"
-                if done.exists():                 # resumable: a finished run is not repeated
+                stamp = run_dir / "config_hash.txt"       # the config the finished run was made with
+                fresh = done.exists() and stamp.exists() and stamp.read_text().strip() == config_hash(cfg)
+                if done.exists() and not fresh:
+                    log(f"{name} / {label} / seed {seed}: the finished run in {run_dir} was made with another "
+                        f"config (or before runs were stamped with theirs): not reused")
+                if fresh:                         # resumable: a finished run of this config is not repeated
                     s = json.loads(done.read_text())
                     log(f"{name} / {label} / seed {seed}: done earlier ({done})")
                 elif args.skip_missing:
@@ -146,6 +154,7 @@ def main(argv=None) -> int:
                     train(cfg, out_dir=run_dir, log=lambda m: None)
                     s = evaluate(cfg, run_dir / "checkpoint.eqx", spec=ds["test"], out_dir=run_dir / "eval",
                                  log=lambda m: None)
+                    write_text(stamp, config_hash(cfg) + "\n")
                 log(f"    landmark RMSE {s['landmark_rmse_m']}, {ds['ate']} {s[ds['ate']]}, NEES {s['nees_mean']}")
                 rows[label].append(s)
         table[name] = rows
