@@ -39,6 +39,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--work", default="results/utias_adapt")
     ap.add_argument("--out", default="results/utias_adapt.md")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every run, e.g. data.max_time_s=300 (repeatable)")
     args = ap.parse_args(argv)
     from dslam.config import load_config
     from dslam.io import write_text
@@ -46,7 +48,7 @@ def main(argv=None) -> int:
 
     spec = f"utias/{args.dataset}/Robot{args.robot}"
     quiet = lambda *a: None  # noqa: E731
-    base = load_config(args.config)
+    base = load_config(args.config, args.overrides)
     work = Path(args.work)
     rows = []
     s0 = evaluate(base, args.checkpoint, spec=spec, out_dir=work / "unadapted", log=quiet)
@@ -54,7 +56,8 @@ def main(argv=None) -> int:
     print(f"[adapt] not adapted: ATE {s0['ate_rmse_m']:.3f} m", flush=True)
     for label, freeze in VARIANTS:
         over = [f"train.init_checkpoint={args.checkpoint}", f"train.train_data=[{spec}]",
-                f"train.epochs={args.epochs}", f"train.lr={args.lr}", f"train.freeze={freeze}", *ADAPT]
+                f"train.epochs={args.epochs}", f"train.lr={args.lr}", f"train.freeze={freeze}", *ADAPT,
+                *args.overrides]
         cfg = load_config(args.config, over)
         run = work / label.replace(" ", "_").replace("+", "and")
         t = train(cfg, out_dir=run, log=quiet)
@@ -65,7 +68,8 @@ def main(argv=None) -> int:
               f" -> {hist[-1]['train_innovation_nll']:.3f})", flush=True)
     f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [f"# Unsupervised adaptation on {spec} (innovation NLL, no ground truth)", "",
-             f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py --robot {args.robot}`. Start: "
+             f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py --robot {args.robot}"
+             f"{''.join(f' --set {o}' for o in args.overrides)}`. Start: "
              f"`{args.checkpoint}` ({args.config}); {args.epochs} epochs over the whole robot at lr {args.lr}, "
              f"cosine schedule; losses {', '.join(ADAPT[:4])}; the filter state carried across windows. "
              "The ground truth scores the result only.", "",

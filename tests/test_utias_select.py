@@ -51,3 +51,30 @@ def test_a_finished_run_is_reused_only_with_the_candidates_config(sel, tmp_path)
     assert sel.stale_config(run, 2, ["loss.nll=0.5"]) == []
     assert sel.stale_config(run, 2, ["loss.nll=0.5", "filter.fej=false"]) == ["filter.fej"]
     assert sel.stale_config(run, 1, ["loss.nll=0.5"]) == ["train.seed"]
+
+
+def test_utias_adapt_script_trains_without_truth_and_reports(tmp_path):
+    """scripts/utias_adapt.py on a 120 s cut of robot 4, one epoch per variant: its 'not
+    adapted' row is the committed model's own evaluation, every variant trains on the
+    innovation NLL alone (the supervised terms weigh 0) and the decision line is written."""
+    from conftest import require_dataset
+
+    from dslam.config import load_config
+    from dslam.learn.train import evaluate
+    require_dataset("utias")
+    mod = load_script("utias_adapt")
+    out = tmp_path / "adapt.md"
+    sets = ["data.max_time_s=120", "output.plots=false"]
+    assert mod.main(["--epochs", "1", "--work", str(tmp_path / "w"), "--out", str(out),
+                     *[x for s in sets for x in ("--set", s)]]) == 0
+    md = out.read_text()
+    want = evaluate(load_config("configs/utias_learned.yaml", sets), "results/utias_learned/checkpoint.eqx",
+                    spec="utias/MRCLAM_Dataset1/Robot4", out_dir=tmp_path / "e", log=lambda m: None)
+    assert f"| not adapted (the committed checkpoint) | – | – | {want['ate_rmse_m']:.3f} |" in md
+    for label, _ in mod.VARIANTS:
+        assert f"| {label} |" in md
+        run = tmp_path / "w" / label.replace(" ", "_").replace("+", "and")
+        hist = json.loads((run / "train_summary.json").read_text())["history"]
+        assert len(hist) == 1 and hist[0]["train_innovation_nll"] < 0
+        assert "train_pose" not in hist[0] and "train_heading" not in hist[0]   # no supervised term
+    assert "Decision rule:" in md and "--set data.max_time_s=120" in md
