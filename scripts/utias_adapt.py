@@ -85,7 +85,7 @@ def main(argv=None) -> int:
                   f"unadapted {s0['ate_rmse_m']:.3f} m. Result: "
                   + (f"'{best[0]}' ({best[3]['ate_rmse_m']:.3f} m) is below it." if better else
                      f"no variant is (best: '{best[0]}', {best[3]['ate_rmse_m']:.3f} m), so adaptation is not "
-                     "part of the pipeline and was not run on the test robot.")]
+                     "part of the pipeline" + (" and was not run on the test robot." if args.robot == 4 else "."))]
     write_text(args.out, "\n".join(lines) + "\n")
     print(f"[adapt] wrote {args.out}")
     return 0
