@@ -29,6 +29,11 @@ ADAPT = ("loss.pose=0", "loss.heading=0", "loss.nll=0", "loss.innovation_nll=1",
          "train.carry_state=true", "train.batch_size=1", "train.train_fraction=1.0")
 
 
+def run_dir(work: Path, label: str) -> Path:
+    """The folder of variant ``label``'s training run under ``work``."""
+    return Path(work) / label.replace(" ", "_").replace("+", "and")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="configs/utias_learned.yaml")
@@ -59,7 +64,7 @@ def main(argv=None) -> int:
                 f"train.epochs={args.epochs}", f"train.lr={args.lr}", f"train.freeze={freeze}", *ADAPT,
                 *args.overrides]
         cfg = load_config(args.config, over)
-        run = work / label.replace(" ", "_").replace("+", "and")
+        run = run_dir(work, label)
         t = train(cfg, out_dir=run, log=quiet)
         s = evaluate(cfg, run / "checkpoint.eqx", spec=spec, out_dir=run / "eval", log=quiet)
         hist = t["history"]

@@ -101,4 +101,3 @@ def test_iterating_the_poorly_linearised_update_stops_the_heading_overshoot():
         # iterated: within 1.5 deg (the filter's own std is ~1 deg) and half the position error
         assert abs(np.degrees(e_it[2])) < 1.5 and abs(e_it[2]) < 2.0 * s_it, (e_it, s_it)
         assert np.hypot(*e_it[:2]) < 0.6 * np.hypot(*e_lin[:2]), (e_lin, e_it)
-

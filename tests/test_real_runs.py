@@ -71,19 +71,24 @@ COMMITTED = [
 ]
 
 
-@pytest.mark.parametrize("config, spec, summary", COMMITTED)
-def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
-    """`dslam eval` of the committed config + checkpoint gives the committed summary.json
-    (the numbers the README and results/ report) to 1e-6 m / 1e-4 relative NEES."""
+def _eval_committed(config, spec, summary, out_dir, *overrides):
+    """(committed summary.json, summary of ``dslam eval`` of that model now, with ``overrides``)."""
     import json
     from pathlib import Path
 
     from dslam.learn.train import evaluate
     require_dataset(spec.split("/")[0])
-    cfg = load_config(config, ["output.plots=false"])
-    want = json.loads(open(summary).read())
-    got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec,
-                   out_dir=tmp_path, log=lambda m: None)
+    cfg = load_config(config, ["output.plots=false", *overrides])
+    got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec, out_dir=out_dir,
+                   log=lambda m: None)
+    return json.loads(Path(summary).read_text()), got
+
+
+@pytest.mark.parametrize("config, spec, summary", COMMITTED)
+def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
+    """`dslam eval` of the committed config + checkpoint gives the committed summary.json
+    (the numbers the README and results/ report) to 1e-6 m / 1e-4 relative NEES."""
+    want, got = _eval_committed(config, spec, summary, tmp_path)
     for k in ("ate_rmse_m", "ate_aligned_rmse_m", "ate_last30_rmse_m", "landmark_rmse_m"):
         assert got[k] == pytest.approx(want[k], abs=1e-6), k
     for k in ("landmarks_matched", "landmarks_spurious", "obs_update"):
@@ -95,15 +100,7 @@ def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, su
 def test_committed_checkpoints_run_in_float32(config, spec, summary, tmp_path):
     """The trained models (trained in float64) also run in float32: no NaN/inf anywhere in
     the trajectory, the same landmarks matched and the ATE within 1 cm of the float64 one."""
-    import json
-    from pathlib import Path
-
-    from dslam.learn.train import evaluate
-    require_dataset(spec.split("/")[0])
-    cfg = load_config(config, ["output.plots=false", "filter.dtype=float32"])
-    want = json.loads(open(summary).read())
-    got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec,
-                   out_dir=tmp_path, log=lambda m: None)
+    want, got = _eval_committed(config, spec, summary, tmp_path, "filter.dtype=float32")
     tr = np.load(tmp_path / "trajectory.npz")
     for k in ("pose", "pose_cov", "landmarks", "landmark_cov"):
         assert np.isfinite(tr[k]).all(), k

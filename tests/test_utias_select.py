@@ -73,7 +73,7 @@ def test_utias_adapt_script_trains_without_truth_and_reports(tmp_path):
     assert f"| not adapted (the committed checkpoint) | – | – | {want['ate_rmse_m']:.3f} |" in md
     for label, _ in mod.VARIANTS:
         assert f"| {label} |" in md
-        run = tmp_path / "w" / label.replace(" ", "_").replace("+", "and")
+        run = mod.run_dir(tmp_path / "w", label)
         hist = json.loads((run / "train_summary.json").read_text())["history"]
         assert len(hist) == 1 and hist[0]["train_innovation_nll"] < 0
         assert "train_pose" not in hist[0] and "train_heading" not in hist[0]   # no supervised term

@@ -208,10 +208,11 @@ def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: 
         if odometry is None:
             raise ValueError("heading_from_track: fit=True needs the odometry")
         g = np.stack([x[sel] - x[0], y[sel] - y[0]], axis=1)
-        if sel.shape[0] < 2 or np.hypot(*g[-1]) < min_displacement:
+        moved = float(np.hypot(*g[-1]))
+        if sel.shape[0] < 2 or moved < min_displacement:
             raise DataError(
                 f"{DATASET}: file '{DATA_FILE}' fields 'GPSLon'/'GPSLat': the GPS track moves "
-                f"{np.hypot(*g[-1]):.3f} m over the first {duration_s} s ({sel.shape[0]} fixes), too little to "
+                f"{moved:.3f} m over the first {duration_s} s ({sel.shape[0]} fixes), too little to "
                 f"fix the initial heading; set data.initial_heading_deg or a longer data.heading_from_gps_s")
         return track_rotation(dead_reckon_track(*odometry, float(t[0]), t[sel], vehicle)[:, :2], g)
     j = int(sel[-1])
