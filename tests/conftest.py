@@ -36,8 +36,10 @@ def load_script(name: str):
 
 
 def require_dataset(name: str) -> Path:
-    """The data root if every file of dataset ``name`` is there, else ``pytest.skip`` saying why."""
-    root = _data_root()
+    """The data root, absolute, if every file of dataset ``name`` is there, else ``pytest.skip``
+    saying why. Absolute because CI's default root is relative (``../shared/datasets``): a
+    symlink made from it in ``tmp_path`` would resolve against the link's folder."""
+    root = _data_root().resolve()
     if not root.is_dir():
         pytest.skip(f"data root {root.resolve()} is absent (set {ENV_VAR} to the datasets folder)")
     missing = [f for f in DATASET_FILES[name] if not (root / f).is_file()]
@@ -49,8 +51,8 @@ def require_dataset(name: str) -> Path:
 
 @pytest.fixture
 def data_root() -> Path:
-    """The data root (skips when it does not exist)."""
-    root = _data_root()
+    """The data root, absolute (skips when it does not exist)."""
+    root = _data_root().resolve()
     if not root.is_dir():
         pytest.skip(f"data root {root.resolve()} is absent (set {ENV_VAR} to the datasets folder)")
     return root
