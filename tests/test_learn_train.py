@@ -344,3 +344,22 @@ def test_init_checkpoint_with_learned_noise_needs_learn_noise(cfg_path, tmp_path
     untrained = train_mod.prepare(cfg, log=lambda *a: None).model.noise
     assert any(np.any(np.asarray(a) != np.asarray(b)) for a, b in       # the noise was learned
                zip(jax.tree_util.tree_leaves(trained.noise), jax.tree_util.tree_leaves(untrained)))
+
+
+def test_eval_model_gives_float64_parameters_without_x64_switched_on_beforehand():
+    """``eval_model`` on a float64 config switches x64 on itself: in a fresh process where
+    nothing else has, the committed checkpoint's parameters come back as float64 (before,
+    a script calling it first got them silently truncated to float32)."""
+    import subprocess
+    import sys
+    code = ("import jax, equinox as eqx\n"
+            "from dslam.config import load_config\n"
+            "from dslam.learn.train import eval_model\n"
+            "m, _, _ = eval_model(load_config('configs/carpark_learned.yaml'), "
+            "'results/carpark_learned/checkpoint.eqx')\n"
+            "leaves = [x for x in jax.tree_util.tree_leaves(m) if eqx.is_inexact_array(x)]\n"
+            "print(len(leaves), sorted({str(x.dtype) for x in leaves}))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "JAX_ENABLE_X64": "0"})
+    n, dtypes = out.stdout.split(" ", 1)
+    assert int(n) > 10 and dtypes.strip() == "['float64']", out.stdout + out.stderr

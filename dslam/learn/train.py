@@ -748,8 +748,12 @@ def eval_model(eval_cfg, checkpoint_path):
     the checkpoint's ``net.learn_noise``, else the eval config's); gates, capacity,
     geometry and association mode from ``eval_cfg``. Raises
     :class:`~dslam.learn.checkpoint.CheckpointError` if the two configs disagree in
-    a structural key (:data:`STRUCTURAL`).
+    a structural key (:data:`STRUCTURAL`). Switches on JAX's x64 mode first, so that a
+    float64 config gets float64 parameters whoever calls it (without it they were read
+    and built as float32, silently).
     """
+    from dslam.experiments.run import enable_x64_if_needed
+    enable_x64_if_needed(eval_cfg)
     header, trained, ck_cfg = ckpt.load_model(checkpoint_path)
     diff = [k for k in STRUCTURAL if flat_keys(ck_cfg)[k] != flat_keys(eval_cfg)[k]]
     if diff:
