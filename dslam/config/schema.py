@@ -20,6 +20,10 @@ def _f(default, **meta):
     return field(default=default, metadata=meta)
 
 
+#: Car park ``data.heading_method`` values (``dslam.data.carpark`` checks against these too).
+CARPARK_HEADING_METHODS = ("odometry", "fit", "chord")
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """Which dataset to run and how to cut it."""
@@ -28,7 +32,7 @@ class DataConfig:
     max_time_s: Optional[float] = _f(None, positive=True, doc="use only the first max_time_s seconds of the log")
     initial_heading_deg: Optional[float] = _f(None, doc="car park: initial heading; None = from the GPS track")
     heading_from_gps_s: float = _f(1.0, positive=True, doc="car park: GPS track length used for the heading")
-    heading_method: str = _f("odometry", choices=("odometry", "fit", "chord"),
+    heading_method: str = _f("odometry", choices=CARPARK_HEADING_METHODS,
                              doc="car park: initial heading from the GPS track's last fix in the window against "
                                  "the dead-reckoned one (odometry, the default), from the least-squares rotation "
                                  "of the dead-reckoned track onto every fix in it (fit), or the plain GPS chord "

@@ -43,6 +43,7 @@ from typing import Optional
 
 import numpy as np
 
+from dslam.config.schema import CARPARK_HEADING_METHODS
 from dslam.data import paths
 from dslam.data.stream import DataError, GroundTruth, Sequence, merge_events, validate_steps
 
@@ -123,8 +124,8 @@ def extract_beacons(
 
 #: Timestamp jitter allowed at the end of the heading window [s] (a fix at 1.001 s counts for 1 s).
 WINDOW_TOL_S = 0.01
-#: ``heading_method`` values of :func:`load_carpark` (see :func:`heading_from_track`).
-HEADING_METHODS = ("odometry", "fit", "chord")
+#: ``heading_method`` values of :func:`load_carpark` (see :func:`heading_from_track`): the config's choices.
+HEADING_METHODS = CARPARK_HEADING_METHODS
 
 
 def dead_reckon_track(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: float,
