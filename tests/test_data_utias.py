@@ -154,6 +154,56 @@ def test_groundtruth_with_gaps_snapped(tmp_data_root):
     np.testing.assert_array_equal(np.nonzero(seq.truth.pose_mask)[0], [0, 1, 4, 5, 8])
 
 
+RAW_T0 = 1248272272.839          # a raw MRCLAM file's first odometry time (absolute Unix seconds)
+
+
+def test_raw_absolute_irregular_times_are_resampled(tmp_data_root):
+    """The publisher's raw files: absolute, irregular times. Times become relative to the
+    first odometry row, the commands are held from row to row onto the 0.02 s grid, the
+    measurements snap to it and the ground truth (100 Hz, off the grid) is interpolated."""
+    t_odo = np.array([0.0, 0.013, 0.016, 0.05, 0.071, 0.0805, 0.0999, 0.13, 0.149, 0.171, 0.2])
+    v = 0.1 * np.arange(1, t_odo.size + 1)
+    t_gt = 0.0045 + 0.01 * np.arange(21)
+
+    def raw(files):
+        files["Robot1_Odometry.dat"] = HEADER + "".join(f"{RAW_T0 + a:.4f} {b:.3f} 0.05\n" for a, b in zip(t_odo, v))
+        files["Robot1_Groundtruth.dat"] = HEADER + "".join(f"{RAW_T0 + a:.4f} {a:.6f} {-a:.6f} 0.3\n" for a in t_gt)
+        files["Robot1_Measurement.dat"] = HEADER + "".join(
+            f"{RAW_T0 + a:.3f} {b} 2.0 0.1\n" for a, b in ((-1.0, 72), (0.041, 72), (0.119, 27), (0.5, 72)))
+    write_dataset(tmp_data_root, mutate=raw)
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1")
+    st, r = seq.steps, seq.report
+    validate_steps(st)
+    assert r["odometry_raw_origin_s"] == pytest.approx(RAW_T0) and r["odometry_grid_rows"] == 11
+    assert r["odometry_raw_median_interval_s"] == pytest.approx(np.median(np.diff(t_odo)), abs=1e-6)
+    i0 = int(round(seq.meta["t0"] / 0.02))
+    assert i0 == 1                                            # truth starts at 0.0045 s: first grid time 0.02
+    np.testing.assert_allclose(st.t, 0.02 * np.arange(i0 + 1, 11))
+    # the same steps as the publisher's resampled file with the held commands on the grid
+    held = [0.1, 0.3, 0.3, 0.4, 0.5, 0.7, 0.7, 0.8, 0.9, 1.0, 1.1]    # last row at or before 0.02 i
+
+    def grid(files):
+        files["Robot1_Odometry.dat"] = "".join(f"{0.02 * i:.5g} {b:.3f} 0.05\n" for i, b in enumerate(held))
+    write_dataset(tmp_data_root, ds="MRCLAM_Dataset8", mutate=grid,
+                  gt=[(0.02 * i, 0.02 * i, -0.02 * i, 0.3) for i in range(1, 11)], meas=[(0.04, 72, 2.0, 0.1)])
+    ref = load_utias("utias/MRCLAM_Dataset8/Robot1").steps
+    np.testing.assert_allclose(st.u, ref.u, atol=1e-12)
+    np.testing.assert_allclose(st.t, ref.t, atol=1e-12)
+    assert r["groundtruth_on_grid"] == 0
+    np.testing.assert_allclose(seq.truth.pose[:, 0], st.t, atol=1e-6)   # x = t (interpolated)
+    # measurements: the one before the origin and the one after the odometry are dropped
+    assert r["measurements_outside_odometry_dropped"] == 2 and r["measurements"] == 2
+    np.testing.assert_array_equal(np.nonzero(st.z_mask.any(1))[0] + i0 + 1, [2, 6])   # 0.041 -> 0.04, 0.119 -> 0.12
+
+
+def test_raw_times_going_backwards(tmp_data_root):
+    def raw(files):
+        files["Robot1_Odometry.dat"] = "".join(f"{RAW_T0 + a:.3f} 0.1 0.0\n" for a in (0.0, 0.02, 0.01, 0.04))
+    write_dataset(tmp_data_root, mutate=raw)
+    with pytest.raises(DataError, match="Robot1_Odometry.dat' field 'time' goes backwards at row 2"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1")
+
+
 def test_missing_files(tmp_data_root):
     with pytest.raises(DataError, match="datasets present under .*: \\[\\]"):
         load_utias("utias/MRCLAM_Dataset1/Robot1")

@@ -1,5 +1,7 @@
 """Whole-filter runs on the real datasets (skipped, with the reason, without DSLAM_DATA)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -135,6 +137,52 @@ def test_learned_utias_eval_runs_unchanged_on_another_mrclam_dataset(tmp_path, m
     assert main(argv + [x for s in sets for x in ("--set", s)]) == 0
     got = json.loads((tmp_path / "d4" / "summary.json").read_text())
     assert got["dataset"] != want["dataset"]
+    assert want["landmarks_matched"] >= 8
+    for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean"):
+        assert got[k] == pytest.approx(want[k], rel=1e-9), k
+    for k in ("landmarks_matched", "obs_update", "steps"):
+        assert got[k] == want[k], k
+
+
+def _write_raw(src: Path, dst: Path, t_end: float, t0: float = 1248272272.839) -> None:
+    """A resampled MRCLAM robot file written back as the publisher's raw file: absolute
+    times (``t0`` + t, milliseconds printed), rows up to ``t_end`` s. Odometry and ground
+    truth rows are rebuilt at 0.02 i (their printed column is coarse after 1000 s)."""
+    lines = [ln for ln in src.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    out = ["# Time [s]    raw-format copy written by a test"]
+    for i, ln in enumerate(lines):
+        f = ln.split()
+        t = float(f[0]) if "Measurement" in src.name else 0.02 * i
+        if t > t_end:
+            break
+        out.append(" ".join([f"{t0 + t:.3f}"] + f[1:]))
+    dst.write_text("\n".join(out) + "\n")
+
+
+def test_learned_utias_eval_runs_on_the_publishers_raw_files(tmp_path, monkeypatch):
+    """A user's ``MRCLAM_DatasetK`` folder as the publisher distributes it (absolute Unix
+    times): Dataset1 robot 4 written back in that form evaluates, through the CLI, to
+    exactly the numbers of the resampled files."""
+    import json
+
+    from dslam.cli import main
+    from dslam.learn.train import evaluate
+    root = require_dataset("utias")
+    src = root / "utias" / "MRCLAM_Dataset1"
+    dst = tmp_path / "data" / "utias" / "MRCLAM_Dataset2"
+    dst.mkdir(parents=True)
+    for f in ("Barcodes.dat", "Landmark_Groundtruth.dat"):
+        (dst / f).symlink_to(src / f)
+    for k in ("Odometry", "Measurement", "Groundtruth"):
+        _write_raw(src / f"Robot4_{k}.dat", dst / f"Robot1_{k}.dat", t_end=305.0)
+    sets = ["data.max_time_s=300", "output.plots=false"]
+    want = evaluate(load_config("configs/utias_learned.yaml", sets), "results/utias_learned/checkpoint.eqx",
+                    spec="utias/MRCLAM_Dataset1/Robot4", out_dir=tmp_path / "d1", log=lambda m: None)
+    monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
+    argv = ["eval", "--config", "configs/utias_learned.yaml", "--checkpoint", "results/utias_learned/checkpoint.eqx",
+            "--data", "utias/MRCLAM_Dataset2/Robot1", "--out", str(tmp_path / "d2")]
+    assert main(argv + [x for s in sets for x in ("--set", s)]) == 0
+    got = json.loads((tmp_path / "d2" / "summary.json").read_text())
     assert want["landmarks_matched"] >= 8
     for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean"):
         assert got[k] == pytest.approx(want[k], rel=1e-9), k

@@ -11,6 +11,11 @@ Stream built by :func:`load_utias` (control ``"unicycle"``, ``u = (v, omega)``):
   ``t = 0.02 * i`` after checking that the printed time agrees within its printing
   precision (half a unit of the 5th significant digit); a disagreement is a
   DataError naming the row.
+* Raw files, as the publisher distributes them: the odometry's first time is not 0
+  (absolute Unix times, irregular rows, full precision). Then every file's times are
+  taken relative to the first odometry row, and the commands are held from row to
+  row and sampled on the 0.02 s grid (:func:`resample_raw_odometry`); the report
+  gives the origin (``odometry_raw_origin_s``) and the median row interval.
 * Ground truth (Vicon): on the same grid; checked the same way row by row. If it is
   not, its rows are snapped to the grid (``round(t / 0.02)``) when that is exact
   within the printed precision and unambiguous, else linearly interpolated onto the
@@ -132,14 +137,39 @@ def check_grid(t: np.ndarray, lines: np.ndarray, relpath: str, field: str = "tim
                         f"{time_tolerance(t[i:i + 1])[0]:.2g} s); the rows must be one every {GRID_DT} s from 0")
 
 
+#: Timing tolerance [s] for full-precision (raw, absolute) timestamps; the raw files print milliseconds.
+RAW_TIME_TOL_S = 1e-6
+
+
+def resample_raw_odometry(odo: np.ndarray, lines: np.ndarray, folder: str, relpath: str) -> tuple[np.ndarray, float]:
+    """Raw odometry rows (time, v, omega) at irregular absolute times -> ``(u (n, 2), origin)``.
+
+    The commands are held from each row to the next (zero-order hold, as commands are)
+    and sampled on the grid ``origin + 0.02 i``, ``origin`` = the first row's time, up to
+    the last row's time. DataError if the times go backwards.
+    """
+    t = odo[:, 0]
+    paths.check_increasing(t, folder, relpath, "time", strict=False)
+    rel = t - t[0]
+    n = int(np.floor(rel[-1] / GRID_DT + 1e-9)) + 1
+    g = GRID_DT * np.arange(n)
+    # the last row at or before each grid time (1 us of slack for the rounding of t - t[0])
+    j = np.searchsorted(rel, g + RAW_TIME_TOL_S, side="right") - 1
+    return odo[j, 1:3], float(t[0])
+
+
 def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid: int,
-                         report: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Ground truth -> (poses (n_grid, 3), mask (n_grid,)) on the odometry grid."""
+                         report: dict, raw: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth -> (poses (n_grid, 3), mask (n_grid,)) on the odometry grid.
+
+    ``raw``: the times are full-precision (relative to the odometry's origin), so a row
+    counts as on the grid only within :data:`RAW_TIME_TOL_S`, not within a 5-digit print."""
     t = gt[:, 0]
+    tol = (lambda x: np.full(np.shape(x), RAW_TIME_TOL_S)) if raw else time_tolerance  # noqa: E731
     pose = np.zeros((n_grid, 3))
     mask = np.zeros(n_grid, dtype=bool)
     grid = GRID_DT * np.arange(gt.shape[0])
-    if np.all(np.abs(t - grid) <= time_tolerance(t)):          # row i at 0.02 i (the README's case)
+    if np.all(np.abs(t - grid) <= tol(t)):                     # row i at 0.02 i (the README's case)
         n = min(n_grid, gt.shape[0])
         pose[:n], mask[:n] = gt[:n, 1:4], True
         report["groundtruth_on_grid"] = 1
@@ -147,7 +177,7 @@ def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid
         return pose, mask
     paths.check_increasing(t, DATASET, relpath, "time", strict=False)
     idx = np.round(t / GRID_DT).astype(np.int64)
-    exact = np.abs(t - GRID_DT * idx) <= time_tolerance(t)
+    exact = np.abs(t - GRID_DT * idx) <= tol(t)
     if exact.all() and np.all(np.diff(idx) > 0):               # rows on the grid with gaps
         ok = (idx >= 0) & (idx < n_grid)
         pose[idx[ok]], mask[idx[ok]] = gt[ok, 1:4], True
@@ -202,14 +232,24 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
 
     report: dict = {}
     # --- odometry on the grid
-    check_grid(odo[:, 0], odo_ln, f"{rn}_Odometry.dat")
-    n_grid = odo.shape[0]
+    report["odometry_rows"] = int(odo.shape[0])
+    raw = not abs(odo[0, 0]) <= time_tolerance(odo[:1, 0])[0]
+    if not raw:                           # the README's files: row i at 0.02 i from t = 0, checked
+        check_grid(odo[:, 0], odo_ln, f"{rn}_Odometry.dat")
+        u_all = odo[:, 1:3]
+    else:                                 # the publisher's raw files: absolute, irregular times
+        u_all, origin = resample_raw_odometry(odo, odo_ln, folder, f"{rn}_Odometry.dat")
+        meas, gt = meas.copy(), gt.copy()
+        meas[:, 0] -= origin
+        gt[:, 0] -= origin
+        report["odometry_raw_origin_s"] = origin
+        report["odometry_raw_median_interval_s"] = float(np.median(np.diff(odo[:, 0]))) if len(odo) > 1 else 0.0
+        report["odometry_grid_rows"] = int(u_all.shape[0])
+    n_grid = u_all.shape[0]
     grid = GRID_DT * np.arange(n_grid)
-    u_all = odo[:, 1:3]
-    report["odometry_rows"] = int(n_grid)
 
     # --- ground truth on the grid
-    gpose, gmask = _groundtruth_on_grid(gt, gt_ln, f"{rn}_Groundtruth.dat", n_grid, report)
+    gpose, gmask = _groundtruth_on_grid(gt, gt_ln, f"{rn}_Groundtruth.dat", n_grid, report, raw=raw)
     if not gmask.any():
         raise DataError(f"{folder}: file '{rn}_Groundtruth.dat': no ground-truth pose inside the odometry's "
                         f"time span 0..{grid[-1]:.2f} s")
