@@ -2,7 +2,9 @@
 # bias (+2 deg) and speed scale error (+5 %); a learned affine control correction
 # (net.affine: physical = a speed gain and a steering offset; the simulator drives at a
 # constant speed, where a speed gain and a speed offset cannot be told apart) recovers
-# them from pose supervision. For the neural variant set net.residual=true (and
+# them from pose supervision and the innovation likelihood. Chosen over 8 random injected
+# errors (python scripts/sim_recovery.py, --rng-seed 0) and confirmed on 8 others (--rng-seed 1).
+# For the neural variant set net.residual=true (and
 # net.hetero / net.measurement / net.learn_noise for the ablations).
 #   dslam train configs/sim_learn.yaml
 #   dslam eval --config configs/sim_learn.yaml --checkpoint results/sim_learn/checkpoint.eqx --data sim:1
@@ -10,7 +12,7 @@ base: sim.yaml
 name: sim_learn
 sim:
   seed: 0
-  duration_s: 60.0
+  duration_s: 180.0            # a longer drive: with 60 s, 7 of 8 draws were within 10 % (a 2 % speed error read 1.68 %)
   steer_bias_deg: 2.0
   speed_scale_error: 0.05
 assoc:
@@ -33,7 +35,8 @@ loss:
   heading: 10.0
   landmark: 0.0
   nll: 0.0
-  innovation_nll: 0.0
+  innovation_nll: 1.0          # the observations' likelihood: with it all 8 selection draws of scripts/sim_recovery.py
+                               # were within 5 % (pose loss alone: 6 of 8 within 10 %; see README)
 train:
   seed: 0
   epochs: 30
@@ -45,6 +48,6 @@ train:
   window: 200
   carry_state: true
   batch_size: 4
-  patience: 10
+  patience: 30                 # the whole cosine schedule: the parameters settle only as the rate decays
   train_data: [sim]
-  val_data: ["sim:1"]
+  val_data: []                 # no validation drive: its loss picked mid-oscillation epochs (the training loss is monitored)

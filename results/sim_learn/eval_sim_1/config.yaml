@@ -1,15 +1,17 @@
-# dslam config, config_hash: ef720b1a56bb
+# dslam config, config_hash: 5f21031e5601
 name: sim_learn
 data:
   spec: sim:1
   max_time_s: null
   initial_heading_deg: null
   heading_from_gps_s: 1.0
+  heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
+  drop_repeats_s: null
 sim:
   seed: 0
-  duration_s: 60.0
+  duration_s: 180.0
   speed_mps: 2.5
   odom_rate_hz: 40.0
   laser_rate_hz: 5.0
@@ -47,12 +49,16 @@ assoc:
   gate: 5.99
   new_gate: 40.0
   outlier_gate: null
+  defer_new: null
 filter:
   capacity: 16
   max_obs: null
   dtype: float64
   chunk: null
   full_cov: false
+  fej: false
+  iterations: 1
+  iterate_when: null
 net:
   motion: true
   measurement: false
@@ -64,12 +70,13 @@ net:
   residual: false
   lag: false
   lag_init_s: 0.1
+  range_bearing: 0
 loss:
   pose: 1.0
   heading: 10.0
   landmark: 0.0
   nll: 0.0
-  innovation_nll: 0.0
+  innovation_nll: 1.0
 train:
   seed: 0
   epochs: 30
@@ -81,13 +88,17 @@ train:
   window: 200
   carry_state: true
   batch_size: 4
-  patience: 10
+  patience: 30
   train_data: [sim]
-  val_data: ['sim:1']
+  val_data: []
+  val_windows: false
   train_fraction: 1.0
   val_fraction: 0.0
   test_fraction: 0.0
+  freeze_association: false
   group: true
+  init_checkpoint: null
+  freeze: []
 output:
   root: results
   plots: true
