@@ -111,32 +111,33 @@ def test_committed_checkpoints_run_in_float32(config, spec, summary, tmp_path):
         assert abs(got[k] - want[k]) < 0.01, (k, got[k], want[k])
 
 
-def test_learned_utias_eval_runs_unchanged_on_another_mrclam_dataset(tmp_path, monkeypatch):
-    """The committed UTIAS model evaluates on any ``MRCLAM_DatasetK`` folder: robot 4 of
-    Dataset1, linked as ``MRCLAM_Dataset4/Robot2``, gives exactly the Dataset1 numbers
-    through the CLI (the landmark metric matches by position, so Dataset1's swapped
-    landmark subjects do not enter it)."""
+def _robot4_in_another_folder(tmp_path, monkeypatch, folder: str, robot: int, write=None) -> None:
+    """Dataset1 robot 4 as ``utias/<folder>/Robot<robot>`` under a temporary data root: the
+    robot files written by ``write(src, dst)`` (default: symlinks), Barcodes and landmarks
+    linked. Evaluates the committed UTIAS model through the CLI on it (300 s) and asserts
+    exactly the numbers of Dataset1 robot 4."""
     import json
 
     from dslam.cli import main
     from dslam.learn.train import evaluate
     root = require_dataset("utias")
     src = root / "utias" / "MRCLAM_Dataset1"
-    dst = tmp_path / "data" / "utias" / "MRCLAM_Dataset4"
+    dst = tmp_path / "data" / "utias" / folder
     dst.mkdir(parents=True)
     for f in ("Barcodes.dat", "Landmark_Groundtruth.dat"):
         (dst / f).symlink_to(src / f)
     for k in ("Odometry", "Measurement", "Groundtruth"):
-        (dst / f"Robot2_{k}.dat").symlink_to(src / f"Robot4_{k}.dat")
+        a, b = src / f"Robot4_{k}.dat", dst / f"Robot{robot}_{k}.dat"
+        b.symlink_to(a) if write is None else write(a, b)
     sets = ["data.max_time_s=300", "output.plots=false"]
     want = evaluate(load_config("configs/utias_learned.yaml", sets), "results/utias_learned/checkpoint.eqx",
                     spec="utias/MRCLAM_Dataset1/Robot4", out_dir=tmp_path / "d1", log=lambda m: None)
     monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
     argv = ["eval", "--config", "configs/utias_learned.yaml", "--checkpoint", "results/utias_learned/checkpoint.eqx",
-            "--data", "utias/MRCLAM_Dataset4/Robot2", "--out", str(tmp_path / "d4")]
+            "--data", f"utias/{folder}/Robot{robot}", "--out", str(tmp_path / "d2")]
     assert main(argv + [x for s in sets for x in ("--set", s)]) == 0
-    got = json.loads((tmp_path / "d4" / "summary.json").read_text())
-    assert got["dataset"] != want["dataset"]
+    got = json.loads((tmp_path / "d2" / "summary.json").read_text())
+    assert got["dataset"] == f"utias/{folder}/Robot{robot}"
     assert want["landmarks_matched"] >= 8
     for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean"):
         assert got[k] == pytest.approx(want[k], rel=1e-9), k
@@ -144,7 +145,15 @@ def test_learned_utias_eval_runs_unchanged_on_another_mrclam_dataset(tmp_path, m
         assert got[k] == want[k], k
 
 
-def _write_raw(src: Path, dst: Path, t_end: float, t0: float = 1248272272.839) -> None:
+def test_learned_utias_eval_runs_unchanged_on_another_mrclam_dataset(tmp_path, monkeypatch):
+    """The committed UTIAS model evaluates on any ``MRCLAM_DatasetK`` folder: robot 4 of
+    Dataset1, linked as ``MRCLAM_Dataset4/Robot2``, gives exactly the Dataset1 numbers
+    through the CLI (the landmark metric matches by position, so Dataset1's swapped
+    landmark subjects do not enter it)."""
+    _robot4_in_another_folder(tmp_path, monkeypatch, "MRCLAM_Dataset4", 2)
+
+
+def _write_raw(src: Path, dst: Path, t_end: float = 305.0, t0: float = 1248272272.839) -> None:
     """A resampled MRCLAM robot file written back as the publisher's raw file: absolute
     times (``t0`` + t, milliseconds printed), rows up to ``t_end`` s. Odometry and ground
     truth rows are rebuilt at 0.02 i (their printed column is coarse after 1000 s)."""
@@ -163,28 +172,4 @@ def test_learned_utias_eval_runs_on_the_publishers_raw_files(tmp_path, monkeypat
     """A user's ``MRCLAM_DatasetK`` folder as the publisher distributes it (absolute Unix
     times): Dataset1 robot 4 written back in that form evaluates, through the CLI, to
     exactly the numbers of the resampled files."""
-    import json
-
-    from dslam.cli import main
-    from dslam.learn.train import evaluate
-    root = require_dataset("utias")
-    src = root / "utias" / "MRCLAM_Dataset1"
-    dst = tmp_path / "data" / "utias" / "MRCLAM_Dataset2"
-    dst.mkdir(parents=True)
-    for f in ("Barcodes.dat", "Landmark_Groundtruth.dat"):
-        (dst / f).symlink_to(src / f)
-    for k in ("Odometry", "Measurement", "Groundtruth"):
-        _write_raw(src / f"Robot4_{k}.dat", dst / f"Robot1_{k}.dat", t_end=305.0)
-    sets = ["data.max_time_s=300", "output.plots=false"]
-    want = evaluate(load_config("configs/utias_learned.yaml", sets), "results/utias_learned/checkpoint.eqx",
-                    spec="utias/MRCLAM_Dataset1/Robot4", out_dir=tmp_path / "d1", log=lambda m: None)
-    monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
-    argv = ["eval", "--config", "configs/utias_learned.yaml", "--checkpoint", "results/utias_learned/checkpoint.eqx",
-            "--data", "utias/MRCLAM_Dataset2/Robot1", "--out", str(tmp_path / "d2")]
-    assert main(argv + [x for s in sets for x in ("--set", s)]) == 0
-    got = json.loads((tmp_path / "d2" / "summary.json").read_text())
-    assert want["landmarks_matched"] >= 8
-    for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean"):
-        assert got[k] == pytest.approx(want[k], rel=1e-9), k
-    for k in ("landmarks_matched", "obs_update", "steps"):
-        assert got[k] == want[k], k
+    _robot4_in_another_folder(tmp_path, monkeypatch, "MRCLAM_Dataset2", 1, write=_write_raw)
