@@ -19,7 +19,6 @@ to ``--runs`` (default ``results/sim_recovery/runs``, git-ignored).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -57,7 +56,7 @@ def main(argv=None) -> int:
     import jax
     jax.config.update("jax_enable_x64", True)
     from dslam.config import config_hash, load_config
-    from dslam.io import write_text
+    from dslam.io import write_json, write_text
     from dslam.learn.train import train
 
     rows = []
@@ -96,7 +95,7 @@ def main(argv=None) -> int:
                   f"{100 * max(be):.1f} %, scale {100 * max(se):.1f} %; median: bias {100 * float(np.median(be)):.1f} %, "
                   f"scale {100 * float(np.median(se)):.1f} %."]
     write_text(args.out, "\n".join(lines) + "\n")
-    write_text(str(Path(args.out).with_suffix(".json")), json.dumps(rows, indent=1) + "\n")
+    write_json(Path(args.out).with_suffix(".json"), rows)
     print(f"[sim_recovery] {ok}/{len(rows)} draws within 10 %; wrote {args.out}")
     return 0
 

@@ -41,10 +41,10 @@ def require_dataset(name: str) -> Path:
     symlink made from it in ``tmp_path`` would resolve against the link's folder."""
     root = _data_root().resolve()
     if not root.is_dir():
-        pytest.skip(f"data root {root.resolve()} is absent (set {ENV_VAR} to the datasets folder)")
+        pytest.skip(f"data root {root} is absent (set {ENV_VAR} to the datasets folder)")
     missing = [f for f in DATASET_FILES[name] if not (root / f).is_file()]
     if missing:
-        pytest.skip(f"dataset '{name}' is absent from the data root {root.resolve()}: missing {missing[:3]}"
+        pytest.skip(f"dataset '{name}' is absent from the data root {root}: missing {missing[:3]}"
                     f"{' ...' if len(missing) > 3 else ''}")
     return root
 
@@ -54,7 +54,7 @@ def data_root() -> Path:
     """The data root, absolute (skips when it does not exist)."""
     root = _data_root().resolve()
     if not root.is_dir():
-        pytest.skip(f"data root {root.resolve()} is absent (set {ENV_VAR} to the datasets folder)")
+        pytest.skip(f"data root {root} is absent (set {ENV_VAR} to the datasets folder)")
     return root
 
 

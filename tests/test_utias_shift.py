@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import numpy as np
@@ -37,8 +36,7 @@ def test_shift_controls_scales_and_delays_only_the_commands(shift):
     for o in (out, later, earlier):                           # nothing else moves
         for f in ("t", "dt", "z", "z_mask", "z_id"):
             np.testing.assert_array_equal(getattr(o.steps, f), getattr(seq.steps, f))
-    assert dataclasses.replace(seq).steps.u is seq.steps.u    # the input is not modified
-    np.testing.assert_array_equal(seq.steps.u[:, 0], np.arange(20.0))
+    np.testing.assert_array_equal(seq.steps.u[:, 0], np.arange(20.0))   # the input is not modified
 
 
 def test_shift_script_on_a_cut_of_robot_4(shift, tmp_path):

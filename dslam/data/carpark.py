@@ -124,8 +124,6 @@ def extract_beacons(
 
 #: Timestamp jitter allowed at the end of the heading window [s] (a fix at 1.001 s counts for 1 s).
 WINDOW_TOL_S = 0.01
-#: ``heading_method`` values of :func:`load_carpark` (see :func:`heading_from_track`): the config's choices.
-HEADING_METHODS = CARPARK_HEADING_METHODS
 
 
 def dead_reckon_track(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: float,
@@ -320,8 +318,9 @@ def load_carpark(
         phi0 = float(np.deg2rad(initial_heading_deg))
         heading_src = "config"
     else:
-        if heading_method not in HEADING_METHODS:
-            raise ValueError(f"heading_method must be one of {', '.join(HEADING_METHODS)}, got {heading_method!r}")
+        if heading_method not in CARPARK_HEADING_METHODS:
+            raise ValueError(f"heading_method must be one of {', '.join(CARPARK_HEADING_METHODS)}, "
+                             f"got {heading_method!r}")
         odo = None if heading_method == "chord" else (t_vs, vel, steer)
         phi0 = heading_from_track(t_g, gx, gy, heading_from_gps_s, odo, fit=heading_method == "fit")
         heading_src = f"gps_track_{heading_from_gps_s}s_{heading_method}"

@@ -141,7 +141,7 @@ def check_grid(t: np.ndarray, lines: np.ndarray, relpath: str, field: str = "tim
 RAW_TIME_TOL_S = 1e-6
 
 
-def resample_raw_odometry(odo: np.ndarray, lines: np.ndarray, folder: str, relpath: str) -> tuple[np.ndarray, float]:
+def resample_raw_odometry(odo: np.ndarray, folder: str, relpath: str) -> tuple[np.ndarray, float]:
     """Raw odometry rows (time, v, omega) at irregular absolute times -> ``(u (n, 2), origin)``.
 
     The commands are held from each row to the next (zero-order hold, as commands are)
@@ -233,12 +233,12 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     report: dict = {}
     # --- odometry on the grid
     report["odometry_rows"] = int(odo.shape[0])
-    raw = not abs(odo[0, 0]) <= time_tolerance(odo[:1, 0])[0]
+    raw = abs(odo[0, 0]) > time_tolerance(odo[:1, 0])[0]
     if not raw:                           # the README's files: row i at 0.02 i from t = 0, checked
         check_grid(odo[:, 0], odo_ln, f"{rn}_Odometry.dat")
         u_all = odo[:, 1:3]
     else:                                 # the publisher's raw files: absolute, irregular times
-        u_all, origin = resample_raw_odometry(odo, odo_ln, folder, f"{rn}_Odometry.dat")
+        u_all, origin = resample_raw_odometry(odo, folder, f"{rn}_Odometry.dat")
         meas, gt = meas.copy(), gt.copy()
         meas[:, 0] -= origin
         gt[:, 0] -= origin
