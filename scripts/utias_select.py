@@ -38,7 +38,7 @@ TEST = "utias/MRCLAM_Dataset1/Robot5"
 
 
 def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
-               hetero=False, iterate_when=None) -> list:
+               hetero=False, iterate_when=None, ema=0.0) -> list:
     """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
     ``net.hetero``) is always spelled out, so that a candidate does not change when CONFIG's
     own choice does (finished runs are reused only if their config is unchanged)."""
@@ -48,6 +48,7 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
     ov += [] if iterate_when is None else [f"filter.iterate_when={iterate_when}"]
     ov += ["train.val_windows=true"] if val_windows else []
     ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]   # factor 1 fixed beforehand, not tuned
+    ov += [f"train.ema_decay={ema}"] if ema else []
     return ov + [f"net.hetero={str(hetero).lower()}"]
 
 
@@ -65,12 +66,15 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
     "nll0.05+iekf3+defer+hetero": dict(nll=0.05, iterations=3, defer=True, hetero=True),
     "nll0.05+fej+it3+defer+hetero": dict(nll=0.05, fej=True, iterations=3, iterate_when=1.0, defer=True,
                                          hetero=True),
+    "nll0.05+fej+defer+hetero+ema": dict(nll=0.05, fej=True, defer=True, hetero=True, ema=0.95),
 }
 #: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
 #: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),
 #: the iterated EKF (``+iekf3``, 3 linearisations per update; ``+it3``: only the updates made while the
 #: heading is poorly known, ``filter.iterate_when`` with deferral's factor 1), deferred landmark initialisation
-#: (``+defer``) and the heteroscedastic noise net (``+hetero``); the rest the standard EKF.
+#: (``+defer``) and the heteroscedastic noise net (``+hetero``); the rest the standard EKF. ``+ema``: robot 4
+#: validates (and checkpoint.eqx keeps) the running average of the parameters (``train.ema_decay`` 0.95, about
+#: the 19 steps of one epoch), against robot 4's epoch-to-epoch jumps.
 CANDIDATES = {n: _overrides(**kw) for n, kw in _VARIANTS.items()}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")

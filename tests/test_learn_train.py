@@ -363,3 +363,55 @@ def test_eval_model_gives_float64_parameters_without_x64_switched_on_beforehand(
                          env={**__import__("os").environ, "JAX_ENABLE_X64": "0"})
     n, dtypes = out.stdout.split(" ", 1)
     assert int(n) > 10 and dtypes.strip() == "['float64']", out.stdout + out.stderr
+
+
+def test_parameter_average_is_validated_kept_and_resumed(cfg_path, full_run, tmp_path, monkeypatch):
+    """train.ema_decay: the validated model (history, checkpoint.eqx) is the running average
+    d * ema + (1 - d) * params of the raw parameters after every step, started at the initial
+    parameters; training follows the raw ones (the same as without the average), and --resume
+    continues the average exactly."""
+    import equinox as eqx
+    d = 0.6
+    cfg = load_config(cfg_path, [f"train.ema_decay={d}"])
+    real = train_mod.train_step
+    raws = []
+
+    def recording(*a, **k):
+        res = real(*a, **k)
+        raws.append(res[0])
+        return res
+
+    monkeypatch.setattr(train_mod, "train_step", recording)
+    s = train_mod.train(cfg, out_dir=tmp_path / "ema", log=lambda *a: None)
+    monkeypatch.setattr(train_mod, "train_step", real)
+    # the raw parameters follow the run without the average
+    _, plain, _ = ckpt.load_model(full_run[0] / "last.eqx")
+    _, raw_last, _ = ckpt.load_model(tmp_path / "ema" / "last.eqx")
+    np.testing.assert_allclose(raw_last.correction.u_gain, plain.correction.u_gain, rtol=0, atol=1e-12)
+    # the average, by hand, after every epoch's last step
+    setup = train_mod.prepare(cfg, log=lambda *a: None)
+    ema, _ = eqx.partition(setup.model, setup.spec)
+    per_epoch = []
+    for i, r in enumerate(raws):
+        ema = jax.tree_util.tree_map(lambda e, p: d * e + (1 - d) * p, ema, r)
+        if (i + 1) % setup.steps_per_epoch == 0:
+            per_epoch.append(ema)
+    assert len(per_epoch) == EPOCHS
+    _, static = eqx.partition(setup.model, setup.spec)
+    for row, e in zip(s["history"], per_epoch):
+        kv = train_mod.key_values(eqx.combine(e, static))
+        assert abs(row["steer_bias"] - float(kv["steer_bias"])) <= 1e-12, (row["epoch"], row["steer_bias"], kv)
+    # the average differs from the raw parameters (else this test could not tell them apart)
+    assert abs(s["history"][-1]["steer_bias"] - full_run[1]["history"][-1]["steer_bias"]) > 1e-4
+    best = per_epoch[s["best_epoch"] - 1]
+    _, kept, _ = ckpt.load_model(tmp_path / "ema" / "checkpoint.eqx")
+    np.testing.assert_allclose(kept.correction.u_gain, best.correction.u_gain, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(kept.correction.u_offset, best.correction.u_offset, rtol=0, atol=1e-12)
+    # interrupted after 2 epochs and resumed: the same history and the same kept average
+    train_mod.train(cfg, out_dir=tmp_path / "cut", log=lambda *a: None, stop_after=2)
+    r = train_mod.train(cfg, out_dir=tmp_path / "cut", resume=True, log=lambda *a: None)
+    for ra, rb in zip(s["history"], r["history"]):
+        for k in ("train_loss", "val_loss", "steer_bias", "speed_scale_err"):
+            assert abs(ra[k] - rb[k]) <= 1e-10 * max(1.0, abs(ra[k])), (ra["epoch"], k, ra[k], rb[k])
+    _, kept2, _ = ckpt.load_model(tmp_path / "cut" / "checkpoint.eqx")
+    np.testing.assert_allclose(kept2.correction.u_gain, kept.correction.u_gain, rtol=0, atol=1e-12)

@@ -208,6 +208,11 @@ class TrainConfig:
                                                         "(before the test_fraction)")
     test_fraction: float = _f(0.0, range=(0.0, 1.0), doc="hold out the last fraction of each train sequence "
                                                          "from training AND validation (the held-out test part)")
+    ema_decay: float = _f(0.0, range=(0.0, 0.9999),
+                          doc="validate, early-stop on and keep (checkpoint.eqx) an exponential moving average of "
+                              "the parameters over optimiser steps, ema <- d * ema + (1 - d) * params, "
+                              "started at the initial parameters; 0 = off (the raw parameters). Training "
+                              "itself follows the raw parameters")
     freeze_association: bool = _f(False, doc="nearest-neighbour data: train with the associations fixed to "
                                              "those the untrained filter makes on the training data (a "
                                              "smooth loss; evaluation still uses nearest neighbour)")

@@ -5,6 +5,9 @@ Layout::
     b"DSLAMCKPT1\\n" | uint64 little-endian header length | header (UTF-8 JSON) |
     eqx.tree_serialise_leaves((model, opt_state, key))
 
+(with ``train.ema_decay`` the ``opt_state`` slot of ``last.eqx`` holds ``(optimiser state,
+parameter average)``, and ``checkpoint.eqx``'s model is the average).
+
 The JSON header holds everything needed to rebuild the pytree skeleton before the
 leaves are read (the resolved config as YAML text, the correction's static input
 scales, the dtype) plus the loop state (epoch, step, best validation loss, patience

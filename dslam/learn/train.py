@@ -211,10 +211,18 @@ def make_optimizer(clip_norm: float) -> optax.GradientTransformation:
 
 
 def optimiser_skeleton(header: dict, model_like):
-    """An optimiser state skeleton for a checkpoint (structure only)."""
+    """An optimiser state skeleton for a checkpoint (structure only): the optimiser's state, or
+    ``(its state, the parameter average)`` with ``train.ema_decay`` (see :func:`ema_update`)."""
     cfg = ckpt.config_from_text(header["config_yaml"])
     trainable, _ = eqx.partition(model_like, trainable_spec(model_like, cfg.net.learn_noise, cfg.train.freeze))
-    return make_optimizer(cfg.train.clip_norm).init(trainable)
+    opt = make_optimizer(cfg.train.clip_norm).init(trainable)
+    return (opt, trainable) if cfg.train.ema_decay > 0 else opt
+
+
+@eqx.filter_jit
+def ema_update(ema, params, decay):
+    """``decay * ema + (1 - decay) * params`` leaf by leaf (the trainable pytrees; ``decay`` a scalar)."""
+    return jax.tree_util.tree_map(lambda e, p: decay * e + (1 - decay) * p, ema, params)
 
 
 # ------------------------------------------------------------------------ the jitted step
@@ -608,10 +616,13 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
     model0 = setup.model
     trainable, static = eqx.partition(model0, setup.spec)
     opt_state = make_optimizer(tc.clip_norm).init(trainable)
+    ema = trainable if tc.ema_decay > 0 else None       # the parameter average (validated and kept)
     key = setup.key
     epoch, step, best, best_epoch, bad, history, stopped = 0, 0, math.inf, 0, 0, [], None
     if header is not None:
-        _, model_r, opt_state, key = ckpt.load(last_path, model0, opt_state, key)
+        opt_like = opt_state if ema is None else (opt_state, ema)
+        _, model_r, opt_r, key = ckpt.load(last_path, model0, opt_like, key)
+        opt_state, ema = (opt_r, None) if ema is None else opt_r
         trainable, static = eqx.partition(model_r, setup.spec)
         epoch, step, bad = header["epoch"], header["step"], header["bad_epochs"]
         best = math.inf if header["best_val"] is None else header["best_val"]
@@ -676,12 +687,14 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
                                     f"{b} of {len(plan)} ({wins}); loss={lossf}, grad norm={gn}; the last good "
                                     f"checkpoint is kept: {good}")
             trainable, opt_state, carry = new_tr, new_opt, finals
+            if ema is not None:
+                ema = ema_update(ema, trainable, jnp.asarray(tc.ema_decay, setup.dtype))
             step += 1
             sums = terms if sums is None else {k: (sums[k][0] + terms[k][0], sums[k][1] + terms[k][1])
                                                for k in terms}
         train_loss, train_parts = combine(sums, cfg.loss)
         train_loss = float(train_loss)
-        model = eqx.combine(trainable, static)
+        model = eqx.combine(trainable if ema is None else ema, static)   # the model validated and kept
         val_loss, val_parts, vfin = validate(setup, model)
         if not vfin:
             raise TrainingError(f"training stopped: NaN/inf in the validation run after epoch {epoch}; the last "
@@ -707,8 +720,9 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         if improved:
             ckpt.save(best_path, _header(setup, "best", epoch, step, best, best_epoch, bad, history, stopped,
                                          model), model, None, key)
-        ckpt.save(last_path, _header(setup, "last", epoch, step, best, best_epoch, bad, history, stopped, model),
-                  model, opt_state, key)
+        raw = eqx.combine(trainable, static)
+        ckpt.save(last_path, _header(setup, "last", epoch, step, best, best_epoch, bad, history, stopped, raw),
+                  raw, opt_state if ema is None else (opt_state, ema), key)
         write_log(out / "train_log.csv", history)
         if cfg.output.plots:
             plot_curve(out / "loss_curve.png", history, title=f"{cfg.name}")
