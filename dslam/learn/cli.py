@@ -1,18 +1,26 @@
 """``dslam train`` and ``dslam eval`` (discovered by :mod:`dslam.cli`).
 
     dslam train CONFIG [--data SPEC ...] [--resume] [--set KEY=VALUE ...] [--out DIR]
+                [--stall-timeout S] [--restarts N]
     dslam eval --config CONFIG --checkpoint PATH [--data SPEC] [--out DIR] [--set KEY=VALUE ...]
 
 ``train --data`` (repeatable, or comma-separated) replaces ``train.train_data``;
 the run folder is ``--out`` or ``<output.root>/<name>/``. ``eval`` without
 ``--config`` uses the checkpoint's own config; its output folder defaults to
 ``<output.root>/<name>/eval_<spec>/``.
+
+``train`` stops with exit status 75 when no optimiser step or validation run has
+finished for ``--stall-timeout`` seconds (default 900; 0 = never), naming what it was
+doing; with ``--restarts N`` it runs the training in a child process and restarts a
+stalled child with ``--resume`` up to N times (:mod:`dslam.learn.watchdog`).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def _train_parser(sub, add_common):
@@ -27,6 +35,14 @@ def _train_parser(sub, add_common):
     p.add_argument("--resume", action="store_true", help="continue from DIR/last.eqx exactly where it stopped")
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="stop after N epochs of this invocation (resume later with --resume)")
+    p.add_argument("--stall-timeout", type=float, default=900.0, metavar="S",
+                   help="stop (exit status 75) when no training step or validation run has finished for S "
+                        "seconds: the intermittent XLA CPU hang of the README's Known problems (0 = never; "
+                        "default 900)")
+    p.add_argument("--restarts", type=int, default=0, metavar="N",
+                   help="run the training in a child process and restart it with --resume when it stalls, at "
+                        "most N times (the resumed run gives the same numbers as an uninterrupted one)")
+    p.add_argument("--heartbeat", default=None, help=argparse.SUPPRESS)  # set by --restarts for its child
     p.set_defaults(func=cmd_train)
 
 
@@ -60,14 +76,66 @@ def cmd_train(args) -> int:
     if specs:
         ov.append("train.train_data=" + json.dumps(specs))
     cfg = load_cli_config(args.config, ov)
+    if args.stall_timeout < 0 or args.restarts < 0:
+        print("dslam train: error: --stall-timeout and --restarts must be >= 0", file=sys.stderr)
+        return 2
+    if args.restarts > 0:
+        return _supervised(args, cfg)
+    from dslam.learn.watchdog import Heartbeat, Watchdog, exit_on_stall
+    out = _run_dir(args, cfg)
+    hb = Heartbeat(args.heartbeat)
+    hint = f"Continue with: dslam train {args.config} --resume --out {out} (and the same --set / --data)."
     try:
-        train(cfg, out_dir=args.out, resume=args.resume, stop_after=args.stop_after)
+        if args.stall_timeout > 0:
+            with Watchdog(hb, args.stall_timeout, exit_on_stall, hint):
+                train(cfg, out_dir=args.out, resume=args.resume, stop_after=args.stop_after, heartbeat=hb.beat)
+        else:
+            train(cfg, out_dir=args.out, resume=args.resume, stop_after=args.stop_after, heartbeat=hb.beat)
     except (TrainingError, CheckpointError, ValueError) as e:
         if type(e).__name__ in ("ConfigError", "DataError"):
             raise
         print(f"dslam train: error: {e}", file=sys.stderr)
         return 3
     return 0
+
+
+def _run_dir(args, cfg) -> Path:
+    """The run folder ``train`` writes to (as :func:`dslam.learn.train.train` resolves it)."""
+    return Path(args.out) if args.out is not None else Path(cfg.output.root) / cfg.name
+
+
+def _child_argv(args, resume: bool, heartbeat: str) -> list:
+    """The ``dslam train`` command line of one supervised attempt (no --restarts)."""
+    argv = [sys.executable, "-m", "dslam.cli", "train", args.config]
+    for o in args.overrides:
+        argv += ["--set", o]
+    for d in args.data or []:
+        argv += ["--data", d]
+    if args.out is not None:
+        argv += ["--out", args.out]
+    if args.stop_after is not None:
+        argv += ["--stop-after", str(args.stop_after)]
+    argv += ["--stall-timeout", str(args.stall_timeout), "--heartbeat", heartbeat]
+    return argv + (["--resume"] if resume else [])
+
+
+def _supervised(args, cfg) -> int:
+    import tempfile
+    from dslam.learn.checkpoint import LAST
+    from dslam.learn.watchdog import supervise
+    if args.stall_timeout <= 0:
+        print("dslam train: error: --restarts needs a --stall-timeout > 0", file=sys.stderr)
+        return 2
+    last = _run_dir(args, cfg) / LAST
+    with tempfile.TemporaryDirectory(prefix="dslam_heartbeat_") as tmp:
+        first = [args.resume]
+
+        def argv(resume: bool, hb: str) -> list:
+            r = first.pop() if first else resume
+            return _child_argv(args, r, hb)
+
+        return supervise(argv, args.restarts, args.stall_timeout, last.exists, str(Path(tmp) / "beat"),
+                         log=lambda m: print(m, file=sys.stderr, flush=True))
 
 
 def cmd_eval(args) -> int:

@@ -592,13 +592,16 @@ def _header(setup: Setup, kind: str, epoch: int, step: int, best: float, best_ep
 
 
 def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_after: Optional[int] = None,
-          train_seqs=None, val_seqs=None) -> dict:
+          train_seqs=None, val_seqs=None, heartbeat: Optional[Callable[[str], None]] = None) -> dict:
     """Train; returns the train summary (also written to ``train_summary.json``).
 
     ``stop_after``: stop after this many epochs of this call (as if interrupted; the
     schedule still spans ``train.epochs``). ``train_seqs``/``val_seqs``: preloaded
-    sequences instead of loading ``train.train_data``/``train.val_data``.
+    sequences instead of loading ``train.train_data``/``train.val_data``. ``heartbeat(what)``
+    is called at every optimiser step and around every validation run (see
+    :mod:`dslam.learn.watchdog`).
     """
+    beat = heartbeat if heartbeat is not None else (lambda what: None)
     out = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
     last_path, best_path = out / ckpt.LAST, out / ckpt.BEST
     header = None
@@ -666,6 +669,7 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         for b, (idx, reinit, reset) in enumerate(plan):
             if reset or carry is None:
                 carry = zero_carry(setup, eqx.combine(trainable, static))
+            beat(f"epoch {epoch}, window {b + 1} of {len(plan)}{' (compiling)' if step == 0 else ''}")
             batch = make_batch(setup, idx, reinit)
             lr = jnp.asarray(float(sched(step)), setup.dtype)
             new_tr, new_opt, loss, terms, parts, finals, gnorm, ok = train_step(
@@ -695,7 +699,9 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         train_loss, train_parts = combine(sums, cfg.loss)
         train_loss = float(train_loss)
         model = eqx.combine(trainable if ema is None else ema, static)   # the model validated and kept
+        beat(f"validation after epoch {epoch}")
         val_loss, val_parts, vfin = validate(setup, model)
+        beat(f"checkpoints after epoch {epoch}")
         if not vfin:
             raise TrainingError(f"training stopped: NaN/inf in the validation run after epoch {epoch}; the last "
                                 f"good checkpoint is kept: {last_path if last_path.exists() else 'none'}")

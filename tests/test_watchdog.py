@@ -1,0 +1,143 @@
+"""Stalled-training detection (dslam.learn.watchdog) and ``dslam train --stall-timeout /
+--restarts``: a training that hangs (here: a validation run that sleeps) stops with exit
+status 75 and an intact checkpoint, and the supervised run restarts it with --resume and
+ends with the numbers of an uninterrupted run."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+
+from dslam.cli import main  # noqa: E402
+from dslam.config import load_config  # noqa: E402
+from dslam.learn import checkpoint as ckpt  # noqa: E402
+from dslam.learn import cli as learn_cli  # noqa: E402
+from dslam.learn import train as train_mod  # noqa: E402
+from dslam.learn.watchdog import EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
+
+STALL_S = 30.0                 # well above the compile time of this small config (~5 s)
+CONFIG = """
+base: BASE
+name: watchdog_test
+sim: {seed: 0, duration_s: 20.0, steer_bias_deg: 2.0, speed_scale_error: 0.05}
+assoc: {mode: known}
+filter: {capacity: 16, dtype: float64}
+net: {motion: true, affine: physical, residual: false, learn_noise: false}
+loss: {pose: 1.0, heading: 10.0}
+train: {seed: 0, epochs: 3, lr: 0.02, lr_schedule: cosine, window: 200, batch_size: 2,
+        patience: 100, val_fraction: 0.25}
+output: {plots: false}
+"""
+# A child `dslam train` whose N-th validation run sleeps (once: a marker file records it).
+HANGING_CHILD = textwrap.dedent("""
+    import os, sys, time
+    import dslam.learn.train as t
+    marker, nth = sys.argv[1], int(sys.argv[2])
+    real, calls = t.validate, [0]
+    def validate(*a, **k):
+        calls[0] += 1
+        if calls[0] == nth and not os.path.exists(marker):
+            open(marker, "w").close()
+            time.sleep(600)
+        return real(*a, **k)
+    t.validate = validate
+    from dslam.cli import main
+    sys.exit(main(sys.argv[3:]))
+""")
+
+
+def test_watchdog_fires_once_after_silence_and_not_while_beating():
+    hb = Heartbeat()
+    got = []
+    with Watchdog(hb, 0.3, got.append, resume_hint="HINT", poll_s=0.02) as wd:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.8:
+            hb.beat("epoch 7, window 2 of 5")
+            time.sleep(0.02)
+        assert got == [] and not wd.fired
+        time.sleep(1.0)
+    assert len(got) == 1 and wd.fired
+    assert "epoch 7, window 2 of 5" in got[0] and "0 s" not in got[0][:40] and "HINT" in got[0]
+
+
+def test_supervise_kills_a_silent_child_and_restarts_it(tmp_path):
+    """Attempt 1 beats once and hangs; it is killed; attempt 2 (resume=True, as can_resume says)
+    finishes. A child that keeps exiting 75 uses up the restarts."""
+    seen = []
+
+    def argv(resume, hb):
+        seen.append(resume)
+        code = "import time; time.sleep(60)" if len(seen) == 1 else "import sys; sys.exit(0)"
+        return [sys.executable, "-c", code]
+
+    logs = []
+    t0 = time.time()
+    rc = supervise(argv, restarts=2, timeout_s=1.0, can_resume=lambda: True,
+                   heartbeat_path=str(tmp_path / "beat"), log=logs.append, poll_s=0.1)
+    assert rc == 0 and seen == [False, True] and time.time() - t0 < 30
+    assert any("stalled" in m for m in logs) and any("restart 1 of 2 with --resume" in m for m in logs)
+    seen.clear()
+    rc = supervise(lambda r, hb: seen.append(r) or [sys.executable, "-c", f"import sys; sys.exit({EXIT_STALLED})"],
+                   restarts=1, timeout_s=30.0, can_resume=lambda: False, heartbeat_path=str(tmp_path / "b2"),
+                   log=logs.append, poll_s=0.05)
+    assert rc == EXIT_STALLED and seen == [False, False] and "no restarts left" in logs[-1]
+
+
+def _history(path):
+    with open(path) as f:
+        return [{k: float(v) for k, v in r.items() if k in ("train_loss", "val_loss", "steer_bias")}
+                for r in csv.DictReader(f)]
+
+
+def test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly(tmp_path, monkeypatch, capsys):
+    cfg_path = tmp_path / "wd.yaml"
+    cfg_path.write_text(CONFIG.replace("BASE", os.path.abspath("configs/sim.yaml")))
+    ref = train_mod.train(load_config(str(cfg_path)), out_dir=tmp_path / "ref", log=lambda *a: None)
+    out = tmp_path / "run"
+    script = tmp_path / "hang.py"
+    script.write_text(HANGING_CHILD)
+    args = ["train", str(cfg_path), "--out", str(out)]
+    # 1. in-process watchdog: the second validation hangs -> exit 75, epoch 1's checkpoint intact
+    p = subprocess.run([sys.executable, str(script), str(tmp_path / "m1"), "2", *args,
+                        "--stall-timeout", str(STALL_S)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == EXIT_STALLED, p.stderr[-2000:]
+    assert "stalled" in p.stderr and "validation after epoch 2" in p.stderr and "--resume" in p.stderr
+    assert ckpt.read_header(out / "last.eqx")[0]["epoch"] == 1
+    # 2. supervised: the child's own watchdog is off, so only the parent's heartbeat check can
+    #    catch its hang (the first validation of the resumed child, after epoch 2)
+    real_argv = learn_cli._child_argv
+
+    def child_argv(a, resume, hb):
+        cmd = real_argv(a, resume, hb)[3:]                # drop "python -m dslam.cli"
+        cmd[cmd.index("--stall-timeout") + 1] = "0"
+        return [sys.executable, str(script), str(tmp_path / "m2"), "1", *cmd]
+
+    monkeypatch.setattr(learn_cli, "_child_argv", child_argv)
+    capsys.readouterr()
+    rc = main(args + ["--resume", "--stall-timeout", str(STALL_S), "--restarts", "1"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert (tmp_path / "m2").exists() and "killed" in err and "restart 1 of 1 with --resume" in err
+    got, want = _history(out / "train_log.csv"), [{k: r[k] for k in ("train_loss", "val_loss", "steer_bias")}
+                                                   for r in ref["history"]]
+    assert len(got) == 3
+    for a, b in zip(got, want):
+        for k in a:
+            assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12), (k, a, b)
+
+
+def test_restart_options_are_checked(tmp_path, capsys):
+    cfg = os.path.abspath("configs/sim_learn.yaml")
+    assert main(["train", cfg, "--out", str(tmp_path), "--restarts", "1", "--stall-timeout", "0"]) == 2
+    assert "--restarts needs a --stall-timeout" in capsys.readouterr().err
+    assert main(["train", cfg, "--out", str(tmp_path), "--stall-timeout", "-1"]) == 2
