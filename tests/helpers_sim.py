@@ -60,3 +60,25 @@ def rel_err(a, b):
 
 def replace(cfg, **sections):
     return dataclasses.replace(cfg, **sections)
+
+
+#: A short simulator training config (20 s, injected steering bias and speed scale error):
+#: ``learn_config_text(name, epochs)`` is its YAML, based on configs/sim.yaml.
+LEARN_CONFIG = """
+base: BASE
+name: NAME
+sim: {seed: 0, duration_s: 20.0, steer_bias_deg: 2.0, speed_scale_error: 0.05}
+assoc: {mode: known}
+filter: {capacity: 16, dtype: float64}
+net: {motion: true, affine: physical, residual: false, learn_noise: false}
+loss: {pose: 1.0, heading: 10.0}
+train: {seed: 0, epochs: EPOCHS, lr: 0.02, lr_schedule: cosine, window: 200, batch_size: 2,
+        patience: 100, val_fraction: 0.25}
+output: {plots: false}
+"""
+
+
+def learn_config_text(name: str, epochs: int) -> str:
+    import os
+    return (LEARN_CONFIG.replace("BASE", os.path.abspath("configs/sim.yaml")).replace("NAME", name)
+            .replace("EPOCHS", str(int(epochs))))

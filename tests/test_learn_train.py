@@ -21,27 +21,15 @@ from dslam.config import load_config  # noqa: E402
 from dslam.learn import checkpoint as ckpt  # noqa: E402
 from dslam.learn import train as train_mod  # noqa: E402
 from dslam.learn.windows import WindowSet, epoch_plan, make_windows  # noqa: E402
+from helpers_sim import learn_config_text  # noqa: E402
 
 EPOCHS = 4
-CONFIG = """
-base: BASE
-name: learn_test
-sim: {seed: 0, duration_s: 20.0, steer_bias_deg: 2.0, speed_scale_error: 0.05}
-assoc: {mode: known}
-filter: {capacity: 16, dtype: float64}
-net: {motion: true, affine: physical, residual: false, learn_noise: false}
-loss: {pose: 1.0, heading: 10.0}
-train: {seed: 0, epochs: EPOCHS, lr: 0.02, lr_schedule: cosine, window: 200, batch_size: 2,
-        patience: 100, val_fraction: 0.25}
-output: {plots: false}
-"""
 
 
 @pytest.fixture(scope="module")
 def cfg_path(tmp_path_factory):
-    import os
     p = tmp_path_factory.mktemp("learn_cfg") / "learn.yaml"
-    p.write_text(CONFIG.replace("BASE", os.path.abspath("configs/sim.yaml")).replace("EPOCHS", str(EPOCHS)))
+    p.write_text(learn_config_text("learn_test", EPOCHS))
     return str(p)
 
 

@@ -24,20 +24,9 @@ from dslam.learn import checkpoint as ckpt  # noqa: E402
 from dslam.learn import cli as learn_cli  # noqa: E402
 from dslam.learn import train as train_mod  # noqa: E402
 from dslam.learn.watchdog import EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
+from helpers_sim import learn_config_text  # noqa: E402
 
-STALL_S = 30.0                 # well above the compile time of this small config (~5 s)
-CONFIG = """
-base: BASE
-name: watchdog_test
-sim: {seed: 0, duration_s: 20.0, steer_bias_deg: 2.0, speed_scale_error: 0.05}
-assoc: {mode: known}
-filter: {capacity: 16, dtype: float64}
-net: {motion: true, affine: physical, residual: false, learn_noise: false}
-loss: {pose: 1.0, heading: 10.0}
-train: {seed: 0, epochs: 3, lr: 0.02, lr_schedule: cosine, window: 200, batch_size: 2,
-        patience: 100, val_fraction: 0.25}
-output: {plots: false}
-"""
+STALL_S = 20.0                 # 4x the compile time of this small config (~5 s)
 # A child `dslam train` whose N-th validation run sleeps (once: a marker file records it).
 HANGING_CHILD = textwrap.dedent("""
     import os, sys, time
@@ -101,7 +90,7 @@ def _history(path):
 
 def test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly(tmp_path, monkeypatch, capsys):
     cfg_path = tmp_path / "wd.yaml"
-    cfg_path.write_text(CONFIG.replace("BASE", os.path.abspath("configs/sim.yaml")))
+    cfg_path.write_text(learn_config_text("watchdog_test", 3))
     ref = train_mod.train(load_config(str(cfg_path)), out_dir=tmp_path / "ref", log=lambda *a: None)
     out = tmp_path / "run"
     script = tmp_path / "hang.py"
