@@ -9,7 +9,11 @@
 # scripts/sweep_select.py -> results/carpark_learned_select.md) keeps lr 0.003 and width 16;
 # the seed is the one with the lowest validation loss of the three (as on UTIAS). A 2 x 2 sweep of
 # filter.iterations x net.hetero (configs/sweeps/carpark_filter_select.yaml -> results/carpark_filter_select.md)
-# adds the heteroscedastic noise net (the iterated EKF lost).
+# adds the heteroscedastic noise net (the iterated EKF lost). The innovation NLL beside the pose loss
+# (configs/sweeps/carpark_innov_select.yaml -> results/carpark_innov_select.md: weights 0 / 0.1 / 1, every
+# run scored with the weights pose 1, nll 0.05) adds loss.innovation_nll 0.1 (-0.0597 +- 0.0075 against
+# -0.0583 +- 0.0023 without: inside the seeds' spread; the rule fixed before the run was "a weight that
+# beats 0"), and its seed 2 (lowest of its three).
 #   DSLAM_DATA=... dslam train configs/carpark_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/carpark_learned.yaml \
 #       --checkpoint results/carpark_learned/checkpoint.eqx --data carpark
@@ -33,9 +37,9 @@ loss:
   heading: 0.0
   landmark: 0.0                # the beacons are evaluation only
   nll: 0.05
-  innovation_nll: 0.0
+  innovation_nll: 0.1          # the laser observations' likelihood (no ground truth; see above)
 train:
-  seed: 2                      # lowest validation loss of seeds 0-2 (results/carpark_learned_select.md)
+  seed: 2                      # lowest validation loss of seeds 0-2 (results/carpark_innov_select.md)
   epochs: 40
   lr: 0.003
   lr_schedule: cosine

@@ -1,13 +1,19 @@
 """Choose a configuration from a training sweep by its validation loss, averaged over seeds.
 
     python scripts/sweep_select.py results/carpark_learned_select \
-        [--seed-key train.seed] [--metric train_best_loss] [--out results/carpark_learned_select.md]
+        [--seed-key train.seed] [--metric train_best_loss] [--terms pose=1,nll=0.05]
+        [--out results/carpark_learned_select.md]
 
 Reads the sweep's ``points.csv`` (``dslam sweep`` of learning keys: every point is a training
 run) and groups the points by every swept key except the seed key. Each group's score is the
 mean of ``--metric`` (lower is better) over its seeds; a group with a failed or missing seed
 is not eligible. Writes a table of the groups, best first, and the selection: the best group
 and, within it, the seed with the lowest metric.
+
+``--terms NAME=W,...``: when the swept keys change the loss weights, the runs' own validation
+losses are not comparable. The metric is then recomputed for every run from its
+``runs/pNNNNN/train_summary.json``: the sum of W times the validation term ``val_NAME`` at the
+epoch the run kept (its ``best_epoch``), i.e. every run scored with the same weights.
 
 Only the ranking metric is read and shown. The sweep's other columns (map, ATE) come from
 evaluating each run on its ``data.spec``, which for the car park is the whole log, test part
@@ -34,6 +40,41 @@ def load_points(sweep_dir: Path) -> tuple[list[dict], list[str]]:
         rows = list(csv.DictReader(fh))
     spec = yaml.safe_load((sweep_dir / "sweep.yaml").read_text())
     return rows, list(spec["params"])
+
+
+def parse_terms(text: str) -> dict:
+    """``"pose=1,nll=0.05"`` -> ``{"pose": 1.0, "nll": 0.05}``."""
+    out = {}
+    for part in text.split(","):
+        name, sep, w = part.partition("=")
+        try:
+            out[name.strip()] = float(w)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise SystemExit(f"sweep_select: --terms: '{part}' is not NAME=WEIGHT (e.g. pose=1,nll=0.05)")
+    return out
+
+
+def add_term_metric(rows: list[dict], sweep_dir: Path, terms: dict) -> str:
+    """Add to every ok row the metric ``sum_k w_k * val_k`` at its kept epoch (see the module
+    docstring); returns the metric's name."""
+    import json
+    name = "val(" + ", ".join(f"{k}={w:g}" for k, w in terms.items()) + ")"
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        path = sweep_dir / "runs" / f"p{int(r['point']):05d}" / "train_summary.json"
+        if not path.exists():
+            raise SystemExit(f"sweep_select: --terms needs {path} (the run's train summary)")
+        s = json.loads(path.read_text())
+        row = s["history"][int(s["best_epoch"]) - 1]
+        missing = [k for k in terms if f"val_{k}" not in row]
+        if missing:
+            raise SystemExit(f"sweep_select: {path}: no validation term(s) {', '.join('val_' + k for k in missing)} "
+                             f"in its history (terms there: {', '.join(k for k in row if k.startswith('val_'))})")
+        r[name] = sum(w * float(row[f"val_{k}"]) for k, w in terms.items())
+    return name
 
 
 def rank(rows: list[dict], keys: list[str], seed_key: str, metric: str) -> list[dict]:
@@ -81,13 +122,16 @@ def main(argv=None) -> int:
     ap.add_argument("sweep_dir")
     ap.add_argument("--seed-key", default="train.seed")
     ap.add_argument("--metric", default="train_best_loss")
+    ap.add_argument("--terms", default=None, metavar="NAME=W,...",
+                    help="score every run by sum W * val_NAME at its kept epoch instead of --metric")
     ap.add_argument("--out", default=None, help="markdown report (default: print only)")
     args = ap.parse_args(argv)
     from dslam.io import write_text
     sweep_dir = Path(args.sweep_dir)
     rows, keys = load_points(sweep_dir)
-    ranked = rank(rows, keys, args.seed_key, args.metric)
-    text = report(ranked, sweep_dir, args.metric, args.seed_key,
+    metric = args.metric if args.terms is None else add_term_metric(rows, sweep_dir, parse_terms(args.terms))
+    ranked = rank(rows, keys, args.seed_key, metric)
+    text = report(ranked, sweep_dir, metric, args.seed_key,
                   "python scripts/sweep_select.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print(text)
     if args.out:

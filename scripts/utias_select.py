@@ -38,7 +38,7 @@ TEST = "utias/MRCLAM_Dataset1/Robot5"
 
 
 def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
-               hetero=False, iterate_when=None, ema=0.0) -> list:
+               hetero=False, iterate_when=None, ema=0.0, carry=False) -> list:
     """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
     ``net.hetero``) is always spelled out, so that a candidate does not change when CONFIG's
     own choice does (finished runs are reused only if their config is unchanged)."""
@@ -49,6 +49,7 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
     ov += ["train.val_windows=true"] if val_windows else []
     ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]   # factor 1 fixed beforehand, not tuned
     ov += [f"train.ema_decay={ema}"] if ema else []
+    ov += ["train.carry_state=true"] if carry else []
     return ov + [f"net.hetero={str(hetero).lower()}"]
 
 
@@ -67,6 +68,7 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
     "nll0.05+fej+it3+defer+hetero": dict(nll=0.05, fej=True, iterations=3, iterate_when=1.0, defer=True,
                                          hetero=True),
     "nll0.05+fej+defer+hetero+ema": dict(nll=0.05, fej=True, defer=True, hetero=True, ema=0.95),
+    "nll0.05+fej+defer+hetero+carry": dict(nll=0.05, fej=True, defer=True, hetero=True, carry=True),
 }
 #: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
 #: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),
@@ -74,7 +76,9 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
 #: heading is poorly known, ``filter.iterate_when`` with deferral's factor 1), deferred landmark initialisation
 #: (``+defer``) and the heteroscedastic noise net (``+hetero``); the rest the standard EKF. ``+ema``: robot 4
 #: validates (and checkpoint.eqx keeps) the running average of the parameters (``train.ema_decay`` 0.95, about
-#: the 19 steps of one epoch), against robot 4's epoch-to-epoch jumps.
+#: the 19 steps of one epoch), against robot 4's epoch-to-epoch jumps. ``+carry``: each training robot is run
+#: whole, its windows in order with the filter state carried over (``train.carry_state``), as robots 4 and 5
+#: are evaluated, instead of 60 s windows that restart at the Vicon pose with an empty map.
 CANDIDATES = {n: _overrides(**kw) for n, kw in _VARIANTS.items()}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")

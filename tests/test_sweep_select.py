@@ -46,3 +46,38 @@ def test_report_never_shows_the_test_columns(sel, tmp_path):
     assert "0.1234" not in text and "0.6543" not in text and "ate_rmse_m" not in text
     with pytest.raises(SystemExit, match="not a swept key"):
         sel.main([str(d), "--seed-key", "sim.seed"])
+
+
+def test_terms_rescore_every_run_with_the_same_weights_at_its_kept_epoch(sel, tmp_path):
+    """--terms: runs trained with other loss weights are scored by sum w * val_term at the epoch
+    each kept (best_epoch), not by their own (incomparable) validation losses."""
+    import json
+    d = tmp_path / "sw"
+    rows = [dict(_row(w, s, own), point=str(i)) for i, (w, s, own) in
+            enumerate([("0.0", "0", "-0.1"), ("0.0", "1", "-0.1"), ("1.0", "0", "-9"), ("1.0", "1", "-9")])]
+    # (val_pose, val_nll) per epoch; best_epoch picks one of them
+    hist = {0: ([(0.5, 0.0), (0.02, -1.0)], 2), 1: ([(0.04, -1.0), (0.9, 0.0)], 1),    # 0.0 group: -0.03, -0.01
+            2: ([(0.03, 0.0), (0.01, 0.0)], 1), 3: ([(0.01, 2.0), (0.5, 0.0)], 1)}     # 1.0 group: 0.03, 0.11
+    for i, (h, best) in hist.items():
+        run = d / "runs" / f"p{i:05d}"
+        run.mkdir(parents=True)
+        (run / "train_summary.json").write_text(json.dumps(
+            {"best_epoch": best, "history": [{"epoch": e + 1, "val_pose": p, "val_nll": n, "val_loss": -9.0}
+                                             for e, (p, n) in enumerate(h)]}))
+    rows = [dict(r, **{"loss.innovation_nll": r.pop("train.lr")}) for r in rows]
+    with open(d / "points.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (d / "sweep.yaml").write_text("params:\n  loss.innovation_nll: [0.0, 1.0]\n  train.seed: [0, 1]\n")
+    out = tmp_path / "sel.md"
+    assert sel.main([str(d), "--terms", "pose=1,nll=0.05", "--out", str(out)]) == 0
+    text = out.read_text()
+    # by their own losses the 1.0 group (-9) would win; rescored, 0.0 does (-0.02 against 0.07)
+    assert "| 0.0 **(selected)** | -0.0200 ± 0.0100 | -0.0300 / -0.0100 |" in text, text
+    assert "| 1.0 | 0.0700 ± 0.0400 | 0.0300 / 0.1100 |" in text, text
+    assert "`train.seed=0`" in text.splitlines()[-1]
+    with pytest.raises(SystemExit, match="val_heading"):
+        sel.main([str(d), "--terms", "pose=1,heading=1"])
+    with pytest.raises(SystemExit, match="NAME=WEIGHT"):
+        sel.main([str(d), "--terms", "pose"])

@@ -1,7 +1,7 @@
 # Car park, trained through the filter: validating and keeping a running average of the
 # parameters (train.ema_decay) instead of the raw parameters of one epoch. The validation loss
-# of configs/carpark_learned.yaml jumps 2-3x between neighbouring epochs late in training
-# (results/carpark_learned/train_log.csv: val_pose 0.009-0.065 over epochs 16-33 at a small
+# of configs/carpark_learned.yaml (as it was then) jumps 2-3x between neighbouring epochs late in training
+# (its results/carpark_learned/train_log.csv: val_pose 0.009-0.065 over epochs 16-33 at a small
 # learning rate), so early stopping picks one epoch of a noisy curve. Each point is a training
 # run of configs/carpark_learned.yaml (GPS-only supervision, train on 0-55 % of the log,
 # validate on 55-70 %; the last 30 % and the surveyed beacons are never used), x 3 seeds.
@@ -15,6 +15,7 @@ name: carpark_ema_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - loss.innovation_nll=0.0   # as the base config was when this ran (results/carpark_ema_select/base_config.yaml)
 method: grid
 params:
   train.ema_decay: [0.0, 0.5, 0.8, 0.9]

@@ -12,6 +12,7 @@ name: carpark_filter_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - loss.innovation_nll=0.0   # as the base config was when this ran (results/carpark_filter_select/base_config.yaml)
 method: grid
 params:
   filter.iterations: [1, 3]

@@ -15,6 +15,7 @@ name: carpark_heading_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - loss.innovation_nll=0.0   # as the base config was when this ran (results/carpark_heading_select/base_config.yaml)
 method: grid
 params:
   data.heading_method: [odometry, fit]

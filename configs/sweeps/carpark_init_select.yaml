@@ -23,6 +23,7 @@ name: carpark_init_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - loss.innovation_nll=0.0   # as the base config was when this ran (results/carpark_init_select/base_config.yaml)
 method: grid
 params:
   noise.init_std: [[0.1, 0.1, 15.0], [0.05, 0.05, 2.0], [0.05, 0.05, 0.5]]

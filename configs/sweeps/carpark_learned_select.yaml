@@ -8,6 +8,8 @@ name: carpark_learned_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - net.hetero=false
+  - loss.innovation_nll=0.0   # as the base config was when this ran (results/carpark_learned_select/base_config.yaml)
 method: grid
 params:
   train.lr: [0.001, 0.003, 0.01]

@@ -13,6 +13,7 @@ name: carpark_recipe_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - loss.innovation_nll=0.0   # as the base config was when this ran (results/carpark_recipe_select/base_config.yaml)
 method: grid
 params:
   train.lr: [0.001, 0.003]

@@ -1,10 +1,11 @@
-# dslam config, config_hash: 4cc0f8c0952d
+# dslam config, config_hash: 40050a16f6e8
 name: carpark_learned
 data:
   spec: carpark
   max_time_s: null
   initial_heading_deg: null
   heading_from_gps_s: 1.0
+  heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
   drop_repeats_s: null
@@ -75,7 +76,7 @@ loss:
   heading: 0.0
   landmark: 0.0
   nll: 0.05
-  innovation_nll: 0.0
+  innovation_nll: 0.1
 train:
   seed: 2
   epochs: 40
@@ -94,8 +95,11 @@ train:
   train_fraction: 0.55
   val_fraction: 0.15
   test_fraction: 0.3
+  ema_decay: 0.0
   freeze_association: false
   group: true
+  init_checkpoint: null
+  freeze: []
 output:
   root: results
   plots: true
