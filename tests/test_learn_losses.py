@@ -211,3 +211,50 @@ def test_loss_values_by_hand():
 @pytest.mark.parametrize("term", ["pose", "nll"])
 def test_iterated_ekf_loss_gradient_matches_finite_differences(problem_iekf, term):
     _check_fd(problem_iekf, term)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4])
+def test_gauss_nll_written_out_equals_the_lapack_cholesky(k):
+    """_gauss_nll (the Cholesky written out entry by entry) equals NumPy's Gaussian NLL and
+    the LAPACK-based formula it replaced, in value and gradient, on random covariances
+    from near-singular to well conditioned."""
+    rng = np.random.default_rng(k)
+    A = rng.normal(size=(64, k, k))
+    P = A @ np.swapaxes(A, 1, 2) + np.logspace(-8, 1, 64)[:, None, None] * np.eye(k)
+    e = rng.normal(size=(64, k))
+    want = np.array([0.5 * (x @ np.linalg.solve(S, x) + np.linalg.slogdet(S)[1] + k * L.LOG_2PI)
+                     for x, S in zip(e, P)])
+    got = np.asarray(L._gauss_nll(jnp.asarray(e), jnp.asarray(P)))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+
+    def lapack(e, P):
+        C = jnp.linalg.cholesky(P)
+        y = jax.scipy.linalg.solve_triangular(C, e[..., None], lower=True)[..., 0]
+        return 0.5 * (jnp.sum(y ** 2, -1) + 2 * jnp.sum(jnp.log(jnp.diagonal(C, axis1=-2, axis2=-1)), -1)
+                      + k * L.LOG_2PI)
+
+    well = slice(32, None)                       # gradients where the conditioning allows 1e-9
+    f_new = lambda e, P: jnp.sum(L._gauss_nll(e, P))  # noqa: E731
+    f_old = lambda e, P: jnp.sum(lapack(e, P))  # noqa: E731
+    for arg in (0, 1):
+        g_new = jax.grad(f_new, arg)(jnp.asarray(e[well]), jnp.asarray(P[well]))
+        g_old = jax.grad(f_old, arg)(jnp.asarray(e[well]), jnp.asarray(P[well]))
+        if arg == 1:   # the written-out factor reads the lower triangle only: compare symmetrised
+            g_new, g_old = (g + jnp.swapaxes(g, -1, -2) for g in (g_new, g_old))
+        np.testing.assert_allclose(np.asarray(g_new), np.asarray(g_old), rtol=1e-8, atol=1e-10)
+
+
+def test_training_step_calls_no_lapack_except_the_deferral_cholesky():
+    """The deadlock of the README's Known problems: LAPACK kernels that split their batch
+    over XLA's CPU thread pool, two at a time. The losses call none; the only LAPACK call
+    left in a training step is deferral's Cholesky in the forward filter (no gradient)."""
+    import re
+    for extra, allowed in (((), set()), (("assoc.defer_new=1.0",), {"lapack_dpotrf_ffi"})):
+        p = _problem(list(extra))
+        w = jnp.ones(len(L.TERMS))
+        hlo = jax.jit(lambda tr: eqx.filter_grad(lambda t: p["loss"].__wrapped__(t, w))(tr)).lower(
+            p["trainable"]).as_text()
+        calls = set(re.findall(r'custom_call_target\s*=\s*"([^"]+)"', hlo)) | set(
+            re.findall(r'stablehlo\.custom_call @(\w+)', hlo))
+        lapack = {c for c in calls if "lapack" in c or "potrf" in c or "trsm" in c or "getrf" in c}
+        assert lapack == allowed, (extra, sorted(calls))

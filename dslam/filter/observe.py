@@ -70,7 +70,8 @@ def poorly_linearised(P, active, z, R, factor):
     known and waiting would map nothing more. ``R``: (2, 2). Used to defer a new landmark
     (``assoc.defer_new``) and to iterate an update (``filter.iterate_when``).
     """
-    var = relative_heading_var(P, active)
+    # a yes/no decision: no gradient, and so no LAPACK solves of the Cholesky's VJP in the backward pass
+    var = relative_heading_var(lax.stop_gradient(P), active)
     return (jnp.sum(active) >= 2) & (2.0 * z[0] * var > factor * jnp.sqrt(R[0, 0]))
 
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -90,12 +89,28 @@ def landmark_term(final, truth: Truth, mode: str):
 
 
 def _gauss_nll(e, P):
-    """0.5 (e^T P^-1 e + log det P + k log 2 pi) for e (..., k), P (..., k, k)."""
+    """0.5 (e^T P^-1 e + log det P + k log 2 pi) for e (..., k), P (..., k, k), small k.
+
+    The Cholesky factor and the forward substitution are written out entry by entry
+    (elementwise array operations over the batch), not ``jnp.linalg.cholesky`` /
+    ``solve_triangular``: those are LAPACK calls that split a batch over XLA's CPU
+    thread pool and wait for it, and two of them running side by side (the 3-D and the
+    2-D NLL below) have deadlocked that pool (README, Known problems). Same algorithm, so
+    the same numbers to rounding (tests/test_learn_losses.py)."""
     k = e.shape[-1]
-    L = jnp.linalg.cholesky(P)
-    y = jax.scipy.linalg.solve_triangular(L, e[..., None], lower=True)[..., 0]
-    logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
-    return 0.5 * (jnp.sum(y ** 2, axis=-1) + logdet + k * LOG_2PI)
+    if k > 4:
+        raise ValueError(f"_gauss_nll: written out for k <= 4, got k = {k}")
+    L = [[None] * k for _ in range(k)]
+    logdet = 0.0
+    y = []
+    for j in range(k):
+        d = P[..., j, j] - sum(L[j][m] ** 2 for m in range(j))
+        L[j][j] = jnp.sqrt(d)
+        logdet = logdet + jnp.log(d)
+        for i in range(j + 1, k):
+            L[i][j] = (P[..., i, j] - sum(L[i][m] * L[j][m] for m in range(j))) / L[j][j]
+        y.append((e[..., j] - sum(L[j][m] * y[m] for m in range(j))) / L[j][j])
+    return 0.5 * (sum(v ** 2 for v in y) + logdet + k * LOG_2PI)
 
 
 def pose_nll_term(pose, pose_cov, truth: Truth):
