@@ -193,6 +193,10 @@ def main(argv=None) -> int:
         if missing:
             lines += ["", "Not run: " + ", ".join(missing) + " — these trainings hung inside XLA (every thread "
                       "asleep, 0 % CPU) and were killed; see README 'Known problems'."]
+        if name == "carpark":
+            lines += ["", "Car-park rows train with the config's loss (GPS pose, pose NLL 0.05, innovation NLL 0.1: "
+                      "`configs/carpark_learned.yaml`) and, like every row here, without its heteroscedastic "
+                      "noise (`net.hetero`); the config itself and its seeds are in the README's results table."]
         if name == "utias":
             lines += ["", "UTIAS rows here train 4 epochs (time) and all read the data as "
                       "`configs/utias_learned.yaml` does (stale repeats dropped; the baseline row is the hand-tuned "

@@ -37,8 +37,8 @@ def _train_parser(sub, add_common):
                    help="stop after N epochs of this invocation (resume later with --resume)")
     p.add_argument("--stall-timeout", type=float, default=900.0, metavar="S",
                    help="stop (exit status 75) when no training step or validation run has finished for S "
-                        "seconds: the intermittent XLA CPU hang of the README's Known problems (0 = never; "
-                        "default 900)")
+                        "seconds, a guard against hangs such as the XLA CPU deadlock in the README's Known "
+                        "problems (0 = never; default 900; must exceed the first step's compile time)")
     p.add_argument("--restarts", type=int, default=0, metavar="N",
                    help="run the training in a child process and restart it with --resume when it stalls, at "
                         "most N times (the resumed run gives the same numbers as an uninterrupted one)")

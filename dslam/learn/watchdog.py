@@ -1,5 +1,6 @@
 """Stalled-training detection for ``dslam train`` (README, Known problems: long CPU
-trainings intermittently hang inside XLA with every thread asleep).
+trainings hung inside XLA with every thread asleep, a deadlock of its thread pool whose
+cause is removed; this guards against that and any other hang).
 
 The training loop calls ``beat(what)`` at every optimiser step and around every
 validation run. Two ways to act on a stall (no beat for ``timeout_s`` seconds):
@@ -55,9 +56,9 @@ class Heartbeat:
 
 
 def stall_message(timeout_s: float, what: str, resume_hint: str) -> str:
-    return (f"dslam train: stalled: no training progress for {timeout_s:.0f} s (last: {what}). This is the "
-            f"intermittent XLA CPU hang of the README's Known problems; the checkpoints written so far are "
-            f"intact. {resume_hint}")
+    return (f"dslam train: stalled: no training progress for {timeout_s:.0f} s (last: {what}), like the XLA "
+            f"CPU deadlock in the README's Known problems; the checkpoints written so far are intact. "
+            f"{resume_hint}")
 
 
 class Watchdog:
