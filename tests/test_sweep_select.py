@@ -19,6 +19,16 @@ def _row(lr, seed, val, status="ok", ate="9.9"):
             "train_best_loss": val, "ate_rmse_m": ate}
 
 
+def _write_sweep(d, rows, sweep_yaml):
+    """A sweep folder's points.csv (``rows``) and sweep.yaml."""
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / "points.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (d / "sweep.yaml").write_text(sweep_yaml)
+
+
 def test_mean_over_seeds_decides_and_a_failed_seed_disqualifies(sel):
     rows = [_row("0.01", "0", "-0.10"), _row("0.01", "1", "0.20"),          # mean 0.05
             _row("0.003", "0", "-0.02"), _row("0.003", "1", "-0.01"),       # mean -0.015: selected
@@ -33,11 +43,7 @@ def test_report_never_shows_the_test_columns(sel, tmp_path):
     d = tmp_path / "sw"
     d.mkdir()
     rows = [_row("0.01", "0", "-0.1", ate="0.123456"), _row("0.01", "1", "-0.2", ate="0.654321")]
-    with open(d / "points.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (d / "sweep.yaml").write_text("params:\n  train.lr: [0.01]\n  train.seed: [0, 1]\n")
+    _write_sweep(d, rows, "params:\n  train.lr: [0.01]\n  train.seed: [0, 1]\n")
     out = tmp_path / "sel.md"
     assert sel.main([str(d), "--out", str(out)]) == 0
     text = out.read_text()
@@ -65,11 +71,7 @@ def test_terms_rescore_every_run_with_the_same_weights_at_its_kept_epoch(sel, tm
             {"best_epoch": best, "history": [{"epoch": e + 1, "val_pose": p, "val_nll": n, "val_loss": -9.0}
                                              for e, (p, n) in enumerate(h)]}))
     rows = [dict(r, **{"loss.innovation_nll": r.pop("train.lr")}) for r in rows]
-    with open(d / "points.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (d / "sweep.yaml").write_text("params:\n  loss.innovation_nll: [0.0, 1.0]\n  train.seed: [0, 1]\n")
+    _write_sweep(d, rows, "params:\n  loss.innovation_nll: [0.0, 1.0]\n  train.seed: [0, 1]\n")
     out = tmp_path / "sel.md"
     assert sel.main([str(d), "--terms", "pose=1,nll=0.05", "--out", str(out)]) == 0
     text = out.read_text()
