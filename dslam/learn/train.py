@@ -669,7 +669,8 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         for b, (idx, reinit, reset) in enumerate(plan):
             if reset or carry is None:
                 carry = zero_carry(setup, eqx.combine(trainable, static))
-            beat(f"epoch {epoch}, window {b + 1} of {len(plan)}{' (compiling)' if step == 0 else ''}")
+            beat(f"epoch {epoch}, window {b + 1} of {len(plan)}"
+                 f"{' (compiling)' if n_this_call == 0 and b == 0 else ''}")
             batch = make_batch(setup, idx, reinit)
             lr = jnp.asarray(float(sched(step)), setup.dtype)
             new_tr, new_opt, loss, terms, parts, finals, gnorm, ok = train_step(
