@@ -55,6 +55,15 @@ def write_json(path, obj) -> None:
     write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
 
 
+def write_report(md_path, lines: list, data) -> Path:
+    """A results report: the markdown ``lines`` at ``md_path`` and ``data`` as JSON beside it
+    (the same name, ``.json``); returns the JSON path."""
+    md_path = Path(md_path)
+    write_text(md_path, "\n".join(lines) + "\n")
+    write_json(md_path.with_suffix(".json"), data)
+    return md_path.with_suffix(".json")
+
+
 def write_npz(path, **arrays) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})

@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     import jax
     jax.config.update("jax_enable_x64", True)
     from dslam.config import config_hash, load_config
-    from dslam.io import write_json, write_text
+    from dslam.io import write_report
     from dslam.learn.train import train
 
     rows = []
@@ -94,8 +94,7 @@ def main(argv=None) -> int:
     lines += ["", f"Both within 10 %: **{ok}/{len(rows)}** draws. Relative error, worst: bias "
                   f"{100 * max(be):.1f} %, scale {100 * max(se):.1f} %; median: bias {100 * float(np.median(be)):.1f} %, "
                   f"scale {100 * float(np.median(se)):.1f} %."]
-    write_text(args.out, "\n".join(lines) + "\n")
-    write_json(Path(args.out).with_suffix(".json"), rows)
+    write_report(args.out, lines, rows)
     print(f"[sim_recovery] {ok}/{len(rows)} draws within 10 %; wrote {args.out}")
     return 0
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -74,7 +73,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from dslam.config import config_hash, load_config
     from dslam.experiments.run import load_data
-    from dslam.io import write_json, write_text
+    from dslam.io import write_report
     from dslam.learn.train import eval_model
 
     shifts = [SHIFTS[i] for i in args.shifts] if args.shifts is not None else list(SHIFTS)
@@ -108,8 +107,7 @@ def main(argv=None) -> int:
         lines.append(f"| {row['robot']} | {row['shift']} | {f(lr['ate_rmse_m'])} | {f(lr['ate_aligned_rmse_m'])} | "
                      f"{lr['nees_mean']:.1f} | {f(b['ate_rmse_m'])} | {f(b['ate_aligned_rmse_m'])} | "
                      f"{lr['ate_aligned_rmse_m'] / b['ate_aligned_rmse_m']:.2f} (aligned) |")
-    write_text(args.out, "\n".join(lines) + "\n")
-    write_json(Path(args.out).with_suffix(".json"), rows)
+    write_report(args.out, lines, rows)
     print(f"[shift] wrote {args.out}")
     return 0
 

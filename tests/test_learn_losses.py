@@ -226,6 +226,12 @@ def test_gauss_nll_written_out_equals_the_lapack_cholesky(k):
                      for x, S in zip(e, P)])
     got = np.asarray(L._gauss_nll(jnp.asarray(e), jnp.asarray(P)))
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    # the leading m components from the same factorisation: the NLL under the leading block
+    y, log_d = L._whiten(jnp.asarray(e), jnp.asarray(P))
+    for m in range(1, k):
+        lead = np.array([0.5 * (x[:m] @ np.linalg.solve(S[:m, :m], x[:m]) + np.linalg.slogdet(S[:m, :m])[1]
+                                + m * L.LOG_2PI) for x, S in zip(e, P)])
+        np.testing.assert_allclose(np.asarray(L._nll_of(y, log_d, m)), lead, rtol=1e-9, atol=1e-9)
 
     def lapack(e, P):
         C = jnp.linalg.cholesky(P)

@@ -56,7 +56,7 @@ def test_watchdog_fires_once_after_silence_and_not_while_beating():
         assert got == [] and not wd.fired
         time.sleep(1.0)
     assert len(got) == 1 and wd.fired
-    assert "epoch 7, window 2 of 5" in got[0] and "0 s" not in got[0][:40] and "HINT" in got[0]
+    assert "no training progress for 0.3 s" in got[0] and "epoch 7, window 2 of 5" in got[0] and "HINT" in got[0]
 
 
 def test_supervise_kills_a_silent_child_and_restarts_it(tmp_path):
@@ -80,6 +80,11 @@ def test_supervise_kills_a_silent_child_and_restarts_it(tmp_path):
                    restarts=1, timeout_s=30.0, can_resume=lambda: False, heartbeat_path=str(tmp_path / "b2"),
                    log=logs.append, poll_s=0.05)
     assert rc == EXIT_STALLED and seen == [False, False] and "no restarts left" in logs[-1]
+    seen.clear()                                    # a run started with --resume resumes the first time too
+    rc = supervise(lambda r, hb: seen.append(r) or [sys.executable, "-c", "pass"], restarts=1, timeout_s=30.0,
+                   can_resume=lambda: False, heartbeat_path=str(tmp_path / "b3"), log=logs.append, poll_s=0.05,
+                   resume=True)
+    assert rc == 0 and seen == [True]
 
 
 def _history(path):

@@ -128,14 +128,9 @@ def _supervised(args, cfg) -> int:
         return 2
     last = _run_dir(args, cfg) / LAST
     with tempfile.TemporaryDirectory(prefix="dslam_heartbeat_") as tmp:
-        first = [args.resume]
-
-        def argv(resume: bool, hb: str) -> list:
-            r = first.pop() if first else resume
-            return _child_argv(args, r, hb)
-
-        return supervise(argv, args.restarts, args.stall_timeout, last.exists, str(Path(tmp) / "beat"),
-                         log=lambda m: print(m, file=sys.stderr, flush=True))
+        return supervise(lambda resume, hb: _child_argv(args, resume, hb), args.restarts, args.stall_timeout,
+                         last.exists, str(Path(tmp) / "beat"), log=lambda m: print(m, file=sys.stderr, flush=True),
+                         resume=args.resume)
 
 
 def cmd_eval(args) -> int:

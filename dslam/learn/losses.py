@@ -88,29 +88,40 @@ def landmark_term(final, truth: Truth, mode: str):
     return _safe_sum(err, use), jnp.sum(use).astype(dtype)
 
 
-def _gauss_nll(e, P):
-    """0.5 (e^T P^-1 e + log det P + k log 2 pi) for e (..., k), P (..., k, k), small k.
+def _whiten(e, P) -> tuple:
+    """``(y, log_d)`` for e (..., k), P (..., k, k), small k: lists of k arrays (...,) with
+    ``L y = e`` and ``log_d[j] = log L_jj^2``, L the Cholesky factor of P. The leading m
+    entries of both lists are those of the leading m x m block of P (:func:`_nll_of`).
 
-    The Cholesky factor and the forward substitution are written out entry by entry
-    (elementwise array operations over the batch), not ``jnp.linalg.cholesky`` /
-    ``solve_triangular``: those are LAPACK calls that split a batch over XLA's CPU
-    thread pool and wait for it, and two of them running side by side (the 3-D and the
-    2-D NLL below) have deadlocked that pool (README, Known problems). Same algorithm, so
-    the same numbers to rounding (tests/test_learn_losses.py)."""
+    The factor and the forward substitution are written out entry by entry (elementwise
+    array operations over the batch), not ``jnp.linalg.cholesky`` / ``solve_triangular``:
+    those are LAPACK calls that split a batch over XLA's CPU thread pool and wait for it,
+    and two of them running side by side have deadlocked that pool (README, Known
+    problems). Same algorithm, so the same numbers to rounding (tests/test_learn_losses.py)."""
     k = e.shape[-1]
     if k > 4:
-        raise ValueError(f"_gauss_nll: written out for k <= 4, got k = {k}")
+        raise ValueError(f"_whiten: written out for k <= 4, got k = {k}")
     L = [[None] * k for _ in range(k)]
-    logdet = 0.0
-    y = []
+    y, log_d = [], []
     for j in range(k):
         d = P[..., j, j] - sum(L[j][m] ** 2 for m in range(j))
         L[j][j] = jnp.sqrt(d)
-        logdet = logdet + jnp.log(d)
+        log_d.append(jnp.log(d))
         for i in range(j + 1, k):
             L[i][j] = (P[..., i, j] - sum(L[i][m] * L[j][m] for m in range(j))) / L[j][j]
         y.append((e[..., j] - sum(L[j][m] * y[m] for m in range(j))) / L[j][j])
-    return 0.5 * (sum(v ** 2 for v in y) + logdet + k * LOG_2PI)
+    return y, log_d
+
+
+def _nll_of(y, log_d, m: int):
+    """Gaussian NLL of the first ``m`` components from :func:`_whiten`'s output."""
+    return 0.5 * (sum(v ** 2 for v in y[:m]) + sum(log_d[:m]) + m * LOG_2PI)
+
+
+def _gauss_nll(e, P):
+    """0.5 (e^T P^-1 e + log det P + k log 2 pi) for e (..., k), P (..., k, k), small k."""
+    y, log_d = _whiten(e, P)
+    return _nll_of(y, log_d, e.shape[-1])
 
 
 def pose_nll_term(pose, pose_cov, truth: Truth):
@@ -125,10 +136,9 @@ def pose_nll_term(pose, pose_cov, truth: Truth):
     # masked rows: a harmless stand-in, so no NaN reaches the gradient through where()
     P = jnp.where(pm[:, None, None], P, eye3)
     e = jnp.where(pm[:, None], e, 0.0)
-    P3 = jnp.where(hm[:, None, None], P, eye3)
-    nll3 = _gauss_nll(jnp.where(hm[:, None], e, 0.0), P3)
-    nll2 = _gauss_nll(e[:, :2], P[:, :2, :2])
-    nll = jnp.where(hm, nll3, nll2)
+    e = e.at[:, 2].set(jnp.where(hm, e[:, 2], 0.0))      # no heading truth: a harmless stand-in
+    y, log_d = _whiten(e, P)                             # one factorisation for the 3-D and 2-D NLL
+    nll = jnp.where(hm, _nll_of(y, log_d, 3), _nll_of(y, log_d, 2))
     return _safe_sum(nll, pm), jnp.sum(pm).astype(dtype)
 
 

@@ -727,7 +727,7 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         if improved:
             ckpt.save(best_path, _header(setup, "best", epoch, step, best, best_epoch, bad, history, stopped,
                                          model), model, None, key)
-        raw = eqx.combine(trainable, static)
+        raw = model if ema is None else eqx.combine(trainable, static)
         ckpt.save(last_path, _header(setup, "last", epoch, step, best, best_epoch, bad, history, stopped, raw),
                   raw, opt_state if ema is None else (opt_state, ema), key)
         write_log(out / "train_log.csv", history)

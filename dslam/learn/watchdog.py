@@ -34,10 +34,9 @@ class Heartbeat:
     """Last sign of life of a training loop: ``beat(what)`` records the time and what was
     being done; with ``path`` it also touches that file (at most once a second)."""
 
-    def __init__(self, path: Optional[str] = None, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, path: Optional[str] = None):
         self.path = None if path is None else Path(path)
-        self.clock = clock
-        self.last = clock()
+        self.last = time.monotonic()
         self.what = "starting"
         self._touched = -1e9
         if self.path is not None:
@@ -45,18 +44,18 @@ class Heartbeat:
             self.path.touch()
 
     def beat(self, what: str) -> None:
-        self.last, self.what = self.clock(), what
+        self.last, self.what = time.monotonic(), what
         if self.path is not None and self.last - self._touched >= 1.0:
             self.path.touch()
             self._touched = self.last
 
     def silent_for(self) -> float:
         """Seconds since the last beat."""
-        return self.clock() - self.last
+        return time.monotonic() - self.last
 
 
 def stall_message(timeout_s: float, what: str, resume_hint: str) -> str:
-    return (f"dslam train: stalled: no training progress for {timeout_s:.0f} s (last: {what}), like the XLA "
+    return (f"dslam train: stalled: no training progress for {timeout_s:g} s (last: {what}), like the XLA "
             f"CPU deadlock in the README's Known problems; the checkpoints written so far are intact. "
             f"{resume_hint}")
 
@@ -101,14 +100,14 @@ def exit_on_stall(message: str) -> None:
 
 def supervise(child_argv: Callable[[bool, str], Sequence[str]], restarts: int, timeout_s: float,
               can_resume: Callable[[], bool], heartbeat_path: str, log: Callable[[str], None] = print,
-              poll_s: float = 1.0) -> int:
-    """Run ``child_argv(resume, heartbeat_path)`` as a child process; kill it when the
-    heartbeat file is older than ``timeout_s`` (or when it exits with :data:`EXIT_STALLED`)
-    and start it again, resuming when ``can_resume()`` (a ``last.eqx`` exists), at most
-    ``restarts`` times. Returns the last child's exit status (:data:`EXIT_STALLED` if the
-    restarts ran out)."""
-    resume = False
-    for attempt in range(restarts + 1):
+              poll_s: float = 1.0, resume: bool = False) -> int:
+    """Run ``child_argv(resume, heartbeat_path)`` as a child process (``resume`` as given
+    the first time); kill it when the heartbeat file is older than ``timeout_s`` (or when it
+    exits with :data:`EXIT_STALLED`) and start it again, resuming when ``can_resume()`` (a
+    ``last.eqx`` exists), at most ``restarts`` times. Returns the last child's exit status
+    (:data:`EXIT_STALLED` if the restarts ran out)."""
+    attempt = 0
+    while True:
         Path(heartbeat_path).touch()
         proc = subprocess.Popen(list(child_argv(resume, heartbeat_path)))
         stalled = False
@@ -131,7 +130,7 @@ def supervise(child_argv: Callable[[bool, str], Sequence[str]], restarts: int, t
             log(f"dslam train: stalled {attempt + 1} time(s), no restarts left (--restarts {restarts}); "
                 f"continue with --resume")
             return EXIT_STALLED
+        attempt += 1
         resume = can_resume()
-        log(f"dslam train: restart {attempt + 1} of {restarts}"
+        log(f"dslam train: restart {attempt} of {restarts}"
             f"{' with --resume (the same numbers as an uninterrupted run)' if resume else ' from the start'}")
-    return EXIT_STALLED  # not reached
