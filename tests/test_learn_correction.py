@@ -134,3 +134,79 @@ def test_trainable_spec_excludes_gates():
     assert spec.correction.u_gain is True
     spec = trainable_spec(model, learn_noise=False)
     assert not any(jax.tree_util.tree_leaves(spec.noise))
+
+
+def _randomise_mlps(corr, key):
+    """Every MLP's last layer random (a trained net), so that its output depends on the input."""
+    for i, name in enumerate(("u_net", "z_net", "q_net", "r_net")):
+        k = jax.random.fold_in(key, i)
+        corr = eqx.tree_at(lambda c: getattr(c, name).layers[-1].weight, corr,
+                           jax.random.normal(k, getattr(corr, name).layers[-1].weight.shape))
+    return corr
+
+
+def test_input_box_is_the_training_range_and_clips_only_outside_it():
+    """net.clip_inputs: the box is the training data's range (every step, every real
+    observation); inside it every MLP part equals the unclipped net; outside it each part
+    gives its value at the box's edge; the affine terms see the raw inputs."""
+    cfg = cfg_with("net.motion=true", "net.measurement=true", "net.hetero=true", "net.residual=true",
+                   "net.clip_inputs=true")
+    seq = load_spec(cfg, "sim")
+    st = seq.steps
+    sc = input_scales([seq])
+    zr = np.asarray(st.z)[np.asarray(st.z_mask)]
+    np.testing.assert_array_equal(sc["u_lo"], np.asarray(st.u).min(axis=0))
+    np.testing.assert_array_equal(sc["u_hi"], np.asarray(st.u).max(axis=0))
+    assert sc["dt_span"] == [float(np.min(st.dt)), float(np.max(st.dt))]
+    assert sc["r_span"] == [float(zr[:, 0].min()), float(zr[:, 0].max())]
+    assert sc["b_span"] == [float(zr[:, 1].min()), float(zr[:, 1].max())]
+    key = jax.random.PRNGKey(5)
+    clipped = _randomise_mlps(make_correction(cfg, sc, key), key)
+    raw = _randomise_mlps(make_correction(cfg_with("net.motion=true", "net.measurement=true", "net.hetero=true",
+                                                   "net.residual=true", "net.clip_inputs=false"), sc, key), key)
+    assert clipped.box is not None and raw.box is None
+    # inside: every training step and observation gives the same numbers
+    idx = np.linspace(0, st.num_steps - 1, 40).astype(int)
+    for k in idx:
+        u, dt = jnp.asarray(st.u[k]), jnp.asarray(st.dt[k])
+        np.testing.assert_array_equal(clipped.corrected_controls(u, dt), raw.corrected_controls(u, dt))
+        np.testing.assert_array_equal(clipped.control_scales(u, dt), raw.control_scales(u, dt))
+    z_in = jnp.asarray(zr[:: max(1, len(zr) // 40)])
+    np.testing.assert_array_equal(clipped.observations(z_in), raw.observations(z_in))
+    np.testing.assert_array_equal(jax.vmap(clipped.meas_scales)(z_in), jax.vmap(raw.meas_scales)(z_in))
+    # outside: the value at the edge (MLP parts), while the affine part follows the raw input
+    hi_u = jnp.asarray(sc["u_hi"]) + jnp.array([1.5, 0.4])
+    dt_hi = sc["dt_span"][1] * 3.0
+    edge_u, edge_dt = jnp.asarray(sc["u_hi"]), jnp.asarray(sc["dt_span"][1])
+    np.testing.assert_array_equal(clipped.control_scales(hi_u, dt_hi), raw.control_scales(edge_u, edge_dt))
+    assert not np.allclose(raw.control_scales(hi_u, dt_hi), raw.control_scales(edge_u, edge_dt))
+    resid = lambda c, u, dt: c.u_net(c._u_features(u, dt))  # noqa: E731
+    np.testing.assert_array_equal(resid(clipped, hi_u, dt_hi), resid(raw, edge_u, edge_dt))
+    gain = 1.0 + clipped.u_gain * jnp.asarray(clipped.u_gain_mask)
+    np.testing.assert_allclose(clipped.corrected_controls(hi_u, dt_hi) - hi_u * gain,
+                               clipped.corrected_controls(edge_u, edge_dt) - edge_u * gain, rtol=1e-12, atol=1e-12)
+    z_out = jnp.array([[sc["r_span"][1] + 30.0, sc["b_span"][0] - 0.5]])
+    z_edge = jnp.array([[sc["r_span"][1], sc["b_span"][0]]])
+    np.testing.assert_array_equal(jax.vmap(clipped.meas_scales)(z_out), jax.vmap(raw.meas_scales)(z_edge))
+    assert not np.allclose(jax.vmap(raw.meas_scales)(z_out), jax.vmap(raw.meas_scales)(z_edge))
+    np.testing.assert_allclose(clipped.observations(z_out) - z_out * (1.0 + clipped.z_gain),
+                               clipped.observations(z_edge) - z_edge * (1.0 + clipped.z_gain), rtol=1e-12, atol=1e-12)
+
+
+def test_input_box_round_trips_and_old_scales_have_none():
+    """The box is stored with the scales a checkpoint keeps (correction_scales) and rebuilt
+    from them; asking to clip with scales written before the box existed (no range keys) is an
+    error that says what to do; without training observations only the controls are clipped."""
+    from dslam.learn.correction import correction_scales
+    cfg = cfg_with("net.motion=true", "net.hetero=true", "net.clip_inputs=true")
+    seq = load_spec(cfg, "sim")
+    corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(0))
+    again = make_correction(cfg, correction_scales(corr), jax.random.PRNGKey(0))
+    assert again.box == corr.box and corr.box is not None
+    with pytest.raises(ValueError, match="net.clip_inputs: the correction scales have no training input ranges"):
+        make_correction(cfg, SCALES, jax.random.PRNGKey(0))         # scales of an older checkpoint
+    no_obs = dict(input_scales([seq]), r_span=None, b_span=None)      # no training observations
+    box = make_correction(cfg, no_obs, jax.random.PRNGKey(0)).box
+    assert box[2] is None and box[3] is None and box[0] == corr.box[0]
+    assert make_correction(cfg_with("net.motion=true", "net.hetero=true"), input_scales([seq]),
+                           jax.random.PRNGKey(0)).box is None                  # off by default

@@ -403,3 +403,33 @@ def test_parameter_average_is_validated_kept_and_resumed(cfg_path, full_run, tmp
             assert abs(ra[k] - rb[k]) <= 1e-10 * max(1.0, abs(ra[k])), (ra["epoch"], k, ra[k], rb[k])
     _, kept2, _ = ckpt.load_model(tmp_path / "cut" / "checkpoint.eqx")
     np.testing.assert_allclose(kept2.correction.u_gain, kept.correction.u_gain, rtol=0, atol=1e-12)
+
+
+def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg_path, tmp_path):
+    """net.clip_inputs: the box is the training part's input range, so a residual net (which
+    sees the raw controls) trains exactly as without it; the box travels in the checkpoint, and
+    evaluating it with a config that disagrees on the key is refused (the key is structural).
+    (The noise nets see the corrected controls, which training moves past the raw range, so
+    with net.hetero the clip does change the training slightly.)"""
+    import dataclasses
+
+    from dslam.learn.correction import input_scales
+    over = ["net.residual=true", "train.epochs=2"]
+    runs = {}
+    for clip in (False, True):
+        cfg = load_config(cfg_path, over + [f"net.clip_inputs={str(clip).lower()}"])
+        runs[clip] = train_mod.train(cfg, out_dir=tmp_path / str(clip), log=lambda *a: None)
+    for a, b in zip(runs[False]["history"], runs[True]["history"]):
+        assert b["train_loss"] == pytest.approx(a["train_loss"], rel=1e-12, abs=1e-14)
+    header, model, ck_cfg = ckpt.load_model(tmp_path / "True" / "checkpoint.eqx")
+    assert ck_cfg.net.clip_inputs
+    seq = train_mod.load_spec(ck_cfg, train_mod.train_specs(ck_cfg)[0])
+    stop = train_mod.split_points(seq.steps.num_steps, ck_cfg.train.train_fraction, ck_cfg.train.val_fraction,
+                                  ck_cfg.train.test_fraction)[0]
+    sc = input_scales([dataclasses.replace(seq, steps=seq.steps.slice(0, stop))])
+    (u_lo, u_hi), dt_span, r_span, b_span = model.correction.box
+    assert list(u_lo) == sc["u_lo"] and list(u_hi) == sc["u_hi"] and list(dt_span) == sc["dt_span"]
+    assert list(r_span) == sc["r_span"] and list(b_span) == sc["b_span"]
+    assert ckpt.load_model(tmp_path / "False" / "checkpoint.eqx")[1].correction.box is None
+    with pytest.raises(ckpt.CheckpointError, match=r"net\.clip_inputs: checkpoint True vs config False"):
+        train_mod.eval_model(load_config(cfg_path, over), tmp_path / "True" / "checkpoint.eqx")

@@ -23,6 +23,7 @@ name: carpark_init_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - net.clip_inputs=false     # the nets saw the raw inputs when this ran (before net.clip_inputs)
   - loss.innovation_nll=0.0   # as the base config was when this ran (results/carpark_init_select/base_config.yaml)
 method: grid
 params:

@@ -16,6 +16,7 @@ name: carpark_innov_select
 base: ../carpark_learned.yaml
 set:
   - output.plots=false
+  - net.clip_inputs=false     # the nets saw the raw inputs when this ran (before net.clip_inputs)
 method: grid
 params:
   loss.innovation_nll: [0.0, 0.1, 1.0]

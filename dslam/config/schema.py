@@ -166,6 +166,10 @@ class NetConfig:
                          "speed gain and a speed offset are indistinguishable")
     residual: bool = _f(True, doc="an MLP residual on top of the affine motion / measurement terms "
                                   "(off: affine only, e.g. to identify a bias and a scale error)")
+    clip_inputs: bool = _f(False, doc="clip every MLP's inputs (controls, dt, range, bearing) to the range they had "
+                                      "in the training data, so that a net does not extrapolate beyond what it "
+                                      "was fitted on (the box is stored in the checkpoint). Off by default, so "
+                                      "that a config or run folder written before this key reads as it ran")
     lag: bool = _f(False, doc="learn a first-order lag on the controls (u_eff += a (u - u_eff), a = dt/(tau+dt))")
     lag_init_s: float = _f(0.1, positive=True, doc="initial lag time constant tau [s] (net.lag only)")
     range_bearing: int = _f(0, range=(0, 8),

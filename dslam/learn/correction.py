@@ -31,6 +31,17 @@ Every parameter starts at the identity: ``w = c = 0``, every MLP's last layer 0,
 an untrained correction reproduces the plain filter exactly (``lag`` is the one
 exception: ``tau`` starts at ``net.lag_init_s``).
 
+Input box (static, ``net.clip_inputs``): every MLP sees its inputs clipped to the range
+they had in the training data (``box``: controls, dt, range, bearing), so that on data
+beyond it (a sharper turn, a faster drive, a longer range than any seen in training) a
+residual or a noise scale holds its value at the edge instead of extrapolating a tanh
+net that was never fitted there. The affine terms, the lag and the range-bearing
+polynomial see the raw inputs. The residuals see the raw controls / observations, so on
+the data the box was taken from the clip is the identity and their training is
+unchanged; the noise nets see the corrected ones (``SlamModel.control_cov`` /
+``meas_cov``), which training moves a little past the raw range, so with ``hetero`` the
+clip also changes the training slightly near the edges.
+
 Scales (static): ``u_in``, ``dt_in``, ``r_in`` normalise the MLP inputs (RMS of
 the training data, see :func:`input_scales`); ``u_out``, ``z_out`` are the units
 of the offsets and residuals, by default the same RMS values (bearing: its RMS
@@ -95,14 +106,27 @@ class Correction(eqx.Module):
     b_in: float = eqx.field(static=True, default=1.0)
     control: str = eqx.field(static=True, default="ackermann")
     angular: tuple = eqx.field(static=True, default=(1,))
+    # ((u_lo (U,), u_hi (U,)), (dt_lo, dt_hi), (r_lo, r_hi), (b_lo, b_hi)) in raw units, or None
+    # (no clipping); the range and bearing spans are None without training observations
+    box: Optional[tuple] = eqx.field(static=True, default=None)
 
     # ---------------------------------------------------------------- features
     def _u_features(self, u, dt):
+        """(U + 1,) MLP input of the controls ``u`` (U,) and the step ``dt`` ()."""
+        if self.box is not None:
+            (u_lo, u_hi), (dt_lo, dt_hi) = self.box[0], self.box[1]
+            u = jnp.clip(u, jnp.asarray(u_lo, u.dtype), jnp.asarray(u_hi, u.dtype))
+            dt = jnp.clip(dt, dt_lo, dt_hi)
         s = jnp.asarray(self.u_in, u.dtype)
         return jnp.concatenate([u / s, jnp.reshape(dt / self.dt_in, (1,))])
 
     def _z_features(self, z):
-        return jnp.stack([z[0] / self.r_in, jnp.sin(z[1]), jnp.cos(z[1])])
+        """(3,) MLP input of one observation ``z`` (2,): range / r_in, sin and cos of the bearing."""
+        r, b = z[0], z[1]
+        if self.box is not None and self.box[2] is not None:
+            (r_lo, r_hi), (b_lo, b_hi) = self.box[2], self.box[3]
+            r, b = jnp.clip(r, r_lo, r_hi), jnp.clip(b, b_lo, b_hi)
+        return jnp.stack([r / self.r_in, jnp.sin(b), jnp.cos(b)])
 
     # ---------------------------------------------------------------- interface
     def init_aux(self, dtype):
@@ -180,26 +204,54 @@ class Correction(eqx.Module):
 
 def input_scales(seqs: Seq, cfg=None) -> dict:
     """Input normalisers from training sequences: RMS control per dimension (steps with
-    dt > 0), median dt, RMS range of the real observations. Plain floats (JSON-able)."""
-    us, dts, rs, bs = [], [], [], []
+    dt > 0), median dt, RMS range of the real observations; and the inputs' ranges for
+    the MLPs' input box (:func:`input_box`): ``u_lo``/``u_hi`` (U,) and ``dt_span`` over
+    every step, ``r_span``/``b_span`` over the real observations (None where there is
+    no data). Plain floats and lists (JSON-able)."""
+    us, dts, rs, bs, u_all, dt_all = [], [], [], [], [], []
     for seq in seqs:
         st = seq.steps
         moving = np.asarray(st.dt) > 0
         us.append(np.asarray(st.u)[moving])
         dts.append(np.asarray(st.dt)[moving])
+        u_all.append(np.asarray(st.u))
+        dt_all.append(np.asarray(st.dt))
         rs.append(np.asarray(st.z)[..., 0][np.asarray(st.z_mask)])
         bs.append(np.asarray(st.z)[..., 1][np.asarray(st.z_mask)])
-    u = np.concatenate(us) if us else np.zeros((0, 1))
-    dt = np.concatenate(dts) if dts else np.zeros(0)
-    r = np.concatenate(rs) if rs else np.zeros(0)
-    b = np.concatenate(bs) if bs else np.zeros(0)
+    cat = lambda a, empty: np.concatenate(a) if a else empty  # noqa: E731
+    u, dt = cat(us, np.zeros((0, 1))), cat(dts, np.zeros(0))
+    r, b = cat(rs, np.zeros(0)), cat(bs, np.zeros(0))
+    u_all, dt_all = cat(u_all, np.zeros((0, u.shape[1]))), cat(dt_all, np.zeros(0))
     u_rms = np.sqrt(np.mean(u ** 2, axis=0)) if u.shape[0] else np.ones(u.shape[1])
     u_rms = np.where(np.isfinite(u_rms) & (u_rms > 1e-6), u_rms, 1.0)
     dt_med = float(np.median(dt)) if dt.size else 1.0
     r_rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 1.0
     b_std = float(np.std(b)) if b.size else 1.0
+    # the ranges are over every step (no-op steps too), so that the clip is the identity on
+    # every input of the training data
+    span = lambda a: [float(np.min(a)), float(np.max(a))] if a.size else None  # noqa: E731
     return {"u_in": [float(x) for x in u_rms], "dt_in": dt_med if dt_med > 0 else 1.0,
-            "r_in": r_rms if r_rms > 1e-6 else 1.0, "b_in": b_std if b_std > 1e-6 else 1.0}
+            "r_in": r_rms if r_rms > 1e-6 else 1.0, "b_in": b_std if b_std > 1e-6 else 1.0,
+            "u_lo": [float(x) for x in u_all.min(axis=0)] if u_all.shape[0] else None,
+            "u_hi": [float(x) for x in u_all.max(axis=0)] if u_all.shape[0] else None,
+            "dt_span": span(dt_all), "r_span": span(r), "b_span": span(b)}
+
+
+BOX_KEYS = ("u_lo", "u_hi", "dt_span", "r_span", "b_span")
+
+
+def input_box(scales: dict, source: str = "the correction scales") -> tuple:
+    """The :class:`Correction` ``box`` from :func:`input_scales`' ranges (``net.clip_inputs``).
+    ``r_span``/``b_span`` may be None (no training observations: the observation features
+    are then not clipped). Scales without the ranges (a checkpoint written before
+    ``net.clip_inputs`` existed) are a ValueError naming ``source``."""
+    missing = [k for k in BOX_KEYS if k not in scales]
+    if missing or scales["u_lo"] is None:
+        raise ValueError(f"net.clip_inputs: {source} have no training input ranges ({', '.join(missing or ['u_lo'])}"
+                         f"; a checkpoint written before net.clip_inputs existed): retrain, or set "
+                         f"net.clip_inputs=false to run it as it was trained")
+    opt = lambda k: None if scales[k] is None else tuple(scales[k])  # noqa: E731
+    return ((tuple(scales["u_lo"]), tuple(scales["u_hi"])), tuple(scales["dt_span"]), opt("r_span"), opt("b_span"))
 
 
 def output_scales(scales: dict) -> dict:
@@ -249,15 +301,21 @@ def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Corre
         u_gain_mask=tuple(gain_mask), u_offset_mask=tuple(offset_mask),
         u_in=tuple(float(x) for x in sc["u_in"]), dt_in=float(sc["dt_in"]), r_in=float(sc["r_in"]),
         u_out=tuple(float(x) for x in sc["u_out"]), z_out=tuple(float(x) for x in sc["z_out"]),
-        control=cfg.motion.model, angular=tuple(motion.angular_controls))
+        control=cfg.motion.model, angular=tuple(motion.angular_controls),
+        box=input_box(sc) if net.clip_inputs else None)
 
 
 def correction_scales(c: Optional[Correction]) -> Optional[dict]:
     """The static scales of a correction (what :func:`make_correction` needs to rebuild it)."""
     if c is None:
         return None
-    return {"u_in": list(c.u_in), "dt_in": c.dt_in, "r_in": c.r_in, "b_in": c.b_in, "u_out": list(c.u_out),
-            "z_out": list(c.z_out)}
+    out = {"u_in": list(c.u_in), "dt_in": c.dt_in, "r_in": c.r_in, "b_in": c.b_in, "u_out": list(c.u_out),
+           "z_out": list(c.z_out)}
+    if c.box is not None:
+        (u_lo, u_hi), dt_span, r_span, b_span = c.box
+        out.update(u_lo=list(u_lo), u_hi=list(u_hi), dt_span=list(dt_span),
+                   r_span=None if r_span is None else list(r_span), b_span=None if b_span is None else list(b_span))
+    return out
 
 
 # ------------------------------------------------------------------------ reports

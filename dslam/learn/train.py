@@ -572,7 +572,7 @@ RESUME_FREE = ("train.epochs", "train.patience", "output.root", "output.plots", 
 FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new")
 #: Keys that define the learned structure: eval refuses a config that disagrees.
 STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
-              "net.range_bearing", "net.width", "net.depth", "motion.model")
+              "net.clip_inputs", "net.range_bearing", "net.width", "net.depth", "motion.model")
 
 
 def config_diff(a, b, ignore=()) -> list:
