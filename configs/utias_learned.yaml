@@ -9,7 +9,7 @@
 # New landmarks wait while the heading is poorly known against the map (assoc.defer_new:
 # after a blind stretch they would be placed in the drifted frame).
 # The process and measurement noise get per-step scales from a small net (net.hetero).
-# Chosen by scripts/utias_select.py (results/utias_select.md): of 17 candidates x 3 seeds,
+# Chosen by scripts/utias_select.py (results/utias_select.md): of 22 candidates x 3 seeds,
 # the lowest mean robot-4 ATE (FEJ, deferred initialisation, heteroscedastic noise, pose NLL
 # weight 0.05, whole-run validation), then the seed with the lowest robot-4 ATE (seed 2).
 # Robot 5 played no part in the choice.
@@ -30,6 +30,7 @@ net:
   residual: false
   measurement: true            # range / bearing bias
   hetero: true                 # per-step noise scales (selected on robot 4)
+  clip_inputs: false           # raw net inputs (clipped: robot 4 0.174 +- 0.010 m, lost; results/utias_select.md)
   lag: true                    # commanded -> achieved velocity lag
   lag_init_s: 0.1
   range_bearing: 4             # range scale polynomial in the bearing (the camera's range error)

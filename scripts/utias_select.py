@@ -13,7 +13,8 @@ every run, so the spread over seeds is visible next to the selected run.
 Each run is a ``dslam`` subprocess pinned to its own CPU, under a timeout (long UTIAS
 trainings have hung inside XLA; see the README) and re-run once if it fails or times out.
 Finished runs (their ``eval5/summary.json`` exists) are not repeated, unless their
-``config.yaml`` differs from the candidate's config (then they are run again).
+``config.yaml`` differs from the candidate's config (then they are run again). The report
+covers every candidate with finished runs, not only the ``--candidates`` run this time.
 Writes ``results/utias_select/<candidate>/seed<S>/`` (run folder, ``eval4/``,
 ``eval5/``), ``results/utias_select.json`` and ``results/utias_select.md``.
 """
@@ -38,9 +39,9 @@ TEST = "utias/MRCLAM_Dataset1/Robot5"
 
 
 def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
-               hetero=False, iterate_when=None, ema=0.0, carry=False) -> list:
+               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False) -> list:
     """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
-    ``net.hetero``) is always spelled out, so that a candidate does not change when CONFIG's
+    ``net.hetero``, ``net.clip_inputs``) is always spelled out, so that a candidate does not change when CONFIG's
     own choice does (finished runs are reused only if their config is unchanged)."""
     ov = [] if range_bearing is None else [f"net.range_bearing={range_bearing}"]
     ov += [] if nll is None else [f"loss.nll={nll}"]
@@ -50,7 +51,7 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
     ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]   # factor 1 fixed beforehand, not tuned
     ov += [f"train.ema_decay={ema}"] if ema else []
     ov += ["train.carry_state=true"] if carry else []
-    return ov + [f"net.hetero={str(hetero).lower()}"]
+    return ov + [f"net.hetero={str(hetero).lower()}", f"net.clip_inputs={str(clip).lower()}"]
 
 
 _BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
@@ -69,6 +70,7 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
                                          hetero=True),
     "nll0.05+fej+defer+hetero+ema": dict(nll=0.05, fej=True, defer=True, hetero=True, ema=0.95),
     "nll0.05+fej+defer+hetero+carry": dict(nll=0.05, fej=True, defer=True, hetero=True, carry=True),
+    "nll0.05+fej+defer+hetero+clip": dict(nll=0.05, fej=True, defer=True, hetero=True, clip=True),
 }
 #: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
 #: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),
@@ -78,7 +80,9 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
 #: validates (and checkpoint.eqx keeps) the running average of the parameters (``train.ema_decay`` 0.95, about
 #: the 19 steps of one epoch), against robot 4's epoch-to-epoch jumps. ``+carry``: each training robot is run
 #: whole, its windows in order with the filter state carried over (``train.carry_state``), as robots 4 and 5
-#: are evaluated, instead of 60 s windows that restart at the Vicon pose with an empty map.
+#: are evaluated, instead of 60 s windows that restart at the Vicon pose with an empty map. ``+clip``: the nets
+#: see their inputs clipped to the training robots' range (``net.clip_inputs``; every other candidate ran
+#: before the key existed, with the raw inputs).
 CANDIDATES = {n: _overrides(**kw) for n, kw in _VARIANTS.items()}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
         "nees_mean", "nees_inside")
@@ -153,6 +157,29 @@ def summary(run_dir: Path, r: int):
 def mean_std(xs):
     a = np.asarray([x for x in xs if x is not None], float)
     return (float(a.mean()), float(a.std())) if a.size else (None, None)
+
+
+def finished(run_dir: Path, seed, overrides) -> bool:
+    """A run that is complete (both evaluations written) and made with the candidate's config."""
+    return ((run_dir / "eval4" / "summary.json").exists() and (run_dir / "eval5" / "summary.json").exists()
+            and not stale_config(run_dir, seed, overrides))
+
+
+def collect(out: Path, seeds, ok: dict) -> dict:
+    """name -> {seed: {"r4", "r5"} or None} for the report: the runs of this invocation (``ok``:
+    (name, seed) -> success) and, so that running a few ``--candidates`` does not drop the others
+    from the report, every other candidate's finished runs (:func:`finished`); a candidate with
+    none is left out."""
+    results = {}
+    for n, overrides in CANDIDATES.items():
+        runs = {}
+        for s in seeds:
+            d = out / "utias_select" / n / f"seed{s}"
+            good = ok[(n, s)] if (n, s) in ok else finished(d, s, overrides)
+            runs[s] = {"r4": summary(d, 4), "r5": summary(d, 5)} if good else None
+        if any((n, s) in ok for s in seeds) or any(v is not None for v in runs.values()):
+            results[n] = runs
+    return results
 
 
 def write_report(out: Path, results: dict, seeds, cmdline: str):
@@ -235,12 +262,7 @@ def main(argv=None) -> int:
         t.start()
     for t in threads:
         t.join()
-    results = {}
-    for n in args.candidates:
-        results[n] = {}
-        for s in args.seeds:
-            d = out / "utias_select" / n / f"seed{s}"
-            results[n][s] = ({"r4": summary(d, 4), "r5": summary(d, 5)} if ok.get((n, s)) else None)
+    results = collect(out, args.seeds, ok)
     cmdline = "DSLAM_DATA=... python scripts/utias_select.py " + " ".join(argv if argv is not None else sys.argv[1:])
     best, seed = write_report(out, results, args.seeds, cmdline.strip())
     log(f"selected {best} seed {seed}; wrote {out / 'utias_select.md'} ({time.time() - t0:.0f} s)")

@@ -78,3 +78,28 @@ def test_utias_adapt_script_trains_without_truth_and_reports(tmp_path):
         assert len(hist) == 1 and hist[0]["train_innovation_nll"] < 0
         assert "train_pose" not in hist[0] and "train_heading" not in hist[0]   # no supervised term
     assert "Decision rule:" in md and "--set data.max_time_s=120" in md
+
+
+def test_report_keeps_the_candidates_not_run_this_time(sel, tmp_path):
+    """collect(): a run of a few --candidates reports every other candidate's finished runs
+    too (made with its current config), and leaves out candidates with none."""
+    from dslam.config import dump_config, load_config
+
+    def fake_run(name, seed, ate4):
+        d = tmp_path / "utias_select" / name / f"seed{seed}"
+        for r, ate in ((4, ate4), (5, 1.0)):
+            (d / f"eval{r}").mkdir(parents=True)
+            (d / f"eval{r}" / "summary.json").write_text(json.dumps({"ate_rmse_m": ate}))
+        dump_config(load_config(sel.CONFIG, sel.CANDIDATES[name] + [f"train.seed={seed}", "output.plots=false"]),
+                    d / "config.yaml")
+        return d
+
+    fake_run("nll0.05", 0, 0.2)
+    fake_run("nll0.05", 1, 0.3)
+    stale = fake_run("nll0.5", 0, 0.1)
+    dump_config(load_config(sel.CONFIG, ["train.seed=0", "output.plots=false", "loss.nll=0.7"]),
+                stale / "config.yaml")                                    # made with another config
+    fake_run("nll1", 0, 0.4)
+    res = sel.collect(tmp_path, [0, 1], {("nll1", 0): True, ("nll1", 1): False})
+    assert set(res) == {"nll0.05", "nll1"}
+    assert res["nll0.05"][1]["r4"]["ate_rmse_m"] == 0.3 and res["nll1"][1] is None
