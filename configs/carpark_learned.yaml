@@ -28,6 +28,7 @@ net:
   residual: true
   measurement: false           # (range / bearing bias: worse on validation)
   hetero: true                 # per-step noise scales (chosen by validation: results/carpark_filter_select.md)
+  clip_inputs: false           # raw net inputs (the clip lost on validation by 1e-4: results/carpark_replicate.md)
   lag: false
   width: 16
   depth: 2
