@@ -117,3 +117,42 @@ def test_real_dispatch_utias(utias_root):
     assert np.isclose(seq.steps.t[-1], 60.0)
     with pytest.raises(DataError, match=r"robots present in .*Robot1.*Robot5"):
         load_sequence("utias/MRCLAM_Dataset1/Robot9", DataConfig())
+
+
+def test_load_data_applies_max_time_to_the_simulator_and_filter_max_obs():
+    """dslam run / train / eval load through load_data: data.max_time_s cuts the simulator too
+    (it used to run the whole sim.duration_s), and filter.max_obs sets the observation slots."""
+    from dslam.config import load_config
+    from dslam.experiments.run import load_data
+    cfg = load_config("configs/sim.yaml", ["sim.duration_s=20"])
+    whole = load_data(cfg)
+    cut = load_data(load_config("configs/sim.yaml", ["sim.duration_s=20", "data.max_time_s=5"]))
+    assert whole.steps.t[-1] > 15.0 and cut.steps.t[-1] <= 5.0 + 1e-9
+    assert cut.steps.num_steps == int((whole.steps.t <= cut.steps.t[-1]).sum())
+    wide = load_data(load_config("configs/sim.yaml", ["sim.duration_s=20", "filter.max_obs=40"]))
+    assert wide.steps.z.shape[1] == 40 and wide.steps.z_mask.sum() == whole.steps.z_mask.sum()
+    with pytest.raises(DataError, match=r"dataset 'sim': step \d+ .* more than filter\.max_obs=1"):
+        load_data(load_config("configs/sim.yaml", ["sim.duration_s=20", "filter.max_obs=1"]))
+
+
+def test_load_data_gates_a_real_dataset_by_the_sensor_range():
+    """sensor.range_min_m / range_max_m drop a real dataset's observations outside the span
+    (the car park: in its beacon extraction; the others after loading)."""
+    from conftest import require_dataset
+
+    from dslam.config import load_config
+    from dslam.experiments.run import load_data
+    require_dataset("carpark")
+    full = load_data(load_config("configs/carpark_thesis.yaml"))
+    near = load_data(load_config("configs/carpark_thesis.yaml", ["sensor.range_max_m=8"]))
+    r_full = full.steps.z[..., 0][full.steps.z_mask]
+    r_near = near.steps.z[..., 0][near.steps.z_mask]
+    assert r_near.max() <= 8.0 and r_near.size == int((r_full <= 8.0).sum()) and r_near.size < r_full.size
+    require_dataset("utias")
+    cfg = load_config("configs/utias.yaml", ["data.max_time_s=300"])
+    u = load_data(cfg, "utias/MRCLAM_Dataset1/Robot1")
+    v = load_data(load_config("configs/utias.yaml", ["data.max_time_s=300", "sensor.range_max_m=3"]),
+                  "utias/MRCLAM_Dataset1/Robot1")
+    r = u.steps.z[..., 0][u.steps.z_mask]
+    assert u.meta["range_gate_dropped"] == 0 and v.meta["range_gate_dropped"] == int((r > 3.0).sum()) > 0
+    assert v.steps.z[..., 0][v.steps.z_mask].max() <= 3.0

@@ -47,14 +47,15 @@ def test_group_layout_maps_every_step_and_observation_once(K, Mg):
     flat_dt = g.dt.reshape(-1)[g.valid.reshape(-1)]
     np.testing.assert_array_equal(flat_dt, steps.dt)
     assert g.valid.sum() == T
-    # each observation appears exactly once, in its frame order
+    # each observation appears exactly once, in its frame order: walking the groups in order
+    # (a frame split over several groups included) gives the original (step, column) order
     rows = np.repeat(g.last_step[:, None], g.z.shape[1], 1)[g.z_mask]
     cols = g.obs_col[g.z_mask]
-    seen = set(zip(rows.tolist(), cols.tolist()))
-    assert seen == set(zip(*np.nonzero(steps.z_mask))) and len(rows) == steps.z_mask.sum()
+    assert list(zip(rows.tolist(), cols.tolist())) == list(zip(*[a.tolist() for a in np.nonzero(steps.z_mask)]))
     np.testing.assert_array_equal(g.z[g.z_mask], steps.z[rows, cols])
-    # frames always sit at the end of their group: no valid sub-step after a frame in a group
     assert g.dt.shape[1] == K and g.z.shape[1] == Mg
+    # (that each frame is applied after its step's prediction is checked where it matters:
+    # the grouped filter equals the flat one, tests/test_filter_reference.py)
 
 
 def test_pad_steps_are_noops_shape():
@@ -62,3 +63,45 @@ def test_pad_steps_are_noops_shape():
     s = _random_steps(rng, T=10)
     p = pad_steps(s, 16)
     assert p.num_steps == 16 and not p.z_mask[10:].any() and (p.dt[10:] == 0).all()
+
+
+def _steps_with(z, mask, with_cov=True):
+    T, M = mask.shape
+    steps, _ = merge_events(np.arange(T) * 0.1, np.zeros((T, 2)), np.zeros(0), [], t0=-0.1)
+    z_cov = np.tile(2.0 * np.eye(2), (T, M, 1, 1)) if with_cov else None
+    return steps._replace(z=np.asarray(z, float), z_mask=mask,
+                          z_id=np.where(mask, np.arange(M)[None, :] + 10, -1).astype(np.int32), z_cov=z_cov)
+
+
+def test_gate_ranges_drops_exactly_the_observations_outside_the_span():
+    from dslam.data.stream import PAD_RANGE, gate_ranges
+    z = np.array([[[0.5, 0.1], [1.0, 0.2], [5.0, 0.3]], [[30.0, 0.4], [30.5, 0.5], [7.0, 0.6]]])
+    mask = np.array([[True, True, True], [True, True, False]])
+    out, n = gate_ranges(_steps_with(z, mask), 1.0, 30.0)
+    assert n == 2                                   # 0.5 m and 30.5 m; the bounds are kept; a masked slot is not counted
+    assert out.z_mask.tolist() == [[False, True, True], [True, False, False]]
+    assert out.z[0, 0].tolist() == [PAD_RANGE, 0.0] and out.z_id[0, 0] == -1 and out.z_id[1, 1] == -1
+    np.testing.assert_array_equal(out.z_cov[1, 1], np.eye(2))
+    np.testing.assert_array_equal(out.z[0, 1:], z[0, 1:])
+    assert out.z_id[0, 2] == 12 and out.z_cov[0, 2, 0, 0] == 2.0
+    same = _steps_with(z, mask)
+    assert gate_ranges(same, 0.0, 100.0) == (same, 0)
+
+
+@pytest.mark.parametrize("M", [2, 3, 5])
+def test_set_max_obs_moves_real_observations_to_the_front_in_order(M):
+    from dslam.data.stream import DataError, PAD_RANGE, set_max_obs
+    z = np.arange(2 * 3 * 2, dtype=float).reshape(2, 3, 2) + 1.0
+    mask = np.array([[False, True, True], [True, False, False]])
+    out = set_max_obs(_steps_with(z, mask), M)
+    assert out.z.shape == (2, M, 2) and out.z_cov.shape == (2, M, 2, 2)
+    assert out.z_mask[:, :2].tolist() == [[True, True], [True, False]] and not out.z_mask[:, 2:].any()
+    np.testing.assert_array_equal(out.z[0, :2], z[0, 1:3])                 # order kept
+    np.testing.assert_array_equal(out.z[1, 0], z[1, 0])
+    assert out.z_id[0, :2].tolist() == [11, 12] and out.z_id[1, 0] == 10
+    if M > 3:
+        assert (out.z[:, 3:, 0] == PAD_RANGE).all() and (out.z_id[:, 3:] == -1).all()
+        np.testing.assert_array_equal(out.z_cov[:, 3:], np.broadcast_to(np.eye(2), (2, M - 3, 2, 2)))
+    with pytest.raises(DataError, match=r"here: step 0 \(t = 0\.000 s\) has 2 observations, more than "
+                                        r"filter\.max_obs=1"):
+        set_max_obs(_steps_with(z, mask), 1, where="here")

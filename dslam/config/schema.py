@@ -84,8 +84,10 @@ class SensorConfig:
     offset_x_m: float = _f(0.0, doc="sensor position in the pose frame (forward)")
     offset_y_m: float = _f(0.0, doc="sensor position in the pose frame (left)")
     bearing_offset_deg: float = _f(90.0, doc="added to the geometric bearing (car park: +90)")
-    range_min_m: float = _f(1.0, nonneg=True)
-    range_max_m: float = _f(30.0, positive=True)
+    range_min_m: float = _f(1.0, nonneg=True, doc="real datasets: observations nearer than this are dropped "
+                                                   "(the simulator's sensor: sim.range_min_m)")
+    range_max_m: float = _f(30.0, positive=True, doc="real datasets: observations farther than this are dropped "
+                                                      "(car park: the beacon extraction's limit)")
 
 
 @dataclass(frozen=True)

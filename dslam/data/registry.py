@@ -38,7 +38,7 @@ def _valid_forms() -> str:
 
 
 def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
-                  sim_fn: Optional[Callable[[], Sequence]] = None) -> Sequence:
+                  sim_fn: Optional[Callable[[], Sequence]] = None, sensor_cfg=None) -> Sequence:
     """Load the dataset named by ``spec`` (``spec`` wins over ``data_cfg.spec``).
 
     Args:
@@ -47,6 +47,10 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
             ``initial_heading_deg``, ``heading_from_gps_s``, ``heading_method``, ``pole_radius_m``,
             ``min_intensity``; UTIAS: ``drop_repeats_s``). Default: ``DataConfig()``.
         sim_fn: optional callable producing the simulated sequence for ``"sim"``.
+        sensor_cfg: optional :class:`~dslam.config.schema.SensorConfig`: the car park's beacon
+            extraction keeps detections within its ``range_min_m`` .. ``range_max_m``
+            (default 1 .. 30 m). Other datasets are gated by the caller
+            (:func:`dslam.experiments.run.load_data`).
 
     Raises:
         DataError: unknown or malformed spec, missing files, bad data.
@@ -64,7 +68,9 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         return load_carpark(max_time_s=cfg.max_time_s, initial_heading_deg=cfg.initial_heading_deg,
                             heading_from_gps_s=cfg.heading_from_gps_s,
                             heading_method=cfg.heading_method, pole_radius_m=cfg.pole_radius_m,
-                            min_intensity=cfg.min_intensity)
+                            min_intensity=cfg.min_intensity,
+                            **({} if sensor_cfg is None else {"range_min": sensor_cfg.range_min_m,
+                                                              "range_max": sensor_cfg.range_max_m}))
     if s in ("victoria_park/full", "victoria_park/noassoc"):
         from dslam.data.victoria_park import load_g2o
         return load_g2o(s.split("/")[1], max_time_s=cfg.max_time_s)

@@ -260,3 +260,55 @@ def pad_steps(steps: Steps, length: int) -> Steps:
                  z=pad(steps.z, zpad), z_mask=pad(steps.z_mask, False), z_id=pad(steps.z_id, -1),
                  u_cov=pad(steps.u_cov, ucov) if ucov is not None else None,
                  z_cov=pad(steps.z_cov, zcov) if zcov is not None else None)
+
+
+def gate_ranges(steps: Steps, range_min: float, range_max: float) -> tuple[Steps, int]:
+    """Drop the observations whose range lies outside ``[range_min, range_max]`` (the
+    sensor's usable span, ``sensor.range_min_m`` / ``range_max_m``): their slots become
+    padding (masked, range :data:`PAD_RANGE`, bearing 0, id -1, identity covariance).
+    Returns ``(steps, number dropped)``; the steps are unchanged (the same object) if
+    none is."""
+    r = steps.z[..., 0]
+    drop = steps.z_mask & ((r < range_min) | (r > range_max))
+    n = int(drop.sum())
+    if n == 0:
+        return steps, 0
+    z = steps.z.copy()
+    z[drop] = (PAD_RANGE, 0.0)
+    z_id = np.where(drop, -1, steps.z_id).astype(steps.z_id.dtype)
+    z_cov = None
+    if steps.z_cov is not None:
+        z_cov = steps.z_cov.copy()
+        z_cov[drop] = np.eye(2)
+    return steps._replace(z=z, z_mask=steps.z_mask & ~drop, z_id=z_id, z_cov=z_cov), n
+
+
+def set_max_obs(steps: Steps, max_obs: int, where: str = "steps") -> Steps:
+    """The stream with exactly ``max_obs`` observation slots per step (``filter.max_obs``):
+    each step's real observations move to the front, in their order, and the rest is
+    padding. Raises :class:`DataError` (naming ``where``, the step and its time) if a step
+    has more real observations than that."""
+    M = int(max_obs)
+    counts = steps.z_mask.sum(axis=1)
+    if counts.size and counts.max() > M:
+        k = int(np.argmax(counts))
+        raise DataError(f"{where}: step {k} (t = {steps.t[k]:.3f} s) has {int(counts[k])} observations, more than "
+                        f"filter.max_obs={M}: raise filter.max_obs or leave it null (the largest frame)")
+    order = np.argsort(~steps.z_mask, axis=1, kind="stable")       # real observations first, in order
+    take = lambda a: np.take_along_axis(a, order.reshape(order.shape + (1,) * (a.ndim - 2)), axis=1)  # noqa: E731
+    z, z_mask, z_id = take(steps.z), take(steps.z_mask), take(steps.z_id)
+    z_cov = None if steps.z_cov is None else take(steps.z_cov)
+    W = z.shape[1]
+    if M <= W:
+        z, z_mask, z_id = z[:, :M], z_mask[:, :M], z_id[:, :M]
+        z_cov = None if z_cov is None else z_cov[:, :M]
+    else:
+        T, n = z.shape[0], M - W
+        zpad = np.zeros((T, n, 2))
+        zpad[..., 0] = PAD_RANGE
+        z = np.concatenate([z, zpad], axis=1)
+        z_mask = np.concatenate([z_mask, np.zeros((T, n), bool)], axis=1)
+        z_id = np.concatenate([z_id, -np.ones((T, n), z_id.dtype)], axis=1)
+        if z_cov is not None:
+            z_cov = np.concatenate([z_cov, np.broadcast_to(np.eye(2), (T, n, 2, 2))], axis=1)
+    return steps._replace(z=z, z_mask=z_mask, z_id=z_id, z_cov=z_cov)

@@ -32,16 +32,31 @@ def enable_x64_if_needed(cfg) -> None:
 
 
 def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Sequence:
-    """The dataset named by ``spec`` (default ``cfg.data.spec``), checked against the config."""
+    """The dataset named by ``spec`` (default ``cfg.data.spec``), checked against the config.
+
+    ``data.max_time_s`` cuts every dataset, the simulator's included. A real dataset's
+    observations outside ``[sensor.range_min_m, sensor.range_max_m]`` are dropped (the
+    simulator's sensor span is ``sim.range_min_m`` / ``sim.range_max_m``; the number dropped
+    is ``seq.meta["range_gate_dropped"]``). ``filter.max_obs`` sets the observation slots
+    per step (:func:`~dslam.data.stream.set_max_obs`)."""
+    import dataclasses
+
+    from dslam.data.registry import load_sequence, truncate_sequence
+    from dslam.data.stream import gate_ranges, set_max_obs
     spec = spec or cfg.data.spec
     m = re.fullmatch(r"sim(?::(\d+))?", spec)
     if m:                                   # "sim" or "sim:SEED" (another simulator seed)
         from dslam.data.sim import simulate
         seq = simulate(cfg, seed=seed if m.group(1) is None else int(m.group(1)))
         seq.name = spec
+        if cfg.data.max_time_s is not None:
+            seq = truncate_sequence(seq, cfg.data.max_time_s)
     else:
-        from dslam.data.registry import load_sequence
-        seq = load_sequence(spec, cfg.data)
+        seq = load_sequence(spec, cfg.data, sensor_cfg=cfg.sensor)
+        steps, n = gate_ranges(seq.steps, cfg.sensor.range_min_m, cfg.sensor.range_max_m)
+        seq = dataclasses.replace(seq, steps=steps, meta=dict(seq.meta, range_gate_dropped=n))
+    if cfg.filter.max_obs is not None:
+        seq = dataclasses.replace(seq, steps=set_max_obs(seq.steps, cfg.filter.max_obs, where=f"dataset '{spec}'"))
     if seq.control != cfg.motion.model:
         raise DataError(f"dataset '{spec}' provides '{seq.control}' controls but motion.model is "
                         f"'{cfg.motion.model}': set --set motion.model={seq.control} (or use a config for this dataset)")
