@@ -22,8 +22,11 @@ def ulp_err(got, ref):
 def test_pi_half_split_is_exact_to_double():
     assert fm._C1 + fm._C2 + fm._C3 == math.pi / 2
     assert fm._C2 != 0.0 and abs(fm._C3) < 1e-20
-    k = 2.0 ** 19 - 1                      # k * C1 and k * C2 exact: C1, C2 have 33 significant bits
-    assert math.fsum([k * fm._C1, -k * fm._C1]) == 0.0 and float(np.float64(k) * fm._C1) == k * fm._C1
+    # k * C1 and k * C2 are exact (the float product equals the rational one) for |k| < 2^20
+    from fractions import Fraction
+    for k in (1.0, 3.0, 2.0 ** 19 - 1, 2.0 ** 20 - 1, -(2.0 ** 20 - 1), 777777.0):
+        for c in (fm._C1, fm._C2):
+            assert Fraction(k * c) == Fraction(k) * Fraction(c), (k, c)
 
 
 @pytest.mark.parametrize("scale", [1.0, 4.0, 100.0, 1e4])

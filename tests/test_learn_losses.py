@@ -156,17 +156,19 @@ def test_fej_loss_gradient_matches_finite_differences(problem_fej, term):
 
 
 def test_every_parameter_group_gets_a_gradient(problem):
-    """Per leaf: the pose loss reaches the noise, the affine terms, every MLP and the lag."""
+    """Per leaf, for the pose loss and for the innovation NLL on their own: each reaches the
+    noise, the affine terms, every MLP and the lag."""
     tr = problem["trainable"]
-    w = jnp.zeros(len(L.TERMS)).at[0].set(1.0).at[4].set(1.0)
-    g = problem["grad"](tr, w)
-    c = g.correction
-    for name in ("u_gain", "u_offset", "log_tau", "z_gain", "z_offset", "z_rb"):
-        assert float(jnp.max(jnp.abs(getattr(c, name)))) > 0, name
-    for name in ("u_net", "z_net", "q_net", "r_net"):
-        assert float(jnp.max(jnp.abs(getattr(c, name).layers[0].weight))) > 0, name
-    assert float(jnp.max(jnp.abs(g.noise.log_control_std))) > 0
-    assert float(jnp.max(jnp.abs(g.noise.log_meas_std))) > 0
+    assert L.TERMS[0] == "pose" and L.TERMS[4] == "innovation_nll"
+    for term in (0, 4):
+        g = problem["grad"](tr, jnp.zeros(len(L.TERMS)).at[term].set(1.0))
+        c = g.correction
+        for name in ("u_gain", "u_offset", "log_tau", "z_gain", "z_offset", "z_rb"):
+            assert float(jnp.max(jnp.abs(getattr(c, name)))) > 0, (L.TERMS[term], name)
+        for name in ("u_net", "z_net", "q_net", "r_net"):
+            assert float(jnp.max(jnp.abs(getattr(c, name).layers[0].weight))) > 0, (L.TERMS[term], name)
+        assert float(jnp.max(jnp.abs(g.noise.log_control_std))) > 0, L.TERMS[term]
+        assert float(jnp.max(jnp.abs(g.noise.log_meas_std))) > 0, L.TERMS[term]
 
 
 def _result(pose, pose_cov, final_mean, active, ids, decision=None, nll=None):

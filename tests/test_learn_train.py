@@ -7,6 +7,7 @@ shared by every test, so the jitted train step compiles once per session.
 from __future__ import annotations
 
 import csv
+import re
 import json
 
 import jax
@@ -110,7 +111,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(cfg, tmp_path, monkey
     with pytest.raises(train_mod.TrainingError) as e:
         train_mod.train(cfg, out_dir=tmp_path, log=lambda *a: None)
     msg = str(e.value)
-    assert "epoch 2" in msg and "window 1" in msg and "the loss" in msg, msg
+    assert re.search(r"at epoch 2, batch 2 of \d+ \(", msg) and "the loss" in msg, msg
     header, _ = ckpt.read_header(tmp_path / "last.eqx")
     assert header["epoch"] == 1
     _, model, _ = ckpt.load_model(tmp_path / "last.eqx")
@@ -156,7 +157,9 @@ def test_windows_cover_the_sequence_and_carry_plan(cfg):
     plan = epoch_plan(ws, 4, True, np.arange(1))
     assert [p[2] for p in plan] == [True] + [False] * (n - 1)
     plan = epoch_plan(ws, 2, False, np.arange(n)[::-1])
-    assert all(p[1].all() for p in plan) and plan[-1][0][-1] == (ws.null if n % 2 else plan[-1][0][-1])
+    # reversed order in pairs: the last pair is (1, 0) for even n, (0, null) for odd n
+    assert all(p[1].all() for p in plan) and plan[-1][0][-1] == (ws.null if n % 2 else 0)
+    assert plan[-1][0][0] == (0 if n % 2 else 1)
 
 
 def test_minibatch_of_windows_from_two_sequences_without_carry(cfg_path, tmp_path):
@@ -270,7 +273,7 @@ def _ft_cfg(cfg_path, full_run, *over):
 def test_init_checkpoint_starts_from_the_trained_parameters(cfg_path, full_run):
     out, _ = full_run
     header, trained, _ = ckpt.load_model(out / "checkpoint.eqx")
-    # another seed would draw another (zero-initialised) net: the checkpoint's parameters win
+    # the correction comes from the checkpoint (trained values, not the zero initialisation), whatever the seed
     setup = train_mod.prepare(_ft_cfg(cfg_path, full_run, "train.seed=7"), log=lambda *a: None)
     assert setup.scales == header["scales"]
     for name in ("u_gain", "u_offset"):
@@ -307,7 +310,8 @@ def test_fine_tuning_refusals(cfg_path, full_run):
     with pytest.raises(ConfigError, match=r"train\.freeze.*bogus"):
         load_config(cfg_path, ["train.freeze=[bogus]"])
     # the checkpoint's learned structure must be this config's
-    with pytest.raises(ckpt.CheckpointError, match=r"net\.affine: checkpoint 'physical' vs config 'both'"):
+    with pytest.raises(ckpt.CheckpointError, match=r"disagrees with this config \(train\.init_checkpoint\): "
+                                                   r"net\.affine: checkpoint 'physical' vs config 'both'"):
         train_mod.prepare(_ft_cfg(cfg_path, full_run, "net.affine=both"), log=lambda *a: None)
     with pytest.raises(ValueError, match="nothing to train"):
         train_mod.prepare(_ft_cfg(cfg_path, full_run, "train.freeze=[motion]"), log=lambda *a: None)
@@ -433,3 +437,20 @@ def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg
     assert ckpt.load_model(tmp_path / "False" / "checkpoint.eqx")[1].correction.box is None
     with pytest.raises(ckpt.CheckpointError, match=r"net\.clip_inputs: checkpoint True vs config False"):
         train_mod.eval_model(load_config(cfg_path, over), tmp_path / "True" / "checkpoint.eqx")
+
+
+def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, tmp_path):
+    """A checkpoint that learned its noise runs its learned values; an eval config whose noise.*
+    differs is told so (it used to be accepted silently)."""
+    cfg = load_config(cfg_path, ["net.learn_noise=true", "train.epochs=1"])
+    train_mod.train(cfg, out_dir=tmp_path / "run", log=lambda *a: None)
+    ck = tmp_path / "run" / "checkpoint.eqx"
+    for over, expect in (([], False), (["noise.range_std_m=0.3"], True)):
+        lines = []
+        summary = train_mod.evaluate(load_config(cfg_path, ["net.learn_noise=true", *over]), ck,
+                                     out_dir=tmp_path / f"eval{len(over)}", log=lines.append)
+        said = [m for m in lines if "learned its noise" in m]
+        assert bool(said) == expect, lines
+        if expect:
+            assert "noise.range_std_m is not used" in said[0]
+        assert summary["learned"]["noise"] == train_mod.learned_values(ckpt.load_model(ck)[1])["noise"]

@@ -75,7 +75,7 @@ def test_section_and_unsweepable_keys(tmp_path):
     ("params:\n  noise.control_std[2]: [1, 2]\n", "out of range"),
     ("params:\n  noise.range_std_m[0]: [1, 2]\n", "not a list-valued key"),
     ("name: a/b\nparams:\n  noise.range_std_m: [0.1]\n", "folder name"),
-    ("set: [noise.range_std_mm=1]\nparams:\n  noise.range_std_m: [0.1]\n", "noise.range_std_mm"),
+    ("set: [noise.range_std_mm=1]\nparams:\n  noise.range_std_m: [0.1]\n", "s.yaml: set: noise.range_std_mm=1: unknown"),
 ])
 def test_bad_sweep_files(tmp_path, body, expect):
     assert expect in error_of(tmp_path, body)

@@ -22,11 +22,13 @@ def test_pool_pins_each_worker_to_its_cpu_and_returns_every_result():
     cpus = allowed_cpus()
     with WorkerPool(2, cpus=[cpus[0], cpus[-1]]) as pool:
         assert pool.size == 2 and pool.cpus == [cpus[0], cpus[-1]]
-        # each task reports its worker's affinity; two tasks per worker, in completion order
+        # the first task of each worker is dispatched to it in order (worker w gets task w), so
+        # two tasks report the two workers' affinities, in completion order
+        first = list(pool.map(os.sched_getaffinity, [(0,)] * 2))
         got = list(pool.map(os.sched_getaffinity, [(0,)] * 4))
-    assert len(got) == 4
-    assert all(len(a) == 1 for a in got)                     # one CPU each
-    assert {next(iter(a)) for a in got} <= {cpus[0], cpus[-1]}
+    assert all(len(a) == 1 for a in first + got)             # one CPU each
+    assert sorted(next(iter(a)) for a in first) == sorted([cpus[0], cpus[-1]])
+    assert len(got) == 4 and {next(iter(a)) for a in got} <= {cpus[0], cpus[-1]}
 
 
 def test_a_failing_task_raises_with_the_workers_traceback():

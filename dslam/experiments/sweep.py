@@ -354,6 +354,10 @@ def load_sweep(path, overrides: Sequence[str] = (), data: Optional[str] = None) 
         sets = [sets]
     if not isinstance(sets, list) or not all(isinstance(s, str) for s in sets):
         _fail(source, f"set: expected a list of KEY=VALUE strings, got {sets!r}")
+    try:                                    # a bad entry is the file's, not a --set option's
+        apply_overrides(tree, sets)
+    except ConfigError as e:
+        _fail(source, f"set: {str(e).replace('--set ', '', 1)}")
     ov = list(sets)
     file_data = raw.get("data")
     if file_data is not None:

@@ -374,7 +374,8 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
         if not Path(tc.init_checkpoint).is_file():
             raise FileNotFoundError(f"train.init_checkpoint: {tc.init_checkpoint} does not exist (give the "
                                     f"checkpoint.eqx of a finished run)")
-        model, init_header, init_cfg = eval_model(model_cfg, tc.init_checkpoint)
+        model, init_header, init_cfg = eval_model(model_cfg, tc.init_checkpoint,
+                                                  against="this config (train.init_checkpoint)")
         if init_cfg.net.learn_noise and not cfg.net.learn_noise:
             # the fine-tuned checkpoint would hold the learned noise, but say net.learn_noise false,
             # and dslam eval would then run the config's noise instead
@@ -669,7 +670,7 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         for b, (idx, reinit, reset) in enumerate(plan):
             if reset or carry is None:
                 carry = zero_carry(setup, eqx.combine(trainable, static))
-            beat(f"epoch {epoch}, window {b + 1} of {len(plan)}"
+            beat(f"epoch {epoch}, batch {b + 1} of {len(plan)}"
                  f"{' (compiling)' if n_this_call == 0 and b == 0 else ''}")
             batch = make_batch(setup, idx, reinit)
             lr = jnp.asarray(float(sched(step)), setup.dtype)
@@ -688,8 +689,8 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
             if what:
                 wins = ", ".join(f"{ws.names[ws.seq[i]]}[window {ws.index[i]}]" for i in idx if ws.seq[i] >= 0)
                 good = f"{last_path} (epoch {epoch - 1})" if last_path.exists() else "none written yet"
-                raise TrainingError(f"training stopped: NaN/inf in {' and '.join(what)} at epoch {epoch}, window "
-                                    f"{b} of {len(plan)} ({wins}); loss={lossf}, grad norm={gn}; the last good "
+                raise TrainingError(f"training stopped: NaN/inf in {' and '.join(what)} at epoch {epoch}, batch "
+                                    f"{b + 1} of {len(plan)} ({wins}); loss={lossf}, grad norm={gn}; the last good "
                                     f"checkpoint is kept: {good}")
             trainable, opt_state, carry = new_tr, new_opt, finals
             if ema is not None:
@@ -762,14 +763,14 @@ def _finish(out, setup, model, history, best, best_epoch, stopped, log) -> dict:
 # ------------------------------------------------------------------------ evaluation
 
 
-def eval_model(eval_cfg, checkpoint_path):
+def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"):
     """(trained SlamModel for ``eval_cfg``, checkpoint header, checkpoint config).
 
     The learned parts come from the checkpoint (the correction; the noise parameters if
     the checkpoint's ``net.learn_noise``, else the eval config's); gates, capacity,
     geometry and association mode from ``eval_cfg``. Raises
     :class:`~dslam.learn.checkpoint.CheckpointError` if the two configs disagree in
-    a structural key (:data:`STRUCTURAL`). Switches on JAX's x64 mode first, so that a
+    a structural key (:data:`STRUCTURAL`); the message calls ``eval_cfg`` ``against``. Switches on JAX's x64 mode first, so that a
     float64 config gets float64 parameters whoever calls it (without it they were read
     and built as float32, silently).
     """
@@ -780,8 +781,8 @@ def eval_model(eval_cfg, checkpoint_path):
     if diff:
         fa, fb = flat_keys(ck_cfg), flat_keys(eval_cfg)
         detail = "; ".join(f"{k}: checkpoint {fa[k]!r} vs config {fb[k]!r}" for k in diff)
-        raise ckpt.CheckpointError(f"{checkpoint_path}: the checkpoint's model structure disagrees with the "
-                                   f"--config: {detail}")
+        raise ckpt.CheckpointError(f"{checkpoint_path}: the checkpoint's model structure disagrees with "
+                                   f"{against}: {detail}")
     dtype = dtype_of(eval_cfg)
     base = build_model(eval_cfg, correction=None).astype(dtype)
     cast = lambda t: jax.tree_util.tree_map(  # noqa: E731
@@ -806,6 +807,11 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     for k in FILTER_VARIANT:
         if fk[k] != fc[k]:
             log(f"[eval] note: the checkpoint was trained with {k}={fk[k]}; this evaluation runs {k}={fc[k]}")
+    ignored = [k for k in fc if k.startswith("noise.") and fc[k] != fk[k]] if ck_cfg.net.learn_noise else []
+    if ignored:
+        log(f"[eval] note: the checkpoint learned its noise (net.learn_noise), so this config's "
+            f"{', '.join(ignored)} {'is' if len(ignored) == 1 else 'are'} not used (the learned values run: "
+            f"summary.json 'learned' -> 'noise')")
     log(f"[eval] {checkpoint_path} (epoch {header['epoch']}) on {seq.name}: {seq.steps.num_steps} steps ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
     summary = summarize(seq, result, runtime_s, compile_s)
