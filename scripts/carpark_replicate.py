@@ -15,7 +15,7 @@ for comparison, of all runs. Nothing is chosen here; the test columns are read o
 Needs the sweeps' run folders (``runs/pNNNNN/train_summary.json``, git-ignored): in a fresh
 clone run the sweeps first (``dslam sweep configs/sweeps/carpark_innov_select.yaml``,
 ``carpark_seed_replicate.yaml``, ``carpark_clip_replicate.yaml``; about 12 s a run).
-Writes ``--out`` and ``<out>.json``.
+Writes ``--out``, ``<out>.json`` and ``<out>.png`` (validation score against the test numbers).
 """
 
 from __future__ import annotations
@@ -114,6 +114,38 @@ def variant_section(label: str, sweeps, runs: list, groups: list) -> list:
     return lines + [f"| {r['seed']} | {r['val']:.4f} | {_fmt(r)} |" for r in runs] + [""]
 
 
+def plot(variants: list, path: Path) -> None:
+    """Validation score against the two test numbers, one point per seed (the kept run of each
+    group ringed): how well the validation loss ranks runs on the held-out data."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from dslam.io import save_figure
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for (col, lab), ax in zip((("landmark_rmse_m", "map RMSE vs the beacons [m]"),
+                               ("ate_last30_rmse_m", "ATE on the held-out last 30 % [m]")), axes):
+        for i, v in enumerate(variants):
+            c = f"C{i}"
+            ax.scatter([r["val"] for r in v["runs"]], [r[col] for r in v["runs"]], color=c, s=25,
+                       label=v["label"])
+            for r in v["runs"]:
+                ax.annotate(str(r["seed"]), (r["val"], r[col]), fontsize=7, color=c,
+                            xytext=(3, 3), textcoords="offset points")
+            kept = [g["kept"] for g in v["groups"]]
+            ax.scatter([r["val"] for r in kept], [r[col] for r in kept], s=120, facecolors="none",
+                       edgecolors=c, linewidths=1.5)
+        ax.axhline({"landmark_rmse_m": 0.12, "ate_last30_rmse_m": 0.15}[col], color="k", ls="--", lw=0.8,
+                   label="target")
+        ax.set(xlabel="validation score (lower is better; GPS, 55-70 % of the log)", ylabel=lab, yscale="log")
+        ax.grid(alpha=0.3, which="both")
+    axes[1].legend(fontsize=7, loc="center right")
+    fig.suptitle("car park: validation against the test, one point per seed (ringed: kept by the procedure)",
+                 fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/carpark_learned.yaml")
@@ -140,6 +172,9 @@ def main(argv=None) -> int:
         lines += variant_section(label, sweeps, runs, groups)
         data["variants"].append({"label": label, "sweeps": list(sweeps), "overrides": list(overrides),
                                  "groups": groups, "runs": runs})
+    png = Path(args.out).with_suffix(".png")
+    lines[3:3] = ["", f"![validation against the test]({png.name})"]
+    plot(data["variants"], png)
     write_report(args.out, lines, data)
     print("\n".join(lines))
     return 0
