@@ -409,7 +409,21 @@ def test_parameter_average_is_validated_kept_and_resumed(cfg_path, full_run, tmp
     np.testing.assert_allclose(kept2.correction.u_gain, kept.correction.u_gain, rtol=0, atol=1e-12)
 
 
-def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg_path, tmp_path):
+#: one short training with a residual net and learned noise, with and without net.clip_inputs
+CLIP_OVER = ["net.residual=true", "net.learn_noise=true", "train.epochs=1"]
+
+
+@pytest.fixture(scope="module")
+def clip_runs(cfg_path, tmp_path_factory):
+    out = tmp_path_factory.mktemp("clip")
+    runs = {}
+    for clip in (False, True):
+        cfg = load_config(cfg_path, CLIP_OVER + [f"net.clip_inputs={str(clip).lower()}"])
+        runs[clip] = (out / str(clip), train_mod.train(cfg, out_dir=out / str(clip), log=lambda *a: None))
+    return runs
+
+
+def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg_path, clip_runs):
     """net.clip_inputs: the box is the training part's input range, so a residual net (which
     sees the raw controls) trains exactly as without it; the box travels in the checkpoint, and
     evaluating it with a config that disagrees on the key is refused (the key is structural).
@@ -418,15 +432,12 @@ def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg
     import dataclasses
 
     from dslam.learn.correction import input_scales
-    over = ["net.residual=true", "train.epochs=2"]
-    runs = {}
-    for clip in (False, True):
-        cfg = load_config(cfg_path, over + [f"net.clip_inputs={str(clip).lower()}"])
-        runs[clip] = train_mod.train(cfg, out_dir=tmp_path / str(clip), log=lambda *a: None)
-    for a, b in zip(runs[False]["history"], runs[True]["history"]):
+    (raw_dir, raw), (clip_dir, clipped) = clip_runs[False], clip_runs[True]
+    assert len(raw["history"]) == len(clipped["history"]) == 1
+    for a, b in zip(raw["history"], clipped["history"]):
         assert b["train_loss"] == pytest.approx(a["train_loss"], rel=1e-12, abs=1e-14)
-    header, model, ck_cfg = ckpt.load_model(tmp_path / "True" / "checkpoint.eqx")
-    assert ck_cfg.net.clip_inputs
+    header, model, ck_cfg = ckpt.load_model(clip_dir / "checkpoint.eqx")
+    assert ck_cfg.net.clip_inputs and model.correction.u_net is not None
     seq = train_mod.load_spec(ck_cfg, train_mod.train_specs(ck_cfg)[0])
     stop = train_mod.split_points(seq.steps.num_steps, ck_cfg.train.train_fraction, ck_cfg.train.val_fraction,
                                   ck_cfg.train.test_fraction)[0]
@@ -434,20 +445,18 @@ def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg
     (u_lo, u_hi), dt_span, r_span, b_span = model.correction.box
     assert list(u_lo) == sc["u_lo"] and list(u_hi) == sc["u_hi"] and list(dt_span) == sc["dt_span"]
     assert list(r_span) == sc["r_span"] and list(b_span) == sc["b_span"]
-    assert ckpt.load_model(tmp_path / "False" / "checkpoint.eqx")[1].correction.box is None
+    assert ckpt.load_model(raw_dir / "checkpoint.eqx")[1].correction.box is None
     with pytest.raises(ckpt.CheckpointError, match=r"net\.clip_inputs: checkpoint True vs config False"):
-        train_mod.eval_model(load_config(cfg_path, over), tmp_path / "True" / "checkpoint.eqx")
+        train_mod.eval_model(load_config(cfg_path, CLIP_OVER), clip_dir / "checkpoint.eqx")
 
 
-def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, tmp_path):
+def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_path):
     """A checkpoint that learned its noise runs its learned values; an eval config whose noise.*
     differs is told so (it used to be accepted silently)."""
-    cfg = load_config(cfg_path, ["net.learn_noise=true", "train.epochs=1"])
-    train_mod.train(cfg, out_dir=tmp_path / "run", log=lambda *a: None)
-    ck = tmp_path / "run" / "checkpoint.eqx"
+    ck = clip_runs[False][0] / "checkpoint.eqx"
     for over, expect in (([], False), (["noise.range_std_m=0.3"], True)):
         lines = []
-        summary = train_mod.evaluate(load_config(cfg_path, ["net.learn_noise=true", *over]), ck,
+        summary = train_mod.evaluate(load_config(cfg_path, CLIP_OVER + over), ck,
                                      out_dir=tmp_path / f"eval{len(over)}", log=lines.append)
         said = [m for m in lines if "learned its noise" in m]
         assert bool(said) == expect, lines
