@@ -46,7 +46,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/utias_adapt.md")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every run, e.g. data.max_time_s=300 (repeatable)")
+    ap.add_argument("--variants", nargs="+", type=int, default=list(range(len(VARIANTS))), metavar="I",
+                    help="which variants to run (indices into: " + "; ".join(
+                        f"{i} = {label}" for i, (label, _) in enumerate(VARIANTS)) + "; default all)")
     args = ap.parse_args(argv)
+    bad = [i for i in args.variants if not 0 <= i < len(VARIANTS)]
+    if bad:
+        ap.error(f"--variants: {bad} not in 0..{len(VARIANTS) - 1}")
     from dslam.config import load_config
     from dslam.io import write_text
     from dslam.learn.train import evaluate, train
@@ -59,7 +65,7 @@ def main(argv=None) -> int:
     s0 = evaluate(base, args.checkpoint, spec=spec, out_dir=work / "unadapted", log=quiet)
     rows.append(("not adapted (the committed checkpoint)", "–", None, s0))
     print(f"[adapt] not adapted: ATE {s0['ate_rmse_m']:.3f} m", flush=True)
-    for label, freeze in VARIANTS:
+    for label, freeze in (VARIANTS[i] for i in args.variants):
         over = [f"train.init_checkpoint={args.checkpoint}", f"train.train_data=[{spec}]",
                 f"train.epochs={args.epochs}", f"train.lr={args.lr}", f"train.freeze={freeze}", *ADAPT,
                 *args.overrides]
@@ -74,7 +80,9 @@ def main(argv=None) -> int:
     f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [f"# Unsupervised adaptation on {spec} (innovation NLL, no ground truth)", "",
              f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py --robot {args.robot}"
-             f"{''.join(f' --set {o}' for o in args.overrides)}`. Start: "
+             f"{''.join(f' --set {o}' for o in args.overrides)}"
+             f"{'' if args.variants == list(range(len(VARIANTS))) else ' --variants ' + ' '.join(map(str, args.variants))}"
+             f"`. Start: "
              f"`{args.checkpoint}` ({args.config}); {args.epochs} epochs over the whole robot at lr {args.lr}, "
              f"cosine schedule; losses {', '.join(ADAPT[:4])}; the filter state carried across windows. "
              "The ground truth scores the result only.", "",

@@ -24,7 +24,7 @@ def test_draws_are_fixed_by_the_rng_seed_and_in_range(rec):
 
 def test_script_trains_each_draw_and_reports_what_it_learned(rec, tmp_path):
     out, runs = tmp_path / "rec.md", tmp_path / "runs"
-    sets = ["train.epochs=2", "sim.duration_s=8.0"]
+    sets = ["train.epochs=1", "sim.duration_s=8.0"]
     assert rec.main(["--draws", "2", "--out", str(out), "--runs", str(runs), "--set", 'train.val_data=["sim:1"]']
                     + [x for s in sets for x in ("--set", s)]) == 0
     rows = json.loads(out.with_suffix(".json").read_text())

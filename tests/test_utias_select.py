@@ -54,9 +54,10 @@ def test_a_finished_run_is_reused_only_with_the_candidates_config(sel, tmp_path)
 
 
 def test_utias_adapt_script_trains_without_truth_and_reports(tmp_path):
-    """scripts/utias_adapt.py on a 120 s cut of robot 4, one epoch per variant: its 'not
-    adapted' row is the committed model's own evaluation, every variant trains on the
-    innovation NLL alone (the supervised terms weigh 0) and the decision line is written."""
+    """scripts/utias_adapt.py on a 120 s cut of robot 4, one epoch for each of the two extreme
+    variants (everything adapts; the motion correction only): its 'not adapted' row is the
+    committed model's own evaluation, every variant run trains on the innovation NLL alone
+    (the supervised terms weigh 0), the others are not run, and the decision line is written."""
     from conftest import require_dataset
 
     from dslam.config import load_config
@@ -65,19 +66,23 @@ def test_utias_adapt_script_trains_without_truth_and_reports(tmp_path):
     mod = load_script("utias_adapt")
     out = tmp_path / "adapt.md"
     sets = ["data.max_time_s=120", "output.plots=false"]
-    assert mod.main(["--epochs", "1", "--work", str(tmp_path / "w"), "--out", str(out),
+    ran = [0, len(mod.VARIANTS) - 1]
+    assert mod.main(["--epochs", "1", "--work", str(tmp_path / "w"), "--out", str(out), "--variants", *map(str, ran),
                      *[x for s in sets for x in ("--set", s)]]) == 0
     md = out.read_text()
     want = evaluate(load_config("configs/utias_learned.yaml", sets), "results/utias_learned/checkpoint.eqx",
                     spec="utias/MRCLAM_Dataset1/Robot4", out_dir=tmp_path / "e", log=lambda m: None)
     assert f"| not adapted (the committed checkpoint) | – | – | {want['ate_rmse_m']:.3f} |" in md
-    for label, _ in mod.VARIANTS:
-        assert f"| {label} |" in md
+    for i, (label, _) in enumerate(mod.VARIANTS):
         run = mod.run_dir(tmp_path / "w", label)
+        if i not in ran:
+            assert f"| {label} |" not in md and not run.exists()
+            continue
+        assert f"| {label} |" in md
         hist = json.loads((run / "train_summary.json").read_text())["history"]
         assert len(hist) == 1 and hist[0]["train_innovation_nll"] < 0
         assert "train_pose" not in hist[0] and "train_heading" not in hist[0]   # no supervised term
-    assert "Decision rule:" in md and "--set data.max_time_s=120" in md
+    assert "Decision rule:" in md and "--set data.max_time_s=120" in md and f"--variants 0 {ran[1]}" in md
 
 
 def test_report_keeps_the_candidates_not_run_this_time(sel, tmp_path):

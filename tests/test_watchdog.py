@@ -26,7 +26,7 @@ from dslam.learn import train as train_mod  # noqa: E402
 from dslam.learn.watchdog import EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
 from helpers_sim import learn_config_text  # noqa: E402
 
-STALL_S = 20.0                 # 4x the compile time of this small config (~5 s)
+STALL_S = 15.0                 # 3x the compile time of this small config (~5 s)
 # A child `dslam train` whose N-th validation run sleeps (once: a marker file records it).
 HANGING_CHILD = textwrap.dedent("""
     import os, sys, time
