@@ -319,21 +319,19 @@ def test_fine_tuning_refusals(cfg_path, full_run):
         train_mod.prepare(load_config(cfg_path, ["train.init_checkpoint=nope.eqx"]), log=lambda *a: None)
 
 
-def test_init_checkpoint_with_learned_noise_needs_learn_noise(cfg_path, tmp_path):
+def test_init_checkpoint_with_learned_noise_needs_learn_noise(cfg_path, clip_runs):
     """A checkpoint whose noise was learned, fine-tuned with net.learn_noise false, would be
     evaluated with the config's noise: refused, naming the way out (train.freeze)."""
-    cfg = load_config(cfg_path, ["net.learn_noise=true", "train.epochs=1"])
-    train_mod.train(cfg, out_dir=tmp_path / "ln", log=lambda *a: None)
-    ft = load_config(cfg_path, [f"train.init_checkpoint={tmp_path / 'ln' / 'checkpoint.eqx'}"])
+    ck = clip_runs[False][0] / "checkpoint.eqx"                 # learned noise (CLIP_OVER), raw inputs
+    ft = load_config(cfg_path, ["net.residual=true", f"train.init_checkpoint={ck}"])
     with pytest.raises(ValueError, match=r"net\.learn_noise false.*train\.freeze"):
         train_mod.prepare(ft, log=lambda *a: None)
-    setup = train_mod.prepare(load_config(cfg_path, [f"train.init_checkpoint={tmp_path / 'ln' / 'checkpoint.eqx'}",
-                                                     "net.learn_noise=true", "train.freeze=[noise]"]),
-                              log=lambda *a: None)
-    _, trained, _ = ckpt.load_model(tmp_path / "ln" / "checkpoint.eqx")
+    setup = train_mod.prepare(load_config(cfg_path, CLIP_OVER + [f"train.init_checkpoint={ck}",
+                                                                 "train.freeze=[noise]"]), log=lambda *a: None)
+    _, trained, _ = ckpt.load_model(ck)
     for a, b in zip(jax.tree_util.tree_leaves(setup.model.noise), jax.tree_util.tree_leaves(trained.noise)):
         np.testing.assert_array_equal(a, b)
-    untrained = train_mod.prepare(cfg, log=lambda *a: None).model.noise
+    untrained = train_mod.prepare(load_config(cfg_path, CLIP_OVER), log=lambda *a: None).model.noise
     assert any(np.any(np.asarray(a) != np.asarray(b)) for a, b in       # the noise was learned
                zip(jax.tree_util.tree_leaves(trained.noise), jax.tree_util.tree_leaves(untrained)))
 
