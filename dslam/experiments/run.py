@@ -37,7 +37,8 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
     ``data.max_time_s`` cuts every dataset, the simulator's included. A real dataset's
     observations outside ``[sensor.range_min_m, sensor.range_max_m]`` are dropped (the
     simulator's sensor span is ``sim.range_min_m`` / ``sim.range_max_m``; the number dropped
-    is ``seq.meta["range_gate_dropped"]``). ``filter.max_obs`` sets the observation slots
+    here is ``seq.meta["range_gate_dropped"]``, always 0 for the car park, whose beacon
+    extraction already keeps only that span). ``filter.max_obs`` sets the observation slots
     per step (:func:`~dslam.data.stream.set_max_obs`)."""
     import dataclasses
 

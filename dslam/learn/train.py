@@ -770,9 +770,9 @@ def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"
     the checkpoint's ``net.learn_noise``, else the eval config's); gates, capacity,
     geometry and association mode from ``eval_cfg``. Raises
     :class:`~dslam.learn.checkpoint.CheckpointError` if the two configs disagree in
-    a structural key (:data:`STRUCTURAL`); the message calls ``eval_cfg`` ``against``. Switches on JAX's x64 mode first, so that a
-    float64 config gets float64 parameters whoever calls it (without it they were read
-    and built as float32, silently).
+    a structural key (:data:`STRUCTURAL`); the message calls ``eval_cfg`` ``against``.
+    Switches on JAX's x64 mode first, so that a float64 config gets float64 parameters
+    whoever calls it (without it they were read and built as float32, silently).
     """
     from dslam.experiments.run import enable_x64_if_needed
     enable_x64_if_needed(eval_cfg)
