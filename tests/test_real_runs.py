@@ -68,6 +68,7 @@ def test_utias_robot_runs_with_ground_truth(dtype):
 #: (config, spec, committed summary.json) of the committed trained models
 COMMITTED = [
     ("configs/carpark_learned.yaml", "carpark", "results/carpark_learned/eval_carpark/summary.json"),
+    ("configs/carpark_map.yaml", "carpark", "results/carpark_map/eval_carpark/summary.json"),
     ("configs/utias_learned.yaml", "utias/MRCLAM_Dataset1/Robot5",
      "results/utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"),
 ]

@@ -1,0 +1,134 @@
+"""The car-park map protocol (``configs/carpark_map.yaml``): its pre-registered verdict and its seeds.
+
+    python scripts/carpark_map.py [--sweep results/carpark_map_seeds] [--out results/carpark_map.md]
+
+``configs/carpark_map.yaml`` trains the car-park model on the GPS of the whole log (issue 4,
+section 7's map protocol; the surveyed beacons never enter training or selection). Its rule
+was written in the config before any run: the reported number is the config's seed (2); the
+0.12 m target counts as met only if that seed's map has RMSE <= 0.12 m, all 15 beacons matched
+and at most 4 spurious landmarks; the mean over every seed is reported beside it. This script
+applies that rule to the points of ``dslam sweep configs/sweeps/carpark_map_seeds.yaml``
+(``points.csv``, committed) and writes ``--out``, ``<out>.json`` and ``<out>.png`` (the map
+RMSE of every seed, plain and after an SE(2) alignment to the beacons, against the target).
+The trajectory is in-sample under this protocol, so its ATE is listed and not claimed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+TARGET_M, MAX_SPURIOUS, N_BEACONS = 0.12, 4, 15
+COLUMNS = ("train_best_loss", "train_best_epoch", "landmark_rmse_m", "landmark_aligned_rmse_m",
+           "landmarks_matched", "landmarks_spurious", "ate_rmse_m", "nees_mean")
+
+
+def load_seeds(sweep: Path) -> list[dict]:
+    """Every ok point of the sweep as ``{"seed": int, <COLUMNS>: float}``, ordered by seed.
+    Raises SystemExit naming the file when it is missing or a column is absent."""
+    path = Path(sweep) / "points.csv"
+    if not path.is_file():
+        raise SystemExit(f"{path}: not found; run `dslam sweep configs/sweeps/carpark_map_seeds.yaml` first")
+    rows = list(csv.DictReader(path.open()))
+    missing = [c for c in ("train.seed", "status", *COLUMNS) if rows and c not in rows[0]]
+    if not rows or missing:
+        raise SystemExit(f"{path}: no points" if not rows else f"{path}: columns missing: {', '.join(missing)}")
+    out = [{"seed": int(r["train.seed"]), **{c: float(r[c]) for c in COLUMNS}} for r in rows if r["status"] == "ok"]
+    return sorted(out, key=lambda r: r["seed"])
+
+
+def verdict(runs: list[dict], seed: int) -> dict:
+    """The pre-registered rule applied to ``runs``: the config seed's row, whether it meets the
+    target, and the mean / std / count of the map RMSE over all seeds (and how many meet it)."""
+    by_seed = {r["seed"]: r for r in runs}
+    if seed not in by_seed:
+        raise SystemExit(f"the config's seed {seed} is not among the sweep's ok points {sorted(by_seed)}")
+
+    def meets(r):
+        return (r["landmark_rmse_m"] <= TARGET_M and int(r["landmarks_matched"]) == N_BEACONS
+                and int(r["landmarks_spurious"]) <= MAX_SPURIOUS)
+
+    maps = np.array([r["landmark_rmse_m"] for r in runs])
+    return {"seed": seed, "config_run": by_seed[seed], "met": meets(by_seed[seed]),
+            "mean_map_m": float(maps.mean()), "std_map_m": float(maps.std(ddof=1)) if len(maps) > 1 else 0.0,
+            "mean_under_target": bool(maps.mean() <= TARGET_M), "seeds_meeting": sum(map(meets, runs)),
+            "n_seeds": len(runs)}
+
+
+def report(runs: list[dict], v: dict) -> str:
+    """Markdown: the verdict, then one row per seed."""
+    c = v["config_run"]
+    lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
+             "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
+             "Rule fixed in the config before any run: seed 2 is the number; the target (map RMSE "
+             f"<= {TARGET_M} m, {N_BEACONS}/{N_BEACONS} matched, <= {MAX_SPURIOUS} spurious) is met only if "
+             "seed 2 meets it. The trajectory is in-sample here: the ATE column is not a claim.", "",
+             f"- **seed {v['seed']} (the config): map {c['landmark_rmse_m']:.3f} m, "
+             f"{int(c['landmarks_matched'])}/{N_BEACONS} matched, {int(c['landmarks_spurious'])} spurious: "
+             f"target {'met' if v['met'] else 'NOT met'}**",
+             f"- over {v['n_seeds']} seeds: map {v['mean_map_m']:.3f} ± {v['std_map_m']:.3f} m "
+             f"(mean {'under' if v['mean_under_target'] else 'over'} {TARGET_M} m); "
+             f"{v['seeds_meeting']} of {v['n_seeds']} seeds meet the target", "",
+             "| seed | best training loss (epoch) | map RMSE [m] | aligned [m] | matched | spurious "
+             "| ATE, in-sample [m] | pose NEES |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        lines.append(f"| {r['seed']}{' (config)' if r['seed'] == v['seed'] else ''} "
+                     f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
+                     f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
+                     f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
+    lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`, then "
+              "`python scripts/carpark_map.py`.", ""]
+    return "\n".join(lines)
+
+
+def plot(runs: list[dict], v: dict, path: Path) -> None:
+    """Map RMSE (plain and aligned) per seed, the target line, the config's seed marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    seeds = [r["seed"] for r in runs]
+    x = np.arange(len(runs))
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.bar(x - 0.2, [r["landmark_rmse_m"] for r in runs], 0.4, label="map RMSE")
+    ax.bar(x + 0.2, [r["landmark_aligned_rmse_m"] for r in runs], 0.4, label="after SE(2) alignment")
+    ax.axhline(TARGET_M, color="k", ls="--", lw=1, label=f"target {TARGET_M} m")
+    ax.set_xticks(x, [f"{s}*" if s == v["seed"] else str(s) for s in seeds])
+    ax.set_xlabel("seed (* = the config's, fixed before the runs)")
+    ax.set_ylabel("landmark RMSE vs estbeac [m]")
+    ax.set_title("car park, trained on the whole log's GPS")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sweep", type=Path, default=Path("results/carpark_map_seeds"))
+    p.add_argument("--out", type=Path, default=Path("results/carpark_map.md"))
+    p.add_argument("--config", type=Path, default=Path("configs/carpark_map.yaml"),
+                   help="the config whose train.seed is the reported one")
+    args = p.parse_args(argv)
+    from dslam.config import load_config
+    runs = load_seeds(args.sweep)
+    v = verdict(runs, load_config(args.config).train.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for path, text in ((args.out, report(runs, v)),
+                       (args.out.with_suffix(".json"), json.dumps({"verdict": v, "runs": runs}, indent=1))):
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    plot(runs, v, args.out.with_suffix(".png"))
+    print(report(runs, v))
+    return v
+
+
+if __name__ == "__main__":
+    main()

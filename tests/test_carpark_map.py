@@ -1,0 +1,71 @@
+"""scripts/carpark_map.py: the map protocol's pre-registered rule applied to its seed sweep."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+from conftest import load_script
+
+ROW = {"train_best_loss": -0.5, "train_best_epoch": 40, "landmark_aligned_rmse_m": 0.03, "landmarks_matched": 15,
+       "landmarks_spurious": 0, "ate_rmse_m": 0.1, "nees_mean": 0.5}
+
+
+@pytest.fixture(scope="module")
+def cm():
+    return load_script("carpark_map")
+
+
+def _points(d, maps, status=None, **over):
+    """A sweep folder whose points.csv has seeds 0.. with map RMSEs ``maps``; ``over`` maps a
+    seed to column overrides."""
+    d.mkdir(parents=True, exist_ok=True)
+    rows = [dict(ROW, point=s, status=(status or {}).get(s, "ok"), **{"train.seed": s, "landmark_rmse_m": m},
+                 **over.get(f"s{s}", {})) for s, m in enumerate(maps)]
+    with open(d / "points.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return d
+
+
+def test_the_config_seed_alone_decides_the_verdict(cm, tmp_path):
+    """Seed 2 (the config's) is the number: under the target it is met even though the other
+    seeds are over it and the mean is over it; over the target it is not met even though every
+    other seed is under."""
+    v = cm.verdict(cm.load_seeds(_points(tmp_path / "a", [0.5, 0.5, 0.11, 0.5])), 2)
+    assert v["met"] and not v["mean_under_target"] and v["seeds_meeting"] == 1
+    assert v["mean_map_m"] == pytest.approx((0.5 * 3 + 0.11) / 4)
+    v = cm.verdict(cm.load_seeds(_points(tmp_path / "b", [0.05, 0.05, 0.13, 0.05])), 2)
+    assert not v["met"] and v["mean_under_target"] and v["seeds_meeting"] == 3
+
+
+def test_a_map_under_the_target_with_a_beacon_missed_or_too_many_spurious_is_not_met(cm, tmp_path):
+    for name, over in (("missed", {"landmarks_matched": 14}), ("spurious", {"landmarks_spurious": 5})):
+        v = cm.verdict(cm.load_seeds(_points(tmp_path / name, [0.1, 0.1, 0.1], s2=over)), 2)
+        assert not v["met"], name
+        assert v["seeds_meeting"] == 2, name
+    v = cm.verdict(cm.load_seeds(_points(tmp_path / "edge", [0.1, 0.1, 0.1], s2={"landmarks_spurious": 4})), 2)
+    assert v["met"]
+
+
+def test_failed_points_are_left_out_and_a_missing_config_seed_is_an_error(cm, tmp_path):
+    runs = cm.load_seeds(_points(tmp_path / "f", [0.1, 0.9, 0.1], status={1: "failed"}))
+    assert [r["seed"] for r in runs] == [0, 2]
+    with pytest.raises(SystemExit, match=r"seed 1 is not among .*\[0, 2\]"):
+        cm.verdict(runs, 1)
+    with pytest.raises(SystemExit, match="carpark_map_seeds.yaml"):
+        cm.load_seeds(tmp_path / "nowhere")
+
+
+def test_main_writes_report_json_and_figure_with_the_config_seed(cm, tmp_path):
+    sweep = _points(tmp_path / "s", [0.2, 0.3, 0.1])
+    out = tmp_path / "r" / "map.md"
+    v = cm.main(["--sweep", str(sweep), "--out", str(out)])
+    assert v["seed"] == 2 and v["met"]  # configs/carpark_map.yaml's train.seed
+    text = out.read_text()
+    assert "seed 2 (the config): map 0.100 m, 15/15 matched, 0 spurious: target met" in text
+    assert "| 2 (config) |" in text and text.count("\n| ") == 4  # header + 3 seeds
+    assert json.loads(out.with_suffix(".json").read_text())["verdict"]["config_run"]["landmark_rmse_m"] == 0.1
+    assert out.with_suffix(".png").stat().st_size > 1000
