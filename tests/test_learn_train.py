@@ -461,3 +461,30 @@ def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_p
         if expect:
             assert "noise.range_std_m is not used" in said[0]
         assert summary["learned"]["noise"] == train_mod.learned_values(ckpt.load_model(ck)[1])["noise"]
+
+
+def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(clip_runs, tmp_path):
+    """scripts/nn_val_rescore.py: rescoring a run trained without frozen associations gives its own
+    validation loss at the kept epoch (the same loss, the same code); a frozen run is rescored with
+    the freezing off (the association dslam eval uses)."""
+    from conftest import load_script
+
+    from dslam.config import dump_config
+    nv = load_script("nn_val_rescore")
+    run_dir, summary = clip_runs[False]
+    cfg = load_config(run_dir / "config.yaml")
+    kept = summary["history"][summary["best_epoch"] - 1]
+    terms = {"pose": cfg.loss.pose, "heading": cfg.loss.heading}
+    assert kept["val_loss"] == pytest.approx(sum(w * kept[f"val_{k}"] for k, w in terms.items()), rel=1e-12)
+    assert nv.nn_val(run_dir, terms, {}) == pytest.approx(kept["val_loss"], rel=1e-9)
+    frozen = tmp_path / "frozen"
+    frozen.mkdir()
+    dump_config(load_config(run_dir / "config.yaml", ["train.freeze_association=true"]), frozen / "config.yaml")
+    assert load_config(frozen / "config.yaml").train.freeze_association
+    assert not nv.rescore_config(frozen).train.freeze_association
+    d = nv.decide([[{"seed": 0, "nn_val": -1.0}, {"seed": 1, "nn_val": -2.0}],
+                   [{"seed": 1, "nn_val": -1.4}, {"seed": 0, "nn_val": -1.4}]])
+    assert d["means"] == [-1.5, -1.4] and not d["adopt"]
+    assert nv.decide([[{"seed": 0, "nn_val": -1.0}], [{"seed": 0, "nn_val": -1.1}]])["adopt"]
+    with pytest.raises(SystemExit, match="different seeds"):
+        nv.decide([[{"seed": 0, "nn_val": 0.0}], [{"seed": 1, "nn_val": 0.0}]])
