@@ -25,6 +25,15 @@ DATASET_FILES = {
 }
 
 
+def write_points_csv(path, rows: list) -> None:
+    """A sweep's ``points.csv`` at ``path``: ``rows`` (dicts with the same keys) under a header."""
+    import csv
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
 def load_script(name: str):
     """The module of ``scripts/<name>.py`` (scripts are not a package), freshly executed."""
     import importlib.util

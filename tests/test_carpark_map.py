@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import csv
 import json
 
 import pytest
-from conftest import load_script
+from conftest import load_script, write_points_csv
 
 ROW = {"train_best_loss": -0.5, "train_best_epoch": 40, "landmark_aligned_rmse_m": 0.03, "landmarks_matched": 15,
        "landmarks_spurious": 0, "ate_rmse_m": 0.1, "nees_mean": 0.5}
@@ -23,10 +22,7 @@ def _points(d, maps, status=None, **over):
     d.mkdir(parents=True, exist_ok=True)
     rows = [dict(ROW, point=s, status=(status or {}).get(s, "ok"), **{"train.seed": s, "landmark_rmse_m": m},
                  **over.get(f"s{s}", {})) for s, m in enumerate(maps)]
-    with open(d / "points.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_points_csv(d / "points.csv", rows)
     return d
 
 

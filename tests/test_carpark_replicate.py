@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import csv
 import json
 
 import pytest
-from conftest import load_script
+from conftest import load_script, write_points_csv
 
 from dslam.config import dump_config, load_config
 
@@ -33,10 +32,7 @@ def _sweep(d, base_overrides, seeds, vals, maps):
         (run / "train_summary.json").write_text(json.dumps(
             {"best_epoch": 2, "history": [{"val_pose": 9.0, "val_nll": 9.0}, {"val_pose": v, "val_nll": 0.0}]}))
         rows.append(dict(TEST, point=i, status="ok", **{"train.seed": s, "landmark_rmse_m": m}))
-    with open(d / "points.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_points_csv(d / "points.csv", rows)
     return d
 
 
