@@ -29,16 +29,27 @@ COLUMNS = ("train_best_loss", "train_best_epoch", "landmark_rmse_m", "landmark_a
 
 def load_seeds(sweep: Path) -> list[dict]:
     """Every ok point of the sweep as ``{"seed": int, <COLUMNS>: float}``, ordered by seed.
-    Raises SystemExit naming the file when it is missing or a column is absent."""
+    Raises SystemExit naming the file (and the row and column) when it is missing, a column is
+    absent or empty, or a seed appears twice."""
     path = Path(sweep) / "points.csv"
     if not path.is_file():
         raise SystemExit(f"{path}: not found; run `dslam sweep configs/sweeps/carpark_map_seeds.yaml` first")
-    rows = list(csv.DictReader(path.open()))
+    rows = list(csv.DictReader(path.read_text().splitlines()))
     missing = [c for c in ("train.seed", "status", *COLUMNS) if rows and c not in rows[0]]
     if not rows or missing:
         raise SystemExit(f"{path}: no points" if not rows else f"{path}: columns missing: {', '.join(missing)}")
-    out = [{"seed": int(r["train.seed"]), **{c: float(r[c]) for c in COLUMNS}} for r in rows if r["status"] == "ok"]
-    return sorted(out, key=lambda r: r["seed"])
+    out = {}
+    for i, r in enumerate(rows, start=2):            # line 1 is the header
+        if r["status"] != "ok":
+            continue
+        try:
+            rec = {"seed": int(float(r["train.seed"])), **{c: float(r[c]) for c in COLUMNS}}
+        except ValueError as e:
+            raise SystemExit(f"{path}: line {i}: an empty or non-numeric value ({e}); re-run the sweep") from None
+        if rec["seed"] in out:
+            raise SystemExit(f"{path}: line {i}: seed {rec['seed']} appears twice")
+        out[rec["seed"]] = rec
+    return [out[s] for s in sorted(out)]
 
 
 def verdict(runs: list[dict], seed: int) -> dict:
@@ -46,7 +57,8 @@ def verdict(runs: list[dict], seed: int) -> dict:
     target, and the mean / std / count of the map RMSE over all seeds (and how many meet it)."""
     by_seed = {r["seed"]: r for r in runs}
     if seed not in by_seed:
-        raise SystemExit(f"the config's seed {seed} is not among the sweep's ok points {sorted(by_seed)}")
+        raise SystemExit(f"the config's train.seed {seed} is not among the sweep's ok points {sorted(by_seed)} "
+                         f"(points.csv); run that seed, or give the --config whose seed was swept")
 
     def meets(r):
         return (r["landmark_rmse_m"] <= TARGET_M and int(r["landmarks_matched"]) == N_BEACONS
@@ -54,7 +66,7 @@ def verdict(runs: list[dict], seed: int) -> dict:
 
     maps = np.array([r["landmark_rmse_m"] for r in runs])
     return {"seed": seed, "config_run": by_seed[seed], "met": meets(by_seed[seed]),
-            "mean_map_m": float(maps.mean()), "std_map_m": float(maps.std(ddof=1)) if len(maps) > 1 else 0.0,
+            "mean_map_m": float(maps.mean()), "std_map_m": float(maps.std()),     # population std, as elsewhere
             "mean_under_target": bool(maps.mean() <= TARGET_M), "seeds_meeting": sum(map(meets, runs)),
             "n_seeds": len(runs)}
 
@@ -64,9 +76,10 @@ def report(runs: list[dict], v: dict) -> str:
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
-             "Rule fixed in the config before any run: seed 2 is the number; the target (map RMSE "
-             f"<= {TARGET_M} m, {N_BEACONS}/{N_BEACONS} matched, <= {MAX_SPURIOUS} spurious) is met only if "
-             "seed 2 meets it. The trajectory is in-sample here: the ATE column is not a claim.", "",
+             f"Rule fixed in the config before any run: seed {v['seed']} (the config's) is the number; the "
+             f"target (map RMSE <= {TARGET_M} m, {N_BEACONS}/{N_BEACONS} matched, <= {MAX_SPURIOUS} spurious) "
+             f"is met only if seed {v['seed']} meets it. The trajectory is in-sample here: the ATE column is "
+             "not a claim. ± is the standard deviation over the seeds (population).", "",
              f"- **seed {v['seed']} (the config): map {c['landmark_rmse_m']:.3f} m, "
              f"{int(c['landmarks_matched'])}/{N_BEACONS} matched, {int(c['landmarks_spurious'])} spurious: "
              f"target {'met' if v['met'] else 'NOT met'}**",

@@ -58,12 +58,18 @@ def nn_val(run_dir: Path, terms: dict, data_cache: dict) -> float:
     nearest-neighbour association (:func:`rescore_config`); ``data_cache`` (a dict) keeps the
     loaded training sequences between calls."""
     from dslam.learn.train import eval_model, load_spec, prepare, train_specs, validate
+    run_dir = Path(run_dir)
+    for f in ("config.yaml", "checkpoint.eqx"):
+        if not (run_dir / f).is_file():
+            raise SystemExit(f"nn_val_rescore: {run_dir / f} not found (run folders are git-ignored: run the "
+                             f"sweep of {run_dir.parents[1]} first, e.g. `dslam sweep configs/sweeps/"
+                             f"{run_dir.parents[1].name}.yaml`)")
     cfg = rescore_config(run_dir)
     specs = tuple(train_specs(cfg))
     if specs not in data_cache:
         data_cache[specs] = [load_spec(cfg, s) for s in specs]
     setup = prepare(cfg, train_seqs=data_cache[specs], log=lambda m: None)
-    model, _, _ = eval_model(cfg, Path(run_dir) / "checkpoint.eqx")
+    model, _, _ = eval_model(cfg, run_dir / "checkpoint.eqx")
     _, parts, finite = validate(setup, model)
     missing = [k for k in terms if k not in parts]
     if missing or not finite:
@@ -76,8 +82,9 @@ def score_arm(sweeps, overrides, terms: dict, data_cache: dict, frozen: bool) ->
     """The arm's runs (carpark_replicate.config_runs: own ``val`` and test columns) with
     ``nn_val``; for an arm trained without freezing, ``nn_val`` must equal ``val``."""
     runs = _script("carpark_replicate").config_runs(sweeps, Path(CONFIG), terms, overrides=list(overrides))
+    folders = {Path(d).name: Path(d) for d in sweeps}
     for r in runs:
-        run_dir = Path("results") / r["sweep"] / "runs" / f"p{r['point']:05d}"
+        run_dir = folders[r["sweep"]] / "runs" / f"p{r['point']:05d}"
         r["nn_val"] = nn_val(run_dir, terms, data_cache)
         if not frozen and abs(r["nn_val"] - r["val"]) > 1e-9 * max(1.0, abs(r["val"])):
             raise SystemExit(f"nn_val_rescore: {run_dir}: rescored {r['nn_val']!r} but the run validated at "
@@ -115,7 +122,9 @@ def main(argv=None) -> int:
     lines = ["# Car park: associations frozen in training, against the config", "", f"Command: `{cmd}`.", "",
              "Rule, fixed before the runs (`configs/sweeps/carpark_freeze_select.yaml`): every run scored by "
              "the same validation loss under nearest-neighbour association; adopt the frozen associations if "
-             "their mean is lower. The test columns below were read after the decision.", "",
+             "their mean is lower. The decision reads the validation columns only. The config's test "
+             "numbers were published before (`results/carpark_replicate.md`); the frozen runs' were first "
+             "looked at after the decision.", "",
              f"**{verdict}**", ""]
     data = {"command": cmd, "terms": terms, "decision": d, "arms": []}
     for (label, sweeps, over), runs in zip(ARMS, arms):

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import load_script, write_points_csv
 
@@ -20,8 +22,8 @@ def _points(d, maps, status=None, **over):
     """A sweep folder whose points.csv has seeds 0.. with map RMSEs ``maps``; ``over`` maps a
     seed to column overrides."""
     d.mkdir(parents=True, exist_ok=True)
-    rows = [dict(ROW, point=s, status=(status or {}).get(s, "ok"), **{"train.seed": s, "landmark_rmse_m": m},
-                 **over.get(f"s{s}", {})) for s, m in enumerate(maps)]
+    rows = [{**ROW, "point": s, "status": (status or {}).get(s, "ok"), "train.seed": s, "landmark_rmse_m": m,
+             **over.get(f"s{s}", {})} for s, m in enumerate(maps)]
     write_points_csv(d / "points.csv", rows)
     return d
 
@@ -65,3 +67,20 @@ def test_main_writes_report_json_and_figure_with_the_config_seed(cm, tmp_path):
     assert "| 2 (config) |" in text and text.count("\n| ") == 4  # header + 3 seeds
     assert json.loads(out.with_suffix(".json").read_text())["verdict"]["config_run"]["landmark_rmse_m"] == 0.1
     assert out.with_suffix(".png").stat().st_size > 1000
+
+
+def test_the_reported_seed_is_the_configs_and_bad_rows_are_named(cm, tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("base: " + str(Path("configs/carpark_map.yaml").resolve()) + "\ntrain: {seed: 1}\n")
+    sweep = _points(tmp_path / "s", [0.2, 0.11, 0.3])
+    out = tmp_path / "m.md"
+    v = cm.main(["--sweep", str(sweep), "--out", str(out), "--config", str(cfg)])
+    assert v["seed"] == 1 and v["met"]
+    assert "seed 1 (the config's) is the number" in out.read_text() and "| 1 (config) |" in out.read_text()
+    assert v["std_map_m"] == pytest.approx(np.std([0.2, 0.11, 0.3]))        # population std
+    _points(tmp_path / "dup", [0.1, 0.1], s1={"train.seed": 0})
+    with pytest.raises(SystemExit, match=r"points.csv: line 3: seed 0 appears twice"):
+        cm.load_seeds(tmp_path / "dup")
+    _points(tmp_path / "empty", [0.1, 0.1], s1={"landmark_rmse_m": ""})
+    with pytest.raises(SystemExit, match=r"points.csv: line 3: an empty or non-numeric value"):
+        cm.load_seeds(tmp_path / "empty")

@@ -463,10 +463,12 @@ def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_p
         assert summary["learned"]["noise"] == train_mod.learned_values(ckpt.load_model(ck)[1])["noise"]
 
 
-def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(clip_runs, tmp_path):
+def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(clip_runs, tmp_path,
+                                                                               monkeypatch):
     """scripts/nn_val_rescore.py: rescoring a run trained without frozen associations gives its own
-    validation loss at the kept epoch (the same loss, the same code); a frozen run is rescored with
-    the freezing off (the association dslam eval uses)."""
+    validation loss at the kept epoch (the same loss, the same code), and a rescore that disagrees
+    with a run's own validation stops the script; a frozen nearest-neighbour run is rescored with
+    the freezing off (the association dslam eval uses); the adoption rule compares the means."""
     from conftest import load_script
 
     from dslam.config import dump_config
@@ -477,11 +479,35 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
     terms = {"pose": cfg.loss.pose, "heading": cfg.loss.heading}
     assert kept["val_loss"] == pytest.approx(sum(w * kept[f"val_{k}"] for k, w in terms.items()), rel=1e-12)
     assert nv.nn_val(run_dir, terms, {}) == pytest.approx(kept["val_loss"], rel=1e-9)
+    # score_arm: the run folder comes from the sweep's path; a mismatch with the run's own
+    # validation is an error unless the arm is the frozen one
+    sweep = tmp_path / "sweep_s"
+    (sweep / "runs").mkdir(parents=True)
+    (sweep / "runs" / "p00007").symlink_to(run_dir)
+    rep = nv._script("carpark_replicate")
+    monkeypatch.setattr(rep, "config_runs", lambda *a, **k: [{"seed": 0, "sweep": "sweep_s", "point": 7,
+                                                              "val": kept["val_loss"] + 1.0}])
+    with pytest.raises(SystemExit, match="not the training's validation loss"):
+        nv.score_arm([sweep], (), terms, {}, frozen=False)
+    got = nv.score_arm([sweep], (), terms, {}, frozen=True)
+    assert got[0]["nn_val"] == pytest.approx(kept["val_loss"], rel=1e-9)
+    with pytest.raises(SystemExit, match="run the sweep"):
+        nv.nn_val(tmp_path / "nowhere" / "runs" / "p00000", terms, {})
+    # a frozen nearest-neighbour run: training would freeze (prepare calls freeze_association),
+    # the rescore does not
     frozen = tmp_path / "frozen"
     frozen.mkdir()
-    dump_config(load_config(run_dir / "config.yaml", ["train.freeze_association=true"]), frozen / "config.yaml")
-    assert load_config(frozen / "config.yaml").train.freeze_association
+    dump_config(load_config(run_dir / "config.yaml", ["assoc.mode=nn", "train.freeze_association=true"]),
+                frozen / "config.yaml")
+    (frozen / "checkpoint.eqx").symlink_to(run_dir / "checkpoint.eqx")
+
+    def no_freezing(*a, **k):
+        raise AssertionError("freeze_association called")
+    monkeypatch.setattr(train_mod, "freeze_association", no_freezing)
+    with pytest.raises(AssertionError, match="freeze_association called"):
+        train_mod.prepare(load_config(frozen / "config.yaml"), log=lambda m: None)
     assert not nv.rescore_config(frozen).train.freeze_association
+    assert np.isfinite(nv.nn_val(frozen, terms, {}))
     d = nv.decide([[{"seed": 0, "nn_val": -1.0}, {"seed": 1, "nn_val": -2.0}],
                    [{"seed": 1, "nn_val": -1.4}, {"seed": 0, "nn_val": -1.4}]])
     assert d["means"] == [-1.5, -1.4] and not d["adopt"]

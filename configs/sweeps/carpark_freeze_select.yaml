@@ -15,7 +15,7 @@
 # - either way, the test numbers (map, last 30 %) of all 18 runs are read only after the
 #   decision, and reported.
 #   DSLAM_DATA=... dslam sweep configs/sweeps/carpark_freeze_select.yaml
-#   python scripts/nn_val_rescore.py results/carpark_freeze_select results/carpark_innov_select ...
+#   python scripts/nn_val_rescore.py   (after the sweeps carpark_innov_select and carpark_seed_replicate)
 name: carpark_freeze_select
 base: ../carpark_learned.yaml
 set:
