@@ -71,8 +71,8 @@ def verdict(runs: list[dict], seed: int) -> dict:
             "n_seeds": len(runs)}
 
 
-def report(runs: list[dict], v: dict) -> str:
-    """Markdown: the verdict, then one row per seed."""
+def report(runs: list[dict], v: dict, figure: str = "carpark_map.png") -> str:
+    """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
@@ -86,6 +86,7 @@ def report(runs: list[dict], v: dict) -> str:
              f"- over {v['n_seeds']} seeds: map {v['mean_map_m']:.3f} ± {v['std_map_m']:.3f} m "
              f"(mean {'under' if v['mean_under_target'] else 'over'} {TARGET_M} m); "
              f"{v['seeds_meeting']} of {v['n_seeds']} seeds meet the target", "",
+             f"![map RMSE per seed]({figure})", "",
              "| seed | best training loss (epoch) | map RMSE [m] | aligned [m] | matched | spurious "
              "| ATE, in-sample [m] | pose NEES |",
              "|---|---|---|---|---|---|---|---|"]
@@ -133,7 +134,7 @@ def main(argv=None) -> dict:
     runs = load_seeds(args.sweep)
     v = verdict(runs, load_config(args.config).train.seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    for path, text in ((args.out, report(runs, v)),
+    for path, text in ((args.out, report(runs, v, args.out.with_suffix(".png").name)),
                        (args.out.with_suffix(".json"), json.dumps({"verdict": v, "runs": runs}, indent=1))):
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(text)
