@@ -2,7 +2,8 @@
 
     DSLAM_DATA=../shared/datasets python scripts/utias_baseline.py [--dataset MRCLAM_Dataset1]
 
-Writes results/utias_baseline.md (ATE raw and aligned, landmark RMSE per robot).
+Writes results/utias_baseline.md (ATE raw and aligned, landmark RMSE per robot) and, beside it,
+``utias_baseline.json`` (every robot's whole summary, as ``dslam run`` writes it).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from dslam.config import config_hash, load_config
     from dslam.experiments.run import execute, load_data, summarize
-    from dslam.io import write_text
+    from dslam.io import write_report
 
     cfg = load_config(args.config, args.overrides)
     rows = []
@@ -57,7 +58,8 @@ def main(argv=None) -> int:
                   "landmark RMSE 0.54 m.",
               "", "The unaligned ATE of one run carries one random global heading error (only the start pose "
                   "fixes the frame); compare methods on the aligned ATE and over many runs."]
-    write_text(args.out, "\n".join(lines) + "\n")
+    write_report(args.out, lines, {"config": args.config, "config_hash": config_hash(cfg), "dataset": args.dataset,
+                                   "robots": {str(r): s for r, s in rows}})
     print(f"[utias] wrote {args.out}")
     return 0
 

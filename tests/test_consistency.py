@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from dslam import metrics
 from dslam.data.sim import simulate
@@ -74,3 +75,20 @@ def test_nees_detects_overconfidence():
     res = jax.jit(lambda s, p: run_filter(model, s, p))(steps, jnp.asarray(seq.pose0))
     n = metrics.pose_nees(np.asarray(res.out.pose), np.asarray(res.out.pose_cov), seq.truth)
     assert np.nanmean(n) > metrics.chi2_bounds(3, N_RUNS)[1]
+
+
+def test_summary_reports_the_nees_of_the_last_30_percent():
+    """summary.json's nees_last30_*: the same chi-square test as nees_* on the steps from 70 % of
+    the run on (the car park's held-out part), not the whole run."""
+    from dslam.experiments.run import execute, summarize
+    cfg = sim_config("ackermann", "known", duration=30.0, capacity=16)
+    seq = simulate(cfg)
+    res, rt, ct = execute(cfg, seq)
+    s = summarize(seq, res, rt, ct)
+    n = metrics.pose_nees(np.asarray(res.out.pose, np.float64), np.asarray(res.out.pose_cov, np.float64), seq.truth)
+    T = n.shape[0]
+    tail = n[int(round(0.7 * T)):]
+    assert s["nees_last30_mean"] == pytest.approx(float(np.nanmean(tail)), rel=1e-12)
+    assert s["nees_mean"] == pytest.approx(float(np.nanmean(n)), rel=1e-12)
+    assert abs(s["nees_last30_mean"] - s["nees_mean"]) > 1e-6
+    assert s["nees_last30_inside"] == (s["nees_lo"] <= s["nees_last30_mean"] <= s["nees_hi"])

@@ -133,7 +133,7 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
     none_keys = ["ate_rmse_m", "ate_max_m", "ate_last30_rmse_m", "ate_last30_aligned_rmse_m", "ate_aligned_rmse_m", "ate_aligned_max_m", "ate_heading_rmse_deg",
                  "landmark_rmse_m", "landmark_mean_m", "landmark_max_m", "landmark_aligned_rmse_m",
                  "landmarks_true", "landmarks_matched", "landmarks_missed", "landmarks_spurious",
-                 "nees_mean", "nees_lo", "nees_hi", "nees_inside"]
+                 "nees_mean", "nees_lo", "nees_hi", "nees_inside", "nees_last30_mean", "nees_last30_inside"]
     s.update({k: None for k in none_keys})
     truth = seq.truth
     if truth is not None and truth.pose_mask.any():
@@ -149,6 +149,11 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
         rep = metrics.consistency_report(n[sel], dof=d)
         s.update(nees_mean=rep["mean"], nees_lo=rep["lo"], nees_hi=rep["hi"], nees_inside=rep["inside"],
                  nees_dof=d)
+        # the same test on the last 30 % of the steps (the car park's held-out part)
+        last = sel & (np.arange(T) >= int(round(0.7 * T)))
+        if last.any():
+            rep = metrics.consistency_report(n[last], dof=d)
+            s.update(nees_last30_mean=rep["mean"], nees_last30_inside=rep["inside"])
     if truth is not None and len(truth.landmarks):
         s.update(metrics.landmark_report(lms, truth.landmarks, radius=match_radius))
     if seq.reference_landmarks is not None and len(seq.reference_landmarks):

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 40050a16f6e8
+# dslam config, config_hash: c2d4af97973d
 name: carpark_learned
 data:
   spec: carpark
@@ -68,6 +68,7 @@ net:
   learn_noise: false
   affine: physical
   residual: true
+  clip_inputs: false
   lag: false
   lag_init_s: 0.1
   range_bearing: 0

@@ -1,10 +1,11 @@
-# dslam config, config_hash: 3921deb5b255
+# dslam config, config_hash: 2fbc04d9c18c
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot5
   max_time_s: null
   initial_heading_deg: null
   heading_from_gps_s: 1.0
+  heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
   drop_repeats_s: 2.0
@@ -57,6 +58,7 @@ filter:
   full_cov: false
   fej: true
   iterations: 1
+  iterate_when: null
 net:
   motion: true
   measurement: true
@@ -66,6 +68,7 @@ net:
   learn_noise: true
   affine: both
   residual: false
+  clip_inputs: false
   lag: true
   lag_init_s: 0.1
   range_bearing: 4
@@ -93,8 +96,11 @@ train:
   train_fraction: 1.0
   val_fraction: 0.0
   test_fraction: 0.0
+  ema_decay: 0.0
   freeze_association: false
   group: true
+  init_checkpoint: null
+  freeze: []
 output:
   root: results
   plots: true

@@ -1,0 +1,126 @@
+"""Issue 4's targets, each against the committed result that answers it: one table, nothing re-run.
+
+    python scripts/targets.py [--results results] [--out results/targets.md]
+
+Reads only committed files: the ``summary.json`` of each committed model's evaluation, the
+car-park replicate and map-protocol reports, the hand-tuned UTIAS baseline
+(``utias_baseline.json``), the simulator run's learned correction and the random-draw study.
+Every row says the number, the target, met or not, and the command that produced the number.
+A missing file is an error naming the command that writes it. Writes ``--out`` and ``<out>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+EVAL_CP = "dslam eval --config configs/carpark_learned.yaml --checkpoint results/carpark_learned/checkpoint.eqx --data carpark"
+EVAL_MAP = "dslam eval --config configs/carpark_map.yaml --checkpoint results/carpark_map/checkpoint.eqx --data carpark"
+EVAL_R5 = ("dslam eval --config configs/utias_learned.yaml --checkpoint results/utias_learned/checkpoint.eqx "
+           "--data utias/MRCLAM_Dataset1/Robot5")
+#: file (relative to --results) -> the command that writes it
+SOURCES = {
+    "carpark_learned/eval_carpark/summary.json": EVAL_CP,
+    "carpark_map/eval_carpark/summary.json": EVAL_MAP,
+    "carpark_replicate.json": "python scripts/carpark_replicate.py",
+    "carpark_map.json": "python scripts/carpark_map.py",
+    "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json": EVAL_R5,
+    "utias_baseline.json": "python scripts/utias_baseline.py",
+    "sim_learn/train_summary.json": "dslam train configs/sim_learn.yaml",
+    "sim_recovery.json": "python scripts/sim_recovery.py --config configs/sim_learn.yaml --draws 8 --rng-seed 1",
+}
+SIM_INJECTED = {"bias_deg": 2.0, "scale": 0.05}      # configs/sim_learn.yaml's sim.steer_bias_deg / speed_scale_error
+
+
+def load(results: Path) -> dict:
+    """Every source file, parsed; SystemExit naming the command for a missing one."""
+    out = {}
+    for rel, cmd in SOURCES.items():
+        p = results / rel
+        if not p.is_file():
+            raise SystemExit(f"targets: {p} not found; it is written by `{cmd}`")
+        out[rel] = json.loads(p.read_text())
+    return out
+
+
+def rows(d: dict) -> list[dict]:
+    """The targets as ``{"target", "reached", "met", "command"}`` rows (``met``: bool)."""
+    cp = d["carpark_learned/eval_carpark/summary.json"]
+    mp = d["carpark_map/eval_carpark/summary.json"]
+    r5 = d["utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"]
+    base5 = d["utias_baseline.json"]["robots"]["5"]
+    kept = [g["kept"] for g in d["carpark_replicate.json"]["variants"][0]["groups"]]
+    mv = d["carpark_map.json"]["verdict"]
+
+    def map_ok(s):
+        return s["landmark_rmse_m"] <= 0.12 and s["landmarks_matched"] == 15 and s["landmarks_spurious"] <= 4
+
+    def pm(xs):
+        return f"{np.mean(xs):.3f} ± {np.std(xs):.3f} m"
+
+    sim = d["sim_learn/train_summary.json"]["learned_best"]["motion"]
+    bias, scale = sim["steer"]["equiv_bias"], sim["speed"]["equiv_scale_error"]
+    bias_err = abs(bias - SIM_INJECTED["bias_deg"]) / SIM_INJECTED["bias_deg"]
+    scale_err = abs(scale - SIM_INJECTED["scale"]) / SIM_INJECTED["scale"]
+    draws = d["sim_recovery.json"]
+    n_in = sum(r["bias_rel_err"] <= 0.1 and r["scale_rel_err"] <= 0.1 for r in draws)
+    below = 1.0 - r5["ate_rmse_m"] / base5["ate_rmse_m"]
+    nees = lambda s: f"{s['nees_mean']:.2f} in [{s['nees_lo']:.2f}, {s['nees_hi']:.2f}]"  # noqa: E731
+    return [
+        {"target": "car-park map <= 0.12 m, 15/15 matched, <= 4 spurious (split protocol)",
+         "reached": f"{cp['landmark_rmse_m']:.3f} m, {cp['landmarks_matched']}/15, {cp['landmarks_spurious']} spurious; "
+                    f"the procedure over 3 groups of seeds: {pm([k['landmark_rmse_m'] for k in kept])}",
+         "met": map_ok(cp), "command": EVAL_CP},
+        {"target": "car-park map <= 0.12 m, 15/15, <= 4 spurious (map protocol: whole log's GPS)",
+         "reached": f"{mp['landmark_rmse_m']:.3f} m, {mp['landmarks_matched']}/15, {mp['landmarks_spurious']} spurious; "
+                    f"seeds 0-8: {mv['mean_map_m']:.3f} ± {mv['std_map_m']:.3f} m",
+         "met": map_ok(mp), "command": EVAL_MAP},
+        {"target": "car-park ATE <= 0.15 m on the held-out last 30 %",
+         "reached": f"{cp['ate_last30_rmse_m']:.3f} m; the procedure: {pm([k['ate_last30_rmse_m'] for k in kept])} "
+                    f"({sum(k['ate_last30_rmse_m'] <= 0.15 for k in kept)} of {len(kept)} groups)",
+         "met": cp["ate_last30_rmse_m"] <= 0.15, "command": EVAL_CP},
+        {"target": "UTIAS robot-5 ATE <= 0.50 m, unaligned", "reached": f"{r5['ate_rmse_m']:.3f} m",
+         "met": r5["ate_rmse_m"] <= 0.5, "command": EVAL_R5},
+        {"target": "UTIAS robot-5 ATE <= 0.22 m, SE(2)-aligned", "reached": f"{r5['ate_aligned_rmse_m']:.3f} m",
+         "met": r5["ate_aligned_rmse_m"] <= 0.22, "command": EVAL_R5},
+        {"target": ">= 25 % below the hand-tuned configs/utias.yaml (robot 5, ATE)",
+         "reached": f"{-100 * below:+.0f} % ({r5['ate_rmse_m']:.3f} against {base5['ate_rmse_m']:.3f} m)",
+         "met": below >= 0.25, "command": EVAL_R5 + "; python scripts/utias_baseline.py"},
+        {"target": "held-out pose NEES inside the 95 % bounds: car park, last 30 %",
+         "reached": f"{cp['nees_last30_mean']:.2f} in [{cp['nees_lo']:.2f}, {cp['nees_hi']:.2f}] "
+                    f"(whole log {cp['nees_mean']:.2f})",
+         "met": bool(cp["nees_last30_inside"]), "command": EVAL_CP},
+        {"target": "held-out pose NEES inside the 95 % bounds: UTIAS robot 5 (the whole run)", "reached": nees(r5),
+         "met": bool(r5["nees_inside"]), "command": EVAL_R5},
+        {"target": "simulator: injected +2° steering bias / +5 % speed scale recovered within 10 %",
+         "reached": f"{bias:+.3f}° / {100 * scale:+.3f} % (errors {100 * bias_err:.1f} % / {100 * scale_err:.1f} %); "
+                    f"random draws: {n_in}/{len(draws)} within 10 %",
+         "met": bias_err <= 0.1 and scale_err <= 0.1 and n_in == len(draws),
+         "command": "dslam train configs/sim_learn.yaml; " + SOURCES["sim_recovery.json"]},
+    ]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--results", type=Path, default=Path("results"))
+    ap.add_argument("--out", type=Path, default=Path("results/targets.md"))
+    args = ap.parse_args(argv)
+    from dslam.io import write_report
+    rs = rows(load(args.results))
+    n = sum(r["met"] for r in rs)
+    lines = ["# Issue 4: every target against its committed result", "",
+             f"Command: `python scripts/targets.py`. Read from the committed files; nothing is re-run here. "
+             f"{n} of {len(rs)} met.", "",
+             "| target | reached | met? | command |", "|---|---|---|---|"]
+    lines += [f"| {r['target']} | {r['reached']} | {'yes' if r['met'] else '**no**'} | `{r['command']}` |" for r in rs]
+    write_report(args.out, lines + [""], {"rows": rs, "met": n, "of": len(rs)})
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
