@@ -122,13 +122,22 @@ def run_job(job, cpu, timeout):
         log(f"{name} seed {seed}: the finished run's config differs ({', '.join(diff)}): running it again")
         for f in ("last.eqx", "checkpoint.eqx", "eval5/summary.json"):
             (run_dir / f).unlink(missing_ok=True)
+    return run_pinned(run_commands(name, seed, overrides, run_dir), run_dir, cpu, timeout, f"{name} seed {seed}")
+
+
+def run_pinned(cmds: list, run_dir: Path, cpu, timeout, label: str, say=None) -> bool:
+    """Run ``cmds`` (argument lists) one after another in ``run_dir`` (log in ``log.txt``),
+    pinned to ``cpu`` (None: not pinned), each under ``timeout`` seconds; if one fails or
+    times out, start again once from scratch (the run's checkpoints removed, not resumed
+    from a bad state). True on success. ``say``: the progress printer (default :func:`log`)."""
+    say = say or log
     run_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, DSLAM_CPUS="all")          # the affinity below already is one CPU
     pin = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
     for attempt in (1, 2):
         ok = True
         with open(run_dir / "log.txt", "a") as fh:
-            for cmd in run_commands(name, seed, overrides, run_dir):
+            for cmd in cmds:
                 fh.write(f"$ {' '.join(cmd)}\n")
                 fh.flush()
                 try:
@@ -142,7 +151,7 @@ def run_job(job, cpu, timeout):
                     break
         if ok:
             return True
-        log(f"{name} seed {seed}: attempt {attempt} failed (see {run_dir / 'log.txt'})")
+        say(f"{label}: attempt {attempt} failed (see {run_dir / 'log.txt'})")
         if attempt == 1:                                   # a fresh start, not a resume of a bad state
             for f in ("last.eqx", "checkpoint.eqx"):
                 (run_dir / f).unlink(missing_ok=True)

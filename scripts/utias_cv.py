@@ -1,0 +1,201 @@
+"""UTIAS: the learned config's recipe with every robot of Dataset1 as the test robot in turn.
+
+    DSLAM_DATA=../shared/datasets python scripts/utias_cv.py [--seeds 2] [--jobs 2] [--timeout 1200]
+        [--out results]
+
+``configs/utias_learned.yaml`` trains on robots 1-3, early-stops on robot 4 and is tested on
+robot 5: one held-out number. This script repeats the recipe unchanged (every setting, the seed)
+on five folds: fold *t* tests on robot *t*, early-stops on robot *t-1* (robot 5 for *t* = 1) and
+trains on the other three. Fold 5 is the config itself, so its run must give the committed
+robot-5 numbers (checked; a mismatch is reported as an error). Nothing is chosen from this: it
+is a study of how the recipe's held-out result varies with the test robot, written before any
+run of it. Caveat, also in the report: the recipe's candidates were chosen on robot 4 with robots
+1-3 training, so in folds 1-4 the test robot helped choose the recipe (as a training or selection
+robot); only fold 5 is clean, and fold 5 is the number the README claims.
+
+Each run is a ``dslam`` subprocess pinned to its own CPU under a timeout and re-run once if it
+fails (``scripts/utias_select.py``'s runner). Finished runs whose ``config.yaml`` matches are
+reused. Writes ``<out>/utias_cv/fold<t>/seed<s>/`` (run folder and ``eval/``),
+``<out>/utias_cv.md`` and ``<out>/utias_cv.json``; the hand-tuned numbers per robot come from
+``<out>/utias_baseline.json`` (``python scripts/utias_baseline.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONFIG = "configs/utias_learned.yaml"
+DATASET = "utias/MRCLAM_Dataset1"
+ROBOTS = (1, 2, 3, 4, 5)
+KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "nees_mean", "nees_inside")
+COMMITTED_R5 = "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"
+
+
+@functools.lru_cache(maxsize=None)
+def _select():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("utias_select", Path(__file__).with_name("utias_select.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def log(msg):
+    print(f"[utias_cv] {msg}", flush=True)
+
+
+def fold(t: int) -> dict:
+    """Fold ``t``: ``{"test", "val", "train"}`` robot numbers (val = t-1, cyclic; train = the rest)."""
+    if t not in ROBOTS:
+        raise ValueError(f"fold {t}: the test robot must be one of {ROBOTS}")
+    v = ROBOTS[(ROBOTS.index(t) - 1) % len(ROBOTS)]
+    return {"test": t, "val": v, "train": [r for r in ROBOTS if r not in (t, v)]}
+
+
+def overrides(t: int, seed: int) -> list:
+    """``--set`` overrides of fold ``t`` on top of CONFIG."""
+    f = fold(t)
+    spec = lambda r: f"{DATASET}/Robot{r}"  # noqa: E731
+    return [f"train.train_data=[{', '.join(spec(r) for r in f['train'])}]", f"train.val_data=[{spec(f['val'])}]",
+            f"train.seed={seed}", "output.plots=false"]
+
+
+def commands(t: int, seed: int, run_dir: Path) -> list:
+    sets = [a for o in overrides(t, seed) for a in ("--set", o)]
+    dslam = [sys.executable, "-m", "dslam.cli"]
+    return [dslam + ["train", CONFIG, *sets, "--out", str(run_dir)],
+            dslam + ["eval", "--config", CONFIG, *sets, "--checkpoint", str(run_dir / "checkpoint.eqx"),
+                     "--data", f"{DATASET}/Robot{t}", "--out", str(run_dir / "eval")]]
+
+
+def finished(run_dir: Path, t: int, seed: int) -> bool:
+    """The run's evaluation exists and its config is the fold's (up to the output folder)."""
+    if not (run_dir / "eval" / "summary.json").exists():
+        return False
+    from dslam.config import load_config
+    from dslam.learn.train import config_diff
+    want = load_config(CONFIG, overrides(t, seed))
+    return not config_diff(want, load_config(str(run_dir / "config.yaml")), ignore=("output.root", "name"))
+
+
+def report(results: dict, baseline: dict, committed: dict, seeds, cmd: str) -> tuple[list, dict]:
+    """(markdown lines, JSON data): per fold and seed the test robot's numbers beside the
+    hand-tuned run's, the mean over folds, and the fold-5 check against the committed run."""
+    lines = ["# UTIAS Dataset1: the learned recipe with each robot as the test robot", "", f"Command: `{cmd}`.", "",
+             f"`{CONFIG}` unchanged but for the robots (and `train.seed`): fold *t* tests on robot *t*, "
+             "early-stops on robot *t*-1 (5 for *t* = 1) and trains on the other three. Fold 5 is the config. "
+             "Caveat: the recipe was chosen with robots 1-3 training and robot 4 selecting, so in folds 1-4 the "
+             "test robot took part in choosing it; only fold 5 is a clean test. Nothing is chosen here.", "",
+             "| fold (test) | val | train | seed | ATE [m] | aligned [m] | hand-tuned ATE [m] | vs hand-tuned "
+             "| landmark RMSE [m] | matched | pose NEES (inside?) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    data = {"command": cmd, "folds": {}, "check": None}
+    per_fold = []
+    for t in ROBOTS:
+        f = fold(t)
+        base = baseline["robots"][str(t)]["ate_rmse_m"]
+        for s in seeds:
+            r = results.get((t, s))
+            data["folds"].setdefault(str(t), {})[str(s)] = r
+            if r is None:
+                lines.append(f"| {t} | {f['val']} | {', '.join(map(str, f['train']))} | {s} | failed | | {base:.3f} "
+                             "| | | | |")
+                continue
+            per_fold.append((t, r, base))
+            lines.append(f"| {t} | {f['val']} | {', '.join(map(str, f['train']))} | {s} | {r['ate_rmse_m']:.3f} "
+                         f"| {r['ate_aligned_rmse_m']:.3f} | {base:.3f} | {100 * (r['ate_rmse_m'] / base - 1):+.0f} % "
+                         f"| {r['landmark_rmse_m']:.3f} | {r['landmarks_matched']}/15 | {r['nees_mean']:.1f} "
+                         f"({'yes' if r['nees_inside'] else 'no'}) |")
+    if per_fold:
+        a = np.array([r["ate_rmse_m"] for _, r, _ in per_fold])
+        al = np.array([r["ate_aligned_rmse_m"] for _, r, _ in per_fold])
+        b = np.array([base for _, _, base in per_fold])
+        lines += ["", f"Over the {len(per_fold)} runs: ATE {a.mean():.3f} ± {a.std():.3f} m (aligned {al.mean():.3f} ± "
+                      f"{al.std():.3f} m); hand-tuned on the same robots {b.mean():.3f} ± {b.std():.3f} m; "
+                      f"{int((a <= 0.5).sum())} of {len(a)} at or under 0.5 m, {int((al <= 0.22).sum())} of {len(a)} "
+                      f"aligned at or under 0.22 m, {int(sum(r['nees_inside'] for _, r, _ in per_fold))} with the NEES "
+                      "inside its bounds."]
+    r5 = results.get((5, committed["seed"]))
+    if r5 is not None:
+        diff = max(abs(r5[k] - committed["summary"][k]) for k in ("ate_rmse_m", "ate_aligned_rmse_m"))
+        ok = diff <= 1e-6
+        data["check"] = {"max_abs_diff_m": diff, "ok": ok}
+        lines += ["", f"Fold 5, seed {committed['seed']} against the committed robot-5 evaluation: largest difference "
+                      f"{diff:.1e} m ({'the same run' if ok else 'MISMATCH: the recipe did not reproduce'})."]
+    return lines + [""], data
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="default: the config's train.seed")
+    ap.add_argument("--folds", type=int, nargs="+", default=list(ROBOTS), choices=list(ROBOTS))
+    ap.add_argument("--jobs", type=int, default=min(2, len(os.sched_getaffinity(0))))
+    ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per command before it is re-run")
+    ap.add_argument("--out", default="results")
+    args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
+    from dslam.config import load_config
+    from dslam.io import write_report
+    out = Path(args.out)
+    for rel, how in (("utias_baseline.json", "python scripts/utias_baseline.py"),
+                     (COMMITTED_R5, "the committed evaluation (see the README)")):
+        if not (out / rel).is_file():
+            raise SystemExit(f"utias_cv: {out / rel} not found ({how} writes it)")
+    baseline = json.loads((out / "utias_baseline.json").read_text())
+    committed = {"seed": load_config(CONFIG).train.seed, "summary": json.loads((out / COMMITTED_R5).read_text())}
+    seeds = args.seeds or [committed["seed"]]
+    sel = _select()
+    cpus = sorted(os.sched_getaffinity(0))
+    jobs: queue.Queue = queue.Queue()
+    for t in args.folds:
+        for s in seeds:
+            jobs.put((t, s, out / "utias_cv" / f"fold{t}" / f"seed{s}"))
+    total, ok, t0 = jobs.qsize(), {}, time.time()
+
+    def worker(i):
+        cpu = cpus[i % len(cpus)] if args.jobs > 1 else None
+        while True:
+            try:
+                t, s, d = jobs.get_nowait()
+            except queue.Empty:
+                return
+            if finished(d, t, s):
+                ok[(t, s)] = True
+                continue
+            log(f"fold {t} seed {s}: start on CPU {cpu} ({time.time() - t0:.0f} s)")
+            ok[(t, s)] = sel.run_pinned(commands(t, s, d), d, cpu, args.timeout, f"fold {t} seed {s}", say=log)
+            log(f"fold {t} seed {s}: {'done' if ok[(t, s)] else 'FAILED'} ({len(ok)}/{total}, "
+                f"{time.time() - t0:.0f} s)")
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(args.jobs)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    results = {}
+    for t in ROBOTS:
+        for s in seeds:
+            d = out / "utias_cv" / f"fold{t}" / f"seed{s}"
+            if ok.get((t, s), False) or finished(d, t, s):
+                summ = json.loads((d / "eval" / "summary.json").read_text())
+                results[(t, s)] = {k: summ.get(k) for k in KEYS}
+    cmd = ("DSLAM_DATA=... python scripts/utias_cv.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    lines, data = report(results, baseline, committed, seeds, cmd)
+    write_report(out / "utias_cv.md", lines, data)
+    print("\n".join(lines))
+    bad_check = data["check"] is not None and not data["check"]["ok"]
+    return 1 if (not all(ok.values()) or bad_check) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

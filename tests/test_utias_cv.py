@@ -1,0 +1,52 @@
+"""scripts/utias_cv.py: the learned UTIAS recipe with each Dataset1 robot as the test robot."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import load_script
+
+from dslam.config import load_config
+
+
+@pytest.fixture(scope="module")
+def cv():
+    return load_script("utias_cv")
+
+
+def test_folds_rotate_test_and_selection_robots_and_fold_5_is_the_config(cv):
+    assert cv.fold(5) == {"test": 5, "val": 4, "train": [1, 2, 3]}
+    assert cv.fold(1) == {"test": 1, "val": 5, "train": [2, 3, 4]}
+    assert cv.fold(3) == {"test": 3, "val": 2, "train": [1, 4, 5]}
+    tests = [cv.fold(t)["test"] for t in cv.ROBOTS]
+    vals = [cv.fold(t)["val"] for t in cv.ROBOTS]
+    assert sorted(tests) == sorted(vals) == [1, 2, 3, 4, 5]      # each robot tests once and selects once
+    with pytest.raises(ValueError, match="fold 6"):
+        cv.fold(6)
+    base = load_config(cv.CONFIG)
+    five = load_config(cv.CONFIG, cv.overrides(5, base.train.seed)[:-1])    # all but output.plots
+    assert five == base                                                        # fold 5 is the config
+    one = load_config(cv.CONFIG, cv.overrides(1, 0))
+    assert one.train.train_data == tuple(f"utias/MRCLAM_Dataset1/Robot{r}" for r in (2, 3, 4))
+    assert one.train.val_data == ("utias/MRCLAM_Dataset1/Robot5",) and one.train.seed == 0
+    cmds = cv.commands(1, 0, cv.Path("x"))
+    assert cmds[1][cmds[1].index("--data") + 1] == "utias/MRCLAM_Dataset1/Robot1"
+
+
+def test_report_compares_with_the_hand_tuned_run_and_checks_fold_5(cv):
+    r = {"ate_rmse_m": 0.4, "ate_aligned_rmse_m": 0.2, "landmark_rmse_m": 0.3, "landmarks_matched": 15,
+         "nees_mean": 3.0, "nees_inside": True}
+    baseline = {"robots": {str(t): {"ate_rmse_m": 0.8} for t in cv.ROBOTS}}
+    results = {(t, 2): dict(r, ate_rmse_m=0.4 + 0.1 * t) for t in cv.ROBOTS}
+    good = {"seed": 2, "summary": {"ate_rmse_m": 0.9, "ate_aligned_rmse_m": 0.2}}
+    lines, data = cv.report(results, baseline, good, [2], "cmd")
+    text = "\n".join(lines)
+    assert "| 5 | 4 | 1, 2, 3 | 2 | 0.900 | 0.200 | 0.800 | +12 % |" in text
+    assert "| 1 | 5 | 2, 3, 4 | 2 | 0.500 | 0.200 | 0.800 | -38 % |" in text
+    assert "ATE 0.700 ± 0.141 m" in text and "1 of 5 at or under 0.5 m" in text
+    assert data["check"]["ok"] and "the same run" in text
+    bad = {"seed": 2, "summary": {"ate_rmse_m": 0.91, "ate_aligned_rmse_m": 0.2}}
+    lines, data = cv.report(results, baseline, bad, [2], "cmd")
+    assert not data["check"]["ok"] and "MISMATCH" in "\n".join(lines)
+    del results[(3, 2)]
+    lines, _ = cv.report(results, baseline, good, [2], "cmd")
+    assert any(line.startswith("| 3 | 2 |") and "failed" in line for line in lines)
