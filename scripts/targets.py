@@ -47,8 +47,29 @@ def load(results: Path) -> dict:
     return out
 
 
+#: the issue's targets: (name, how many of the rows below are its parts, "any" or "all" of them)
+TARGETS = (("car-park map (either protocol)", 2, "any"), ("car-park held-out ATE", 1, "all"),
+           ("UTIAS robot-5 ATE: unaligned, aligned and against the hand-tuned run", 3, "all"),
+           ("held-out pose NEES (car park and UTIAS robot 5)", 2, "all"), ("simulator bias recovery", 1, "all"))
+
+
+def targets(rs: list[dict]) -> list[dict]:
+    """The rows grouped into the issue's targets (:data:`TARGETS`, in order):
+    ``{"target", "parts", "met"}``, met = any / all of its parts."""
+    if sum(n for _, n, _ in TARGETS) != len(rs):
+        raise ValueError(f"{len(rs)} rows for {sum(n for _, n, _ in TARGETS)} target parts")
+    out, i = [], 0
+    for name, n, how in TARGETS:
+        parts = rs[i:i + n]
+        met = (any if how == "any" else all)(r["met"] for r in parts)
+        out.append({"target": name, "parts": [r["target"] for r in parts], "met": bool(met)})
+        i += n
+    return out
+
+
 def rows(d: dict) -> list[dict]:
-    """The targets as ``{"target", "reached", "met", "command"}`` rows (``met``: bool)."""
+    """The targets' parts as ``{"target", "reached", "met", "command"}`` rows (``met``: bool),
+    in the order of :data:`TARGETS`."""
     cp = d["carpark_learned/eval_carpark/summary.json"]
     mp = d["carpark_map/eval_carpark/summary.json"]
     r5 = d["utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"]
@@ -56,8 +77,9 @@ def rows(d: dict) -> list[dict]:
     kept = [g["kept"] for g in d["carpark_replicate.json"]["variants"][0]["groups"]]
     mv = d["carpark_map.json"]["verdict"]
 
-    def map_ok(s):
-        return s["landmark_rmse_m"] <= 0.12 and s["landmarks_matched"] == 15 and s["landmarks_spurious"] <= 4
+    def map_ok(s):    # every surveyed beacon matched, at most 4 other landmarks
+        return (s["landmark_rmse_m"] <= 0.12 and s["landmarks_matched"] == s["landmarks_true"]
+                and s["landmarks_spurious"] <= 4)
 
     def pm(xs):
         return f"{np.mean(xs):.3f} ± {np.std(xs):.3f} m"
@@ -69,7 +91,8 @@ def rows(d: dict) -> list[dict]:
     draws = d["sim_recovery.json"]
     n_in = sum(r["bias_rel_err"] <= 0.1 and r["scale_rel_err"] <= 0.1 for r in draws)
     below = 1.0 - r5["ate_rmse_m"] / base5["ate_rmse_m"]
-    nees = lambda s: f"{s['nees_mean']:.2f} in [{s['nees_lo']:.2f}, {s['nees_hi']:.2f}]"  # noqa: E731
+    nees = lambda s: (f"{s['nees_mean']:.2f} in [{s['nees_lo']:.2f}, {s['nees_hi']:.2f}] "  # noqa: E731
+                      f"(a consistent filter: {s['nees_dof']})")
     return [
         {"target": "car-park map <= 0.12 m, 15/15 matched, <= 4 spurious (split protocol)",
          "reached": f"{cp['landmark_rmse_m']:.3f} m, {cp['landmarks_matched']}/15, {cp['landmarks_spurious']} spurious; "
@@ -88,11 +111,12 @@ def rows(d: dict) -> list[dict]:
         {"target": "UTIAS robot-5 ATE <= 0.22 m, SE(2)-aligned", "reached": f"{r5['ate_aligned_rmse_m']:.3f} m",
          "met": r5["ate_aligned_rmse_m"] <= 0.22, "command": EVAL_R5},
         {"target": ">= 25 % below the hand-tuned configs/utias.yaml (robot 5, ATE)",
-         "reached": f"{-100 * below:+.0f} % ({r5['ate_rmse_m']:.3f} against {base5['ate_rmse_m']:.3f} m)",
+         "reached": f"{-100 * below:+.0f} % ({r5['ate_rmse_m']:.3f} against {base5['ate_rmse_m']:.3f} m; aligned "
+                    f"{100 * (r5['ate_aligned_rmse_m'] / base5['ate_aligned_rmse_m'] - 1):+.0f} %)",
          "met": below >= 0.25, "command": EVAL_R5 + "; python scripts/utias_baseline.py"},
         {"target": "held-out pose NEES inside the 95 % bounds: car park, last 30 %",
          "reached": f"{cp['nees_last30_mean']:.2f} in [{cp['nees_lo']:.2f}, {cp['nees_hi']:.2f}] "
-                    f"(whole log {cp['nees_mean']:.2f})",
+                    f"(a consistent filter: {cp['nees_dof']}; whole log {cp['nees_mean']:.2f})",
          "met": bool(cp["nees_last30_inside"]), "command": EVAL_CP},
         {"target": "held-out pose NEES inside the 95 % bounds: UTIAS robot 5 (the whole run)", "reached": nees(r5),
          "met": bool(r5["nees_inside"]), "command": EVAL_R5},
@@ -111,13 +135,15 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from dslam.io import write_report
     rs = rows(load(args.results))
-    n = sum(r["met"] for r in rs)
+    ts = targets(rs)
+    n, k = sum(t["met"] for t in ts), sum(r["met"] for r in rs)
     lines = ["# Issue 4: every target against its committed result", "",
-             f"Command: `python scripts/targets.py`. Read from the committed files; nothing is re-run here. "
-             f"{n} of {len(rs)} met.", "",
-             "| target | reached | met? | command |", "|---|---|---|---|"]
+             "Command: `python scripts/targets.py`. Read from the committed files; nothing is re-run here.", "",
+             f"**{n} of the issue's {len(ts)} targets met** ({k} of their {len(rs)} parts): "
+             + "; ".join(f"{t['target']}: {'met' if t['met'] else 'NOT met'}" for t in ts) + ".", "",
+             "| part | reached | met? | command |", "|---|---|---|---|"]
     lines += [f"| {r['target']} | {r['reached']} | {'yes' if r['met'] else '**no**'} | `{r['command']}` |" for r in rs]
-    write_report(args.out, lines + [""], {"rows": rs, "met": n, "of": len(rs)})
+    write_report(args.out, lines + [""], {"targets": ts, "rows": rs, "met": n, "of": len(ts)})
     print("\n".join(lines))
     return 0
 

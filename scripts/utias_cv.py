@@ -11,7 +11,9 @@ robot-5 numbers (checked; a mismatch is reported as an error). Nothing is chosen
 is a study of how the recipe's held-out result varies with the test robot, written before any
 run of it. Caveat, also in the report: the recipe's candidates were chosen on robot 4 with robots
 1-3 training, so in folds 1-4 the test robot helped choose the recipe (as a training or selection
-robot); only fold 5 is clean, and fold 5 is the number the README claims.
+robot). Fold 5 is the least contaminated, not clean: robot 5's failures led to the deferred
+initialisation, and its numbers were shown beside every candidate. Fold 5 is the number the
+README claims.
 
 Each run is a ``dslam`` subprocess pinned to its own CPU under a timeout and re-run once if it
 fails (``scripts/utias_select.py``'s runner). Finished runs whose ``config.yaml`` matches are
@@ -95,7 +97,10 @@ def report(results: dict, baseline: dict, committed: dict, seeds, cmd: str) -> t
              f"`{CONFIG}` unchanged but for the robots (and `train.seed`): fold *t* tests on robot *t*, "
              "early-stops on robot *t*-1 (5 for *t* = 1) and trains on the other three. Fold 5 is the config. "
              "Caveat: the recipe was chosen with robots 1-3 training and robot 4 selecting, so in folds 1-4 the "
-             "test robot took part in choosing it; only fold 5 is a clean test. Nothing is chosen here.", "",
+             "test robot took part in choosing it; fold 5 is the least contaminated, not clean (robot 5's "
+             "failures led to the deferred initialisation, and its numbers were shown beside every "
+             "candidate). Nothing is chosen here. The NEES bounds are the 95 % interval of one step's "
+             "value, applied to the mean (a consistent filter's mean is 3).", "",
              "| fold (test) | val | train | seed | ATE [m] | aligned [m] | hand-tuned ATE [m] | vs hand-tuned "
              "| landmark RMSE [m] | matched | pose NEES (inside?) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     data = {"command": cmd, "folds": {}, "check": None}
@@ -172,6 +177,8 @@ def main(argv=None) -> int:
             if finished(d, t, s):
                 ok[(t, s)] = True
                 continue
+            for f in ("eval/summary.json", "last.eqx", "checkpoint.eqx"):   # a stale run is not resumed
+                (d / f).unlink(missing_ok=True)
             log(f"fold {t} seed {s}: start on CPU {cpu} ({time.time() - t0:.0f} s)")
             ok[(t, s)] = sel.run_pinned(commands(t, s, d), d, cpu, args.timeout, f"fold {t} seed {s}", say=log)
             log(f"fold {t} seed {s}: {'done' if ok[(t, s)] else 'FAILED'} ({len(ok)}/{total}, "

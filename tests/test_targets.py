@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 from conftest import load_script
 
-CP = {"landmark_rmse_m": 0.11, "landmarks_matched": 15, "landmarks_spurious": 4, "ate_last30_rmse_m": 0.149,
-      "nees_mean": 1.0, "nees_lo": 0.05, "nees_hi": 7.38, "nees_inside": True, "nees_last30_mean": 8.0,
-      "nees_last30_inside": False}
+CP = {"landmark_rmse_m": 0.11, "landmarks_matched": 15, "landmarks_true": 15, "landmarks_spurious": 4,
+      "ate_last30_rmse_m": 0.149, "nees_mean": 1.0, "nees_lo": 0.05, "nees_hi": 7.38, "nees_inside": True,
+      "nees_last30_mean": 8.0, "nees_last30_inside": False, "nees_dof": 2}
 R5 = {"ate_rmse_m": 0.49, "ate_aligned_rmse_m": 0.23, "nees_mean": 3.0, "nees_lo": 0.22, "nees_hi": 9.35,
-      "nees_inside": True}
+      "nees_inside": True, "nees_dof": 3}
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def _tree(root: Path, cp=CP, mp=None, r5=R5, base5=0.66, bias=2.1, scale=0.054, 
             {"kept": {"landmark_rmse_m": 0.2, "ate_last30_rmse_m": 0.2}}]}]},
         "carpark_map.json": {"verdict": {"mean_map_m": 0.3, "std_map_m": 0.2}},
         "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json": r5,
-        "utias_baseline.json": {"robots": {"5": {"ate_rmse_m": base5}}},
+        "utias_baseline.json": {"robots": {"5": {"ate_rmse_m": base5, "ate_aligned_rmse_m": 0.3}}},
         "sim_learn/train_summary.json": {"learned_best": {"motion": {"steer": {"equiv_bias": bias},
                                                                      "speed": {"equiv_scale_error": scale}}}},
         "sim_recovery.json": [{"bias_rel_err": e, "scale_rel_err": e} for e in draws],
@@ -44,26 +44,42 @@ def _met(tg, root):
     return [r["met"] for r in tg.rows(tg.load(root))]
 
 
-def test_each_target_is_met_exactly_at_its_threshold_side(tg, tmp_path):
-    # map met (split), not (map protocol); last 30 % met; r5 0.49 met, aligned 0.23 not; 0.49 / 0.66
-    # is 25.8 % below (met); car-park NEES judged on the last 30 % (8.0: not), r5 inside; sim 5 % / 8 %
-    assert _met(tg, _tree(tmp_path / "a")) == [True, False, True, True, False, True, False, True, True]
-    # one beacon missed, 5 spurious, 0.151 m; 24 % below; a draw at 11 %; bias off by 15 %
+def test_every_part_follows_its_threshold_and_targets_group_their_parts(tg, tmp_path):
+    """Two result trees whose nine parts are each met in one and not in the other."""
+    # a: map met (split) but not (map protocol: 0.2 m); last 30 % 0.149 met; r5 0.49 met, aligned
+    # 0.23 not; 0.49 / 0.66 is 25.8 % below (met); car-park NEES judged on the last 30 % (not),
+    # r5 inside; sim bias 5 % / scale 8 % off and every draw within 10 % (met)
+    a = tg.rows(tg.load(_tree(tmp_path / "a")))
+    assert [r["met"] for r in a] == [True, False, True, True, False, True, False, True, True]
+    # b: a beacon missed; map protocol 0.11 m with 4 spurious; 0.151 m; r5 0.51 m, aligned 0.21;
+    # 0.51 against 0.67 is 23.9 % below; car-park tail NEES inside, r5 outside; bias 15 % off
     b = _tree(tmp_path / "b", cp=dict(CP, landmarks_matched=14, ate_last30_rmse_m=0.151, nees_last30_inside=True),
-              mp=dict(CP, landmarks_spurious=5), base5=0.49 / 0.76, bias=2.3, draws=(0.05, 0.11))
-    assert _met(tg, b) == [False, False, False, True, False, False, True, True, False]
+              mp=dict(CP, landmark_rmse_m=0.11), r5=dict(R5, ate_rmse_m=0.51, ate_aligned_rmse_m=0.21,
+                                                      nees_inside=False),
+              base5=0.67, bias=2.3)
+    b = tg.rows(tg.load(b))
+    assert [r["met"] for r in b] == [not r["met"] for r in a]
+    assert [t["met"] for t in tg.targets(a)] == [True, True, False, False, True]
+    assert [t["met"] for t in tg.targets(b)] == [True, False, False, False, False]
+    c = tg.rows(tg.load(_tree(tmp_path / "c", draws=(0.05, 0.11))))
+    assert not c[-1]["met"]                                       # one random draw off by 11 %
+    with pytest.raises(ValueError, match="8 rows for 9"):
+        tg.targets(a[:-1])
 
 
 def test_a_missing_result_names_the_command_that_writes_it(tg, tmp_path):
-    root = _tree(tmp_path / "c")
+    root = _tree(tmp_path / "m")
     (root / "utias_baseline.json").unlink()
     with pytest.raises(SystemExit, match=r"utias_baseline.json not found; it is written by `python scripts/utias_"):
         tg.load(root)
 
 
-def test_the_committed_results_hold_every_field_the_table_reads(tg, tmp_path):
-    """The committed summaries (regenerated when summary.json gains a field) answer every row."""
+def test_the_committed_table_is_current(tg, tmp_path):
+    """results/targets.md is what the script gives on the committed results now (regenerate it
+    with `python scripts/targets.py` when a result changes)."""
+    root = Path(__file__).resolve().parents[1] / "results"
     out = tmp_path / "t.md"
-    assert tg.main(["--out", str(out)]) == 0
-    rows = json.loads(out.with_suffix(".json").read_text())["rows"]
-    assert len(rows) == 9 and all(isinstance(r["met"], bool) for r in rows)
+    assert tg.main(["--results", str(root), "--out", str(out)]) == 0
+    assert out.read_text() == (root / "targets.md").read_text()
+    data = json.loads(out.with_suffix(".json").read_text())
+    assert len(data["rows"]) == 9 and len(data["targets"]) == 5
