@@ -1,10 +1,13 @@
-"""Atomic file writes: nothing half-written survives a crash."""
+"""Atomic file writes: nothing half-written survives a crash (and :func:`load_module`, which
+the scripts use to load one another)."""
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -74,3 +77,23 @@ def save_figure(fig, path, dpi: int = 120) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=dpi, bbox_inches="tight")
     atomic_write_bytes(path, buf.getvalue())
+
+
+def load_module(path):
+    """The Python file ``path`` as a module, executed once: later calls return the same module
+    (kept in ``sys.modules`` under a name made from the resolved path). The scripts in
+    ``scripts/`` are not a package; they load one another with this."""
+    path = Path(path).resolve()
+    name = "dslam_file_" + "".join(c if c.isalnum() else "_" for c in str(path.with_suffix("")))
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, path)
+        if spec is None or spec.loader is None or not path.is_file():
+            raise FileNotFoundError(f"{path}: not a Python file to load")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        try:
+            spec.loader.exec_module(mod)
+        except BaseException:
+            del sys.modules[name]
+            raise
+    return sys.modules[name]

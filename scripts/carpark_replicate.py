@@ -21,7 +21,6 @@ Writes ``--out``, ``<out>.json`` and ``<out>.png`` (validation score against the
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 from pathlib import Path
 
@@ -31,14 +30,10 @@ TEST_COLUMNS = ("landmark_rmse_m", "landmarks_matched", "landmarks_spurious", "a
                 "nees_mean")
 
 
-@functools.lru_cache(maxsize=None)
 def _sweep_select():
     """scripts/sweep_select.py as a module (scripts are not a package), loaded once."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("sweep_select", Path(__file__).with_name("sweep_select.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from dslam.io import load_module
+    return load_module(Path(__file__).with_name("sweep_select.py"))
 
 
 def config_runs(sweep_dirs, config_path: Path, terms: dict, seed_key: str = "train.seed", overrides=()) -> list:

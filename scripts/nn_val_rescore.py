@@ -22,7 +22,6 @@ below the decision, for the note. Runs: the config's seeds in ``carpark_innov_se
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 from pathlib import Path
 
@@ -38,13 +37,10 @@ ARMS = (
 )
 
 
-@functools.lru_cache(maxsize=None)
 def _script(name: str):
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """``scripts/<name>.py`` as a module, loaded once."""
+    from dslam.io import load_module
+    return load_module(Path(__file__).with_name(f"{name}.py"))
 
 
 def rescore_config(run_dir: Path):

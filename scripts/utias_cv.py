@@ -25,13 +25,8 @@ reused. Writes ``<out>/utias_cv/fold<t>/seed<s>/`` (run folder and ``eval/``),
 from __future__ import annotations
 
 import argparse
-import functools
 import json
-import os
-import queue
 import sys
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -43,13 +38,10 @@ KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matche
 COMMITTED_R5 = "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"
 
 
-@functools.lru_cache(maxsize=None)
 def _select():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("utias_select", Path(__file__).with_name("utias_select.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """scripts/utias_select.py as a module, loaded once (its runner and thread pool)."""
+    from dslam.io import load_module
+    return load_module(Path(__file__).with_name("utias_select.py"))
 
 
 def log(msg):
@@ -143,12 +135,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=None, help="default: the config's train.seed")
     ap.add_argument("--folds", type=int, nargs="+", default=list(ROBOTS), choices=list(ROBOTS))
-    ap.add_argument("--jobs", type=int, default=min(2, len(os.sched_getaffinity(0))))
-    ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per command before it is re-run")
-    ap.add_argument("--out", default="results")
-    args = ap.parse_args(argv)
-    if args.jobs < 1:
-        ap.error("--jobs must be >= 1")
+    args = _select().parse_run_options(ap, argv)
     from dslam.config import load_config
     from dslam.io import write_report
     out = Path(args.out)
@@ -160,35 +147,18 @@ def main(argv=None) -> int:
     committed = {"seed": load_config(CONFIG).train.seed, "summary": json.loads((out / COMMITTED_R5).read_text())}
     seeds = args.seeds or [committed["seed"]]
     sel = _select()
-    cpus = sorted(os.sched_getaffinity(0))
-    jobs: queue.Queue = queue.Queue()
-    for t in args.folds:
-        for s in seeds:
-            jobs.put((t, s, out / "utias_cv" / f"fold{t}" / f"seed{s}"))
-    total, ok, t0 = jobs.qsize(), {}, time.time()
 
-    def worker(i):
-        cpu = cpus[i % len(cpus)] if args.jobs > 1 else None
-        while True:
-            try:
-                t, s, d = jobs.get_nowait()
-            except queue.Empty:
-                return
-            if finished(d, t, s):
-                ok[(t, s)] = True
-                continue
-            for f in ("eval/summary.json", "last.eqx", "checkpoint.eqx"):   # a stale run is not resumed
-                (d / f).unlink(missing_ok=True)
-            log(f"fold {t} seed {s}: start on CPU {cpu} ({time.time() - t0:.0f} s)")
-            ok[(t, s)] = sel.run_pinned(commands(t, s, d), d, cpu, args.timeout, f"fold {t} seed {s}", say=log)
-            log(f"fold {t} seed {s}: {'done' if ok[(t, s)] else 'FAILED'} ({len(ok)}/{total}, "
-                f"{time.time() - t0:.0f} s)")
+    def run(job, cpu):
+        t, s, d = job
+        if finished(d, t, s):
+            return True
+        for f in ("eval/summary.json", "last.eqx", "checkpoint.eqx"):   # a stale run is not resumed
+            (d / f).unlink(missing_ok=True)
+        return sel.run_pinned(commands(t, s, d), d, cpu, args.timeout, f"fold {t} seed {s}", say=log)
 
-    threads = [threading.Thread(target=worker, args=(i,)) for i in range(args.jobs)]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join()
+    jobs = [(t, s, out / "utias_cv" / f"fold{t}" / f"seed{s}") for t in args.folds for s in seeds]
+    done = sel.run_pool(jobs, args.jobs, run, lambda job: f"fold {job[0]} seed {job[1]}", say=log)
+    ok = {(t, s): r for (t, s, _), r in zip(jobs, done)}
     results = {}
     for t in ROBOTS:
         for s in seeds:

@@ -158,6 +158,39 @@ def run_pinned(cmds: list, run_dir: Path, cpu, timeout, label: str, say=None) ->
     return False
 
 
+def run_pool(jobs: list, n_jobs: int, run, label, say=None) -> list:
+    """``run(job, cpu)`` for every job, ``n_jobs`` at a time: thread i takes jobs off a queue
+    and runs them on CPU ``i`` (``cpu`` None with one thread: not pinned), logging a start and
+    an end line per job (``label(job)``). Returns the results in the order of ``jobs``."""
+    say = say or log
+    cpus = sorted(os.sched_getaffinity(0))
+    todo: queue.Queue = queue.Queue()
+    for i, job in enumerate(jobs):
+        todo.put((i, job))
+    results: list = [None] * len(jobs)
+    t0, n_done = time.time(), [0]
+
+    def worker(w):
+        cpu = cpus[w % len(cpus)] if n_jobs > 1 else None
+        while True:
+            try:
+                i, job = todo.get_nowait()
+            except queue.Empty:
+                return
+            say(f"{label(job)}: start on CPU {cpu} ({time.time() - t0:.0f} s)")
+            results[i] = run(job, cpu)
+            n_done[0] += 1
+            say(f"{label(job)}: {'done' if results[i] else 'FAILED'} ({n_done[0]}/{len(jobs)}, "
+                f"{time.time() - t0:.0f} s)")
+
+    threads = [threading.Thread(target=worker, args=(w,)) for w in range(n_jobs)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    return results
+
+
 def summary(run_dir: Path, r: int):
     s = json.loads((run_dir / f"eval{r}" / "summary.json").read_text())
     return {k: s.get(k) for k in KEYS} | {"learned": s.get("learned")}
@@ -233,10 +266,8 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
     return best, best_seed
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
+def parse_run_options(ap: argparse.ArgumentParser, argv):
+    """Add the runner's options (--jobs, --timeout, --out) to ``ap`` and parse ``argv``."""
     ap.add_argument("--jobs", type=int, default=min(2, len(os.sched_getaffinity(0))),
                     help="runs side by side, one CPU each")
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per command before it is re-run")
@@ -244,33 +275,21 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error("--jobs must be >= 1")
+    return args
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
+    args = parse_run_options(ap, argv)
     out = Path(args.out)
-    cpus = sorted(os.sched_getaffinity(0))
-    jobs = queue.Queue()
-    for n in args.candidates:
-        for s in args.seeds:
-            jobs.put((n, s, CANDIDATES[n], out / "utias_select" / n / f"seed{s}"))
-    total = jobs.qsize()
-    ok: dict = {}
+    jobs = [(n, s, CANDIDATES[n], out / "utias_select" / n / f"seed{s}") for n in args.candidates
+            for s in args.seeds]
     t0 = time.time()
-
-    def worker(i):
-        cpu = cpus[i % len(cpus)] if args.jobs > 1 else None
-        while True:
-            try:
-                job = jobs.get_nowait()
-            except queue.Empty:
-                return
-            log(f"{job[0]} seed {job[1]}: start on CPU {cpu} ({time.time() - t0:.0f} s)")
-            ok[(job[0], job[1])] = run_job(job, cpu, args.timeout)
-            log(f"{job[0]} seed {job[1]}: {'done' if ok[(job[0], job[1])] else 'FAILED'} "
-                f"({len(ok)}/{total}, {time.time() - t0:.0f} s)")
-
-    threads = [threading.Thread(target=worker, args=(i,)) for i in range(args.jobs)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    done = run_pool(jobs, args.jobs, lambda job, cpu: run_job(job, cpu, args.timeout),
+                    lambda job: f"{job[0]} seed {job[1]}")
+    ok = {(job[0], job[1]): r for job, r in zip(jobs, done)}
     results = collect(out, args.seeds, ok)
     cmdline = "DSLAM_DATA=... python scripts/utias_select.py " + " ".join(argv if argv is not None else sys.argv[1:])
     best, seed = write_report(out, results, args.seeds, cmdline.strip())

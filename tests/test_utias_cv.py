@@ -50,3 +50,14 @@ def test_report_compares_with_the_hand_tuned_run_and_checks_fold_5(cv):
     del results[(3, 2)]
     lines, _ = cv.report(results, baseline, good, [2], "cmd")
     assert any(line.startswith("| 3 | 2 |") and "failed" in line for line in lines)
+
+
+def test_run_pool_returns_results_in_job_order_and_logs_each_job(cv):
+    sel = cv._select()
+    said = []
+    got = sel.run_pool(list(range(6)), 2, lambda job, cpu: job % 3 != 1, lambda job: f"job {job}", say=said.append)
+    assert got == [True, False, True, True, False, True]
+    assert sum("start on CPU" in m for m in said) == 6 and sum("FAILED" in m for m in said) == 2
+    one = []
+    sel.run_pool([0], 1, lambda job, cpu: one.append(cpu) or True, str, say=lambda m: None)
+    assert one == [None]                                             # one thread: not pinned
