@@ -168,7 +168,7 @@ def run_pool(jobs: list, n_jobs: int, run, label, say=None) -> list:
     for i, job in enumerate(jobs):
         todo.put((i, job))
     results: list = [None] * len(jobs)
-    t0, n_done = time.time(), [0]
+    t0, n_done, lock = time.time(), [0], threading.Lock()
 
     def worker(w):
         cpu = cpus[w % len(cpus)] if n_jobs > 1 else None
@@ -179,9 +179,10 @@ def run_pool(jobs: list, n_jobs: int, run, label, say=None) -> list:
                 return
             say(f"{label(job)}: start on CPU {cpu} ({time.time() - t0:.0f} s)")
             results[i] = run(job, cpu)
-            n_done[0] += 1
-            say(f"{label(job)}: {'done' if results[i] else 'FAILED'} ({n_done[0]}/{len(jobs)}, "
-                f"{time.time() - t0:.0f} s)")
+            with lock:
+                n_done[0] += 1
+                say(f"{label(job)}: {'done' if results[i] else 'FAILED'} ({n_done[0]}/{len(jobs)}, "
+                    f"{time.time() - t0:.0f} s)")
 
     threads = [threading.Thread(target=worker, args=(w,)) for w in range(n_jobs)]
     for th in threads:
