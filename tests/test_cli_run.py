@@ -24,6 +24,7 @@ def test_dslam_run_writes_all_outputs(tmp_path, capsys):
     assert tr["t"].shape == (1200,) and tr["pose"].shape == (1200, 3) and tr["pose_cov_diag"].shape == (1200, 3)
     K = tr["landmarks"].shape[0]
     assert tr["landmarks"].shape == (K, 2) and tr["landmark_ids"].shape == (K,) and K == s["landmarks_estimated"]
+    assert tr["true_pose_mask"].all() and tr["true_heading_mask"].all()      # the simulator knows the heading
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     assert cfg["sim"]["duration_s"] == 30.0 and cfg["name"] == "cli_test"
     assert (out / "map.png").stat().st_size > 10_000

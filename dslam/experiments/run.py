@@ -212,7 +212,7 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
         arrays["iterated"] = np.asarray(result.out.iterated)
     if seq.truth is not None:
         arrays.update(true_pose=seq.truth.pose, true_pose_mask=seq.truth.pose_mask,
-                      true_landmarks=seq.truth.landmarks, true_landmark_ids=seq.truth.landmark_ids)
+                      true_heading_mask=seq.truth.heading_mask, true_landmarks=seq.truth.landmarks, true_landmark_ids=seq.truth.landmark_ids)
     write_npz(out_dir / "trajectory.npz", **arrays)
     summary = dict(summary, config_hash=config_hash(cfg), run_name=cfg.name)
     write_json(out_dir / "summary.json", summary)
