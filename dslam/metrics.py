@@ -531,6 +531,16 @@ def pose_nees(est_pose, est_cov, truth: GroundTruth, return_dof: bool = False):
     return out
 
 
+def pose_nees_main(est_pose, est_cov, truth: GroundTruth) -> tuple[np.ndarray, int]:
+    """The per-step pose NEES that ``summary.json`` tests: :func:`pose_nees` on the steps of
+    the largest dof present (3 with heading truth, else 2), NaN elsewhere.
+
+    Returns ``(nees (T,), dof)``; dof is 2 when no step has truth (all NaN then)."""
+    n, dof = pose_nees(est_pose, est_cov, truth, return_dof=True)
+    d = int(np.max(dof)) if np.any(dof > 0) else 2
+    return np.where(dof == d, n, np.nan), d
+
+
 def consistency_report(nees_values, dof: int, n_runs: Optional[int] = None, alpha: float = 0.05) -> dict:
     """Chi-square consistency check of a NEES / NIS sequence.
 

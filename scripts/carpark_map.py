@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +104,7 @@ def plot(runs: list[dict], v: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from dslam.io import save_figure
     seeds = [r["seed"] for r in runs]
     x = np.arange(len(runs))
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
@@ -117,10 +117,8 @@ def plot(runs: list[dict], v: dict, path: Path) -> None:
     ax.set_title("car park, trained on the whole log's GPS")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    save_figure(fig, path)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def main(argv=None) -> dict:
@@ -133,14 +131,12 @@ def main(argv=None) -> dict:
     from dslam.config import load_config
     runs = load_seeds(args.sweep)
     v = verdict(runs, load_config(args.config).train.seed)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    for path, text in ((args.out, report(runs, v, args.out.with_suffix(".png").name)),
-                       (args.out.with_suffix(".json"), json.dumps({"verdict": v, "runs": runs}, indent=1))):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
-    plot(runs, v, args.out.with_suffix(".png"))
-    print(report(runs, v))
+    from dslam.io import write_report
+    png = args.out.with_suffix(".png")
+    text = report(runs, v, png.name)
+    plot(runs, v, png)
+    write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs})
+    print(text)
     return v
 
 

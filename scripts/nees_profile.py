@@ -40,11 +40,9 @@ def per_step(path: Path) -> tuple[np.ndarray, np.ndarray, int]:
     m = np.asarray(d["true_pose_mask"], bool)
     hm = np.asarray(d["true_heading_mask"], bool)
     gt = GroundTruth(np.asarray(d["true_pose"], np.float64), m, hm, np.zeros((0, 2)), np.zeros(0, int))
-    n, dof = metrics.pose_nees(d["pose"], d["pose_cov"], gt, return_dof=True)
-    if not np.any(dof > 0):
+    if not m.any():
         raise SystemExit(f"nees_profile: {path}: no step has a ground-truth pose")
-    k = int(np.max(dof))
-    n = np.where(dof == k, n, np.nan)                       # as summary.json: the steps of the largest dof
+    n, k = metrics.pose_nees_main(d["pose"], d["pose_cov"], gt)     # the NEES summary.json tests
     t = np.asarray(d["t"], np.float64)
     return t - t[0], n, k
 

@@ -33,9 +33,6 @@ SOURCES = {
     "sim_learn/train_summary.json": "dslam train configs/sim_learn.yaml",
     "sim_recovery.json": "python scripts/sim_recovery.py --config configs/sim_learn.yaml --draws 8 --rng-seed 1",
 }
-SIM_INJECTED = {"bias_deg": 2.0, "scale": 0.05}      # configs/sim_learn.yaml's sim.steer_bias_deg / speed_scale_error
-
-
 def load(results: Path) -> dict:
     """Every source file, parsed; SystemExit naming the command for a missing one."""
     out = {}
@@ -86,8 +83,10 @@ def rows(d: dict) -> list[dict]:
 
     sim = d["sim_learn/train_summary.json"]["learned_best"]["motion"]
     bias, scale = sim["steer"]["equiv_bias"], sim["speed"]["equiv_scale_error"]
-    bias_err = abs(bias - SIM_INJECTED["bias_deg"]) / SIM_INJECTED["bias_deg"]
-    scale_err = abs(scale - SIM_INJECTED["scale"]) / SIM_INJECTED["scale"]
+    sim_cfg = d["sim_learn/train_summary.json"]["config"]["sim"]    # what the run injected
+    inj_bias, inj_scale = sim_cfg["steer_bias_deg"], sim_cfg["speed_scale_error"]
+    bias_err = abs(bias - inj_bias) / abs(inj_bias)
+    scale_err = abs(scale - inj_scale) / abs(inj_scale)
     draws = d["sim_recovery.json"]
     n_in = sum(r["bias_rel_err"] <= 0.1 and r["scale_rel_err"] <= 0.1 for r in draws)
     below = 1.0 - r5["ate_rmse_m"] / base5["ate_rmse_m"]
@@ -120,7 +119,8 @@ def rows(d: dict) -> list[dict]:
          "met": bool(cp["nees_last30_inside"]), "command": EVAL_CP},
         {"target": "held-out pose NEES inside the 95 % bounds: UTIAS robot 5 (the whole run)", "reached": nees(r5),
          "met": bool(r5["nees_inside"]), "command": EVAL_R5},
-        {"target": "simulator: injected +2° steering bias / +5 % speed scale recovered within 10 %",
+        {"target": f"simulator: injected {inj_bias:+g}° steering bias / {100 * inj_scale:+g} % speed scale "
+                   "recovered within 10 %",
          "reached": f"{bias:+.3f}° / {100 * scale:+.3f} % (errors {100 * bias_err:.1f} % / {100 * scale_err:.1f} %); "
                     f"random draws: {n_in}/{len(draws)} within 10 %",
          "met": bias_err <= 0.1 and scale_err <= 0.1 and n_in == len(draws),

@@ -31,7 +31,8 @@ def _tree(root: Path, cp=CP, mp=None, r5=R5, base5=0.66, bias=2.1, scale=0.054, 
         "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json": r5,
         "utias_baseline.json": {"robots": {"5": {"ate_rmse_m": base5, "ate_aligned_rmse_m": 0.3}}},
         "sim_learn/train_summary.json": {"learned_best": {"motion": {"steer": {"equiv_bias": bias},
-                                                                     "speed": {"equiv_scale_error": scale}}}},
+                                                                     "speed": {"equiv_scale_error": scale}}},
+                                         "config": {"sim": {"steer_bias_deg": 2.0, "speed_scale_error": 0.05}}},
         "sim_recovery.json": [{"bias_rel_err": e, "scale_rel_err": e} for e in draws],
     }
     for rel, data in files.items():

@@ -139,20 +139,17 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
     if truth is not None and truth.pose_mask.any():
         s.update(metrics.ate_report(pose, truth))
         T = pose.shape[0]
-        tail = truth._replace(pose_mask=truth.pose_mask & (np.arange(T) >= int(round(0.7 * T))))
+        last30 = np.arange(T) >= int(round(0.7 * T))       # the car park's held-out part
+        tail = truth._replace(pose_mask=truth.pose_mask & last30)
         if tail.pose_mask.any():
             r = metrics.ate_report(pose, tail)
             s.update(ate_last30_rmse_m=r["ate_rmse_m"], ate_last30_aligned_rmse_m=r["ate_aligned_rmse_m"])
-        n, dof = metrics.pose_nees(pose, pose_cov, truth, return_dof=True)
-        d = int(np.max(dof)) if np.any(dof > 0) else 2
-        sel = dof == d
-        rep = metrics.consistency_report(n[sel], dof=d)
+        n, d = metrics.pose_nees_main(pose, pose_cov, truth)
+        rep = metrics.consistency_report(n, dof=d)         # NaN steps (no truth of that dof) are ignored
         s.update(nees_mean=rep["mean"], nees_lo=rep["lo"], nees_hi=rep["hi"], nees_inside=rep["inside"],
                  nees_dof=d)
-        # the same test on the last 30 % of the steps (the car park's held-out part)
-        last = sel & (np.arange(T) >= int(round(0.7 * T)))
-        if last.any():
-            rep = metrics.consistency_report(n[last], dof=d)
+        if np.isfinite(n[last30]).any():
+            rep = metrics.consistency_report(n[last30], dof=d)
             s.update(nees_last30_mean=rep["mean"], nees_last30_inside=rep["inside"])
     if truth is not None and len(truth.landmarks):
         s.update(metrics.landmark_report(lms, truth.landmarks, radius=match_radius))
@@ -212,7 +209,8 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
         arrays["iterated"] = np.asarray(result.out.iterated)
     if seq.truth is not None:
         arrays.update(true_pose=seq.truth.pose, true_pose_mask=seq.truth.pose_mask,
-                      true_heading_mask=seq.truth.heading_mask, true_landmarks=seq.truth.landmarks, true_landmark_ids=seq.truth.landmark_ids)
+                      true_heading_mask=seq.truth.heading_mask, true_landmarks=seq.truth.landmarks,
+                      true_landmark_ids=seq.truth.landmark_ids)
     write_npz(out_dir / "trajectory.npz", **arrays)
     summary = dict(summary, config_hash=config_hash(cfg), run_name=cfg.name)
     write_json(out_dir / "summary.json", summary)

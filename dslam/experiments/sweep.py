@@ -78,8 +78,8 @@ SUMMARY_KEYS = (
     "ate_n", "landmark_rmse_m", "landmark_mean_m", "landmark_max_m", "landmark_aligned_rmse_m", "landmarks_true",
     "landmarks_matched", "landmarks_missed", "landmarks_spurious", "landmarks_estimated", "nees_mean", "nees_lo",
     "nees_hi", "nees_inside", "nees_dof", "nees_last30_mean", "nees_last30_inside", "nis_mean", "nis_lo", "nis_hi",
-    "obs_update", "obs_new", "obs_ambiguous", "obs_dropped", "obs_rejected", "obs_deferred", "obs_iterated", "runtime_s", "compile_s",
-    "steps_per_s",
+    "obs_update", "obs_new", "obs_ambiguous", "obs_dropped", "obs_rejected", "obs_deferred", "obs_iterated",
+    "runtime_s", "compile_s", "steps_per_s",
 )
 #: Metrics ranked by their maximum (everything else: minimum).
 MAXIMIZE = frozenset({"landmarks_matched", "reference_landmarks_matched", "nees_inside", "nees_last30_inside",
