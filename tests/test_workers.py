@@ -135,8 +135,11 @@ def test_ctrl_c_stops_workers_keeps_finished_chunks_and_a_rerun_completes(tmp_pa
     import sys
     import time
 
-    body = SWEEP.replace("set: [sim.duration_s=10]", "set: [sim.duration_s=30]").replace("points_per_chunk: 4",
-                                                                                          "points_per_chunk: 2")
+    # 24 points in chunks of 2 on 60 s runs: after the compile the chunks are quick, and with 12
+    # points of 10 s the whole sweep could end between the first points.csv and the signal
+    body = (SWEEP.replace("set: [sim.duration_s=10]", "set: [sim.duration_s=60]")
+            .replace("points_per_chunk: 4", "points_per_chunk: 2").replace("seeds: [0, 1]", "seeds: [0, 1, 2, 3]"))
+    n_points = 24
     sweep_file = write_sweep(tmp_path, body)
     out = tmp_path / "out"
     cmd = [sys.executable, "-c", CTRL_C_SCRIPT, "sweep", str(sweep_file), "--out", str(out), "--workers", "2",
@@ -152,7 +155,7 @@ def test_ctrl_c_stops_workers_keeps_finished_chunks_and_a_rerun_completes(tmp_pa
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-3000:]
     kept = len(sw.read_points_csv(csv_path)[1])
-    assert 1 <= kept < 12 and f"interrupted; {kept} point(s) are in" in err
+    assert 1 <= kept < n_points and f"interrupted; {kept} point(s) are in" in err
     for _ in range(50):        # multiprocessing's resource tracker exits once its pipe closes
         alive = subprocess.run(["pgrep", "-a", "-g", str(proc.pid)], capture_output=True, text=True).stdout
         if not alive.strip():
@@ -162,4 +165,4 @@ def test_ctrl_c_stops_workers_keeps_finished_chunks_and_a_rerun_completes(tmp_pa
 
     rc = subprocess.run(cmd, cwd=ROOT_DIR, capture_output=True, text=True, timeout=300)
     assert rc.returncode == 0, rc.stderr[-3000:]
-    assert len(sw.read_points_csv(csv_path)[1]) == 12
+    assert len(sw.read_points_csv(csv_path)[1]) == n_points
