@@ -39,7 +39,7 @@ TEST = "utias/MRCLAM_Dataset1/Robot5"
 
 
 def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
-               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False) -> list:
+               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False, start=False) -> list:
     """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
     ``net.hetero``, ``net.clip_inputs``) is always spelled out, so that a candidate does not change when CONFIG's
     own choice does (finished runs are reused only if their config is unchanged)."""
@@ -51,8 +51,20 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
     ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]   # factor 1 fixed beforehand, not tuned
     ov += [f"train.ema_decay={ema}"] if ema else []
     ov += ["train.carry_state=true"] if carry else []
+    ov += list(START) if start else ["noise.init_std=[0.0, 0.0, 0.0]", "noise.pose_std=[0.0, 0.0, 0.0]"]
     return ov + [f"net.hetero={str(hetero).lower()}", f"net.clip_inputs={str(clip).lower()}"]
 
+
+#: ``+start``: the start pose covariance and the additive pose noise begin training at small nonzero
+#: values instead of 0 (the 1e-12 floor of a log-std, whose gradient 2 sigma^2 dL/d(sigma^2) is 0, so
+#: training could never move them; every learned run kept init_std and pose_std at 1e-12). The values are
+#: starting points only, both stay learned: 1 cm and 0.5 deg for the start pose, 1 cm/sqrt(s) and
+#: 0.5 deg/sqrt(s) for the pose noise. Rule fixed before its first run: it replaces the config (its seed
+#: the one with the lowest robot-4 ATE, its checkpoint committed whatever robot 5 gives) if over seeds 0-2
+#: (a) its mean robot-4 ATE is at most 0.174 m (the selected candidate's 0.158 m plus 10 %) and (b) its mean
+#: robot-4 pose NEES is inside the 95 % bounds [0.22, 9.35] (the selected candidate's: 26.8). Motivated by
+#: the NEES profile of all five robots (results/utias_cv_nees.md), robot 5 included: not a clean test.
+START = ("noise.init_std=[0.01, 0.01, 0.5]", "noise.pose_std=[0.01, 0.01, 0.5]")
 
 _BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
          "nll1": dict(nll=1.0)}
@@ -71,6 +83,7 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
     "nll0.05+fej+defer+hetero+ema": dict(nll=0.05, fej=True, defer=True, hetero=True, ema=0.95),
     "nll0.05+fej+defer+hetero+carry": dict(nll=0.05, fej=True, defer=True, hetero=True, carry=True),
     "nll0.05+fej+defer+hetero+clip": dict(nll=0.05, fej=True, defer=True, hetero=True, clip=True),
+    "nll0.05+fej+defer+hetero+start": dict(nll=0.05, fej=True, defer=True, hetero=True, start=True),
 }
 #: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
 #: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),
@@ -102,13 +115,29 @@ def run_commands(name, seed, overrides, run_dir: Path):
     return cmds
 
 
+def run_config(seed, overrides):
+    """The resolved config of one (candidate, seed) run."""
+    from dslam.config import load_config
+    return load_config(CONFIG, overrides + [f"train.seed={seed}", "output.plots=false"])
+
+
+def config_key(cfg) -> str:
+    """A hash of a run's resolved config, blind to where it was written (``output.root``, ``name``):
+    equal keys mean the same run, whatever overrides spelled it."""
+    import hashlib
+
+    from dslam.config.loader import flat_keys
+    flat = {k: v for k, v in flat_keys(cfg).items() if k not in ("output.root", "name")}
+    return hashlib.sha256(json.dumps(flat, sort_keys=True, default=list).encode()).hexdigest()[:12]
+
+
 def stale_config(run_dir: Path, seed, overrides) -> list:
     """Config keys on which a finished run's ``config.yaml`` differs from what the candidate
     asks for now (``[]``: the run can be reused)."""
     from dslam.config import load_config
     from dslam.learn.train import config_diff
-    want = load_config(CONFIG, overrides + [f"train.seed={seed}", "output.plots=false"])
-    return config_diff(want, load_config(str(run_dir / "config.yaml")), ignore=("output.root", "name"))
+    return config_diff(run_config(seed, overrides), load_config(str(run_dir / "config.yaml")),
+                       ignore=("output.root", "name"))
 
 
 def run_job(job, cpu, timeout):
@@ -208,18 +237,36 @@ def finished(run_dir: Path, seed, overrides) -> bool:
             and not stale_config(run_dir, seed, overrides))
 
 
+def committed_runs(out: Path) -> dict:
+    """(name, seed) -> {"r4", "r5", "config_key"}: the runs in an earlier ``utias_select.json``
+    (``{}`` if there is none)."""
+    p = out / "utias_select.json"
+    if not p.exists():
+        return {}
+    runs = json.loads(p.read_text())["runs"]
+    return {(n, int(s)): v for n, by_seed in runs.items() for s, v in by_seed.items()}
+
+
 def collect(out: Path, seeds, ok: dict) -> dict:
-    """name -> {seed: {"r4", "r5"} or None} for the report: the runs of this invocation (``ok``:
-    (name, seed) -> success) and, so that running a few ``--candidates`` does not drop the others
-    from the report, every other candidate's finished runs (:func:`finished`); a candidate with
-    none is left out."""
-    results = {}
+    """name -> {seed: {"r4", "r5", "config_key"} or None} for the report: the runs of this
+    invocation (``ok``: (name, seed) -> success) and, so that running a few ``--candidates``
+    does not drop the others from the report, every other candidate's finished runs
+    (:func:`finished`). The run folders are not committed; where one is missing (a fresh
+    clone), the run is taken from the committed ``utias_select.json`` if it was made with the
+    same resolved config (:func:`config_key`). A candidate with no run is left out."""
+    results, old = {}, committed_runs(out)
     for n, overrides in CANDIDATES.items():
         runs = {}
         for s in seeds:
             d = out / "utias_select" / n / f"seed{s}"
+            key = config_key(run_config(s, overrides))
             good = ok[(n, s)] if (n, s) in ok else finished(d, s, overrides)
-            runs[s] = {"r4": summary(d, 4), "r5": summary(d, 5)} if good else None
+            if good:
+                runs[s] = {"r4": summary(d, 4), "r5": summary(d, 5), "config_key": key}
+            elif (n, s) not in ok and not d.exists() and old.get((n, s), {}).get("config_key") == key:
+                runs[s] = old[(n, s)]
+            else:
+                runs[s] = None
         if any((n, s) in ok for s in seeds) or any(v is not None for v in runs.values()):
             results[n] = runs
     return results

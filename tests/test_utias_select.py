@@ -108,3 +108,30 @@ def test_report_keeps_the_candidates_not_run_this_time(sel, tmp_path):
     res = sel.collect(tmp_path, [0, 1], {("nll1", 0): True, ("nll1", 1): False})
     assert set(res) == {"nll0.05", "nll1"}
     assert res["nll0.05"][1]["r4"]["ate_rmse_m"] == 0.3 and res["nll1"][1] is None
+
+
+def test_a_fresh_clone_reports_the_committed_runs_made_with_the_same_config(sel, tmp_path):
+    """collect(): the run folders are not committed. A run without one comes from the earlier
+    utias_select.json only if its config key is the candidate's current one; a run folder
+    that exists (finished or not) is never overridden by the json."""
+    key = lambda n, s: sel.config_key(sel.run_config(s, sel.CANDIDATES[n]))  # noqa: E731
+    row = lambda ate, k: {"r4": {"ate_rmse_m": ate}, "r5": {"ate_rmse_m": 1.0}, "config_key": k}  # noqa: E731
+    (tmp_path / "utias_select.json").write_text(json.dumps({"runs": {
+        "nll0.05": {"0": row(0.2, key("nll0.05", 0)), "1": row(0.3, "stale0config")},
+        "nll0.5": {"0": row(0.1, key("nll0.5", 0))}}}))
+    (tmp_path / "utias_select" / "nll0.5" / "seed0").mkdir(parents=True)     # begun again, not finished
+    res = sel.collect(tmp_path, [0, 1], {})
+    assert res["nll0.05"][0]["r4"]["ate_rmse_m"] == 0.2 and res["nll0.05"][1] is None
+    assert "nll0.5" not in res
+    # equal keys for the same resolved config spelled two ways, different for another config
+    assert sel.config_key(sel.run_config(0, ["loss.nll=0.05"])) == sel.config_key(
+        sel.run_config(0, ["loss.nll=0.05", "noise.init_std=[0.0, 0.0, 0.0]"]))
+    assert key("nll0.05", 0) != key("nll0.05", 1) != key("nll0.05+fej+defer+hetero+start", 1)
+
+
+def test_the_start_candidate_differs_from_the_config_only_in_the_start_noise(sel):
+    from dslam.learn.train import config_diff
+    a = sel.run_config(2, sel.CANDIDATES["nll0.05+fej+defer+hetero"])
+    b = sel.run_config(2, sel.CANDIDATES["nll0.05+fej+defer+hetero+start"])
+    assert sorted(config_diff(a, b)) == ["noise.init_std", "noise.pose_std"]
+    assert config_diff(a, sel.run_config(2, [])) == []          # the selected candidate is the config
