@@ -64,6 +64,7 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
 #: (a) its mean robot-4 ATE is at most 0.174 m (the selected candidate's 0.158 m plus 10 %) and (b) its mean
 #: robot-4 pose NEES is inside the 95 % bounds [0.22, 9.35] (the selected candidate's: 26.8). Motivated by
 #: the NEES profile of all five robots (results/utias_cv_nees.md), robot 5 included: not a clean test.
+#: Result: robot 4 NEES 1.85 +- 0.09 (inside) but ATE 0.182 +- 0.026 m (> 0.174): not adopted.
 START = ("noise.init_std=[0.01, 0.01, 0.5]", "noise.pose_std=[0.01, 0.01, 0.5]")
 
 _BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
@@ -290,7 +291,8 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
              "seeds, then the seed with the lowest robot-4 ATE. Robot 5 is never used to choose; it is "
              "shown for every run. Mean ± std over the seeds.", "",
              "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
-             "| robot 5 landmark RMSE [m] | robot 5 pose NEES | runs |", "|---|---|---|---|---|---|---|---|"]
+             "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for n, runs in results.items():
         d = list(done[n].values())
         lines.append(f"| {n}{' **(selected)**' if n == best else ''} | `{' '.join(CANDIDATES[n])}` | "
@@ -298,6 +300,7 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
                      f"{f(mean_std([v['r5']['ate_rmse_m'] for v in d]))} | "
                      f"{f(mean_std([v['r5']['ate_aligned_rmse_m'] for v in d]))} | "
                      f"{f(mean_std([v['r5']['landmark_rmse_m'] for v in d]))} | "
+                     f"{f(mean_std([v['r4'].get('nees_mean') for v in d]))} | "
                      f"{f(mean_std([v['r5']['nees_mean'] for v in d]))} | {len(d)}/{len(seeds)} |")
     lines += ["", "Per run (robot 4 ATE / robot 5 ATE / robot 5 aligned / robot 5 NEES):", ""]
     for n, runs in results.items():
