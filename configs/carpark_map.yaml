@@ -16,9 +16,16 @@
 #   DSLAM_DATA=... dslam train configs/carpark_map.yaml
 #   DSLAM_DATA=... dslam eval --config configs/carpark_map.yaml \
 #       --checkpoint results/carpark_map/checkpoint.eqx --data carpark
+#
+# Recipe: train.patience 40 (every epoch runs, the lowest training loss is kept), chosen by the
+# pre-registered sweep configs/sweeps/carpark_map_recipe.yaml (mean training loss over seeds 0-8:
+# -0.5435 against -0.4886 with the split config's patience 10, which stopped 4 of 9 seeds after a
+# one-epoch jump; lr 0.001 lost, -0.4467); results/carpark_map_recipe.md. Seed 2 ran all 40
+# epochs either way, so its run and map are unchanged.
 base: carpark_learned.yaml
 name: carpark_map
 train:
+  patience: 40                 # = train.epochs: no early stop on the training loss (carpark_map_recipe)
   train_fraction: 1.0          # the whole log's GPS (the map protocol)
   val_fraction: 0.0
   test_fraction: 0.0

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 0dda90891070
+# dslam config, config_hash: a0f6e0cec372
 name: carpark_map
 data:
   spec: carpark
@@ -89,7 +89,7 @@ train:
   window: 4000
   carry_state: true
   batch_size: 1
-  patience: 10
+  patience: 40
   train_data: [carpark]
   val_data: []
   val_windows: false

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 81ee1d111bde
+# dslam config, config_hash: cad28da7b88d
 name: carpark_map
 data:
   spec: carpark
@@ -89,7 +89,7 @@ train:
   window: 4000
   carry_state: true
   batch_size: 1
-  patience: 10
+  patience: 40
   train_data: [carpark]
   val_data: []
   val_windows: false
