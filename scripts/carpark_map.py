@@ -1,6 +1,7 @@
 """The car-park map protocol (``configs/carpark_map.yaml``): its pre-registered verdict and its seeds.
 
     python scripts/carpark_map.py [--sweep results/carpark_map_seeds] [--out results/carpark_map.md]
+        [--recipe results/carpark_map_recipe]
 
 ``configs/carpark_map.yaml`` trains the car-park model on the GPS of the whole log (issue 4,
 section 7's map protocol; the surveyed beacons never enter training or selection). Its rule
@@ -11,6 +12,10 @@ applies that rule to the points of ``dslam sweep configs/sweeps/carpark_map_seed
 (``points.csv``, committed) and writes ``--out``, ``<out>.json`` and ``<out>.png`` (the map
 RMSE of every seed, plain and after an SE(2) alignment to the beacons, against the target).
 The trajectory is in-sample under this protocol, so its ATE is listed and not claimed.
+
+``--recipe``: the sweep that chose the config's training recipe by its training loss
+(``configs/sweeps/carpark_map_recipe.yaml``; skipped if it has no ``points.csv``). Its maps,
+read after that choice, are reported per arm with the same rule (the config's seed decides).
 """
 
 from __future__ import annotations
@@ -26,8 +31,16 @@ COLUMNS = ("train_best_loss", "train_best_epoch", "landmark_rmse_m", "landmark_a
            "landmarks_matched", "landmarks_spurious", "ate_rmse_m", "nees_mean")
 
 
-def load_seeds(sweep: Path) -> list[dict]:
-    """Every ok point of the sweep as ``{"seed": int, <COLUMNS>: float}``, ordered by seed.
+def _same(a: str, b) -> bool:
+    try:
+        return float(a) == float(b)
+    except (TypeError, ValueError):
+        return str(a) == str(b)
+
+
+def load_seeds(sweep: Path, where: dict | None = None) -> list[dict]:
+    """Every ok point of the sweep as ``{"seed": int, <COLUMNS>: float}``, ordered by seed;
+    ``where`` (column -> value): only the points with those values (one arm of a larger sweep).
     Raises SystemExit naming the file (and the row and column) when it is missing, a column is
     absent or empty, or a seed appears twice."""
     path = Path(sweep) / "points.csv"
@@ -39,7 +52,7 @@ def load_seeds(sweep: Path) -> list[dict]:
         raise SystemExit(f"{path}: no points" if not rows else f"{path}: columns missing: {', '.join(missing)}")
     out = {}
     for i, r in enumerate(rows, start=2):            # line 1 is the header
-        if r["status"] != "ok":
+        if r["status"] != "ok" or not all(_same(r.get(k), v) for k, v in (where or {}).items()):
             continue
         try:
             rec = {"seed": int(float(r["train.seed"])), **{c: float(r[c]) for c in COLUMNS}}
@@ -70,8 +83,46 @@ def verdict(runs: list[dict], seed: int) -> dict:
             "n_seeds": len(runs)}
 
 
-def report(runs: list[dict], v: dict, figure: str = "carpark_map.png") -> str:
-    """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name)."""
+def recipe_arms(recipe: Path, seed: int, chosen: dict) -> list[dict]:
+    """One entry per arm of the recipe sweep (its swept keys but the seed, from ``sweep.yaml``):
+    ``{"arm": {key: value}, "chosen": arm == chosen's values, "loss": mean training loss,
+    "verdict": verdict(...)}``."""
+    import itertools
+
+    import yaml
+    params = yaml.safe_load((Path(recipe) / "sweep.yaml").read_text())["params"]
+    keys = [k for k in params if k != "train.seed"]
+    out = []
+    for values in itertools.product(*(params[k] for k in keys)):
+        arm = dict(zip(keys, values))
+        runs = load_seeds(recipe, arm)
+        out.append({"arm": arm, "chosen": all(_same(str(v), chosen[k]) for k, v in arm.items()),
+                    "loss": float(np.mean([r["train_best_loss"] for r in runs])), "verdict": verdict(runs, seed)})
+    return out
+
+
+def recipe_report(arms: list[dict]) -> list[str]:
+    """Markdown lines: every arm of the recipe sweep with its maps, read after the choice."""
+    keys = list(arms[0]["arm"])
+    lines = ["", "## The recipe sweep's maps, read after its choice", "",
+             "`configs/sweeps/carpark_map_recipe.yaml` chose the config's recipe by the mean training loss "
+             "(results/carpark_map_recipe.md); the maps below took no part. The same rule: the config's seed "
+             "decides.", "",
+             "| " + " | ".join(keys) + " | mean training loss | map RMSE [m] | seeds meeting the target "
+             "| the config's seed |", "|" + "---|" * (len(keys) + 4)]
+    for a in sorted(arms, key=lambda a: a["loss"]):
+        v, c = a["verdict"], a["verdict"]["config_run"]
+        lines.append("| " + " | ".join(str(a["arm"][k]) for k in keys)
+                     + f"{' **(chosen)**' if a['chosen'] else ''} | {a['loss']:.4f} "
+                     f"| {v['mean_map_m']:.3f} ± {v['std_map_m']:.3f} | {v['seeds_meeting']} of {v['n_seeds']} "
+                     f"| seed {v['seed']}: {c['landmark_rmse_m']:.3f} m, {int(c['landmarks_matched'])}/{N_BEACONS}, "
+                     f"{int(c['landmarks_spurious'])} spurious ({'met' if v['met'] else 'not met'}) |")
+    return lines
+
+
+def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None) -> str:
+    """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), then
+    the recipe sweep's arms if given (:func:`recipe_report`)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
@@ -94,8 +145,10 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png") -> str:
                      f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
-    lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`, then "
-              "`python scripts/carpark_map.py`.", ""]
+    lines += recipe_report(arms) if arms else []
+    lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
+              + (" and `dslam sweep configs/sweeps/carpark_map_recipe.yaml`" if arms else "")
+              + ", then `python scripts/carpark_map.py`.", ""]
     return "\n".join(lines)
 
 
@@ -127,15 +180,24 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, default=Path("results/carpark_map.md"))
     p.add_argument("--config", type=Path, default=Path("configs/carpark_map.yaml"),
                    help="the config whose train.seed is the reported one")
+    p.add_argument("--recipe", type=Path, default=Path("results/carpark_map_recipe"),
+                   help="the recipe sweep (skipped if it has no points.csv)")
     args = p.parse_args(argv)
     from dslam.config import load_config
+    from dslam.config.loader import flat_keys
+    cfg = load_config(args.config)
     runs = load_seeds(args.sweep)
-    v = verdict(runs, load_config(args.config).train.seed)
+    v = verdict(runs, cfg.train.seed)
+    arms = None
+    if (args.recipe / "points.csv").is_file():
+        arms = recipe_arms(args.recipe, cfg.train.seed, flat_keys(cfg))
+    else:
+        print(f"[carpark_map] {args.recipe / 'points.csv'} not found: the recipe sweep is left out")
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
-    text = report(runs, v, png.name)
+    text = report(runs, v, png.name, arms)
     plot(runs, v, png)
-    write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs})
+    write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms})
     print(text)
     return v
 

@@ -14,7 +14,9 @@ Each run is a ``dslam`` subprocess pinned to its own CPU, under a timeout (long 
 trainings have hung inside XLA; see the README) and re-run once if it fails or times out.
 Finished runs (their ``eval5/summary.json`` exists) are not repeated, unless their
 ``config.yaml`` differs from the candidate's config (then they are run again). The report
-covers every candidate with finished runs, not only the ``--candidates`` run this time.
+covers every candidate with finished runs, not only the ``--candidates`` run this time; the
+run folders are not committed, so in a fresh clone a candidate's runs come from the committed
+``utias_select.json`` if the config it stored for that candidate is the one asked for now.
 Writes ``results/utias_select/<candidate>/seed<S>/`` (run folder, ``eval4/``,
 ``eval5/``), ``results/utias_select.json`` and ``results/utias_select.md``.
 """
@@ -122,14 +124,18 @@ def run_config(seed, overrides):
     return load_config(CONFIG, overrides + [f"train.seed={seed}", "output.plots=false"])
 
 
-def config_key(cfg) -> str:
-    """A hash of a run's resolved config, blind to where it was written (``output.root``, ``name``):
-    equal keys mean the same run, whatever overrides spelled it."""
-    import hashlib
-
-    from dslam.config.loader import flat_keys
-    flat = {k: v for k, v in flat_keys(cfg).items() if k not in ("output.root", "name")}
-    return hashlib.sha256(json.dumps(flat, sort_keys=True, default=list).encode()).hexdigest()[:12]
+def committed_config_differs(stored: dict, seed, overrides) -> list:
+    """Config keys on which a candidate's config as stored in ``utias_select.json`` (a nested
+    dict, see :func:`write_report`) differs from what the candidate asks for now, the same test
+    as :func:`stale_config` (keys added to the schema since then read as their defaults);
+    ``["<unreadable: ...>"]`` if the stored config no longer loads."""
+    from dslam.config.loader import ConfigError, config_from_dict
+    from dslam.learn.train import config_diff
+    try:
+        was = config_from_dict(stored, "utias_select.json")
+    except ConfigError as e:
+        return [f"<unreadable: {e}>"]
+    return config_diff(run_config(seed, overrides), was, ignore=("output.root", "name", "train.seed"))
 
 
 def stale_config(run_dir: Path, seed, overrides) -> list:
@@ -238,36 +244,42 @@ def finished(run_dir: Path, seed, overrides) -> bool:
             and not stale_config(run_dir, seed, overrides))
 
 
-def committed_runs(out: Path) -> dict:
-    """(name, seed) -> {"r4", "r5", "config_key"}: the runs in an earlier ``utias_select.json``
-    (``{}`` if there is none)."""
+def committed_runs(out: Path) -> tuple[dict, dict]:
+    """The runs of an earlier ``utias_select.json``, ``(name, seed) -> {"r4", "r5"}``, and the
+    candidates' configs it stored, ``name -> nested dict`` (both ``{}`` if there is none)."""
     p = out / "utias_select.json"
     if not p.exists():
-        return {}
-    runs = json.loads(p.read_text())["runs"]
-    return {(n, int(s)): v for n, by_seed in runs.items() for s, v in by_seed.items()}
+        return {}, {}
+    js = json.loads(p.read_text())
+    runs = {(n, int(s)): v for n, by_seed in js["runs"].items() for s, v in by_seed.items()}
+    return runs, js.get("configs", {})
 
 
-def collect(out: Path, seeds, ok: dict) -> dict:
-    """name -> {seed: {"r4", "r5", "config_key"} or None} for the report: the runs of this
-    invocation (``ok``: (name, seed) -> success) and, so that running a few ``--candidates``
-    does not drop the others from the report, every other candidate's finished runs
-    (:func:`finished`). The run folders are not committed; where one is missing (a fresh
-    clone), the run is taken from the committed ``utias_select.json`` if it was made with the
-    same resolved config (:func:`config_key`). A candidate with no run is left out."""
-    results, old = {}, committed_runs(out)
+def collect(out: Path, seeds, ok: dict, say=None) -> dict:
+    """name -> {seed: {"r4", "r5"} or None} for the report: the runs of this invocation (``ok``:
+    (name, seed) -> success) and, so that running a few ``--candidates`` does not drop the others
+    from the report, every other candidate's finished runs (:func:`finished`). The run folders
+    are not committed; where one is missing (a fresh clone), the run is taken from the committed
+    ``utias_select.json`` if the candidate's config stored there is the one it asks for now
+    (:func:`committed_config_differs`). Every committed run left out is logged with the reason.
+    A candidate with no run is left out."""
+    say = say or log
+    results, (old, old_cfg) = {}, committed_runs(out)
     for n, overrides in CANDIDATES.items():
         runs = {}
         for s in seeds:
             d = out / "utias_select" / n / f"seed{s}"
-            key = config_key(run_config(s, overrides))
             good = ok[(n, s)] if (n, s) in ok else finished(d, s, overrides)
-            if good:
-                runs[s] = {"r4": summary(d, 4), "r5": summary(d, 5), "config_key": key}
-            elif (n, s) not in ok and not d.exists() and old.get((n, s), {}).get("config_key") == key:
-                runs[s] = old[(n, s)]
+            runs[s] = {"r4": summary(d, 4), "r5": summary(d, 5)} if good else None
+            if good or (n, s) not in old:
+                continue
+            why = ("run again this time" if (n, s) in ok else f"{d} exists (unfinished or stale)" if d.exists()
+                   else "no stored config" if n not in old_cfg else
+                   ", ".join(committed_config_differs(old_cfg[n], s, overrides)))
+            if why:
+                say(f"{n} seed {s}: the committed run is not reported ({why})")
             else:
-                runs[s] = None
+                runs[s] = old[(n, s)]
         if any((n, s) in ok for s in seeds) or any(v is not None for v in runs.values()):
             results[n] = runs
     return results
@@ -281,15 +293,21 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
     best_seed = None
     if best is not None:
         best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])
+    from dslam.config.loader import config_to_dict
     write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
                                            "score_robot4_mean_ate": score, "runs": done,
-                                           "candidates": {n: CANDIDATES[n] for n in results}})
+                                           "candidates": {n: CANDIDATES[n] for n in results},
+                                           # every reported run was made with its candidate's config (its
+                                           # seed aside): checked against its folder, or against this
+                                           "configs": {n: config_to_dict(run_config(0, CANDIDATES[n]))
+                                                       for n in results}})
     f = lambda m_s: "–" if m_s[0] is None else f"{m_s[0]:.3f} ± {m_s[1]:.3f}"  # noqa: E731
     lines = ["# UTIAS: model selection on robot 4, test on robot 5", "",
              f"Command: `{cmdline}`. Every candidate is `{CONFIG}` plus its overrides; each seed is trained "
              "on Dataset1 robots 1-3 (robot 4 early-stops). Selection: the lowest mean robot-4 ATE over the "
              "seeds, then the seed with the lowest robot-4 ATE. Robot 5 is never used to choose; it is "
-             "shown for every run. Mean ± std over the seeds.", "",
+             "shown for every run. Mean ± std over the seeds. Runs this command did not make come from their "
+             "run folders or from the earlier utias_select.json (made with the same config).", "",
              "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
              "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
              "|---|---|---|---|---|---|---|---|---|"]

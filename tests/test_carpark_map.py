@@ -60,7 +60,7 @@ def test_failed_points_are_left_out_and_a_missing_config_seed_is_an_error(cm, tm
 def test_main_writes_report_json_and_figure_with_the_config_seed(cm, tmp_path):
     sweep = _points(tmp_path / "s", [0.2, 0.3, 0.1])
     out = tmp_path / "r" / "map.md"
-    v = cm.main(["--sweep", str(sweep), "--out", str(out)])
+    v = cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none")])
     assert v["seed"] == 2 and v["met"]  # configs/carpark_map.yaml's train.seed
     text = out.read_text()
     assert "seed 2 (the config): map 0.100 m, 15/15 matched, 0 spurious: target met" in text
@@ -84,3 +84,29 @@ def test_the_reported_seed_is_the_configs_and_bad_rows_are_named(cm, tmp_path):
     _points(tmp_path / "empty", [0.1, 0.1], s1={"landmark_rmse_m": ""})
     with pytest.raises(SystemExit, match=r"points.csv: line 3: an empty or non-numeric value"):
         cm.load_seeds(tmp_path / "empty")
+
+
+def test_the_recipe_sweep_is_reported_per_arm_with_the_config_seed_and_the_chosen_arm(cm, tmp_path):
+    """main --recipe: one row per (lr, patience) arm, ordered by its mean training loss, the arm
+    with the config's values marked chosen, and each arm's verdict decided by the config's seed
+    (here seed 2: the chosen arm's seed 2 misses the target, the other arm's meets it)."""
+    rec = tmp_path / "recipe"
+    rec.mkdir()
+    (rec / "sweep.yaml").write_text("params:\n  train.lr: [0.003, 0.001]\n  train.seed: [0, 1, 2]\n")
+    rows = []
+    for lr, maps, loss in ((0.003, [0.05, 0.05, 0.13], -0.6), (0.001, [0.5, 0.5, 0.1], -0.4)):
+        rows += [{**ROW, "point": len(rows), "status": "ok", "train.lr": lr, "train.seed": s,
+                  "landmark_rmse_m": m, "train_best_loss": loss} for s, m in enumerate(maps)]
+    write_points_csv(rec / "points.csv", rows)
+    sweep = _points(tmp_path / "s", [0.05, 0.05, 0.13])
+    out = tmp_path / "m.md"
+    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(rec)])   # the config: lr 0.003, seed 2
+    text = out.read_text()
+    first = text.index("| 0.003 **(chosen)** | -0.6000 | 0.077 ± 0.038 | 2 of 3 | seed 2: 0.130 m, 15/15, 0 spurious "
+                       "(not met) |")
+    assert first < text.index("| 0.001 | -0.4000 | 0.367 ± 0.189 | 1 of 3 | seed 2: 0.100 m, 15/15, 0 spurious (met) |")
+    arms = json.loads(out.with_suffix(".json").read_text())["recipe_arms"]
+    assert [a["chosen"] for a in arms] == [True, False]
+    assert len(cm.load_seeds(rec, {"train.lr": 0.001})) == 3
+    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none")])
+    assert "recipe sweep" not in out.read_text()

@@ -112,21 +112,50 @@ def test_report_keeps_the_candidates_not_run_this_time(sel, tmp_path):
 
 def test_a_fresh_clone_reports_the_committed_runs_made_with_the_same_config(sel, tmp_path):
     """collect(): the run folders are not committed. A run without one comes from the earlier
-    utias_select.json only if its config key is the candidate's current one; a run folder
-    that exists (finished or not) is never overridden by the json."""
-    key = lambda n, s: sel.config_key(sel.run_config(s, sel.CANDIDATES[n]))  # noqa: E731
-    row = lambda ate, k: {"r4": {"ate_rmse_m": ate}, "r5": {"ate_rmse_m": 1.0}, "config_key": k}  # noqa: E731
-    (tmp_path / "utias_select.json").write_text(json.dumps({"runs": {
-        "nll0.05": {"0": row(0.2, key("nll0.05", 0)), "1": row(0.3, "stale0config")},
-        "nll0.5": {"0": row(0.1, key("nll0.5", 0))}}}))
+    utias_select.json only if the config stored there for its candidate is the one it asks for
+    now; a run folder that exists (finished or not) is never overridden by the json; every
+    committed run left out is logged with its reason."""
+    from dslam.config.loader import config_to_dict
+    cfg = lambda n: config_to_dict(sel.run_config(0, sel.CANDIDATES[n]))  # noqa: E731
+    row = lambda ate: {"r4": {"ate_rmse_m": ate}, "r5": {"ate_rmse_m": 1.0}}  # noqa: E731
+    (tmp_path / "utias_select.json").write_text(json.dumps({
+        "runs": {"nll0.05": {"0": row(0.2), "1": row(0.3)}, "nll0.5": {"0": row(0.1)}, "nll1": {"0": row(0.4)},
+                 "nll0.05+fej": {"0": row(0.5)}},
+        "configs": {"nll0.05": cfg("nll0.05"), "nll0.5": cfg("nll0.5"),
+                    "nll0.05+fej": cfg("nll0.05")}}))                     # stored with another config
     (tmp_path / "utias_select" / "nll0.5" / "seed0").mkdir(parents=True)     # begun again, not finished
-    res = sel.collect(tmp_path, [0, 1], {})
-    assert res["nll0.05"][0]["r4"]["ate_rmse_m"] == 0.2 and res["nll0.05"][1] is None
-    assert "nll0.5" not in res
-    # equal keys for the same resolved config spelled two ways, different for another config
-    assert sel.config_key(sel.run_config(0, ["loss.nll=0.05"])) == sel.config_key(
-        sel.run_config(0, ["loss.nll=0.05", "noise.init_std=[0.0, 0.0, 0.0]"]))
-    assert key("nll0.05", 0) != key("nll0.05", 1) != key("nll0.05+fej+defer+hetero+start", 1)
+    said = []
+    res = sel.collect(tmp_path, [0, 1], {}, say=said.append)
+    assert res["nll0.05"][0]["r4"]["ate_rmse_m"] == 0.2 and res["nll0.05"][1]["r4"]["ate_rmse_m"] == 0.3
+    assert set(res) == {"nll0.05"}
+    assert any("nll0.5 seed 0" in m and "exists" in m for m in said)
+    assert any("nll1 seed 0" in m and "no stored config" in m for m in said)
+    assert any("nll0.05+fej seed 0" in m and "filter.fej" in m for m in said)
+    # a config that no longer loads (a key the schema has dropped) is named, not a crash
+    bad = dict(cfg("nll0.05"), filter=dict(cfg("nll0.05")["filter"], gone_key=1))
+    assert "unreadable" in sel.committed_config_differs(bad, 0, sel.CANDIDATES["nll0.05"])[0]
+
+
+def test_the_report_round_trips_through_the_committed_json(sel, tmp_path):
+    """write_report stores each reported candidate's config, so that a fresh clone (no run
+    folders) collects exactly the runs that were reported."""
+    import shutil
+
+    from dslam.config import dump_config
+    for name, seed, ate in (("nll0.05", 0, 0.2), ("nll0.05", 1, 0.3), ("nll0.5", 0, 0.1)):
+        d = tmp_path / "utias_select" / name / f"seed{seed}"
+        for r in (4, 5):
+            (d / f"eval{r}").mkdir(parents=True)
+            (d / f"eval{r}" / "summary.json").write_text(json.dumps(
+                {"ate_rmse_m": ate, "ate_aligned_rmse_m": ate / 2, "landmark_rmse_m": 0.5, "nees_mean": 3.0}))
+        dump_config(sel.run_config(seed, sel.CANDIDATES[name]), d / "config.yaml")
+    first = sel.collect(tmp_path, [0, 1], {}, say=lambda m: None)
+    sel.write_report(tmp_path, first, [0, 1], "python scripts/utias_select.py")
+    shutil.rmtree(tmp_path / "utias_select")
+    said = []
+    again = sel.collect(tmp_path, [0, 1], {}, say=said.append)
+    assert again == first and not said                              # the same runs, none dropped
+    assert "| robot 4 pose NEES |" in (tmp_path / "utias_select.md").read_text()
 
 
 def test_the_start_candidate_differs_from_the_config_only_in_the_start_noise(sel):

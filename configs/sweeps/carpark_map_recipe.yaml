@@ -2,8 +2,10 @@
 # the training recipe. Why: with no validation part, early stopping watches the TRAINING loss,
 # and it ended 4 of the 9 seeds at epochs 14-18 (keeping epochs 4-8) after a one-epoch jump;
 # early stopping on the training loss does not regularise, it only gives up on epochs. So:
-# train.patience 10 (the config) or 40 (= train.epochs: every epoch runs, the lowest training
-# loss is kept), crossed with train.lr 0.003 (the config) or 0.001 (smaller steps, against the jumps).
+# train.patience 10 (the split config's, and this protocol's before this sweep) or 40 (= train.epochs:
+# every epoch runs, the lowest training loss is kept), crossed with train.lr 0.003 (the config's) or
+# 0.001 (smaller steps, against the jumps). Result (results/carpark_map_recipe.md): patience 40, lr 0.003;
+# that report's "seed with the lowest train_best_loss" line plays no part (seed 2 is fixed).
 # Rule, written before any run of this sweep (commit history):
 # - score: the mean over seeds 0-8 of train_best_loss (the protocol's own objective: GPS only),
 #   ranked by scripts/sweep_select.py; the lowest arm becomes configs/carpark_map.yaml's recipe;
