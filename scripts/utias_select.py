@@ -41,7 +41,7 @@ TEST = "utias/MRCLAM_Dataset1/Robot5"
 
 
 def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
-               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False, start=False) -> list:
+               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False, start=None) -> list:
     """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
     ``net.hetero``, ``net.clip_inputs``) is always spelled out, so that a candidate does not change when CONFIG's
     own choice does (finished runs are reused only if their config is unchanged)."""
@@ -53,7 +53,8 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
     ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]   # factor 1 fixed beforehand, not tuned
     ov += [f"train.ema_decay={ema}"] if ema else []
     ov += ["train.carry_state=true"] if carry else []
-    ov += list(START) if start else ["noise.init_std=[0.0, 0.0, 0.0]", "noise.pose_std=[0.0, 0.0, 0.0]"]
+    ov += [START[0] if start else "noise.init_std=[0.0, 0.0, 0.0]"]
+    ov += [START[1] if start == "both" else "noise.pose_std=[0.0, 0.0, 0.0]"]
     return ov + [f"net.hetero={str(hetero).lower()}", f"net.clip_inputs={str(clip).lower()}"]
 
 
@@ -67,6 +68,9 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
 #: robot-4 pose NEES is inside the 95 % bounds [0.22, 9.35] (the selected candidate's: 26.8). Motivated by
 #: the NEES profile of all five robots (results/utias_cv_nees.md), robot 5 included: not a clean test.
 #: Result: robot 4 NEES 1.85 +- 0.09 (inside) but ATE 0.182 +- 0.026 m (> 0.174): not adopted.
+#: ``+init``: the start covariance alone (the pose noise stays 0), written after ``+start``'s result:
+#: the NEES profile's start-up spike is the start covariance's, and ``+start`` changed the pose noise too.
+#: The same rule, fixed before its first run (a second look at robot 4, so weaker evidence).
 START = ("noise.init_std=[0.01, 0.01, 0.5]", "noise.pose_std=[0.01, 0.01, 0.5]")
 
 _BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
@@ -86,7 +90,8 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
     "nll0.05+fej+defer+hetero+ema": dict(nll=0.05, fej=True, defer=True, hetero=True, ema=0.95),
     "nll0.05+fej+defer+hetero+carry": dict(nll=0.05, fej=True, defer=True, hetero=True, carry=True),
     "nll0.05+fej+defer+hetero+clip": dict(nll=0.05, fej=True, defer=True, hetero=True, clip=True),
-    "nll0.05+fej+defer+hetero+start": dict(nll=0.05, fej=True, defer=True, hetero=True, start=True),
+    "nll0.05+fej+defer+hetero+start": dict(nll=0.05, fej=True, defer=True, hetero=True, start="both"),
+    "nll0.05+fej+defer+hetero+init": dict(nll=0.05, fej=True, defer=True, hetero=True, start="init"),
 }
 #: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
 #: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),

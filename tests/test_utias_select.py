@@ -158,9 +158,11 @@ def test_the_report_round_trips_through_the_committed_json(sel, tmp_path):
     assert "| robot 4 pose NEES |" in (tmp_path / "utias_select.md").read_text()
 
 
-def test_the_start_candidate_differs_from_the_config_only_in_the_start_noise(sel):
+def test_the_start_candidates_differ_from_the_config_only_in_the_start_noise(sel):
     from dslam.learn.train import config_diff
     a = sel.run_config(2, sel.CANDIDATES["nll0.05+fej+defer+hetero"])
     b = sel.run_config(2, sel.CANDIDATES["nll0.05+fej+defer+hetero+start"])
     assert sorted(config_diff(a, b)) == ["noise.init_std", "noise.pose_std"]
+    c = sel.run_config(2, sel.CANDIDATES["nll0.05+fej+defer+hetero+init"])
+    assert config_diff(a, c) == ["noise.init_std"] and c.noise.init_std == b.noise.init_std
     assert config_diff(a, sel.run_config(2, [])) == []          # the selected candidate is the config
