@@ -290,16 +290,40 @@ def collect(out: Path, seeds, ok: dict, say=None) -> dict:
     return results
 
 
+#: The start candidates' rule (see START), fixed before they ran: one replaces the lowest-ATE
+#: candidate if its mean robot-4 ATE is at most HONEST_ATE_FACTOR times that candidate's and its
+#: mean robot-4 pose NEES is inside the 95 % bounds of one step's 3-dof NEES (the first in this
+#: order that does). Applied to every candidate, the same rule picks the same one (checked in
+#: the commit that adopted it).
+HONEST_RULE = ("nll0.05+fej+defer+hetero+start", "nll0.05+fej+defer+hetero+init")
+HONEST_ATE_FACTOR = 1.10
+
+
+def honest_override(done: dict, score: dict, best):
+    """The candidate that :data:`HONEST_RULE` puts in place of ``best`` (``best`` itself if none)."""
+    from dslam.metrics import chi2_bounds
+    lo, hi = chi2_bounds(3)
+    for n in HONEST_RULE:
+        if best is None or n not in score or n == best:
+            continue
+        nees = mean_std([v["r4"].get("nees_mean") for v in done[n].values()])[0]
+        if score[n] <= HONEST_ATE_FACTOR * score[best] and nees is not None and lo <= nees <= hi:
+            return n
+    return best
+
+
 def write_report(out: Path, results: dict, seeds, cmdline: str):
     from dslam.io import write_json, write_text
     done = {n: {s: v for s, v in runs.items() if v is not None} for n, runs in results.items()}
     score = {n: mean_std([v["r4"]["ate_rmse_m"] for v in runs.values()])[0] for n, runs in done.items() if runs}
     best = min(score, key=lambda n: score[n]) if score else None
+    by_ate, best = best, honest_override(done, score, best)
     best_seed = None
     if best is not None:
         best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])
     from dslam.config.loader import config_to_dict
     write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
+                                           "lowest_robot4_ate": by_ate,
                                            "score_robot4_mean_ate": score, "runs": done,
                                            "candidates": {n: CANDIDATES[n] for n in results},
                                            # every reported run was made with its candidate's config (its
@@ -311,7 +335,10 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
              f"Command: `{cmdline}`. Every candidate is `{CONFIG}` plus its overrides; each seed is trained "
              "on Dataset1 robots 1-3 (robot 4 early-stops). Selection: the lowest mean robot-4 ATE over the "
              "seeds, then the seed with the lowest robot-4 ATE. Robot 5 is never used to choose; it is "
-             "shown for every run. Mean ± std over the seeds. Runs this command did not make come from their "
+             "shown for every run. The start candidates' rule, fixed before they ran: "
+             f"{' / '.join(HONEST_RULE)} replaces that choice if its mean robot-4 ATE is at most "
+             f"{HONEST_ATE_FACTOR:.2f} times the choice's and its mean robot-4 pose NEES is inside the 95 % "
+             "bounds [0.22, 9.35]. Mean ± std over the seeds. Runs this command did not make come from their "
              "run folders or from the earlier utias_select.json (made with the same config).", "",
              "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
              "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
@@ -335,7 +362,9 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
                                           f"{v['r5']['ate_aligned_rmse_m']:.3f} / {v['r5']['nees_mean']:.1f}"))
         lines.append(f"- {n}: " + "; ".join(cells))
     if best is not None:
-        lines += ["", f"Selected: **{best}**, seed {best_seed} (`results/utias_select/{best}/seed{best_seed}/`)."]
+        why = "" if best == by_ate else (f" (the start candidates' rule, in place of {by_ate}: robot-4 ATE "
+                                         f"{score[best]:.3f} against {score[by_ate]:.3f} m)")
+        lines += ["", f"Selected: **{best}**, seed {best_seed} (`results/utias_select/{best}/seed{best_seed}/`){why}."]
     write_text(out / "utias_select.md", "\n".join(lines) + "\n")
     return best, best_seed
 

@@ -166,3 +166,26 @@ def test_the_start_candidates_differ_from_the_config_only_in_the_start_noise(sel
     c = sel.run_config(2, sel.CANDIDATES["nll0.05+fej+defer+hetero+init"])
     assert config_diff(a, c) == ["noise.init_std"] and c.noise.init_std == b.noise.init_std
     assert config_diff(a, sel.run_config(2, [])) == []          # the selected candidate is the config
+
+
+def test_the_start_candidates_rule_replaces_the_lowest_ate_only_within_10_percent_and_inside_the_nees_bounds(
+        sel, tmp_path):
+    """HONEST_RULE: '+init' takes the place of the lowest-ATE candidate only if its robot-4 ATE is
+    within 10 % of it AND its robot-4 NEES is inside [0.22, 9.35]; a candidate outside the rule
+    ('nll0.5', with an honest NEES and a close ATE) never does."""
+    def runs(ates, nees):
+        return {s: {"r4": dict(_run(a, 1.0)["r4"], nees_mean=e), "r5": _run(a, 1.0)["r5"]}
+                for s, (a, e) in enumerate(zip(ates, nees))}
+    base = {"nll0.05+fej+defer+hetero": runs([0.16, 0.15, 0.17], [70.0, 2.7, 7.8]),
+            "nll0.5": runs([0.161, 0.161, 0.161], [3.0, 3.0, 3.0])}
+    init = "nll0.05+fej+defer+hetero+init"
+    for ates, nees, want in (([0.17, 0.14, 0.19], [1.8, 1.9, 1.7], init),            # 0.1667 <= 0.176
+                             ([0.18, 0.17, 0.19], [1.8, 1.9, 1.7], "nll0.05+fej+defer+hetero"),  # 0.18 > 0.176
+                             ([0.17, 0.14, 0.19], [1.8, 1.9, 30.0], "nll0.05+fej+defer+hetero")):  # NEES 11.2
+        best, seed = sel.write_report(tmp_path, dict(base, **{init: runs(ates, nees)}), [0, 1, 2], "x")
+        assert best == want, (ates, nees)
+        md = (tmp_path / "utias_select.md").read_text()
+        assert ("in place of nll0.05+fej+defer+hetero" in md) == (want == init)
+        if want == init:
+            assert seed == 1 and json.loads((tmp_path / "utias_select.json").read_text())[
+                "lowest_robot4_ate"] == "nll0.05+fej+defer+hetero"
