@@ -9,9 +9,14 @@
 # New landmarks wait while the heading is poorly known against the map (assoc.defer_new:
 # after a blind stretch they would be placed in the drifted frame).
 # The process and measurement noise get per-step scales from a small net (net.hetero).
+# The start pose covariance is learned from 1 cm / 0.5 deg (noise.init_std; from 0, a log-std at
+# its 1e-12 floor, it had a zero gradient and never moved, and the first second's NEES was in the
+# thousands).
 # Chosen by scripts/utias_select.py (results/utias_select.md): of 22 candidates x 3 seeds,
 # the lowest mean robot-4 ATE (FEJ, deferred initialisation, heteroscedastic noise, pose NLL
-# weight 0.05, whole-run validation), then the seed with the lowest robot-4 ATE (seed 2).
+# weight 0.05, whole-run validation); then, by a rule fixed before they ran, the start candidate
+# '+init' in its place (robot-4 ATE 0.165 against 0.158 m, within 10 %, and robot-4 NEES 1.82
+# against 26.8, inside the bounds); then the seed with the lowest robot-4 ATE (seed 1).
 # Robot 5 played no part in the choice.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
@@ -22,6 +27,8 @@ filter:
   fej: true                    # first-estimates Jacobian EKF (selected on robot 4)
 assoc:
   defer_new: 1.0               # deferred landmark initialisation (factor fixed a priori; selected on robot 4)
+noise:
+  init_std: [0.01, 0.01, 0.5]  # start pose std [m, m, deg]: where learning starts (learned over seeds 0-2: 3.7-4.8 / 8.1-8.8 mm, 0.56-0.58 deg)
 data:
   drop_repeats_s: 2.0          # stale camera readings (exact repeats of an earlier reading)
 net:
@@ -44,7 +51,7 @@ loss:
   nll: 0.05                    # keep the covariances honest (held-out NEES)
   innovation_nll: 0.0
 train:
-  seed: 2                      # selected on robot 4 (results/utias_select.md)
+  seed: 1                      # selected on robot 4 (results/utias_select.md)
   epochs: 20
   lr: 0.01
   lr_schedule: cosine

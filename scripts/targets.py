@@ -90,7 +90,8 @@ def rows(d: dict) -> list[dict]:
     draws = d["sim_recovery.json"]
     n_in = sum(r["bias_rel_err"] <= 0.1 and r["scale_rel_err"] <= 0.1 for r in draws)
     below = 1.0 - r5["ate_rmse_m"] / base5["ate_rmse_m"]
-    nees = lambda s: (f"{s['nees_mean']:.2f} in [{s['nees_lo']:.2f}, {s['nees_hi']:.2f}] "  # noqa: E731
+    nees = lambda s: (f"{s['nees_mean']:.2f} {'in' if s['nees_lo'] <= s['nees_mean'] <= s['nees_hi'] else 'outside'} "  # noqa: E501,E731
+                      f"[{s['nees_lo']:.2f}, {s['nees_hi']:.2f}] "
                       f"(a consistent filter: {s['nees_dof']})")
     return [
         {"target": "car-park map <= 0.12 m, 15/15 matched, <= 4 spurious (split protocol)",

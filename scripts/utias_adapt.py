@@ -21,6 +21,8 @@ import argparse
 import sys
 from pathlib import Path
 
+#: The robot on which adaptation is decided (the config's selection robot).
+SELECTION_ROBOT = 4
 #: (label, train.freeze) of each variant
 VARIANTS = (("everything adapts", "[]"),
             ("motion + measurement corrections", "[noise, hetero]"),
@@ -92,11 +94,20 @@ def main(argv=None) -> int:
         n = "–" if nll is None else f"{nll[0]:.3f} -> {nll[1]:.3f}"
         lines.append(f"| {label} | {freeze} | {n} | {f(s['ate_rmse_m'])} | {f(s['ate_aligned_rmse_m'])} | "
                      f"{f(s['nees_mean'])} | {f(s['landmark_rmse_m'])} |")
+    if args.robot != SELECTION_ROBOT:
+        lines += ["", f"Robot {args.robot} is not the selection robot ({SELECTION_ROBOT}): nothing is decided here. "
+                  "The variants run are the ones that robot 4's decision adopted (results/utias_adapt.md); the "
+                  "adaptation used no ground truth, which scores the rows only."]
+        write_text(args.out, "\n".join(lines) + "\n")
+        print(f"[adapt] wrote {args.out}")
+        return 0
     best = min(rows[1:], key=lambda r: r[3]["ate_rmse_m"])
     better = best[3]["ate_rmse_m"] < s0["ate_rmse_m"]
     lines += ["", f"Decision rule: adopt the variant with the lowest ATE if it is below the "
                   f"unadapted {s0['ate_rmse_m']:.3f} m. Result: "
-                  + (f"'{best[0]}' ({best[3]['ate_rmse_m']:.3f} m) is below it." if better else
+                  + (f"'{best[0]}' ({best[3]['ate_rmse_m']:.3f} m) is below it, so it enters the pipeline: run "
+                     f"on the test robot with `--robot 5 --variants {[v[0] for v in VARIANTS].index(best[0])} "
+                     "--work results/utias_adapt_r5 --out results/utias_adapt_r5.md`." if better else
                      f"no variant is (best: '{best[0]}', {best[3]['ate_rmse_m']:.3f} m), so adaptation is not "
                      "part of the pipeline" + (" and was not run on the test robot." if args.robot == 4 else "."))]
     write_text(args.out, "\n".join(lines) + "\n")

@@ -1,10 +1,11 @@
-# dslam config, config_hash: 0cd00784b9c6
+# dslam config, config_hash: 787247f34755
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot1
   max_time_s: null
   initial_heading_deg: null
   heading_from_gps_s: 1.0
+  heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
   drop_repeats_s: 2.0
@@ -41,7 +42,7 @@ noise:
   pose_std: [0.0, 0.0, 0.0]
   range_std_m: 0.15
   bearing_std_deg: 1.5
-  init_std: [0.0, 0.0, 0.0]
+  init_std: [0.01, 0.01, 0.5]
   use_stream_cov: true
 assoc:
   mode: known
@@ -57,6 +58,7 @@ filter:
   full_cov: false
   fej: true
   iterations: 1
+  iterate_when: null
 net:
   motion: true
   measurement: true
@@ -66,6 +68,7 @@ net:
   learn_noise: true
   affine: both
   residual: false
+  clip_inputs: false
   lag: true
   lag_init_s: 0.1
   range_bearing: 4
@@ -76,7 +79,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.0
 train:
-  seed: 2
+  seed: 1
   epochs: 20
   lr: 0.01
   lr_schedule: cosine
@@ -93,8 +96,11 @@ train:
   train_fraction: 1.0
   val_fraction: 0.0
   test_fraction: 0.0
+  ema_decay: 0.0
   freeze_association: false
   group: true
+  init_checkpoint: null
+  freeze: []
 output:
   root: results
   plots: true

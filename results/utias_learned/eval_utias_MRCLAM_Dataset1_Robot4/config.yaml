@@ -1,4 +1,4 @@
-# dslam config, config_hash: ca92d3724d56
+# dslam config, config_hash: a2a53c2e5c8d
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot4
@@ -42,7 +42,7 @@ noise:
   pose_std: [0.0, 0.0, 0.0]
   range_std_m: 0.15
   bearing_std_deg: 1.5
-  init_std: [0.0, 0.0, 0.0]
+  init_std: [0.01, 0.01, 0.5]
   use_stream_cov: true
 assoc:
   mode: known
@@ -79,7 +79,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.0
 train:
-  seed: 2
+  seed: 1
   epochs: 20
   lr: 0.01
   lr_schedule: cosine

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 2fbc04d9c18c
+# dslam config, config_hash: a18612ee40f2
 name: utias_learned
 data:
   spec: utias/MRCLAM_Dataset1/Robot5
@@ -42,7 +42,7 @@ noise:
   pose_std: [0.0, 0.0, 0.0]
   range_std_m: 0.15
   bearing_std_deg: 1.5
-  init_std: [0.0, 0.0, 0.0]
+  init_std: [0.01, 0.01, 0.5]
   use_stream_cov: true
 assoc:
   mode: known
@@ -79,7 +79,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.0
 train:
-  seed: 2
+  seed: 1
   epochs: 20
   lr: 0.01
   lr_schedule: cosine
