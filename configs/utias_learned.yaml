@@ -11,8 +11,8 @@
 # The process and measurement noise get per-step scales from a small net (net.hetero).
 # The start pose covariance is learned from 1 cm / 0.5 deg (noise.init_std; from 0, a log-std at
 # its 1e-12 floor, it had a zero gradient and never moved, and the first second's NEES was in the
-# thousands).
-# Chosen by scripts/utias_select.py (results/utias_select.md): of 22 candidates x 3 seeds,
+# hundreds to 5e5).
+# Chosen by scripts/utias_select.py (results/utias_select.md): of 22 candidates x 3 seeds (and two start candidates),
 # the lowest mean robot-4 ATE (FEJ, deferred initialisation, heteroscedastic noise, pose NLL
 # weight 0.05, whole-run validation); then, by a rule fixed before they ran, the start candidate
 # '+init' in its place (robot-4 ATE 0.165 against 0.158 m, within 10 %, and robot-4 NEES 1.82

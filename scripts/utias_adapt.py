@@ -18,6 +18,7 @@ on robot 5. Writes ``results/utias_adapt.md`` and the runs under ``--work``.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -37,6 +38,7 @@ def run_dir(work: Path, label: str) -> Path:
 
 
 def main(argv=None) -> int:
+    raw = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="configs/utias_learned.yaml")
     ap.add_argument("--checkpoint", default="results/utias_learned/checkpoint.eqx")
@@ -81,10 +83,7 @@ def main(argv=None) -> int:
               f" -> {hist[-1]['train_innovation_nll']:.3f})", flush=True)
     f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [f"# Unsupervised adaptation on {spec} (innovation NLL, no ground truth)", "",
-             f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py --robot {args.robot}"
-             f"{''.join(f' --set {o}' for o in args.overrides)}"
-             f"{'' if args.variants == list(range(len(VARIANTS))) else ' --variants ' + ' '.join(map(str, args.variants))}"
-             f"`. Start: "
+             f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py {' '.join(map(shlex.quote, raw))}`. Start: "
              f"`{args.checkpoint}` ({args.config}); {args.epochs} epochs over the whole robot at lr {args.lr}, "
              f"cosine schedule; losses {', '.join(ADAPT[:4])}; the filter state carried across windows. "
              "The ground truth scores the result only.", "",
@@ -96,8 +95,9 @@ def main(argv=None) -> int:
                      f"{f(s['nees_mean'])} | {f(s['landmark_rmse_m'])} |")
     if args.robot != SELECTION_ROBOT:
         lines += ["", f"Robot {args.robot} is not the selection robot ({SELECTION_ROBOT}): nothing is decided here. "
-                  "The variants run are the ones that robot 4's decision adopted (results/utias_adapt.md); the "
-                  "adaptation used no ground truth, which scores the rows only."]
+                  f"Variants run: {', '.join(repr(VARIANTS[i][0]) for i in args.variants)}; what robot "
+                  f"{SELECTION_ROBOT}'s decision adopted is in results/utias_adapt.md. The adaptation used no "
+                  "ground truth, which scores the rows only."]
         write_text(args.out, "\n".join(lines) + "\n")
         print(f"[adapt] wrote {args.out}")
         return 0
@@ -107,9 +107,10 @@ def main(argv=None) -> int:
                   f"unadapted {s0['ate_rmse_m']:.3f} m. Result: "
                   + (f"'{best[0]}' ({best[3]['ate_rmse_m']:.3f} m) is below it, so it enters the pipeline: run "
                      f"on the test robot with `--robot 5 --variants {[v[0] for v in VARIANTS].index(best[0])} "
-                     "--work results/utias_adapt_r5 --out results/utias_adapt_r5.md`." if better else
+                     "--work results/utias_adapt_r5 --out results/utias_adapt_r5.md` (and the same --set, "
+                     "--epochs and --lr as this run)." if better else
                      f"no variant is (best: '{best[0]}', {best[3]['ate_rmse_m']:.3f} m), so adaptation is not "
-                     "part of the pipeline" + (" and was not run on the test robot." if args.robot == 4 else "."))]
+                     "part of the pipeline and was not run on the test robot.")]
     write_text(args.out, "\n".join(lines) + "\n")
     print(f"[adapt] wrote {args.out}")
     return 0

@@ -291,20 +291,22 @@ def collect(out: Path, seeds, ok: dict, say=None) -> dict:
 
 
 #: The start candidates' rule (see START), fixed before they ran: one replaces the lowest-ATE
-#: candidate if its mean robot-4 ATE is at most HONEST_ATE_FACTOR times that candidate's and its
-#: mean robot-4 pose NEES is inside the 95 % bounds of one step's 3-dof NEES (the first in this
-#: order that does). Applied to every candidate, the same rule picks the same one (checked in
-#: the commit that adopted it).
+#: candidate (of the others) if its mean robot-4 ATE is at most HONEST_ATE_FACTOR times that
+#: candidate's and its mean robot-4 pose NEES is inside the 95 % bounds of one step's 3-dof NEES;
+#: a start candidate is never chosen by its ATE alone. The order below (the first that meets it)
+#: was added after the runs; only '+init' meets it, so it decides nothing. Applied to every
+#: candidate, the same rule picks the same one (checked in the commit that adopted it).
 HONEST_RULE = ("nll0.05+fej+defer+hetero+start", "nll0.05+fej+defer+hetero+init")
 HONEST_ATE_FACTOR = 1.10
 
 
-def honest_override(done: dict, score: dict, best):
-    """The candidate that :data:`HONEST_RULE` puts in place of ``best`` (``best`` itself if none)."""
+def honest_override(done: dict, score: dict, best, n_seeds: int):
+    """The candidate that :data:`HONEST_RULE` puts in place of ``best``, the lowest-ATE candidate
+    outside the rule (``best`` itself if none); a rule candidate needs all ``n_seeds`` runs."""
     from dslam.metrics import chi2_bounds
     lo, hi = chi2_bounds(3)
     for n in HONEST_RULE:
-        if best is None or n not in score or n == best:
+        if best is None or n not in score or len(done[n]) < n_seeds:
             continue
         nees = mean_std([v["r4"].get("nees_mean") for v in done[n].values()])[0]
         if score[n] <= HONEST_ATE_FACTOR * score[best] and nees is not None and lo <= nees <= hi:
@@ -316,8 +318,10 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
     from dslam.io import write_json, write_text
     done = {n: {s: v for s, v in runs.items() if v is not None} for n, runs in results.items()}
     score = {n: mean_std([v["r4"]["ate_rmse_m"] for v in runs.values()])[0] for n, runs in done.items() if runs}
-    best = min(score, key=lambda n: score[n]) if score else None
-    by_ate, best = best, honest_override(done, score, best)
+    # the start candidates take part only through their own rule (HONEST_RULE), not by ATE alone
+    plain = [n for n in score if n not in HONEST_RULE]
+    best = min(plain, key=lambda n: score[n]) if plain else None
+    by_ate, best = best, honest_override(done, score, best, len(seeds))
     best_seed = None
     if best is not None:
         best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])

@@ -60,6 +60,9 @@ def test_every_part_follows_its_threshold_and_targets_group_their_parts(tg, tmp_
               base5=0.67, bias=2.3)
     b = tg.rows(tg.load(b))
     assert [r["met"] for r in b] == [not r["met"] for r in a]
+    # the NEES rows say 'in' / 'outside' as the summary's own *_inside flag does
+    assert a[6]["reached"].startswith("8.00 outside [0.05, 7.38]") and a[7]["reached"].startswith("3.00 in [0.22")
+    assert b[6]["reached"].startswith("8.00 in [0.05, 7.38]") and b[7]["reached"].startswith("3.00 outside [0.22")
     assert [t["met"] for t in tg.targets(a)] == [True, True, False, False, True]
     assert [t["met"] for t in tg.targets(b)] == [True, False, False, False, False]
     c = tg.rows(tg.load(_tree(tmp_path / "c", draws=(0.05, 0.11))))

@@ -165,7 +165,7 @@ def test_the_start_candidates_differ_from_the_config_only_in_the_start_noise(sel
     assert sorted(config_diff(a, b)) == ["noise.init_std", "noise.pose_std"]
     c = sel.run_config(2, sel.CANDIDATES["nll0.05+fej+defer+hetero+init"])
     assert config_diff(a, c) == ["noise.init_std"] and c.noise.init_std == b.noise.init_std
-    assert config_diff(a, sel.run_config(2, [])) == []          # the selected candidate is the config
+    assert config_diff(c, sel.run_config(2, [])) == []          # the selected candidate is the config
 
 
 def test_the_start_candidates_rule_replaces_the_lowest_ate_only_within_10_percent_and_inside_the_nees_bounds(
@@ -179,13 +179,17 @@ def test_the_start_candidates_rule_replaces_the_lowest_ate_only_within_10_percen
     base = {"nll0.05+fej+defer+hetero": runs([0.16, 0.15, 0.17], [70.0, 2.7, 7.8]),
             "nll0.5": runs([0.161, 0.161, 0.161], [3.0, 3.0, 3.0])}
     init = "nll0.05+fej+defer+hetero+init"
-    for ates, nees, want in (([0.17, 0.14, 0.19], [1.8, 1.9, 1.7], init),            # 0.1667 <= 0.176
-                             ([0.18, 0.17, 0.19], [1.8, 1.9, 1.7], "nll0.05+fej+defer+hetero"),  # 0.18 > 0.176
-                             ([0.17, 0.14, 0.19], [1.8, 1.9, 30.0], "nll0.05+fej+defer+hetero")):  # NEES 11.2
+    old = "nll0.05+fej+defer+hetero"                                 # mean robot-4 ATE 0.16
+    for ates, nees, want in (([0.1744] * 3, [1.8] * 3, init),           # 1.09 x 0.16, NEES inside
+                             ([0.1776] * 3, [1.8] * 3, old),            # 1.11 x 0.16
+                             ([0.17, 0.14, 0.19], [9.0] * 3, init),     # NEES 9.0 <= 9.35
+                             ([0.17, 0.14, 0.19], [9.4] * 3, old),      # NEES 9.4 > 9.35 (3-dof bound)
+                             ([0.17, 0.14, 0.19], [0.20] * 3, old),     # NEES 0.20 < 0.22
+                             ([0.10, 0.10, 0.10], [30.0] * 3, old)):    # lowest ATE, NEES outside: not chosen
         best, seed = sel.write_report(tmp_path, dict(base, **{init: runs(ates, nees)}), [0, 1, 2], "x")
         assert best == want, (ates, nees)
         md = (tmp_path / "utias_select.md").read_text()
         assert ("in place of nll0.05+fej+defer+hetero" in md) == (want == init)
         if want == init:
-            assert seed == 1 and json.loads((tmp_path / "utias_select.json").read_text())[
+            assert seed == ates.index(min(ates)) and json.loads((tmp_path / "utias_select.json").read_text())[
                 "lowest_robot4_ate"] == "nll0.05+fej+defer+hetero"
