@@ -90,10 +90,10 @@ def rows(d: dict) -> list[dict]:
     draws = d["sim_recovery.json"]
     n_in = sum(r["bias_rel_err"] <= 0.1 and r["scale_rel_err"] <= 0.1 for r in draws)
     below = 1.0 - r5["ate_rmse_m"] / base5["ate_rmse_m"]
-    def nees(s, part=""):
-        """'<mean> in|outside [lo, hi]', the word from the summary's own ``nees<part>_inside``."""
+    def nees(s, part="", also=""):
+        """'<mean> in|outside [lo, hi] (...)', the word from the summary's own ``nees<part>_inside``."""
         return (f"{s[f'nees{part}_mean']:.2f} {'in' if s[f'nees{part}_inside'] else 'outside'} "
-                f"[{s['nees_lo']:.2f}, {s['nees_hi']:.2f}] (a consistent filter: {s['nees_dof']}")
+                f"[{s['nees_lo']:.2f}, {s['nees_hi']:.2f}] (a consistent filter: {s['nees_dof']}{also})")
     return [
         {"target": "car-park map <= 0.12 m, 15/15 matched, <= 4 spurious (split protocol)",
          "reached": f"{cp['landmark_rmse_m']:.3f} m, {cp['landmarks_matched']}/15, {cp['landmarks_spurious']} spurious; "
@@ -116,9 +116,9 @@ def rows(d: dict) -> list[dict]:
                     f"{100 * (r5['ate_aligned_rmse_m'] / base5['ate_aligned_rmse_m'] - 1):+.0f} %)",
          "met": below >= 0.25, "command": EVAL_R5 + "; python scripts/utias_baseline.py"},
         {"target": "held-out pose NEES inside the 95 % bounds: car park, last 30 %",
-         "reached": nees(cp, "_last30") + f"; whole log {cp['nees_mean']:.2f})",
+         "reached": nees(cp, "_last30", f"; whole log {cp['nees_mean']:.2f}"),
          "met": bool(cp["nees_last30_inside"]), "command": EVAL_CP},
-        {"target": "held-out pose NEES inside the 95 % bounds: UTIAS robot 5 (the whole run)", "reached": nees(r5) + ")",
+        {"target": "held-out pose NEES inside the 95 % bounds: UTIAS robot 5 (the whole run)", "reached": nees(r5),
          "met": bool(r5["nees_inside"]), "command": EVAL_R5},
         {"target": f"simulator: injected {inj_bias:+g}° steering bias / {100 * inj_scale:+g} % speed scale "
                    "recovered within 10 %",

@@ -98,22 +98,25 @@ def main(argv=None) -> int:
                   f"Variants run: {', '.join(repr(VARIANTS[i][0]) for i in args.variants)}; what robot "
                   f"{SELECTION_ROBOT}'s decision adopted is in results/utias_adapt.md. The adaptation used no "
                   "ground truth, which scores the rows only."]
-        write_text(args.out, "\n".join(lines) + "\n")
-        print(f"[adapt] wrote {args.out}")
-        return 0
+    else:
+        lines += decision(rows, s0)
+    write_text(args.out, "\n".join(lines) + "\n")
+    print(f"[adapt] wrote {args.out}")
+    return 0
+
+
+def decision(rows: list, s0: dict) -> list:
+    """The decision lines of the selection robot's report: the rule and what it adopts."""
     best = min(rows[1:], key=lambda r: r[3]["ate_rmse_m"])
     better = best[3]["ate_rmse_m"] < s0["ate_rmse_m"]
-    lines += ["", f"Decision rule: adopt the variant with the lowest ATE if it is below the "
-                  f"unadapted {s0['ate_rmse_m']:.3f} m. Result: "
+    return ["", f"Decision rule: adopt the variant with the lowest ATE if it is below the "
+            f"unadapted {s0['ate_rmse_m']:.3f} m. Result: "
                   + (f"'{best[0]}' ({best[3]['ate_rmse_m']:.3f} m) is below it, so it enters the pipeline: run "
                      f"on the test robot with `--robot 5 --variants {[v[0] for v in VARIANTS].index(best[0])} "
                      "--work results/utias_adapt_r5 --out results/utias_adapt_r5.md` (and the same --set, "
                      "--epochs and --lr as this run)." if better else
                      f"no variant is (best: '{best[0]}', {best[3]['ate_rmse_m']:.3f} m), so adaptation is not "
                      "part of the pipeline and was not run on the test robot.")]
-    write_text(args.out, "\n".join(lines) + "\n")
-    print(f"[adapt] wrote {args.out}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -135,21 +135,25 @@ def committed_config_differs(stored: dict, seed, overrides) -> list:
     as :func:`stale_config` (keys added to the schema since then read as their defaults);
     ``["<unreadable: ...>"]`` if the stored config no longer loads."""
     from dslam.config.loader import ConfigError, config_from_dict
-    from dslam.learn.train import config_diff
     try:
         was = config_from_dict(stored, "utias_select.json")
     except ConfigError as e:
         return [f"<unreadable: {e}>"]
-    return config_diff(run_config(seed, overrides), was, ignore=("output.root", "name", "train.seed"))
+    return _differs(was, seed, overrides, ignore=("train.seed",))   # stored once per candidate
 
 
 def stale_config(run_dir: Path, seed, overrides) -> list:
     """Config keys on which a finished run's ``config.yaml`` differs from what the candidate
     asks for now (``[]``: the run can be reused)."""
     from dslam.config import load_config
+    return _differs(load_config(str(run_dir / "config.yaml")), seed, overrides)
+
+
+def _differs(was, seed, overrides, ignore=()) -> list:
+    """Config keys on which ``was`` differs from the (candidate, seed) run's config, blind to
+    where a run was written (``output.root``, ``name``)."""
     from dslam.learn.train import config_diff
-    return config_diff(run_config(seed, overrides), load_config(str(run_dir / "config.yaml")),
-                       ignore=("output.root", "name"))
+    return config_diff(run_config(seed, overrides), was, ignore=("output.root", "name", *ignore))
 
 
 def run_job(job, cpu, timeout):
@@ -334,6 +338,8 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
                                            # seed aside): checked against its folder, or against this
                                            "configs": {n: config_to_dict(run_config(0, CANDIDATES[n]))
                                                        for n in results}})
+    from dslam.metrics import chi2_bounds
+    lo, hi = chi2_bounds(3)
     f = lambda m_s: "–" if m_s[0] is None else f"{m_s[0]:.3f} ± {m_s[1]:.3f}"  # noqa: E731
     lines = ["# UTIAS: model selection on robot 4, test on robot 5", "",
              f"Command: `{cmdline}`. Every candidate is `{CONFIG}` plus its overrides; each seed is trained "
@@ -342,7 +348,7 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
              "shown for every run. The start candidates' rule, fixed before they ran: "
              f"{' / '.join(HONEST_RULE)} replaces that choice if its mean robot-4 ATE is at most "
              f"{HONEST_ATE_FACTOR:.2f} times the choice's and its mean robot-4 pose NEES is inside the 95 % "
-             "bounds [0.22, 9.35]. Mean ± std over the seeds. Runs this command did not make come from their "
+             f"bounds [{lo:.2f}, {hi:.2f}]. Mean ± std over the seeds. Runs this command did not make come from their "
              "run folders or from the earlier utias_select.json (made with the same config).", "",
              "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
              "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
