@@ -37,11 +37,12 @@ def sim_config(model="ackermann", mode="nn", duration=20.0, capacity=20, **overr
     return config_from_dict(d)
 
 
-def run_both(cfg, grouped=True, seq=None):
-    """(jax FilterResult, numpy reference dict, sequence) for ``cfg``."""
+def run_both(cfg, grouped=True, seq=None, model=None):
+    """(jax FilterResult, numpy reference dict, sequence) for ``cfg``; ``model`` (default
+    ``build_model(cfg)``) lets a test set parameters the config has no key for."""
     from dslam.filter.scan import run_filter
     seq = simulate(cfg) if seq is None else seq
-    model = build_model(cfg)
+    model = build_model(cfg) if model is None else model
     steps = to_device(group_steps(seq.steps), jnp.float64) if grouped else to_jax_steps(seq.steps, jnp.float64)
     res = jax.jit(lambda m, s, p: run_filter(m, s, p))(model, steps, jnp.asarray(seq.pose0))
     a = cfg.assoc
@@ -54,8 +55,26 @@ def run_both(cfg, grouped=True, seq=None):
 
 
 def rel_err(a, b):
+    """The largest difference relative to the largest ``|b|`` (one number for a whole array:
+    it says two runs differ, not that they agree entry by entry; see :func:`assert_close`)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+def assert_close(a, b, what: str, rtol: float = 1e-9, atol_frac: float = 1e-11) -> None:
+    """Every entry: ``|a - b| <= rtol |b| + atol_frac max|b|``. The absolute part only
+    covers entries that are zero up to rounding (off-diagonal covariances, innovations
+    near 0); measured on the simulator runs: at most 2e-13 of max|b| off and 1.2e-9
+    relative on entries above 1e-6 of max|b|."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    assert a.shape == b.shape, (what, a.shape, b.shape)
+    err = np.abs(a - b)
+    bound = rtol * np.abs(b) + atol_frac * max(float(np.max(np.abs(b), initial=0.0)), 1e-300)
+    bad = err > bound
+    if bad.any():
+        i = np.unravel_index(int(np.argmax(np.where(bad, err - bound, -np.inf))), a.shape)
+        raise AssertionError(f"{what}: {int(bad.sum())} of {a.size} entries differ; worst at {i}: "
+                             f"{a[i]!r} against {b[i]!r} (bound {bound[i]:.3g})")
 
 
 def replace(cfg, **sections):

@@ -1,25 +1,29 @@
 """The JAX filter equals the float64 NumPy reference on simulated sequences."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from helpers_sim import rel_err, run_both, sim_config
+from helpers_sim import assert_close, rel_err, run_both, sim_config
 
 
 def _assert_matches_reference(res, ref):
-    """The JAX run equals the NumPy reference's: decisions, poses, covariances, map, NIS, NLL."""
+    """The JAX run equals the NumPy reference's entry by entry (:func:`assert_close`:
+    1e-9 relative): decisions, poses, covariances, map, innovations, NIS, NLL."""
     dec = np.asarray(res.out.decision)
     assert (dec == ref["decision"]).all()
     assert (dec == 1).sum() > 100, "the sequence must exercise updates"
-    assert rel_err(res.out.pose[:, :2], ref["pose"][:, :2]) <= 1e-9
+    assert_close(res.out.pose[:, :2], ref["pose"][:, :2], "pose x, y")
     assert np.max(np.abs(np.asarray(res.out.pose[:, 2]) - ref["pose"][:, 2])) <= 1e-9
-    assert rel_err(res.out.pose_cov, ref["pose_cov"]) <= 1e-9
-    assert rel_err(res.final.mean, ref["mean"]) <= 1e-9
-    assert rel_err(res.final.cov, ref["cov"]) <= 1e-9
+    assert_close(res.out.pose_cov, ref["pose_cov"], "pose_cov")
+    assert_close(res.final.mean, ref["mean"], "final mean")
+    assert_close(res.final.cov, ref["cov"], "final cov")
     assert (np.asarray(res.final.active) == ref["active"]).all()
     assert (np.asarray(res.final.ids) == ref["ids"]).all()
-    assert rel_err(res.out.nis, ref["nis"]) <= 1e-9
-    assert rel_err(res.out.innov_nll, ref["innov_nll"]) <= 1e-9
+    assert_close(res.out.innov, ref["innov"], "innov")
+    assert_close(res.out.nis, ref["nis"], "nis")
+    assert_close(res.out.innov_nll, ref["innov_nll"], "innov_nll")
     assert (np.asarray(res.out.slot) == ref["slot"]).all()
     assert ((np.asarray(res.out.iterated) > 0) == ref["iterated"]).all()
 
@@ -142,3 +146,48 @@ def test_deferred_initialisation_matches_numpy_reference(model, mode):
     assert (dec == 6).sum() >= 20 and (dec == 2).sum() >= 10, ((dec == 6).sum(), (dec == 2).sum())
     std, _, _ = run_both(sim_config(model, mode, duration=20.0), seq=seq)
     assert (np.asarray(std.out.decision) == 6).sum() == 0           # off by default
+
+
+def _with_stream_covariances(cfg, seed: int = 0):
+    """The simulator sequence of ``cfg`` carrying per-step control covariances and
+    per-observation measurement covariances (as Victoria Park's graph does), each the
+    config's noise times a random factor in [0.5, 2] with a correlation of -0.3..0.3, and
+    a model whose stream-covariance scales are not 1."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from dslam.data.sim import simulate
+    from dslam.filter.build import build_model
+
+    seq = simulate(cfg)
+    model = build_model(cfg)
+    rng = np.random.default_rng(seed)
+    T, U = seq.steps.u.shape
+    M = seq.steps.z.shape[1]
+
+    def spd(base_std, n_lead):
+        sd = base_std * np.sqrt(rng.uniform(0.5, 2.0, n_lead + (base_std.size,)))
+        cov = sd[..., :, None] * sd[..., None, :]
+        rho = rng.uniform(-0.3, 0.3, n_lead)
+        off = ~np.eye(base_std.size, dtype=bool)
+        return np.where(off, cov * rho[..., None, None], cov)
+
+    u_std = np.sqrt(np.diag(np.asarray(model.noise.control_cov(), np.float64)))
+    z_std = np.sqrt(np.diag(np.asarray(model.noise.meas_cov(), np.float64)))
+    steps = seq.steps._replace(u_cov=spd(u_std, (T,)), z_cov=spd(z_std, (T, M)))
+    model = eqx.tree_at(lambda m: (m.noise.log_control_scale, m.noise.log_meas_scale), model,
+                        (jnp.log(jnp.asarray(np.linspace(0.8, 1.3, U))), jnp.log(jnp.asarray([1.2, 0.9]))))
+    return dataclasses.replace(seq, steps=steps), model
+
+
+@pytest.mark.parametrize("model,mode", [("ackermann", "nn"), ("se2", "known")])
+def test_stream_covariances_match_numpy_reference(model, mode):
+    """Stream-supplied covariances (``Steps.u_cov`` / ``z_cov``, scaled by the noise's
+    ``log_control_scale`` / ``log_meas_scale``): the JAX filter equals the reference, and
+    the covariances are really used (the run differs from the config's fixed noise)."""
+    cfg = sim_config(model, mode, duration=20.0)
+    seq, m = _with_stream_covariances(cfg)
+    res, ref, _ = run_both(cfg, seq=seq, model=m)
+    _assert_matches_reference(res, ref)
+    plain, _, _ = run_both(cfg, seq=dataclasses.replace(seq, steps=seq.steps._replace(u_cov=None, z_cov=None)))
+    assert rel_err(res.final.cov, plain.final.cov) > 1e-3
