@@ -2,9 +2,9 @@
 
 Every loss term's gradient with respect to every trainable parameter (noise, the
 affine terms, the MLP residuals, the heteroscedastic nets, the lag, the range-bearing
-polynomial) matches central
-finite differences on a short window (float64, known association so that no
-discrete decision flips).
+polynomial; the scales of stream-supplied covariances on a window that has them) matches
+central finite differences on a short window, leaf by leaf (float64, known association so
+that no discrete decision flips).
 """
 
 from __future__ import annotations
@@ -32,13 +32,29 @@ from dslam.learn.windows import truth_arrays  # noqa: E402
 WINDOW = 160
 
 
-def _problem(extra=()):
+def _stream_covariances(seq, noise, seed=0):
+    """``seq`` with per-step control and per-observation measurement covariances (the noise's
+    own times a random factor in [0.5, 2], as Victoria Park's graph supplies them)."""
+    import dataclasses
+    rng = np.random.default_rng(seed)
+    T, U = seq.steps.u.shape
+    M = seq.steps.z.shape[1]
+    u_var = np.diag(np.asarray(noise.control_cov(), np.float64))
+    z_var = np.diag(np.asarray(noise.meas_cov(), np.float64))
+    u_cov = np.einsum("tu,uv->tuv", rng.uniform(0.5, 2.0, (T, U)) * u_var, np.eye(U))
+    z_cov = np.einsum("tmu,uv->tmuv", rng.uniform(0.5, 2.0, (T, M, 2)) * z_var, np.eye(2))
+    return dataclasses.replace(seq, steps=seq.steps._replace(u_cov=u_cov, z_cov=z_cov))
+
+
+def _problem(extra=(), stream_cov=False):
     cfg = load_config("configs/sim.yaml", [
         "sim.duration_s=10", "filter.capacity=16", "assoc.mode=known", "sim.steer_bias_deg=1.0",
         "noise.init_std=[0.1, 0.1, 2.0]", "noise.pose_std=[0.02, 0.02, 0.2]",
         "net.motion=true", "net.measurement=true", "net.hetero=true", "net.lag=true", "net.residual=true",
         "net.range_bearing=2", "net.width=4", "net.depth=1", "net.learn_noise=true", *extra])
     seq = load_spec(cfg, "sim")
+    if stream_cov:
+        seq = _stream_covariances(seq, build_model(cfg).noise)
     corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(1))
     model = build_model(cfg, correction=corr)
     spec = trainable_spec(model, True)
@@ -67,6 +83,14 @@ def problem():
 
 
 @pytest.fixture(scope="module")
+def problem_stream_cov():
+    """The same with stream-supplied covariances (``Steps.u_cov`` / ``z_cov``): the noise's
+    ``log_control_scale`` / ``log_meas_scale`` then scale them, and have a gradient (without
+    them those two leaves do not enter the filter at all)."""
+    return _problem(stream_cov=True)
+
+
+@pytest.fixture(scope="module")
 def problem_fej():
     """The same with the first-estimates Jacobian EKF (filter.fej): its linearisation
     points (the propagated pose, the landmarks' first estimates) are functions of the
@@ -90,7 +114,20 @@ def _axpy(tr, v, eps):
     return jax.tree_util.tree_map(lambda x, d: x + eps * d, tr, v)
 
 
+def _leaf_direction(tr, i, seed):
+    """A unit random direction that moves only leaf ``i`` of ``tr``."""
+    leaves, tdef = jax.tree_util.tree_flatten(tr)
+    v = [jnp.zeros_like(x) for x in leaves]
+    d = jax.random.normal(jax.random.PRNGKey(seed), leaves[i].shape, leaves[i].dtype)
+    v[i] = d / jnp.sqrt(jnp.sum(d ** 2))
+    return jax.tree_util.tree_unflatten(tdef, v)
+
+
 def _check_fd(problem, term):
+    """Central differences against the gradient: along two random directions through every
+    leaf at once, then along a random direction in each leaf on its own, each to 1e-5 of that
+    leaf's own directional derivative (plus 1e-8 (1 + |loss|) for the differences' rounding),
+    so that a wrong or missing gradient of one small leaf cannot hide under the others."""
     tr = problem["trainable"]
     w = jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0)
     value = float(problem["loss"](tr, w))
@@ -99,12 +136,20 @@ def _check_fd(problem, term):
     gl = jax.tree_util.tree_leaves(g)
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in gl)
     assert sum(float(jnp.sum(x ** 2)) for x in gl) > 0.0
+    eps = 1e-5
+
+    def fd(v):
+        return (float(problem["loss"](_axpy(tr, v, eps), w)) - float(problem["loss"](_axpy(tr, v, -eps), w))) / (2 * eps)
+
     for seed in (0, 1):
         v = _direction(tr, seed)
-        dd = _dot(g, v)
-        eps = 1e-5
-        fd = (float(problem["loss"](_axpy(tr, v, eps), w)) - float(problem["loss"](_axpy(tr, v, -eps), w))) / (2 * eps)
-        assert abs(dd - fd) <= 1e-5 * max(abs(dd), 1e-8), (term, seed, dd, fd)
+        dd, f = _dot(g, v), fd(v)
+        assert abs(dd - f) <= 1e-5 * max(abs(dd), 1e-8), (term, seed, dd, f)
+    paths = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(tr)[0]]
+    for i, path in enumerate(paths):
+        v = _leaf_direction(tr, i, 100 + i)
+        dd, f = _dot(g, v), fd(v)
+        assert abs(dd - f) <= 1e-5 * abs(dd) + 1e-8 * (1.0 + abs(value)), (term, path, dd, f)
 
 
 @pytest.fixture(scope="module")
@@ -148,6 +193,15 @@ def test_adaptive_iteration_loss_gradient_matches_finite_differences(problem_ite
 @pytest.mark.parametrize("term", L.TERMS)
 def test_loss_gradient_matches_finite_differences(problem, term):
     _check_fd(problem, term)
+
+
+@pytest.mark.parametrize("term", ["pose", "nll", "innovation_nll"])
+def test_stream_covariance_loss_gradient_matches_finite_differences(problem_stream_cov, term):
+    _check_fd(problem_stream_cov, term)
+    g = problem_stream_cov["grad"](problem_stream_cov["trainable"],
+                                   jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0))
+    for name in ("log_control_scale", "log_meas_scale"):
+        assert float(jnp.min(jnp.abs(getattr(g.noise, name)))) > 0, (term, name)
 
 
 @pytest.mark.parametrize("term", ["pose", "nll", "innovation_nll"])
