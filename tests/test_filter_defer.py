@@ -104,9 +104,12 @@ def test_deferral_places_a_landmark_seen_after_a_blind_stretch_in_the_maps_frame
         return float(np.hypot(*(np.asarray(final.landmarks[slot]) - lms[2])))
 
     e0, e1 = lm_err(final0), lm_err(final1)
-    # linearised at a 23 deg error, the EKF leaves landmark 2 ~r d^2 / 2 off; deferred, it is exact
-    assert e0 > 0.1 and e1 < 0.2 * e0, (e0, e1)
-    assert float(jnp.max(jnp.abs(final1.pose))) < 1e-6 + float(jnp.max(jnp.abs(final0.pose)))
+    # linearised at a 23 deg error, the EKF leaves landmark 2 ~r d^2 / 2 off (measured 0.123 m);
+    # deferred, it is placed after landmarks 0 and 1 have fixed the heading: measured 0.9 mm off,
+    # and the final pose 0.3 mm / 0.02 deg from the truth (without deferral 5 mm / 0.57 deg)
+    assert e0 > 0.1 and e1 < 2e-3, (e0, e1)
+    p0, p1 = float(jnp.max(jnp.abs(final0.pose))), float(jnp.max(jnp.abs(final1.pose)))
+    assert p1 < 1e-3 and p1 < 0.1 * p0, (p0, p1)
 
 
 def test_defer_new_must_be_positive():

@@ -90,13 +90,37 @@ def _eval_committed(config, spec, summary, out_dir, *overrides):
 @pytest.mark.parametrize("config, spec, summary", COMMITTED)
 def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
     """`dslam eval` of the committed config + checkpoint gives the committed summary.json
-    (the numbers the README and results/ report) to 1e-6 m / 1e-4 relative NEES."""
+    (the numbers the README, results/ and scripts/targets.py report): every number but the
+    timings to 1e-7 relative (measured: equal to the last bit on the machine that wrote them;
+    the margin is for another CPU's rounding), every count and in/outside flag exactly, and
+    the learned parameters it reports."""
     want, got = _eval_committed(config, spec, summary, tmp_path)
-    for k in ("ate_rmse_m", "ate_aligned_rmse_m", "ate_last30_rmse_m", "landmark_rmse_m"):
-        assert got[k] == pytest.approx(want[k], abs=1e-6), k
-    for k in ("landmarks_matched", "landmarks_spurious", "obs_update"):
-        assert got[k] == want[k], k
-    assert got["nees_mean"] == pytest.approx(want["nees_mean"], rel=1e-4)
+    timings = {"runtime_s", "compile_s", "steps_per_s"}
+    checked = 0
+    for k, v in want.items():
+        if k in timings or isinstance(v, (str, dict)) or v is None:
+            continue
+        assert k in got, k
+        if isinstance(v, bool) or isinstance(v, int):
+            assert got[k] == v, (k, got[k], v)
+        else:
+            assert got[k] == pytest.approx(v, rel=1e-7, abs=1e-12), (k, got[k], v)
+        checked += 1
+    assert checked >= 25 and {"nees_mean", "nees_inside", "landmarks_matched", "ate_rmse_m"} <= set(want)
+    if "nees_last30_mean" in want:
+        assert got["nees_last30_inside"] == want["nees_last30_inside"]
+    np.testing.assert_allclose(_leaves(got["learned"]), _leaves(want["learned"]), rtol=1e-9)
+
+
+def _leaves(tree) -> np.ndarray:
+    """Every number in a nested dict / list (in key order), as one float64 vector."""
+    if isinstance(tree, dict):
+        return np.concatenate([_leaves(tree[k]) for k in sorted(tree)] or [np.zeros(0)])
+    if isinstance(tree, (list, tuple)):
+        return np.concatenate([_leaves(v) for v in tree] or [np.zeros(0)])
+    if isinstance(tree, bool) or not isinstance(tree, (int, float)):
+        return np.zeros(0)
+    return np.asarray([float(tree)])
 
 
 @pytest.mark.parametrize("config, spec, summary", COMMITTED)
