@@ -58,6 +58,15 @@ def write_json(path, obj) -> None:
     write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
 
 
+def command_line(prefix: str, argv=None) -> str:
+    """The command a report records: ``prefix`` (e.g. ``"python scripts/x.py"``) and the
+    arguments (``argv``, default ``sys.argv[1:]``) quoted for a POSIX shell, so that a
+    pasted command runs as it ran (``--labels 'robot 1 (fold 1)'``, not a syntax error)."""
+    import shlex
+    args = list(sys.argv[1:] if argv is None else argv)
+    return f"{prefix} {shlex.join(args)}".strip()
+
+
 def write_report(md_path, lines: list, data) -> Path:
     """A results report: the markdown ``lines`` at ``md_path`` and ``data`` as JSON beside it
     (the same name, ``.json``); returns the JSON path."""

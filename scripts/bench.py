@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     from dslam.experiments.run import compile_filter, load_data, prepare_stream
     from dslam.filter.build import build_model, dtype_of
     from dslam.filter.scan import run_filter
-    from dslam.io import write_json
+    from dslam.io import command_line, write_json
     from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
     from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
 
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
         "pinned_cpus": cpus,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
                     "platform": platform.platform()},
-        "command": "python " + " ".join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:])),
+        "command": command_line("python " + sys.argv[0], argv),
     }
     write_json(args.out, out)
     print(f"[bench] speedup vs NumPy {out['speedup_vs_numpy']:.1f}x (target >= 50); "

@@ -151,9 +151,9 @@ def main(argv=None) -> int:
     ap.add_argument("--terms", default="pose=1,nll=0.05")
     ap.add_argument("--out", default="results/carpark_replicate.md")
     args = ap.parse_args(argv)
-    from dslam.io import write_report
+    from dslam.io import command_line, write_report
     terms = _sweep_select().parse_terms(args.terms)
-    cmd = ("python scripts/carpark_replicate.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    cmd = command_line("python scripts/carpark_replicate.py", argv)
     lines = [f"# Car park: the config's selection procedure, repeated on groups of {args.group} seeds", "",
              f"Command: `{cmd}`. Runs of `{args.config}` that differ only in `train.seed`. The procedure: in each "
              f"group of {args.group} consecutive seeds keep the run with the lowest validation score "

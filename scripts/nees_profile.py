@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         ap.error(f"{len(labels)} --labels for {len(args.runs)} runs")
     if args.bins < 1:
         ap.error("--bins must be >= 1")
-    from dslam.io import write_report
+    from dslam.io import command_line, write_report
     series, profiles = [], []
     for r in args.runs:
         t, n, dof = per_step(r)
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
         profiles.append(profile(t, n, dof, args.bins, args.skip_s))
     if len({p["dof"] for p in profiles}) > 1:
         raise SystemExit("nees_profile: the runs' NEES have different dof; profile them separately")
-    cmd = ("python scripts/nees_profile.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    cmd = command_line("python scripts/nees_profile.py", argv)
     png = args.out.with_suffix(".png")
     lines = report(labels, profiles)
     lines[1:1] = ["", f"Command: `{cmd}`.", "", f"![NEES over time]({png.name})"]

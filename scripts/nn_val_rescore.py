@@ -104,7 +104,7 @@ def main(argv=None) -> int:
     ap.add_argument("--terms", default="pose=1,nll=0.05")
     ap.add_argument("--out", default="results/carpark_freeze_select.md")
     args = ap.parse_args(argv)
-    from dslam.io import write_report
+    from dslam.io import command_line, write_report
     rep = _script("carpark_replicate")
     terms = _script("sweep_select").parse_terms(args.terms)
     cache: dict = {}
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
                f"association: config {d['means'][0]:.4f} ± {d['stds'][0]:.4f}, frozen {d['means'][1]:.4f} ± "
                f"{d['stds'][1]:.4f} -> {'ADOPT' if d['adopt'] else 'keep the config'}")
     print(verdict)
-    cmd = ("python scripts/nn_val_rescore.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    cmd = command_line("python scripts/nn_val_rescore.py", argv)
     lines = ["# Car park: associations frozen in training, against the config", "", f"Command: `{cmd}`.", "",
              "Rule, fixed before the runs (`configs/sweeps/carpark_freeze_select.yaml`): every run scored by "
              "the same validation loss under nearest-neighbour association; adopt the frozen associations if "

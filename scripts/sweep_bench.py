@@ -115,7 +115,7 @@ def main(argv=None) -> int:
     from dslam.experiments.batch import BatchEvaluator, device_stream
     from dslam.experiments.run import compile_filter, load_data
     from dslam.filter.build import build_model, dtype_of
-    from dslam.io import write_json
+    from dslam.io import command_line, write_json
     from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
     from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
 
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "xla_cpu_tuning": tuning, "pinned_cpus": cpus,
         "machine": {"cpus": os.cpu_count(), "loadavg_1min": os.getloadavg()[0], "python": platform.python_version(),
                     "jax": jax.__version__, "platform": platform.platform()},
-        "command": "python " + " ".join([sys.argv[0]] + (list(argv) if argv is not None else sys.argv[1:])),
+        "command": command_line("python " + sys.argv[0], argv),
     }
     write_json(args.out, out)
     print(f"[sweep_bench] batched {batched_s:.2f} s (chunk {best_chunk}) vs sequential {sequential_s:.2f} s: "

@@ -126,13 +126,13 @@ def main(argv=None) -> int:
                     help="score every run by sum W * val_NAME at its kept epoch instead of --metric")
     ap.add_argument("--out", default=None, help="markdown report (default: print only)")
     args = ap.parse_args(argv)
-    from dslam.io import write_text
+    from dslam.io import command_line, write_text
     sweep_dir = Path(args.sweep_dir)
     rows, keys = load_points(sweep_dir)
     metric = args.metric if args.terms is None else add_term_metric(rows, sweep_dir, parse_terms(args.terms))
     ranked = rank(rows, keys, args.seed_key, metric)
     text = report(ranked, sweep_dir, metric, args.seed_key,
-                  "python scripts/sweep_select.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+                  command_line("python scripts/sweep_select.py", argv))
     print(text)
     if args.out:
         write_text(args.out, text)

@@ -83,7 +83,7 @@ def main(argv=None) -> int:
               f" -> {hist[-1]['train_innovation_nll']:.3f})", flush=True)
     f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [f"# Unsupervised adaptation on {spec} (innovation NLL, no ground truth)", "",
-             f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py {' '.join(map(shlex.quote, raw))}`. Start: "
+             f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py {shlex.join(raw)}`. Start: "
              f"`{args.checkpoint}` ({args.config}); {args.epochs} epochs over the whole robot at lr {args.lr}, "
              f"cosine schedule; losses {', '.join(ADAPT[:4])}; the filter state carried across windows. "
              "The ground truth scores the result only.", "",

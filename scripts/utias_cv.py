@@ -137,7 +137,7 @@ def main(argv=None) -> int:
     ap.add_argument("--folds", type=int, nargs="+", default=list(ROBOTS), choices=list(ROBOTS))
     args = _select().parse_run_options(ap, argv)
     from dslam.config import load_config
-    from dslam.io import write_report
+    from dslam.io import command_line, write_report
     out = Path(args.out)
     for rel, how in (("utias_baseline.json", "python scripts/utias_baseline.py"),
                      (COMMITTED_R5, "the committed evaluation (see the README)")):
@@ -166,7 +166,7 @@ def main(argv=None) -> int:
             if ok.get((t, s), False) or finished(d, t, s):
                 summ = json.loads((d / "eval" / "summary.json").read_text())
                 results[(t, s)] = {k: summ.get(k) for k in KEYS}
-    cmd = ("DSLAM_DATA=... python scripts/utias_cv.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    cmd = command_line("DSLAM_DATA=... python scripts/utias_cv.py", argv)
     lines, data = report(results, baseline, committed, seeds, cmd)
     write_report(out / "utias_cv.md", lines, data)
     print("\n".join(lines))

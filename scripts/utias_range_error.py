@@ -55,14 +55,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
     from dslam.data.registry import load_sequence
-    from dslam.io import save_figure, write_text
+    from dslam.io import command_line, save_figure, write_text
     centres = (BINS_DEG[:-1] + BINS_DEG[1:]) / 2
     rows = {}
     for r in args.robots:
         seq = load_sequence(f"utias/{args.dataset}/Robot{r}")
         b, er, eb = errors(seq)
         rows[r] = (binned(b, er), binned(b, eb), b.size)
-    cmd = "DSLAM_DATA=... python scripts/utias_range_error.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = command_line("DSLAM_DATA=... python scripts/utias_range_error.py", argv)
     lines = [f"# UTIAS {args.dataset}: range error against the bearing", "",
              f"Command: `{cmd.strip()}`. Median relative range error `range / true - 1` [%] per 5° bin of the true "
              "bearing (Vicon pose + surveyed landmarks; |error| > 0.5 m left out; bins with < 20 measurements "

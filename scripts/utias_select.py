@@ -299,7 +299,7 @@ def collect(out: Path, seeds, ok: dict, say=None) -> dict:
 #: candidate's and its mean robot-4 pose NEES is inside the 95 % bounds of one step's 3-dof NEES;
 #: a start candidate is never chosen by its ATE alone. The order below (the first that meets it)
 #: was added after the runs; only '+init' meets it, so it decides nothing. Applied to every
-#: candidate, the same rule picks the same one (checked in the commit that adopted it).
+#: candidate, the same rule picks the same one (tests/test_utias_select.py checks it on the committed runs).
 HONEST_RULE = ("nll0.05+fej+defer+hetero+start", "nll0.05+fej+defer+hetero+init")
 HONEST_ATE_FACTOR = 1.10
 
@@ -404,7 +404,8 @@ def main(argv=None) -> int:
                     lambda job: f"{job[0]} seed {job[1]}")
     ok = {(job[0], job[1]): r for job, r in zip(jobs, done)}
     results = collect(out, args.seeds, ok)
-    cmdline = "DSLAM_DATA=... python scripts/utias_select.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    from dslam.io import command_line
+    cmdline = command_line("DSLAM_DATA=... python scripts/utias_select.py", argv)
     best, seed = write_report(out, results, args.seeds, cmdline.strip())
     log(f"selected {best} seed {seed}; wrote {out / 'utias_select.md'} ({time.time() - t0:.0f} s)")
     return 0 if all(ok.values()) else 1

@@ -1,4 +1,4 @@
-"""dslam.io.load_module: how the scripts load one another."""
+"""dslam.io: load_module (how the scripts load one another) and command_line (what a report records)."""
 
 from __future__ import annotations
 
@@ -30,3 +30,21 @@ def test_a_missing_or_failing_file_is_an_error_and_not_cached(tmp_path):
         load_module(bad)
     bad.write_text("Y = 1\n")
     assert load_module(bad).Y == 1                                   # the failed load was not kept
+
+
+def test_command_line_quotes_what_a_shell_would_split():
+    """A report's recorded command runs when pasted: arguments with spaces or parentheses are
+    quoted, plain ones are left as they are (so older reports' commands read the same)."""
+    import shlex
+    import subprocess
+
+    from dslam.io import command_line
+    argv = ["results/a", "--labels", "robot 1 (fold 1)", "robot 5 (fold 5, the config)", "--out", "x.md"]
+    cmd = command_line("python scripts/nees_profile.py", argv)
+    assert cmd == ("python scripts/nees_profile.py results/a --labels 'robot 1 (fold 1)' "
+                   "'robot 5 (fold 5, the config)' --out x.md")
+    assert shlex.split(cmd)[2:] == argv
+    echoed = subprocess.run(["bash", "-c", "printf '%s\\n' " + cmd.split(" ", 2)[2]], capture_output=True,
+                            text=True, check=True).stdout.splitlines()
+    assert echoed == argv
+    assert command_line("python scripts/x.py", []) == "python scripts/x.py"
