@@ -64,6 +64,13 @@ def targets(rs: list[dict]) -> list[dict]:
     return out
 
 
+def _seed_span(seeds: list) -> str:
+    """'0-8' for consecutive seeds, else '0, 2, 5'."""
+    if seeds and seeds == list(range(seeds[0], seeds[0] + len(seeds))) and len(seeds) > 2:
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(str(x) for x in seeds)
+
+
 def rows(d: dict) -> list[dict]:
     """The targets' parts as ``{"target", "reached", "met", "command"}`` rows (``met``: bool),
     in the order of :data:`TARGETS`."""
@@ -73,6 +80,7 @@ def rows(d: dict) -> list[dict]:
     base5 = d["utias_baseline.json"]["robots"]["5"]
     kept = [g["kept"] for g in d["carpark_replicate.json"]["variants"][0]["groups"]]
     mv = d["carpark_map.json"]["verdict"]
+    map_seeds = sorted(int(r["seed"]) for r in d["carpark_map.json"]["runs"])
 
     def map_ok(s):    # every surveyed beacon matched, at most 4 other landmarks
         return (s["landmark_rmse_m"] <= 0.12 and s["landmarks_matched"] == s["landmarks_true"]
@@ -91,17 +99,25 @@ def rows(d: dict) -> list[dict]:
     n_in = sum(r["bias_rel_err"] <= 0.1 and r["scale_rel_err"] <= 0.1 for r in draws)
     below = 1.0 - r5["ate_rmse_m"] / base5["ate_rmse_m"]
     def nees(s, part="", also=""):
-        """'<mean> in|outside [lo, hi] (...)', the word from the summary's own ``nees<part>_inside``."""
-        return (f"{s[f'nees{part}_mean']:.2f} {'in' if s[f'nees{part}_inside'] else 'outside'} "
-                f"[{s['nees_lo']:.2f}, {s['nees_hi']:.2f}] (a consistent filter: {s['nees_dof']}{also})")
+        """'<mean> in|outside [lo, hi] (...)', the word from the summary's own ``nees<part>_inside``.
+        The bounds are one step's 95 % chi-square interval applied to the run's mean (the issue's
+        reading); a mean under half or over twice the dof is said to be conservative / overconfident."""
+        m, dof = s[f"nees{part}_mean"], s["nees_dof"]
+        lean = ("; under half of that: conservative (covariance larger than the errors)" if m < 0.5 * dof else
+                "; over twice that: overconfident" if m > 2 * dof else "")
+        return (f"{m:.2f} {'in' if s[f'nees{part}_inside'] else 'outside'} "
+                f"[{s['nees_lo']:.2f}, {s['nees_hi']:.2f}] (one step's bounds on the mean; a consistent filter: "
+                f"{dof}{also}{lean})")
     return [
         {"target": "car-park map <= 0.12 m, 15/15 matched, <= 4 spurious (split protocol)",
-         "reached": f"{cp['landmark_rmse_m']:.3f} m, {cp['landmarks_matched']}/15, {cp['landmarks_spurious']} spurious; "
-                    f"the procedure over 3 groups of seeds: {pm([k['landmark_rmse_m'] for k in kept])}",
+         "reached": f"{cp['landmark_rmse_m']:.3f} m, {cp['landmarks_matched']}/{cp['landmarks_true']}, "
+                    f"{cp['landmarks_spurious']} spurious; the procedure over {len(kept)} groups of seeds: "
+                    f"{pm([k['landmark_rmse_m'] for k in kept])}",
          "met": map_ok(cp), "command": EVAL_CP},
         {"target": "car-park map <= 0.12 m, 15/15, <= 4 spurious (map protocol: whole log's GPS)",
-         "reached": f"{mp['landmark_rmse_m']:.3f} m, {mp['landmarks_matched']}/15, {mp['landmarks_spurious']} spurious; "
-                    f"seeds 0-8: {mv['mean_map_m']:.3f} ± {mv['std_map_m']:.3f} m",
+         "reached": f"{mp['landmark_rmse_m']:.3f} m, {mp['landmarks_matched']}/{mp['landmarks_true']}, "
+                    f"{mp['landmarks_spurious']} spurious; seeds {_seed_span(map_seeds)}: "
+                    f"{mv['mean_map_m']:.3f} ± {mv['std_map_m']:.3f} m",
          "met": map_ok(mp), "command": EVAL_MAP},
         {"target": "car-park ATE <= 0.15 m on the held-out last 30 %",
          "reached": f"{cp['ate_last30_rmse_m']:.3f} m; the procedure: {pm([k['ate_last30_rmse_m'] for k in kept])} "
@@ -124,7 +140,7 @@ def rows(d: dict) -> list[dict]:
                    "recovered within 10 %",
          "reached": f"{bias:+.3f}° / {100 * scale:+.3f} % (errors {100 * bias_err:.1f} % / {100 * scale_err:.1f} %); "
                     f"random draws: {n_in}/{len(draws)} within 10 %",
-         "met": bias_err <= 0.1 and scale_err <= 0.1 and n_in == len(draws),
+         "met": bias_err <= 0.1 and scale_err <= 0.1 and len(draws) > 0 and n_in == len(draws),
          "command": "dslam train configs/sim_learn.yaml; " + SOURCES["sim_recovery.json"]},
     ]
 

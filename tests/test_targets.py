@@ -20,14 +20,16 @@ def tg():
     return load_script("targets")
 
 
-def _tree(root: Path, cp=CP, mp=None, r5=R5, base5=0.66, bias=2.1, scale=0.054, draws=(0.05, 0.09)):
+def _tree(root: Path, cp=CP, mp=None, r5=R5, base5=0.66, bias=2.1, scale=0.054, draws=(0.05, 0.09),
+          map_seeds=(0, 1, 2, 3)):
     files = {
         "carpark_learned/eval_carpark/summary.json": cp,
         "carpark_map/eval_carpark/summary.json": mp or dict(CP, landmark_rmse_m=0.2),
         "carpark_replicate.json": {"variants": [{"groups": [
             {"kept": {"landmark_rmse_m": 0.1, "ate_last30_rmse_m": 0.14}},
             {"kept": {"landmark_rmse_m": 0.2, "ate_last30_rmse_m": 0.2}}]}]},
-        "carpark_map.json": {"verdict": {"mean_map_m": 0.3, "std_map_m": 0.2}},
+        "carpark_map.json": {"verdict": {"mean_map_m": 0.3, "std_map_m": 0.2},
+                             "runs": [{"seed": k} for k in map_seeds]},
         "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json": r5,
         "utias_baseline.json": {"robots": {"5": {"ate_rmse_m": base5, "ate_aligned_rmse_m": 0.3}}},
         "sim_learn/train_summary.json": {"learned_best": {"motion": {"steer": {"equiv_bias": bias},
@@ -63,10 +65,21 @@ def test_every_part_follows_its_threshold_and_targets_group_their_parts(tg, tmp_
     # the NEES rows say 'in' / 'outside' as the summary's own *_inside flag does
     assert a[6]["reached"].startswith("8.00 outside [0.05, 7.38]") and a[7]["reached"].startswith("3.00 in [0.22")
     assert b[6]["reached"].startswith("8.00 in [0.05, 7.38]") and b[7]["reached"].startswith("3.00 outside [0.22")
+    # counts come from the files, not from the text: 2 groups, the map sweep's seeds, 15 beacons
+    assert "over 2 groups of seeds" in a[0]["reached"] and "seeds 0-3:" in a[1]["reached"]
+    assert a[0]["reached"].startswith("0.110 m, 15/15, 4 spurious")
+    d = tg.rows(tg.load(_tree(tmp_path / "d", map_seeds=(1, 4, 6))))
+    assert "seeds 1, 4, 6:" in d[1]["reached"]
+    # a NEES far from the dof says which way it leans (8 / 2: overconfident; 0.53 / 2: conservative)
+    assert "overconfident" in a[6]["reached"] and "conservative" not in a[7]["reached"]
+    f = tg.rows(tg.load(_tree(tmp_path / "f", cp=dict(CP, nees_last30_mean=0.53, nees_last30_inside=True))))
+    assert "conservative" in f[6]["reached"]
     assert [t["met"] for t in tg.targets(a)] == [True, True, False, False, True]
     assert [t["met"] for t in tg.targets(b)] == [True, False, False, False, False]
     c = tg.rows(tg.load(_tree(tmp_path / "c", draws=(0.05, 0.11))))
     assert not c[-1]["met"]                                       # one random draw off by 11 %
+    e = tg.rows(tg.load(_tree(tmp_path / "e", draws=())))
+    assert not e[-1]["met"]                                       # no random draws: not shown, not met
     with pytest.raises(ValueError, match="8 rows for 9"):
         tg.targets(a[:-1])
 
@@ -87,3 +100,30 @@ def test_the_committed_table_is_current(tg, tmp_path):
     assert out.read_text() == (root / "targets.md").read_text()
     data = json.loads(out.with_suffix(".json").read_text())
     assert len(data["rows"]) == 9 and len(data["targets"]) == 5
+
+
+def test_the_learned_bias_it_reads_is_the_committed_sim_checkpoints(tmp_path):
+    """targets.py reads the simulator recovery from results/sim_learn/train_summary.json; the
+    committed checkpoint beside it, evaluated now, reports the same learned bias and scale."""
+    from dslam.config import load_config
+    from dslam.learn.train import evaluate
+    want = json.loads(Path("results/sim_learn/train_summary.json").read_text())["learned_best"]["motion"]
+    got = evaluate(load_config("configs/sim_learn.yaml", ["output.plots=false"]), "results/sim_learn/checkpoint.eqx",
+                   out_dir=tmp_path, log=lambda m: None)["learned"]["motion"]
+    for part, key in (("steer", "equiv_bias"), ("speed", "equiv_scale_error")):
+        assert got[part][key] == pytest.approx(want[part][key], rel=1e-9), (part, key)
+
+
+def test_the_hand_tuned_robot5_baseline_it_reads_is_reproduced(tmp_path):
+    """targets.py's '-64 %' divides by results/utias_baseline.json's robot 5: re-run now, the
+    hand-tuned config gives that summary (every number but the timings, to 1e-7)."""
+    from conftest import require_dataset
+    require_dataset("utias")
+    out = tmp_path / "utias_baseline.md"
+    assert load_script("utias_baseline").main(["--robots", "5", "--out", str(out)]) == 0
+    got = json.loads(out.with_suffix(".json").read_text())["robots"]["5"]
+    want = json.loads(Path("results/utias_baseline.json").read_text())["robots"]["5"]
+    for k, v in want.items():
+        if k in ("runtime_s", "compile_s", "steps_per_s") or isinstance(v, str) or v is None:
+            continue
+        assert got[k] == (v if isinstance(v, (bool, int)) else pytest.approx(v, rel=1e-7, abs=1e-12)), k
