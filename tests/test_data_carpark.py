@@ -323,3 +323,29 @@ def test_real_full_counts(carpark_root):
     assert seq.steps.max_obs >= 3
     ref = load_carpark(max_time_s=112.0)
     assert ref.steps.t[-1] <= ref.meta["t_first"] + 112.0
+
+
+def test_laser_time_offset_shifts_every_scan_and_only_the_scans(tmp_data_root):
+    """data.laser_time_offset_s: each frame becomes a step at its stamp plus the offset (the
+    laser's latency); the odometry and GPS steps keep their times; the meta records it."""
+    data = write_carpark(tmp_data_root)
+    t_l, t_g = data["TimeLaser"].ravel(), data["TimeGPS"].ravel()
+    plain, shifted = load_carpark(), load_carpark(laser_time_offset_s=-0.03)
+    for seq, off in ((plain, 0.0), (shifted, -0.03)):
+        fs = np.asarray(seq.meta["frame_step"])
+        assert fs.size == t_l.size and seq.meta["laser_time_offset_s"] == off
+        np.testing.assert_allclose(seq.steps.t[fs], t_l + off, atol=1e-12)
+        np.testing.assert_allclose(seq.steps.t[seq.truth.pose_mask], t_g[1:], atol=1e-12)
+    assert int(shifted.steps.z_mask.sum()) == int(plain.steps.z_mask.sum())
+    with pytest.raises(ValueError, match="laser_time_offset_s must be finite"):
+        load_carpark(laser_time_offset_s=float("nan"))
+
+
+def test_laser_time_offset_is_the_car_parks_only_and_bounded():
+    from dslam.config import ConfigError, load_config
+    from dslam.config.schema import DataConfig
+    from dslam.data.registry import load_sequence
+    with pytest.raises(DataError, match=r"data.laser_time_offset_s = 0.05 .* 'utias/MRCLAM_Dataset1/Robot1'"):
+        load_sequence("utias/MRCLAM_Dataset1/Robot1", DataConfig(laser_time_offset_s=0.05))
+    with pytest.raises(ConfigError, match="data.laser_time_offset_s"):
+        load_config("configs/carpark_thesis.yaml", ["data.laser_time_offset_s=2.0"])

@@ -243,6 +243,7 @@ def load_carpark(
     range_max: float = 30.0,
     range_jump: float = 0.5,
     heading_method: str = "odometry",
+    laser_time_offset_s: float = 0.0,
 ) -> Sequence:
     """Load the car park log as a :class:`Sequence` (see the module docstring).
 
@@ -258,6 +259,10 @@ def load_carpark(
             turn and the laser frame's side-slip). See :func:`heading_from_track`.
         pole_radius_m, min_intensity, range_min, range_max, range_jump: beacon extraction,
             see :func:`extract_beacons`.
+        laser_time_offset_s: added to every ``TimeLaser`` stamp before the events are merged
+            (the laser's latency against the odometry and GPS clocks; negative: a scan was taken
+            before its stamp). The cut by ``max_time_s`` and the frames at or before ``t0``
+            follow the shifted times.
     """
     mat, _ = paths.load_mat(DATASET, DATA_FILE)
     f = DATA_FILE
@@ -287,6 +292,9 @@ def load_carpark(
         paths.check_finite(a, DATASET, f, name)
     for name, a in (("Time_VS", t_vs), ("TimeLaser", t_l), ("TimeGPS", t_g)):
         paths.check_increasing(a, DATASET, f, name, strict=True)
+    if not np.isfinite(laser_time_offset_s):
+        raise ValueError(f"laser_time_offset_s must be finite, got {laser_time_offset_s!r}")
+    t_l = t_l + float(laser_time_offset_s)
 
     bmat, _ = paths.load_mat(DATASET, BEACON_FILE)
     beacons = paths.mat_var(bmat, "estbeac", DATASET, BEACON_FILE, shape=(None, 2))
@@ -366,6 +374,7 @@ def load_carpark(
         "t0": t0,
         "t_first": t_first,
         "t0_source": "first GPS fix",
+        "laser_time_offset_s": float(laser_time_offset_s),
         "initial_heading_source": heading_src,
         "initial_heading_deg": float(np.rad2deg(phi0)),
         "files": [str(paths.dataset_dir(DATASET) / DATA_FILE), str(paths.dataset_dir(DATASET) / BEACON_FILE)],

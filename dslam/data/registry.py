@@ -45,7 +45,8 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         spec: one of :data:`KNOWN_SPECS` (relative to the data root ``$DSLAM_DATA``).
         data_cfg: cut and extraction options (``max_time_s``; car park:
             ``initial_heading_deg``, ``heading_from_gps_s``, ``heading_method``, ``pole_radius_m``,
-            ``min_intensity``; UTIAS: ``drop_repeats_s``). Default: ``DataConfig()``.
+            ``min_intensity``, ``laser_time_offset_s`` (DataError if nonzero for another dataset);
+            UTIAS: ``drop_repeats_s``). Default: ``DataConfig()``.
         sim_fn: optional callable producing the simulated sequence for ``"sim"``.
         sensor_cfg: optional :class:`~dslam.config.schema.SensorConfig`: the car park's beacon
             extraction keeps detections within its ``range_min_m`` .. ``range_max_m``
@@ -57,6 +58,9 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     """
     cfg = data_cfg if data_cfg is not None else DataConfig(spec=spec)
     s = spec.strip().rstrip("/")
+    if cfg.laser_time_offset_s != 0.0 and s != "carpark":
+        raise DataError(f"data.laser_time_offset_s = {cfg.laser_time_offset_s} shifts the car park's laser time "
+                        f"stamps; dataset {spec!r} has none to shift: set it to 0 (or drop it) for this dataset")
     if s == "sim":
         if sim_fn is None:
             raise DataError("spec 'sim' is the built-in simulator: build it with dslam.data.sim (it needs the "
@@ -68,7 +72,7 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         return load_carpark(max_time_s=cfg.max_time_s, initial_heading_deg=cfg.initial_heading_deg,
                             heading_from_gps_s=cfg.heading_from_gps_s,
                             heading_method=cfg.heading_method, pole_radius_m=cfg.pole_radius_m,
-                            min_intensity=cfg.min_intensity,
+                            min_intensity=cfg.min_intensity, laser_time_offset_s=cfg.laser_time_offset_s,
                             **({} if sensor_cfg is None else {"range_min": sensor_cfg.range_min_m,
                                                               "range_max": sensor_cfg.range_max_m}))
     if s in ("victoria_park/full", "victoria_park/noassoc"):
