@@ -24,7 +24,10 @@
 # epochs either way, so its run and map are unchanged.
 base: carpark_learned.yaml
 name: carpark_map
+# The laser latency (data.laser_time_offset_s, -25 ms) comes with the base config, as every other choice of it does;
+# the seed stays 2, fixed by this protocol's rule before its first run (the base config's seed is now 0).
 train:
+  seed: 2                      # fixed by this protocol's rule (above), whatever the base config's seed
   patience: 40                 # = train.epochs: no early stop on the training loss (carpark_map_recipe)
   train_fraction: 1.0          # the whole log's GPS (the map protocol)
   val_fraction: 0.0

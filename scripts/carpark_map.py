@@ -101,13 +101,34 @@ def recipe_arms(recipe: Path, seed: int, chosen: dict) -> list[dict]:
     return out
 
 
-def recipe_report(arms: list[dict]) -> list[str]:
-    """Markdown lines: every arm of the recipe sweep with its maps, read after the choice."""
+def config_differences(recipe: Path, cfg) -> dict:
+    """``{key: (the recipe sweep's value, the config's now)}`` for every key but the sweep's own,
+    ``name`` and ``output.*`` where the sweep's base config (``base_config.yaml``, resolved when it
+    ran) differs from ``cfg``: what its maps were made with that the config no longer is. None
+    if the sweep folder has no ``base_config.yaml``."""
+    import yaml
+
+    from dslam.config import load_config
+    from dslam.config.loader import flat_keys
+    if not (Path(recipe) / "base_config.yaml").is_file():
+        return None
+    swept = set(yaml.safe_load((Path(recipe) / "sweep.yaml").read_text())["params"])
+    then, now = flat_keys(load_config(Path(recipe) / "base_config.yaml")), flat_keys(cfg)
+    return {k: (then.get(k), v) for k, v in now.items()
+            if k not in swept and k != "name" and not k.startswith("output.") and then.get(k) != v}
+
+
+def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str]:
+    """Markdown lines: every arm of the recipe sweep with its maps, read after the choice, and
+    what its base config had that the config no longer has (``differences``)."""
     keys = list(arms[0]["arm"])
+    since = ("" if not differences else " Its runs were made with an earlier config: "
+             + "; ".join(f"`{k}` {a} (now {b})" for k, (a, b) in sorted(differences.items()))
+             + ", so its maps are that config's, not the current one's.")
     lines = ["", "## The recipe sweep's maps, read after its choice", "",
              "`configs/sweeps/carpark_map_recipe.yaml` chose the config's recipe by the mean training loss "
              "(results/carpark_map_recipe.md); the maps below took no part. The same rule: the config's seed "
-             "decides.", "",
+             f"decides.{since}", "",
              "| " + " | ".join(keys) + " | mean training loss | map RMSE [m] | seeds meeting the target "
              "| the config's seed |", "|" + "---|" * (len(keys) + 4)]
     for a in sorted(arms, key=lambda a: a["loss"]):
@@ -120,7 +141,8 @@ def recipe_report(arms: list[dict]) -> list[str]:
     return lines
 
 
-def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None) -> str:
+def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None,
+           differences: dict | None = None) -> str:
     """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), then
     the recipe sweep's arms if given (:func:`recipe_report`)."""
     c = v["config_run"]
@@ -145,7 +167,7 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
-    lines += recipe_report(arms) if arms else []
+    lines += recipe_report(arms, differences) if arms else []
     lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
               + (" and `dslam sweep configs/sweeps/carpark_map_recipe.yaml`" if arms else "")
               + ", then `python scripts/carpark_map.py`.", ""]
@@ -188,16 +210,18 @@ def main(argv=None) -> dict:
     cfg = load_config(args.config)
     runs = load_seeds(args.sweep)
     v = verdict(runs, cfg.train.seed)
-    arms = None
+    arms, diff = None, None
     if (args.recipe / "points.csv").is_file():
         arms = recipe_arms(args.recipe, cfg.train.seed, flat_keys(cfg))
+        diff = config_differences(args.recipe, cfg)
     else:
         print(f"[carpark_map] {args.recipe / 'points.csv'} not found: the recipe sweep is left out")
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
-    text = report(runs, v, png.name, arms)
+    text = report(runs, v, png.name, arms, diff)
     plot(runs, v, png)
-    write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms})
+    write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
+                                               "recipe_config_differences": diff})
     print(text)
     return v
 

@@ -1,20 +1,21 @@
 """The car-park config's selection procedure, repeated on fresh seeds: what it gives, not one draw.
 
-    python scripts/carpark_replicate.py [--group 3] [--terms pose=1,nll=0.05] [--out results/carpark_replicate.md]
+    python scripts/carpark_replicate.py [--group 3] [--terms pose=1,nll=0.05,innovation_nll=0.1] [--out results/carpark_replicate.md]
 
 ``configs/carpark_learned.yaml`` is the result of a procedure: train seeds 0, 1, 2 and keep the
 run with the lowest validation loss (GPS, 55-70 % of the log; scored with the weights
-``--terms``, as ``scripts/sweep_select.py --terms`` does). This script takes every run of the
+``--terms``, as ``scripts/sweep_select.py --terms`` does; the default is the config's own loss,
+which chose its seed). This script takes every run of the
 config in each variant of :data:`VARIANTS` (the points of its training sweeps whose resolved
-config equals the config's with the variant's overrides, up to the seed and ``output.plots``):
-the config as it is, and with ``net.clip_inputs``. It orders them by seed, splits them into consecutive groups of
+config equals the config's with the variant's overrides, up to the seed and ``output.plots``).
+It orders them by seed, splits them into consecutive groups of
 ``--group`` seeds, and applies the procedure to each group. It reports the test numbers of the
 run each group keeps (map RMSE against the surveyed beacons, ATE on the held-out last 30 %) and,
 for comparison, of all runs. Nothing is chosen here; the test columns are read only to report.
 
 Needs the sweeps' run folders (``runs/pNNNNN/train_summary.json``, git-ignored): in a fresh
-clone run the sweeps first (``dslam sweep configs/sweeps/carpark_innov_select.yaml``,
-``carpark_seed_replicate.yaml``, ``carpark_clip_replicate.yaml``; about 12 s a run).
+clone run the sweeps first (``dslam sweep configs/sweeps/carpark_latency_select.yaml``,
+``carpark_latency_replicate.yaml``; about 15 s a run).
 Writes ``--out``, ``<out>.json`` and ``<out>.png`` (validation score against the test numbers).
 """
 
@@ -79,10 +80,12 @@ def replicate(runs: list, group: int) -> list:
 
 
 #: (label, sweep folders, overrides that make the config the runs were made with)
+#: (label, sweep folders, overrides of the config) of each variant reported. The runs of the
+#: config before the laser latency (data.laser_time_offset_s = 0: carpark_innov_select,
+#: carpark_seed_replicate, carpark_clip_replicate) are in the committed report's history, not here:
+#: their run folders are not committed.
 VARIANTS = (
-    ("raw net inputs (the config)", ("results/carpark_innov_select", "results/carpark_seed_replicate"), ()),
-    ("net inputs clipped to the training range (net.clip_inputs)", ("results/carpark_clip_replicate",),
-     ("net.clip_inputs=true",)),
+    ("the config (laser stamps -25 ms)", ("results/carpark_latency_select", "results/carpark_latency_replicate"), ()),
 )
 
 
@@ -148,7 +151,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/carpark_learned.yaml")
     ap.add_argument("--group", type=int, default=3)
-    ap.add_argument("--terms", default="pose=1,nll=0.05")
+    ap.add_argument("--terms", default="pose=1,nll=0.05,innovation_nll=0.1")
     ap.add_argument("--out", default="results/carpark_replicate.md")
     args = ap.parse_args(argv)
     from dslam.io import command_line, write_report

@@ -107,6 +107,16 @@ def test_the_recipe_sweep_is_reported_per_arm_with_the_config_seed_and_the_chose
     assert first < text.index("| 0.001 | -0.4000 | 0.367 ± 0.189 | 1 of 3 | seed 2: 0.100 m, 15/15, 0 spurious (met) |")
     arms = json.loads(out.with_suffix(".json").read_text())["recipe_arms"]
     assert [a["chosen"] for a in arms] == [True, False]
+    assert "earlier config" not in text                         # no base_config.yaml: nothing to compare
+    # a recipe sweep run before a later change of the config says so, naming the key
+    (rec / "base_config.yaml").write_text(f"base: {Path('configs/carpark_map.yaml').resolve()}\n"
+                                          "data:\n  laser_time_offset_s: 0.01\n")
+    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(rec)])
+    from dslam.config import load_config
+    now = load_config("configs/carpark_map.yaml").data.laser_time_offset_s
+    assert f"an earlier config: `data.laser_time_offset_s` 0.01 (now {now})" in out.read_text()
+    assert json.loads(out.with_suffix(".json").read_text())["recipe_config_differences"] == {
+        "data.laser_time_offset_s": [0.01, now]}
     assert len(cm.load_seeds(rec, {"train.lr": 0.001})) == 3
     cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none")])
     assert "recipe sweep" not in out.read_text()

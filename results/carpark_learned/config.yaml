@@ -1,4 +1,4 @@
-# dslam config, config_hash: 40050a16f6e8
+# dslam config, config_hash: 2c811cb0e169
 name: carpark_learned
 data:
   spec: carpark
@@ -8,6 +8,7 @@ data:
   heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
+  laser_time_offset_s: -0.025
   drop_repeats_s: null
 sim:
   seed: 0
@@ -68,6 +69,7 @@ net:
   learn_noise: false
   affine: physical
   residual: true
+  clip_inputs: false
   lag: false
   lag_init_s: 0.1
   range_bearing: 0
@@ -78,7 +80,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.1
 train:
-  seed: 2
+  seed: 0
   epochs: 40
   lr: 0.003
   lr_schedule: cosine

@@ -1,4 +1,4 @@
-# dslam config, config_hash: cad28da7b88d
+# dslam config, config_hash: 64aa8b53beb1
 name: carpark_map
 data:
   spec: carpark
@@ -8,6 +8,7 @@ data:
   heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
+  laser_time_offset_s: -0.025
   drop_repeats_s: null
 sim:
   seed: 0

@@ -1,4 +1,4 @@
-# dslam config, config_hash: a0f6e0cec372
+# dslam config, config_hash: 856d8a46efc3
 name: carpark_map
 data:
   spec: carpark
@@ -8,6 +8,7 @@ data:
   heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
+  laser_time_offset_s: -0.025
   drop_repeats_s: null
 sim:
   seed: 0
