@@ -72,13 +72,25 @@ def _motion_lag(name, overrides):
     return overrides
 
 
-def baseline_summary(ds):
+def baseline_summary(ds, extra=()):
+    """The untrained baseline filter (``ds["baseline"]`` with ``ds["baseline_set"]`` and ``extra``)
+    on the test data: (config, sequence, result, summary)."""
     from dslam.config import load_config
     from dslam.experiments.run import execute, load_data, summarize
-    base = load_config(ds["baseline"], ds["baseline_set"] + ["output.plots=false"])
+    base = load_config(ds["baseline"], ds["baseline_set"] + list(extra) + ["output.plots=false"])
     seq = load_data(base, ds["test"])
     res, rt, ct = execute(base, seq)
     return base, seq, res, summarize(seq, res, rt, ct)
+
+
+def stamps_row(ds):
+    """(label, override) of the untrained baseline with the learned config's laser time stamps
+    (``data.laser_time_offset_s``), or None where the config keeps the stamps as logged."""
+    from dslam.config import load_config
+    off = load_config(ds["config"]).data.laser_time_offset_s
+    if off == 0.0:
+        return None
+    return (f"+ the config's laser stamps ({1000 * off:+g} ms), untrained", f"data.laser_time_offset_s={off}")
 
 
 def posthoc_ann(seq, res, seeds, epochs):
@@ -126,6 +138,9 @@ def main(argv=None) -> int:
         rows["thesis baseline (EKF)"] = [s0] * len(args.seeds)
         ann = posthoc_ann(seq, res, args.seeds, args.ann_epochs)
         rows["+ thesis post-hoc ANN"] = [dict(s0, landmark_rmse_m=a) for a in ann]
+        stamps = stamps_row(ds)
+        if stamps is not None:       # the learned rows read the laser as the config does; this row alone
+            rows[stamps[0]] = [baseline_summary(ds, [stamps[1]])[3]] * len(args.seeds)
         for label, ov in ROWS[2:]:
             if name not in ONLY.get(label, (name,)):
                 continue
@@ -194,9 +209,13 @@ def main(argv=None) -> int:
             lines += ["", "Not run: " + ", ".join(missing) + " — these trainings hung inside XLA (every thread "
                       "asleep, 0 % CPU) and were killed; see README 'Known problems'."]
         if name == "carpark":
+            stamps = stamps_row(ds)
             lines += ["", "Car-park rows train with the config's loss (GPS pose, pose NLL 0.05, innovation NLL 0.1: "
                       "`configs/carpark_learned.yaml`) and, like every row here, without its heteroscedastic "
-                      "noise (`net.hetero`); the config itself and its seeds are in the README's results table."]
+                      "noise (`net.hetero`); the config itself and its seeds are in the README's results table."
+                      + ("" if stamps is None else
+                         f" The learned rows read the laser as the config does (`{stamps[1]}`); the baseline and "
+                         "ANN rows keep the stamps as logged, and the untrained row between them has the config's.")]
         if name == "utias":
             lines += ["", "UTIAS rows here train 4 epochs (time) and all read the data as "
                       "`configs/utias_learned.yaml` does (stale repeats dropped; the baseline row is the hand-tuned "
