@@ -13,10 +13,11 @@
 # (configs/sweeps/carpark_innov_select.yaml -> results/carpark_innov_select.md: weights 0 / 0.1 / 1, every
 # run scored with the weights pose 1, nll 0.05) adds loss.innovation_nll 0.1 (-0.0597 +- 0.0075 against
 # -0.0583 +- 0.0023 without: inside the seeds' spread; the rule fixed before the run was "a weight that
-# beats 0"), and its seed 2 (lowest of its three). The laser's time stamps shifted by -25 ms (data.laser_time_offset_s:
-# a scan is older than its stamp; configs/sweeps/carpark_latency_select.yaml -> results/carpark_latency_select.md:
-# offsets 0 / -25 / -50 / -75 ms x seeds 0-2 by the mean validation loss, -0.5102 +- 0.0403 against -0.5030 +- 0.0039
-# at 0, inside the seeds' spread; the rule fixed before the runs was "the lowest mean, if not 0"), and its seed 0.
+# beats 0"). The laser's time stamps shifted by -25 ms (data.laser_time_offset_s: the hypothesis that a scan is
+# older than its stamp, which the dataset does not document; configs/sweeps/carpark_latency_select.yaml ->
+# results/carpark_latency_select.md: offsets 0 / -25 / -50 / -75 ms x seeds 0-2 by the mean validation loss,
+# -0.4788 +- 0.0331 against -0.4682 +- 0.0050 at 0, inside the seeds' spread; the rule fixed before the runs was
+# "the lowest mean, if not 0"), and its seed 0 (the lowest validation loss of its three).
 #   DSLAM_DATA=... dslam train configs/carpark_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/carpark_learned.yaml \
 #       --checkpoint results/carpark_learned/checkpoint.eqx --data carpark

@@ -240,7 +240,8 @@ def test_loss_values_by_hand():
     pose = jnp.array([[1.0, 0.0, 0.1], [2.0, 1.0, math.pi - 0.05], [0.0, 0.0, 0.0]])
     tpose = jnp.array([[0.0, 0.0, 0.0], [2.0, 0.0, -math.pi + 0.05], [5.0, 5.0, 1.0]])
     truth = L.Truth(tpose, jnp.array([True, True, False]), jnp.array([True, False, True]),
-                    jnp.array([[1.0, 1.0], [3.0, 0.0]]), jnp.array([7, 9], jnp.int32), jnp.array([True, True]))
+                    jnp.array([[1.0, 1.0], [3.0, 0.0]]), jnp.array([7, 9], jnp.int32), jnp.array([True, True]),
+                    jnp.array([True, True, True]))
     # map: slot 0 = id 9 at (3, 1), slot 1 = id 4 (not in the truth), slot 2 inactive
     mean = jnp.concatenate([jnp.zeros(3), jnp.array([3.0, 1.0, 1.0, 1.5, 0.0, 0.0])])
     res = _result(pose, jnp.broadcast_to(jnp.eye(3), (3, 3, 3)), mean, jnp.array([True, True, False]),
@@ -251,6 +252,9 @@ def test_loss_values_by_hand():
     assert float(t["heading"][0]) == pytest.approx(0.01) and float(t["heading"][1]) == 1   # heading only at step 0
     assert float(t["landmark"][0]) == pytest.approx(1.0) and float(t["landmark"][1]) == 1  # id 9 only
     assert float(t["innovation_nll"][0]) == pytest.approx(6.0) and float(t["innovation_nll"][1]) == 2
+    # the innovation NLL counts only the steps of obs_mask (a validation segment's own)
+    t2 = L.loss_terms(res, truth._replace(obs_mask=jnp.array([False, True, True])), "known")
+    assert float(t2["innovation_nll"][0]) == pytest.approx(4.0) and float(t2["innovation_nll"][1]) == 1
     # NLL: step 0 3-D, step 1 2-D (no heading truth), unit covariance (+ jitter)
     j = 1.0 + L.NLL_JITTER
     n0 = 0.5 * ((1 + 0.01) / j + 3 * math.log(j) + 3 * L.LOG_2PI)

@@ -514,3 +514,47 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
     assert nv.decide([[{"seed": 0, "nn_val": -1.0}], [{"seed": 0, "nn_val": -1.1}]])["adopt"]
     with pytest.raises(SystemExit, match="different seeds"):
         nv.decide([[{"seed": 0, "nn_val": 0.0}], [{"seed": 1, "nn_val": 0.0}]])
+
+
+def test_a_validation_segment_never_reads_the_held_out_part():
+    """A training sequence's validation segment [vstart, vstop): the filter runs to vstop and
+    stops, and every term, the innovation NLL (no truth needed) included, counts [vstart, vstop)
+    only. Changing every observation after vstop leaves the validation terms identical to the
+    last bit; changing observations inside the segment does not; nor do those before it enter
+    the innovation term."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from dslam.filter.build import build_model
+    from dslam.learn.train import _val_set, eval_terms, load_spec, split_points
+    from dslam.learn.losses import TERMS
+    cfg = load_config("configs/sim.yaml", ["sim.duration_s=30", "assoc.mode=nn", "output.plots=false",
+                                           "loss.innovation_nll=0.1"])
+    seq = load_spec(cfg, "sim")
+    T = seq.steps.num_steps
+    _, vstart, vstop = split_points(T, 0.55, 0.15, 0.30)
+    model = build_model(cfg)
+
+    def terms(s):
+        v = _val_set(s, "v", vstart, jnp.float64, cfg, False, stop=vstop)
+        assert v.steps.dt.shape[0] == vstop                          # nothing after vstop is run
+        t, ok = eval_terms(model, v.steps, v.truth, v.pose0, "nn", TERMS)
+        assert bool(ok)
+        return {k: (float(a), float(b)) for k, (a, b) in t.items()}
+
+    def bump(lo, hi):
+        z = seq.steps.z.copy()
+        z[lo:hi, :, 0] += 0.3                                        # every range in [lo, hi) 30 cm long
+        return dataclasses.replace(seq, steps=seq.steps._replace(z=z))
+
+    base = terms(seq)
+    assert base["innovation_nll"][1] > 0 and base["pose"][1] > 0
+    assert terms(bump(vstop, T)) == base                             # the held-out part: no effect at all
+    inside = terms(bump(vstart, vstop))
+    assert inside["innovation_nll"][0] != base["innovation_nll"][0]
+    # the innovation term's count is the segment's updates: the same whatever happens before it
+    whole = eval_terms(model, _val_set(seq, "w", 0, jnp.float64, cfg, False, stop=vstop).steps,
+                       _val_set(seq, "w", 0, jnp.float64, cfg, False, stop=vstop).truth,
+                       jnp.asarray(seq.pose0), "nn", TERMS)[0]
+    assert float(whole["innovation_nll"][1]) > base["innovation_nll"][1]

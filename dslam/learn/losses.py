@@ -41,7 +41,9 @@ class Truth(NamedTuple):
     """Ground truth of one window / sequence as JAX arrays.
 
     pose (T, 3), pose_mask (T,) bool, heading_mask (T,) bool, landmarks (L, 2),
-    landmark_ids (L,) int32, landmark_mask (L,) bool (False for padding).
+    landmark_ids (L,) int32, landmark_mask (L,) bool (False for padding), obs_mask (T,) bool:
+    the steps whose observations the innovation NLL counts (it needs no truth, so this is the
+    part of the stream the loss may read: a validation set's own segment, never a held-out one).
     """
 
     pose: jnp.ndarray
@@ -50,6 +52,7 @@ class Truth(NamedTuple):
     landmarks: jnp.ndarray
     landmark_ids: jnp.ndarray
     landmark_mask: jnp.ndarray
+    obs_mask: jnp.ndarray
 
 
 def _safe_sum(x, mask):
@@ -142,9 +145,9 @@ def pose_nll_term(pose, pose_cov, truth: Truth):
     return _safe_sum(nll, pm), jnp.sum(pm).astype(dtype)
 
 
-def innovation_nll_term(out):
-    """Innovation NLL summed over the updates (sum, count of updates)."""
-    upd = out.decision == UPDATE
+def innovation_nll_term(out, truth: Truth):
+    """Innovation NLL summed over the updates at the steps of ``truth.obs_mask`` (sum, count)."""
+    upd = (out.decision == UPDATE) & truth.obs_mask[:, None]
     return jnp.sum(jnp.where(upd, out.innov_nll, 0.0)), jnp.sum(upd).astype(out.innov_nll.dtype)
 
 
@@ -153,7 +156,7 @@ def loss_terms(result: FilterResult, truth: Truth, mode: str = "known", terms=TE
     out = result.out
     fns = {"landmark": lambda: landmark_term(result.final, truth, mode),
            "nll": lambda: pose_nll_term(out.pose, out.pose_cov, truth),
-           "innovation_nll": lambda: innovation_nll_term(out)}
+           "innovation_nll": lambda: innovation_nll_term(out, truth)}
     res = {}
     if "pose" in terms or "heading" in terms:
         pos, head = pose_terms(out.pose, truth)

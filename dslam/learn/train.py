@@ -94,7 +94,8 @@ def split_points(T: int, train_fraction: float, val_fraction: float,
 def to_jax_truth(tr: Truth, dtype) -> Truth:
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     return Truth(f(tr.pose), jnp.asarray(tr.pose_mask, bool), jnp.asarray(tr.heading_mask, bool),
-                 f(tr.landmarks), jnp.asarray(tr.landmark_ids, jnp.int32), jnp.asarray(tr.landmark_mask, bool))
+                 f(tr.landmarks), jnp.asarray(tr.landmark_ids, jnp.int32), jnp.asarray(tr.landmark_mask, bool),
+                 jnp.asarray(tr.obs_mask, bool))
 
 
 def to_jax_steps(steps, dtype):
@@ -434,7 +435,11 @@ def _val_set(seq: Sequence, name: str, start: int, dtype, cfg, group: bool, stop
     from dslam.learn.windows import max_landmarks, stream_cov_policy
     keep_u, keep_z = stream_cov_policy([seq], cfg.noise.use_stream_cov)
     st = seq.steps._replace(u_cov=seq.steps.u_cov if keep_u else None, z_cov=seq.steps.z_cov if keep_z else None)
-    tr = truth_arrays(seq, max_landmarks([seq]), mask_from=start, mask_to=stop)
+    # a validation segment [start, stop) of a training sequence: the filter runs from the start
+    # to ``stop`` and no further (the held-out part after it is never run, so no term, the
+    # innovation NLL and the final map included, can read it); its terms count [start, stop) only
+    st = st if stop is None else st.slice(0, stop)
+    tr = truth_arrays(seq, max_landmarks([seq]), 0, stop, mask_from=start, mask_to=stop)
     return ValSet(name=name, steps=to_jax_steps(stream_for_filter(st, group), dtype), truth=to_jax_truth(tr, dtype),
                   pose0=jnp.asarray(seq.pose0, dtype))
 

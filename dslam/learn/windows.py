@@ -83,8 +83,9 @@ def pad_obs(steps: Steps, M: int) -> Steps:
 
 def truth_arrays(seq: Sequence, L: int, start: int = 0, stop: Optional[int] = None,
                  mask_from: int = 0, mask_to: Optional[int] = None):
-    """NumPy Truth for steps [start, stop) with pose masks kept only on [mask_from, mask_to)
-    (absolute step indices) and landmarks padded to ``L``."""
+    """NumPy Truth for steps [start, stop) with pose masks, and the innovation NLL's
+    ``obs_mask``, kept only on [mask_from, mask_to) (absolute step indices) and landmarks padded
+    to ``L``."""
     T = seq.steps.num_steps
     stop = T if stop is None else stop
     mask_to = T if mask_to is None else mask_to
@@ -98,7 +99,7 @@ def truth_arrays(seq: Sequence, L: int, start: int = 0, stop: Optional[int] = No
     lm_id = -np.ones(L, np.int32)
     lm_mask = np.zeros(L, bool)
     if tr is None:
-        return Truth(np.zeros((n, 3)), np.zeros(n, bool), np.zeros(n, bool), lm, lm_id, lm_mask)
+        return Truth(np.zeros((n, 3)), np.zeros(n, bool), np.zeros(n, bool), lm, lm_id, lm_mask, keep)
     k = len(tr.landmarks)
     if k > L:
         raise ValueError(f"{k} truth landmarks do not fit L={L}")
@@ -107,7 +108,7 @@ def truth_arrays(seq: Sequence, L: int, start: int = 0, stop: Optional[int] = No
         lm_id[:k] = tr.landmark_ids
         lm_mask[:k] = True
     return Truth(np.asarray(tr.pose[start:stop], np.float64), np.asarray(tr.pose_mask[start:stop]) & keep,
-                 np.asarray(tr.heading_mask[start:stop]) & keep, lm, lm_id, lm_mask)
+                 np.asarray(tr.heading_mask[start:stop]) & keep, lm, lm_id, lm_mask, keep)
 
 
 def _pad_truth(tr: Truth, length: int) -> Truth:
@@ -117,7 +118,8 @@ def _pad_truth(tr: Truth, length: int) -> Truth:
     k = length - n
     return tr._replace(pose=np.concatenate([tr.pose, np.zeros((k, 3))]),
                        pose_mask=np.concatenate([tr.pose_mask, np.zeros(k, bool)]),
-                       heading_mask=np.concatenate([tr.heading_mask, np.zeros(k, bool)]))
+                       heading_mask=np.concatenate([tr.heading_mask, np.zeros(k, bool)]),
+                       obs_mask=np.concatenate([tr.obs_mask, np.zeros(k, bool)]))
 
 
 def stream_cov_policy(seqs, use_stream_cov: bool) -> tuple[bool, bool]:
@@ -172,7 +174,7 @@ def make_windows(seqs, window: int, length: int, stops, reference: list,
     steps_l.append(null_steps)
     t0 = truth_l[0]
     truth_l.append(Truth(np.zeros((length, 3)), np.zeros(length, bool), np.zeros(length, bool),
-                         t0.landmarks, t0.landmark_ids, np.zeros_like(t0.landmark_mask)))
+                         t0.landmarks, t0.landmark_ids, np.zeros_like(t0.landmark_mask), np.zeros(length, bool)))
     pose0_l.append(np.zeros(3))
     seq_l.append(-1)
     idx_l.append(-1)

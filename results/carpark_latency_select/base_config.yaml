@@ -1,4 +1,4 @@
-# dslam config, config_hash: 6743daf284e5
+# dslam config, config_hash: d48616e4d90a
 name: carpark_learned
 data:
   spec: carpark
@@ -8,7 +8,7 @@ data:
   heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
-  laser_time_offset_s: 0.0
+  laser_time_offset_s: -0.025
   drop_repeats_s: null
 sim:
   seed: 0
@@ -80,7 +80,7 @@ loss:
   nll: 0.05
   innovation_nll: 0.1
 train:
-  seed: 2
+  seed: 0
   epochs: 40
   lr: 0.003
   lr_schedule: cosine
