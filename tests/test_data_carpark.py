@@ -349,3 +349,21 @@ def test_laser_time_offset_is_the_car_parks_only_and_bounded():
         load_sequence("utias/MRCLAM_Dataset1/Robot1", DataConfig(laser_time_offset_s=0.05))
     with pytest.raises(ConfigError, match="data.laser_time_offset_s"):
         load_config("configs/carpark_thesis.yaml", ["data.laser_time_offset_s=2.0"])
+    # the simulator (which `dslam run` builds without the registry) refuses it too
+    from dslam.experiments.run import load_data
+    for spec in ("sim", "sim:3"):
+        with pytest.raises(DataError, match=f"data.laser_time_offset_s = 0.05 .* '{spec}'"):
+            load_data(load_config("configs/sim.yaml", ["data.laser_time_offset_s=0.05"]), spec)
+
+
+def test_eval_says_when_the_checkpoint_read_the_laser_stamps_otherwise(carpark_root, tmp_path):
+    """The committed car-park checkpoint was trained on stamps shifted by the config's offset;
+    evaluated with the stamps as logged it runs, and the log says so."""
+    from dslam.config import load_config
+    from dslam.learn.train import evaluate
+    cfg = load_config("configs/carpark_learned.yaml", ["data.laser_time_offset_s=0.0", "output.plots=false"])
+    lines = []
+    evaluate(cfg, "results/carpark_learned/checkpoint.eqx", out_dir=tmp_path, log=lines.append)
+    trained = load_config("configs/carpark_learned.yaml").data.laser_time_offset_s
+    assert any(f"trained on data read with data.laser_time_offset_s={trained}; this evaluation reads them with "
+               "data.laser_time_offset_s=0.0" in m for m in lines), lines

@@ -40,9 +40,9 @@ class DataConfig:
     pole_radius_m: float = _f(0.0, nonneg=True, doc="car park: add to the beacon range (pole radius correction)")
     min_intensity: int = _f(1, nonneg=True, doc="car park: laser returns with Intensity >= this are beacon hits")
     laser_time_offset_s: float = _f(0.0, range=(-1.0, 1.0),
-                                    doc="car park: added to every scan's time stamp (TimeLaser): the laser's "
-                                        "latency against the odometry and GPS clocks; negative = a scan was "
-                                        "taken before its stamp (0 = the stamps as logged)")
+                                    doc="car park: added to every scan's time stamp (TimeLaser), for a laser "
+                                        "whose stamps lag (or lead) the odometry and GPS clocks; negative = a "
+                                        "scan taken before its stamp (0 = the stamps as logged)")
     drop_repeats_s: Optional[float] = _f(None, positive=True,
                                          doc="UTIAS: drop a measurement that exactly repeats an earlier (barcode, "
                                              "range, bearing) of the same robot within this many seconds (a stale "

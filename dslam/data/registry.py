@@ -37,6 +37,15 @@ def _valid_forms() -> str:
     return ", ".join(repr(k) for k in KNOWN_SPECS)
 
 
+def check_carpark_only(spec: str, data_cfg: DataConfig) -> None:
+    """DataError if a car-park-only reading option that changes the data
+    (``data.laser_time_offset_s``) is set for another dataset (the simulator included)."""
+    if data_cfg.laser_time_offset_s != 0.0 and spec.strip().rstrip("/") != "carpark":
+        raise DataError(f"data.laser_time_offset_s = {data_cfg.laser_time_offset_s} shifts the car park's laser "
+                        f"time stamps; dataset {spec!r} has none to shift: set it to 0 (or drop it) for this "
+                        f"dataset")
+
+
 def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
                   sim_fn: Optional[Callable[[], Sequence]] = None, sensor_cfg=None) -> Sequence:
     """Load the dataset named by ``spec`` (``spec`` wins over ``data_cfg.spec``).
@@ -58,9 +67,7 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     """
     cfg = data_cfg if data_cfg is not None else DataConfig(spec=spec)
     s = spec.strip().rstrip("/")
-    if cfg.laser_time_offset_s != 0.0 and s != "carpark":
-        raise DataError(f"data.laser_time_offset_s = {cfg.laser_time_offset_s} shifts the car park's laser time "
-                        f"stamps; dataset {spec!r} has none to shift: set it to 0 (or drop it) for this dataset")
+    check_carpark_only(spec, cfg)
     if s == "sim":
         if sim_fn is None:
             raise DataError("spec 'sim' is the built-in simulator: build it with dslam.data.sim (it needs the "

@@ -42,9 +42,10 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
     per step (:func:`~dslam.data.stream.set_max_obs`)."""
     import dataclasses
 
-    from dslam.data.registry import load_sequence, truncate_sequence
+    from dslam.data.registry import check_carpark_only, load_sequence, truncate_sequence
     from dslam.data.stream import gate_ranges, set_max_obs
     spec = spec or cfg.data.spec
+    check_carpark_only(spec, cfg.data)
     m = re.fullmatch(r"sim(?::(\d+))?", spec)
     if m:                                   # "sim" or "sim:SEED" (another simulator seed)
         from dslam.data.sim import simulate

@@ -576,6 +576,9 @@ RESUME_FREE = ("train.epochs", "train.patience", "output.root", "output.plots", 
 #: Filter and association settings that change the filter a model was trained through (not its structure:
 #: ``dslam eval`` may run another, and says so).
 FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new")
+#: How the data are read (not the model): ``dslam eval`` runs the config's, and says so when the
+#: checkpoint was trained on data read otherwise.
+DATA_READING = ("data.laser_time_offset_s", "data.drop_repeats_s")
 #: Keys that define the learned structure: eval refuses a config that disagrees.
 STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
               "net.clip_inputs", "net.range_bearing", "net.width", "net.depth", "motion.model")
@@ -812,6 +815,10 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     for k in FILTER_VARIANT:
         if fk[k] != fc[k]:
             log(f"[eval] note: the checkpoint was trained with {k}={fk[k]}; this evaluation runs {k}={fc[k]}")
+    for k in DATA_READING:
+        if fk[k] != fc[k]:
+            log(f"[eval] note: the checkpoint was trained on data read with {k}={fk[k]}; this evaluation reads "
+                f"them with {k}={fc[k]}")
     ignored = [k for k in fc if k.startswith("noise.") and fc[k] != fk[k]] if ck_cfg.net.learn_noise else []
     if ignored:
         log(f"[eval] note: the checkpoint learned its noise (net.learn_noise), so this config's "
