@@ -1,0 +1,27 @@
+"""scripts/carpark_latency_scan.py: the untrained filter against the laser's time stamps."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from conftest import load_script, require_dataset
+
+
+def test_the_scan_reproduces_its_committed_rows(tmp_path):
+    """Two offsets of the committed scan, re-run: the same numbers (the 0 row is the whole-log
+    untrained filter of the ablation's baseline), and the report names the lowest NIS."""
+    require_dataset("carpark")
+    sc = load_script("carpark_latency_scan")
+    want = {r["offset_s"]: r for r in json.loads(Path("results/carpark_latency_scan.json").read_text())["rows"]}
+    out = tmp_path / "scan.md"
+    assert sc.main(["--offsets", "0", "-0.025", "--out", str(out)]) == 0
+    got = json.loads(out.with_suffix(".json").read_text())["rows"]
+    for r in got:
+        for k in sc.KEYS:
+            assert r[k] == pytest.approx(want[r["offset_s"]][k], rel=1e-7), (r["offset_s"], k)
+    base = json.loads(Path("results/ablation/carpark.json").read_text())["thesis baseline (EKF)"][0]
+    assert got[0]["landmark_rmse_m"] == pytest.approx(base["landmark_rmse_m"], rel=1e-9)
+    low = min(got, key=lambda r: r["nis_mean"])
+    assert f"Lowest NIS mean: {1000 * low['offset_s']:+g} ms" in out.read_text()
