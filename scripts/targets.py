@@ -52,14 +52,20 @@ TARGETS = (("car-park map (either protocol)", 2, "any"), ("car-park held-out ATE
 
 def targets(rs: list[dict]) -> list[dict]:
     """The rows grouped into the issue's targets (:data:`TARGETS`, in order):
-    ``{"target", "parts", "met"}``, met = any / all of its parts."""
+    ``{"target", "parts", "met", "procedure"}``, met = any / all of its parts; ``procedure``: a met
+    part's ``{"met", "of"}`` groups of seeds when its procedure meets it in at most half of them."""
     if sum(n for _, n, _ in TARGETS) != len(rs):
         raise ValueError(f"{len(rs)} rows for {sum(n for _, n, _ in TARGETS)} target parts")
     out, i = [], 0
     for name, n, how in TARGETS:
         parts = rs[i:i + n]
         met = (any if how == "any" else all)(r["met"] for r in parts)
-        out.append({"target": name, "parts": [r["target"] for r in parts], "met": bool(met)})
+        # a part met by its committed run whose procedure (the same selection repeated on other
+        # seeds) mostly does not meet it: the headline says so
+        weak = [r["procedure"] for r in parts if r["met"] and r.get("procedure")
+                and r["procedure"]["met"] * 2 <= r["procedure"]["of"]]
+        out.append({"target": name, "parts": [r["target"] for r in parts], "met": bool(met),
+                    "procedure": weak[0] if met and weak else None})
         i += n
     return out
 
@@ -113,7 +119,8 @@ def rows(d: dict) -> list[dict]:
          "reached": f"{cp['landmark_rmse_m']:.3f} m, {cp['landmarks_matched']}/{cp['landmarks_true']}, "
                     f"{cp['landmarks_spurious']} spurious; the procedure over {len(kept)} groups of seeds: "
                     f"{pm([k['landmark_rmse_m'] for k in kept])}",
-         "met": map_ok(cp), "command": EVAL_CP},
+         "met": map_ok(cp), "command": EVAL_CP,
+         "procedure": {"met": sum(map_ok(dict(cp, **k)) for k in kept), "of": len(kept)}},
         {"target": "car-park map <= 0.12 m, 15/15, <= 4 spurious (map protocol: whole log's GPS)",
          "reached": f"{mp['landmark_rmse_m']:.3f} m, {mp['landmarks_matched']}/{mp['landmarks_true']}, "
                     f"{mp['landmarks_spurious']} spurious; seeds {_seed_span(map_seeds)}: "
@@ -122,7 +129,8 @@ def rows(d: dict) -> list[dict]:
         {"target": "car-park ATE <= 0.15 m on the held-out last 30 %",
          "reached": f"{cp['ate_last30_rmse_m']:.3f} m; the procedure: {pm([k['ate_last30_rmse_m'] for k in kept])} "
                     f"({sum(k['ate_last30_rmse_m'] <= 0.15 for k in kept)} of {len(kept)} groups)",
-         "met": cp["ate_last30_rmse_m"] <= 0.15, "command": EVAL_CP},
+         "met": cp["ate_last30_rmse_m"] <= 0.15, "command": EVAL_CP,
+         "procedure": {"met": sum(k["ate_last30_rmse_m"] <= 0.15 for k in kept), "of": len(kept)}},
         {"target": "UTIAS robot-5 ATE <= 0.50 m, unaligned", "reached": f"{r5['ate_rmse_m']:.3f} m",
          "met": r5["ate_rmse_m"] <= 0.5, "command": EVAL_R5},
         {"target": "UTIAS robot-5 ATE <= 0.22 m, SE(2)-aligned", "reached": f"{r5['ate_aligned_rmse_m']:.3f} m",
@@ -145,6 +153,17 @@ def rows(d: dict) -> list[dict]:
     ]
 
 
+def _verdict(t: dict) -> str:
+    """'met', 'NOT met', or 'met by the committed run only (...)' for a weak procedure."""
+    if not t["met"]:
+        return "NOT met"
+    p = t.get("procedure")
+    if p is None:
+        return "met"
+    return (f"met by the committed run; the procedure that chose it, repeated on other seeds, meets it in "
+            f"{p['met']} of {p['of']} groups")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--results", type=Path, default=Path("results"))
@@ -157,7 +176,7 @@ def main(argv=None) -> int:
     lines = ["# Issue 4: every target against its committed result", "",
              "Command: `python scripts/targets.py`. Read from the committed files; nothing is re-run here.", "",
              f"**{n} of the issue's {len(ts)} targets met** ({k} of their {len(rs)} parts): "
-             + "; ".join(f"{t['target']}: {'met' if t['met'] else 'NOT met'}" for t in ts) + ".", "",
+             + "; ".join(f"{t['target']}: {_verdict(t)}" for t in ts) + ".", "",
              "| part | reached | met? | command |", "|---|---|---|---|"]
     lines += [f"| {r['target']} | {r['reached']} | {'yes' if r['met'] else '**no**'} | `{r['command']}` |" for r in rs]
     write_report(args.out, lines + [""], {"targets": ts, "rows": rs, "met": n, "of": len(ts)})

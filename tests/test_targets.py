@@ -75,6 +75,12 @@ def test_every_part_follows_its_threshold_and_targets_group_their_parts(tg, tmp_
     f = tg.rows(tg.load(_tree(tmp_path / "f", cp=dict(CP, nees_last30_mean=0.53, nees_last30_inside=True))))
     assert "conservative" in f[6]["reached"]
     assert [t["met"] for t in tg.targets(a)] == [True, True, False, False, True]
+    # a: the split map (0.11 m) and the tail (0.149 m) are met by the committed run, while the
+    # procedure's two groups meet each in one: the headline says so; a target not met says NOT met
+    ta = tg.targets(a)
+    assert ta[0]["procedure"] == {"met": 1, "of": 2} and ta[1]["procedure"] == {"met": 1, "of": 2}
+    assert tg._verdict(ta[0]).startswith("met by the committed run") and "1 of 2 groups" in tg._verdict(ta[0])
+    assert tg._verdict(ta[2]) == "NOT met" and tg._verdict(ta[4]) == "met"
     assert [t["met"] for t in tg.targets(b)] == [True, False, False, False, False]
     c = tg.rows(tg.load(_tree(tmp_path / "c", draws=(0.05, 0.11))))
     assert not c[-1]["met"]                                       # one random draw off by 11 %
