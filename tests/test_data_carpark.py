@@ -337,6 +337,14 @@ def test_laser_time_offset_shifts_every_scan_and_only_the_scans(tmp_data_root):
         np.testing.assert_allclose(seq.steps.t[fs], t_l + off, atol=1e-12)
         np.testing.assert_allclose(seq.steps.t[seq.truth.pose_mask], t_g[1:], atol=1e-12)
     assert int(shifted.steps.z_mask.sum()) == int(plain.steps.z_mask.sum())
+    # the odometry samples after t0 are steps at their own times in both
+    t_vs = data["Time_VS"].ravel()
+    for seq in (plain, shifted):
+        assert np.isin(np.round(t_vs[t_vs > t_g[0]], 9), np.round(seq.steps.t, 9)).all()
+    # a shift that moves the first scan to before the first GPS fix (t0) drops it, counted
+    early = load_carpark(laser_time_offset_s=-0.05)
+    assert early.report["frames_at_or_before_t0_dropped"] == 1 and plain.report["frames_at_or_before_t0_dropped"] == 0
+    assert int(early.steps.z_mask.sum()) == int(plain.steps.z_mask.sum()) - 1
     with pytest.raises(ValueError, match="laser_time_offset_s must be finite"):
         load_carpark(laser_time_offset_s=float("nan"))
 

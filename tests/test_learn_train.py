@@ -516,12 +516,14 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
         nv.decide([[{"seed": 0, "nn_val": 0.0}], [{"seed": 1, "nn_val": 0.0}]])
 
 
-def test_a_validation_segment_never_reads_the_held_out_part():
+@pytest.mark.parametrize("group", [False, True])
+def test_a_validation_segment_never_reads_the_held_out_part(group):
     """A training sequence's validation segment [vstart, vstop): the filter runs to vstop and
     stops, and every term, the innovation NLL (no truth needed) included, counts [vstart, vstop)
     only. Changing every observation after vstop leaves the validation terms identical to the
-    last bit; changing observations inside the segment does not; nor do those before it enter
-    the innovation term."""
+    last bit; changing observations inside the segment does not; the innovation term counts
+    exactly the segment's updates (the steps before it reach it only through the filter's
+    state). Both stream layouts: flat and grouped (train.group, the default)."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -537,8 +539,10 @@ def test_a_validation_segment_never_reads_the_held_out_part():
     model = build_model(cfg)
 
     def terms(s):
-        v = _val_set(s, "v", vstart, jnp.float64, cfg, False, stop=vstop)
-        assert v.steps.dt.shape[0] == vstop                          # nothing after vstop is run
+        v = _val_set(s, "v", vstart, jnp.float64, cfg, group, stop=vstop)
+        assert v.truth.pose.shape[0] == vstop                        # nothing after vstop is run
+        if not group:
+            assert v.steps.dt.shape[0] == vstop
         t, ok = eval_terms(model, v.steps, v.truth, v.pose0, "nn", TERMS)
         assert bool(ok)
         return {k: (float(a), float(b)) for k, (a, b) in t.items()}
@@ -553,8 +557,10 @@ def test_a_validation_segment_never_reads_the_held_out_part():
     assert terms(bump(vstop, T)) == base                             # the held-out part: no effect at all
     inside = terms(bump(vstart, vstop))
     assert inside["innovation_nll"][0] != base["innovation_nll"][0]
-    # the innovation term's count is the segment's updates: the same whatever happens before it
-    whole = eval_terms(model, _val_set(seq, "w", 0, jnp.float64, cfg, False, stop=vstop).steps,
-                       _val_set(seq, "w", 0, jnp.float64, cfg, False, stop=vstop).truth,
-                       jnp.asarray(seq.pose0), "nn", TERMS)[0]
-    assert float(whole["innovation_nll"][1]) > base["innovation_nll"][1]
+    # the innovation term's count is exactly the segment's updates
+    from dslam.filter.scan import run_filter
+    from dslam.filter.state import UPDATE
+    v = _val_set(seq, "v", vstart, jnp.float64, cfg, group, stop=vstop)
+    dec = np.asarray(run_filter(model, v.steps, v.pose0).out.decision)
+    assert base["innovation_nll"][1] == float((dec[vstart:vstop] == UPDATE).sum())
+    assert (dec[:vstart] == UPDATE).sum() > 0                      # ... and the steps before had updates

@@ -91,24 +91,26 @@ def _eval_committed(config, spec, summary, out_dir, *overrides):
 def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
     """`dslam eval` of the committed config + checkpoint gives the committed summary.json
     (the numbers the README, results/ and scripts/targets.py report): every number but the
-    timings to 1e-7 relative (measured: equal to the last bit on the machine that wrote them;
-    the margin is for another CPU's rounding), every count and in/outside flag exactly, and
-    the learned parameters it reports."""
+    timings to 1e-6 relative, NEES / NIS means to 1e-5 (measured: equal to the last bit on the
+    machine that wrote them; the margin is for another CPU's rounding through a long filter run),
+    every count and in/outside flag exactly, a missing value still missing, and the learned
+    parameters of the checkpoint (the one the summary was written from)."""
     want, got = _eval_committed(config, spec, summary, tmp_path)
     timings = {"runtime_s", "compile_s", "steps_per_s"}
     checked = 0
     for k, v in want.items():
-        if k in timings or isinstance(v, (str, dict)) or v is None:
+        if k in timings or isinstance(v, (str, dict)):
             continue
         assert k in got, k
-        if isinstance(v, bool) or isinstance(v, int):
+        if v is None:
+            assert got[k] is None, (k, got[k])
+        elif isinstance(v, bool) or isinstance(v, int):
             assert got[k] == v, (k, got[k], v)
         else:
-            assert got[k] == pytest.approx(v, rel=1e-7, abs=1e-12), (k, got[k], v)
+            rel = 1e-5 if k.startswith(("nees", "nis")) else 1e-6
+            assert got[k] == pytest.approx(v, rel=rel, abs=1e-12), (k, got[k], v)
         checked += 1
     assert checked >= 25 and {"nees_mean", "nees_inside", "landmarks_matched", "ate_rmse_m"} <= set(want)
-    if "nees_last30_mean" in want:
-        assert got["nees_last30_inside"] == want["nees_last30_inside"]
     np.testing.assert_allclose(_leaves(got["learned"]), _leaves(want["learned"]), rtol=1e-9)
 
 

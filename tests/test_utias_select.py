@@ -195,7 +195,7 @@ def test_the_start_candidates_rule_replaces_the_lowest_ate_only_within_10_percen
                 "lowest_robot4_ate"] == "nll0.05+fej+defer+hetero"
 
 
-def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_one(sel):
+def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_one(sel, monkeypatch):
     """HONEST_RULE's comment says that the start candidates' rule, applied to every candidate of
     the committed selection (not only the two it was written for), picks the same one. Read from
     results/utias_select.json: of all candidates, only '+init' has a mean robot-4 ATE within
@@ -213,4 +213,10 @@ def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_on
     lowest = min((n for n in ate if n not in sel.HONEST_RULE), key=ate.get)
     meets = {n for n in ate if ate[n] <= sel.HONEST_ATE_FACTOR * ate[lowest] and lo <= nees[n] <= hi}
     assert meets == {"nll0.05+fej+defer+hetero+init"} and d["selected"] in meets
+    # the script's own rule, given every candidate (each one alone, in turn), agrees
+    done = {n: dict(enumerate(rs)) for n, rs in runs.items()}
+    for n in ate:
+        monkeypatch.setattr(sel, "HONEST_RULE", (n,))
+        picked = sel.honest_override(done, ate, lowest, 3)          # `lowest` itself when n fails
+        assert (picked == n and n != lowest) == (n in meets), (n, picked)
     assert len(ate) >= 20 and all(len(rs) == 3 for rs in runs.values())
