@@ -3,7 +3,8 @@
 # the landmark map against estbeac". The held-out ATE ("when training only on the first
 # 70 %") is a separate protocol: configs/carpark_learned.yaml. This config is that one with
 # the whole log's GPS as the training data: same model, loss, optimiser, epochs and seed
-# (seed 2, the one the split protocol's validation chose). There is no validation part, so
+# (seed 2, the one the split protocol's validation chose then; its seed is now 0, and this one stays 2,
+# pinned below). There is no validation part, so
 # the checkpoint is the epoch with the lowest training loss (dslam.learn.train).
 # The trajectory is in-sample here: this run's ATE (whole log or last 30 %) is NOT a claim.
 # The beacons are still untouched by training and selection, so the map is.

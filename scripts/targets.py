@@ -179,6 +179,9 @@ def main(argv=None) -> int:
              + "; ".join(f"{t['target']}: {_verdict(t)}" for t in ts) + ".", "",
              "| part | reached | met? | command |", "|---|---|---|---|"]
     lines += [f"| {r['target']} | {r['reached']} | {'yes' if r['met'] else '**no**'} | `{r['command']}` |" for r in rs]
+    lines += ["", "Read the car-park rows with README 'Results': the laser-latency grid of the car-park config was "
+              "chosen after looking at the untrained filter's whole-log GPS ATE, held-out last 30 % included "
+              "(`results/carpark_latency_scan.md`), so that part was not kept blind."]
     write_report(args.out, lines + [""], {"targets": ts, "rows": rs, "met": n, "of": len(ts)})
     print("\n".join(lines))
     return 0

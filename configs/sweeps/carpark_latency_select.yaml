@@ -1,6 +1,7 @@
 # Car park, trained through the filter: the laser's time stamps against the odometry and GPS
 # clocks (data.laser_time_offset_s). A SICK scan is stamped when it has been read out, after the
-# sweep itself and the serial transfer, so a scan is likely older than its stamp by tens of ms;
+# sweep itself and the serial transfer (a hypothesis: the dataset does not document how it stamps),
+# so a scan is likely older than its stamp by tens of ms;
 # at the car park's speeds (3 m/s, turns of ~0.3 rad/s) 50 ms is 15 cm and ~1 deg, and a turn that
 # always goes the same way turns that into a bias of the map against the trajectory.
 #
