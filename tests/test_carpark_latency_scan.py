@@ -20,7 +20,9 @@ def test_the_scan_reproduces_its_committed_rows(tmp_path):
     got = json.loads(out.with_suffix(".json").read_text())["rows"]
     for r in got:
         for k in sc.KEYS:
-            assert r[k] == pytest.approx(want[r["offset_s"]][k], rel=1e-7), (r["offset_s"], k)
+            # 1e-6 (NIS 1e-5): equal to the last bit here; the margin is for another CPU's rounding
+            rel = 1e-5 if k.startswith("nis") else 1e-6
+            assert r[k] == pytest.approx(want[r["offset_s"]][k], rel=rel), (r["offset_s"], k)
     base = json.loads(Path("results/ablation/carpark.json").read_text())["thesis baseline (EKF)"][0]
     assert got[0]["landmark_rmse_m"] == pytest.approx(base["landmark_rmse_m"], rel=1e-9)
     low = min(got, key=lambda r: r["nis_mean"])

@@ -122,7 +122,7 @@ def test_the_learned_bias_it_reads_is_the_committed_sim_checkpoints(tmp_path):
 
 def test_the_hand_tuned_robot5_baseline_it_reads_is_reproduced(tmp_path):
     """targets.py's '-64 %' divides by results/utias_baseline.json's robot 5: re-run now, the
-    hand-tuned config gives that summary (every number but the timings, to 1e-7)."""
+    hand-tuned config gives that summary (every number but the timings, to 1e-6; NEES / NIS 1e-5)."""
     from conftest import require_dataset
     require_dataset("utias")
     out = tmp_path / "utias_baseline.md"
@@ -132,4 +132,5 @@ def test_the_hand_tuned_robot5_baseline_it_reads_is_reproduced(tmp_path):
     for k, v in want.items():
         if k in ("runtime_s", "compile_s", "steps_per_s") or isinstance(v, str) or v is None:
             continue
-        assert got[k] == (v if isinstance(v, (bool, int)) else pytest.approx(v, rel=1e-7, abs=1e-12)), k
+        rel = 1e-5 if k.startswith(("nees", "nis")) else 1e-6          # another CPU's rounding, as in test_real_runs
+        assert got[k] == (v if isinstance(v, (bool, int)) else pytest.approx(v, rel=rel, abs=1e-12)), k
