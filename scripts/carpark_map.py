@@ -83,14 +83,18 @@ def verdict(runs: list[dict], seed: int) -> dict:
             "n_seeds": len(runs)}
 
 
+def swept(recipe: Path) -> dict:
+    """The recipe sweep's ``params`` (its ``sweep.yaml``): key -> the values it swept."""
+    import yaml
+    return yaml.safe_load((Path(recipe) / "sweep.yaml").read_text())["params"]
+
+
 def recipe_arms(recipe: Path, seed: int, chosen: dict) -> list[dict]:
     """One entry per arm of the recipe sweep (its swept keys but the seed, from ``sweep.yaml``):
     ``{"arm": {key: value}, "chosen": arm == chosen's values, "loss": mean training loss,
     "verdict": verdict(...)}``."""
     import itertools
-
-    import yaml
-    params = yaml.safe_load((Path(recipe) / "sweep.yaml").read_text())["params"]
+    params = swept(recipe)
     keys = [k for k in params if k != "train.seed"]
     out = []
     for values in itertools.product(*(params[k] for k in keys)):
@@ -106,16 +110,14 @@ def config_differences(recipe: Path, cfg) -> dict:
     ``name`` and ``output.*`` where the sweep's base config (``base_config.yaml``, resolved when it
     ran) differs from ``cfg``: what its maps were made with that the config no longer is. None
     if the sweep folder has no ``base_config.yaml``."""
-    import yaml
-
     from dslam.config import load_config
     from dslam.config.loader import flat_keys
     if not (Path(recipe) / "base_config.yaml").is_file():
         return None
-    swept = set(yaml.safe_load((Path(recipe) / "sweep.yaml").read_text())["params"])
+    keys = set(swept(recipe))
     then, now = flat_keys(load_config(Path(recipe) / "base_config.yaml")), flat_keys(cfg)
     return {k: (then.get(k), v) for k, v in now.items()
-            if k not in swept and k != "name" and not k.startswith("output.") and then.get(k) != v}
+            if k not in keys and k != "name" and not k.startswith("output.") and then.get(k) != v}
 
 
 def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str]:

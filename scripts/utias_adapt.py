@@ -18,7 +18,6 @@ on robot 5. Writes ``results/utias_adapt.md`` and the runs under ``--work``.
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from pathlib import Path
 
@@ -38,7 +37,6 @@ def run_dir(work: Path, label: str) -> Path:
 
 
 def main(argv=None) -> int:
-    raw = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="configs/utias_learned.yaml")
     ap.add_argument("--checkpoint", default="results/utias_learned/checkpoint.eqx")
@@ -58,7 +56,7 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"--variants: {bad} not in 0..{len(VARIANTS) - 1}")
     from dslam.config import load_config
-    from dslam.io import write_text
+    from dslam.io import command_line, write_text
     from dslam.learn.train import evaluate, train
 
     spec = f"utias/{args.dataset}/Robot{args.robot}"
@@ -83,7 +81,7 @@ def main(argv=None) -> int:
               f" -> {hist[-1]['train_innovation_nll']:.3f})", flush=True)
     f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [f"# Unsupervised adaptation on {spec} (innovation NLL, no ground truth)", "",
-             f"Command: `DSLAM_DATA=... python scripts/utias_adapt.py {shlex.join(raw)}`. Start: "
+             f"Command: `{command_line('DSLAM_DATA=... python scripts/utias_adapt.py', argv)}`. Start: "
              f"`{args.checkpoint}` ({args.config}); {args.epochs} epochs over the whole robot at lr {args.lr}, "
              f"cosine schedule; losses {', '.join(ADAPT[:4])}; the filter state carried across windows. "
              "The ground truth scores the result only.", "",

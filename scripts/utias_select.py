@@ -406,7 +406,7 @@ def main(argv=None) -> int:
     results = collect(out, args.seeds, ok)
     from dslam.io import command_line
     cmdline = command_line("DSLAM_DATA=... python scripts/utias_select.py", argv)
-    best, seed = write_report(out, results, args.seeds, cmdline.strip())
+    best, seed = write_report(out, results, args.seeds, cmdline)
     log(f"selected {best} seed {seed}; wrote {out / 'utias_select.md'} ({time.time() - t0:.0f} s)")
     return 0 if all(ok.values()) else 1
 

@@ -115,14 +115,10 @@ def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, su
 
 
 def _leaves(tree) -> np.ndarray:
-    """Every number in a nested dict / list (in key order), as one float64 vector."""
-    if isinstance(tree, dict):
-        return np.concatenate([_leaves(tree[k]) for k in sorted(tree)] or [np.zeros(0)])
-    if isinstance(tree, (list, tuple)):
-        return np.concatenate([_leaves(v) for v in tree] or [np.zeros(0)])
-    if isinstance(tree, bool) or not isinstance(tree, (int, float)):
-        return np.zeros(0)
-    return np.asarray([float(tree)])
+    """Every number in a nested dict / list (jax's leaf order: sorted keys), as one float64 vector."""
+    import jax
+    return np.asarray([float(x) for x in jax.tree_util.tree_leaves(tree)
+                       if isinstance(x, (int, float)) and not isinstance(x, bool)], np.float64)
 
 
 @pytest.mark.parametrize("config, spec, summary", COMMITTED)

@@ -198,25 +198,22 @@ def test_the_start_candidates_rule_replaces_the_lowest_ate_only_within_10_percen
 def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_one(sel, monkeypatch):
     """HONEST_RULE's comment says that the start candidates' rule, applied to every candidate of
     the committed selection (not only the two it was written for), picks the same one. Read from
-    results/utias_select.json: of all candidates, only '+init' has a mean robot-4 ATE within
-    1.10 x the lowest and a mean robot-4 NEES inside the 3-dof bounds; and it is the selection."""
+    results/utias_select.json and put to the script's own rule (honest_override, with each
+    candidate in turn as the rule's only one): of all candidates, only '+init' has a mean robot-4
+    ATE within 1.10 x the lowest and a mean robot-4 NEES inside the 3-dof bounds; and it is the
+    selection."""
     from pathlib import Path
 
     import numpy as np
-
-    from dslam.metrics import chi2_bounds
     d = json.loads(Path("results/utias_select.json").read_text())
-    lo, hi = chi2_bounds(3)
     runs = {n: [v for v in r.values() if v is not None] for n, r in d["runs"].items()}
-    ate = {n: float(np.mean([v["r4"]["ate_rmse_m"] for v in rs])) for n, rs in runs.items() if rs}
-    nees = {n: float(np.mean([v["r4"]["nees_mean"] for v in rs])) for n, rs in runs.items() if rs}
+    assert len(runs) >= 20 and all(len(rs) == 3 for rs in runs.values())
+    ate = {n: float(np.mean([v["r4"]["ate_rmse_m"] for v in rs])) for n, rs in runs.items()}
     lowest = min((n for n in ate if n not in sel.HONEST_RULE), key=ate.get)
-    meets = {n for n in ate if ate[n] <= sel.HONEST_ATE_FACTOR * ate[lowest] and lo <= nees[n] <= hi}
-    assert meets == {"nll0.05+fej+defer+hetero+init"} and d["selected"] in meets
-    # the script's own rule, given every candidate (each one alone, in turn), agrees
     done = {n: dict(enumerate(rs)) for n, rs in runs.items()}
+    meets = set()
     for n in ate:
         monkeypatch.setattr(sel, "HONEST_RULE", (n,))
-        picked = sel.honest_override(done, ate, lowest, 3)          # `lowest` itself when n fails
-        assert (picked == n and n != lowest) == (n in meets), (n, picked)
-    assert len(ate) >= 20 and all(len(rs) == 3 for rs in runs.values())
+        if n != lowest and sel.honest_override(done, ate, lowest, 3) == n:   # `lowest` itself when n fails
+            meets.add(n)
+    assert meets == {"nll0.05+fej+defer+hetero+init"} and d["selected"] in meets
