@@ -115,6 +115,45 @@ def test_drop_repeats(tmp_data_root, window, dropped):
         load_utias("utias/MRCLAM_Dataset7/Robot1", drop_repeats_s=0.0)
 
 
+@pytest.mark.parametrize("offset, frames, before_t0, outside", [
+    (0.0, [1, 4, 24, 49], 1, 1), (-0.02, [0, 3, 23, 48], 0, 2), (0.02, [0, 2, 5, 25, 50], 0, 1),
+    (-0.04, [2, 22, 47], 3, 2)])
+def test_camera_time_offset_moves_the_frames(tmp_data_root, offset, frames, before_t0, outside):
+    """camera_time_offset_s is added to each measurement's stamp before it is put on the grid and
+    before the drops by time: +20 ms brings the reading at t0 into the first step, -20 ms moves it
+    before the odometry, -40 ms drops the three readings at 0.04 s; the odometry and the truth do not move. Via the registry too."""
+    from dslam.config import load_config
+    from dslam.data.registry import load_sequence
+    write_dataset(tmp_data_root)
+    plain = load_utias("utias/MRCLAM_Dataset7/Robot1")
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1", camera_time_offset_s=offset)
+    np.testing.assert_array_equal(np.nonzero(seq.steps.z_mask.any(1))[0], frames)
+    assert seq.report["measurements_at_or_before_t0_dropped"] == before_t0
+    assert seq.report["measurements_outside_odometry_dropped"] == outside
+    assert seq.meta["camera_time_offset_s"] == offset
+    np.testing.assert_array_equal(seq.steps.u, plain.steps.u)
+    np.testing.assert_array_equal(seq.truth.pose, plain.truth.pose)
+    np.testing.assert_array_equal(seq.steps.t, plain.steps.t)
+    cfg = load_config(None, ["data.spec=utias/MRCLAM_Dataset7/Robot1", f"data.camera_time_offset_s={offset}"])
+    np.testing.assert_array_equal(load_sequence(cfg.data.spec, cfg.data).steps.z, seq.steps.z)
+    with pytest.raises(DataError, match="camera_time_offset_s must be a finite"):
+        load_utias("utias/MRCLAM_Dataset7/Robot1", camera_time_offset_s=float("inf"))
+
+
+def test_camera_time_offset_is_utias_only():
+    from dslam.config import ConfigError, load_config
+    from dslam.config.schema import DataConfig
+    from dslam.data.registry import load_sequence
+    from dslam.experiments.run import load_data
+    for spec in ("carpark", "victoria_park/full"):
+        with pytest.raises(DataError, match=rf"data.camera_time_offset_s = -0.1 .* '{spec}'"):
+            load_sequence(spec, DataConfig(camera_time_offset_s=-0.1))
+    with pytest.raises(DataError, match="data.camera_time_offset_s = -0.1 .* 'sim'"):
+        load_data(load_config("configs/sim.yaml", ["data.camera_time_offset_s=-0.1"]), "sim")
+    with pytest.raises(ConfigError, match="data.camera_time_offset_s"):
+        load_config("configs/utias.yaml", ["data.camera_time_offset_s=1.5"])
+
+
 def test_dataset1_swap(tmp_data_root):
     write_dataset(tmp_data_root, ds="MRCLAM_Dataset1", robot=3)
     seq = load_utias("utias/MRCLAM_Dataset1/Robot3")

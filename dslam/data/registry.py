@@ -37,13 +37,24 @@ def _valid_forms() -> str:
     return ", ".join(repr(k) for k in KNOWN_SPECS)
 
 
-def check_carpark_only(spec: str, data_cfg: DataConfig) -> None:
-    """DataError if a car-park-only reading option that changes the data
-    (``data.laser_time_offset_s``) is set for another dataset (the simulator included)."""
-    if data_cfg.laser_time_offset_s != 0.0 and spec.strip().rstrip("/") != "carpark":
-        raise DataError(f"data.laser_time_offset_s = {data_cfg.laser_time_offset_s} shifts the car park's laser "
-                        f"time stamps; dataset {spec!r} has none to shift: set it to 0 (or drop it) for this "
-                        f"dataset")
+#: Reading options that only one kind of dataset has: key -> (predicate on the stripped spec, what it is).
+DATASET_ONLY = {
+    "laser_time_offset_s": (lambda s: s == "carpark", "shifts the car park's laser time stamps", "carpark"),
+    "camera_time_offset_s": (lambda s: s == "utias" or s.startswith("utias/"),
+                             "shifts a UTIAS robot's measurement time stamps", "utias/MRCLAM_DatasetK/RobotN"),
+}
+
+
+def check_dataset_only(spec: str, data_cfg: DataConfig) -> None:
+    """DataError if a reading option of one dataset that changes the data (:data:`DATASET_ONLY`:
+    ``data.laser_time_offset_s`` for the car park, ``data.camera_time_offset_s`` for UTIAS) is set
+    for another dataset (the simulator included)."""
+    s = spec.strip().rstrip("/")
+    for key, (applies, what, where) in DATASET_ONLY.items():
+        value = getattr(data_cfg, key)
+        if value != 0.0 and not applies(s):
+            raise DataError(f"data.{key} = {value} {what} (datasets {where}); dataset {spec!r} has none to "
+                            f"shift: set it to 0 (or drop it) for this dataset")
 
 
 def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
@@ -54,8 +65,8 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         spec: one of :data:`KNOWN_SPECS` (relative to the data root ``$DSLAM_DATA``).
         data_cfg: cut and extraction options (``max_time_s``; car park:
             ``initial_heading_deg``, ``heading_from_gps_s``, ``heading_method``, ``pole_radius_m``,
-            ``min_intensity``, ``laser_time_offset_s`` (DataError if nonzero for another dataset);
-            UTIAS: ``drop_repeats_s``). Default: ``DataConfig()``.
+            ``min_intensity``, ``laser_time_offset_s``; UTIAS: ``drop_repeats_s``,
+            ``camera_time_offset_s``; a time offset set for another dataset is a DataError). Default: ``DataConfig()``.
         sim_fn: optional callable producing the simulated sequence for ``"sim"``.
         sensor_cfg: optional :class:`~dslam.config.schema.SensorConfig`: the car park's beacon
             extraction keeps detections within its ``range_min_m`` .. ``range_max_m``
@@ -67,7 +78,7 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     """
     cfg = data_cfg if data_cfg is not None else DataConfig(spec=spec)
     s = spec.strip().rstrip("/")
-    check_carpark_only(spec, cfg)
+    check_dataset_only(spec, cfg)
     if s == "sim":
         if sim_fn is None:
             raise DataError("spec 'sim' is the built-in simulator: build it with dslam.data.sim (it needs the "
@@ -91,7 +102,8 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     if s.startswith("utias/") or s == "utias":
         from dslam.data.utias import load_utias, parse_spec
         parse_spec(s)
-        return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s)
+        return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s,
+                          camera_time_offset_s=cfg.camera_time_offset_s)
     raise DataError(f"unknown dataset spec {spec!r}; valid forms: {_valid_forms()} "
                     f"(K, N integers, e.g. 'utias/MRCLAM_Dataset1/Robot3')")
 

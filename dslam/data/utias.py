@@ -199,16 +199,22 @@ def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid
 
 
 def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[float] = None,
-               drop_repeats_s: Optional[float] = None) -> Sequence:
+               drop_repeats_s: Optional[float] = None, camera_time_offset_s: float = 0.0) -> Sequence:
     """Load one MRCLAM robot as a :class:`Sequence` (see the module docstring).
 
     ``max_time_s`` keeps grid times ``t - t_first <= max_time_s`` with ``t_first = 0``
     (the odometry's first row). ``drop_repeats_s``: drop rows that exactly repeat an
     earlier (barcode, range, bearing) within this many seconds (None: keep them).
+    ``camera_time_offset_s``: added to every measurement's time before it is rounded to the
+    odometry grid (and before the drops by time: at or before t0, outside the odometry, after
+    ``max_time_s``); 0 keeps the stamps as logged.
     """
     if drop_repeats_s is not None and not drop_repeats_s > 0:
         raise DataError(f"{spec}: drop_repeats_s must be > 0 seconds (or None to keep repeats), "
                         f"got {drop_repeats_s!r}")
+    if not np.isfinite(camera_time_offset_s):
+        raise DataError(f"{spec}: camera_time_offset_s must be a finite number of seconds, "
+                        f"got {camera_time_offset_s!r}")
     ds, robot = parse_spec(spec)
     folder = f"{DATASET}/{ds}"
     rn = f"Robot{robot}"
@@ -285,7 +291,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     if meas.shape[0]:
         paths.check_increasing(meas[:, 0], folder, rel_m, "time", row_name="row")
     mt = meas[:, 0]
-    mi = np.round(mt / GRID_DT).astype(np.int64)
+    mi = np.round((mt + float(camera_time_offset_s)) / GRID_DT).astype(np.int64)
     barcode = meas[:, 1].astype(np.int64)
     if np.any(meas[:, 1] != barcode):
         j = int(np.argmax(meas[:, 1] != barcode))
@@ -359,7 +365,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
         "files": [str(base / n) for n in ("Barcodes.dat", "Landmark_Groundtruth.dat", f"{rn}_Odometry.dat",
                                           rel_m, f"{rn}_Groundtruth.dat")],
         "barcode_to_subject": b2s, "landmark_std": lmk[:, 3:5].copy(),
-        "bearing_offset_deg": 0.0,
+        "bearing_offset_deg": 0.0, "camera_time_offset_s": float(camera_time_offset_s),
         "duplicates": "exact same-frame duplicates dropped; earlier repeats "
                       + ("kept" if drop_repeats_s is None else f"within {drop_repeats_s} s dropped"),
     }

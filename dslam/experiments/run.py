@@ -42,12 +42,12 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
     per step (:func:`~dslam.data.stream.set_max_obs`)."""
     import dataclasses
 
-    from dslam.data.registry import check_carpark_only, load_sequence, truncate_sequence
+    from dslam.data.registry import check_dataset_only, load_sequence, truncate_sequence
     from dslam.data.stream import gate_ranges, set_max_obs
     spec = spec or cfg.data.spec
     m = re.fullmatch(r"sim(?::(\d+))?", spec)
     if m:                                   # "sim" or "sim:SEED" (another simulator seed)
-        check_carpark_only(spec, cfg.data)  # (load_sequence checks the other datasets)
+        check_dataset_only(spec, cfg.data)  # (load_sequence checks the other datasets)
         from dslam.data.sim import simulate
         seq = simulate(cfg, seed=seed if m.group(1) is None else int(m.group(1)))
         seq.name = spec
