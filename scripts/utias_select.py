@@ -41,7 +41,7 @@ TEST = "utias/MRCLAM_Dataset1/Robot5"
 
 
 def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
-               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False, start=None) -> list:
+               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False, start=None, cam=0.0) -> list:
     """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
     ``net.hetero``, ``net.clip_inputs``) is always spelled out, so that a candidate does not change when CONFIG's
     own choice does (finished runs are reused only if their config is unchanged)."""
@@ -55,6 +55,7 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
     ov += ["train.carry_state=true"] if carry else []
     ov += [START[0] if start else "noise.init_std=[0.0, 0.0, 0.0]"]
     ov += [START[1] if start == "both" else "noise.pose_std=[0.0, 0.0, 0.0]"]
+    ov += [f"data.camera_time_offset_s={cam}"] if cam else []
     return ov + [f"net.hetero={str(hetero).lower()}", f"net.clip_inputs={str(clip).lower()}"]
 
 
@@ -72,6 +73,11 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
 #: the NEES profile's start-up spike is the start covariance's, and ``+start`` changed the pose noise too.
 #: The same rule, fixed before its first run (a second look at robot 4, so weaker evidence).
 START = ("noise.init_std=[0.01, 0.01, 0.5]", "noise.pose_std=[0.01, 0.01, 0.5]")
+#: ``+cam``: the measurement stamps shifted by this (``data.camera_time_offset_s``), the offset chosen on
+#: robots 1-3 by the rule of ``scripts/utias_latency_scan.py`` (results/utias_latency_scan.md: the lowest NIS
+#: of the untrained hand-tuned filter). Part of it may be the commanded velocities' lag, which that filter does
+#: not model and the learned one does.
+CAM_OFFSET_S = -0.25
 
 _BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
          "nll1": dict(nll=1.0)}
@@ -92,6 +98,8 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
     "nll0.05+fej+defer+hetero+clip": dict(nll=0.05, fej=True, defer=True, hetero=True, clip=True),
     "nll0.05+fej+defer+hetero+start": dict(nll=0.05, fej=True, defer=True, hetero=True, start="both"),
     "nll0.05+fej+defer+hetero+init": dict(nll=0.05, fej=True, defer=True, hetero=True, start="init"),
+    "nll0.05+fej+defer+hetero+init+cam": dict(nll=0.05, fej=True, defer=True, hetero=True, start="init",
+                                              cam=CAM_OFFSET_S),
 }
 #: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
 #: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),
@@ -302,6 +310,11 @@ def collect(out: Path, seeds, ok: dict, say=None) -> dict:
 #: candidate, the same rule picks the same one (tests/test_utias_select.py checks it on the committed runs).
 HONEST_RULE = ("nll0.05+fej+defer+hetero+start", "nll0.05+fej+defer+hetero+init")
 HONEST_ATE_FACTOR = 1.10
+#: Challengers of the selection (the rules above): their rule, fixed before they ran (in
+#: scripts/utias_latency_scan.py's docstring, before the scan), puts one in place of the selection if its mean
+#: robot-4 ATE is lower than the selection's and its mean robot-4 pose NEES is inside the bounds; never chosen
+#: by ATE alone.
+CHALLENGERS = ("nll0.05+fej+defer+hetero+init+cam",)
 
 
 def honest_override(done: dict, score: dict, best, n_seeds: int):
@@ -318,20 +331,35 @@ def honest_override(done: dict, score: dict, best, n_seeds: int):
     return best
 
 
+def challenge(done: dict, score: dict, best, n_seeds: int):
+    """The first of :data:`CHALLENGERS` (with all ``n_seeds`` runs) whose mean robot-4 ATE is below
+    ``best``'s and whose mean robot-4 pose NEES is inside the 95 % bounds; else ``best``."""
+    from dslam.metrics import chi2_bounds
+    lo, hi = chi2_bounds(3)
+    for n in CHALLENGERS:
+        if best is None or n not in score or len(done[n]) < n_seeds:
+            continue
+        nees = mean_std([v["r4"].get("nees_mean") for v in done[n].values()])[0]
+        if score[n] < score[best] and nees is not None and lo <= nees <= hi:
+            return n
+    return best
+
+
 def write_report(out: Path, results: dict, seeds, cmdline: str):
     from dslam.io import write_json, write_text
     done = {n: {s: v for s, v in runs.items() if v is not None} for n, runs in results.items()}
     score = {n: mean_std([v["r4"]["ate_rmse_m"] for v in runs.values()])[0] for n, runs in done.items() if runs}
     # the start candidates take part only through their own rule (HONEST_RULE), not by ATE alone
-    plain = [n for n in score if n not in HONEST_RULE]
+    plain = [n for n in score if n not in HONEST_RULE + CHALLENGERS]
     best = min(plain, key=lambda n: score[n]) if plain else None
     by_ate, best = best, honest_override(done, score, best, len(seeds))
+    by_rules, best = best, challenge(done, score, best, len(seeds))
     best_seed = None
     if best is not None:
         best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])
     from dslam.config.loader import config_to_dict
     write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
-                                           "lowest_robot4_ate": by_ate,
+                                           "lowest_robot4_ate": by_ate, "before_challengers": by_rules,
                                            "score_robot4_mean_ate": score, "runs": done,
                                            "candidates": {n: CANDIDATES[n] for n in results},
                                            # every reported run was made with its candidate's config (its
@@ -348,7 +376,9 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
              "shown for every run. The start candidates' rule, fixed before they ran: "
              f"{' / '.join(HONEST_RULE)} replaces that choice if its mean robot-4 ATE is at most "
              f"{HONEST_ATE_FACTOR:.2f} times the choice's and its mean robot-4 pose NEES is inside the 95 % "
-             f"bounds [{lo:.2f}, {hi:.2f}]. Mean ± std over the seeds. Runs this command did not make come from their "
+             f"bounds [{lo:.2f}, {hi:.2f}]. The challengers' rule, fixed before they ran: {' / '.join(CHALLENGERS)} "
+             "replaces the choice made so far if its mean robot-4 ATE is lower and its mean robot-4 pose NEES is "
+             f"inside those bounds. Mean ± std over the seeds. Runs this command did not make come from their "
              "run folders or from the earlier utias_select.json (made with the same config).", "",
              "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
              "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
@@ -372,8 +402,10 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
                                           f"{v['r5']['ate_aligned_rmse_m']:.3f} / {v['r5']['nees_mean']:.1f}"))
         lines.append(f"- {n}: " + "; ".join(cells))
     if best is not None:
-        why = "" if best == by_ate else (f" (the start candidates' rule, in place of {by_ate}: robot-4 ATE "
-                                         f"{score[best]:.3f} against {score[by_ate]:.3f} m)")
+        why = ("" if by_rules == by_ate else f" (the start candidates' rule, in place of {by_ate}: robot-4 ATE "
+               f"{score[by_rules]:.3f} against {score[by_ate]:.3f} m)")
+        why = why if best == by_rules else (f" (the challengers' rule, in place of {by_rules}{why}: robot-4 ATE "
+                                            f"{score[best]:.3f} against {score[by_rules]:.3f} m)")
         lines += ["", f"Selected: **{best}**, seed {best_seed} (`results/utias_select/{best}/seed{best_seed}/`){why}."]
     write_text(out / "utias_select.md", "\n".join(lines) + "\n")
     return best, best_seed
