@@ -1,7 +1,8 @@
 """UTIAS: the filter against the measurement time stamps, on the training robots only.
 
     DSLAM_DATA=../shared/datasets python scripts/utias_latency_scan.py
-        [--offsets -0.3 -0.25 -0.2 -0.15 -0.1 -0.05 0 0.05 0.1] [--out results/utias_latency_scan.md]
+        [--offsets -0.3 -0.25 -0.2 -0.15 -0.1 -0.05 0 0.05 0.1] [--robots 1 2 3]
+        [--out results/utias_latency_scan.md]
 
 A camera reading may be stamped after the image was taken (exposure, barcode decoding,
 transfer). ``data.camera_time_offset_s`` adds an offset to every measurement's stamp before it
@@ -43,7 +44,7 @@ def spec(robot: int) -> str:
     return f"utias/MRCLAM_Dataset1/Robot{robot}"
 
 
-def scan(offsets, log=print) -> list[dict]:
+def scan(offsets, robots=ROBOTS, log=print) -> list[dict]:
     """One row per (offset, model, robot): ``{"offset_s", "model", "robot", *KEYS}``."""
     from dslam.config import load_config
     from dslam.experiments.run import execute, load_data, summarize
@@ -52,7 +53,7 @@ def scan(offsets, log=print) -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         for off in offsets:
             sets = [f"data.camera_time_offset_s={off}", "output.plots=false"]
-            for r in ROBOTS:
+            for r in robots:
                 cfg = load_config(HAND_TUNED, sets + ["data.drop_repeats_s=2.0"])
                 seq = load_data(cfg, spec(r))
                 s = summarize(seq, *execute(cfg, seq))
@@ -101,11 +102,13 @@ def report(rows, cmd: str) -> list[str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_OFFSETS))
+    ap.add_argument("--robots", type=int, nargs="+", default=list(ROBOTS), choices=ROBOTS,
+                    help="Dataset1 training robots to run (the rule: all three)")
     ap.add_argument("--out", default="results/utias_latency_scan.md")
     args = ap.parse_args(argv)
     from dslam.io import command_line, write_report
     cmd = command_line("DSLAM_DATA=... python scripts/utias_latency_scan.py", argv)
-    rows = scan(args.offsets)
+    rows = scan(args.offsets, args.robots)
     lines = report(rows, cmd)
     write_report(args.out, lines, {"command": cmd, "chosen_offset_s": choose(rows), "rows": rows})
     print("\n".join(lines))

@@ -195,6 +195,35 @@ def test_the_start_candidates_rule_replaces_the_lowest_ate_only_within_10_percen
                 "lowest_robot4_ate"] == "nll0.05+fej+defer+hetero"
 
 
+def test_the_challengers_rule_replaces_the_selection_only_with_a_lower_ate_and_an_honest_nees(sel, tmp_path):
+    """CHALLENGERS: '+cam' takes the place of the selection made by the rules before it ('+init',
+    put there by the start candidates' rule) only if its mean robot-4 ATE is lower than '+init''s
+    AND its robot-4 NEES is inside the bounds; it is never the lowest-ATE candidate by itself, and
+    the report says which rule put what in place of what."""
+    def runs(ates, nees):
+        return {s: {"r4": dict(_run(a, 1.0)["r4"], nees_mean=e), "r5": _run(a, 1.0)["r5"]}
+                for s, (a, e) in enumerate(zip(ates, nees))}
+    old, init, cam = ("nll0.05+fej+defer+hetero", "nll0.05+fej+defer+hetero+init",
+                      "nll0.05+fej+defer+hetero+init+cam")
+    base = {old: runs([0.16, 0.15, 0.17], [70.0, 2.7, 7.8]), init: runs([0.17, 0.16, 0.18], [1.8] * 3)}
+    for ates, nees, want in (([0.169, 0.15, 0.18], [2.0] * 3, cam),    # 0.1663 < 0.17, NEES inside
+                             ([0.171, 0.16, 0.18], [2.0] * 3, init),   # 0.1703 > 0.17
+                             ([0.155] * 3, [2.0] * 3, cam),            # below the lowest ATE too
+                             ([0.10] * 3, [9.4] * 3, init),            # NEES outside: not chosen
+                             ([0.10] * 3, [0.2] * 3, init)):
+        best, seed = sel.write_report(tmp_path, dict(base, **{cam: runs(ates, nees)}), [0, 1, 2], "x")
+        assert best == want, (ates, nees)
+        md = (tmp_path / "utias_select.md").read_text()
+        js = json.loads((tmp_path / "utias_select.json").read_text())
+        assert js["lowest_robot4_ate"] == old and js["before_challengers"] == init
+        assert (f"the challengers' rule, in place of {init} (the start candidates' rule, in place of {old}" in md) \
+            == (want == cam)
+        assert seed == (ates.index(min(ates)) if want == cam else 1)
+    # with fewer than all the seeds, no challenger is taken
+    two = runs([0.10, 0.10], [2.0, 2.0])
+    assert sel.write_report(tmp_path, dict(base, **{cam: two}), [0, 1, 2], "x")[0] == init
+
+
 def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_one(sel, monkeypatch):
     """HONEST_RULE's comment says that the start candidates' rule, applied to every candidate of
     the committed selection (not only the two it was written for), picks the same one. Read from
@@ -209,11 +238,11 @@ def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_on
     runs = {n: [v for v in r.values() if v is not None] for n, r in d["runs"].items()}
     assert len(runs) >= 20 and all(len(rs) == 3 for rs in runs.values())
     ate = {n: float(np.mean([v["r4"]["ate_rmse_m"] for v in rs])) for n, rs in runs.items()}
-    lowest = min((n for n in ate if n not in sel.HONEST_RULE), key=ate.get)
+    lowest = min((n for n in ate if n not in sel.HONEST_RULE + sel.CHALLENGERS), key=ate.get)
     done = {n: dict(enumerate(rs)) for n, rs in runs.items()}
     meets = set()
-    for n in ate:
+    for n in (n for n in ate if n not in sel.CHALLENGERS):
         monkeypatch.setattr(sel, "HONEST_RULE", (n,))
         if n != lowest and sel.honest_override(done, ate, lowest, 3) == n:   # `lowest` itself when n fails
             meets.add(n)
-    assert meets == {"nll0.05+fej+defer+hetero+init"} and d["selected"] in meets
+    assert meets == {"nll0.05+fej+defer+hetero+init"} and d.get("before_challengers", d["selected"]) in meets
