@@ -345,6 +345,26 @@ def challenge(done: dict, score: dict, best, n_seeds: int):
     return best
 
 
+def proxy_correlation(done: dict, n_seeds: int):
+    """Spearman rank correlations of robot 4's ATE with robot 5's: of the candidates' means (those
+    with all ``n_seeds`` runs; robot-5 unaligned and aligned ATE) and of every run; None with fewer
+    than 3 such candidates."""
+    from scipy.stats import spearmanr
+
+    def spearman(a, b):   # None where a side is constant (undefined)
+        return None if np.ptp(a) == 0 or np.ptp(b) == 0 else float(spearmanr(a, b)[0])
+    full = [runs for runs in done.values() if len(runs) == n_seeds]
+    if len(full) < 3:
+        return None
+    m = lambda runs, r, k: float(np.mean([v[r][k] for v in runs.values()]))  # noqa: E731
+    r4 = [m(runs, "r4", "ate_rmse_m") for runs in full]
+    per_run = [(v["r4"]["ate_rmse_m"], v["r5"]["ate_rmse_m"]) for runs in full for v in runs.values()]
+    return {"candidates": len(full), "runs": len(per_run),
+            "ate": spearman(r4, [m(runs, "r5", "ate_rmse_m") for runs in full]),
+            "aligned": spearman(r4, [m(runs, "r5", "ate_aligned_rmse_m") for runs in full]),
+            "per_run": spearman(*map(np.asarray, zip(*per_run)))}
+
+
 def write_report(out: Path, results: dict, seeds, cmdline: str):
     from dslam.io import write_json, write_text
     done = {n: {s: v for s, v in runs.items() if v is not None} for n, runs in results.items()}
@@ -360,6 +380,7 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
     from dslam.config.loader import config_to_dict
     write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
                                            "lowest_robot4_ate": by_ate, "before_challengers": by_rules,
+                                           "robot4_robot5_rank_correlation": proxy_correlation(done, len(seeds)),
                                            "score_robot4_mean_ate": score, "runs": done,
                                            "candidates": {n: CANDIDATES[n] for n in results},
                                            # every reported run was made with its candidate's config (its
@@ -401,6 +422,14 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
                                           f"{v['r4']['ate_rmse_m']:.3f} / {v['r5']['ate_rmse_m']:.3f} / "
                                           f"{v['r5']['ate_aligned_rmse_m']:.3f} / {v['r5']['nees_mean']:.1f}"))
         lines.append(f"- {n}: " + "; ".join(cells))
+    rho = proxy_correlation(done, len(seeds))
+    if rho is not None:
+        g = lambda x: "undefined (a constant side)" if x is None else f"{x:+.2f}"  # noqa: E731
+        lines += ["", f"How well robot 4 stands for robot 5: over the {rho['candidates']} candidates with all their "
+                      f"runs, the rank correlation (Spearman) of the mean robot-4 ATE with the mean robot-5 ATE is "
+                      f"{g(rho['ate'])} (with the robot-5 aligned ATE {g(rho['aligned'])}); over the "
+                      f"{rho['runs']} runs, robot 4 against robot 5 per run, {g(rho['per_run'])}. 1 would be a "
+                      "perfect stand-in, 0 none."]
     if best is not None:
         why = ("" if by_rules == by_ate else f" (the start candidates' rule, in place of {by_ate}: robot-4 ATE "
                f"{score[by_rules]:.3f} against {score[by_ate]:.3f} m)")

@@ -246,3 +246,26 @@ def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_on
         if n != lowest and sel.honest_override(done, ate, lowest, 3) == n:   # `lowest` itself when n fails
             meets.add(n)
     assert meets == {"nll0.05+fej+defer+hetero+init"} and d.get("before_challengers", d["selected"]) in meets
+
+
+def test_the_report_says_how_well_robot_4_stands_for_robot_5(sel, tmp_path):
+    """proxy_correlation: robot 5 ordered as robot 4 gives +1, reversed -1 (per candidate and per
+    run); a candidate without all its seeds is left out; fewer than 3 candidates give none."""
+    names = ["nll0.05", "nll0.5", "nll1", "no_range_bearing"]
+    same = {n: {s: _run(0.1 * (i + 1) + 0.01 * s, 1.0 + i + 0.1 * s) for s in range(3)} for i, n in enumerate(names)}
+    rev = {n: {s: _run(0.1 * (i + 1) + 0.01 * s, 9.0 - i - 0.1 * s) for s in range(3)} for i, n in enumerate(names)}
+    assert sel.proxy_correlation(same, 3) == {"candidates": 4, "runs": 12, "ate": 1.0, "aligned": 1.0,
+                                              "per_run": 1.0}
+    r = sel.proxy_correlation(rev, 3)
+    assert r["ate"] == r["aligned"] == r["per_run"] == -1.0
+    part = dict(same, nll1={0: same["nll1"][0]})
+    assert sel.proxy_correlation(part, 3)["candidates"] == 3
+    assert sel.proxy_correlation({n: same[n] for n in names[:2]}, 3) is None
+    flat = {n: {s: _run(0.2, 1.0 + i) for s in range(3)} for i, n in enumerate(names)}   # robot 4 all alike
+    assert sel.proxy_correlation(flat, 3) == {"candidates": 4, "runs": 12, "ate": None, "aligned": None,
+                                              "per_run": None}
+    sel.write_report(tmp_path, same, [0, 1, 2], "x")
+    md = (tmp_path / "utias_select.md").read_text()
+    assert "over the 4 candidates with all their runs, the rank correlation (Spearman) of the mean robot-4 ATE " \
+           "with the mean robot-5 ATE is +1.00" in md
+    assert json.loads((tmp_path / "utias_select.json").read_text())["robot4_robot5_rank_correlation"]["ate"] == 1.0
