@@ -1,12 +1,12 @@
 """UTIAS: the filter against the measurement time stamps, on the training robots only.
 
     DSLAM_DATA=../shared/datasets python scripts/utias_latency_scan.py
-        [--offsets -0.3 -0.25 -0.2 -0.15 -0.1 -0.05 0 0.05 0.1] [--robots 1 2 3]
+        [--offsets -0.32 -0.28 ... 0.08] [--robots 1 2 3]
         [--out results/utias_latency_scan.md]
 
 A camera reading may be stamped after the image was taken (exposure, barcode decoding,
-transfer). ``data.camera_time_offset_s`` adds an offset to every measurement's stamp before it
-is put on the 0.02 s odometry grid. This is a hypothesis: the dataset documents no latency.
+transfer). ``data.camera_time_offset_s`` moves every measurement by a whole number of steps of
+the 0.02 s odometry grid. This is a hypothesis: the dataset documents no latency.
 
 For each offset, Dataset1 robots 1-3 (the training robots; robots 4 and 5 are not read) are run
 by (a) the untrained hand-tuned ``configs/utias.yaml``, reading the data as the learned config
@@ -23,6 +23,19 @@ and its mean robot-4 pose NEES is inside the 95 % bounds; its seed is the one wi
 robot-4 ATE; its checkpoint is committed whatever robot 5 gives.
 One look before the rule: the committed model's NIS on robots 1-3 was lower at -0.1 s than at 0
 (0.712 against 0.790), from a one-off script of an earlier session.
+
+The NIS is the 2-dof value (a consistent filter averages 2). With the noise fixed, a lower mean
+means smaller innovations, i.e. readings that fit the predicted pose better; it does not mean a
+more consistent filter (1.83 at 0 is nearer 2).
+
+History. The first scan's grid (-300 to +100 ms in 50 ms steps) had half steps of the grid
+(-250, -150, -50, +50 ms), and the loader then added the offset before rounding: the stamps
+below 1000 s sit on the grid, so those offsets put each reading on one or the other neighbouring
+step (-250 ms: robot 1, 3194 readings 13 steps back and 2529 12 steps). Its rule chose -250 ms
+(NIS 1.334, against 1.343 at -300 ms); the candidate lost on robot 4 (0.199 against 0.165 m;
+robot 5, shown and not used, 0.514 m). Found by a second reader; the loader now refuses a fraction
+of a step, and this grid (-320 to +80 ms in 40 ms steps, every point whole steps) is the re-run,
+the rule unchanged: a second look, so weaker evidence.
 """
 
 from __future__ import annotations
@@ -34,7 +47,7 @@ import tempfile
 import numpy as np
 
 ROBOTS = (1, 2, 3)
-DEFAULT_OFFSETS = (-0.3, -0.25, -0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1)
+DEFAULT_OFFSETS = (-0.32, -0.28, -0.24, -0.2, -0.16, -0.12, -0.08, -0.04, 0.0, 0.04, 0.08)
 HAND_TUNED = "configs/utias.yaml"
 LEARNED = ("configs/utias_learned.yaml", "results/utias_learned/checkpoint.eqx")
 KEYS = ("nis_mean", "obs_update", "ate_rmse_m", "ate_aligned_rmse_m")
@@ -83,10 +96,15 @@ def report(rows, cmd: str) -> list[str]:
              f"Command: `{cmd}`. Dataset1 robots 1-3 (the training robots) with each `data.camera_time_offset_s`: "
              f"the untrained `{HAND_TUNED}` (with `data.drop_repeats_s` 2 s) and the committed learned model "
              "(trained at offset 0). Means over the three robots. The rule (in the script): the lowest hand-tuned "
-             "NIS chooses the offset that the UTIAS selection tries; the ATE columns are not used.", "",
+             "NIS chooses the offset that the UTIAS selection tries; the ATE columns are not used. The NIS is "
+             "2-dof (a consistent filter averages 2): with the noise fixed, lower means readings that fit the "
+             "predicted pose better, not a more consistent filter. Every offset is a whole number of 0.02 s steps; "
+             "an earlier grid with half steps is in the script's history.", "",
              f"Chosen: **{1000 * best:+g} ms** (hand-tuned NIS {mean_over_robots(rows, best, 'hand-tuned', 'nis_mean'):.3f}"
              f" against {mean_over_robots(rows, 0.0, 'hand-tuned', 'nis_mean'):.3f} at 0)."
-             if any(r["offset_s"] == 0.0 for r in rows) else f"Chosen: **{1000 * best:+g} ms**.", "",
+             if any(r["offset_s"] == 0.0 for r in rows) and best != 0.0 else
+             "Chosen: **0 ms**: the stamps as logged; nothing to try." if best == 0.0 else
+             f"Chosen: **{1000 * best:+g} ms**.", "",
              "| offset [ms] | hand-tuned NIS | hand-tuned updates | hand-tuned ATE [m] | learned NIS | learned updates "
              "| learned ATE [m] | learned ATE aligned [m] |", "|---|---|---|---|---|---|---|---|"]
     for off in sorted({r["offset_s"] for r in rows}):

@@ -140,6 +140,22 @@ def test_camera_time_offset_moves_the_frames(tmp_data_root, offset, frames, befo
         load_utias("utias/MRCLAM_Dataset7/Robot1", camera_time_offset_s=float("inf"))
 
 
+def test_camera_time_offset_is_whole_grid_steps(tmp_data_root):
+    """A fraction of a 0.02 s step is refused, naming the field and two multiples to use (half a
+    step would round on-grid stamps either way); a multiple moves every reading by whole steps,
+    the off-grid 0.0401 s reading with the rest, and works with max_time_s."""
+    write_dataset(tmp_data_root)
+    for bad, hint in ((-0.25, r"-0\.24 or -0\.26"), (0.01, r"0\.00 or 0\.02"), (-0.013, r"-0\.02 or 0\.00")):
+        with pytest.raises(DataError, match=rf"data.camera_time_offset_s = {bad} is not a whole number of odometry "
+                                            rf"grid steps .* \(e.g. {hint}\)"):
+            load_utias("utias/MRCLAM_Dataset7/Robot1", camera_time_offset_s=bad)
+    seq = load_utias("utias/MRCLAM_Dataset7/Robot1", camera_time_offset_s=-0.06 + 1e-12)
+    np.testing.assert_array_equal(np.nonzero(seq.steps.z_mask.any(1))[0], [1, 21, 46])
+    cut = load_utias("utias/MRCLAM_Dataset7/Robot1", camera_time_offset_s=0.2, max_time_s=0.5)
+    np.testing.assert_array_equal(np.nonzero(cut.steps.z_mask.any(1))[0], [9, 11, 14])   # 0.5 s + 0.2: cut
+    assert cut.report["measurements_after_max_time"] == 2
+
+
 def test_camera_time_offset_is_utias_only():
     from dslam.config import ConfigError, load_config
     from dslam.config.schema import DataConfig

@@ -44,9 +44,9 @@ class DataConfig:
                                         "whose stamps lag (or lead) the odometry and GPS clocks; negative = a "
                                         "scan taken before its stamp (0 = the stamps as logged)")
     camera_time_offset_s: float = _f(0.0, range=(-1.0, 1.0),
-                                     doc="UTIAS: added to every measurement's time stamp before it is put on "
-                                         "the 0.02 s odometry grid, for camera readings stamped after they were "
-                                         "taken (negative) or before; 0 = the stamps as logged")
+                                     doc="UTIAS: moves every measurement by this many seconds on the 0.02 s "
+                                         "odometry grid (a multiple of 0.02 s), for camera readings stamped after "
+                                         "they were taken (negative) or before; 0 = the stamps as logged")
     drop_repeats_s: Optional[float] = _f(None, positive=True,
                                          doc="UTIAS: drop a measurement that exactly repeats an earlier (barcode, "
                                              "range, bearing) of the same robot within this many seconds (a stale "

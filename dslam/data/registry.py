@@ -37,7 +37,8 @@ def _valid_forms() -> str:
     return ", ".join(repr(k) for k in KNOWN_SPECS)
 
 
-#: Reading options that only one kind of dataset has: key -> (predicate on the stripped spec, what it is).
+#: Reading options that only one kind of dataset has: key -> (predicate on the stripped spec, what the option
+#: does, the specs it is for).
 DATASET_ONLY = {
     "laser_time_offset_s": (lambda s: s == "carpark", "shifts the car park's laser time stamps", "carpark"),
     "camera_time_offset_s": (lambda s: s == "utias" or s.startswith("utias/"),

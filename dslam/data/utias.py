@@ -205,16 +205,22 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     ``max_time_s`` keeps grid times ``t - t_first <= max_time_s`` with ``t_first = 0``
     (the odometry's first row). ``drop_repeats_s``: drop rows that exactly repeat an
     earlier (barcode, range, bearing) within this many seconds (None: keep them).
-    ``camera_time_offset_s``: added to every measurement's time before it is rounded to the
-    odometry grid (and before the drops by time: at or before t0, outside the odometry, after
-    ``max_time_s``); 0 keeps the stamps as logged.
+    ``camera_time_offset_s``: a whole number of grid steps (DataError otherwise) that moves every
+    measurement from the step it is put in as logged, before the drops by time (at or before t0,
+    outside the odometry, after ``max_time_s``); 0 keeps the stamps as logged.
     """
     if drop_repeats_s is not None and not drop_repeats_s > 0:
         raise DataError(f"{spec}: drop_repeats_s must be > 0 seconds (or None to keep repeats), "
                         f"got {drop_repeats_s!r}")
     if not np.isfinite(camera_time_offset_s):
-        raise DataError(f"{spec}: camera_time_offset_s must be a finite number of seconds, "
+        raise DataError(f"{spec}: data.camera_time_offset_s must be a finite number of seconds, "
                         f"got {camera_time_offset_s!r}")
+    shift = int(np.round(camera_time_offset_s / GRID_DT))
+    if abs(camera_time_offset_s / GRID_DT - shift) > 1e-6:
+        raise DataError(f"{spec}: data.camera_time_offset_s = {camera_time_offset_s} is not a whole number of "
+                        f"odometry grid steps ({GRID_DT} s): the stamps sit on that grid, so a fraction of a step "
+                        f"would round some readings one way and some the other; use a multiple of {GRID_DT} s "
+                        f"(e.g. {shift * GRID_DT:.2f} or {(shift + np.sign(camera_time_offset_s / GRID_DT - shift)) * GRID_DT:.2f})")
     ds, robot = parse_spec(spec)
     folder = f"{DATASET}/{ds}"
     rn = f"Robot{robot}"
@@ -291,7 +297,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     if meas.shape[0]:
         paths.check_increasing(meas[:, 0], folder, rel_m, "time", row_name="row")
     mt = meas[:, 0]
-    mi = np.round((mt + float(camera_time_offset_s)) / GRID_DT).astype(np.int64)
+    mi = np.round(mt / GRID_DT).astype(np.int64) + shift   # the offset moves each reading by whole steps
     barcode = meas[:, 1].astype(np.int64)
     if np.any(meas[:, 1] != barcode):
         j = int(np.argmax(meas[:, 1] != barcode))
