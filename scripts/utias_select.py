@@ -76,8 +76,11 @@ START = ("noise.init_std=[0.01, 0.01, 0.5]", "noise.pose_std=[0.01, 0.01, 0.5]")
 #: ``+cam``: the measurement stamps shifted by this (``data.camera_time_offset_s``), the offset chosen on
 #: robots 1-3 by the rule of ``scripts/utias_latency_scan.py`` (results/utias_latency_scan.md: the lowest NIS
 #: of the untrained hand-tuned filter). Part of it may be the commanded velocities' lag, which that filter does
-#: not model and the learned one does.
-CAM_OFFSET_S = -0.25
+#: not model and the learned one does. The first scan chose -0.25 s, half a grid step that put each reading
+#: 12 or 13 steps back (the loader now refuses it); that candidate lost on robot 4 (0.195 / 0.231 / 0.171 m,
+#: mean 0.199 against 0.165 m; robot 5, shown and not used, 0.514 +- 0.049 m). Its runs are in git history
+#: (results/utias_select.json before this value); the re-run scan, whole steps only, chose -0.28 s.
+CAM_OFFSET_S = -0.28
 
 _BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
          "nll1": dict(nll=1.0)}
