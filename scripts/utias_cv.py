@@ -43,6 +43,8 @@ DATASET = "utias/MRCLAM_Dataset1"
 ROBOTS = (1, 2, 3, 4, 5)
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "nees_mean", "nees_inside")
 COMMITTED_R5 = "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"
+#: What each fold sets itself (a variant's --set may not).
+FOLD_KEYS = ("train.train_data", "train.val_data", "train.seed")
 
 
 def _select():
@@ -95,12 +97,17 @@ def report(results: dict, baseline: dict, committed: dict, seeds, cmd: str, extr
     hand-tuned run's, the mean over folds, and the fold-5 check against the committed run
     (``committed`` None: no check). A variant (``extra``, its ``--set`` overrides) is shown beside
     ``recipe``, the recipe's committed folds ((fold, seed) -> numbers, as ``results``)."""
-    variant = (f"A variant of the recipe: `{' '.join(extra)}` on top of it, every fold; beside each, the recipe's "
-               "own fold (`results/utias_cv.md`, the same seed). ") if extra else ""
+    if extra:
+        head = (f"A variant of the recipe: `{CONFIG}` with `{' '.join(extra)}` on top, but for the robots (and "
+                "`train.seed`); beside each fold, the recipe's own (`utias_cv.md` beside this file, the same seed). "
+                "Fold *t* tests on robot *t*, early-stops on robot *t*-1 (5 for *t* = 1) and trains on the other "
+                "three; fold 5 is not the config here. A variant is a study: it cannot adopt anything, and one "
+                "run after its candidate's robot-5 numbers were seen is no test of it on robot 5. ")
+    else:
+        head = (f"`{CONFIG}` unchanged but for the robots (and `train.seed`): fold *t* tests on robot *t*, "
+                "early-stops on robot *t*-1 (5 for *t* = 1) and trains on the other three. Fold 5 is the config. ")
     lines = ["# UTIAS Dataset1: the learned recipe" + (" (a variant)" if extra else "")
-             + " with each robot as the test robot", "", f"Command: `{cmd}`.", "", variant +
-             f"`{CONFIG}` unchanged but for the robots (and `train.seed`): fold *t* tests on robot *t*, "
-             "early-stops on robot *t*-1 (5 for *t* = 1) and trains on the other three. Fold 5 is the config. "
+             + " with each robot as the test robot", "", f"Command: `{cmd}`.", "", head +
              "Caveat: the recipe was chosen with robots 1-3 training and robot 4 selecting, so in folds 1-4 the "
              "test robot took part in choosing it; fold 5 is the least contaminated, not clean (robot 5's "
              "failures led to the deferred initialisation, and its numbers were shown beside every "
@@ -170,22 +177,27 @@ def main(argv=None) -> int:
     if bool(args.extra) != bool(args.tag) or (args.tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", args.tag)):
         ap.error("--set and --tag go together (a variant needs a name of letters, digits, '_', '.', '-')")
     extra = tuple(args.extra)
+    fold_keys = [o for o in extra if o.split("=", 1)[0].strip() in FOLD_KEYS]
+    if fold_keys:
+        ap.error(f"--set {fold_keys[0]}: the folds set {', '.join(FOLD_KEYS)} themselves; a variant may not")
     from dslam.config import load_config
     from dslam.io import command_line, write_report
     out = Path(args.out)
     for rel, how in (("utias_baseline.json", "python scripts/utias_baseline.py"),
-                     (COMMITTED_R5, "the committed evaluation (see the README)")):
+                     (COMMITTED_R5, "the committed evaluation (see the README)"))[:1 if extra else 2]:
         if not (out / rel).is_file():
             raise SystemExit(f"utias_cv: {out / rel} not found ({how} writes it)")
     baseline = json.loads((out / "utias_baseline.json").read_text())
-    committed = {"seed": load_config(CONFIG).train.seed, "summary": json.loads((out / COMMITTED_R5).read_text())}
-    seeds = args.seeds or [committed["seed"]]
+    seed = load_config(CONFIG).train.seed
+    committed = None if extra else {"seed": seed, "summary": json.loads((out / COMMITTED_R5).read_text())}
+    seeds = args.seeds or [seed]
     load_config(CONFIG, list(extra))                  # a bad --set fails here, not in every run
     name = "utias_cv" + (f"_{args.tag}" if extra else "")
     recipe = None
     if extra:
-        committed = None
         js = out / "utias_cv.json"
+        if not js.is_file():
+            log(f"note: {js} not found (python scripts/utias_cv.py writes it): no recipe fold beside the variant's")
         recipe = ({(int(t), int(s)): r for t, by in json.loads(js.read_text())["folds"].items() for s, r in by.items()
                    if r is not None} if js.is_file() else {})
     sel = _select()

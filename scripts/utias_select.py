@@ -6,8 +6,9 @@
 Every candidate is ``configs/utias_learned.yaml`` plus a few ``--set`` overrides
 (:data:`CANDIDATES`). Each (candidate, seed) is trained on Dataset1 robots 1-3 (robot 4
 early-stops, as in the config) and evaluated on robot 4 and robot 5 with ``dslam eval``.
-The candidate with the lowest mean robot-4 ATE is selected, and within it the seed with
-the lowest robot-4 ATE; robot 5 plays no part in either choice. Robot 5 is reported for
+The candidate with the lowest mean robot-4 ATE is selected (the start candidates, HONEST_RULE,
+and the challengers, CHALLENGERS, take part only through their own rules, fixed before they
+ran), and within it the seed with the lowest robot-4 ATE; robot 5 plays no part in any choice. Robot 5 is reported for
 every run, so the spread over seeds is visible next to the selected run.
 
 Each run is a ``dslam`` subprocess pinned to its own CPU, under a timeout (long UTIAS
@@ -320,32 +321,31 @@ HONEST_ATE_FACTOR = 1.10
 CHALLENGERS = ("nll0.05+fej+defer+hetero+init+cam",)
 
 
-def honest_override(done: dict, score: dict, best, n_seeds: int):
-    """The candidate that :data:`HONEST_RULE` puts in place of ``best``, the lowest-ATE candidate
-    outside the rule (``best`` itself if none); a rule candidate needs all ``n_seeds`` runs."""
+def _first_meeting(names, done: dict, score: dict, best, n_seeds: int, ate_ok):
+    """The first of ``names`` with all ``n_seeds`` runs whose mean robot-4 ATE passes
+    ``ate_ok(its, best's)`` and whose mean robot-4 pose NEES is inside the 95 % bounds of one
+    step's 3-dof NEES; else ``best``."""
     from dslam.metrics import chi2_bounds
     lo, hi = chi2_bounds(3)
-    for n in HONEST_RULE:
+    for n in names:
         if best is None or n not in score or len(done[n]) < n_seeds:
             continue
         nees = mean_std([v["r4"].get("nees_mean") for v in done[n].values()])[0]
-        if score[n] <= HONEST_ATE_FACTOR * score[best] and nees is not None and lo <= nees <= hi:
+        if ate_ok(score[n], score[best]) and nees is not None and lo <= nees <= hi:
             return n
     return best
+
+
+def honest_override(done: dict, score: dict, best, n_seeds: int):
+    """The candidate that :data:`HONEST_RULE` puts in place of ``best``, the lowest-ATE candidate
+    outside the rule (``best`` itself if none): within HONEST_ATE_FACTOR of its ATE."""
+    return _first_meeting(HONEST_RULE, done, score, best, n_seeds, lambda a, b: a <= HONEST_ATE_FACTOR * b)
 
 
 def challenge(done: dict, score: dict, best, n_seeds: int):
-    """The first of :data:`CHALLENGERS` (with all ``n_seeds`` runs) whose mean robot-4 ATE is below
-    ``best``'s and whose mean robot-4 pose NEES is inside the 95 % bounds; else ``best``."""
-    from dslam.metrics import chi2_bounds
-    lo, hi = chi2_bounds(3)
-    for n in CHALLENGERS:
-        if best is None or n not in score or len(done[n]) < n_seeds:
-            continue
-        nees = mean_std([v["r4"].get("nees_mean") for v in done[n].values()])[0]
-        if score[n] < score[best] and nees is not None and lo <= nees <= hi:
-            return n
-    return best
+    """The first of :data:`CHALLENGERS` that puts itself in place of ``best`` (the selection made by
+    the rules before): a lower mean robot-4 ATE than ``best``'s; else ``best``."""
+    return _first_meeting(CHALLENGERS, done, score, best, n_seeds, lambda a, b: a < b)
 
 
 def proxy_correlation(done: dict, n_seeds: int):
@@ -377,13 +377,14 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
     best = min(plain, key=lambda n: score[n]) if plain else None
     by_ate, best = best, honest_override(done, score, best, len(seeds))
     by_rules, best = best, challenge(done, score, best, len(seeds))
+    rho = proxy_correlation(done, len(seeds))
     best_seed = None
     if best is not None:
         best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])
     from dslam.config.loader import config_to_dict
     write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
                                            "lowest_robot4_ate": by_ate, "before_challengers": by_rules,
-                                           "robot4_robot5_rank_correlation": proxy_correlation(done, len(seeds)),
+                                           "robot4_robot5_rank_correlation": rho,
                                            "score_robot4_mean_ate": score, "runs": done,
                                            "candidates": {n: CANDIDATES[n] for n in results},
                                            # every reported run was made with its candidate's config (its
@@ -425,7 +426,6 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
                                           f"{v['r4']['ate_rmse_m']:.3f} / {v['r5']['ate_rmse_m']:.3f} / "
                                           f"{v['r5']['ate_aligned_rmse_m']:.3f} / {v['r5']['nees_mean']:.1f}"))
         lines.append(f"- {n}: " + "; ".join(cells))
-    rho = proxy_correlation(done, len(seeds))
     if rho is not None:
         g = lambda x: "undefined (a constant side)" if x is None else f"{x:+.2f}"  # noqa: E731
         lines += ["", f"How well robot 4 stands for robot 5: over the {rho['candidates']} candidates with all their "

@@ -64,12 +64,12 @@ def test_run_pool_returns_results_in_job_order_and_logs_each_job(cv):
 
 
 def test_a_variant_runs_every_fold_with_its_overrides_and_is_shown_beside_the_recipe(cv):
-    extra = ("data.camera_time_offset_s=-0.25",)
+    extra = ("data.camera_time_offset_s=-0.28",)
     ov = cv.overrides(5, 1, extra)
     assert ov[-1] == "output.plots=false" and ov[:-1] == cv.overrides(5, 1)[:-1] + list(extra)
-    assert load_config(cv.CONFIG, ov).data.camera_time_offset_s == -0.25
+    assert load_config(cv.CONFIG, ov).data.camera_time_offset_s == -0.28
     cmds = cv.commands(2, 1, cv.Path("x"), extra)
-    assert all("data.camera_time_offset_s=-0.25" in c for c in cmds)
+    assert all("data.camera_time_offset_s=-0.28" in c for c in cmds)
     r = {"ate_rmse_m": 0.4, "ate_aligned_rmse_m": 0.2, "landmark_rmse_m": 0.3, "landmarks_matched": 15,
          "nees_mean": 3.0, "nees_inside": True}
     baseline = {"robots": {str(t): {"ate_rmse_m": 0.8} for t in cv.ROBOTS}}
@@ -77,19 +77,24 @@ def test_a_variant_runs_every_fold_with_its_overrides_and_is_shown_beside_the_re
     recipe = {(t, 1): dict(r, ate_rmse_m=0.6, ate_aligned_rmse_m=0.25, nees_mean=7.0) for t in (1, 2, 3, 4)}
     lines, data = cv.report(results, baseline, None, [1], "cmd", extra, recipe)
     text = "\n".join(lines)
-    assert "(a variant)" in text and "`data.camera_time_offset_s=-0.25` on top of it" in text
+    assert "(a variant)" in text and "with `data.camera_time_offset_s=-0.28` on top" in text
+    assert "fold 5 is not the config here" in text and "Fold 5 is the config." not in text
     assert "| 1 | 5 | 2, 3, 4 | 1 | 0.500 | 0.200 | 0.800 | -38 % | 0.300 | 15/15 | 3.0 (yes) | 0.600 / 0.250 | 7.0 |" \
         in text
     assert any(line.startswith("| 5 | 4 |") and line.endswith(" – | – |") for line in lines)   # no recipe fold 5
     assert "lower ATE in 1 of 4; mean 0.650 m against 0.600 m" in text      # 0.5 < 0.6 only
     assert data["check"] is None and data["overrides"] == list(extra) and "the same run" not in text
     # the recipe's own report has none of it
-    assert "recipe ATE" not in "\n".join(cv.report(results, baseline, None, [1], "cmd")[0])
+    plain = "\n".join(cv.report(results, baseline, None, [1], "cmd")[0])
+    assert "recipe ATE" not in plain and "Fold 5 is the config." in plain
 
 
-@pytest.mark.parametrize("argv", [["--set", "data.camera_time_offset_s=-0.25"], ["--tag", "cam"],
-                                  ["--set", "data.camera_time_offset_s=-0.25", "--tag", "a/b"]])
-def test_set_and_tag_go_together(cv, argv, capsys):
+@pytest.mark.parametrize("argv, says", [
+    (["--set", "data.camera_time_offset_s=-0.28"], "--set and --tag go together"),
+    (["--tag", "cam"], "--set and --tag go together"),
+    (["--set", "data.camera_time_offset_s=-0.28", "--tag", "a/b"], "--set and --tag go together"),
+    (["--set", "train.val_data=[utias/MRCLAM_Dataset1/Robot5]", "--tag", "v"], "the folds set train.train_data")])
+def test_a_variant_needs_a_name_and_may_not_move_the_folds(cv, argv, says, capsys):
     with pytest.raises(SystemExit):
         cv.main(argv)
-    assert "--set and --tag go together" in capsys.readouterr().err
+    assert says in capsys.readouterr().err

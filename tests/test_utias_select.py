@@ -241,7 +241,7 @@ def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_on
     lowest = min((n for n in ate if n not in sel.HONEST_RULE + sel.CHALLENGERS), key=ate.get)
     done = {n: dict(enumerate(rs)) for n, rs in runs.items()}
     meets = set()
-    for n in (n for n in ate if n not in sel.CHALLENGERS):
+    for n in ate:
         monkeypatch.setattr(sel, "HONEST_RULE", (n,))
         if n != lowest and sel.honest_override(done, ate, lowest, 3) == n:   # `lowest` itself when n fails
             meets.add(n)
