@@ -17,9 +17,9 @@
 # weight 0.05, whole-run validation); then, by a rule fixed before they ran, the start candidate
 # '+init' in its place (robot-4 ATE 0.165 against 0.158 m, within 10 %, and robot-4 NEES 1.82
 # against 26.8, inside the bounds); then the seed with the lowest robot-4 ATE (seed 1).
-# Robot 5 played no part in the choice. A challenger written later, the camera stamps shifted by -0.25 s
+# Robot 5 played no part in the choice. A challenger written later, the camera stamps read 0.28 s earlier
 # (data.camera_time_offset_s, chosen on robots 1-3 by scripts/utias_latency_scan.py), lost on robot 4
-# (0.199 against 0.165 m) and is not adopted.
+# (0.205 against 0.165 m) and is not adopted.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
 #       --checkpoint results/utias_learned/checkpoint.eqx --data utias/MRCLAM_Dataset1/Robot5
