@@ -164,6 +164,29 @@ def _verdict(t: dict) -> str:
             f"{p['met']} of {p['of']} groups")
 
 
+def utias_note(sel: dict) -> str:
+    """The line that reads the UTIAS rows with the selection (``results/utias_select.json``): how
+    well robot 4 stands for robot 5, and each candidate that robot 4 did not choose but whose
+    robot-5 ATE would meet the target (mean over its seeds), which is not counted."""
+    def mean(runs, r, k):
+        return sum(v[r][k] for v in runs.values()) / len(runs)
+    rho = sel.get("robot4_robot5_rank_correlation")
+    out = ["Read the UTIAS rows with the selection (`results/utias_select.md`): robot 4 chooses, robot 5 only "
+           "tests"]
+    if rho and rho.get("ate") is not None:
+        out.append(f"; over {rho['candidates']} candidates the rank correlation of their robot-4 and robot-5 mean "
+                   f"ATE is {rho['ate']:+.2f}, so robot 4 is a weak stand-in for robot 5")
+    best = sel["selected"]
+    missed = [(n, runs) for n, runs in sel["runs"].items() if n != best and runs
+              and mean(runs, "r5", "ate_rmse_m") <= 0.50]
+    if missed:
+        out.append(". Not chosen by robot 4, and not counted here: " + "; ".join(
+            f"{n} (robot 4 {mean(runs, 'r4', 'ate_rmse_m'):.3f} m against the selection's "
+            f"{sel['score_robot4_mean_ate'][best]:.3f} m) reads robot 5 {mean(runs, 'r5', 'ate_rmse_m'):.3f} m "
+            f"(NEES {mean(runs, 'r5', 'nees_mean'):.1f}) over its {len(runs)} seeds" for n, runs in missed))
+    return "".join(out) + "."
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--results", type=Path, default=Path("results"))
@@ -182,6 +205,9 @@ def main(argv=None) -> int:
     lines += ["", "Read the car-park rows with README 'Results': the laser-latency grid of the car-park config was "
               "chosen after looking at the untrained filter's whole-log GPS ATE, held-out last 30 % included "
               "(`results/carpark_latency_scan.md`), so that part was not kept blind."]
+    sel = args.results / "utias_select.json"
+    if sel.is_file():
+        lines += ["", utias_note(json.loads(sel.read_text()))]
     write_report(args.out, lines + [""], {"targets": ts, "rows": rs, "met": n, "of": len(ts)})
     print("\n".join(lines))
     return 0

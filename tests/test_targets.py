@@ -134,3 +134,19 @@ def test_the_hand_tuned_robot5_baseline_it_reads_is_reproduced(tmp_path):
             continue
         rel = 1e-5 if k.startswith(("nees", "nis")) else 1e-6          # another CPU's rounding, as in test_real_runs
         assert got[k] == (v if isinstance(v, (bool, int)) else pytest.approx(v, rel=rel, abs=1e-12)), k
+
+
+def test_the_utias_note_names_the_candidates_robot_4_refused_that_robot_5_would_pass(tg):
+    """utias_note: a candidate other than the selection whose mean robot-5 ATE is <= 0.50 m is named
+    with its robot-4 and robot-5 means (not counted); one over 0.50 m and the selection are not."""
+    run = lambda a4, a5, e5: {"r4": {"ate_rmse_m": a4}, "r5": {"ate_rmse_m": a5, "nees_mean": e5}}  # noqa: E731
+    sel = {"selected": "A", "score_robot4_mean_ate": {"A": 0.165, "B": 0.205, "C": 0.3},
+           "runs": {"A": {"0": run(0.165, 0.45, 40.0)}, "B": {"0": run(0.2, 0.47, 9.0), "1": run(0.21, 0.49, 11.0)},
+                    "C": {"0": run(0.3, 0.51, 5.0)}},
+           "robot4_robot5_rank_correlation": {"candidates": 3, "ate": 0.27}}
+    note = tg.utias_note(sel)
+    assert "over 3 candidates the rank correlation of their robot-4 and robot-5 mean ATE is +0.27" in note
+    assert "B (robot 4 0.205 m against the selection's 0.165 m) reads robot 5 0.480 m (NEES 10.0) over its 2 seeds" \
+        in note
+    assert "C (" not in note and "A (" not in note
+    assert "Not chosen" not in tg.utias_note(dict(sel, runs={"A": sel["runs"]["A"]}))
