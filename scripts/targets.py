@@ -132,7 +132,7 @@ def rows(d: dict) -> list[dict]:
          "met": cp["ate_last30_rmse_m"] <= 0.15, "command": EVAL_CP,
          "procedure": {"met": sum(k["ate_last30_rmse_m"] <= 0.15 for k in kept), "of": len(kept)}},
         {"target": "UTIAS robot-5 ATE <= 0.50 m, unaligned", "reached": f"{r5['ate_rmse_m']:.3f} m",
-         "met": r5["ate_rmse_m"] <= 0.5, "command": EVAL_R5},
+         "met": r5["ate_rmse_m"] <= R5_ATE_M, "command": EVAL_R5},
         {"target": "UTIAS robot-5 ATE <= 0.22 m, SE(2)-aligned", "reached": f"{r5['ate_aligned_rmse_m']:.3f} m",
          "met": r5["ate_aligned_rmse_m"] <= 0.22, "command": EVAL_R5},
         {"target": ">= 25 % below the hand-tuned configs/utias.yaml (robot 5, ATE)",
@@ -164,26 +164,46 @@ def _verdict(t: dict) -> str:
             f"{p['met']} of {p['of']} groups")
 
 
+def _count(runs: dict) -> int:
+    return sum(1 for v in runs.values() if v)
+
+
+#: The UTIAS robot-5 unaligned ATE target [m].
+R5_ATE_M = 0.50
+
+
 def utias_note(sel: dict) -> str:
     """The line that reads the UTIAS rows with the selection (``results/utias_select.json``): how
-    well robot 4 stands for robot 5, and each candidate that robot 4 did not choose but whose
-    robot-5 ATE would meet the target (mean over its seeds), which is not counted."""
+    well robot 4 stands for robot 5, and each candidate that robot 4 did not choose but whose mean
+    robot-5 ATE over its runs meets :data:`R5_ATE_M`; those are named as not counted, with their
+    robot-5 NEES against its bounds. Missing numbers are skipped, not fatal."""
+    from dslam.metrics import chi2_bounds
+    lo, hi = chi2_bounds(3)
+
     def mean(runs, r, k):
-        return sum(v[r][k] for v in runs.values()) / len(runs)
+        xs = [v[r][k] for v in runs.values() if v and v.get(r) and v[r].get(k) is not None]
+        return sum(xs) / len(xs) if xs else None
     rho = sel.get("robot4_robot5_rank_correlation")
     out = ["Read the UTIAS rows with the selection (`results/utias_select.md`): robot 4 chooses, robot 5 only "
            "tests"]
     if rho and rho.get("ate") is not None:
         out.append(f"; over {rho['candidates']} candidates the rank correlation of their robot-4 and robot-5 mean "
                    f"ATE is {rho['ate']:+.2f}, so robot 4 is a weak stand-in for robot 5")
-    best = sel["selected"]
-    missed = [(n, runs) for n, runs in sel["runs"].items() if n != best and runs
-              and mean(runs, "r5", "ate_rmse_m") <= 0.50]
+    best = sel.get("selected")
+    r4_best = (sel.get("score_robot4_mean_ate") or {}).get(best)
+    missed = []
+    for n, runs in (sel.get("runs") or {}).items():
+        a5 = mean(runs, "r5", "ate_rmse_m") if runs else None
+        if n != best and a5 is not None and a5 <= R5_ATE_M:
+            a4, e5 = mean(runs, "r4", "ate_rmse_m"), mean(runs, "r5", "nees_mean")
+            missed.append(f"{n} (robot 4 {'–' if a4 is None else f'{a4:.3f}'} m"
+                          + ("" if r4_best is None else f" against the selection's {r4_best:.3f} m")
+                          + f") reads robot 5 {a5:.3f} m"
+                          + ("" if e5 is None else f" (NEES {e5:.1f}, {'inside' if lo <= e5 <= hi else 'outside'} "
+                                                   f"[{lo:.2f}, {hi:.2f}])")
+                          + f" over its {_count(runs)} seed{'' if _count(runs) == 1 else 's'}")
     if missed:
-        out.append(". Not chosen by robot 4, and not counted here: " + "; ".join(
-            f"{n} (robot 4 {mean(runs, 'r4', 'ate_rmse_m'):.3f} m against the selection's "
-            f"{sel['score_robot4_mean_ate'][best]:.3f} m) reads robot 5 {mean(runs, 'r5', 'ate_rmse_m'):.3f} m "
-            f"(NEES {mean(runs, 'r5', 'nees_mean'):.1f}) over its {len(runs)} seeds" for n, runs in missed))
+        out.append(". Not chosen by robot 4, and not counted here: " + "; ".join(missed))
     return "".join(out) + "."
 
 
@@ -206,9 +226,9 @@ def main(argv=None) -> int:
               "chosen after looking at the untrained filter's whole-log GPS ATE, held-out last 30 % included "
               "(`results/carpark_latency_scan.md`), so that part was not kept blind."]
     sel = args.results / "utias_select.json"
-    if sel.is_file():
-        lines += ["", utias_note(json.loads(sel.read_text()))]
-    write_report(args.out, lines + [""], {"targets": ts, "rows": rs, "met": n, "of": len(ts)})
+    note = utias_note(json.loads(sel.read_text())) if sel.is_file() else None
+    lines += [] if note is None else ["", note]
+    write_report(args.out, lines + [""], {"targets": ts, "rows": rs, "met": n, "of": len(ts), "utias_note": note})
     print("\n".join(lines))
     return 0
 

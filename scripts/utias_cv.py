@@ -73,6 +73,20 @@ def overrides(t: int, seed: int, extra=()) -> list:
             f"train.seed={seed}", *extra, "output.plots=false"]
 
 
+def fold_keys_moved(extra) -> list:
+    """The :data:`FOLD_KEYS` that ``extra`` changes in any fold (as resolved, so that a mapping
+    such as ``train={val_data: [...]}`` is caught as well as a dotted key)."""
+    from dslam.config.loader import flat_keys
+    from dslam.config import load_config
+    moved = set()
+    for t in ROBOTS:
+        for seed in (0, 1):                       # an extra seed equal to one of them differs from the other
+            a = flat_keys(load_config(CONFIG, overrides(t, seed)))
+            b = flat_keys(load_config(CONFIG, overrides(t, seed, extra)))
+            moved |= {k for k in FOLD_KEYS if a[k] != b[k]}
+    return sorted(moved)
+
+
 def commands(t: int, seed: int, run_dir: Path, extra=()) -> list:
     sets = [a for o in overrides(t, seed, extra) for a in ("--set", o)]
     dslam = [sys.executable, "-m", "dslam.cli"]
@@ -177,10 +191,15 @@ def main(argv=None) -> int:
     if bool(args.extra) != bool(args.tag) or (args.tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", args.tag)):
         ap.error("--set and --tag go together (a variant needs a name of letters, digits, '_', '.', '-')")
     extra = tuple(args.extra)
-    fold_keys = [o for o in extra if o.split("=", 1)[0].strip() in FOLD_KEYS]
-    if fold_keys:
-        ap.error(f"--set {fold_keys[0]}: the folds set {', '.join(FOLD_KEYS)} themselves; a variant may not")
-    from dslam.config import load_config
+    from dslam.config import ConfigError, load_config
+    try:
+        load_config(CONFIG, list(extra))              # a bad --set fails here, not in every run
+    except ConfigError as e:
+        ap.error(f"--set: {e}")
+    moved = fold_keys_moved(extra)
+    if moved:
+        ap.error(f"--set {' '.join(extra)} changes {', '.join(moved)}: the folds set {', '.join(FOLD_KEYS)} "
+                 "themselves; a variant may not")
     from dslam.io import command_line, write_report
     out = Path(args.out)
     for rel, how in (("utias_baseline.json", "python scripts/utias_baseline.py"),
@@ -191,7 +210,6 @@ def main(argv=None) -> int:
     seed = load_config(CONFIG).train.seed
     committed = None if extra else {"seed": seed, "summary": json.loads((out / COMMITTED_R5).read_text())}
     seeds = args.seeds or [seed]
-    load_config(CONFIG, list(extra))                  # a bad --set fails here, not in every run
     name = "utias_cv" + (f"_{args.tag}" if extra else "")
     recipe = None
     if extra:

@@ -119,8 +119,8 @@ def test_drop_repeats(tmp_data_root, window, dropped):
     (0.0, [1, 4, 24, 49], 1, 1), (-0.02, [0, 3, 23, 48], 0, 2), (0.02, [0, 2, 5, 25, 50], 0, 1),
     (-0.04, [2, 22, 47], 3, 2)])
 def test_camera_time_offset_moves_the_frames(tmp_data_root, offset, frames, before_t0, outside):
-    """camera_time_offset_s is added to each measurement's stamp before it is put on the grid and
-    before the drops by time: +20 ms brings the reading at t0 into the first step, -20 ms moves it
+    """camera_time_offset_s moves each measurement by whole steps from the step it is put in as
+    logged, before the drops by time: +20 ms brings the reading at t0 into the first step, -20 ms moves it
     before the odometry, -40 ms drops the three readings at 0.04 s; the odometry and the truth do not move. Via the registry too."""
     from dslam.config import load_config
     from dslam.data.registry import load_sequence

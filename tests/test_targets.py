@@ -146,7 +146,11 @@ def test_the_utias_note_names_the_candidates_robot_4_refused_that_robot_5_would_
            "robot4_robot5_rank_correlation": {"candidates": 3, "ate": 0.27}}
     note = tg.utias_note(sel)
     assert "over 3 candidates the rank correlation of their robot-4 and robot-5 mean ATE is +0.27" in note
-    assert "B (robot 4 0.205 m against the selection's 0.165 m) reads robot 5 0.480 m (NEES 10.0) over its 2 seeds" \
-        in note
+    assert "B (robot 4 0.205 m against the selection's 0.165 m) reads robot 5 0.480 m (NEES 10.0, outside " \
+           "[0.22, 9.35]) over its 2 seeds" in note
     assert "C (" not in note and "A (" not in note
     assert "Not chosen" not in tg.utias_note(dict(sel, runs={"A": sel["runs"]["A"]}))
+    # missing numbers are skipped: no NEES, no selection score, an unfinished run
+    b = {"0": {"r4": {"ate_rmse_m": 0.2}, "r5": {"ate_rmse_m": 0.4, "nees_mean": None}}, "1": None}
+    note = tg.utias_note({"selected": None, "runs": {"B": b}})
+    assert "B (robot 4 0.200 m) reads robot 5 0.400 m over its 1 seed." in note and "NEES" not in note

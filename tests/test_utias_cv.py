@@ -93,7 +93,10 @@ def test_a_variant_runs_every_fold_with_its_overrides_and_is_shown_beside_the_re
     (["--set", "data.camera_time_offset_s=-0.28"], "--set and --tag go together"),
     (["--tag", "cam"], "--set and --tag go together"),
     (["--set", "data.camera_time_offset_s=-0.28", "--tag", "a/b"], "--set and --tag go together"),
-    (["--set", "train.val_data=[utias/MRCLAM_Dataset1/Robot5]", "--tag", "v"], "the folds set train.train_data")])
+    (["--set", "train.val_data=[utias/MRCLAM_Dataset1/Robot5]", "--tag", "v"], "changes train.val_data: the folds"),
+    (["--set", "train={val_data: [utias/MRCLAM_Dataset1/Robot5]}", "--tag", "v"], "changes train.val_data: the folds"),
+    (["--set", "train={seed: 0}", "--tag", "v"], "changes train.seed: the folds"),
+    (["--set", "data.no_such_key=1", "--tag", "v"], "no_such_key")])
 def test_a_variant_needs_a_name_and_may_not_move_the_folds(cv, argv, says, capsys):
     with pytest.raises(SystemExit):
         cv.main(argv)

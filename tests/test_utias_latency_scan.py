@@ -28,6 +28,7 @@ def test_the_scan_reproduces_its_committed_rows(tmp_path):
     js = json.loads(Path("results/utias_latency_scan.json").read_text())
     want = {(r["offset_s"], r["model"], r["robot"]): r for r in js["rows"]}
     assert js["chosen_offset_s"] == sc.choose(js["rows"]) == -0.28
+    assert load_script("utias_select").CAM_OFFSET_S == js["chosen_offset_s"]     # the candidate runs the choice
     out = tmp_path / "scan.md"
     assert sc.main(["--offsets", "-0.28", "0", "--robots", "1", "--out", str(out)]) == 0
     got = json.loads(out.with_suffix(".json").read_text())["rows"]

@@ -210,7 +210,9 @@ def test_the_challengers_rule_replaces_the_selection_only_with_a_lower_ate_and_a
                              ([0.171, 0.16, 0.18], [2.0] * 3, init),   # 0.1703 > 0.17
                              ([0.155] * 3, [2.0] * 3, cam),            # below the lowest ATE too
                              ([0.10] * 3, [9.4] * 3, init),            # NEES outside: not chosen
-                             ([0.10] * 3, [0.2] * 3, init)):
+                             ([0.10] * 3, [0.2] * 3, init),
+                             ([0.17] * 3, [2.0] * 3, init),            # a tie is not lower
+                             ([0.10] * 3, [9.3] * 3, cam), ([0.10] * 3, [0.23] * 3, cam)):   # just inside
         best, seed = sel.write_report(tmp_path, dict(base, **{cam: runs(ates, nees)}), [0, 1, 2], "x")
         assert best == want, (ates, nees)
         md = (tmp_path / "utias_select.md").read_text()
