@@ -38,3 +38,23 @@ def test_the_scan_reproduces_its_committed_rows(tmp_path):
             # 1e-6 (NIS 1e-5): equal to the last bit here; the margin is for another CPU's rounding
             rel = 1e-5 if k.startswith("nis") else 1e-6
             assert r[k] == pytest.approx(want[r["offset_s"], r["model"], r["robot"]][k], rel=rel), (r, k)
+
+
+def test_the_camera_candidate_and_its_fold_5_variant_are_the_same_run():
+    """utias_select's '+cam' seed 1 and utias_cv's 'cam' variant fold 5 (seed 1) resolve to the same
+    config (robots 1-3 train, 4 early-stops, the same offset); trained in two separate invocations,
+    they give the same robot-5 numbers: the committed files agree with each other."""
+    import numpy as np
+    sel = json.loads(Path("results/utias_select.json").read_text())
+    cv = json.loads(Path("results/utias_cv_cam.json").read_text())
+    assert cv["overrides"] == [f"data.camera_time_offset_s={load_script('utias_select').CAM_OFFSET_S}"]
+    from dslam.config import load_config
+    from dslam.learn.train import config_diff
+    sm, cm = load_script("utias_select"), load_script("utias_cv")
+    name = "nll0.05+fej+defer+hetero+init+cam"
+    assert config_diff(sm.run_config(1, sm.CANDIDATES[name]), load_config(cm.CONFIG, cm.overrides(5, 1, cv["overrides"])),
+                       ignore=("output.root", "name")) == []
+    a = sel["runs"][name]["1"]["r5"]
+    b = cv["folds"]["5"]["1"]
+    for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean"):
+        assert np.isclose(a[k], b[k], rtol=1e-9), k
