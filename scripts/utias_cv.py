@@ -76,14 +76,13 @@ def overrides(t: int, seed: int, extra=()) -> list:
 def fold_keys_moved(extra) -> list:
     """The :data:`FOLD_KEYS` that ``extra`` changes in any fold (as resolved, so that a mapping
     such as ``train={val_data: [...]}`` is caught as well as a dotted key)."""
-    from dslam.config.loader import flat_keys
     from dslam.config import load_config
+    from dslam.learn.train import config_diff
     moved = set()
     for t in ROBOTS:
         for seed in (0, 1):                       # an extra seed equal to one of them differs from the other
-            a = flat_keys(load_config(CONFIG, overrides(t, seed)))
-            b = flat_keys(load_config(CONFIG, overrides(t, seed, extra)))
-            moved |= {k for k in FOLD_KEYS if a[k] != b[k]}
+            moved |= set(FOLD_KEYS) & set(config_diff(load_config(CONFIG, overrides(t, seed)),
+                                                      load_config(CONFIG, overrides(t, seed, extra))))
     return sorted(moved)
 
 

@@ -359,7 +359,8 @@ def proxy_correlation(done: dict, n_seeds: int):
     full = [runs for runs in done.values() if len(runs) == n_seeds]
     if len(full) < 3:
         return None
-    m = lambda runs, r, k: float(np.mean([v[r][k] for v in runs.values()]))  # noqa: E731
+    def m(runs, r, k):
+        return mean_std([v[r][k] for v in runs.values()])[0]
     r4 = [m(runs, "r4", "ate_rmse_m") for runs in full]
     per_run = [(v["r4"]["ate_rmse_m"], v["r5"]["ate_rmse_m"]) for runs in full for v in runs.values()]
     return {"candidates": len(full), "runs": len(per_run),
@@ -402,8 +403,8 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
              f"{' / '.join(HONEST_RULE)} replaces that choice if its mean robot-4 ATE is at most "
              f"{HONEST_ATE_FACTOR:.2f} times the choice's and its mean robot-4 pose NEES is inside the 95 % "
              f"bounds [{lo:.2f}, {hi:.2f}]. The challengers' rule, fixed before they ran: {' / '.join(CHALLENGERS)} "
-             "replaces the choice made so far if its mean robot-4 ATE is lower and its mean robot-4 pose NEES is "
-             f"inside those bounds. Mean ± std over the seeds. Runs this command did not make come from their "
+             "replaces the choice made so far if, with all its seeds, its mean robot-4 ATE is lower and its mean "
+             f"robot-4 pose NEES is inside those bounds. Mean ± std over the seeds. Runs this command did not make come from their "
              "run folders or from the earlier utias_select.json (made with the same config).", "",
              "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
              "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",

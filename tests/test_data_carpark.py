@@ -345,7 +345,7 @@ def test_laser_time_offset_shifts_every_scan_and_only_the_scans(tmp_data_root):
     early = load_carpark(laser_time_offset_s=-0.05)
     assert early.report["frames_at_or_before_t0_dropped"] == 1 and plain.report["frames_at_or_before_t0_dropped"] == 0
     assert int(early.steps.z_mask.sum()) == int(plain.steps.z_mask.sum()) - 1
-    with pytest.raises(ValueError, match="laser_time_offset_s must be finite"):
+    with pytest.raises(DataError, match="data.laser_time_offset_s must be finite"):
         load_carpark(laser_time_offset_s=float("nan"))
 
 

@@ -293,7 +293,7 @@ def load_carpark(
     for name, a in (("Time_VS", t_vs), ("TimeLaser", t_l), ("TimeGPS", t_g)):
         paths.check_increasing(a, DATASET, f, name, strict=True)
     if not np.isfinite(laser_time_offset_s):
-        raise ValueError(f"laser_time_offset_s must be finite, got {laser_time_offset_s!r}")
+        raise DataError(f"{DATASET}: data.laser_time_offset_s must be finite seconds, got {laser_time_offset_s!r}")
     t_l = t_l + float(laser_time_offset_s)
 
     bmat, _ = paths.load_mat(DATASET, BEACON_FILE)
