@@ -13,7 +13,7 @@ Contents:
     * angles: :func:`wrap_angle`
     * rigid alignment: :func:`umeyama_se2`, :func:`apply_se2`
     * trajectory: :func:`ate`, :func:`ate_report`, :func:`rpe`
-    * map: :func:`match_landmarks`, :func:`landmark_report`
+    * map: :func:`match_landmarks`, :func:`landmark_report`, :func:`start_rotation`
     * consistency: :func:`nees`, :func:`chi2_bounds`, :func:`pose_nees`,
       :func:`consistency_report`
 """
@@ -423,6 +423,45 @@ def landmark_report(
 
 
 # --------------------------------------------------------------------------- consistency
+
+
+def start_rotation(est, true, origin, radius: float = 1.0) -> dict:
+    """How much of a map's error is one rotation about the start: the SLAM gauge.
+
+    A filter that starts at a known position and an uncertain heading can build a
+    map whose shape is right and whose frame is turned about the start by the
+    start heading's error. This fits the one rotation about ``origin`` that best
+    moves the matched estimates onto their true positions (least squares, closed
+    form) and reports it with the RMSE that is left. Matching is
+    :func:`match_landmarks` with ``radius``, made once, before the rotation.
+
+    Args:
+        est: (K, 2) estimated landmark positions.
+        true: (L, 2) true landmark positions.
+        origin: (2,) the centre of the rotation (the start position).
+        radius: matching gate [m].
+
+    Returns:
+        dict with ``rotation_deg`` (the rotation that takes the estimates onto the
+        truth, counter-clockwise positive, in (-180, 180]) and ``rotated_rmse_m``
+        (the matched pairs' RMSE after it); both None without matches.
+    """
+    est = _xy(est, "est")
+    true = _xy(true, "true")
+    o = np.asarray(origin, dtype=np.float64).reshape(-1)
+    if o.shape != (2,) or not np.all(np.isfinite(o)):
+        raise ValueError(f"origin must be a finite (2,) position, got {origin!r}")
+    m = match_landmarks(est, true, radius)
+    if not m["matched"]:
+        return {"rotation_deg": None, "rotated_rmse_m": None}
+    a = est[[p[0] for p in m["pairs"]]] - o
+    b = true[[p[1] for p in m["pairs"]]] - o
+    # argmin_th sum |R(th) a - b|^2: th = atan2(sum a x b, sum a . b)
+    th = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
+    c, s = np.cos(th), np.sin(th)
+    moved = a @ np.array([[c, -s], [s, c]]).T
+    return {"rotation_deg": float(np.degrees(wrap_angle(th))),
+            "rotated_rmse_m": float(np.sqrt(np.mean(np.sum((moved - b) ** 2, axis=1))))}
 
 
 def nees(err, cov) -> np.ndarray:

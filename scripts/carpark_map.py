@@ -13,6 +13,9 @@ applies that rule to the points of ``dslam sweep configs/sweeps/carpark_map_seed
 RMSE of every seed, plain and after an SE(2) alignment to the beacons, against the target).
 The trajectory is in-sample under this protocol, so its ATE is listed and not claimed.
 
+``--prospective``: the sweep of new seeds (``configs/sweeps/carpark_map_seeds_gps.yaml``) on
+which the GPS pick (:func:`gps_pick`, a rule written down after seeds 0-8 had been seen) is tested.
+
 ``--recipe``: the sweep that chose the config's training recipe by its training loss
 (``configs/sweeps/carpark_map_recipe.yaml``; skipped if it has no ``points.csv``). Its maps,
 read after that choice, are reported per arm with the same rule (the config's seed decides).
@@ -27,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 TARGET_M, MAX_SPURIOUS, N_BEACONS = 0.12, 4, 15
+#: The GPS pick's prospective seeds (:func:`gps_pick`), run after the rule was committed.
+PROSPECTIVE_SWEEP = "configs/sweeps/carpark_map_seeds_gps.yaml"
 COLUMNS = ("train_best_loss", "train_best_epoch", "landmark_rmse_m", "landmark_aligned_rmse_m",
            "landmarks_matched", "landmarks_spurious", "ate_rmse_m", "nees_mean")
 
@@ -39,7 +44,7 @@ def _same(a: str, b) -> bool:
 
 
 def load_seeds(sweep: Path, where: dict | None = None) -> list[dict]:
-    """Every ok point of the sweep as ``{"seed": int, <COLUMNS>: float}``, ordered by seed;
+    """Every ok point of the sweep as ``{"seed": int, "point": int or None, <COLUMNS>: float}``, ordered by seed;
     ``where`` (column -> value): only the points with those values (one arm of a larger sweep).
     Raises SystemExit naming the file (and the row and column) when it is missing, a column is
     absent or empty, or a seed appears twice."""
@@ -55,13 +60,20 @@ def load_seeds(sweep: Path, where: dict | None = None) -> list[dict]:
         if r["status"] != "ok" or not all(_same(r.get(k), v) for k, v in (where or {}).items()):
             continue
         try:
-            rec = {"seed": int(float(r["train.seed"])), **{c: float(r[c]) for c in COLUMNS}}
+            rec = {"seed": int(float(r["train.seed"])), "point": int(float(r["point"])) if r.get("point") else None,
+                   **{c: float(r[c]) for c in COLUMNS}}
         except ValueError as e:
             raise SystemExit(f"{path}: line {i}: an empty or non-numeric value ({e}); re-run the sweep") from None
         if rec["seed"] in out:
             raise SystemExit(f"{path}: line {i}: seed {rec['seed']} appears twice")
         out[rec["seed"]] = rec
     return [out[s] for s in sorted(out)]
+
+
+def meets(r: dict) -> bool:
+    """The target, on one run: map RMSE <= TARGET_M, every beacon matched, <= MAX_SPURIOUS others."""
+    return (r["landmark_rmse_m"] <= TARGET_M and int(r["landmarks_matched"]) == N_BEACONS
+            and int(r["landmarks_spurious"]) <= MAX_SPURIOUS)
 
 
 def verdict(runs: list[dict], seed: int) -> dict:
@@ -72,15 +84,87 @@ def verdict(runs: list[dict], seed: int) -> dict:
         raise SystemExit(f"the config's train.seed {seed} is not among the sweep's ok points {sorted(by_seed)} "
                          f"(points.csv); run that seed, or give the --config whose seed was swept")
 
-    def meets(r):
-        return (r["landmark_rmse_m"] <= TARGET_M and int(r["landmarks_matched"]) == N_BEACONS
-                and int(r["landmarks_spurious"]) <= MAX_SPURIOUS)
-
     maps = np.array([r["landmark_rmse_m"] for r in runs])
     return {"seed": seed, "config_run": by_seed[seed], "met": meets(by_seed[seed]),
             "mean_map_m": float(maps.mean()), "std_map_m": float(maps.std()),     # population std, as elsewhere
             "mean_under_target": bool(maps.mean() <= TARGET_M), "seeds_meeting": sum(map(meets, runs)),
             "n_seeds": len(runs)}
+
+
+#: Seeds per group of the GPS pick: the split protocol's procedure also picks one seed of three.
+GROUP = 3
+#: The GPS pick's criterion: the whole log's GPS ATE (in-sample: the GPS that trained the run).
+PICK_KEY = "ate_rmse_m"
+
+
+def gps_pick(runs: list[dict], group: int = GROUP, key: str = PICK_KEY) -> list[dict]:
+    """The GPS-only seed choice: the runs (ordered by seed) cut into consecutive groups of
+    ``group`` (a short last group is left out); in each, the run with the lowest ``key`` (ties:
+    the lower seed). The beacons take no part. Returns one entry per group:
+    ``{"seeds": [...], "pick": seed, "run": its row, "met": meets(its row)}``."""
+    out = []
+    for i in range(0, len(runs) - group + 1, group):
+        g = runs[i:i + group]
+        best = min(g, key=lambda r: (r[key], r["seed"]))
+        out.append({"seeds": [r["seed"] for r in g], "pick": best["seed"], "run": best, "met": meets(best)})
+    return out
+
+
+def start_rotations(sweep: Path, runs: list[dict]) -> dict:
+    """``{seed: metrics.start_rotation(...)}`` from each run's ``runs/p<point>/eval/trajectory.npz``
+    (final map, beacons, first pose as the centre): how much of the map's error is one rotation
+    about the start. Runs whose folder is not there (the run folders are not committed) are left out."""
+    from dslam.metrics import start_rotation
+    out = {}
+    for r in runs:
+        f = Path(sweep) / "runs" / f"p{r['point']:05d}" / "eval" / "trajectory.npz" if r["point"] is not None else None
+        if f is None or not f.is_file():
+            continue
+        with np.load(f) as d:
+            out[r["seed"]] = start_rotation(d["landmarks"], d["true_landmarks"], d["pose"][0, :2])
+    return out
+
+
+def pick_report(conceived: list[dict], prospective: list[dict] | None, prospective_sweep: str) -> list[str]:
+    """Markdown lines: the GPS pick on the seeds it was conceived on and on the prospective seeds."""
+    def rows(picks, label):
+        return [f"| {label} | {'-'.join(map(str, (p['seeds'][0], p['seeds'][-1])))} | {p['pick']} "
+                f"| {p['run'][PICK_KEY]:.3f} | {p['run']['landmark_rmse_m']:.3f} "
+                f"| {int(p['run']['landmarks_matched'])}/{N_BEACONS}, {int(p['run']['landmarks_spurious'])} "
+                f"| {'yes' if p['met'] else 'no'} |" for p in picks]
+
+    lines = ["", "## Choosing the seed by its GPS ATE (a rule conceived after the table above)", "",
+             f"Rule: in each group of {GROUP} consecutive seeds, the run with the lowest whole-log GPS ATE "
+             "(in-sample: the GPS that trained it; the beacons take no part). It was written down after the "
+             "seeds above had been seen, so on them it is not a test; its test is the prospective seeds, "
+             f"`{prospective_sweep}`, trained after the rule was committed. The config's seed and the "
+             "verdict above do not change with it.", "",
+             "| the seeds | group | pick | GPS ATE [m] | map RMSE [m] | matched, spurious | target met |",
+             "|---|---|---|---|---|---|---|", *rows(conceived, "conceived on (not a test)")]
+    if prospective:
+        lines += rows(prospective, "**prospective**")
+        n = sum(p["met"] for p in prospective)
+        lines += ["", f"- **prospective: the pick meets the target in {n} of {len(prospective)} groups**"]
+    else:
+        lines += ["", f"- prospective: no points yet (`dslam sweep {prospective_sweep}`)"]
+    return lines
+
+
+def rotation_report(rot: dict, runs: list[dict]) -> list[str]:
+    """Markdown lines: per seed, the map's rotation about the start and the RMSE left after it."""
+    if not rot:
+        return []
+    by = {r["seed"]: r for r in runs}
+    lines = ["", "## The map's error is one rotation about the start", "",
+             "The best rotation of each seed's final map about the start position onto the beacons "
+             "(`dslam.metrics.start_rotation`: evaluation only, read after the runs). What is left after it is "
+             "the map's shape; the rotation is the start heading's error as the filter carried it into the map "
+             "(the SLAM gauge: nothing the car observes fixes it).", "",
+             "| seed | map RMSE [m] | rotation [deg] | RMSE after it [m] |", "|---|---|---|---|"]
+    for s in sorted(rot):
+        lines.append(f"| {s} | {by[s]['landmark_rmse_m']:.3f} | {rot[s]['rotation_deg']:+.2f} "
+                     f"| {rot[s]['rotated_rmse_m']:.3f} |")
+    return lines
 
 
 def swept(recipe: Path) -> dict:
@@ -144,9 +228,12 @@ def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str
 
 
 def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None,
-           differences: dict | None = None) -> str:
-    """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), then
-    the recipe sweep's arms if given (:func:`recipe_report`)."""
+           differences: dict | None = None, rotations: dict | None = None, picks: list | None = None) -> str:
+    """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), the
+    maps' rotations about the start if given (:func:`rotation_report`), the GPS pick on these
+    seeds and on the prospective ones (``picks``, :func:`gps_pick` of that sweep; None: the
+    section is left out, [] : no prospective points yet), then the recipe sweep's arms if given
+    (:func:`recipe_report`)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
@@ -169,8 +256,11 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
+    lines += rotation_report(rotations or {}, runs)
+    lines += pick_report(gps_pick(runs), picks, PROSPECTIVE_SWEEP) if picks is not None else []
     lines += recipe_report(arms, differences) if arms else []
     lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
+              + (f", `dslam sweep {PROSPECTIVE_SWEEP}`" if picks is not None else "")
               + (" and `dslam sweep configs/sweeps/carpark_map_recipe.yaml`" if arms else "")
               + ", then `python scripts/carpark_map.py`.", ""]
     return "\n".join(lines)
@@ -206,6 +296,8 @@ def main(argv=None) -> dict:
                    help="the config whose train.seed is the reported one")
     p.add_argument("--recipe", type=Path, default=Path("results/carpark_map_recipe"),
                    help="the recipe sweep (skipped if it has no points.csv)")
+    p.add_argument("--prospective", type=Path, default=Path("results/carpark_map_seeds_gps"),
+                   help="the GPS pick's prospective seeds (configs/sweeps/carpark_map_seeds_gps.yaml)")
     args = p.parse_args(argv)
     from dslam.config import load_config
     from dslam.config.loader import flat_keys
@@ -218,12 +310,27 @@ def main(argv=None) -> dict:
         diff = config_differences(args.recipe, cfg)
     else:
         print(f"[carpark_map] {args.recipe / 'points.csv'} not found: the recipe sweep is left out")
+    picks = None
+    if (args.prospective / "points.csv").is_file():
+        prospective = load_seeds(args.prospective)
+        if set(r["seed"] for r in prospective) & set(r["seed"] for r in runs):
+            raise SystemExit(f"{args.prospective / 'points.csv'}: seeds {sorted(set(r['seed'] for r in prospective))} "
+                             f"overlap the sweep's {sorted(r['seed'] for r in runs)}: the prospective seeds must be new")
+        picks = gps_pick(prospective)
+    else:
+        print(f"[carpark_map] {args.prospective / 'points.csv'} not found: the GPS pick shows no prospective seeds")
+        picks = []
+    rot = start_rotations(args.sweep, runs)
+    if not rot:
+        print(f"[carpark_map] no run folders under {args.sweep / 'runs'}: the rotation section is left out")
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
-    text = report(runs, v, png.name, arms, diff)
+    text = report(runs, v, png.name, arms, diff, rot, picks)
     plot(runs, v, png)
     write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
-                                               "recipe_config_differences": diff})
+                                               "recipe_config_differences": diff,
+                                               "start_rotations": {str(k): r for k, r in rot.items()},
+                                               "gps_pick": {"conceived": gps_pick(runs), "prospective": picks}})
     print(text)
     return v
 
