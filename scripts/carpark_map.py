@@ -125,8 +125,23 @@ def start_rotations(sweep: Path, runs: list[dict]) -> dict:
     return out
 
 
-def pick_report(conceived: list[dict], prospective: list[dict] | None, prospective_sweep: str) -> list[str]:
-    """Markdown lines: the GPS pick on the seeds it was conceived on and on the prospective seeds."""
+def skill(runs: list[dict]) -> dict:
+    """How much a GPS-ATE pick can know: how many of ``runs`` meet the target whichever is picked,
+    their map mean / std (population), and the Spearman rank correlation of GPS ATE and map RMSE
+    (None for fewer than 3 runs or constant columns)."""
+    from scipy.stats import spearmanr
+    maps = np.array([r["landmark_rmse_m"] for r in runs])
+    ates = np.array([r[PICK_KEY] for r in runs])
+    rho = (float(spearmanr(ates, maps).statistic)
+           if len(runs) >= 3 and np.ptp(maps) > 0 and np.ptp(ates) > 0 else None)
+    return {"n": len(runs), "meeting": sum(map(meets, runs)), "mean_map_m": float(maps.mean()),
+            "std_map_m": float(maps.std()), "spearman": rho}
+
+
+def pick_report(conceived_runs: list[dict], pool: list[dict] | None, prospective_sweep: str) -> list[str]:
+    """Markdown lines: the GPS pick on the seeds it was conceived on (``conceived_runs``) and on
+    the prospective seeds (``pool``; None or []: none yet), with the chance it had to beat."""
+    conceived, prospective = gps_pick(conceived_runs), gps_pick(pool or [])
     def rows(picks, label):
         return [f"| {label} | {'-'.join(map(str, (p['seeds'][0], p['seeds'][-1])))} | {p['pick']} "
                 f"| {p['run'][PICK_KEY]:.3f} | {p['run']['landmark_rmse_m']:.3f} "
@@ -145,6 +160,14 @@ def pick_report(conceived: list[dict], prospective: list[dict] | None, prospecti
         lines += rows(prospective, "**prospective**")
         n = sum(p["met"] for p in prospective)
         lines += ["", f"- **prospective: the pick meets the target in {n} of {len(prospective)} groups**"]
+        if pool:
+            sk, rho0 = skill(pool), skill(conceived_runs)["spearman"]
+            rho = "undefined (fewer than 3 seeds or a constant column)" if sk["spearman"] is None else (
+                f"{sk['spearman']:+.2f} (the GPS ATE {'ranks' if sk['spearman'] > 0.5 else 'does not rank'} the maps)")
+            lines += [f"- against chance: of the {sk['n']} prospective seeds {sk['meeting']} meet the target "
+                      f"whichever is picked (map {sk['mean_map_m']:.3f} ± {sk['std_map_m']:.3f} m); the Spearman "
+                      f"rank correlation of their GPS ATE and their map RMSE is {rho}; on the seeds it was "
+                      f"conceived on: {'undefined' if rho0 is None else f'{rho0:+.2f}'}"]
     else:
         lines += ["", f"- prospective: no points yet (`dslam sweep {prospective_sweep}`)"]
     return lines
@@ -228,11 +251,11 @@ def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str
 
 
 def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None,
-           differences: dict | None = None, rotations: dict | None = None, picks: list | None = None) -> str:
+           differences: dict | None = None, rotations: dict | None = None, pool: list | None = None) -> str:
     """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), the
     maps' rotations about the start if given (:func:`rotation_report`), the GPS pick on these
-    seeds and on the prospective ones (``picks``, :func:`gps_pick` of that sweep; None: the
-    section is left out, [] : no prospective points yet), then the recipe sweep's arms if given
+    seeds and on the prospective ones (``pool``: that sweep's runs; None: the section is left
+    out, []: no prospective points yet), then the recipe sweep's arms if given
     (:func:`recipe_report`)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
@@ -257,10 +280,10 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
     lines += rotation_report(rotations or {}, runs)
-    lines += pick_report(gps_pick(runs), picks, PROSPECTIVE_SWEEP) if picks is not None else []
+    lines += pick_report(runs, pool, PROSPECTIVE_SWEEP) if pool is not None else []
     lines += recipe_report(arms, differences) if arms else []
     lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
-              + (f", `dslam sweep {PROSPECTIVE_SWEEP}`" if picks is not None else "")
+              + (f", `dslam sweep {PROSPECTIVE_SWEEP}`" if pool is not None else "")
               + (" and `dslam sweep configs/sweeps/carpark_map_recipe.yaml`" if arms else "")
               + ", then `python scripts/carpark_map.py`.", ""]
     return "\n".join(lines)
@@ -310,27 +333,29 @@ def main(argv=None) -> dict:
         diff = config_differences(args.recipe, cfg)
     else:
         print(f"[carpark_map] {args.recipe / 'points.csv'} not found: the recipe sweep is left out")
-    picks = None
+    pool = []
     if (args.prospective / "points.csv").is_file():
-        prospective = load_seeds(args.prospective)
-        if set(r["seed"] for r in prospective) & set(r["seed"] for r in runs):
-            raise SystemExit(f"{args.prospective / 'points.csv'}: seeds {sorted(set(r['seed'] for r in prospective))} "
-                             f"overlap the sweep's {sorted(r['seed'] for r in runs)}: the prospective seeds must be new")
-        picks = gps_pick(prospective)
+        pool = load_seeds(args.prospective)
+        seen = sorted(set(r["seed"] for r in pool) & set(r["seed"] for r in runs))
+        if seen:
+            raise SystemExit(f"{args.prospective / 'points.csv'}: seeds {seen} overlap the sweep's "
+                             f"{sorted(r['seed'] for r in runs)}: the prospective seeds must be new")
     else:
         print(f"[carpark_map] {args.prospective / 'points.csv'} not found: the GPS pick shows no prospective seeds")
-        picks = []
     rot = start_rotations(args.sweep, runs)
     if not rot:
         print(f"[carpark_map] no run folders under {args.sweep / 'runs'}: the rotation section is left out")
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
-    text = report(runs, v, png.name, arms, diff, rot, picks)
+    text = report(runs, v, png.name, arms, diff, rot, pool)
     plot(runs, v, png)
     write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
                                                "recipe_config_differences": diff,
                                                "start_rotations": {str(k): r for k, r in rot.items()},
-                                               "gps_pick": {"conceived": gps_pick(runs), "prospective": picks}})
+                                               "gps_pick": {"conceived": gps_pick(runs), "prospective": gps_pick(pool),
+                                                            "prospective_skill": skill(pool) if pool else None,
+                                                            "conceived_skill": skill(runs)},
+                                               "prospective_runs": pool})
     print(text)
     return v
 

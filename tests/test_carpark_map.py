@@ -60,11 +60,13 @@ def test_failed_points_are_left_out_and_a_missing_config_seed_is_an_error(cm, tm
 def test_main_writes_report_json_and_figure_with_the_config_seed(cm, tmp_path):
     sweep = _points(tmp_path / "s", [0.2, 0.3, 0.1])
     out = tmp_path / "r" / "map.md"
-    v = cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none")])
+    v = cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none"),
+                 "--prospective", str(tmp_path / "none")])
     assert v["seed"] == 2 and v["met"]  # configs/carpark_map.yaml's train.seed
     text = out.read_text()
     assert "seed 2 (the config): map 0.100 m, 15/15 matched, 0 spurious: target met" in text
-    assert "| 2 (config) |" in text and text.count("\n| ") == 4  # header + 3 seeds
+    seeds_table = text[:text.index("## Choosing the seed")]     # no run folders: no rotation section
+    assert "| 2 (config) |" in text and seeds_table.count("\n| ") == 4  # header + 3 seeds
     assert json.loads(out.with_suffix(".json").read_text())["verdict"]["config_run"]["landmark_rmse_m"] == 0.1
     assert out.with_suffix(".png").stat().st_size > 1000
 
@@ -120,3 +122,58 @@ def test_the_recipe_sweep_is_reported_per_arm_with_the_config_seed_and_the_chose
     assert len(cm.load_seeds(rec, {"train.lr": 0.001})) == 3
     cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none")])
     assert "recipe sweep" not in out.read_text()
+
+
+def test_gps_pick_takes_the_lowest_gps_ate_of_each_group_of_three(cm, tmp_path):
+    """Groups of three consecutive seeds; the lowest whole-log GPS ATE wins whatever its map
+    (the beacons take no part), a tie goes to the lower seed, a short last group is left out."""
+    ates = {"s0": {"ate_rmse_m": 0.3}, "s1": {"ate_rmse_m": 0.1}, "s2": {"ate_rmse_m": 0.2},
+            "s3": {"ate_rmse_m": 0.1}, "s4": {"ate_rmse_m": 0.1}, "s5": {"ate_rmse_m": 0.4},
+            "s6": {"ate_rmse_m": 0.0}}
+    runs = cm.load_seeds(_points(tmp_path / "g", [0.01, 0.5, 0.01, 0.11, 0.01, 0.01, 0.01], **ates))
+    picks = cm.gps_pick(runs)
+    assert [(p["seeds"], p["pick"], p["met"]) for p in picks] == [([0, 1, 2], 1, False), ([3, 4, 5], 3, True)]
+
+
+def test_main_reports_the_prospective_picks_and_refuses_seeds_seen_before(cm, tmp_path):
+    sweep = _points(tmp_path / "s", [0.2, 0.3, 0.1])
+    pro = tmp_path / "p"
+    pro.mkdir()
+    rows = [{**ROW, "point": i, "status": "ok", "train.seed": s, "landmark_rmse_m": m, "ate_rmse_m": a}
+            for i, (s, m, a) in enumerate(((9, 0.05, 0.2), (10, 0.3, 0.1), (11, 0.02, 0.3)))]
+    write_points_csv(pro / "points.csv", rows)
+    out = tmp_path / "m.md"
+    cm.main(["--sweep", str(sweep), "--out", str(out), "--prospective", str(pro), "--recipe", str(tmp_path / "x")])
+    text = out.read_text()
+    assert "| **prospective** | 9-11 | 10 | 0.100 | 0.300 | 15/15, 0 | no |" in text
+    assert "prospective: the pick meets the target in 0 of 1 groups" in text
+    # the pick had a 2-in-3 chance; the ATE ranks the maps backwards; seeds 0-2 have one ATE
+    assert ("of the 3 prospective seeds 2 meet the target whichever is picked (map 0.123 ± 0.126 m); the Spearman "
+            "rank correlation of their GPS ATE and their map RMSE is -1.00 (the GPS ATE does not rank the maps); "
+            "on the seeds it was conceived on: undefined") in text
+    assert "| conceived on (not a test) | 0-2 | 0 |" in text          # all ATEs 0.1: the lower seed
+    got = json.loads(out.with_suffix(".json").read_text())["gps_pick"]
+    assert got["prospective"][0]["pick"] == 10 and got["conceived"][0]["pick"] == 0
+    cm.main(["--sweep", str(sweep), "--out", str(out), "--prospective", str(tmp_path / "none")])
+    assert "prospective: no points yet" in out.read_text()
+    write_points_csv(pro / "points.csv", [{**rows[0], "train.seed": 2}])
+    with pytest.raises(SystemExit, match=r"seeds \[2\] overlap the sweep's \[0, 1, 2\]"):
+        cm.main(["--sweep", str(sweep), "--out", str(out), "--prospective", str(pro)])
+
+
+def test_the_rotation_section_reads_each_runs_trajectory(cm, tmp_path):
+    """A run folder whose final map is the beacons turned by -1 deg about the first pose gives
+    +1.00 deg and nothing left; a seed without its folder is left out of the section."""
+    sweep = _points(tmp_path / "s", [0.2, 0.3, 0.1])
+    true = np.array([[10.0, 0.0], [0.0, 12.0], [-8.0, -3.0]])
+    start = np.array([[1.0, 1.0, 0.3]])
+    c, s = np.cos(np.radians(-1.0)), np.sin(np.radians(-1.0))
+    est = (true - start[0, :2]) @ np.array([[c, -s], [s, c]]).T + start[0, :2]
+    f = sweep / "runs" / "p00001" / "eval"
+    f.mkdir(parents=True)
+    np.savez(f / "trajectory.npz", landmarks=est, true_landmarks=true, pose=start)
+    rot = cm.start_rotations(sweep, cm.load_seeds(sweep))
+    assert list(rot) == [1] and rot[1]["rotation_deg"] == pytest.approx(1.0, abs=1e-10)
+    out = tmp_path / "m.md"
+    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "x")])
+    assert "| 1 | 0.300 | +1.00 | 0.000 |" in out.read_text()

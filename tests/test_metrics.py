@@ -414,3 +414,48 @@ def test_consistency_report_mixed_nan_and_runs():
         M.consistency_report(runs, dof=2, n_runs=3)
     empty = M.consistency_report(np.full(3, np.nan), dof=2)
     assert empty["mean"] is None and empty["inside"] is False and empty["fraction_inside"] is None
+
+
+# --------------------------------------------------------------------------- start rotation
+
+
+def test_start_rotation_recovers_a_map_turned_about_the_start():
+    """A map turned by -0.7 deg about the start (and an extra, unmatched landmark) needs +0.7 deg
+    back, after which nothing is left; the same map turned about another point is not a pure
+    rotation about the start, so something is left."""
+    true = np.array([[10.0, 2.0], [-5.0, 8.0], [3.0, -12.0], [20.0, 15.0]])
+    o = np.array([1.0, -2.0])
+    est = (true - o) @ _rot(np.radians(-0.7)).T + o
+    rep = M.start_rotation(np.vstack([est, [[100.0, 100.0]]]), true, o)
+    _assert_json_plain(rep)
+    assert rep["rotation_deg"] == pytest.approx(0.7, abs=1e-10)
+    assert rep["rotated_rmse_m"] == pytest.approx(0.0, abs=1e-10)
+    other = (true - [15.0, 0.0]) @ _rot(np.radians(-0.7)).T + [15.0, 0.0]
+    assert M.start_rotation(other, true, o)["rotated_rmse_m"] > 0.05
+
+
+def test_start_rotation_is_the_least_squares_angle():
+    """With a shape error on top, the angle is the minimum of the RMSE over a fine grid of
+    rotations about the start, and the RMSE left is that minimum."""
+    rng = np.random.default_rng(0)
+    true = rng.uniform(-20, 20, (15, 2))
+    o = np.array([0.5, 0.5])
+    est = (true - o) @ _rot(np.radians(1.3)).T + o + rng.normal(0, 0.05, true.shape)
+    rep = M.start_rotation(est, true, o)
+
+    def rmse(th):
+        return np.sqrt(np.mean(np.sum(((est - o) @ _rot(th).T - (true - o)) ** 2, axis=1)))
+
+    grid = np.radians(np.linspace(-3, 3, 60001))
+    best = grid[np.argmin([rmse(g) for g in grid])]
+    assert rep["rotation_deg"] == pytest.approx(np.degrees(best), abs=2e-4)
+    assert rep["rotated_rmse_m"] == pytest.approx(rmse(np.radians(rep["rotation_deg"])), abs=1e-12)
+    assert rep["rotated_rmse_m"] <= rmse(best) + 1e-12
+
+
+def test_start_rotation_without_matches_and_with_a_bad_origin():
+    true = np.array([[0.0, 0.0], [4.0, 0.0]])
+    assert M.start_rotation(true + 50.0, true, [0.0, 0.0]) == {"rotation_deg": None, "rotated_rmse_m": None}
+    for bad in ([0.0], [np.nan, 0.0]):
+        with pytest.raises(ValueError, match="origin must be a finite"):
+            M.start_rotation(true, true, bad)
