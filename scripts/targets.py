@@ -87,6 +87,10 @@ def rows(d: dict) -> list[dict]:
     kept = [g["kept"] for g in d["carpark_replicate.json"]["variants"][0]["groups"]]
     mv = d["carpark_map.json"]["verdict"]
     map_seeds = sorted(int(r["seed"]) for r in d["carpark_map.json"]["runs"])
+    more = d["carpark_map.json"].get("prospective_runs") or []      # seeds run later (the GPS pick's test)
+    later = "" if not more else (
+        f"; seeds {_seed_span(sorted(int(r['seed']) for r in more))}, run later: "
+        f"{np.mean([r['landmark_rmse_m'] for r in more]):.3f} ± {np.std([r['landmark_rmse_m'] for r in more]):.3f} m")
 
     def map_ok(s):    # every surveyed beacon matched, at most 4 other landmarks
         return (s["landmark_rmse_m"] <= 0.12 and s["landmarks_matched"] == s["landmarks_true"]
@@ -124,7 +128,7 @@ def rows(d: dict) -> list[dict]:
         {"target": "car-park map <= 0.12 m, 15/15, <= 4 spurious (map protocol: whole log's GPS)",
          "reached": f"{mp['landmark_rmse_m']:.3f} m, {mp['landmarks_matched']}/{mp['landmarks_true']}, "
                     f"{mp['landmarks_spurious']} spurious; seeds {_seed_span(map_seeds)}: "
-                    f"{mv['mean_map_m']:.3f} ± {mv['std_map_m']:.3f} m",
+                    f"{mv['mean_map_m']:.3f} ± {mv['std_map_m']:.3f} m" + later,
          "met": map_ok(mp), "command": EVAL_MAP},
         {"target": "car-park ATE <= 0.15 m on the held-out last 30 %",
          "reached": f"{cp['ate_last30_rmse_m']:.3f} m; the procedure: {pm([k['ate_last30_rmse_m'] for k in kept])} "
