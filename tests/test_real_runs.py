@@ -196,3 +196,51 @@ def test_learned_utias_eval_runs_on_the_publishers_raw_files(tmp_path, monkeypat
     times): Dataset1 robot 4 written back in that form evaluates, through the CLI, to
     exactly the numbers of the resampled files."""
     _robot4_in_another_folder(tmp_path, monkeypatch, "MRCLAM_Dataset2", 1, write=_write_raw)
+
+
+def _moved(src: Path, dst: Path, alpha: float, shift, cols: tuple) -> None:
+    """``src`` with the world-frame (x, y) in ``cols`` turned by ``alpha`` and shifted by ``shift``
+    (and, for a ground-truth file, the heading in column 3 turned too), comments kept."""
+    c, s = np.cos(alpha), np.sin(alpha)
+    out = []
+    for ln in src.read_text().splitlines():
+        if not ln.strip() or ln.lstrip().startswith("#"):
+            out.append(ln)
+            continue
+        f = ln.split()
+        x, y = float(f[cols[0]]), float(f[cols[1]])
+        f[cols[0]], f[cols[1]] = f"{c * x - s * y + shift[0]:.10f}", f"{s * x + c * y + shift[1]:.10f}"
+        if "Groundtruth" in src.name and "Landmark" not in src.name:
+            f[3] = f"{np.arctan2(np.sin(float(f[3]) + alpha), np.cos(float(f[3]) + alpha)):.10f}"
+        out.append(" ".join(f))
+    dst.write_text("\n".join(out) + "\n")
+
+
+def test_learned_utias_eval_does_not_depend_on_the_world_frame(tmp_path, monkeypatch):
+    """Another MRCLAM dataset has its own room frame. Dataset1 robot 4 with the Vicon frame turned
+    by 2.5 rad and shifted by (-3, 4) m (ground truth and landmark truth; odometry and measurements
+    are in the robot's frame) evaluates to the same errors: the learned model has no input that
+    knows where the room's axes are. The NEES moves a little (under 0.2 %): the learned start
+    covariance is diagonal in the world's x and y (about 4 and 8 mm), the one part that does."""
+    from dslam.learn.train import evaluate
+    root = require_dataset("utias")
+    src = root / "utias" / "MRCLAM_Dataset1"
+    dst = tmp_path / "data" / "utias" / "MRCLAM_Dataset7"
+    dst.mkdir(parents=True)
+    (dst / "Barcodes.dat").symlink_to(src / "Barcodes.dat")
+    for k in ("Odometry", "Measurement"):
+        (dst / f"Robot4_{k}.dat").symlink_to(src / f"Robot4_{k}.dat")
+    _moved(src / "Robot4_Groundtruth.dat", dst / "Robot4_Groundtruth.dat", 2.5, (-3.0, 4.0), (1, 2))
+    _moved(src / "Landmark_Groundtruth.dat", dst / "Landmark_Groundtruth.dat", 2.5, (-3.0, 4.0), (1, 2))
+    cfg = load_config("configs/utias_learned.yaml", ["data.max_time_s=300", "output.plots=false"])
+    want = evaluate(cfg, "results/utias_learned/checkpoint.eqx", spec="utias/MRCLAM_Dataset1/Robot4",
+                    out_dir=tmp_path / "d1", log=lambda m: None)
+    monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
+    got = evaluate(cfg, "results/utias_learned/checkpoint.eqx", spec="utias/MRCLAM_Dataset7/Robot4",
+                   out_dir=tmp_path / "d2", log=lambda m: None)
+    assert want["landmarks_matched"] >= 8 and want["ate_rmse_m"] > 0.05
+    for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmark_aligned_rmse_m"):
+        assert got[k] == pytest.approx(want[k], rel=1e-8), k
+    assert got["nees_mean"] == pytest.approx(want["nees_mean"], rel=2e-3)
+    for k in ("landmarks_matched", "landmarks_spurious", "obs_update", "obs_new", "obs_deferred", "steps"):
+        assert got[k] == want[k], k
