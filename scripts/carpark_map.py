@@ -183,6 +183,10 @@ def rotation_report(rot: dict, runs: list[dict]) -> list[str]:
              "(`dslam.metrics.start_rotation`: evaluation only, read after the runs). What is left after it is "
              "the map's shape; the rotation is the start heading's error as the filter carried it into the map "
              "(the SLAM gauge: nothing the car observes fixes it).", "",
+             f"- after it, every seed's map is at {min(r['rotated_rmse_m'] for r in rot.values()):.3f}-"
+             f"{max(r['rotated_rmse_m'] for r in rot.values()):.3f} m; the rotations run from "
+             f"{min(r['rotation_deg'] for r in rot.values()):+.2f} to {max(r['rotation_deg'] for r in rot.values()):+.2f} "
+             "deg (figure, right)", "",
              "| seed | map RMSE [m] | rotation [deg] | RMSE after it [m] |", "|---|---|---|---|"]
     for s in sorted(rot):
         lines.append(f"| {s} | {by[s]['landmark_rmse_m']:.3f} | {rot[s]['rotation_deg']:+.2f} "
@@ -279,7 +283,7 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
-    lines += rotation_report(rotations or {}, runs)
+    lines += rotation_report(rotations or {}, runs + (pool or []))
     lines += pick_report(runs, pool, PROSPECTIVE_SWEEP) if pool is not None else []
     lines += recipe_report(arms, differences) if arms else []
     lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
@@ -289,23 +293,46 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
     return "\n".join(lines)
 
 
-def plot(runs: list[dict], v: dict, path: Path) -> None:
-    """Map RMSE (plain and aligned) per seed, the target line, the config's seed marked."""
+def plot(runs: list[dict], v: dict, path: Path, pool: list | None = None, rot: dict | None = None) -> None:
+    """Left: map RMSE (plain and aligned) per seed, the prospective seeds (``pool``) after a gap,
+    the target line, the config's seed marked. Right, if ``rot`` (seed -> start_rotation) has
+    entries: each seed's map RMSE against its rotation about the start."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from dslam.io import save_figure
-    seeds = [r["seed"] for r in runs]
-    x = np.arange(len(runs))
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    ax.bar(x - 0.2, [r["landmark_rmse_m"] for r in runs], 0.4, label="map RMSE")
-    ax.bar(x + 0.2, [r["landmark_aligned_rmse_m"] for r in runs], 0.4, label="after SE(2) alignment")
+    pool = pool or []
+    every = runs + pool
+    x = np.concatenate([np.arange(len(runs)), len(runs) + 0.6 + np.arange(len(pool))])
+    fig, axes = plt.subplots(1, 2 if rot else 1, figsize=(10.4 if rot else 6.4, 3.8), squeeze=False,
+                             gridspec_kw={"width_ratios": [1.6, 1] if rot else [1]})
+    ax = axes[0, 0]
+    ax.bar(x - 0.2, [r["landmark_rmse_m"] for r in runs] + [np.nan] * len(pool), 0.4, color="C0", label="map RMSE")
+    if pool:
+        ax.bar(x - 0.2, [np.nan] * len(runs) + [r["landmark_rmse_m"] for r in pool], 0.4, color="C2",
+               label="map RMSE, seeds run later")
+    ax.bar(x + 0.2, [r["landmark_aligned_rmse_m"] for r in every], 0.4, color="C1", label="after SE(2) alignment")
     ax.axhline(TARGET_M, color="k", ls="--", lw=1, label=f"target {TARGET_M} m")
-    ax.set_xticks(x, [f"{s}*" if s == v["seed"] else str(s) for s in seeds])
+    ax.set_xticks(x, [f"{r['seed']}*" if r["seed"] == v["seed"] and r in runs else str(r["seed"]) for r in every])
     ax.set_xlabel("seed (* = the config's, fixed before the runs)")
     ax.set_ylabel("landmark RMSE vs estbeac [m]")
     ax.set_title("car park, trained on the whole log's GPS")
     ax.legend(fontsize=8)
+    if rot:
+        ax = axes[0, 1]
+        by = {r["seed"]: r for r in every}
+        later = {r["seed"] for r in pool}
+        for group, colour, label in ((False, "C0", "seeds 0-8"), (True, "C2", "seeds run later")):
+            ss = [s for s in rot if (s in later) == group]
+            ax.scatter([rot[s]["rotation_deg"] for s in ss], [by[s]["landmark_rmse_m"] for s in ss], color=colour,
+                       label=label)
+            ax.scatter([rot[s]["rotation_deg"] for s in ss], [rot[s]["rotated_rmse_m"] for s in ss], color=colour,
+                       marker="x")
+        ax.axhline(TARGET_M, color="k", ls="--", lw=1)
+        ax.set_xlabel("map's rotation about the start [deg]")
+        ax.set_ylabel("map RMSE [m] (x: after that rotation)")
+        ax.set_title("the error is one angle")
+        ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
@@ -342,13 +369,13 @@ def main(argv=None) -> dict:
                              f"{sorted(r['seed'] for r in runs)}: the prospective seeds must be new")
     else:
         print(f"[carpark_map] {args.prospective / 'points.csv'} not found: the GPS pick shows no prospective seeds")
-    rot = start_rotations(args.sweep, runs)
+    rot = {**start_rotations(args.sweep, runs), **start_rotations(args.prospective, pool)}
     if not rot:
         print(f"[carpark_map] no run folders under {args.sweep / 'runs'}: the rotation section is left out")
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
     text = report(runs, v, png.name, arms, diff, rot, pool)
-    plot(runs, v, png)
+    plot(runs, v, png, pool, rot)
     write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
                                                "recipe_config_differences": diff,
                                                "start_rotations": {str(k): r for k, r in rot.items()},
