@@ -98,55 +98,96 @@ PICK_KEY = "ate_rmse_m"
 
 
 def gps_pick(runs: list[dict], group: int = GROUP, key: str = PICK_KEY) -> list[dict]:
-    """The GPS-only seed choice: the runs (ordered by seed) cut into consecutive groups of
-    ``group`` (a short last group is left out); in each, the run with the lowest ``key`` (ties:
-    the lower seed). The beacons take no part. Returns one entry per group:
-    ``{"seeds": [...], "pick": seed, "run": its row, "met": meets(its row)}``."""
+    """The GPS-only seed choice: groups of ``group`` consecutive seed values from the lowest seed
+    (s0..s0+group-1, then the next ``group``, up to the highest seed); in each, the run with the
+    lowest ``key`` (ties: the lower seed). The beacons take no part. Returns one entry per group:
+    ``{"seeds": [...], "pick": seed, "run": its row, "met": meets(its row), "missing": []}``; a group
+    with a seed not among ``runs`` (failed, or not run) is not picked from: ``"pick"`` and ``"run"``
+    None, ``"met"`` False, ``"missing"`` those seeds."""
+    by = {r["seed"]: r for r in runs}
     out = []
-    for i in range(0, len(runs) - group + 1, group):
-        g = runs[i:i + group]
-        best = min(g, key=lambda r: (r[key], r["seed"]))
-        out.append({"seeds": [r["seed"] for r in g], "pick": best["seed"], "run": best, "met": meets(best)})
+    for a in range(min(by), max(by) + 1, group) if by else ():
+        seeds = list(range(a, a + group))
+        missing = [s for s in seeds if s not in by]
+        if missing:
+            out.append({"seeds": seeds, "pick": None, "run": None, "met": False, "missing": missing})
+            continue
+        best = min((by[s] for s in seeds), key=lambda r: (r[key], r["seed"]))
+        out.append({"seeds": seeds, "pick": best["seed"], "run": best, "met": meets(best), "missing": []})
+    return out
+
+
+#: The few numbers of each run that :func:`start_rotations` needs, kept beside the sweep's
+#: points.csv (the run folders are not committed): ``{seed: {"landmarks", "true_landmarks", "start"}}``.
+MAPS_FILE = "final_maps.json"
+
+
+def final_maps(sweep: Path, runs: list[dict]) -> dict:
+    """``{seed: {"landmarks": (K, 2) list, "true_landmarks": (L, 2) list, "start": (2,) list}}``:
+    each run's final map, the beacons and its first position, read from
+    ``runs/p<point>/eval/trajectory.npz`` where the run folder is there, else from the sweep's
+    :data:`MAPS_FILE` (written here, atomically, whenever a run folder gave something new, so a
+    fresh clone rebuilds the same report). Seeds in neither are left out."""
+    import json
+
+    from dslam.io import write_json
+    path = Path(sweep) / MAPS_FILE
+    kept = json.loads(path.read_text()) if path.is_file() else {}
+    out, fresh = {}, False
+    for r in runs:
+        f = (Path(sweep) / "runs" / f"p{r['point']:05d}" / "eval" / "trajectory.npz"
+             if r["point"] is not None else None)
+        if f is not None and f.is_file():
+            with np.load(f) as d:
+                m = {"landmarks": d["landmarks"].tolist(), "true_landmarks": d["true_landmarks"].tolist(),
+                     "start": d["pose"][0, :2].tolist()}
+            fresh |= kept.get(str(r["seed"])) != m
+            out[r["seed"]] = kept[str(r["seed"])] = m
+        elif str(r["seed"]) in kept:
+            out[r["seed"]] = kept[str(r["seed"])]
+    if fresh:
+        write_json(path, kept)
     return out
 
 
 def start_rotations(sweep: Path, runs: list[dict]) -> dict:
-    """``{seed: metrics.start_rotation(...)}`` from each run's ``runs/p<point>/eval/trajectory.npz``
-    (final map, beacons, first pose as the centre): how much of the map's error is one rotation
-    about the start. Runs whose folder is not there (the run folders are not committed) are left out."""
+    """``{seed: metrics.start_rotation(...)}`` of each run's final map against the beacons, about
+    its first position (:func:`final_maps`): how much of the map's error is one rotation about the
+    start. Seeds with no map either way are left out."""
     from dslam.metrics import start_rotation
-    out = {}
-    for r in runs:
-        f = Path(sweep) / "runs" / f"p{r['point']:05d}" / "eval" / "trajectory.npz" if r["point"] is not None else None
-        if f is None or not f.is_file():
-            continue
-        with np.load(f) as d:
-            out[r["seed"]] = start_rotation(d["landmarks"], d["true_landmarks"], d["pose"][0, :2])
-    return out
+    return {s: start_rotation(m["landmarks"], m["true_landmarks"], m["start"])
+            for s, m in final_maps(sweep, runs).items()}
 
 
-def skill(runs: list[dict]) -> dict:
-    """How much a GPS-ATE pick can know: how many of ``runs`` meet the target whichever is picked,
-    their map mean / std (population), and the Spearman rank correlation of GPS ATE and map RMSE
-    (None for fewer than 3 runs or constant columns)."""
+def skill(runs: list[dict], group: int = GROUP) -> dict:
+    """What a pick had to beat: how many of ``runs`` meet the target, their map mean / std
+    (population), the number of groups a pick at random would meet on average (the sum over the
+    complete groups of :func:`gps_pick` of the share of each group's runs that meet it), and the
+    Spearman rank correlation of GPS ATE and map RMSE (None for fewer than 3 runs or a constant
+    column)."""
     from scipy.stats import spearmanr
     maps = np.array([r["landmark_rmse_m"] for r in runs])
     ates = np.array([r[PICK_KEY] for r in runs])
     rho = (float(spearmanr(ates, maps).statistic)
            if len(runs) >= 3 and np.ptp(maps) > 0 and np.ptp(ates) > 0 else None)
+    by = {r["seed"]: r for r in runs}
+    chance = sum(np.mean([meets(by[s]) for s in g["seeds"]]) for g in gps_pick(runs, group) if g["pick"] is not None)
     return {"n": len(runs), "meeting": sum(map(meets, runs)), "mean_map_m": float(maps.mean()),
-            "std_map_m": float(maps.std()), "spearman": rho}
+            "std_map_m": float(maps.std()), "spearman": rho, "chance_groups": float(chance)}
 
 
 def pick_report(conceived_runs: list[dict], pool: list[dict] | None, prospective_sweep: str) -> list[str]:
     """Markdown lines: the GPS pick on the seeds it was conceived on (``conceived_runs``) and on
     the prospective seeds (``pool``; None or []: none yet), with the chance it had to beat."""
     conceived, prospective = gps_pick(conceived_runs), gps_pick(pool or [])
+
     def rows(picks, label):
-        return [f"| {label} | {'-'.join(map(str, (p['seeds'][0], p['seeds'][-1])))} | {p['pick']} "
-                f"| {p['run'][PICK_KEY]:.3f} | {p['run']['landmark_rmse_m']:.3f} "
+        span = lambda p: f"{p['seeds'][0]}-{p['seeds'][-1]}"             # noqa: E731
+        return [f"| {label} | {span(p)} | {p['pick']} | {p['run'][PICK_KEY]:.3f} | {p['run']['landmark_rmse_m']:.3f} "
                 f"| {int(p['run']['landmarks_matched'])}/{N_BEACONS}, {int(p['run']['landmarks_spurious'])} "
-                f"| {'yes' if p['met'] else 'no'} |" for p in picks]
+                f"| {'yes' if p['met'] else 'no'} |" if p["pick"] is not None else
+                f"| {label} | {span(p)} | none: seeds {', '.join(map(str, p['missing']))} missing | | | | |"
+                for p in picks]
 
     lines = ["", "## Choosing the seed by its GPS ATE (a rule conceived after the table above)", "",
              f"Rule: in each group of {GROUP} consecutive seeds, the run with the lowest whole-log GPS ATE "
@@ -156,37 +197,45 @@ def pick_report(conceived_runs: list[dict], pool: list[dict] | None, prospective
              "verdict above do not change with it.", "",
              "| the seeds | group | pick | GPS ATE [m] | map RMSE [m] | matched, spurious | target met |",
              "|---|---|---|---|---|---|---|", *rows(conceived, "conceived on (not a test)")]
-    if prospective:
+    complete = [p for p in prospective if p["pick"] is not None]
+    if complete:
         lines += rows(prospective, "**prospective**")
-        n = sum(p["met"] for p in prospective)
-        lines += ["", f"- **prospective: the pick meets the target in {n} of {len(prospective)} groups**"]
-        if pool:
-            sk, rho0 = skill(pool), skill(conceived_runs)["spearman"]
-            rho = "undefined (fewer than 3 seeds or a constant column)" if sk["spearman"] is None else (
-                f"{sk['spearman']:+.2f} (the GPS ATE {'ranks' if sk['spearman'] > 0.5 else 'does not rank'} the maps)")
-            lines += [f"- against chance: of the {sk['n']} prospective seeds {sk['meeting']} meet the target "
-                      f"whichever is picked (map {sk['mean_map_m']:.3f} ± {sk['std_map_m']:.3f} m); the Spearman "
-                      f"rank correlation of their GPS ATE and their map RMSE is {rho}; on the seeds it was "
-                      f"conceived on: {'undefined' if rho0 is None else f'{rho0:+.2f}'}"]
+        n = sum(p["met"] for p in complete)
+        sk, rho0 = skill(pool), skill(conceived_runs)["spearman"]
+        fmt = lambda r: "undefined" if r is None else f"{r:+.2f}"          # noqa: E731
+        lines += ["", f"- **prospective: the pick meets the target in {n} of {len(complete)} groups**",
+                  f"- against chance (this line was added after the prospective runs): of the {sk['n']} "
+                  f"prospective seeds {sk['meeting']} meet the target (map {sk['mean_map_m']:.3f} ± "
+                  f"{sk['std_map_m']:.3f} m), so a seed picked at random would meet it in "
+                  f"{sk['chance_groups']:.2f} of the {len(complete)} groups on average; the Spearman rank "
+                  f"correlation of GPS ATE and map RMSE is {fmt(sk['spearman'])} over them and "
+                  f"{fmt(rho0)} over the seeds the rule was conceived on ({sk['n']} and {len(conceived_runs)} "
+                  "seeds: too few for either to be strong evidence)"]
     else:
-        lines += ["", f"- prospective: no points yet (`dslam sweep {prospective_sweep}`)"]
+        lines += ["", f"- prospective: no complete group of {GROUP} seeds yet (`dslam sweep {prospective_sweep}`)"]
     return lines
 
 
 def rotation_report(rot: dict, runs: list[dict]) -> list[str]:
-    """Markdown lines: per seed, the map's rotation about the start and the RMSE left after it."""
+    """Markdown lines: per seed, the map's rotation about the start and the RMSE left after it;
+    the seeds of ``runs`` with no map (:func:`final_maps`) are named."""
     if not rot:
         return []
     by = {r["seed"]: r for r in runs}
+    lacking = sorted(set(by) - set(rot))
     lines = ["", "## The map's error is one rotation about the start", "",
              "The best rotation of each seed's final map about the start position onto the beacons "
              "(`dslam.metrics.start_rotation`: evaluation only, read after the runs). What is left after it is "
-             "the map's shape; the rotation is the start heading's error as the filter carried it into the map "
-             "(the SLAM gauge: nothing the car observes fixes it).", "",
-             f"- after it, every seed's map is at {min(r['rotated_rmse_m'] for r in rot.values()):.3f}-"
+             "the map's shape. Every run starts from the same pose, so the rotation is not the start heading's "
+             "error: it is heading error that the filter built up as it went and carried into the map, which "
+             "nothing the car observes can undo (turning the whole frame about the start changes "
+             "no observation: the SLAM gauge).", "",
+             f"- after it, the {len(rot)} seeds' maps are at {min(r['rotated_rmse_m'] for r in rot.values()):.3f}-"
              f"{max(r['rotated_rmse_m'] for r in rot.values()):.3f} m; the rotations run from "
              f"{min(r['rotation_deg'] for r in rot.values()):+.2f} to {max(r['rotation_deg'] for r in rot.values()):+.2f} "
-             "deg (figure, right)", "",
+             "deg (figure, right)"
+             + (f"; seeds {', '.join(map(str, lacking))} have no map here (neither a run folder nor {MAPS_FILE})"
+                if lacking else ""), "",
              "| seed | map RMSE [m] | rotation [deg] | RMSE after it [m] |", "|---|---|---|---|"]
     for s in sorted(rot):
         lines.append(f"| {s} | {by[s]['landmark_rmse_m']:.3f} | {rot[s]['rotation_deg']:+.2f} "
@@ -322,7 +371,8 @@ def plot(runs: list[dict], v: dict, path: Path, pool: list | None = None, rot: d
         ax = axes[0, 1]
         by = {r["seed"]: r for r in every}
         later = {r["seed"] for r in pool}
-        for group, colour, label in ((False, "C0", "seeds 0-8"), (True, "C2", "seeds run later")):
+        first = sorted(r["seed"] for r in runs)
+        for group, colour, label in ((False, "C0", f"seeds {first[0]}-{first[-1]}"), (True, "C2", "seeds run later")):
             ss = [s for s in rot if (s in later) == group]
             ax.scatter([rot[s]["rotation_deg"] for s in ss], [by[s]["landmark_rmse_m"] for s in ss], color=colour,
                        label=label)
@@ -371,7 +421,8 @@ def main(argv=None) -> dict:
         print(f"[carpark_map] {args.prospective / 'points.csv'} not found: the GPS pick shows no prospective seeds")
     rot = {**start_rotations(args.sweep, runs), **start_rotations(args.prospective, pool)}
     if not rot:
-        print(f"[carpark_map] no run folders under {args.sweep / 'runs'}: the rotation section is left out")
+        print(f"[carpark_map] no run folders under {args.sweep / 'runs'} and no {MAPS_FILE}: "
+              "the rotation section is left out")
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
     text = report(runs, v, png.name, arms, diff, rot, pool)

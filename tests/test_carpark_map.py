@@ -18,6 +18,15 @@ def cm():
     return load_script("carpark_map")
 
 
+def _main(cm, tmp_path, argv):
+    """``cm.main(argv)`` with ``--recipe`` and ``--prospective`` pointed at empty folders unless
+    given, so that the repository's own results never enter a test."""
+    for flag in ("--recipe", "--prospective"):
+        if flag not in argv:
+            argv = argv + [flag, str(tmp_path / f"no{flag[2:]}")]
+    return cm.main(argv)
+
+
 def _points(d, maps, status=None, **over):
     """A sweep folder whose points.csv has seeds 0.. with map RMSEs ``maps``; ``over`` maps a
     seed to column overrides."""
@@ -60,7 +69,7 @@ def test_failed_points_are_left_out_and_a_missing_config_seed_is_an_error(cm, tm
 def test_main_writes_report_json_and_figure_with_the_config_seed(cm, tmp_path):
     sweep = _points(tmp_path / "s", [0.2, 0.3, 0.1])
     out = tmp_path / "r" / "map.md"
-    v = cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none"),
+    v = _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none"),
                  "--prospective", str(tmp_path / "none")])
     assert v["seed"] == 2 and v["met"]  # configs/carpark_map.yaml's train.seed
     text = out.read_text()
@@ -76,7 +85,7 @@ def test_the_reported_seed_is_the_configs_and_bad_rows_are_named(cm, tmp_path):
     cfg.write_text("base: " + str(Path("configs/carpark_map.yaml").resolve()) + "\ntrain: {seed: 1}\n")
     sweep = _points(tmp_path / "s", [0.2, 0.11, 0.3])
     out = tmp_path / "m.md"
-    v = cm.main(["--sweep", str(sweep), "--out", str(out), "--config", str(cfg)])
+    v = _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--config", str(cfg)])
     assert v["seed"] == 1 and v["met"]
     assert "seed 1 (the config's) is the number" in out.read_text() and "| 1 (config) |" in out.read_text()
     assert v["std_map_m"] == pytest.approx(np.std([0.2, 0.11, 0.3]))        # population std
@@ -102,7 +111,7 @@ def test_the_recipe_sweep_is_reported_per_arm_with_the_config_seed_and_the_chose
     write_points_csv(rec / "points.csv", rows)
     sweep = _points(tmp_path / "s", [0.05, 0.05, 0.13])
     out = tmp_path / "m.md"
-    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(rec)])   # the config: lr 0.003, seed 2
+    _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--recipe", str(rec)])   # the config: lr 0.003, seed 2
     text = out.read_text()
     first = text.index("| 0.003 **(chosen)** | -0.6000 | 0.077 ± 0.038 | 2 of 3 | seed 2: 0.130 m, 15/15, 0 spurious "
                        "(not met) |")
@@ -113,26 +122,34 @@ def test_the_recipe_sweep_is_reported_per_arm_with_the_config_seed_and_the_chose
     # a recipe sweep run before a later change of the config says so, naming the key
     (rec / "base_config.yaml").write_text(f"base: {Path('configs/carpark_map.yaml').resolve()}\n"
                                           "data:\n  laser_time_offset_s: 0.01\n")
-    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(rec)])
+    _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--recipe", str(rec)])
     from dslam.config import load_config
     now = load_config("configs/carpark_map.yaml").data.laser_time_offset_s
     assert f"an earlier config: `data.laser_time_offset_s` 0.01 (now {now})" in out.read_text()
     assert json.loads(out.with_suffix(".json").read_text())["recipe_config_differences"] == {
         "data.laser_time_offset_s": [0.01, now]}
     assert len(cm.load_seeds(rec, {"train.lr": 0.001})) == 3
-    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none")])
+    _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "none")])
     assert "recipe sweep" not in out.read_text()
 
 
 def test_gps_pick_takes_the_lowest_gps_ate_of_each_group_of_three(cm, tmp_path):
-    """Groups of three consecutive seeds; the lowest whole-log GPS ATE wins whatever its map
-    (the beacons take no part), a tie goes to the lower seed, a short last group is left out."""
+    """Groups of three consecutive seed values; the lowest whole-log GPS ATE wins whatever its map
+    (the beacons take no part), a tie goes to the lower seed; a group with a seed missing (here
+    seed 4 failed, and 7-8 were never run) is not picked from and says which seeds it lacks."""
     ates = {"s0": {"ate_rmse_m": 0.3}, "s1": {"ate_rmse_m": 0.1}, "s2": {"ate_rmse_m": 0.2},
             "s3": {"ate_rmse_m": 0.1}, "s4": {"ate_rmse_m": 0.1}, "s5": {"ate_rmse_m": 0.4},
-            "s6": {"ate_rmse_m": 0.0}}
-    runs = cm.load_seeds(_points(tmp_path / "g", [0.01, 0.5, 0.01, 0.11, 0.01, 0.01, 0.01], **ates))
+            "s6": {"ate_rmse_m": 0.0}, "s9": {"ate_rmse_m": 0.2}, "s10": {"ate_rmse_m": 0.1},
+            "s11": {"ate_rmse_m": 0.1}}
+    maps = [0.01, 0.5, 0.01, 0.11, 0.01, 0.01, 0.01, 0.0, 0.0, 0.01, 0.2, 0.01]
+    runs = cm.load_seeds(_points(tmp_path / "g", maps, status={4: "failed", 7: "failed", 8: "failed"}, **ates))
     picks = cm.gps_pick(runs)
-    assert [(p["seeds"], p["pick"], p["met"]) for p in picks] == [([0, 1, 2], 1, False), ([3, 4, 5], 3, True)]
+    assert [(p["seeds"], p["pick"], p["met"], p["missing"]) for p in picks] == [
+        ([0, 1, 2], 1, False, []), ([3, 4, 5], None, False, [4]), ([6, 7, 8], None, False, [7, 8]),
+        ([9, 10, 11], 10, False, [])]
+    # a random pick: 2/3 of group 0-2 and 2/3 of group 9-11 meet the target
+    assert cm.skill(runs)["chance_groups"] == pytest.approx(4 / 3)
+    assert cm.gps_pick([]) == []
 
 
 def test_main_reports_the_prospective_picks_and_refuses_seeds_seen_before(cm, tmp_path):
@@ -143,27 +160,28 @@ def test_main_reports_the_prospective_picks_and_refuses_seeds_seen_before(cm, tm
             for i, (s, m, a) in enumerate(((9, 0.05, 0.2), (10, 0.3, 0.1), (11, 0.02, 0.3)))]
     write_points_csv(pro / "points.csv", rows)
     out = tmp_path / "m.md"
-    cm.main(["--sweep", str(sweep), "--out", str(out), "--prospective", str(pro), "--recipe", str(tmp_path / "x")])
+    _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--prospective", str(pro), "--recipe", str(tmp_path / "x")])
     text = out.read_text()
     assert "| **prospective** | 9-11 | 10 | 0.100 | 0.300 | 15/15, 0 | no |" in text
     assert "prospective: the pick meets the target in 0 of 1 groups" in text
     # the pick had a 2-in-3 chance; the ATE ranks the maps backwards; seeds 0-2 have one ATE
-    assert ("of the 3 prospective seeds 2 meet the target whichever is picked (map 0.123 ± 0.126 m); the Spearman "
-            "rank correlation of their GPS ATE and their map RMSE is -1.00 (the GPS ATE does not rank the maps); "
-            "on the seeds it was conceived on: undefined") in text
+    assert ("of the 3 prospective seeds 2 meet the target (map 0.123 ± 0.126 m), so a seed picked at random "
+            "would meet it in 0.67 of the 1 groups on average; the Spearman rank correlation of GPS ATE and map "
+            "RMSE is -1.00 over them and undefined over the seeds the rule was conceived on") in text
     assert "| conceived on (not a test) | 0-2 | 0 |" in text          # all ATEs 0.1: the lower seed
     got = json.loads(out.with_suffix(".json").read_text())["gps_pick"]
     assert got["prospective"][0]["pick"] == 10 and got["conceived"][0]["pick"] == 0
-    cm.main(["--sweep", str(sweep), "--out", str(out), "--prospective", str(tmp_path / "none")])
-    assert "prospective: no points yet" in out.read_text()
+    _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--prospective", str(tmp_path / "none")])
+    assert "prospective: no complete group of 3 seeds yet" in out.read_text()
     write_points_csv(pro / "points.csv", [{**rows[0], "train.seed": 2}])
     with pytest.raises(SystemExit, match=r"seeds \[2\] overlap the sweep's \[0, 1, 2\]"):
-        cm.main(["--sweep", str(sweep), "--out", str(out), "--prospective", str(pro)])
+        _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--prospective", str(pro)])
 
 
-def test_the_rotation_section_reads_each_runs_trajectory(cm, tmp_path):
+def test_the_rotation_section_reads_each_runs_trajectory_and_keeps_the_maps(cm, tmp_path):
     """A run folder whose final map is the beacons turned by -1 deg about the first pose gives
-    +1.00 deg and nothing left; a seed without its folder is left out of the section."""
+    +1.00 deg and nothing left; a seed without its folder is named as having no map. The maps
+    are kept in the sweep's final_maps.json, so with the run folder gone the report is the same."""
     sweep = _points(tmp_path / "s", [0.2, 0.3, 0.1])
     true = np.array([[10.0, 0.0], [0.0, 12.0], [-8.0, -3.0]])
     start = np.array([[1.0, 1.0, 0.3]])
@@ -175,5 +193,12 @@ def test_the_rotation_section_reads_each_runs_trajectory(cm, tmp_path):
     rot = cm.start_rotations(sweep, cm.load_seeds(sweep))
     assert list(rot) == [1] and rot[1]["rotation_deg"] == pytest.approx(1.0, abs=1e-10)
     out = tmp_path / "m.md"
-    cm.main(["--sweep", str(sweep), "--out", str(out), "--recipe", str(tmp_path / "x")])
-    assert "| 1 | 0.300 | +1.00 | 0.000 |" in out.read_text()
+    _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out)])
+    text = out.read_text()
+    assert "| 1 | 0.300 | +1.00 | 0.000 |" in text
+    assert "seeds 0, 2 have no map here (neither a run folder nor final_maps.json)" in text
+    import shutil
+    shutil.rmtree(sweep / "runs")
+    assert json.loads((sweep / "final_maps.json").read_text())["1"]["start"] == [1.0, 1.0]
+    _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out)])
+    assert out.read_text() == text

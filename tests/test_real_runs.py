@@ -221,7 +221,9 @@ def test_learned_utias_eval_does_not_depend_on_the_world_frame(tmp_path, monkeyp
     by 2.5 rad and shifted by (-3, 4) m (ground truth and landmark truth; odometry and measurements
     are in the robot's frame) evaluates to the same errors: the learned model has no input that
     knows where the room's axes are. The NEES moves a little (under 0.2 %): the learned start
-    covariance is diagonal in the world's x and y (about 4 and 8 mm), the one part that does."""
+    covariance is diagonal in the world's x and y (about 4 and 8 mm), the one part that does.
+    The copy is named Dataset7, so Dataset1's landmark-subject swap is not applied to it; the
+    landmark metric matches by position, so that does not enter the comparison."""
     from dslam.learn.train import evaluate
     root = require_dataset("utias")
     src = root / "utias" / "MRCLAM_Dataset1"
