@@ -15,7 +15,7 @@ for comparison, of all runs. Nothing is chosen here; the test columns are read o
 
 Needs the sweeps' run folders (``runs/pNNNNN/train_summary.json``, git-ignored): in a fresh
 clone run the sweeps first (``dslam sweep configs/sweeps/carpark_latency_select.yaml``,
-``carpark_latency_replicate.yaml``; about 15 s a run).
+``carpark_latency_replicate.yaml``, ``carpark_split_replicate.yaml``; about 15 s a run).
 Writes ``--out``, ``<out>.json`` and ``<out>.png`` (validation score against the test numbers).
 """
 
@@ -85,7 +85,8 @@ def replicate(runs: list, group: int) -> list:
 #: carpark_seed_replicate, carpark_clip_replicate) are in the committed report's history, not here:
 #: their run folders are not committed.
 VARIANTS = (
-    ("the config (laser stamps -25 ms)", ("results/carpark_latency_select", "results/carpark_latency_replicate"), ()),
+    ("the config (laser stamps -25 ms)", ("results/carpark_latency_select", "results/carpark_latency_replicate",
+                                          "results/carpark_split_replicate"), ()),
 )
 
 
