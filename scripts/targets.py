@@ -164,8 +164,8 @@ def _verdict(t: dict) -> str:
     p = t.get("procedure")
     if p is None:
         return "met"
-    return (f"met by the committed run; the procedure that chose it, repeated on other seeds, meets it in "
-            f"{p['met']} of {p['of']} groups")
+    return (f"met by the committed run; the procedure that chose it, over {p['of']} groups of seeds (its own "
+            f"and {p['of'] - 1} repeats on other seeds), meets it in {p['met']} of {p['of']} groups")
 
 
 def _count(runs: dict) -> int:
