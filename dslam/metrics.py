@@ -422,17 +422,14 @@ def landmark_report(
     }
 
 
-# --------------------------------------------------------------------------- consistency
-
-
 def start_rotation(est, true, origin, radius: float = 1.0) -> dict:
     """How much of a map's error is one rotation about the start: the SLAM gauge.
 
-    A filter that starts at a known position and an uncertain heading can build a
-    map whose shape is right and whose frame is turned about the start by the
-    start heading's error. This fits the one rotation about ``origin`` that best
-    moves the matched estimates onto their true positions (least squares, closed
-    form) and reports it with the RMSE that is left. Matching is
+    A filter that starts at a known position can build a map whose shape is right
+    and whose frame is turned about the start by the heading error it carried into
+    the map (nothing it observes fixes the frame's heading). This fits the one
+    rotation about ``origin`` that best moves the matched estimates onto their true
+    positions (least squares, closed form) and reports it with the RMSE that is left. Matching is
     :func:`match_landmarks` with ``radius``, made once, before the rotation.
 
     Args:
@@ -462,6 +459,9 @@ def start_rotation(est, true, origin, radius: float = 1.0) -> dict:
     moved = a @ np.array([[c, -s], [s, c]]).T
     return {"rotation_deg": float(np.degrees(wrap_angle(th))),
             "rotated_rmse_m": float(np.sqrt(np.mean(np.sum((moved - b) ** 2, axis=1))))}
+
+
+# --------------------------------------------------------------------------- consistency
 
 
 def nees(err, cov) -> np.ndarray:

@@ -176,10 +176,18 @@ def skill(runs: list[dict], group: int = GROUP) -> dict:
             "std_map_m": float(maps.std()), "spearman": rho, "chance_groups": float(chance)}
 
 
-def pick_report(conceived_runs: list[dict], pool: list[dict] | None, prospective_sweep: str) -> list[str]:
-    """Markdown lines: the GPS pick on the seeds it was conceived on (``conceived_runs``) and on
-    the prospective seeds (``pool``; None or []: none yet), with the chance it had to beat."""
-    conceived, prospective = gps_pick(conceived_runs), gps_pick(pool or [])
+def picks(conceived_runs: list[dict], pool: list[dict]) -> dict:
+    """The GPS pick and what it had to beat (:func:`gps_pick`, :func:`skill`) on the seeds it was
+    conceived on and on the prospective seeds (``pool``; []: none yet), computed once for the
+    report and its JSON."""
+    return {"conceived": gps_pick(conceived_runs), "prospective": gps_pick(pool),
+            "conceived_skill": skill(conceived_runs), "prospective_skill": skill(pool) if pool else None}
+
+
+def pick_report(p: dict, prospective_sweep: str) -> list[str]:
+    """Markdown lines of :func:`picks`' result: the GPS pick on the seeds it was conceived on and
+    on the prospective seeds, with the chance it had to beat."""
+    conceived, prospective = p["conceived"], p["prospective"]
 
     def rows(picks, label):
         span = lambda p: f"{p['seeds'][0]}-{p['seeds'][-1]}"             # noqa: E731
@@ -201,7 +209,7 @@ def pick_report(conceived_runs: list[dict], pool: list[dict] | None, prospective
     if complete:
         lines += rows(prospective, "**prospective**")
         n = sum(p["met"] for p in complete)
-        sk, rho0 = skill(pool), skill(conceived_runs)["spearman"]
+        sk, rho0 = p["prospective_skill"], p["conceived_skill"]["spearman"]
         fmt = lambda r: "undefined" if r is None else f"{r:+.2f}"          # noqa: E731
         lines += ["", f"- **prospective: the pick meets the target in {n} of {len(complete)} groups**",
                   f"- against chance (this line was added after the prospective runs): of the {sk['n']} "
@@ -209,7 +217,7 @@ def pick_report(conceived_runs: list[dict], pool: list[dict] | None, prospective
                   f"{sk['std_map_m']:.3f} m), so a seed picked at random would meet it in "
                   f"{sk['chance_groups']:.2f} of the {len(complete)} groups on average; the Spearman rank "
                   f"correlation of GPS ATE and map RMSE is {fmt(sk['spearman'])} over them and "
-                  f"{fmt(rho0)} over the seeds the rule was conceived on ({sk['n']} and {len(conceived_runs)} "
+                  f"{fmt(rho0)} over the seeds the rule was conceived on ({sk['n']} and {p['conceived_skill']['n']} "
                   "seeds: too few for either to be strong evidence)"]
     else:
         lines += ["", f"- prospective: no complete group of {GROUP} seeds yet (`dslam sweep {prospective_sweep}`)"]
@@ -304,12 +312,13 @@ def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str
 
 
 def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None,
-           differences: dict | None = None, rotations: dict | None = None, pool: list | None = None) -> str:
+           differences: dict | None = None, rotations: dict | None = None, pool: list | None = None,
+           gps: dict | None = None) -> str:
     """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), the
     maps' rotations about the start if given (:func:`rotation_report`), the GPS pick on these
     seeds and on the prospective ones (``pool``: that sweep's runs; None: the section is left
-    out, []: no prospective points yet), then the recipe sweep's arms if given
-    (:func:`recipe_report`)."""
+    out, []: no prospective points yet; ``gps``: :func:`picks` of them, if already computed), then
+    the recipe sweep's arms if given (:func:`recipe_report`)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
@@ -333,7 +342,7 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
     lines += rotation_report(rotations or {}, runs + (pool or []))
-    lines += pick_report(runs, pool, PROSPECTIVE_SWEEP) if pool is not None else []
+    lines += pick_report(gps or picks(runs, pool), PROSPECTIVE_SWEEP) if pool is not None else []
     lines += recipe_report(arms, differences) if arms else []
     lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
               + (f", `dslam sweep {PROSPECTIVE_SWEEP}`" if pool is not None else "")
@@ -425,14 +434,13 @@ def main(argv=None) -> dict:
               "the rotation section is left out")
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
-    text = report(runs, v, png.name, arms, diff, rot, pool)
+    gps = picks(runs, pool)
+    text = report(runs, v, png.name, arms, diff, rot, pool, gps)
     plot(runs, v, png, pool, rot)
     write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
                                                "recipe_config_differences": diff,
                                                "start_rotations": {str(k): r for k, r in rot.items()},
-                                               "gps_pick": {"conceived": gps_pick(runs), "prospective": gps_pick(pool),
-                                                            "prospective_skill": skill(pool) if pool else None,
-                                                            "conceived_skill": skill(runs)},
+                                               "gps_pick": gps,
                                                "prospective_runs": pool})
     print(text)
     return v

@@ -87,17 +87,16 @@ def rows(d: dict) -> list[dict]:
     kept = [g["kept"] for g in d["carpark_replicate.json"]["variants"][0]["groups"]]
     mv = d["carpark_map.json"]["verdict"]
     map_seeds = sorted(int(r["seed"]) for r in d["carpark_map.json"]["runs"])
-    more = d["carpark_map.json"].get("prospective_runs") or []      # seeds run later (the GPS pick's test)
-    later = "" if not more else (
-        f"; seeds {_seed_span(sorted(int(r['seed']) for r in more))}, run later: "
-        f"{np.mean([r['landmark_rmse_m'] for r in more]):.3f} ± {np.std([r['landmark_rmse_m'] for r in more]):.3f} m")
-
     def map_ok(s):    # every surveyed beacon matched, at most 4 other landmarks
         return (s["landmark_rmse_m"] <= 0.12 and s["landmarks_matched"] == s["landmarks_true"]
                 and s["landmarks_spurious"] <= 4)
 
     def pm(xs):
         return f"{np.mean(xs):.3f} ± {np.std(xs):.3f} m"
+
+    more = d["carpark_map.json"].get("prospective_runs") or []      # seeds run later (the GPS pick's test)
+    later = "" if not more else (f"; seeds {_seed_span(sorted(int(r['seed']) for r in more))}, run later: "
+                                 + pm([r["landmark_rmse_m"] for r in more]))
 
     sim = d["sim_learn/train_summary.json"]["learned_best"]["motion"]
     bias, scale = sim["steer"]["equiv_bias"], sim["speed"]["equiv_scale_error"]

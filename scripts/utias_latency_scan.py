@@ -66,13 +66,12 @@ def scan(offsets, robots=ROBOTS, log=print) -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         for off in offsets:
             sets = [f"data.camera_time_offset_s={off}", "output.plots=false"]
+            hand, learned = load_config(HAND_TUNED, sets + ["data.drop_repeats_s=2.0"]), load_config(LEARNED[0], sets)
             for r in robots:
-                cfg = load_config(HAND_TUNED, sets + ["data.drop_repeats_s=2.0"])
-                seq = load_data(cfg, spec(r))
-                s = summarize(seq, *execute(cfg, seq))
+                seq = load_data(hand, spec(r))
+                s = summarize(seq, *execute(hand, seq))
                 rows.append({"offset_s": float(off), "model": "hand-tuned", "robot": r, **{k: s[k] for k in KEYS}})
-                s = evaluate(load_config(LEARNED[0], sets), LEARNED[1], spec(r), out_dir=f"{tmp}/{off}_{r}",
-                             log=lambda m: None)
+                s = evaluate(learned, LEARNED[1], spec(r), out_dir=f"{tmp}/{off}_{r}", log=lambda m: None)
                 rows.append({"offset_s": float(off), "model": "learned", "robot": r, **{k: s[k] for k in KEYS}})
             a = mean_over_robots(rows, off, "hand-tuned", "nis_mean")
             b = mean_over_robots(rows, off, "learned", "nis_mean")

@@ -218,7 +218,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     shift = int(np.round(camera_time_offset_s / GRID_DT))
     if abs(camera_time_offset_s / GRID_DT - shift) > 1e-6:
         raise DataError(f"{spec}: data.camera_time_offset_s = {camera_time_offset_s} is not a whole number of "
-                        f"odometry grid steps ({GRID_DT} s): the README files' stamps sit on that grid, so a fraction of "
+                        f"odometry grid steps ({GRID_DT} s): the resampled files' stamps sit on that grid, so a fraction of "
                         f"a step would round some readings one way and some the other (the offset moves every "
                         f"reading by whole steps, raw files' too); use a multiple of {GRID_DT} s "
                         f"(e.g. {shift * GRID_DT:.2f} or {(shift + np.sign(camera_time_offset_s / GRID_DT - shift)) * GRID_DT:.2f})")
