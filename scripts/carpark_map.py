@@ -106,15 +106,21 @@ def gps_pick(runs: list[dict], group: int = GROUP, key: str = PICK_KEY) -> list[
     None, ``"met"`` False, ``"missing"`` those seeds."""
     by = {r["seed"]: r for r in runs}
     out = []
-    for a in range(min(by), max(by) + 1, group) if by else ():
-        seeds = list(range(a, a + group))
-        missing = [s for s in seeds if s not in by]
+    for seeds, missing in seed_groups(by, group):
         if missing:
             out.append({"seeds": seeds, "pick": None, "run": None, "met": False, "missing": missing})
             continue
         best = min((by[s] for s in seeds), key=lambda r: (r[key], r["seed"]))
         out.append({"seeds": seeds, "pick": best["seed"], "run": best, "met": meets(best), "missing": []})
     return out
+
+
+def seed_groups(have, group: int = GROUP) -> list[tuple[list[int], list[int]]]:
+    """Groups of ``group`` consecutive seed values from the lowest of ``have`` (seeds, or a dict
+    keyed by seed) up to its highest, each as ``(seeds, the ones not in have)``."""
+    have = set(have)
+    return [(list(range(a, a + group)), [s for s in range(a, a + group) if s not in have])
+            for a in range(min(have), max(have) + 1, group)] if have else []
 
 
 #: The few numbers of each run that :func:`start_rotations` needs, kept beside the sweep's
@@ -150,13 +156,79 @@ def final_maps(sweep: Path, runs: list[dict]) -> dict:
     return out
 
 
-def start_rotations(sweep: Path, runs: list[dict]) -> dict:
-    """``{seed: metrics.start_rotation(...)}`` of each run's final map against the beacons, about
-    its first position (:func:`final_maps`): how much of the map's error is one rotation about the
-    start. Seeds with no map either way are left out."""
+def start_rotations(maps: dict) -> dict:
+    """``{seed: metrics.start_rotation(...)}`` of each run's final map (``maps``: :func:`final_maps`)
+    against the beacons, about its first position: how much of the map's error is one rotation
+    about the start."""
     from dslam.metrics import start_rotation
-    return {s: start_rotation(m["landmarks"], m["true_landmarks"], m["start"])
-            for s, m in final_maps(sweep, runs).items()}
+    return {s: start_rotation(m["landmarks"], m["true_landmarks"], m["start"]) for s, m in maps.items()}
+
+
+#: The seed ensembles' prospective seeds (:func:`seed_ensembles`), run after the procedure was committed.
+ENSEMBLE_SWEEP = "configs/sweeps/carpark_map_seeds_ens.yaml"
+
+
+def seed_ensembles(maps: dict, group: int = GROUP) -> list[dict]:
+    """Each group of ``group`` consecutive seeds of ``maps`` (:func:`final_maps`; :func:`seed_groups`)
+    fused into one map (:func:`dslam.experiments.ensemble.fuse_maps`: no beacons) and then scored
+    against the beacons as one run is: ``{"seeds", "missing", "landmark_rmse_m",
+    "landmarks_matched", "landmarks_spurious", "met"}``; a group with a seed that has no map is
+    not fused (its scores None, ``"met"`` False, ``"missing"`` those seeds)."""
+    out = []
+    for seeds, missing in seed_groups(maps, group):
+        scores = ({"landmark_rmse_m": None, "landmarks_matched": None, "landmarks_spurious": None, "met": False}
+                  if missing else fused_score([maps[s] for s in seeds]))
+        out.append({"seeds": seeds, "missing": missing, **scores})
+    return out
+
+
+def fused_score(members: list[dict]) -> dict:
+    """The fused map of ``members`` (:func:`final_maps` entries) scored against their beacons:
+    ``landmark_rmse_m`` (None without a match), ``landmarks_matched``, ``landmarks_spurious``, ``met``."""
+    from dslam.experiments.ensemble import fuse_maps
+    from dslam.metrics import landmark_report
+    rep = landmark_report(fuse_maps([m["landmarks"] for m in members])["landmarks"], members[0]["true_landmarks"])
+    row = {k: rep[k] for k in ("landmark_rmse_m", "landmarks_matched", "landmarks_spurious")}
+    return {**row, "met": row["landmark_rmse_m"] is not None and meets(row)}
+
+
+def ensemble_report(conceived: list[dict], prospective: list[dict], every: dict | None,
+                    single: list[dict]) -> list[str]:
+    """Markdown lines: the seed ensembles (:func:`seed_ensembles`) of the seeds the procedure was
+    conceived on and of the prospective ones, every prospective map fused together (``every``:
+    :func:`fused_score`, or None), and how the prospective seeds (``single``: their rows, every
+    seed of a complete group among them) do alone."""
+    def rows(groups, label):
+        span = lambda g: f"{g['seeds'][0]}-{g['seeds'][-1]}"             # noqa: E731
+        return [f"| {label} | {span(g)} | {g['landmark_rmse_m']:.3f} | {g['landmarks_matched']}/{N_BEACONS}, "
+                f"{g['landmarks_spurious']} | {'yes' if g['met'] else 'no'} |" if not g["missing"] else
+                f"| {label} | {span(g)} | none: seeds {', '.join(map(str, g['missing']))} have no map | | |"
+                for g in groups]
+
+    lines = ["", f"## Seed ensembles: {GROUP} seeds' maps fused (a procedure conceived after seeds 0-17)", "",
+             f"Procedure: train {GROUP} seeds and fuse their final maps (`dslam.experiments.ensemble.fuse_maps`, "
+             "radius 1.0 m: landmarks associated across the runs by their estimated positions, averaged, kept "
+             "where more than half of the runs have them; the beacons take no part). The rotations above are of "
+             "either sign, and opposite ones cancel in a mean. It was conceived after the seeds above had been "
+             f"seen, so on them it is not a test; its test is the prospective seeds, `{ENSEMBLE_SWEEP}`, trained "
+             "after the procedure and its rule were committed. The config's seed and the verdict above do not "
+             "change with it.", "",
+             "| the seeds | group | fused map RMSE [m] | matched, spurious | target met |", "|---|---|---|---|---|",
+             *rows(conceived, "conceived on (not a test)")]
+    complete = [g for g in prospective if not g["missing"]]
+    if not complete:
+        return lines + ["", f"- prospective: no complete group of {GROUP} seeds yet (`dslam sweep {ENSEMBLE_SWEEP}`)"]
+    lines += rows(prospective, "**prospective**")
+    by = {r["seed"]: r for r in single}
+    chance = sum(np.mean([meets(by[s]) for s in g["seeds"]]) for g in complete)
+    lines += ["", f"- **prospective: the fused map meets the target in {sum(g['met'] for g in complete)} of "
+              f"{len(complete)} groups**; alone, {sum(map(meets, single))} of the {len(single)} prospective seeds "
+              f"meet it, so one seed of each group picked at random would meet it in {chance:.2f} of the "
+              f"{len(complete)} groups on average"]
+    if every is not None and every["landmark_rmse_m"] is not None:
+        lines.append(f"- all {len(single)} prospective seeds fused together (not the test): {every['landmark_rmse_m']:.3f} m, "
+                     f"{every['landmarks_matched']}/{N_BEACONS}, {every['landmarks_spurious']} spurious")
+    return lines
 
 
 def skill(runs: list[dict], group: int = GROUP) -> dict:
@@ -313,12 +385,14 @@ def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str
 
 def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None,
            differences: dict | None = None, rotations: dict | None = None, pool: list | None = None,
-           gps: dict | None = None) -> str:
+           gps: dict | None = None, ensembles: dict | None = None) -> str:
     """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), the
-    maps' rotations about the start if given (:func:`rotation_report`), the GPS pick on these
-    seeds and on the prospective ones (``pool``: that sweep's runs; None: the section is left
-    out, []: no prospective points yet; ``gps``: :func:`picks` of them, if already computed), then
-    the recipe sweep's arms if given (:func:`recipe_report`)."""
+    maps' rotations about the start if given (:func:`rotation_report`; ``rotations`` may hold the
+    ensembles' seeds too), the GPS pick on these seeds and on the prospective ones (``pool``: that
+    sweep's runs; None: the section is left out, []: no prospective points yet; ``gps``:
+    :func:`picks` of them, if already computed), the seed ensembles if given (``ensembles``: the
+    keyword arguments of :func:`ensemble_report`), then the recipe sweep's arms if given
+    (:func:`recipe_report`)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
@@ -341,11 +415,13 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
-    lines += rotation_report(rotations or {}, runs + (pool or []))
+    lines += rotation_report(rotations or {}, runs + (pool or []) + ((ensembles or {}).get("single") or []))
     lines += pick_report(gps or picks(runs, pool), PROSPECTIVE_SWEEP) if pool is not None else []
+    lines += ensemble_report(**ensembles) if ensembles is not None else []
     lines += recipe_report(arms, differences) if arms else []
     lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
               + (f", `dslam sweep {PROSPECTIVE_SWEEP}`" if pool is not None else "")
+              + (f", `dslam sweep {ENSEMBLE_SWEEP}`" if ensembles is not None else "")
               + (" and `dslam sweep configs/sweeps/carpark_map_recipe.yaml`" if arms else "")
               + ", then `python scripts/carpark_map.py`.", ""]
     return "\n".join(lines)
@@ -371,7 +447,8 @@ def plot(runs: list[dict], v: dict, path: Path, pool: list | None = None, rot: d
                label="map RMSE, seeds run later")
     ax.bar(x + 0.2, [r["landmark_aligned_rmse_m"] for r in every], 0.4, color="C1", label="after SE(2) alignment")
     ax.axhline(TARGET_M, color="k", ls="--", lw=1, label=f"target {TARGET_M} m")
-    ax.set_xticks(x, [f"{r['seed']}*" if r["seed"] == v["seed"] and r in runs else str(r["seed"]) for r in every])
+    ax.set_xticks(x, [f"{r['seed']}*" if r["seed"] == v["seed"] and r in runs else str(r["seed"]) for r in every],
+                  fontsize=7 if len(every) > 20 else None)
     ax.set_xlabel("seed (* = the config's, fixed before the runs)")
     ax.set_ylabel("landmark RMSE vs estbeac [m]")
     ax.set_title("car park, trained on the whole log's GPS")
@@ -397,6 +474,20 @@ def plot(runs: list[dict], v: dict, path: Path, pool: list | None = None, rot: d
     plt.close(fig)
 
 
+def new_seeds(sweep: Path, seen: list[dict], absent: str) -> list[dict]:
+    """The ok points of a sweep of new seeds (:func:`load_seeds`; [] with ``absent`` printed if it
+    has no points.csv). Raises SystemExit if any of its seeds is among ``seen``'s."""
+    if not (Path(sweep) / "points.csv").is_file():
+        print(f"[carpark_map] {Path(sweep) / 'points.csv'} not found: {absent}")
+        return []
+    new = load_seeds(sweep)
+    overlap = sorted(set(r["seed"] for r in new) & set(r["seed"] for r in seen))
+    if overlap:
+        raise SystemExit(f"{Path(sweep) / 'points.csv'}: seeds {overlap} overlap the earlier sweeps' "
+                         f"{sorted(r['seed'] for r in seen)}: prospective seeds must be new")
+    return new
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sweep", type=Path, default=Path("results/carpark_map_seeds"))
@@ -407,6 +498,8 @@ def main(argv=None) -> dict:
                    help="the recipe sweep (skipped if it has no points.csv)")
     p.add_argument("--prospective", type=Path, default=Path("results/carpark_map_seeds_gps"),
                    help="the GPS pick's prospective seeds (configs/sweeps/carpark_map_seeds_gps.yaml)")
+    p.add_argument("--ensemble", type=Path, default=Path("results/carpark_map_seeds_ens"),
+                   help="the seed ensembles' prospective seeds (configs/sweeps/carpark_map_seeds_ens.yaml)")
     args = p.parse_args(argv)
     from dslam.config import load_config
     from dslam.config.loader import flat_keys
@@ -419,29 +512,30 @@ def main(argv=None) -> dict:
         diff = config_differences(args.recipe, cfg)
     else:
         print(f"[carpark_map] {args.recipe / 'points.csv'} not found: the recipe sweep is left out")
-    pool = []
-    if (args.prospective / "points.csv").is_file():
-        pool = load_seeds(args.prospective)
-        seen = sorted(set(r["seed"] for r in pool) & set(r["seed"] for r in runs))
-        if seen:
-            raise SystemExit(f"{args.prospective / 'points.csv'}: seeds {seen} overlap the sweep's "
-                             f"{sorted(r['seed'] for r in runs)}: the prospective seeds must be new")
-    else:
-        print(f"[carpark_map] {args.prospective / 'points.csv'} not found: the GPS pick shows no prospective seeds")
-    rot = {**start_rotations(args.sweep, runs), **start_rotations(args.prospective, pool)}
+    pool = new_seeds(args.prospective, runs, "the GPS pick shows no prospective seeds")
+    ens = new_seeds(args.ensemble, runs + pool, "the seed ensembles show no prospective seeds")
+    maps = {**final_maps(args.sweep, runs), **final_maps(args.prospective, pool)}
+    ens_maps = final_maps(args.ensemble, ens)
+    rot = start_rotations({**maps, **ens_maps})
     if not rot:
         print(f"[carpark_map] no run folders under {args.sweep / 'runs'} and no {MAPS_FILE}: "
-              "the rotation section is left out")
+              "the rotation and ensemble sections are left out")
+    ensembles = None if not maps else {
+        "conceived": seed_ensembles(maps), "prospective": seed_ensembles(ens_maps), "single": ens,
+        "every": fused_score(list(ens_maps.values())) if ens and len(ens_maps) == len(ens) else None}
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
     gps = picks(runs, pool)
-    text = report(runs, v, png.name, arms, diff, rot, pool, gps)
-    plot(runs, v, png, pool, rot)
+    text = report(runs, v, png.name, arms, diff, rot, pool, gps, ensembles)
+    plot(runs, v, png, pool + ens, rot)
     write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
                                                "recipe_config_differences": diff,
                                                "start_rotations": {str(k): r for k, r in rot.items()},
                                                "gps_pick": gps,
-                                               "prospective_runs": pool})
+                                               "prospective_runs": pool,
+                                               "ensembles": ensembles and {k: w for k, w in ensembles.items()
+                                                                           if k != "single"},
+                                               "ensemble_runs": ens})
     print(text)
     return v
 

@@ -94,9 +94,17 @@ def rows(d: dict) -> list[dict]:
     def pm(xs):
         return f"{np.mean(xs):.3f} ± {np.std(xs):.3f} m"
 
-    more = d["carpark_map.json"].get("prospective_runs") or []      # seeds run later (the GPS pick's test)
+    cmap = d["carpark_map.json"]
+    # seeds run later: the GPS pick's test, then the seed ensembles' (their fused maps are a procedure of their own)
+    more = (cmap.get("prospective_runs") or []) + (cmap.get("ensemble_runs") or [])
     later = "" if not more else (f"; seeds {_seed_span(sorted(int(r['seed']) for r in more))}, run later: "
                                  + pm([r["landmark_rmse_m"] for r in more]))
+    fused = [g for g in (cmap.get("ensembles") or {}).get("prospective") or [] if not g["missing"]]
+    if fused:
+        later += (f"; {len(fused[0]['seeds'])} seeds' maps fused (a procedure tested on seeds "
+                  f"{_seed_span(sorted(s for g in fused for s in g['seeds']))}): "
+                  f"{'/'.join(format(g['landmark_rmse_m'], '.3f') for g in fused)} m, "
+                  f"{sum(g['met'] for g in fused)} of {len(fused)} groups meet it")
 
     sim = d["sim_learn/train_summary.json"]["learned_best"]["motion"]
     bias, scale = sim["steer"]["equiv_bias"], sim["speed"]["equiv_scale_error"]

@@ -19,9 +19,9 @@ def cm():
 
 
 def _main(cm, tmp_path, argv):
-    """``cm.main(argv)`` with ``--recipe`` and ``--prospective`` pointed at empty folders unless
-    given, so that the repository's own results never enter a test."""
-    for flag in ("--recipe", "--prospective"):
+    """``cm.main(argv)`` with ``--recipe``, ``--prospective`` and ``--ensemble`` pointed at empty
+    folders unless given, so that the repository's own results never enter a test."""
+    for flag in ("--recipe", "--prospective", "--ensemble"):
         if flag not in argv:
             argv = argv + [flag, str(tmp_path / f"no{flag[2:]}")]
     return cm.main(argv)
@@ -174,7 +174,7 @@ def test_main_reports_the_prospective_picks_and_refuses_seeds_seen_before(cm, tm
     _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--prospective", str(tmp_path / "none")])
     assert "prospective: no complete group of 3 seeds yet" in out.read_text()
     write_points_csv(pro / "points.csv", [{**rows[0], "train.seed": 2}])
-    with pytest.raises(SystemExit, match=r"seeds \[2\] overlap the sweep's \[0, 1, 2\]"):
+    with pytest.raises(SystemExit, match=r"seeds \[2\] overlap the earlier sweeps' \[0, 1, 2\]"):
         _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out), "--prospective", str(pro)])
 
 
@@ -190,7 +190,7 @@ def test_the_rotation_section_reads_each_runs_trajectory_and_keeps_the_maps(cm, 
     f = sweep / "runs" / "p00001" / "eval"
     f.mkdir(parents=True)
     np.savez(f / "trajectory.npz", landmarks=est, true_landmarks=true, pose=start)
-    rot = cm.start_rotations(sweep, cm.load_seeds(sweep))
+    rot = cm.start_rotations(cm.final_maps(sweep, cm.load_seeds(sweep)))
     assert list(rot) == [1] and rot[1]["rotation_deg"] == pytest.approx(1.0, abs=1e-10)
     out = tmp_path / "m.md"
     _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out)])
@@ -202,3 +202,47 @@ def test_the_rotation_section_reads_each_runs_trajectory_and_keeps_the_maps(cm, 
     assert json.loads((sweep / "final_maps.json").read_text())["1"]["start"] == [1.0, 1.0]
     _main(cm, tmp_path, ["--sweep", str(sweep), "--out", str(out)])
     assert out.read_text() == text
+
+
+def test_seed_ensembles_fuse_each_group_of_three_and_are_scored_like_a_run(cm, tmp_path):
+    """Each map is the 15 beacons turned about the start by 1 deg, one way or the other, or not
+    at all (about 0.17 m off: no turned seed meets the target alone). Fused, seeds 0-2 (all +1)
+    are the same map (not met); the ensemble sweep's 3-5 (+1, -1, 0) cancel to millimetres (met);
+    seed 6 alone is an incomplete group. The maps come from final_maps.json; seeds already run
+    are refused."""
+    from dslam.metrics import match_landmarks
+    true = np.array([[6.0 * (i % 5) - 12.0, 8.0 * (i // 5) - 8.0] for i in range(15)])
+    start = np.array([-2.0, -1.0])
+
+    def turned(deg):
+        a = np.radians(deg)
+        return (true - start) @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T + start
+
+    def sweep(d, turns):
+        d.mkdir()
+        write_points_csv(d / "points.csv", [{**ROW, "point": i, "status": "ok", "train.seed": seed,
+                                             "landmark_rmse_m": match_landmarks(turned(t), true)["rmse"]}
+                                            for i, (seed, t) in enumerate(turns.items())])
+        (d / "final_maps.json").write_text(json.dumps({str(k): {"landmarks": turned(t).tolist(), "start": start.tolist(),
+                                                                "true_landmarks": true.tolist()} for k, t in turns.items()}))
+        return d
+
+    s, e = sweep(tmp_path / "s", {0: 1.0, 1: 1.0, 2: 1.0}), sweep(tmp_path / "e", {3: 1.0, 4: -1.0, 5: 0.0, 6: 0.0})
+    out = tmp_path / "m.md"
+    _main(cm, tmp_path, ["--sweep", str(s), "--out", str(out), "--ensemble", str(e)])
+    text, got = out.read_text(), json.loads(out.with_suffix(".json").read_text())
+    alone = match_landmarks(turned(1.0), true)["rmse"]
+    conceived, (pro, partial) = got["ensembles"]["conceived"], got["ensembles"]["prospective"]
+    assert alone > 0.12 and [g["seeds"] for g in conceived] == [[0, 1, 2]]
+    assert conceived[0]["landmark_rmse_m"] == pytest.approx(alone, abs=1e-12) and not conceived[0]["met"]
+    assert pro["landmark_rmse_m"] < 0.005 and pro["met"] and pro["landmarks_spurious"] == 0
+    assert partial == {"seeds": [6, 7, 8], "missing": [7, 8], "landmark_rmse_m": None, "landmarks_matched": None,
+                       "landmarks_spurious": None, "met": False}
+    assert f"| conceived on (not a test) | 0-2 | {conceived[0]['landmark_rmse_m']:.3f} | 15/15, 0 | no |" in text
+    assert f"| **prospective** | 3-5 | {pro['landmark_rmse_m']:.3f} | 15/15, 0 | yes |" in text
+    assert "| **prospective** | 6-8 | none: seeds 7, 8 have no map | | |" in text
+    assert ("prospective: the fused map meets the target in 1 of 1 groups**; alone, 2 of the 4 prospective "
+            "seeds meet it, so one seed of each group picked at random would meet it in 0.33 of the 1 groups") in text
+    assert got["ensembles"]["every"]["landmarks_matched"] == 15 and [r["seed"] for r in got["ensemble_runs"]] == [3, 4, 5, 6]
+    with pytest.raises(SystemExit, match=r"seeds \[0, 1, 2\] overlap the earlier sweeps' \[0, 1, 2\]"):
+        _main(cm, tmp_path, ["--sweep", str(s), "--out", str(out), "--ensemble", str(s)])

@@ -154,3 +154,24 @@ def test_the_utias_note_names_the_candidates_robot_4_refused_that_robot_5_would_
     b = {"0": {"r4": {"ate_rmse_m": 0.2}, "r5": {"ate_rmse_m": 0.4, "nees_mean": None}}, "1": None}
     note = tg.utias_note({"selected": None, "runs": {"B": b}})
     assert "B (robot 4 0.200 m) reads robot 5 0.400 m over its 1 seed." in note and "NEES" not in note
+
+
+def test_the_map_protocol_row_lists_the_later_seeds_and_the_fused_maps(tg, tmp_path):
+    """Seeds run after the config's (the GPS pick's, then the ensembles') are summarised after
+    seeds 0-3, and the ensembles' prospective groups are given with how many meet the target;
+    the row's verdict stays the config seed's (0.2 m: not met)."""
+    root = _tree(tmp_path / "a")
+    f = root / "carpark_map.json"
+    d = json.loads(f.read_text())
+    d["prospective_runs"] = [{"seed": 9, "landmark_rmse_m": 0.1}, {"seed": 10, "landmark_rmse_m": 0.3}]
+    d["ensemble_runs"] = [{"seed": 11 + k, "landmark_rmse_m": 0.05} for k in range(6)]
+    d["ensembles"] = {"prospective": [
+        {"seeds": [11, 12, 13], "missing": [], "landmark_rmse_m": 0.05, "met": True},
+        {"seeds": [14, 15, 16], "missing": [], "landmark_rmse_m": 0.13, "met": False},
+        {"seeds": [17, 18, 19], "missing": [18, 19], "landmark_rmse_m": None, "met": False}]}
+    f.write_text(json.dumps(d))
+    row = tg.rows(tg.load(root))[1]
+    assert row["met"] is False
+    assert row["reached"].endswith(
+        "seeds 0-3: 0.300 ± 0.200 m; seeds 9-16, run later: 0.087 ± 0.082 m; 3 seeds' maps fused (a procedure "
+        "tested on seeds 11-16): 0.050/0.130 m, 1 of 2 groups meet it")
