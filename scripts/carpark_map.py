@@ -98,8 +98,8 @@ PICK_KEY = "ate_rmse_m"
 
 
 def gps_pick(runs: list[dict], group: int = GROUP, key: str = PICK_KEY) -> list[dict]:
-    """The GPS-only seed choice: groups of ``group`` consecutive seed values from the lowest seed
-    (s0..s0+group-1, then the next ``group``, up to the highest seed); in each, the run with the
+    """The GPS-only seed choice: groups of ``group`` consecutive seed values (:func:`seed_groups`:
+    0-2, 3-5, ... for three); in each, the run with the
     lowest ``key`` (ties: the lower seed). The beacons take no part. Returns one entry per group:
     ``{"seeds": [...], "pick": seed, "run": its row, "met": meets(its row), "missing": []}``; a group
     with a seed not among ``runs`` (failed, or not run) is not picked from: ``"pick"`` and ``"run"``
@@ -116,11 +116,14 @@ def gps_pick(runs: list[dict], group: int = GROUP, key: str = PICK_KEY) -> list[
 
 
 def seed_groups(have, group: int = GROUP) -> list[tuple[list[int], list[int]]]:
-    """Groups of ``group`` consecutive seed values from the lowest of ``have`` (seeds, or a dict
-    keyed by seed) up to its highest, each as ``(seeds, the ones not in have)``."""
+    """The groups of seed values k*group .. k*group + group - 1 (0-2, 3-5, ... for three) that hold
+    a seed of ``have`` (seeds, or a dict keyed by seed), in order, each as ``(seeds, the ones not
+    in have)``. The groups are fixed by the seed values, so a failed seed leaves its group
+    incomplete and moves no other group."""
     have = set(have)
     return [(list(range(a, a + group)), [s for s in range(a, a + group) if s not in have])
-            for a in range(min(have), max(have) + 1, group)] if have else []
+            for a in range(min(have) // group * group, max(have) + 1, group)
+            if any(s in have for s in range(a, a + group))] if have else []
 
 
 #: The few numbers of each run that :func:`start_rotations` needs, kept beside the sweep's
@@ -192,15 +195,44 @@ def fused_score(members: list[dict]) -> dict:
     return {**row, "met": row["landmark_rmse_m"] is not None and meets(row)}
 
 
-def ensemble_report(conceived: list[dict], prospective: list[dict], every: dict | None,
-                    single: list[dict]) -> list[str]:
-    """Markdown lines: the seed ensembles (:func:`seed_ensembles`) of the seeds the procedure was
-    conceived on and of the prospective ones, every prospective map fused together (``every``:
-    :func:`fused_score`, or None), and how the prospective seeds (``single``: their rows, every
-    seed of a complete group among them) do alone."""
+def ensembles(conceived_maps: dict, maps: dict, runs: list[dict]) -> dict:
+    """The seed ensembles (:func:`seed_ensembles`) of the seeds the procedure was conceived on
+    (``conceived_maps``) and of the prospective ones (``maps``, of the sweep's ``runs``), computed
+    once for the report and its JSON: ``{"conceived", "prospective", "every", "prospective_skill"}``.
+    ``every``: all the prospective maps fused together (:func:`fused_score`; None unless every run
+    has a map). ``prospective_skill``: over the seeds of the complete prospective groups, ``seeds``,
+    how many meet the target alone (``alone``) and, for one seed of each group picked at random,
+    the expected number of groups met and the probability that all are (:func:`chance`; None
+    without a complete group)."""
+    pro = seed_ensembles(maps)
+    complete = [g["seeds"] for g in pro if not g["missing"]]
+    by = {r["seed"]: r for r in runs}
+    expected, every_group = chance(by, complete) if complete else (None, None)
+    return {"conceived": seed_ensembles(conceived_maps), "prospective": pro,
+            "every": fused_score([maps[s] for s in sorted(maps)]) if runs and len(maps) == len(runs) else None,
+            "prospective_skill": {"seeds": [s for g in complete for s in g],
+                                  "alone": sum(meets(by[s]) for g in complete for s in g),
+                                  "chance_groups": expected, "chance_all_groups": every_group}}
+
+
+def chance(by: dict, groups: list[list[int]]) -> tuple[float, float]:
+    """For one seed of each of ``groups`` picked at random (``by``: seed -> run): the expected
+    number of groups whose pick meets the target (the sum of each group's share of runs that
+    meet it) and the probability that every group's does (the product of the shares)."""
+    shares = [float(np.mean([meets(by[s]) for s in g])) for g in groups]
+    return float(sum(shares)), float(np.prod(shares))
+
+
+def _m(x) -> str:
+    return "none matched" if x is None else f"{x:.3f}"
+
+
+def ensemble_report(e: dict) -> list[str]:
+    """Markdown lines of :func:`ensembles`' result ``e``: the groups fused on the seeds the
+    procedure was conceived on and on the prospective seeds, with the chance it had to beat."""
     def rows(groups, label):
         span = lambda g: f"{g['seeds'][0]}-{g['seeds'][-1]}"             # noqa: E731
-        return [f"| {label} | {span(g)} | {g['landmark_rmse_m']:.3f} | {g['landmarks_matched']}/{N_BEACONS}, "
+        return [f"| {label} | {span(g)} | {_m(g['landmark_rmse_m'])} | {g['landmarks_matched']}/{N_BEACONS}, "
                 f"{g['landmarks_spurious']} | {'yes' if g['met'] else 'no'} |" if not g["missing"] else
                 f"| {label} | {span(g)} | none: seeds {', '.join(map(str, g['missing']))} have no map | | |"
                 for g in groups]
@@ -214,20 +246,19 @@ def ensemble_report(conceived: list[dict], prospective: list[dict], every: dict 
              "after the procedure and its rule were committed. The config's seed and the verdict above do not "
              "change with it.", "",
              "| the seeds | group | fused map RMSE [m] | matched, spurious | target met |", "|---|---|---|---|---|",
-             *rows(conceived, "conceived on (not a test)")]
-    complete = [g for g in prospective if not g["missing"]]
-    if not complete:
+             *rows(e["conceived"], "conceived on (not a test)")]
+    sk = e["prospective_skill"]
+    if not sk["seeds"]:
         return lines + ["", f"- prospective: no complete group of {GROUP} seeds yet (`dslam sweep {ENSEMBLE_SWEEP}`)"]
-    lines += rows(prospective, "**prospective**")
-    by = {r["seed"]: r for r in single}
-    chance = sum(np.mean([meets(by[s]) for s in g["seeds"]]) for g in complete)
+    lines += rows(e["prospective"], "**prospective**")
+    complete = [g for g in e["prospective"] if not g["missing"]]
     lines += ["", f"- **prospective: the fused map meets the target in {sum(g['met'] for g in complete)} of "
-              f"{len(complete)} groups**; alone, {sum(map(meets, single))} of the {len(single)} prospective seeds "
-              f"meet it, so one seed of each group picked at random would meet it in {chance:.2f} of the "
-              f"{len(complete)} groups on average"]
-    if every is not None and every["landmark_rmse_m"] is not None:
-        lines.append(f"- all {len(single)} prospective seeds fused together (not the test): {every['landmark_rmse_m']:.3f} m, "
-                     f"{every['landmarks_matched']}/{N_BEACONS}, {every['landmarks_spurious']} spurious")
+              f"{len(complete)} groups**; alone, {sk['alone']} of their {len(sk['seeds'])} seeds meet it, so one "
+              f"seed of each group picked at random would meet it in {sk['chance_groups']:.2f} of the "
+              f"{len(complete)} groups on average, and in all of them with probability {sk['chance_all_groups']:.2f}"]
+    if e["every"] is not None:
+        lines.append(f"- every prospective seed's map fused together (not the test): {_m(e['every']['landmark_rmse_m'])} "
+                     f"m, {e['every']['landmarks_matched']}/{N_BEACONS}, {e['every']['landmarks_spurious']} spurious")
     return lines
 
 
@@ -242,10 +273,9 @@ def skill(runs: list[dict], group: int = GROUP) -> dict:
     ates = np.array([r[PICK_KEY] for r in runs])
     rho = (float(spearmanr(ates, maps).statistic)
            if len(runs) >= 3 and np.ptp(maps) > 0 and np.ptp(ates) > 0 else None)
-    by = {r["seed"]: r for r in runs}
-    chance = sum(np.mean([meets(by[s]) for s in g["seeds"]]) for g in gps_pick(runs, group) if g["pick"] is not None)
+    expected, _ = chance({r["seed"]: r for r in runs}, [g["seeds"] for g in gps_pick(runs, group) if g["pick"] is not None])
     return {"n": len(runs), "meeting": sum(map(meets, runs)), "mean_map_m": float(maps.mean()),
-            "std_map_m": float(maps.std()), "spearman": rho, "chance_groups": float(chance)}
+            "std_map_m": float(maps.std()), "spearman": rho, "chance_groups": expected}
 
 
 def picks(conceived_runs: list[dict], pool: list[dict]) -> dict:
@@ -385,14 +415,14 @@ def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str
 
 def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None,
            differences: dict | None = None, rotations: dict | None = None, pool: list | None = None,
-           gps: dict | None = None, ensembles: dict | None = None) -> str:
+           gps: dict | None = None, fused: dict | None = None, ensemble_runs: list | None = None) -> str:
     """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), the
     maps' rotations about the start if given (:func:`rotation_report`; ``rotations`` may hold the
     ensembles' seeds too), the GPS pick on these seeds and on the prospective ones (``pool``: that
     sweep's runs; None: the section is left out, []: no prospective points yet; ``gps``:
-    :func:`picks` of them, if already computed), the seed ensembles if given (``ensembles``: the
-    keyword arguments of :func:`ensemble_report`), then the recipe sweep's arms if given
-    (:func:`recipe_report`)."""
+    :func:`picks` of them, if already computed), the seed ensembles if given (``fused``:
+    :func:`ensembles` of them; ``ensemble_runs``: their prospective sweep's runs), then the recipe
+    sweep's arms if given (:func:`recipe_report`)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
@@ -415,13 +445,13 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
-    lines += rotation_report(rotations or {}, runs + (pool or []) + ((ensembles or {}).get("single") or []))
+    lines += rotation_report(rotations or {}, runs + (pool or []) + (ensemble_runs or []))
     lines += pick_report(gps or picks(runs, pool), PROSPECTIVE_SWEEP) if pool is not None else []
-    lines += ensemble_report(**ensembles) if ensembles is not None else []
+    lines += ensemble_report(fused) if fused is not None else []
     lines += recipe_report(arms, differences) if arms else []
     lines += ["", "Command: `dslam sweep configs/sweeps/carpark_map_seeds.yaml`"
               + (f", `dslam sweep {PROSPECTIVE_SWEEP}`" if pool is not None else "")
-              + (f", `dslam sweep {ENSEMBLE_SWEEP}`" if ensembles is not None else "")
+              + (f", `dslam sweep {ENSEMBLE_SWEEP}`" if fused is not None else "")
               + (" and `dslam sweep configs/sweeps/carpark_map_recipe.yaml`" if arms else "")
               + ", then `python scripts/carpark_map.py`.", ""]
     return "\n".join(lines)
@@ -518,23 +548,20 @@ def main(argv=None) -> dict:
     ens_maps = final_maps(args.ensemble, ens)
     rot = start_rotations({**maps, **ens_maps})
     if not rot:
-        print(f"[carpark_map] no run folders under {args.sweep / 'runs'} and no {MAPS_FILE}: "
-              "the rotation and ensemble sections are left out")
-    ensembles = None if not maps else {
-        "conceived": seed_ensembles(maps), "prospective": seed_ensembles(ens_maps), "single": ens,
-        "every": fused_score(list(ens_maps.values())) if ens and len(ens_maps) == len(ens) else None}
+        print(f"[carpark_map] no run folders and no {MAPS_FILE} in {args.sweep}, {args.prospective} or "
+              f"{args.ensemble}: the rotation and ensemble sections are left out")
+    fused = ensembles(maps, ens_maps, ens) if rot else None
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
     gps = picks(runs, pool)
-    text = report(runs, v, png.name, arms, diff, rot, pool, gps, ensembles)
+    text = report(runs, v, png.name, arms, diff, rot, pool, gps, fused, ens)
     plot(runs, v, png, pool + ens, rot)
     write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
                                                "recipe_config_differences": diff,
                                                "start_rotations": {str(k): r for k, r in rot.items()},
                                                "gps_pick": gps,
                                                "prospective_runs": pool,
-                                               "ensembles": ensembles and {k: w for k, w in ensembles.items()
-                                                                           if k != "single"},
+                                               "ensembles": fused,
                                                "ensemble_runs": ens})
     print(text)
     return v

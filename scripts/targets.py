@@ -101,10 +101,11 @@ def rows(d: dict) -> list[dict]:
                                  + pm([r["landmark_rmse_m"] for r in more]))
     fused = [g for g in (cmap.get("ensembles") or {}).get("prospective") or [] if not g["missing"]]
     if fused:
-        later += (f"; {len(fused[0]['seeds'])} seeds' maps fused (a procedure tested on seeds "
-                  f"{_seed_span(sorted(s for g in fused for s in g['seeds']))}): "
-                  f"{'/'.join(format(g['landmark_rmse_m'], '.3f') for g in fused)} m, "
-                  f"{sum(g['met'] for g in fused)} of {len(fused)} groups meet it")
+        later += (f"; {len(fused[0]['seeds'])} seeds' maps fused (a procedure of its own, tested on seeds "
+                  f"{_seed_span(sorted(s for g in fused for s in g['seeds']))}; not this row's verdict): "
+                  + "/".join("none matched" if g["landmark_rmse_m"] is None else f"{g['landmark_rmse_m']:.3f}"
+                             for g in fused)
+                  + f" m, {sum(g['met'] for g in fused)} of {len(fused)} groups meet it")
 
     sim = d["sim_learn/train_summary.json"]["learned_best"]["motion"]
     bias, scale = sim["steer"]["equiv_bias"], sim["speed"]["equiv_scale_error"]

@@ -241,8 +241,25 @@ def test_seed_ensembles_fuse_each_group_of_three_and_are_scored_like_a_run(cm, t
     assert f"| conceived on (not a test) | 0-2 | {conceived[0]['landmark_rmse_m']:.3f} | 15/15, 0 | no |" in text
     assert f"| **prospective** | 3-5 | {pro['landmark_rmse_m']:.3f} | 15/15, 0 | yes |" in text
     assert "| **prospective** | 6-8 | none: seeds 7, 8 have no map | | |" in text
-    assert ("prospective: the fused map meets the target in 1 of 1 groups**; alone, 2 of the 4 prospective "
-            "seeds meet it, so one seed of each group picked at random would meet it in 0.33 of the 1 groups") in text
+    assert ("prospective: the fused map meets the target in 1 of 1 groups**; alone, 1 of their 3 seeds meet it, "
+            "so one seed of each group picked at random would meet it in 0.33 of the 1 groups on average, and in "
+            "all of them with probability 0.33") in text
+    assert got["ensembles"]["prospective_skill"] == {"seeds": [3, 4, 5], "alone": 1, "chance_groups": pytest.approx(1 / 3),
+                                                     "chance_all_groups": pytest.approx(1 / 3)}
     assert got["ensembles"]["every"]["landmarks_matched"] == 15 and [r["seed"] for r in got["ensemble_runs"]] == [3, 4, 5, 6]
     with pytest.raises(SystemExit, match=r"seeds \[0, 1, 2\] overlap the earlier sweeps' \[0, 1, 2\]"):
         _main(cm, tmp_path, ["--sweep", str(s), "--out", str(out), "--ensemble", str(s)])
+
+
+def test_groups_are_fixed_by_the_seed_values_and_a_fused_map_matching_nothing_is_reported(cm, tmp_path):
+    """Seed 18 missing leaves group 18-20 incomplete and moves no other group; a complete group
+    whose fused map lies far from every beacon is scored 'none matched', not a crash."""
+    assert cm.seed_groups({19, 20, 21, 25}) == [([18, 19, 20], [18]), ([21, 22, 23], [22, 23]), ([24, 25, 26], [24, 26])]
+    assert cm.seed_groups([]) == []
+    true = [[0.0, 0.0], [10.0, 0.0]]
+    far = {s: {"landmarks": [[50.0, 50.0]], "true_landmarks": true, "start": [0.0, 0.0]} for s in (3, 4, 5)}
+    e = cm.ensembles({}, far, [{**ROW, "seed": s, "landmark_rmse_m": 1.0} for s in (3, 4, 5)])
+    assert e["prospective"][0]["landmark_rmse_m"] is None and not e["prospective"][0]["met"]
+    text = "\n".join(cm.ensemble_report(e))
+    assert "| **prospective** | 3-5 | none matched | 0/15, 1 | no |" in text
+    assert "fused together (not the test): none matched m, 0/15, 1 spurious" in text

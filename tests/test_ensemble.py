@@ -55,6 +55,32 @@ def test_a_landmark_in_half_the_maps_or_fewer_is_dropped_and_empty_slots_are_ign
     assert len(two["landmarks"]) == len(truth) + 1 and two["dropped"] == 1
 
 
+def test_the_order_of_the_maps_does_not_matter_where_the_landmarks_are_apart():
+    """Five maps of 12 landmarks 4 m apart, each off by up to 0.3 m, with their own missing and
+    spurious landmarks: every order of the maps gives the same fused map."""
+    import itertools
+    truth = _grid()
+    rng = np.random.default_rng(2)
+    maps = [np.vstack([np.delete(truth, k, axis=0) + rng.uniform(-0.3, 0.3, (len(truth) - 1, 2)),
+                       rng.uniform(40, 60, (1, 2))]) for k in range(5)]
+    want = None
+    for order in itertools.permutations(range(5)):
+        out = fuse_maps([maps[i] for i in order])
+        got = sorted(map(tuple, np.round(out["landmarks"], 12)))
+        want = want or got
+        assert got == want and len(got) == len(truth) and out["dropped"] == 5
+
+
+def test_an_empty_map_is_a_run_with_no_landmarks_and_counts_among_the_maps():
+    truth = _grid(6)
+    for empty in ([], np.full((3, 2), np.nan)):
+        out = fuse_maps([empty, truth, truth + 0.1])         # 2 of 3 maps: kept
+        assert len(out["landmarks"]) == len(truth) and out["n_maps"] == 3
+        np.testing.assert_allclose(np.sort(out["landmarks"], axis=0), np.sort(truth + 0.05, axis=0), atol=1e-12)
+        assert len(fuse_maps([empty, empty, truth])["landmarks"]) == 0     # 1 of 3
+    assert fuse_maps([[]])["landmarks"].shape == (0, 2)
+
+
 def test_one_map_is_returned_as_it_is_and_far_landmarks_do_not_merge():
     truth = _grid(6)
     np.testing.assert_array_equal(fuse_maps([truth])["landmarks"], truth)

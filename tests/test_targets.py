@@ -167,11 +167,11 @@ def test_the_map_protocol_row_lists_the_later_seeds_and_the_fused_maps(tg, tmp_p
     d["ensemble_runs"] = [{"seed": 11 + k, "landmark_rmse_m": 0.05} for k in range(6)]
     d["ensembles"] = {"prospective": [
         {"seeds": [11, 12, 13], "missing": [], "landmark_rmse_m": 0.05, "met": True},
-        {"seeds": [14, 15, 16], "missing": [], "landmark_rmse_m": 0.13, "met": False},
+        {"seeds": [14, 15, 16], "missing": [], "landmark_rmse_m": None, "met": False},
         {"seeds": [17, 18, 19], "missing": [18, 19], "landmark_rmse_m": None, "met": False}]}
     f.write_text(json.dumps(d))
     row = tg.rows(tg.load(root))[1]
     assert row["met"] is False
     assert row["reached"].endswith(
         "seeds 0-3: 0.300 ± 0.200 m; seeds 9-16, run later: 0.087 ± 0.082 m; 3 seeds' maps fused (a procedure "
-        "tested on seeds 11-16): 0.050/0.130 m, 1 of 2 groups meet it")
+        "of its own, tested on seeds 11-16; not this row's verdict): 0.050/none matched m, 1 of 2 groups meet it")

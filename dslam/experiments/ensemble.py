@@ -24,12 +24,15 @@ def fuse_maps(maps: Sequence, radius: float = 1.0) -> dict:
     (:func:`dslam.metrics.match_landmarks`, pairs at most ``radius`` apart), and its unassigned
     landmarks start new clusters. A cluster with members from more than half of the maps is a
     landmark of the fused map, at the mean of its members; the others (a landmark that only a
-    minority of the runs made) are dropped. The order matters only where two maps' landmarks
-    are about ``radius`` apart, i.e. where the runs disagree by about the gate.
+    minority of the runs made) are dropped. Every map counts among the M, one with no landmarks
+    (a run that lost its map) too. The result does not depend on the order where each
+    landmark's estimates lie within ``radius`` of each other and farther than ``radius`` from
+    every other landmark's; where two landmarks' estimates come closer than that (a spurious
+    landmark beside a real one, say), the assignment, and so the result, can depend on it.
 
     Args:
-        maps: M >= 1 arrays (K_i, 2) of landmark positions; rows with a non-finite coordinate
-            (empty slots) are ignored.
+        maps: M >= 1 arrays (K_i, 2) of landmark positions (an empty one may be ``[]``); rows
+            with a non-finite coordinate (empty slots) are ignored.
         radius: association gate between a landmark and a cluster's mean [m].
 
     Returns:
@@ -45,6 +48,7 @@ def fuse_maps(maps: Sequence, radius: float = 1.0) -> dict:
     clusters: list[list[np.ndarray]] = []
     for i, m in enumerate(maps):
         m = np.asarray(m, dtype=float)
+        m = m.reshape(0, 2) if m.size == 0 else m
         if m.ndim != 2 or m.shape[1] != 2:
             raise ValueError(f"map {i}: expected shape (K, 2), got {m.shape}")
         m = m[np.all(np.isfinite(m), axis=1)]
