@@ -11,11 +11,14 @@ config equals the config's with the variant's overrides, up to the seed and ``ou
 It orders them by seed, splits them into consecutive groups of
 ``--group`` seeds, and applies the procedure to each group. It reports the test numbers of the
 run each group keeps (map RMSE against the surveyed beacons, ATE on the held-out last 30 %) and,
-for comparison, of all runs. Nothing is chosen here; the test columns are read only to report.
+for comparison, of all runs; then each group's three maps fused into one (:func:`fused_groups`,
+the seed ensembles of ``scripts/carpark_map.py``) beside the kept run's map. Nothing is chosen
+here; the test columns are read only to report.
 
 Needs the sweeps' run folders (``runs/pNNNNN/train_summary.json``, git-ignored): in a fresh
 clone run the sweeps first (``dslam sweep configs/sweeps/carpark_latency_select.yaml``,
-``carpark_latency_replicate.yaml``, ``carpark_split_replicate.yaml``; about 15 s a run).
+``carpark_latency_replicate.yaml``, ``carpark_split_replicate.yaml``, ``carpark_split_ens.yaml``;
+about 15 s a run).
 Writes ``--out``, ``<out>.json`` and ``<out>.png`` (validation score against the test numbers).
 """
 
@@ -86,8 +89,80 @@ def replicate(runs: list, group: int) -> list:
 #: their run folders are not committed.
 VARIANTS = (
     ("the config (laser stamps -25 ms)", ("results/carpark_latency_select", "results/carpark_latency_replicate",
-                                          "results/carpark_split_replicate"), ()),
+                                          "results/carpark_split_replicate", "results/carpark_split_ens"), ()),
 )
+#: The first seed of the seed ensembles' prospective groups (configs/sweeps/carpark_split_ens.yaml):
+#: the groups before it were run, and their maps seen one by one, before the ensembles were written down.
+ENSEMBLE_FROM = 18
+
+
+def _carpark_map():
+    """scripts/carpark_map.py as a module: its seed ensembles (fused_score, final_maps, meets)."""
+    from dslam.io import load_module
+    return load_module(Path(__file__).with_name("carpark_map.py"))
+
+
+def run_maps(sweeps, runs: list) -> dict:
+    """``{seed: final map}`` of ``runs`` (``scripts/carpark_map.py``'s ``final_maps``: from each
+    sweep's run folders, kept in its ``final_maps.json``)."""
+    cm, maps = _carpark_map(), {}
+    for d in map(Path, sweeps):
+        maps.update(cm.final_maps(d, [r for r in runs if r["sweep"] == d.name]))
+    return maps
+
+
+def fused_groups(maps: dict, groups: list) -> list:
+    """Each group's final maps (``maps``: :func:`run_maps`) fused (the seed ensembles of
+    ``scripts/carpark_map.py``: its ``fused_score``, the beacons scoring the fused map only),
+    beside the map of the run the procedure keeps: ``[{"seeds", "prospective", "missing",
+    "fused": score or None, "kept": seed, "kept_met"}, ...]``; a group with a seed that has no
+    map is not fused."""
+    cm = _carpark_map()
+    out = []
+    for g in groups:
+        missing = [s for s in g["seeds"] if s not in maps]
+        out.append({"seeds": g["seeds"], "prospective": min(g["seeds"]) >= ENSEMBLE_FROM, "missing": missing,
+                    "fused": None if missing else cm.fused_score([maps[s] for s in g["seeds"]]),
+                    "kept": g["kept"]["seed"], "kept_met": cm.meets(g["kept"])})
+    return out
+
+
+def ensemble_section(fused: list, kept: dict, rotations: dict) -> list:
+    """Markdown lines of :func:`fused_groups` (``kept``: seed -> its row, for the kept run's map),
+    with the spread of the maps' rotations about the start (``rotations``: seed ->
+    ``dslam.metrics.start_rotation``)."""
+    deg = np.array([r["rotation_deg"] for r in rotations.values()])
+    left = [r["rotated_rmse_m"] for r in rotations.values()]
+    spread = ("" if not len(deg) else
+              f" Each map's best rotation about the start (`dslam.metrics.start_rotation`, read after the runs) "
+              f"runs from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean {deg.mean():+.2f} "
+              f"± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive), leaving {min(left):.3f}-"
+              f"{max(left):.3f} m: rotations of one sign do not cancel in a mean.")
+    lines = ["### The same groups' maps fused (seed ensembles)", "",
+             "Each group's three final maps fused into one (`dslam.experiments.ensemble.fuse_maps`, radius 1 m; "
+             "the beacons take no part), written down in `configs/sweeps/carpark_split_ens.yaml` before its seeds "
+             f"ran. Groups from seed {ENSEMBLE_FROM} on are the test; the earlier ones' runs had been seen one by "
+             "one before (their fused maps were computed after the rule), so they are not. A map, not a "
+             "trajectory: the held-out ATE stays the kept run's." + spread, "",
+             "| seeds | | fused map RMSE [m] | matched, spurious | fused meets the target | kept seed's map [m] "
+             "| kept meets it |", "|---|---|---|---|---|---|---|"]
+    for f in fused:
+        k = kept[f["kept"]]
+        tail = f"| {f['kept']}: {k['landmark_rmse_m']:.3f} | {'yes' if f['kept_met'] else 'no'} |"
+        label = "**test**" if f["prospective"] else "seen before"
+        if f["missing"]:
+            lines.append(f"| {', '.join(map(str, f['seeds']))} | {label} | no map for seeds "
+                         f"{', '.join(map(str, f['missing']))} | | {tail}")
+            continue
+        x = f["fused"]
+        rmse = "none matched" if x["landmark_rmse_m"] is None else f"{x['landmark_rmse_m']:.3f}"
+        lines.append(f"| {', '.join(map(str, f['seeds']))} | {label} | {rmse} | {x['landmarks_matched']}/15, "
+                     f"{x['landmarks_spurious']} | {'yes' if x['met'] else 'no'} {tail}")
+    counts = [f"- {label}: the fused map meets the target in {sum(f['fused']['met'] for f in part)} of {len(part)}, "
+              f"the kept run's map in {sum(f['kept_met'] for f in part)} of {len(part)}"
+              for label, prospective in (("test groups", True), ("groups seen before", False))
+              for part in [[f for f in fused if f["prospective"] == prospective and not f["missing"]]] if part]
+    return lines + ([""] + counts if counts else []) + [""]
 
 
 def _fmt(r: dict) -> str:
@@ -171,9 +246,12 @@ def main(argv=None) -> int:
             raise SystemExit(f"carpark_replicate: {label}: {len(runs)} run(s) of {args.config} "
                              f"{' '.join(overrides)} in {', '.join(sweeps)}; need at least --group {args.group}")
         groups = replicate(runs, args.group)
-        lines += variant_section(label, sweeps, runs, groups)
+        maps = run_maps(sweeps, runs)
+        fused, rot = fused_groups(maps, groups), _carpark_map().start_rotations(maps)
+        lines += variant_section(label, sweeps, runs, groups) + ensemble_section(fused, {r["seed"]: r for r in runs}, rot)
         data["variants"].append({"label": label, "sweeps": list(sweeps), "overrides": list(overrides),
-                                 "groups": groups, "runs": runs})
+                                 "groups": groups, "runs": runs, "fused": fused,
+                                 "start_rotations": {str(k): v for k, v in rot.items()}})
     png = Path(args.out).with_suffix(".png")
     lines[3:3] = ["", f"![validation against the test]({png.name})"]
     plot(data["variants"], png)

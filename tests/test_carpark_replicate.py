@@ -59,3 +59,44 @@ def test_one_seed_with_two_different_runs_is_an_error(rep, tmp_path):
     b = _sweep(tmp_path / "b", [], [1], [0.7], [0.1])
     with pytest.raises(SystemExit, match="seed 1 has two different runs"):
         rep.config_runs([a, b], CONFIG, {"pose": 1.0})
+
+
+def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_path):
+    """Seeds 15-17 (seen before the ensembles were written down) and 18-20 (the test), each map the
+    15 beacons turned about the start by +1, -1 or 0 deg: fused, 18-20 cancel (met) while the kept
+    run, seed 18 at +1 deg, misses; 15-17, all +1 deg, stay turned. A seed without a map leaves its
+    group unfused. The maps are read from the run folders and kept in final_maps.json."""
+    import numpy as np
+
+    from dslam.metrics import match_landmarks
+    true = np.array([[6.0 * (i % 5) - 12.0, 8.0 * (i // 5) - 8.0] for i in range(15)])
+    start = np.array([-2.0, -1.0, 0.0])
+
+    def turned(deg):
+        a = np.radians(deg)
+        return (true - start[:2]) @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T + start[:2]
+
+    turns = {15: 1.0, 16: 1.0, 17: 1.0, 18: 1.0, 19: -1.0, 20: 0.0, 21: 0.0, 22: 0.0, 23: 0.0}
+    maps = [match_landmarks(turned(t), true)["rmse"] for t in turns.values()]
+    vals = [0.2, 0.1, 0.3, 0.1, 0.2, 0.3, 0.1, 0.2, 0.3]         # keeps 16, 18 and 21
+    d = _sweep(tmp_path / "s", [], list(turns), vals, maps)
+    for i, t in enumerate(turns.values()):
+        if i != 7:                                                # seed 22 has no map
+            (d / "runs" / f"p{i:05d}" / "eval").mkdir()
+            np.savez(d / "runs" / f"p{i:05d}" / "eval" / "trajectory.npz", landmarks=turned(t), true_landmarks=true,
+                     pose=start[None])
+    runs = rep.config_runs([d], CONFIG, {"pose": 1.0})
+    groups = rep.replicate(runs, 3)
+    fused = rep.fused_groups(rep.run_maps([d], runs), groups)
+    assert [(f["seeds"], f["prospective"], f["kept"], f["kept_met"], f["missing"]) for f in fused] == [
+        ([15, 16, 17], False, 16, False, []), ([18, 19, 20], True, 18, False, []), ([21, 22, 23], True, 21, True, [22])]
+    assert fused[0]["fused"]["landmark_rmse_m"] == pytest.approx(maps[0]) and not fused[0]["fused"]["met"]
+    assert fused[1]["fused"]["landmark_rmse_m"] < 0.005 and fused[1]["fused"]["met"] and fused[2]["fused"] is None
+    assert json.loads((d / "final_maps.json").read_text()).keys() == {str(s) for s in turns if s != 22}
+    rot = {s: {"rotation_deg": t, "rotated_rmse_m": 0.0} for s, t in turns.items() if s != 22}
+    text = "\n".join(rep.ensemble_section(fused, {r["seed"]: r for r in runs}, rot))
+    assert "runs from -1.00 to +1.00 deg over the 8 seeds (mean +0.38 ± 0.70, 4 of 8 positive), leaving 0.000-0.000 m" in text
+    assert f"| 15, 16, 17 | seen before | {maps[0]:.3f} | 15/15, 0 | no | 16: {maps[1]:.3f} | no |" in text
+    assert "| 21, 22, 23 | **test** | no map for seeds 22 | | | 21: 0.000 | yes |" in text
+    assert "- test groups: the fused map meets the target in 1 of 1, the kept run's map in 0 of 1" in text
+    assert "- groups seen before: the fused map meets the target in 0 of 1, the kept run's map in 0 of 1" in text
