@@ -1,7 +1,8 @@
 """The car-park map protocol (``configs/carpark_map.yaml``): its pre-registered verdict and its seeds.
 
     python scripts/carpark_map.py [--sweep results/carpark_map_seeds] [--out results/carpark_map.md]
-        [--recipe results/carpark_map_recipe]
+        [--recipe results/carpark_map_recipe] [--prospective results/carpark_map_seeds_gps]
+        [--ensemble results/carpark_map_seeds_ens]
 
 ``configs/carpark_map.yaml`` trains the car-park model on the GPS of the whole log (issue 4,
 section 7's map protocol; the surveyed beacons never enter training or selection). Its rule
@@ -15,6 +16,14 @@ The trajectory is in-sample under this protocol, so its ATE is listed and not cl
 
 ``--prospective``: the sweep of new seeds (``configs/sweeps/carpark_map_seeds_gps.yaml``) on
 which the GPS pick (:func:`gps_pick`, a rule written down after seeds 0-8 had been seen) is tested.
+
+``--ensemble``: the sweep of new seeds (``configs/sweeps/carpark_map_seeds_ens.yaml``) on which the
+seed ensembles (:func:`ensembles`: each group of three seeds' maps fused, a procedure written
+down after seeds 0-17 had been seen) are tested.
+
+Every seed's final map is also reported as one rotation about the start and what is left after
+it (:func:`start_rotations`). The maps come from the run folders (git-ignored) and are kept in
+each sweep's ``final_maps.json`` (committed), so a fresh clone rebuilds the same report.
 
 ``--recipe``: the sweep that chose the config's training recipe by its training loss
 (``configs/sweeps/carpark_map_recipe.yaml``; skipped if it has no ``points.csv``). Its maps,
@@ -171,17 +180,19 @@ def start_rotations(maps: dict) -> dict:
 ENSEMBLE_SWEEP = "configs/sweeps/carpark_map_seeds_ens.yaml"
 
 
-def seed_ensembles(maps: dict, group: int = GROUP) -> list[dict]:
-    """Each group of ``group`` consecutive seeds of ``maps`` (:func:`final_maps`; :func:`seed_groups`)
-    fused into one map (:func:`dslam.experiments.ensemble.fuse_maps`: no beacons) and then scored
-    against the beacons as one run is: ``{"seeds", "missing", "landmark_rmse_m",
-    "landmarks_matched", "landmarks_spurious", "met"}``; a group with a seed that has no map is
-    not fused (its scores None, ``"met"`` False, ``"missing"`` those seeds)."""
+def seed_ensembles(maps: dict, seeds, group: int = GROUP) -> list[dict]:
+    """Each group of ``group`` consecutive seed values that holds one of ``seeds`` (the runs';
+    :func:`seed_groups`), its members' maps (``maps``: :func:`final_maps`) fused into one map
+    (:func:`dslam.experiments.ensemble.fuse_maps`: no beacons) and then scored against the beacons
+    as one run is: ``{"seeds", "missing", "landmark_rmse_m", "landmarks_matched",
+    "landmarks_spurious", "met"}``; a group with a seed that has no run or no map is not fused (its
+    scores None, ``"met"`` False, ``"missing"`` those seeds)."""
     out = []
-    for seeds, missing in seed_groups(maps, group):
+    for members, _ in seed_groups(seeds, group):
+        missing = [s for s in members if s not in maps]
         scores = ({"landmark_rmse_m": None, "landmarks_matched": None, "landmarks_spurious": None, "met": False}
-                  if missing else fused_score([maps[s] for s in seeds]))
-        out.append({"seeds": seeds, "missing": missing, **scores})
+                  if missing else fused_score([maps[s] for s in members]))
+        out.append({"seeds": members, "missing": missing, **scores})
     return out
 
 
@@ -195,20 +206,22 @@ def fused_score(members: list[dict]) -> dict:
     return {**row, "met": row["landmark_rmse_m"] is not None and meets(row)}
 
 
-def ensembles(conceived_maps: dict, maps: dict, runs: list[dict]) -> dict:
+def ensembles(conceived_maps: dict, maps: dict, runs: list[dict], conceived_seeds=None) -> dict:
     """The seed ensembles (:func:`seed_ensembles`) of the seeds the procedure was conceived on
-    (``conceived_maps``) and of the prospective ones (``maps``, of the sweep's ``runs``), computed
+    (``conceived_maps``; ``conceived_seeds``, their runs' seeds, default the maps') and of the
+    prospective ones (``maps``, of the sweep's ``runs``), computed
     once for the report and its JSON: ``{"conceived", "prospective", "every", "prospective_skill"}``.
     ``every``: all the prospective maps fused together (:func:`fused_score`; None unless every run
     has a map). ``prospective_skill``: over the seeds of the complete prospective groups, ``seeds``,
     how many meet the target alone (``alone``) and, for one seed of each group picked at random,
     the expected number of groups met and the probability that all are (:func:`chance`; None
     without a complete group)."""
-    pro = seed_ensembles(maps)
+    pro = seed_ensembles(maps, [r["seed"] for r in runs])
     complete = [g["seeds"] for g in pro if not g["missing"]]
     by = {r["seed"]: r for r in runs}
     expected, every_group = chance(by, complete) if complete else (None, None)
-    return {"conceived": seed_ensembles(conceived_maps), "prospective": pro,
+    return {"conceived": seed_ensembles(conceived_maps, conceived_seeds if conceived_seeds is not None
+                                        else conceived_maps), "prospective": pro,
             "every": fused_score([maps[s] for s in sorted(maps)]) if runs and len(maps) == len(runs) else None,
             "prospective_skill": {"seeds": [s for g in complete for s in g],
                                   "alone": sum(meets(by[s]) for g in complete for s in g),
@@ -223,8 +236,9 @@ def chance(by: dict, groups: list[list[int]]) -> tuple[float, float]:
     return float(sum(shares)), float(np.prod(shares))
 
 
-def _m(x) -> str:
-    return "none matched" if x is None else f"{x:.3f}"
+def fmt_rmse(x) -> str:
+    """A map RMSE in metres for a report, or 'none matched' (None: no landmark within the gate)."""
+    return "none matched" if x is None else f"{x:.3f} m"
 
 
 def ensemble_report(e: dict) -> list[str]:
@@ -232,7 +246,7 @@ def ensemble_report(e: dict) -> list[str]:
     procedure was conceived on and on the prospective seeds, with the chance it had to beat."""
     def rows(groups, label):
         span = lambda g: f"{g['seeds'][0]}-{g['seeds'][-1]}"             # noqa: E731
-        return [f"| {label} | {span(g)} | {_m(g['landmark_rmse_m'])} | {g['landmarks_matched']}/{N_BEACONS}, "
+        return [f"| {label} | {span(g)} | {fmt_rmse(g['landmark_rmse_m'])} | {g['landmarks_matched']}/{N_BEACONS}, "
                 f"{g['landmarks_spurious']} | {'yes' if g['met'] else 'no'} |" if not g["missing"] else
                 f"| {label} | {span(g)} | none: seeds {', '.join(map(str, g['missing']))} have no map | | |"
                 for g in groups]
@@ -245,7 +259,7 @@ def ensemble_report(e: dict) -> list[str]:
              f"seen, so on them it is not a test; its test is the prospective seeds, `{ENSEMBLE_SWEEP}`, trained "
              "after the procedure and its rule were committed. The config's seed and the verdict above do not "
              "change with it.", "",
-             "| the seeds | group | fused map RMSE [m] | matched, spurious | target met |", "|---|---|---|---|---|",
+             "| the seeds | group | fused map RMSE | matched, spurious | target met |", "|---|---|---|---|---|",
              *rows(e["conceived"], "conceived on (not a test)")]
     sk = e["prospective_skill"]
     if not sk["seeds"]:
@@ -257,8 +271,8 @@ def ensemble_report(e: dict) -> list[str]:
               f"seed of each group picked at random would meet it in {sk['chance_groups']:.2f} of the "
               f"{len(complete)} groups on average, and in all of them with probability {sk['chance_all_groups']:.2f}"]
     if e["every"] is not None:
-        lines.append(f"- every prospective seed's map fused together (not the test): {_m(e['every']['landmark_rmse_m'])} "
-                     f"m, {e['every']['landmarks_matched']}/{N_BEACONS}, {e['every']['landmarks_spurious']} spurious")
+        lines.append(f"- every prospective seed's map fused together (not the test): {fmt_rmse(e['every']['landmark_rmse_m'])}"
+                     f", {e['every']['landmarks_matched']}/{N_BEACONS}, {e['every']['landmarks_spurious']} spurious")
     return lines
 
 
@@ -550,7 +564,7 @@ def main(argv=None) -> dict:
     if not rot:
         print(f"[carpark_map] no run folders and no {MAPS_FILE} in {args.sweep}, {args.prospective} or "
               f"{args.ensemble}: the rotation and ensemble sections are left out")
-    fused = ensembles(maps, ens_maps, ens) if rot else None
+    fused = ensembles(maps, ens_maps, ens, [r["seed"] for r in runs + pool]) if rot else None
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
     gps = picks(runs, pool)

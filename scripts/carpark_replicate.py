@@ -46,6 +46,10 @@ def config_runs(sweep_dirs, config_path: Path, terms: dict, seed_key: str = "tra
     dicts with ``seed``, ``sweep``, ``point``, ``val`` (the ``terms`` score) and the test columns,
     one per seed (a seed found twice must agree, else SystemExit)."""
     from dslam.config import load_config
+    names = [Path(d).name for d in sweep_dirs]
+    same = sorted({n for n in names if names.count(n) > 1})
+    if same:        # a run is known by its sweep's folder name (and point): two such folders would mix
+        raise SystemExit(f"carpark_replicate: two sweep folders are named {', '.join(same)}: rename one")
     sel = _sweep_select()
     base = load_config(config_path, list(overrides))
     runs = {}
@@ -73,16 +77,15 @@ def config_runs(sweep_dirs, config_path: Path, terms: dict, seed_key: str = "tra
 
 
 def replicate(runs: list, group: int) -> list:
-    """Consecutive groups of ``group`` runs (by seed; a short last group is dropped), each with
-    the run of lowest ``val``: ``[{"seeds": [...], "kept": run}, ...]``."""
-    out = []
-    for i in range(0, len(runs) - group + 1, group):
-        g = runs[i:i + group]
-        out.append({"seeds": [r["seed"] for r in g], "kept": min(g, key=lambda r: r["val"])})
-    return out
+    """The groups of ``group`` consecutive seed values (0-2, 3-5, ... for three:
+    ``scripts/carpark_map.py``'s ``seed_groups``, so a failed seed moves no other group) whose
+    every seed has a run, each with the run of lowest ``val``: ``[{"seeds": [...], "kept": run}, ...]``;
+    an incomplete group is dropped."""
+    by = {r["seed"]: r for r in runs}
+    return [{"seeds": seeds, "kept": min((by[s] for s in seeds), key=lambda r: r["val"])}
+            for seeds, missing in _carpark_map().seed_groups(by, group) if not missing]
 
 
-#: (label, sweep folders, overrides that make the config the runs were made with)
 #: (label, sweep folders, overrides of the config) of each variant reported. The runs of the
 #: config before the laser latency (data.laser_time_offset_s = 0: carpark_innov_select,
 #: carpark_seed_replicate, carpark_clip_replicate) are in the committed report's history, not here:
@@ -91,20 +94,32 @@ VARIANTS = (
     ("the config (laser stamps -25 ms)", ("results/carpark_latency_select", "results/carpark_latency_replicate",
                                           "results/carpark_split_replicate", "results/carpark_split_ens"), ()),
 )
-#: The first seed of the seed ensembles' prospective groups (configs/sweeps/carpark_split_ens.yaml):
-#: the groups before it were run, and their maps seen one by one, before the ensembles were written down.
-ENSEMBLE_FROM = 18
+#: The sweep whose seeds are the seed ensembles' test (its groups are "test", every earlier one
+#: "seen before": those runs, and their maps one by one, were seen before the ensembles were
+#: written down).
+ENSEMBLE_SWEEP = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "carpark_split_ens.yaml"
+#: The seeds whose validation chose the config's laser latency and seed
+#: (configs/sweeps/carpark_latency_select.yaml): their group is not a fresh repeat of the procedure.
+CHOSEN_ON = (0, 1, 2)
+
+
+def ensemble_seeds() -> set:
+    """The seeds of :data:`ENSEMBLE_SWEEP` (its ``params: train.seed``)."""
+    import yaml
+    return {int(s) for s in yaml.safe_load(ENSEMBLE_SWEEP.read_text())["params"]["train.seed"]}
 
 
 def _carpark_map():
-    """scripts/carpark_map.py as a module: its seed ensembles (fused_score, final_maps, meets)."""
+    """scripts/carpark_map.py as a module: its seed groups and ensembles (seed_groups, final_maps,
+    fused_score, meets, chance, start_rotations, fmt_rmse, N_BEACONS)."""
     from dslam.io import load_module
     return load_module(Path(__file__).with_name("carpark_map.py"))
 
 
 def run_maps(sweeps, runs: list) -> dict:
     """``{seed: final map}`` of ``runs`` (``scripts/carpark_map.py``'s ``final_maps``: from each
-    sweep's run folders, kept in its ``final_maps.json``)."""
+    sweep's run folders, kept in its ``final_maps.json``; the rest of this report needs the run
+    folders anyway, see the module docstring)."""
     cm, maps = _carpark_map(), {}
     for d in map(Path, sweeps):
         maps.update(cm.final_maps(d, [r for r in runs if r["sweep"] == d.name]))
@@ -115,36 +130,40 @@ def fused_groups(maps: dict, groups: list) -> list:
     """Each group's final maps (``maps``: :func:`run_maps`) fused (the seed ensembles of
     ``scripts/carpark_map.py``: its ``fused_score``, the beacons scoring the fused map only),
     beside the map of the run the procedure keeps: ``[{"seeds", "prospective", "missing",
-    "fused": score or None, "kept": seed, "kept_met"}, ...]``; a group with a seed that has no
-    map is not fused."""
-    cm = _carpark_map()
+    "fused": score or None, "kept": seed, "kept_met"}, ...]``, ``prospective`` when every seed of
+    the group is one of :func:`ensemble_seeds`; a group with a seed that has no map is not fused."""
+    cm, test = _carpark_map(), ensemble_seeds()
     out = []
     for g in groups:
         missing = [s for s in g["seeds"] if s not in maps]
-        out.append({"seeds": g["seeds"], "prospective": min(g["seeds"]) >= ENSEMBLE_FROM, "missing": missing,
+        out.append({"seeds": g["seeds"], "prospective": set(g["seeds"]) <= test, "missing": missing,
                     "fused": None if missing else cm.fused_score([maps[s] for s in g["seeds"]]),
                     "kept": g["kept"]["seed"], "kept_met": cm.meets(g["kept"])})
     return out
 
 
 def ensemble_section(fused: list, kept: dict, rotations: dict) -> list:
-    """Markdown lines of :func:`fused_groups` (``kept``: seed -> its row, for the kept run's map),
-    with the spread of the maps' rotations about the start (``rotations``: seed ->
-    ``dslam.metrics.start_rotation``)."""
+    """Markdown lines of :func:`fused_groups` (``kept``: seed -> its row, for the kept run's map
+    and the chance of a seed picked at random), with the spread of the maps' rotations about the
+    start (``rotations``: seed -> ``dslam.metrics.start_rotation``)."""
+    cm = _carpark_map()
     deg = np.array([r["rotation_deg"] for r in rotations.values()])
     left = [r["rotated_rmse_m"] for r in rotations.values()]
+    sign = (": all of one sign, which a mean does not cancel" if np.all(deg > 0) or np.all(deg < 0)
+            else ": of either sign")
     spread = ("" if not len(deg) else
               f" Each map's best rotation about the start (`dslam.metrics.start_rotation`, read after the runs) "
               f"runs from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean {deg.mean():+.2f} "
               f"± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive), leaving {min(left):.3f}-"
-              f"{max(left):.3f} m: rotations of one sign do not cancel in a mean.")
+              f"{max(left):.3f} m{sign}.")
+    size = len(fused[0]["seeds"]) if fused else 0
     lines = ["### The same groups' maps fused (seed ensembles)", "",
-             "Each group's three final maps fused into one (`dslam.experiments.ensemble.fuse_maps`, radius 1 m; "
+             f"Each group's {size} final maps fused into one (`dslam.experiments.ensemble.fuse_maps`, radius 1 m; "
              "the beacons take no part), written down in `configs/sweeps/carpark_split_ens.yaml` before its seeds "
-             f"ran. Groups from seed {ENSEMBLE_FROM} on are the test; the earlier ones' runs had been seen one by "
-             "one before (their fused maps were computed after the rule), so they are not. A map, not a "
-             "trajectory: the held-out ATE stays the kept run's." + spread, "",
-             "| seeds | | fused map RMSE [m] | matched, spurious | fused meets the target | kept seed's map [m] "
+             "ran. Its seeds' groups are the test; the earlier ones' runs had been seen one by one before (their "
+             "fused maps were computed after the rule), so they are not. A map, not a trajectory: the held-out "
+             "ATE stays the kept run's." + spread, "",
+             "| seeds | | fused map RMSE | matched, spurious | fused meets the target | kept seed's map [m] "
              "| kept meets it |", "|---|---|---|---|---|---|---|"]
     for f in fused:
         k = kept[f["kept"]]
@@ -155,13 +174,21 @@ def ensemble_section(fused: list, kept: dict, rotations: dict) -> list:
                          f"{', '.join(map(str, f['missing']))} | | {tail}")
             continue
         x = f["fused"]
-        rmse = "none matched" if x["landmark_rmse_m"] is None else f"{x['landmark_rmse_m']:.3f}"
-        lines.append(f"| {', '.join(map(str, f['seeds']))} | {label} | {rmse} | {x['landmarks_matched']}/15, "
-                     f"{x['landmarks_spurious']} | {'yes' if x['met'] else 'no'} {tail}")
-    counts = [f"- {label}: the fused map meets the target in {sum(f['fused']['met'] for f in part)} of {len(part)}, "
-              f"the kept run's map in {sum(f['kept_met'] for f in part)} of {len(part)}"
-              for label, prospective in (("test groups", True), ("groups seen before", False))
-              for part in [[f for f in fused if f["prospective"] == prospective and not f["missing"]]] if part]
+        lines.append(f"| {', '.join(map(str, f['seeds']))} | {label} | {cm.fmt_rmse(x['landmark_rmse_m'])} "
+                     f"| {x['landmarks_matched']}/{cm.N_BEACONS}, {x['landmarks_spurious']} "
+                     f"| {'yes' if x['met'] else 'no'} {tail}")
+    counts = []
+    for name, prospective in (("test groups", True), ("groups seen before", False)):
+        part = [f for f in fused if f["prospective"] == prospective and not f["missing"]]
+        if not part:
+            continue
+        better = sum(f["fused"]["landmark_rmse_m"] is not None
+                     and f["fused"]["landmark_rmse_m"] < kept[f["kept"]]["landmark_rmse_m"] for f in part)
+        expected, _ = cm.chance(kept, [f["seeds"] for f in part])
+        counts.append(f"- {name}: the fused map meets the target in {sum(f['fused']['met'] for f in part)} of "
+                      f"{len(part)}, the kept run's map in {sum(f['kept_met'] for f in part)} of {len(part)}, and a "
+                      f"seed of each picked at random in {expected:.2f} on average; the fused map is below the kept "
+                      f"run's in {better} of {len(part)}")
     return lines + ([""] + counts if counts else []) + [""]
 
 
@@ -174,16 +201,28 @@ def _agg(rs: list, c: str) -> str:
     return f"{np.mean([r[c] for r in rs]):.3f} ± {np.std([r[c] for r in rs]):.3f}"
 
 
+def _under(rs: list) -> str:
+    """How many of the runs ``rs`` meet the map target and the held-out tail's."""
+    cm = _carpark_map()
+    return (f"map target met in {sum(map(cm.meets, rs))} of {len(rs)}, last 30 % <= 0.15 m in "
+            f"{sum(r['ate_last30_rmse_m'] <= 0.15 for r in rs)} of {len(rs)}")
+
+
 def variant_section(label: str, sweeps, runs: list, groups: list) -> list:
     """Markdown lines of one variant: the kept run of each group, then every run."""
     kept = [g["kept"] for g in groups]
+    fresh = [g["kept"] for g in groups if not set(g["seeds"]) & set(CHOSEN_ON)]
     lines = [f"## {label}", "", "Runs from " + ", ".join(f"`{s}`" for s in sweeps) + ".", "",
              "| seeds | kept seed | validation | map RMSE [m] | matched | spurious | ATE last 30 % [m] "
              "| ATE whole [m] | pose NEES |", "|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {', '.join(map(str, g['seeds']))} | {g['kept']['seed']} | {g['kept']['val']:.4f} | "
               f"{_fmt(g['kept'])} |" for g in groups]
     lines += ["", f"Kept runs, mean ± std over the {len(kept)} groups: map {_agg(kept, 'landmark_rmse_m')} m, "
-              f"last 30 % {_agg(kept, 'ate_last30_rmse_m')} m. Every run ({len(runs)} seeds): validation "
+              f"last 30 % {_agg(kept, 'ate_last30_rmse_m')} m ({_under(kept)})."
+              + (f" Over the {len(fresh)} groups without seeds {', '.join(map(str, CHOSEN_ON))} (whose validation "
+                 f"chose the config's latency and seed, so not a fresh repeat): map {_agg(fresh, 'landmark_rmse_m')} m, "
+                 f"last 30 % {_agg(fresh, 'ate_last30_rmse_m')} m ({_under(fresh)})." if fresh and len(fresh) < len(kept)
+                 else "") + f" Every run ({len(runs)} seeds): validation "
               f"{np.mean([r['val'] for r in runs]):.4f} ± {np.std([r['val'] for r in runs]):.4f}, map "
               f"{_agg(runs, 'landmark_rmse_m')} m, last 30 % {_agg(runs, 'ate_last30_rmse_m')} m.", "",
               "| seed | validation | map RMSE [m] | matched | spurious | ATE last 30 % [m] | ATE whole [m] "

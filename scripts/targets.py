@@ -77,6 +77,18 @@ def _seed_span(seeds: list) -> str:
     return ", ".join(str(x) for x in seeds)
 
 
+def _fused(groups: list) -> str:
+    """'; N seeds' maps fused (...): a/b/c m, k of n groups meet it' for the seed ensembles' test
+    groups (``{"seeds", "landmark_rmse_m", "met"}`` each), '' for none."""
+    if not groups:
+        return ""
+    return (f"; {len(groups[0]['seeds'])} seeds' maps fused (a procedure of its own, tested on seeds "
+            f"{_seed_span(sorted(s for g in groups for s in g['seeds']))}; not this row's verdict): "
+            + " / ".join("none matched" if g["landmark_rmse_m"] is None else f"{g['landmark_rmse_m']:.3f} m"
+                         for g in groups)
+            + f", {sum(g['met'] for g in groups)} of {len(groups)} groups meet it")
+
+
 def rows(d: dict) -> list[dict]:
     """The targets' parts as ``{"target", "reached", "met", "command"}`` rows (``met``: bool),
     in the order of :data:`TARGETS`."""
@@ -99,13 +111,9 @@ def rows(d: dict) -> list[dict]:
     more = (cmap.get("prospective_runs") or []) + (cmap.get("ensemble_runs") or [])
     later = "" if not more else (f"; seeds {_seed_span(sorted(int(r['seed']) for r in more))}, run later: "
                                  + pm([r["landmark_rmse_m"] for r in more]))
-    fused = [g for g in (cmap.get("ensembles") or {}).get("prospective") or [] if not g["missing"]]
-    if fused:
-        later += (f"; {len(fused[0]['seeds'])} seeds' maps fused (a procedure of its own, tested on seeds "
-                  f"{_seed_span(sorted(s for g in fused for s in g['seeds']))}; not this row's verdict): "
-                  + "/".join("none matched" if g["landmark_rmse_m"] is None else f"{g['landmark_rmse_m']:.3f}"
-                             for g in fused)
-                  + f" m, {sum(g['met'] for g in fused)} of {len(fused)} groups meet it")
+    later += _fused([g for g in (cmap.get("ensembles") or {}).get("prospective") or [] if not g["missing"]])
+    split_fused = _fused([{"seeds": f["seeds"], **f["fused"]} for f in d["carpark_replicate.json"]["variants"][0]
+                          .get("fused") or [] if f["prospective"] and not f["missing"]])
 
     sim = d["sim_learn/train_summary.json"]["learned_best"]["motion"]
     bias, scale = sim["steer"]["equiv_bias"], sim["speed"]["equiv_scale_error"]
@@ -130,7 +138,7 @@ def rows(d: dict) -> list[dict]:
         {"target": "car-park map <= 0.12 m, 15/15 matched, <= 4 spurious (split protocol)",
          "reached": f"{cp['landmark_rmse_m']:.3f} m, {cp['landmarks_matched']}/{cp['landmarks_true']}, "
                     f"{cp['landmarks_spurious']} spurious; the procedure over {len(kept)} groups of seeds: "
-                    f"{pm([k['landmark_rmse_m'] for k in kept])}",
+                    f"{pm([k['landmark_rmse_m'] for k in kept])}" + split_fused,
          "met": map_ok(cp), "command": EVAL_CP,
          "procedure": {"met": sum(map_ok(dict(cp, **k)) for k in kept), "of": len(kept)}},
         {"target": "car-park map <= 0.12 m, 15/15, <= 4 spurious (map protocol: whole log's GPS)",

@@ -238,8 +238,8 @@ def test_seed_ensembles_fuse_each_group_of_three_and_are_scored_like_a_run(cm, t
     assert pro["landmark_rmse_m"] < 0.005 and pro["met"] and pro["landmarks_spurious"] == 0
     assert partial == {"seeds": [6, 7, 8], "missing": [7, 8], "landmark_rmse_m": None, "landmarks_matched": None,
                        "landmarks_spurious": None, "met": False}
-    assert f"| conceived on (not a test) | 0-2 | {conceived[0]['landmark_rmse_m']:.3f} | 15/15, 0 | no |" in text
-    assert f"| **prospective** | 3-5 | {pro['landmark_rmse_m']:.3f} | 15/15, 0 | yes |" in text
+    assert f"| conceived on (not a test) | 0-2 | {conceived[0]['landmark_rmse_m']:.3f} m | 15/15, 0 | no |" in text
+    assert f"| **prospective** | 3-5 | {pro['landmark_rmse_m']:.3f} m | 15/15, 0 | yes |" in text
     assert "| **prospective** | 6-8 | none: seeds 7, 8 have no map | | |" in text
     assert ("prospective: the fused map meets the target in 1 of 1 groups**; alone, 1 of their 3 seeds meet it, "
             "so one seed of each group picked at random would meet it in 0.33 of the 1 groups on average, and in "
@@ -262,4 +262,8 @@ def test_groups_are_fixed_by_the_seed_values_and_a_fused_map_matching_nothing_is
     assert e["prospective"][0]["landmark_rmse_m"] is None and not e["prospective"][0]["met"]
     text = "\n".join(cm.ensemble_report(e))
     assert "| **prospective** | 3-5 | none matched | 0/15, 1 | no |" in text
-    assert "fused together (not the test): none matched m, 0/15, 1 spurious" in text
+    assert "fused together (not the test): none matched, 0/15, 1 spurious" in text
+    # a group of runs none of which has a map is listed, not left out
+    e = cm.ensembles({}, far, [{**ROW, "seed": s, "landmark_rmse_m": 1.0} for s in (3, 4, 5, 6)])
+    assert e["prospective"][1] == {"seeds": [6, 7, 8], "missing": [6, 7, 8], "landmark_rmse_m": None,
+                                   "landmarks_matched": None, "landmarks_spurious": None, "met": False}

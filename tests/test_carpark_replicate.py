@@ -61,7 +61,7 @@ def test_one_seed_with_two_different_runs_is_an_error(rep, tmp_path):
         rep.config_runs([a, b], CONFIG, {"pose": 1.0})
 
 
-def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_path):
+def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_path, monkeypatch):
     """Seeds 15-17 (seen before the ensembles were written down) and 18-20 (the test), each map the
     15 beacons turned about the start by +1, -1 or 0 deg: fused, 18-20 cancel (met) while the kept
     run, seed 18 at +1 deg, misses; 15-17, all +1 deg, stay turned. A seed without a map leaves its
@@ -87,6 +87,8 @@ def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_p
                      pose=start[None])
     runs = rep.config_runs([d], CONFIG, {"pose": 1.0})
     groups = rep.replicate(runs, 3)
+    (tmp_path / "ens.yaml").write_text("params:\n  train.seed: [18, 19, 20, 21, 22, 23]\n")
+    monkeypatch.setattr(rep, "ENSEMBLE_SWEEP", tmp_path / "ens.yaml")
     fused = rep.fused_groups(rep.run_maps([d], runs), groups)
     assert [(f["seeds"], f["prospective"], f["kept"], f["kept_met"], f["missing"]) for f in fused] == [
         ([15, 16, 17], False, 16, False, []), ([18, 19, 20], True, 18, False, []), ([21, 22, 23], True, 21, True, [22])]
@@ -95,8 +97,46 @@ def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_p
     assert json.loads((d / "final_maps.json").read_text()).keys() == {str(s) for s in turns if s != 22}
     rot = {s: {"rotation_deg": t, "rotated_rmse_m": 0.0} for s, t in turns.items() if s != 22}
     text = "\n".join(rep.ensemble_section(fused, {r["seed"]: r for r in runs}, rot))
-    assert "runs from -1.00 to +1.00 deg over the 8 seeds (mean +0.38 ± 0.70, 4 of 8 positive), leaving 0.000-0.000 m" in text
-    assert f"| 15, 16, 17 | seen before | {maps[0]:.3f} | 15/15, 0 | no | 16: {maps[1]:.3f} | no |" in text
+    assert ("runs from -1.00 to +1.00 deg over the 8 seeds (mean +0.38 ± 0.70, 4 of 8 positive), leaving "
+            "0.000-0.000 m: of either sign.") in text
+    assert f"| 15, 16, 17 | seen before | {maps[0]:.3f} m | 15/15, 0 | no | 16: {maps[1]:.3f} | no |" in text
     assert "| 21, 22, 23 | **test** | no map for seeds 22 | | | 21: 0.000 | yes |" in text
-    assert "- test groups: the fused map meets the target in 1 of 1, the kept run's map in 0 of 1" in text
-    assert "- groups seen before: the fused map meets the target in 0 of 1, the kept run's map in 0 of 1" in text
+    # 18-20: seed 20 (0 deg) alone meets the target, so a random pick does in 1/3 of the group
+    assert ("- test groups: the fused map meets the target in 1 of 1, the kept run's map in 0 of 1, and a seed of "
+            "each picked at random in 0.33 on average; the fused map is below the kept run's in 1 of 1") in text
+    assert ("- groups seen before: the fused map meets the target in 0 of 1, the kept run's map in 0 of 1, and a "
+            "seed of each picked at random in 0.00 on average; the fused map is below the kept run's in 0 of 1") in text
+    one_sign = {s: {"rotation_deg": 0.5, "rotated_rmse_m": 0.04} for s in turns}
+    assert "(mean +0.50 ± 0.00, 9 of 9 positive), leaving 0.040-0.040 m: all of one sign, which a mean does not cancel." \
+        in "\n".join(rep.ensemble_section(fused, {r["seed"]: r for r in runs}, one_sign))
+
+
+def test_groups_are_fixed_by_the_seed_values_and_sweeps_must_have_distinct_names(rep, tmp_path):
+    """Seed 4 failed: group 3-5 is incomplete and dropped, and 6-8 stays 6-8 (not 5-7). Two sweep
+    folders of one name would mix their runs' folders: refused."""
+    a = _sweep(tmp_path / "a", [], [0, 1, 2, 3, 5, 6, 7, 8], [0.3, 0.1, 0.2, 0.5, 0.4, 0.6, 0.2, 0.9], [0.1] * 8)
+    runs = rep.config_runs([a], CONFIG, {"pose": 1.0})
+    assert [(g["seeds"], g["kept"]["seed"]) for g in rep.replicate(runs, 3)] == [([0, 1, 2], 1), ([6, 7, 8], 7)]
+    b = _sweep(tmp_path / "x" / "a", [], [9], [0.1], [0.1])
+    with pytest.raises(SystemExit, match="two sweep folders are named a"):
+        rep.config_runs([a, b], CONFIG, {"pose": 1.0})
+
+
+def test_main_writes_the_groups_the_fused_maps_and_the_rotations(rep, tmp_path, monkeypatch):
+    import numpy as np
+    true = np.array([[6.0 * (i % 5) - 12.0, 8.0 * (i // 5) - 8.0] for i in range(15)])
+    d = _sweep(tmp_path / "s", [], [0, 1, 2], [0.3, 0.1, 0.2], [0.1, 0.05, 0.2])
+    for i in range(3):
+        (d / "runs" / f"p{i:05d}" / "eval").mkdir()
+        np.savez(d / "runs" / f"p{i:05d}" / "eval" / "trajectory.npz", landmarks=true + 0.01 * i, true_landmarks=true,
+                 pose=np.zeros((1, 3)))
+    monkeypatch.setattr(rep, "VARIANTS", (("v", (str(d),), ()),))
+    out = tmp_path / "r.md"
+    assert rep.main(["--terms", "pose=1", "--out", str(out)]) == 0
+    got = json.loads(out.with_suffix(".json").read_text())["variants"][0]
+    assert [g["kept"]["seed"] for g in got["groups"]] == [1]
+    assert got["fused"][0]["seeds"] == [0, 1, 2] and got["fused"][0]["fused"]["landmark_rmse_m"] == pytest.approx(0.01 * 2 ** 0.5)
+    assert sorted(got["start_rotations"]) == ["0", "1", "2"]
+    text = out.read_text()
+    assert "(map target met in 1 of 1, last 30 % <= 0.15 m in 0 of 1). Every run (3 seeds)" in text
+    assert "### The same groups' maps fused" in text

@@ -167,11 +167,28 @@ def test_the_map_protocol_row_lists_the_later_seeds_and_the_fused_maps(tg, tmp_p
     d["ensemble_runs"] = [{"seed": 11 + k, "landmark_rmse_m": 0.05} for k in range(6)]
     d["ensembles"] = {"prospective": [
         {"seeds": [11, 12, 13], "missing": [], "landmark_rmse_m": 0.05, "met": True},
-        {"seeds": [14, 15, 16], "missing": [], "landmark_rmse_m": None, "met": False},
+        {"seeds": [14, 15, 16], "missing": [], "landmark_rmse_m": 0.13, "met": False},
+        {"seeds": [20, 21, 22], "missing": [], "landmark_rmse_m": None, "met": False},
         {"seeds": [17, 18, 19], "missing": [18, 19], "landmark_rmse_m": None, "met": False}]}
     f.write_text(json.dumps(d))
     row = tg.rows(tg.load(root))[1]
     assert row["met"] is False
     assert row["reached"].endswith(
         "seeds 0-3: 0.300 ± 0.200 m; seeds 9-16, run later: 0.087 ± 0.082 m; 3 seeds' maps fused (a procedure "
-        "of its own, tested on seeds 11-16; not this row's verdict): 0.050/none matched m, 1 of 2 groups meet it")
+        "of its own, tested on seeds 11, 12, 13, 14, 15, 16, 20, 21, 22; not this row's verdict): 0.050 m / 0.130 m / none matched, "
+        "1 of 3 groups meet it")
+
+
+def test_the_split_row_gives_the_fused_test_groups_and_not_the_ones_seen_before(tg, tmp_path):
+    root = _tree(tmp_path / "a")
+    f = root / "carpark_replicate.json"
+    d = json.loads(f.read_text())
+    d["variants"][0]["fused"] = [
+        {"seeds": [0, 1, 2], "prospective": False, "missing": [], "fused": {"landmark_rmse_m": 0.01, "met": True}},
+        {"seeds": [18, 19, 20], "prospective": True, "missing": [], "fused": {"landmark_rmse_m": 0.2, "met": False}},
+        {"seeds": [21, 22, 23], "prospective": True, "missing": [22], "fused": None}]
+    f.write_text(json.dumps(d))
+    row = tg.rows(tg.load(root))[0]
+    assert row["reached"].endswith("the procedure over 2 groups of seeds: 0.150 ± 0.050 m; 3 seeds' maps fused (a "
+                                   "procedure of its own, tested on seeds 18-20; not this row's verdict): "
+                                   "0.200 m, 0 of 1 groups meet it")
