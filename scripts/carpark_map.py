@@ -206,11 +206,10 @@ def fused_score(members: list[dict]) -> dict:
     return {**row, "met": row["landmark_rmse_m"] is not None and meets(row)}
 
 
-def ensembles(conceived_maps: dict, maps: dict, runs: list[dict], conceived_seeds=None) -> dict:
+def ensembles(conceived_maps: dict, conceived_seeds, maps: dict, runs: list[dict]) -> dict:
     """The seed ensembles (:func:`seed_ensembles`) of the seeds the procedure was conceived on
-    (``conceived_maps``; ``conceived_seeds``, their runs' seeds, default the maps') and of the
-    prospective ones (``maps``, of the sweep's ``runs``), computed
-    once for the report and its JSON: ``{"conceived", "prospective", "every", "prospective_skill"}``.
+    (``conceived_maps`` of the runs of ``conceived_seeds``) and of the prospective ones (``maps``
+    of the sweep's ``runs``), computed once for the report and its JSON: ``{"conceived", "prospective", "every", "prospective_skill"}``.
     ``every``: all the prospective maps fused together (:func:`fused_score`; None unless every run
     has a map). ``prospective_skill``: over the seeds of the complete prospective groups, ``seeds``,
     how many meet the target alone (``alone``) and, for one seed of each group picked at random,
@@ -220,8 +219,7 @@ def ensembles(conceived_maps: dict, maps: dict, runs: list[dict], conceived_seed
     complete = [g["seeds"] for g in pro if not g["missing"]]
     by = {r["seed"]: r for r in runs}
     expected, every_group = chance(by, complete) if complete else (None, None)
-    return {"conceived": seed_ensembles(conceived_maps, conceived_seeds if conceived_seeds is not None
-                                        else conceived_maps), "prospective": pro,
+    return {"conceived": seed_ensembles(conceived_maps, conceived_seeds), "prospective": pro,
             "every": fused_score([maps[s] for s in sorted(maps)]) if runs and len(maps) == len(runs) else None,
             "prospective_skill": {"seeds": [s for g in complete for s in g],
                                   "alone": sum(meets(by[s]) for g in complete for s in g),
@@ -564,7 +562,7 @@ def main(argv=None) -> dict:
     if not rot:
         print(f"[carpark_map] no run folders and no {MAPS_FILE} in {args.sweep}, {args.prospective} or "
               f"{args.ensemble}: the rotation and ensemble sections are left out")
-    fused = ensembles(maps, ens_maps, ens, [r["seed"] for r in runs + pool]) if rot else None
+    fused = ensembles(maps, [r["seed"] for r in runs + pool], ens_maps, ens) if rot else None
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
     gps = picks(runs, pool)

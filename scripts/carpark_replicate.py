@@ -8,12 +8,12 @@ run with the lowest validation loss (GPS, 55-70 % of the log; scored with the we
 which chose its seed). This script takes every run of the
 config in each variant of :data:`VARIANTS` (the points of its training sweeps whose resolved
 config equals the config's with the variant's overrides, up to the seed and ``output.plots``).
-It orders them by seed, splits them into consecutive groups of
-``--group`` seeds, and applies the procedure to each group. It reports the test numbers of the
-run each group keeps (map RMSE against the surveyed beacons, ATE on the held-out last 30 %) and,
-for comparison, of all runs; then each group's three maps fused into one (:func:`fused_groups`,
-the seed ensembles of ``scripts/carpark_map.py``) beside the kept run's map. Nothing is chosen
-here; the test columns are read only to report.
+It groups them by seed value (0-2, 3-5, ... for ``--group`` 3; :func:`replicate`) and applies
+the procedure to each complete group. It reports the test numbers of the run each group keeps
+(map RMSE against the surveyed beacons, ATE on the held-out last 30 %) and, for comparison, of
+all runs; then each group's maps fused into one (:func:`fused_groups`, the seed ensembles of
+``scripts/carpark_map.py``) beside the kept run's map, and each map's rotation about the start.
+Nothing is chosen here; the test columns are read only to report.
 
 Needs the sweeps' run folders (``runs/pNNNNN/train_summary.json``, git-ignored): in a fresh
 clone run the sweeps first (``dslam sweep configs/sweeps/carpark_latency_select.yaml``,

@@ -258,12 +258,12 @@ def test_groups_are_fixed_by_the_seed_values_and_a_fused_map_matching_nothing_is
     assert cm.seed_groups([]) == []
     true = [[0.0, 0.0], [10.0, 0.0]]
     far = {s: {"landmarks": [[50.0, 50.0]], "true_landmarks": true, "start": [0.0, 0.0]} for s in (3, 4, 5)}
-    e = cm.ensembles({}, far, [{**ROW, "seed": s, "landmark_rmse_m": 1.0} for s in (3, 4, 5)])
+    e = cm.ensembles({}, [], far, [{**ROW, "seed": s, "landmark_rmse_m": 1.0} for s in (3, 4, 5)])
     assert e["prospective"][0]["landmark_rmse_m"] is None and not e["prospective"][0]["met"]
     text = "\n".join(cm.ensemble_report(e))
     assert "| **prospective** | 3-5 | none matched | 0/15, 1 | no |" in text
     assert "fused together (not the test): none matched, 0/15, 1 spurious" in text
     # a group of runs none of which has a map is listed, not left out
-    e = cm.ensembles({}, far, [{**ROW, "seed": s, "landmark_rmse_m": 1.0} for s in (3, 4, 5, 6)])
+    e = cm.ensembles({}, [], far, [{**ROW, "seed": s, "landmark_rmse_m": 1.0} for s in (3, 4, 5, 6)])
     assert e["prospective"][1] == {"seeds": [6, 7, 8], "missing": [6, 7, 8], "landmark_rmse_m": None,
                                    "landmarks_matched": None, "landmarks_spurious": None, "met": False}
