@@ -451,8 +451,25 @@ def start_rotation(est, true, origin, radius: float = 1.0) -> dict:
     m = match_landmarks(est, true, radius)
     if not m["matched"]:
         return {"rotation_deg": None, "rotated_rmse_m": None}
-    a = est[[p[0] for p in m["pairs"]]] - o
-    b = true[[p[1] for p in m["pairs"]]] - o
+    return rotation_about(est[[p[0] for p in m["pairs"]]], true[[p[1] for p in m["pairs"]]], o)
+
+
+def rotation_about(est, true, origin) -> dict:
+    """The one rotation about ``origin`` that best moves the paired points ``est`` onto ``true``
+    (least squares, closed form), and the RMSE left after it.
+
+    Args:
+        est, true: (N, 2) paired positions (row i of one is row i of the other), N >= 1.
+        origin: (2,) the centre of the rotation.
+
+    Returns:
+        dict with ``rotation_deg`` (counter-clockwise positive, in (-180, 180]) and
+        ``rotated_rmse_m``.
+    """
+    o = np.asarray(origin, dtype=np.float64).reshape(-1)
+    a, b = _xy(est, "est") - o, _xy(true, "true") - o
+    if a.shape != b.shape or not len(a):
+        raise ValueError(f"est and true must be paired (N, 2) positions with N >= 1, got {a.shape} and {b.shape}")
     # argmin_th sum |R(th) a - b|^2: th = atan2(sum a x b, sum a . b)
     th = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
     c, s = np.cos(th), np.sin(th)

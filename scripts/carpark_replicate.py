@@ -126,6 +126,25 @@ def run_maps(sweeps, runs: list) -> dict:
     return maps
 
 
+def track_rotations(sweeps, runs: list) -> dict:
+    """``{seed: dslam.metrics.rotation_about(...)}``: each run's track turned about its first
+    position onto the GPS, over the held-out last 30 % of the steps (as ``ate_last30_rmse_m``),
+    from its run folder's ``eval/trajectory.npz``; runs without one are left out."""
+    from dslam.metrics import rotation_about
+    folder = {Path(d).name: Path(d) for d in sweeps}
+    out = {}
+    for r in runs:
+        f = folder[r["sweep"]] / "runs" / f"p{r['point']:05d}" / "eval" / "trajectory.npz"
+        if not f.is_file():
+            continue
+        with np.load(f) as d:
+            n = len(d["t"])
+            tail = d["true_pose_mask"].astype(bool) & (np.arange(n) >= int(round(0.7 * n)))
+            if tail.any():
+                out[r["seed"]] = rotation_about(d["pose"][tail, :2], d["true_pose"][tail, :2], d["pose"][0, :2])
+    return out
+
+
 def fused_groups(maps: dict, groups: list) -> list:
     """Each group's final maps (``maps``: :func:`run_maps`) fused (the seed ensembles of
     ``scripts/carpark_map.py``: its ``fused_score``, the beacons scoring the fused map only),
@@ -142,10 +161,11 @@ def fused_groups(maps: dict, groups: list) -> list:
     return out
 
 
-def ensemble_section(fused: list, kept: dict, rotations: dict) -> list:
+def ensemble_section(fused: list, kept: dict, rotations: dict, tracks: dict | None = None) -> list:
     """Markdown lines of :func:`fused_groups` (``kept``: seed -> its row, for the kept run's map
     and the chance of a seed picked at random), with the spread of the maps' rotations about the
-    start (``rotations``: seed -> ``dslam.metrics.start_rotation``)."""
+    start (``rotations``: seed -> ``dslam.metrics.start_rotation``) and, for the seeds in
+    ``tracks`` (:func:`track_rotations`) too, how they compare with the tracks' own."""
     cm = _carpark_map()
     deg = np.array([r["rotation_deg"] for r in rotations.values()])
     left = [r["rotated_rmse_m"] for r in rotations.values()]
@@ -156,6 +176,16 @@ def ensemble_section(fused: list, kept: dict, rotations: dict) -> list:
               f"runs from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean {deg.mean():+.2f} "
               f"± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive), leaving {min(left):.3f}-"
               f"{max(left):.3f} m{sign}.")
+    both = sorted(set(rotations) & set(tracks or {}))
+    if len(both) >= 3:
+        tr = np.array([tracks[k]["rotation_deg"] for k in both])
+        diff = np.array([rotations[k]["rotation_deg"] for k in both]) - tr
+        corr = ("" if np.ptp(tr) == 0 or np.ptp(diff + tr) == 0 else
+                f", and over the seeds the two rotations correlate at {float(np.corrcoef(tr, diff + tr)[0, 1]):+.2f}")
+        spread += (f" The tracks themselves, turned about the start onto the GPS over the held-out last 30 % "
+                   f"(`dslam.metrics.rotation_about`), need {tr.mean():+.2f} ± {tr.std():.2f} deg; the maps are "
+                   f"turned {diff.mean():+.2f} ± {diff.std():.2f} deg more than their own tracks ({int((diff > 0).sum())}"
+                   f" of {len(both)} seeds more){corr}.")
     size = len(fused[0]["seeds"]) if fused else 0
     lines = ["### The same groups' maps fused (seed ensembles)", "",
              f"Each group's {size} final maps fused into one (`dslam.experiments.ensemble.fuse_maps`, radius 1 m; "
@@ -287,10 +317,13 @@ def main(argv=None) -> int:
         groups = replicate(runs, args.group)
         maps = run_maps(sweeps, runs)
         fused, rot = fused_groups(maps, groups), _carpark_map().start_rotations(maps)
-        lines += variant_section(label, sweeps, runs, groups) + ensemble_section(fused, {r["seed"]: r for r in runs}, rot)
+        tracks = track_rotations(sweeps, runs)
+        lines += variant_section(label, sweeps, runs, groups) + ensemble_section(
+            fused, {r["seed"]: r for r in runs}, rot, tracks)
         data["variants"].append({"label": label, "sweeps": list(sweeps), "overrides": list(overrides),
                                  "groups": groups, "runs": runs, "fused": fused,
-                                 "start_rotations": {str(k): v for k, v in rot.items()}})
+                                 "start_rotations": {str(k): v for k, v in rot.items()},
+                                 "track_rotations": {str(k): v for k, v in tracks.items()}})
     png = Path(args.out).with_suffix(".png")
     lines[3:3] = ["", f"![validation against the test]({png.name})"]
     plot(data["variants"], png)

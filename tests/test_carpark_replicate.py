@@ -126,10 +126,19 @@ def test_main_writes_the_groups_the_fused_maps_and_the_rotations(rep, tmp_path, 
     import numpy as np
     true = np.array([[6.0 * (i % 5) - 12.0, 8.0 * (i // 5) - 8.0] for i in range(15)])
     d = _sweep(tmp_path / "s", [], [0, 1, 2], [0.3, 0.1, 0.2], [0.1, 0.05, 0.2])
+    # a track turned by -0.5 deg about its start: +0.5 deg onto the GPS; only the last 30 % counts,
+    # so the first 70 % (here off by 5 m) takes no part
+    n = 100
+    gps = np.c_[np.linspace(0.0, 30.0, n), np.linspace(0.0, 10.0, n), np.zeros(n)]
+    a = np.radians(-0.5)
+    track = gps.copy()
+    track[:, :2] = gps[:, :2] @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T
+    track[:70, 1] += 5.0
+    track[0] = gps[0]
     for i in range(3):
         (d / "runs" / f"p{i:05d}" / "eval").mkdir()
         np.savez(d / "runs" / f"p{i:05d}" / "eval" / "trajectory.npz", landmarks=true + 0.01 * i, true_landmarks=true,
-                 pose=np.zeros((1, 3)))
+                 pose=track, true_pose=gps, true_pose_mask=np.ones(n, bool), t=np.arange(n) * 0.1)
     monkeypatch.setattr(rep, "VARIANTS", (("v", (str(d),), ()),))
     out = tmp_path / "r.md"
     assert rep.main(["--terms", "pose=1", "--out", str(out)]) == 0
@@ -137,6 +146,9 @@ def test_main_writes_the_groups_the_fused_maps_and_the_rotations(rep, tmp_path, 
     assert [g["kept"]["seed"] for g in got["groups"]] == [1]
     assert got["fused"][0]["seeds"] == [0, 1, 2] and got["fused"][0]["fused"]["landmark_rmse_m"] == pytest.approx(0.01 * 2 ** 0.5)
     assert sorted(got["start_rotations"]) == ["0", "1", "2"]
+    assert [got["track_rotations"][k]["rotation_deg"] for k in "012"] == [pytest.approx(0.5, abs=1e-9)] * 3
     text = out.read_text()
     assert "(map target met in 1 of 1, last 30 % <= 0.15 m in 0 of 1). Every run (3 seeds)" in text
     assert "### The same groups' maps fused" in text
+    maps_turn = got["start_rotations"]["0"]["rotation_deg"]
+    assert f"need +0.50 ± 0.00 deg; the maps are turned {maps_turn - 0.5:+.2f}" in text

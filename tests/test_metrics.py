@@ -459,3 +459,18 @@ def test_start_rotation_without_matches_and_with_a_bad_origin():
     for bad in ([0.0], [np.nan, 0.0]):
         with pytest.raises(ValueError, match="origin must be a finite"):
             M.start_rotation(true, true, bad)
+
+
+def test_rotation_about_pairs_points_by_row_and_refuses_unpaired_ones():
+    """Paired rows, not a matching: a track turned by -2 deg about its first point is +2 deg,
+    even where the points lie closer to other rows than to their own."""
+    t = np.linspace(0.0, 1.0, 50)
+    true = np.c_[20.0 * t, 3.0 * np.sin(6.0 * t)]          # 0.4 m between rows
+    a = np.radians(-2.0)
+    est = (true - true[0]) @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T + true[0]
+    rep = M.rotation_about(est, true, true[0])
+    assert rep["rotation_deg"] == pytest.approx(2.0, abs=1e-10) and rep["rotated_rmse_m"] < 1e-12
+    with pytest.raises(ValueError, match="paired"):
+        M.rotation_about(est[:-1], true, true[0])
+    with pytest.raises(ValueError, match="paired"):
+        M.rotation_about(np.zeros((0, 2)), np.zeros((0, 2)), [0.0, 0.0])
