@@ -97,21 +97,25 @@ def rank(rows: list[dict], keys: list[str], seed_key: str, metric: str) -> list[
     return sorted(out, key=lambda g: (not g["eligible"], g["mean"]))
 
 
+#: The arm's name in a sweep that varies nothing but the seed.
+ONLY_ARM = "the only arm (only the seed varies)"
+
+
 def report(ranked: list[dict], sweep_dir: Path, metric: str, seed_key: str, cmdline: str) -> str:
     keys = list(ranked[0]["values"])
     lines = [f"# Selection from the training sweep `{sweep_dir.name}`", "",
              f"Command: `{cmdline}`. Score: the mean of `{metric}` (lower is better) over the seeds "
              f"(`{seed_key}`); only this column is read (the sweep's map and ATE columns include test data "
              f"and take no part).", "",
-             "| " + " | ".join(keys) + f" | {metric} (mean ± std) | per seed |",
-             "|" + "---|" * (len(keys) + 2)]
+             "| " + (" | ".join(keys) or "arm") + f" | {metric} (mean ± std) | per seed |",
+             "|" + "---|" * (max(len(keys), 1) + 2)]
     for i, g in enumerate(ranked):
         mark = " **(selected)**" if i == 0 and g["eligible"] else ""
         score = f"{g['mean']:.4f} ± {g['std']:.4f}" if g["eligible"] else "not eligible (a seed failed)"
-        lines.append("| " + " | ".join(g["values"][k] for k in keys) + f"{mark} | {score} | "
+        lines.append("| " + (" | ".join(g["values"][k] for k in keys) or ONLY_ARM) + f"{mark} | {score} | "
                      + " / ".join(f"{v:.4f}" for v in g["scores"]) + " |")
     best = ranked[0]
-    lines += ["", "Selected: " + (", ".join(f"`{k}={v}`" for k, v in best["values"].items())
+    lines += ["", "Selected: " + ((", ".join(f"`{k}={v}`" for k, v in best["values"].items()) or ONLY_ARM)
                                   + f"; within it, the seed with the lowest `{metric}`: `{seed_key}={best['best_seed']}`"
                                   if best["eligible"] else "none (no eligible group)")]
     return "\n".join(lines) + "\n"

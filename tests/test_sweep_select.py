@@ -54,6 +54,19 @@ def test_report_never_shows_the_test_columns(sel, tmp_path):
         sel.main([str(d), "--seed-key", "sim.seed"])
 
 
+def test_a_sweep_over_seeds_only_reports_its_one_arm_in_a_whole_table(sel, tmp_path):
+    d = tmp_path / "sw"
+    rows = [{k: v for k, v in _row("0.01", s, v).items() if k != "train.lr"} for s, v in (("0", "-0.1"), ("1", "-0.3"))]
+    _write_sweep(d, rows, "params:\n  train.seed: [0, 1]\n")
+    out = tmp_path / "sel.md"
+    assert sel.main([str(d), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "| arm | train_best_loss (mean ± std) | per seed |\n|---|---|---|\n" in text
+    assert "| the only arm (only the seed varies) **(selected)** | -0.2000 ± 0.1000 | -0.1000 / -0.3000 |" in text
+    assert ("Selected: the only arm (only the seed varies); within it, the seed with the lowest `train_best_loss`: "
+            "`train.seed=1`") in text
+
+
 def test_terms_rescore_every_run_with_the_same_weights_at_its_kept_epoch(sel, tmp_path):
     """--terms: runs trained with other loss weights are scored by sum w * val_term at the epoch
     each kept (best_epoch), not by their own (incomparable) validation losses."""
