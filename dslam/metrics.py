@@ -426,8 +426,8 @@ def start_rotation(est, true, origin, radius: float = 1.0) -> dict:
     """How much of a map's error is one rotation about the start: the SLAM gauge.
 
     A filter that starts at a known position can build a map whose shape is right
-    and whose frame is turned about the start by the heading error it carried into
-    the map (nothing it observes fixes the frame's heading). This fits the one
+    and whose frame is turned about the start, for instance by the heading error it
+    carried into the map (nothing it observes fixes the frame's heading). This fits the one
     rotation about ``origin`` that best moves the matched estimates onto their true
     positions (least squares, closed form) and reports it with the RMSE that is left. Matching is
     :func:`match_landmarks` with ``radius``, made once, before the rotation.
@@ -445,31 +445,40 @@ def start_rotation(est, true, origin, radius: float = 1.0) -> dict:
     """
     est = _xy(est, "est")
     true = _xy(true, "true")
-    o = np.asarray(origin, dtype=np.float64).reshape(-1)
-    if o.shape != (2,) or not np.all(np.isfinite(o)):
-        raise ValueError(f"origin must be a finite (2,) position, got {origin!r}")
+    o = _origin(origin)
     m = match_landmarks(est, true, radius)
     if not m["matched"]:
         return {"rotation_deg": None, "rotated_rmse_m": None}
     return rotation_about(est[[p[0] for p in m["pairs"]]], true[[p[1] for p in m["pairs"]]], o)
 
 
+def _origin(origin) -> np.ndarray:
+    o = np.asarray(origin, dtype=np.float64).reshape(-1)
+    if o.shape != (2,) or not np.all(np.isfinite(o)):
+        raise ValueError(f"origin must be a finite (2,) position, got {origin!r}")
+    return o
+
+
 def rotation_about(est, true, origin) -> dict:
     """The one rotation about ``origin`` that best moves the paired points ``est`` onto ``true``
-    (least squares, closed form), and the RMSE left after it.
+    (least squares, closed form), and the RMSE left after it. A positive angle means the
+    estimate lies clockwise of the truth. Points at the origin carry no angle; if every ``est``
+    point is there, the angle is 0.
 
     Args:
-        est, true: (N, 2) paired positions (row i of one is row i of the other), N >= 1.
-        origin: (2,) the centre of the rotation.
+        est, true: (N, 2) finite paired positions (row i of one is row i of the other), N >= 1.
+        origin: (2,) finite, the centre of the rotation.
 
     Returns:
         dict with ``rotation_deg`` (counter-clockwise positive, in (-180, 180]) and
         ``rotated_rmse_m``.
     """
-    o = np.asarray(origin, dtype=np.float64).reshape(-1)
+    o = _origin(origin)
     a, b = _xy(est, "est") - o, _xy(true, "true") - o
     if a.shape != b.shape or not len(a):
         raise ValueError(f"est and true must be paired (N, 2) positions with N >= 1, got {a.shape} and {b.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("est and true must be finite (drop the rows with no estimate or no truth first)")
     # argmin_th sum |R(th) a - b|^2: th = atan2(sum a x b, sum a . b)
     th = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
     c, s = np.cos(th), np.sin(th)

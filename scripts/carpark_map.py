@@ -140,9 +140,59 @@ def seed_groups(have, group: int = GROUP) -> list[tuple[list[int], list[int]]]:
 MAPS_FILE = "final_maps.json"
 
 
+def tail_track_rotation(traj) -> float | None:
+    """The track's rotation about its first position onto the GPS over the last 30 % of the steps
+    (the car park's held-out part, as ``ate_last30_rmse_m``; ``dslam.metrics.rotation_about``),
+    from a ``trajectory.npz``'s arrays; None where it has no GPS there."""
+    from dslam.metrics import rotation_about
+    if "true_pose" not in getattr(traj, "files", traj):
+        return None
+    n = len(traj["pose"])
+    tail = np.asarray(traj["true_pose_mask"], bool) & (np.arange(n) >= int(round(0.7 * n)))
+    return (rotation_about(traj["pose"][tail, :2], traj["true_pose"][tail, :2], traj["pose"][0, :2])["rotation_deg"]
+            if tail.any() else None)
+
+
+def track_excess(rot: dict, tracks: dict) -> dict | None:
+    """How much more each map's rotation onto the beacons (``rot``: seed -> start_rotation) is
+    than its own track's onto the GPS (``tracks``: seed -> degrees, :func:`tail_track_rotation`),
+    over the seeds that have both (None for fewer than 3): ``{"seeds", "track_mean", "track_std",
+    "excess_mean", "excess_std", "excess_positive", "corr_map_track", "corr_track_excess"}``
+    (a correlation None where one side is constant). A positive excess: the map lies clockwise of
+    its track."""
+    both = sorted(k for k in set(rot) & set(tracks) if rot[k]["rotation_deg"] is not None and tracks[k] is not None)
+    if len(both) < 3:
+        return None
+    tr = np.array([tracks[k] for k in both])
+    mp = np.array([rot[k]["rotation_deg"] for k in both])
+    ex = mp - tr
+
+    def corr(x, y):       # None where a side is constant (to rounding)
+        flat = lambda v: np.ptp(v) <= 1e-9 * (1.0 + np.max(np.abs(v)))      # noqa: E731
+        return None if flat(x) or flat(y) else float(np.corrcoef(x, y)[0, 1])
+    return {"seeds": both, "track_mean": float(tr.mean()), "track_std": float(tr.std()),
+            "excess_mean": float(ex.mean()), "excess_std": float(ex.std()), "excess_positive": int((ex > 0).sum()),
+            "corr_map_track": corr(mp, tr), "corr_track_excess": corr(tr, ex)}
+
+
+def excess_text(x: dict | None, where: str) -> str:
+    """A sentence of :func:`track_excess`' result (``where``: what the tracks' GPS is), '' for None."""
+    if x is None:
+        return ""
+    corr = [f"{what} {x[k]:+.2f}" for k, what in (("corr_map_track", "the map's and the track's rotations"),
+                                                  ("corr_track_excess", "the track's rotation and the excess"))
+            if x[k] is not None]
+    return (f"The tracks, turned about the start onto the GPS over the last 30 % of the steps ({where}; "
+            f"`dslam.metrics.rotation_about`), need {x['track_mean']:+.2f} ± {x['track_std']:.2f} deg; each map "
+            f"needs {x['excess_mean']:+.2f} ± {x['excess_std']:.2f} deg more than its own track "
+            f"({x['excess_positive']} of {len(x['seeds'])} seeds more; a positive excess: the map lies clockwise of "
+            f"its track)" + (f"; over the seeds these correlate: {', '.join(corr)}" if corr else "") + ".")
+
+
 def final_maps(sweep: Path, runs: list[dict]) -> dict:
-    """``{seed: {"landmarks": (K, 2) list, "true_landmarks": (L, 2) list, "start": (2,) list}}``:
-    each run's final map, the beacons and its first position, read from
+    """``{seed: {"landmarks": (K, 2) list, "true_landmarks": (L, 2) list, "start": (2,) list,
+    "track_rotation_deg": float or None}}``: each run's final map, the beacons, its first
+    position and its track's rotation onto the GPS (:func:`tail_track_rotation`), read from
     ``runs/p<point>/eval/trajectory.npz`` where the run folder is there, else from the sweep's
     :data:`MAPS_FILE` (written here, atomically, whenever a run folder gave something new, so a
     fresh clone rebuilds the same report). Seeds in neither are left out."""
@@ -158,7 +208,7 @@ def final_maps(sweep: Path, runs: list[dict]) -> dict:
         if f is not None and f.is_file():
             with np.load(f) as d:
                 m = {"landmarks": d["landmarks"].tolist(), "true_landmarks": d["true_landmarks"].tolist(),
-                     "start": d["pose"][0, :2].tolist()}
+                     "start": d["pose"][0, :2].tolist(), "track_rotation_deg": tail_track_rotation(d)}
             fresh |= kept.get(str(r["seed"])) != m
             out[r["seed"]] = kept[str(r["seed"])] = m
         elif str(r["seed"]) in kept:
@@ -338,11 +388,13 @@ def pick_report(p: dict, prospective_sweep: str) -> list[str]:
     return lines
 
 
-def rotation_report(rot: dict, runs: list[dict]) -> list[str]:
-    """Markdown lines: per seed, the map's rotation about the start and the RMSE left after it;
-    the seeds of ``runs`` with no map (:func:`final_maps`) are named."""
+def rotation_report(rot: dict, runs: list[dict], tracks: dict | None = None) -> list[str]:
+    """Markdown lines: per seed, the map's rotation about the start, the RMSE left after it and
+    the track's own rotation (``tracks``: seed -> degrees or None); the seeds of ``runs`` with no
+    map (:func:`final_maps`) are named."""
     if not rot:
         return []
+    tracks = tracks or {}
     by = {r["seed"]: r for r in runs}
     lacking = sorted(set(by) - set(rot))
     lines = ["", "## The map's error is one rotation about the start", "",
@@ -357,11 +409,15 @@ def rotation_report(rot: dict, runs: list[dict]) -> list[str]:
              f"{min(r['rotation_deg'] for r in rot.values()):+.2f} to {max(r['rotation_deg'] for r in rot.values()):+.2f} "
              "deg (figure, right)"
              + (f"; seeds {', '.join(map(str, lacking))} have no map here (neither a run folder nor {MAPS_FILE})"
-                if lacking else ""), "",
-             "| seed | map RMSE [m] | rotation [deg] | RMSE after it [m] |", "|---|---|---|---|"]
+                if lacking else "")]
+    excess = excess_text(track_excess(rot, tracks), "the GPS that trained it: in-sample on this protocol")
+    lines += ([f"- {excess}"] if excess else []) + [
+        "", "| seed | map RMSE [m] | rotation [deg] | RMSE after it [m] | the track's rotation [deg] |",
+        "|---|---|---|---|---|"]
     for s in sorted(rot):
+        t = tracks.get(s)
         lines.append(f"| {s} | {by[s]['landmark_rmse_m']:.3f} | {rot[s]['rotation_deg']:+.2f} "
-                     f"| {rot[s]['rotated_rmse_m']:.3f} |")
+                     f"| {rot[s]['rotated_rmse_m']:.3f} | {'–' if t is None else format(t, '+.2f')} |")
     return lines
 
 
@@ -427,14 +483,16 @@ def recipe_report(arms: list[dict], differences: dict | None = None) -> list[str
 
 def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: list | None = None,
            differences: dict | None = None, rotations: dict | None = None, pool: list | None = None,
-           gps: dict | None = None, fused: dict | None = None, ensemble_runs: list | None = None) -> str:
+           gps: dict | None = None, fused: dict | None = None, ensemble_runs: list | None = None,
+           tracks: dict | None = None) -> str:
     """Markdown: the verdict, then one row per seed (and ``figure``, the plot's file name), the
     maps' rotations about the start if given (:func:`rotation_report`; ``rotations`` may hold the
     ensembles' seeds too), the GPS pick on these seeds and on the prospective ones (``pool``: that
     sweep's runs; None: the section is left out, []: no prospective points yet; ``gps``:
     :func:`picks` of them, if already computed), the seed ensembles if given (``fused``:
-    :func:`ensembles` of them; ``ensemble_runs``: their prospective sweep's runs), then the recipe
-    sweep's arms if given (:func:`recipe_report`)."""
+    :func:`ensembles` of them; ``ensemble_runs``: their prospective sweep's runs; ``tracks``: each
+    seed's track rotation, :func:`tail_track_rotation`), then the recipe sweep's arms if given
+    (:func:`recipe_report`)."""
     c = v["config_run"]
     lines = ["# Car park, the map protocol (`configs/carpark_map.yaml`)", "",
              "GPS of the whole log as the only supervision; the beacons never enter training or selection. "
@@ -457,7 +515,7 @@ def report(runs: list[dict], v: dict, figure: str = "carpark_map.png", arms: lis
                      f"| {r['train_best_loss']:.4f} ({int(r['train_best_epoch'])}) | {r['landmark_rmse_m']:.3f} "
                      f"| {r['landmark_aligned_rmse_m']:.3f} | {int(r['landmarks_matched'])} "
                      f"| {int(r['landmarks_spurious'])} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f} |")
-    lines += rotation_report(rotations or {}, runs + (pool or []) + (ensemble_runs or []))
+    lines += rotation_report(rotations or {}, runs + (pool or []) + (ensemble_runs or []), tracks)
     lines += pick_report(gps or picks(runs, pool), PROSPECTIVE_SWEEP) if pool is not None else []
     lines += ensemble_report(fused) if fused is not None else []
     lines += recipe_report(arms, differences) if arms else []
@@ -559,6 +617,7 @@ def main(argv=None) -> dict:
     maps = {**final_maps(args.sweep, runs), **final_maps(args.prospective, pool)}
     ens_maps = final_maps(args.ensemble, ens)
     rot = start_rotations({**maps, **ens_maps})
+    tracks = {s: m.get("track_rotation_deg") for s, m in {**maps, **ens_maps}.items()}
     if not rot:
         print(f"[carpark_map] no run folders and no {MAPS_FILE} in {args.sweep}, {args.prospective} or "
               f"{args.ensemble}: the rotation and ensemble sections are left out")
@@ -566,11 +625,13 @@ def main(argv=None) -> dict:
     from dslam.io import write_report
     png = args.out.with_suffix(".png")
     gps = picks(runs, pool)
-    text = report(runs, v, png.name, arms, diff, rot, pool, gps, fused, ens)
+    text = report(runs, v, png.name, arms, diff, rot, pool, gps, fused, ens, tracks)
     plot(runs, v, png, pool + ens, rot)
     write_report(args.out, text.splitlines(), {"verdict": v, "runs": runs, "recipe_arms": arms,
                                                "recipe_config_differences": diff,
                                                "start_rotations": {str(k): r for k, r in rot.items()},
+                                               "track_rotations": {str(k): t for k, t in tracks.items()},
+                                               "track_excess": track_excess(rot, tracks),
                                                "gps_pick": gps,
                                                "prospective_runs": pool,
                                                "ensembles": fused,

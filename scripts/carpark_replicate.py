@@ -93,6 +93,8 @@ def replicate(runs: list, group: int) -> list:
 VARIANTS = (
     ("the config (laser stamps -25 ms)", ("results/carpark_latency_select", "results/carpark_latency_replicate",
                                           "results/carpark_split_replicate", "results/carpark_split_ens"), ()),
+    ("the measurement correction on (a diagnosis: configs/sweeps/carpark_meas_diag.yaml, not adopted)",
+     ("results/carpark_meas_diag",), ("net.measurement=true",)),
 )
 #: The sweep whose seeds are the seed ensembles' test (its groups are "test", every earlier one
 #: "seen before": those runs, and their maps one by one, were seen before the ensembles were
@@ -126,25 +128,6 @@ def run_maps(sweeps, runs: list) -> dict:
     return maps
 
 
-def track_rotations(sweeps, runs: list) -> dict:
-    """``{seed: dslam.metrics.rotation_about(...)}``: each run's track turned about its first
-    position onto the GPS, over the held-out last 30 % of the steps (as ``ate_last30_rmse_m``),
-    from its run folder's ``eval/trajectory.npz``; runs without one are left out."""
-    from dslam.metrics import rotation_about
-    folder = {Path(d).name: Path(d) for d in sweeps}
-    out = {}
-    for r in runs:
-        f = folder[r["sweep"]] / "runs" / f"p{r['point']:05d}" / "eval" / "trajectory.npz"
-        if not f.is_file():
-            continue
-        with np.load(f) as d:
-            n = len(d["t"])
-            tail = d["true_pose_mask"].astype(bool) & (np.arange(n) >= int(round(0.7 * n)))
-            if tail.any():
-                out[r["seed"]] = rotation_about(d["pose"][tail, :2], d["true_pose"][tail, :2], d["pose"][0, :2])
-    return out
-
-
 def fused_groups(maps: dict, groups: list) -> list:
     """Each group's final maps (``maps``: :func:`run_maps`) fused (the seed ensembles of
     ``scripts/carpark_map.py``: its ``fused_score``, the beacons scoring the fused map only),
@@ -161,38 +144,43 @@ def fused_groups(maps: dict, groups: list) -> list:
     return out
 
 
-def ensemble_section(fused: list, kept: dict, rotations: dict, tracks: dict | None = None) -> list:
-    """Markdown lines of :func:`fused_groups` (``kept``: seed -> its row, for the kept run's map
-    and the chance of a seed picked at random), with the spread of the maps' rotations about the
-    start (``rotations``: seed -> ``dslam.metrics.start_rotation``) and, for the seeds in
-    ``tracks`` (:func:`track_rotations`) too, how they compare with the tracks' own."""
-    cm = _carpark_map()
+def _finite(rot: dict) -> dict:
+    """The entries of ``rot`` (seed -> rotation dict) with a finite ``rotation_deg``."""
+    return {k: r for k, r in rot.items() if r.get("rotation_deg") is not None and np.isfinite(r["rotation_deg"])}
+
+
+def rotation_summary(rotations: dict, tracks: dict | None = None) -> str:
+    """One paragraph on the maps' rotations about the start (``rotations``: seed ->
+    ``dslam.metrics.start_rotation``, the rotation that takes the map onto the beacons; a positive
+    one means the map lies clockwise of them) and how much more each needs than its own track
+    (``tracks``: seed -> degrees; ``scripts/carpark_map.py``'s ``track_excess``). '' without
+    rotations."""
+    cm, rotations = _carpark_map(), _finite(rotations)
+    if not rotations:
+        return ""
     deg = np.array([r["rotation_deg"] for r in rotations.values()])
     left = [r["rotated_rmse_m"] for r in rotations.values()]
     sign = (": all of one sign, which a mean does not cancel" if np.all(deg > 0) or np.all(deg < 0)
             else ": of either sign")
-    spread = ("" if not len(deg) else
-              f" Each map's best rotation about the start (`dslam.metrics.start_rotation`, read after the runs) "
-              f"runs from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean {deg.mean():+.2f} "
-              f"± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive), leaving {min(left):.3f}-"
-              f"{max(left):.3f} m{sign}.")
-    both = sorted(set(rotations) & set(tracks or {}))
-    if len(both) >= 3:
-        tr = np.array([tracks[k]["rotation_deg"] for k in both])
-        diff = np.array([rotations[k]["rotation_deg"] for k in both]) - tr
-        corr = ("" if np.ptp(tr) == 0 or np.ptp(diff + tr) == 0 else
-                f", and over the seeds the two rotations correlate at {float(np.corrcoef(tr, diff + tr)[0, 1]):+.2f}")
-        spread += (f" The tracks themselves, turned about the start onto the GPS over the held-out last 30 % "
-                   f"(`dslam.metrics.rotation_about`), need {tr.mean():+.2f} ± {tr.std():.2f} deg; the maps are "
-                   f"turned {diff.mean():+.2f} ± {diff.std():.2f} deg more than their own tracks ({int((diff > 0).sum())}"
-                   f" of {len(both)} seeds more){corr}.")
+    text = (f"Each map's best rotation about the start onto the beacons (`dslam.metrics.start_rotation`, read "
+            f"after the runs) runs from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean "
+            f"{deg.mean():+.2f} ± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive), leaving "
+            f"{min(left):.3f}-{max(left):.3f} m{sign}.")
+    excess = cm.excess_text(cm.track_excess(rotations, tracks or {}), "held out")
+    return text + (" " + excess if excess else "")
+
+
+def ensemble_section(fused: list, kept: dict) -> list:
+    """Markdown lines of :func:`fused_groups` (``kept``: seed -> its row, for the kept run's map
+    and the chance of a seed picked at random)."""
+    cm = _carpark_map()
     size = len(fused[0]["seeds"]) if fused else 0
     lines = ["### The same groups' maps fused (seed ensembles)", "",
              f"Each group's {size} final maps fused into one (`dslam.experiments.ensemble.fuse_maps`, radius 1 m; "
              "the beacons take no part), written down in `configs/sweeps/carpark_split_ens.yaml` before its seeds "
              "ran. Its seeds' groups are the test; the earlier ones' runs had been seen one by one before (their "
              "fused maps were computed after the rule), so they are not. A map, not a trajectory: the held-out "
-             "ATE stays the kept run's." + spread, "",
+             "ATE stays the kept run's.", "",
              "| seeds | | fused map RMSE | matched, spurious | fused meets the target | kept seed's map [m] "
              "| kept meets it |", "|---|---|---|---|---|---|---|"]
     for f in fused:
@@ -238,8 +226,16 @@ def _under(rs: list) -> str:
             f"{sum(r['ate_last30_rmse_m'] <= 0.15 for r in rs)} of {len(rs)}")
 
 
-def variant_section(label: str, sweeps, runs: list, groups: list) -> list:
-    """Markdown lines of one variant: the kept run of each group, then every run."""
+def variant_section(label: str, sweeps, runs: list, groups: list, rotations: dict | None = None,
+                    tracks: dict | None = None) -> list:
+    """Markdown lines of one variant: the kept run of each group, then every run, with its map's
+    and its track's rotations about the start (``rotations``: seed -> rotation dict; ``tracks``:
+    seed -> degrees or None) and :func:`rotation_summary` of them."""
+    rotations = _finite(rotations or {})
+    tracks = {k: t for k, t in (tracks or {}).items() if t is not None}
+
+    def turn(deg):
+        return "–" if deg is None else f"{deg:+.2f}"
     kept = [g["kept"] for g in groups]
     fresh = [g["kept"] for g in groups if not set(g["seeds"]) & set(CHOSEN_ON)]
     lines = [f"## {label}", "", "Runs from " + ", ".join(f"`{s}`" for s in sweeps) + ".", "",
@@ -256,8 +252,11 @@ def variant_section(label: str, sweeps, runs: list, groups: list) -> list:
               f"{np.mean([r['val'] for r in runs]):.4f} ± {np.std([r['val'] for r in runs]):.4f}, map "
               f"{_agg(runs, 'landmark_rmse_m')} m, last 30 % {_agg(runs, 'ate_last30_rmse_m')} m.", "",
               "| seed | validation | map RMSE [m] | matched | spurious | ATE last 30 % [m] | ATE whole [m] "
-              "| pose NEES |", "|---|---|---|---|---|---|---|---|"]
-    return lines + [f"| {r['seed']} | {r['val']:.4f} | {_fmt(r)} |" for r in runs] + [""]
+              "| pose NEES | map's rotation [deg] | track's [deg] |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['seed']} | {r['val']:.4f} | {_fmt(r)} | {turn(rotations.get(r['seed'], {}).get('rotation_deg'))} | {turn(tracks.get(r['seed']))} |"
+              for r in runs]
+    summary = rotation_summary(rotations, tracks)
+    return lines + (["", summary] if summary else []) + [""]
 
 
 def plot(variants: list, path: Path) -> None:
@@ -317,13 +316,15 @@ def main(argv=None) -> int:
         groups = replicate(runs, args.group)
         maps = run_maps(sweeps, runs)
         fused, rot = fused_groups(maps, groups), _carpark_map().start_rotations(maps)
-        tracks = track_rotations(sweeps, runs)
-        lines += variant_section(label, sweeps, runs, groups) + ensemble_section(
-            fused, {r["seed"]: r for r in runs}, rot, tracks)
+        tracks = {k: m.get("track_rotation_deg") for k, m in maps.items()}
+        lines += variant_section(label, sweeps, runs, groups, rot, tracks)
+        if any(f["prospective"] for f in fused):          # the variant that holds the ensembles' test
+            lines += ensemble_section(fused, {r["seed"]: r for r in runs})
         data["variants"].append({"label": label, "sweeps": list(sweeps), "overrides": list(overrides),
                                  "groups": groups, "runs": runs, "fused": fused,
                                  "start_rotations": {str(k): v for k, v in rot.items()},
-                                 "track_rotations": {str(k): v for k, v in tracks.items()}})
+                                 "track_rotations": {str(k): v for k, v in tracks.items()},
+                                 "track_excess": _carpark_map().track_excess(rot, tracks)})
     png = Path(args.out).with_suffix(".png")
     lines[3:3] = ["", f"![validation against the test]({png.name})"]
     plot(data["variants"], png)

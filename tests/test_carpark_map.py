@@ -267,3 +267,26 @@ def test_groups_are_fixed_by_the_seed_values_and_a_fused_map_matching_nothing_is
     e = cm.ensembles({}, [], far, [{**ROW, "seed": s, "landmark_rmse_m": 1.0} for s in (3, 4, 5, 6)])
     assert e["prospective"][1] == {"seeds": [6, 7, 8], "missing": [6, 7, 8], "landmark_rmse_m": None,
                                    "landmarks_matched": None, "landmarks_spurious": None, "met": False}
+
+
+def test_the_tracks_rotation_is_read_over_the_last_30_percent_and_compared_with_the_maps(cm):
+    """A track turned by -1 deg about its start over the last 30 % of the steps (the first 70 %
+    elsewhere) needs +1 deg; no GPS there, no rotation. Maps needing 0.3 deg more than their
+    tracks, whatever the track: an excess of +0.30, the map's rotation following the track's."""
+    n = 50
+    gps = np.c_[np.linspace(0.0, 20.0, n), np.linspace(0.0, 5.0, n), np.zeros(n)]
+    a = np.radians(-1.0)
+    track = gps.copy()
+    track[:, :2] = gps[:, :2] @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T
+    track[1:35, 0] += 3.0
+    traj = {"pose": track, "true_pose": gps, "true_pose_mask": np.ones(n, bool)}
+    assert cm.tail_track_rotation(traj) == pytest.approx(1.0, abs=1e-9)
+    assert cm.tail_track_rotation({**traj, "true_pose_mask": np.arange(n) < 35}) is None
+    assert cm.tail_track_rotation({"pose": track}) is None
+    tracks = {s: 0.2 * s for s in range(4)}
+    rot = {s: {"rotation_deg": t + 0.3} for s, t in tracks.items()}
+    x = cm.track_excess(rot, {**tracks, 9: 1.0})
+    assert x["seeds"] == [0, 1, 2, 3] and x["excess_mean"] == pytest.approx(0.3) and x["excess_positive"] == 4
+    assert x["corr_map_track"] == pytest.approx(1.0) and x["corr_track_excess"] is None
+    assert cm.track_excess(rot, {0: 0.0, 1: None}) is None
+    assert "each map needs +0.30 ± 0.00 deg more than its own track (4 of 4 seeds more" in cm.excess_text(x, "held out")

@@ -96,9 +96,10 @@ def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_p
     assert fused[1]["fused"]["landmark_rmse_m"] < 0.005 and fused[1]["fused"]["met"] and fused[2]["fused"] is None
     assert json.loads((d / "final_maps.json").read_text()).keys() == {str(s) for s in turns if s != 22}
     rot = {s: {"rotation_deg": t, "rotated_rmse_m": 0.0} for s, t in turns.items() if s != 22}
-    text = "\n".join(rep.ensemble_section(fused, {r["seed"]: r for r in runs}, rot))
-    assert ("runs from -1.00 to +1.00 deg over the 8 seeds (mean +0.38 ± 0.70, 4 of 8 positive), leaving "
-            "0.000-0.000 m: of either sign.") in text
+    assert rep.rotation_summary(rot).endswith(
+        "runs from -1.00 to +1.00 deg over the 8 seeds (mean +0.38 ± 0.70, 4 of 8 positive), leaving 0.000-0.000 m: "
+        "of either sign.")
+    text = "\n".join(rep.ensemble_section(fused, {r["seed"]: r for r in runs}))
     assert f"| 15, 16, 17 | seen before | {maps[0]:.3f} m | 15/15, 0 | no | 16: {maps[1]:.3f} | no |" in text
     assert "| 21, 22, 23 | **test** | no map for seeds 22 | | | 21: 0.000 | yes |" in text
     # 18-20: seed 20 (0 deg) alone meets the target, so a random pick does in 1/3 of the group
@@ -107,8 +108,14 @@ def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_p
     assert ("- groups seen before: the fused map meets the target in 0 of 1, the kept run's map in 0 of 1, and a "
             "seed of each picked at random in 0.00 on average; the fused map is below the kept run's in 0 of 1") in text
     one_sign = {s: {"rotation_deg": 0.5, "rotated_rmse_m": 0.04} for s in turns}
-    assert "(mean +0.50 ± 0.00, 9 of 9 positive), leaving 0.040-0.040 m: all of one sign, which a mean does not cancel." \
-        in "\n".join(rep.ensemble_section(fused, {r["seed"]: r for r in runs}, one_sign))
+    assert rep.rotation_summary(one_sign).endswith(
+        "(mean +0.50 ± 0.00, 9 of 9 positive), leaving 0.040-0.040 m: all of one sign, which a mean does not cancel.")
+    # with the tracks: each map 0.2 deg more than its track, whatever the track does
+    tracks = {s: 0.1 * i for i, s in enumerate(turns)}
+    turned_more = {s: {"rotation_deg": t + 0.2, "rotated_rmse_m": 0.0} for s, t in tracks.items()}
+    assert ("need +0.40 ± 0.26 deg; each map needs +0.20 ± 0.00 deg more than its own track (9 of 9 seeds more; a "
+            "positive excess: the map lies clockwise of its track); over the seeds these correlate: the map's and "
+            "the track's rotations +1.00.") in rep.rotation_summary(turned_more, tracks)
 
 
 def test_groups_are_fixed_by_the_seed_values_and_sweeps_must_have_distinct_names(rep, tmp_path):
@@ -146,9 +153,13 @@ def test_main_writes_the_groups_the_fused_maps_and_the_rotations(rep, tmp_path, 
     assert [g["kept"]["seed"] for g in got["groups"]] == [1]
     assert got["fused"][0]["seeds"] == [0, 1, 2] and got["fused"][0]["fused"]["landmark_rmse_m"] == pytest.approx(0.01 * 2 ** 0.5)
     assert sorted(got["start_rotations"]) == ["0", "1", "2"]
-    assert [got["track_rotations"][k]["rotation_deg"] for k in "012"] == [pytest.approx(0.5, abs=1e-9)] * 3
+    assert [got["track_rotations"][k] for k in "012"] == [pytest.approx(0.5, abs=1e-9)] * 3
     text = out.read_text()
     assert "(map target met in 1 of 1, last 30 % <= 0.15 m in 0 of 1). Every run (3 seeds)" in text
-    assert "### The same groups' maps fused" in text
-    maps_turn = got["start_rotations"]["0"]["rotation_deg"]
-    assert f"need +0.50 ± 0.00 deg; the maps are turned {maps_turn - 0.5:+.2f}" in text
+    assert "### The same groups' maps fused" not in text          # seeds 0-2 are not the ensembles' test
+    (tmp_path / "ens.yaml").write_text("params:\n  train.seed: [0, 1, 2]\n")
+    monkeypatch.setattr(rep, "ENSEMBLE_SWEEP", tmp_path / "ens.yaml")
+    rep.main(["--terms", "pose=1", "--out", str(out)])
+    assert "### The same groups' maps fused" in out.read_text()
+    assert "need +0.50 ± 0.00 deg; each map needs -0.50 ± 0.00 deg more than its own track (0 of 3 seeds more" in text
+    assert "| 1 | 0.1000 | 0.050 | 15 | 0 | 0.200 | 0.300 | 0.50 | +0.00 | +0.50 |" in text

@@ -474,3 +474,9 @@ def test_rotation_about_pairs_points_by_row_and_refuses_unpaired_ones():
         M.rotation_about(est[:-1], true, true[0])
     with pytest.raises(ValueError, match="paired"):
         M.rotation_about(np.zeros((0, 2)), np.zeros((0, 2)), [0.0, 0.0])
+    for bad in (0.0, [np.nan, 0.0]):
+        with pytest.raises(ValueError, match="origin must be a finite"):
+            M.rotation_about(est, true, bad)
+    with pytest.raises(ValueError, match="finite"):
+        M.rotation_about(np.vstack([est[:-1], [np.nan, 0.0]]), true, true[0])
+    assert M.rotation_about(np.zeros((3, 2)), true[:3], [0.0, 0.0])["rotation_deg"] == 0.0
