@@ -93,7 +93,7 @@ def replicate(runs: list, group: int) -> list:
 VARIANTS = (
     ("the config (laser stamps -25 ms)", ("results/carpark_latency_select", "results/carpark_latency_replicate",
                                           "results/carpark_split_replicate", "results/carpark_split_ens"), ()),
-    ("the measurement correction on (a diagnosis: configs/sweeps/carpark_meas_diag.yaml, not adopted)",
+    ("the measurement correction on (a diagnosis, not adopted: configs/sweeps/carpark_meas_diag.yaml)",
      ("results/carpark_meas_diag",), ("net.measurement=true",)),
 )
 #: The sweep whose seeds are the seed ensembles' test (its groups are "test", every earlier one
@@ -283,7 +283,9 @@ def plot(variants: list, path: Path) -> None:
                    label="target")
         ax.set(xlabel="validation score (lower is better; GPS, 55-70 % of the log)", ylabel=lab, yscale="log")
         ax.grid(alpha=0.3, which="both")
-    axes[1].legend(fontsize=7, loc="center right")
+        ax.xaxis.set_major_locator(plt.MaxNLocator(6))
+    axes[1].legend([h for h in axes[1].get_legend_handles_labels()[0]],
+                   [lab.split(" (")[0] for lab in axes[1].get_legend_handles_labels()[1]], fontsize=7, loc="center right")
     fig.suptitle("car park: validation against the test, one point per seed (ringed: kept by the procedure)",
                  fontsize=9)
     fig.tight_layout()
