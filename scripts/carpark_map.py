@@ -143,12 +143,14 @@ MAPS_FILE = "final_maps.json"
 def tail_track_rotation(traj) -> float | None:
     """The track's rotation about its first position onto the GPS over the last 30 % of the steps
     (the car park's held-out part, as ``ate_last30_rmse_m``; ``dslam.metrics.rotation_about``),
-    from a ``trajectory.npz``'s arrays; None where it has no GPS there."""
+    from a ``trajectory.npz``'s arrays (steps without GPS or with a non-finite pose left out);
+    None where no step is left."""
     from dslam.metrics import rotation_about
     if "true_pose" not in getattr(traj, "files", traj):
         return None
     n = len(traj["pose"])
-    tail = np.asarray(traj["true_pose_mask"], bool) & (np.arange(n) >= int(round(0.7 * n)))
+    tail = (np.asarray(traj["true_pose_mask"], bool) & (np.arange(n) >= int(round(0.7 * n)))
+            & np.all(np.isfinite(traj["pose"][:, :2]), axis=1))
     return (rotation_about(traj["pose"][tail, :2], traj["true_pose"][tail, :2], traj["pose"][0, :2])["rotation_deg"]
             if tail.any() else None)
 
@@ -401,8 +403,9 @@ def rotation_report(rot: dict, runs: list[dict], tracks: dict | None = None) -> 
              "The best rotation of each seed's final map about the start position onto the beacons "
              "(`dslam.metrics.start_rotation`: evaluation only, read after the runs). What is left after it is "
              "the map's shape. Every run starts from the same pose, so the rotation is not the start heading's "
-             "error: it is heading error that the filter built up as it went and carried into the map, which "
-             "nothing the car observes can undo (turning the whole frame about the start changes "
+             "error: the part that follows the track's own rotation (below) is heading error that the filter "
+             "built up as it went and carried into the map, and the rest is the map turned against its own "
+             "track. Nothing the car observes can undo either (turning the whole frame about the start changes "
              "no observation: the SLAM gauge).", "",
              f"- after it, the {len(rot)} seeds' maps are at {min(r['rotated_rmse_m'] for r in rot.values()):.3f}-"
              f"{max(r['rotated_rmse_m'] for r in rot.values()):.3f} m; the rotations run from "

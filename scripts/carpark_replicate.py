@@ -11,14 +11,15 @@ config equals the config's with the variant's overrides, up to the seed and ``ou
 It groups them by seed value (0-2, 3-5, ... for ``--group`` 3; :func:`replicate`) and applies
 the procedure to each complete group. It reports the test numbers of the run each group keeps
 (map RMSE against the surveyed beacons, ATE on the held-out last 30 %) and, for comparison, of
-all runs; then each group's maps fused into one (:func:`fused_groups`, the seed ensembles of
-``scripts/carpark_map.py``) beside the kept run's map, and each map's rotation about the start.
+all runs, with each map's and each track's rotation about the start; and, for the variant that
+holds the seed ensembles' test (:data:`ENSEMBLE_SWEEP`), each group's maps fused into one
+(:func:`fused_groups`, the seed ensembles of ``scripts/carpark_map.py``) beside the kept run's map.
 Nothing is chosen here; the test columns are read only to report.
 
 Needs the sweeps' run folders (``runs/pNNNNN/train_summary.json``, git-ignored): in a fresh
 clone run the sweeps first (``dslam sweep configs/sweeps/carpark_latency_select.yaml``,
-``carpark_latency_replicate.yaml``, ``carpark_split_replicate.yaml``, ``carpark_split_ens.yaml``;
-about 15 s a run).
+``carpark_latency_replicate.yaml``, ``carpark_split_replicate.yaml``, ``carpark_split_ens.yaml``
+and ``carpark_meas_diag.yaml``; about 15 s a run).
 Writes ``--out``, ``<out>.json`` and ``<out>.png`` (validation score against the test numbers).
 """
 

@@ -283,6 +283,9 @@ def test_the_tracks_rotation_is_read_over_the_last_30_percent_and_compared_with_
     assert cm.tail_track_rotation(traj) == pytest.approx(1.0, abs=1e-9)
     assert cm.tail_track_rotation({**traj, "true_pose_mask": np.arange(n) < 35}) is None
     assert cm.tail_track_rotation({"pose": track}) is None
+    lost = track.copy()
+    lost[40:] = np.nan                                     # a track lost in the tail: its steps left out
+    assert cm.tail_track_rotation({**traj, "pose": lost}) == pytest.approx(1.0, abs=1e-9)
     tracks = {s: 0.2 * s for s in range(4)}
     rot = {s: {"rotation_deg": t + 0.3} for s, t in tracks.items()}
     x = cm.track_excess(rot, {**tracks, 9: 1.0})
