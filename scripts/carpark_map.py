@@ -177,6 +177,22 @@ def track_excess(rot: dict, tracks: dict) -> dict | None:
             "corr_map_track": corr(mp, tr), "corr_track_excess": corr(tr, ex)}
 
 
+def rotation_spread(rot: dict) -> str:
+    """'the rotations run from a to b deg over the N seeds (mean ± std, k of N positive: all of one
+    sign, which a mean does not cancel / of either sign), leaving c-d m' for ``rot`` (seed -> :func:`start_rotations` entry; those
+    without a rotation left out), '' for none."""
+    rot = [r for r in rot.values() if r["rotation_deg"] is not None and np.isfinite(r["rotation_deg"])]
+    if not rot:
+        return ""
+    deg = np.array([r["rotation_deg"] for r in rot])
+    left = [r["rotated_rmse_m"] for r in rot]
+    sign = ("all of one sign, which a mean does not cancel" if np.all(deg > 0) or np.all(deg < 0)
+            else "of either sign")
+    return (f"the rotations run from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean "
+            f"{deg.mean():+.2f} ± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive: {sign}), leaving "
+            f"{min(left):.3f}-{max(left):.3f} m")
+
+
 def excess_text(x: dict | None, where: str) -> str:
     """A sentence of :func:`track_excess`' result (``where``: what the tracks' GPS is), '' for None."""
     if x is None:
@@ -407,10 +423,7 @@ def rotation_report(rot: dict, runs: list[dict], tracks: dict | None = None) -> 
              "built up as it went and carried into the map, and the rest is the map turned against its own "
              "track. Nothing the car observes can undo either (turning the whole frame about the start changes "
              "no observation: the SLAM gauge).", "",
-             f"- after it, the {len(rot)} seeds' maps are at {min(r['rotated_rmse_m'] for r in rot.values()):.3f}-"
-             f"{max(r['rotated_rmse_m'] for r in rot.values()):.3f} m; the rotations run from "
-             f"{min(r['rotation_deg'] for r in rot.values()):+.2f} to {max(r['rotation_deg'] for r in rot.values()):+.2f} "
-             "deg (figure, right)"
+             f"- {rotation_spread(rot)} after it (figure, right)"
              + (f"; seeds {', '.join(map(str, lacking))} have no map here (neither a run folder nor {MAPS_FILE})"
                 if lacking else "")]
     excess = excess_text(track_excess(rot, tracks), "the GPS that trained it: in-sample on this protocol")

@@ -157,16 +157,11 @@ def rotation_summary(rotations: dict, tracks: dict | None = None) -> str:
     (``tracks``: seed -> degrees; ``scripts/carpark_map.py``'s ``track_excess``). '' without
     rotations."""
     cm, rotations = _carpark_map(), _finite(rotations)
-    if not rotations:
+    spread = cm.rotation_spread(rotations)
+    if not spread:
         return ""
-    deg = np.array([r["rotation_deg"] for r in rotations.values()])
-    left = [r["rotated_rmse_m"] for r in rotations.values()]
-    sign = (": all of one sign, which a mean does not cancel" if np.all(deg > 0) or np.all(deg < 0)
-            else ": of either sign")
     text = (f"Each map's best rotation about the start onto the beacons (`dslam.metrics.start_rotation`, read "
-            f"after the runs) runs from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean "
-            f"{deg.mean():+.2f} ± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive), leaving "
-            f"{min(left):.3f}-{max(left):.3f} m{sign}.")
+            f"after the runs): {spread}.")
     excess = cm.excess_text(cm.track_excess(rotations, tracks or {}), "held out")
     return text + (" " + excess if excess else "")
 

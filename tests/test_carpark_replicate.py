@@ -97,8 +97,8 @@ def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_p
     assert json.loads((d / "final_maps.json").read_text()).keys() == {str(s) for s in turns if s != 22}
     rot = {s: {"rotation_deg": t, "rotated_rmse_m": 0.0} for s, t in turns.items() if s != 22}
     assert rep.rotation_summary(rot).endswith(
-        "runs from -1.00 to +1.00 deg over the 8 seeds (mean +0.38 ± 0.70, 4 of 8 positive), leaving 0.000-0.000 m: "
-        "of either sign.")
+        "run from -1.00 to +1.00 deg over the 8 seeds (mean +0.38 ± 0.70, 4 of 8 positive: of either sign), leaving "
+        "0.000-0.000 m.")
     text = "\n".join(rep.ensemble_section(fused, {r["seed"]: r for r in runs}))
     assert f"| 15, 16, 17 | seen before | {maps[0]:.3f} m | 15/15, 0 | no | 16: {maps[1]:.3f} | no |" in text
     assert "| 21, 22, 23 | **test** | no map for seeds 22 | | | 21: 0.000 | yes |" in text
@@ -109,7 +109,7 @@ def test_each_groups_maps_are_fused_and_reported_beside_the_kept_runs(rep, tmp_p
             "seed of each picked at random in 0.00 on average; the fused map is below the kept run's in 0 of 1") in text
     one_sign = {s: {"rotation_deg": 0.5, "rotated_rmse_m": 0.04} for s in turns}
     assert rep.rotation_summary(one_sign).endswith(
-        "(mean +0.50 ± 0.00, 9 of 9 positive), leaving 0.040-0.040 m: all of one sign, which a mean does not cancel.")
+        "(mean +0.50 ± 0.00, 9 of 9 positive: all of one sign, which a mean does not cancel), leaving 0.040-0.040 m.")
     # with the tracks: each map 0.2 deg more than its track, whatever the track does
     tracks = {s: 0.1 * i for i, s in enumerate(turns)}
     turned_more = {s: {"rotation_deg": t + 0.2, "rotated_rmse_m": 0.0} for s, t in tracks.items()}
