@@ -50,7 +50,7 @@ def run_both(cfg, grouped=True, seq=None, model=None):
                          motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor), cfg.filter.capacity,
                          assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate,
                          fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
-                         iterate_when=cfg.filter.iterate_when)
+                         iterate_when=cfg.filter.iterate_when, recover=model.recovery)
     return res, ref, seq
 
 

@@ -29,6 +29,7 @@ from .schema import (
     NetConfig,
     NoiseConfig,
     OutputConfig,
+    RecoverConfig,
     SensorConfig,
     SimConfig,
     TrainConfig,
@@ -58,4 +59,5 @@ __all__ = [
     "LossConfig",
     "TrainConfig",
     "OutputConfig",
+    "RecoverConfig",
 ]

@@ -161,6 +161,25 @@ class FilterConfig:
 
 
 @dataclass(frozen=True)
+class RecoverConfig:
+    """Divergence detection and recovery inside the scan (:mod:`dslam.filter.recover`; docs/recovery.md).
+
+    Needs assoc.mode = known and an assoc.outlier_gate (it watches what the gate rejects)."""
+    enable: bool = _f(False, doc="detect a lost map (mapped landmarks re-observed but rejected by "
+                                 "assoc.outlier_gate for recover.frames frames in a row) and re-localise "
+                                 "against the map; off = the filter without it (to the bit)")
+    frames: int = _f(5, range=(1, 100_000), doc="bad frames in a row (no good frame between) that declare "
+                                                "the map lost")
+    min_rejected: int = _f(1, range=(1, 4096), doc="a frame is bad when at least this many of its sightings "
+                                                   "of mapped landmarks were rejected ...")
+    reject_frac: float = _f(1.0, range=(0.0, 1.0), positive=True,
+                            doc="... and they are at least this fraction of its sightings (1 = all)")
+    pose_std: tuple[float, float, float] = _f((1.0, 1.0, 20.0), positive=True,
+                                              doc="the re-localised pose's prior std [m, m, deg] (no "
+                                                  "correlation with the map)")
+
+
+@dataclass(frozen=True)
 class OutputConfig:
     root: str = _f("results", doc="results root; runs go to <root>/<name>/")
     plots: bool = _f(True)
@@ -266,3 +285,4 @@ class Config:
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    recover: RecoverConfig = field(default_factory=RecoverConfig)

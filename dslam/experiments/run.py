@@ -167,6 +167,8 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
             s[f"obs_{name}"] = int((dec == code).sum())
     it = result.out.iterated
     s["obs_iterated"] = None if it is None else int((np.asarray(it) > 0).sum())
+    rec = result.out.recovered                           # recover.enable: divergence recoveries
+    s["recoveries"] = None if rec is None else int((np.asarray(rec) > 0).sum())
     s["runtime_s"] = float(runtime_s)
     s["compile_s"] = None if compile_s is None else float(compile_s)
     s["steps_per_s"] = float(pose.shape[0] / runtime_s) if runtime_s > 0 else None
@@ -208,6 +210,8 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
                   innov=np.asarray(result.out.innov), z_mask=seq.steps.z_mask)
     if result.out.iterated is not None:
         arrays["iterated"] = np.asarray(result.out.iterated)
+    if result.out.recovered is not None:                 # (T,) 1 where the recovery ran (recover.enable)
+        arrays["recovered"] = np.asarray(result.out.recovered)
     if seq.truth is not None:
         arrays.update(true_pose=seq.truth.pose, true_pose_mask=seq.truth.pose_mask,
                       true_heading_mask=seq.truth.heading_mask, true_landmarks=seq.truth.landmarks,
@@ -253,7 +257,7 @@ SUMMARY_ROWS = [("steps", "steps", "{:d}"), ("ate_rmse_m", "ATE RMSE [m]", "{:.3
                 ("obs_update", "updates", "{:d}"), ("obs_new", "new landmarks", "{:d}"),
                 ("obs_ambiguous", "ambiguous", "{:d}"), ("obs_dropped", "dropped (full)", "{:d}"),
                 ("obs_rejected", "rejected (outlier)", "{:d}"), ("obs_deferred", "deferred (new)", "{:d}"),
-                ("obs_iterated", "iterated updates", "{:d}"),
+                ("obs_iterated", "iterated updates", "{:d}"), ("recoveries", "recoveries", "{:d}"),
                 ("compile_s", "compile [s]", "{:.2f}"), ("runtime_s", "forward [s]", "{:.3f}")]
 
 

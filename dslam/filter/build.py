@@ -39,4 +39,23 @@ def build_model(cfg, correction=None) -> SlamModel:
     assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new)
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
                      assoc=assoc, capacity=f.capacity, correction=correction, fej=f.fej,
-                     iterations=f.iterations, iterate_when=f.iterate_when)
+                     iterations=f.iterations, iterate_when=f.iterate_when, recovery=recovery_from_config(cfg))
+
+
+def recovery_from_config(cfg):
+    """:class:`~dslam.filter.recover.RecoverySettings` of ``cfg.recover`` (None if off)."""
+    import math
+
+    from dslam.config import ConfigError
+    from dslam.filter.recover import RecoverySettings
+    r = cfg.recover
+    if not r.enable:
+        return None
+    if cfg.assoc.mode != "known" or cfg.assoc.outlier_gate is None:
+        raise ConfigError(f"recover.enable = true needs assoc.mode = known and an assoc.outlier_gate (it watches "
+                          f"the sightings of mapped landmarks that the gate rejects); this config has "
+                          f"assoc.mode = {cfg.assoc.mode}, assoc.outlier_gate = {cfg.assoc.outlier_gate}: set "
+                          f"them, or recover.enable: false")
+    sx, sy, sh = r.pose_std
+    return RecoverySettings(frames=r.frames, min_rejected=r.min_rejected, reject_frac=float(r.reject_frac),
+                            pose_std=(float(sx), float(sy), math.radians(sh)))

@@ -57,6 +57,7 @@ class SlamModel(eqx.Module):
     fej: bool = eqx.field(static=True, default=False)   # first-estimates Jacobian EKF (filter.fej)
     iterations: int = eqx.field(static=True, default=1)  # linearisations per update (filter.iterations)
     iterate_when: Optional[float] = eqx.field(static=True, default=None)  # filter.iterate_when
+    recovery: Any = eqx.field(static=True, default=None)   # RecoverySettings (recover.*), None = off
 
     def init_aux(self, dtype):
         return () if self.correction is None else self.correction.init_aux(dtype)

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from dslam.filter import ekf
+from dslam.filter import ekf, recover
 from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
 from dslam.filter.observe import make_observe
@@ -36,20 +36,28 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
 
 
 def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
-    """Process one frame (M observations, one after another) if it has any."""
+    """Process one frame (M observations, one after another) if it has any.
+
+    Returns (state, outputs) or, with ``model.recovery``, (state, (outputs, sightings)):
+    sightings = (q (M, 2), m (M, 2), slot (M,)) of :func:`dslam.filter.recover.sighting`."""
     M = z.shape[0]
     zc = model.observations(z)
+    rec = model.recovery is not None
 
     def obs(s, o):
-        return process_observation(model, s, o[0], o[1], o[2], model.meas_cov(o[0], o[3]))
+        s2, out = process_observation(model, s, o[0], o[1], o[2], model.meas_cov(o[0], o[3]))
+        return (s2, (out, recover.sighting(model.meas, s, o[0], o[2]))) if rec else (s2, out)
 
     def frame(s):
         return lax.scan(obs, s, (zc, zmask, zid, zcov))
 
     def skip(s):
         zero = jnp.zeros(M, z.dtype)
-        return s, (jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32),
-                   jnp.zeros(M, jnp.int32))
+        out = (jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32),
+               jnp.zeros(M, jnp.int32))
+        if rec:
+            out = (out, (jnp.zeros((M, 2), z.dtype), jnp.zeros((M, 2), z.dtype), jnp.zeros(M, jnp.int32)))
+        return s, out
 
     return lax.cond(jnp.any(zmask), frame, skip, state)
 
@@ -57,12 +65,14 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
 def group_step(model: SlamModel, carry, g, full_cov: bool = False):
     """One group: up to K predictions on the pose blocks, then the group's frame.
 
-    carry = (SlamState, correction aux); g = (dt (K,), u (K,U), u_cov, valid (K,),
-    z (M,2), z_mask (M,), z_id (M,), z_cov). Returns the new carry and
-    (poses (K,3), pose covs (K,3,3), frame outputs, full cov or placeholder).
+    carry = (SlamState, correction aux) (with ``model.recovery``: + RecoveryState);
+    g = (dt (K,), u (K,U), u_cov, valid (K,), z (M,2), z_mask (M,), z_id (M,), z_cov)
+    (with ``model.recovery``: + frame_end (), true if the group ends its step's frame).
+    Returns the new carry and (poses (K,3), pose covs (K,3,3), frame outputs, full cov or
+    placeholder) (with ``model.recovery``: + fired (), the recovery ran after this group).
     """
-    state, aux = carry
-    dt, u, ucov, valid, z, zmask, zid, zcov = g
+    state, aux = carry[:2]
+    dt, u, ucov, valid, z, zmask, zid, zcov = g[:8]
     pose_cov_rate = model.noise.pose_cov_rate()          # loop-invariant: once per group
 
     def sub(c, s):
@@ -91,9 +101,15 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
         # (a group without a valid prediction keeps the last one, so no shift is lost)
         state = state._replace(fe=state.fe.at[:3].set(jnp.where(jnp.any(valid), x, state.fe[:3])))
     state, obs_out = _frame(model, state, z, zmask, zid, zcov)
+    if model.recovery is not None:    # judge the frame; re-localise if the map is lost
+        obs_out, (q, m, j) = obs_out
+        rec = recover.accumulate(carry[2], obs_out[3], q, m, j)
+        state, rec, fired = recover.end_of_group(model.recovery, state, rec, g[8], model.fej)
     poses = poses.at[-1].set(state.mean[:3])
     pcovs = pcovs.at[-1].set(state.cov[:3, :3])
     cov = state.cov if full_cov else jnp.zeros((0,), state.cov.dtype)
+    if model.recovery is not None:
+        return (state, aux, rec), (poses, pcovs, obs_out, cov, fired)
     return (state, aux), (poses, pcovs, obs_out, cov)
 
 
@@ -132,17 +148,26 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
     elif not model.fej and (state0.fe is None or state0.fe.shape[-1] != 0):
         state0 = state0._replace(fe=jnp.zeros((0,), state0.mean.dtype))
     carry0 = (state0, model.init_aux(dtype) if aux0 is None else aux0)
+    rec = model.recovery is not None
+    if rec:
+        carry0 = carry0 + (recover.init_recovery(model.capacity, dtype),)
     # No per-group rematerialisation: with the hand-written VJP of the observation
     # core the backward pass keeps only O(D) residuals per observation, so storing
     # them is cheaper in time and memory than saving every group's (D, D) carry.
     step = lambda c, g: group_step(model, c, g, full_cov)  # noqa: E731
     T = groups.sub_index.shape[0]
+    # with recovery: the last group of each step's frame (a big frame is split over groups)
+    frame_end = jnp.concatenate([groups.last_step[1:] != groups.last_step[:-1], jnp.ones(1, bool)]) if rec else None
     if chunk is not None:
         G = groups.dt.shape[0]
         groups = pad_groups(groups, -(-G // chunk) * chunk)
+        if rec:
+            frame_end = jnp.concatenate([frame_end, jnp.ones(groups.dt.shape[0] - G, bool)])
     xs = (groups.dt, groups.u, groups.u_cov, groups.valid, groups.z, groups.z_mask, groups.z_id, groups.z_cov)
+    if rec:
+        xs = xs + (frame_end,)
     if chunk is None:
-        (final, aux), ys = lax.scan(step, carry0, xs)
+        carry, ys = lax.scan(step, carry0, xs)
     else:
         G = groups.dt.shape[0]
         xs_c = jax.tree_util.tree_map(lambda a: a.reshape((G // chunk, chunk) + a.shape[1:]), xs)
@@ -151,9 +176,10 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
         def outer(c, xc):
             return lax.scan(step, c, xc)
 
-        (final, aux), ys = lax.scan(outer, carry0, xs_c)
+        carry, ys = lax.scan(outer, carry0, xs_c)
         ys = jax.tree_util.tree_map(lambda a: a.reshape((G,) + a.shape[2:]), ys)
-    poses, pcovs, (innov, nis, nll, decision, slot, iterated), covs = ys
+    final, aux = carry[:2]
+    poses, pcovs, (innov, nis, nll, decision, slot, iterated), covs = ys[:4]
     G = poses.shape[0]
     both = jnp.concatenate([poses.reshape(G * K, 3), pcovs.reshape(G * K, 9)], axis=1)[groups.sub_index]
     pose, pose_cov = both[:, :3], both[:, 3:].reshape(T, 3, 3)       # one gather of (T, 12) rows
@@ -180,4 +206,7 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
                       innov_nll=per_step(nll, 0), decision=per_step(decision, NONE), slot=per_step(slot, -1),
                       cov=covs[groups.last_step] if full_cov else jnp.zeros((T, 0), dtype),
                       iterated=per_step(iterated, 0))
+    if rec:   # (T,) int32: 1 at the step after whose frame the recovery ran
+        fired = jnp.zeros(T, jnp.int32).at[groups.last_step].max(ys[4].astype(jnp.int32), mode="drop")
+        out = out._replace(recovered=fired)
     return FilterResult(final, out, aux)

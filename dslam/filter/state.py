@@ -66,6 +66,8 @@ class StepOutputs(NamedTuple):
         iterated: (M,) int32, 1 where the update was iterated (``filter.iterations`` > 1,
             with ``filter.iterate_when`` only the poorly linearised ones), else 0; None
             where not given (a hand-made result).
+        recovered: (T,) int32, 1 at the steps after whose frame the divergence recovery ran
+            (``recover.enable``, :mod:`dslam.filter.recover`); None when recovery is off.
     """
 
     pose: jnp.ndarray
@@ -77,6 +79,7 @@ class StepOutputs(NamedTuple):
     slot: jnp.ndarray
     cov: jnp.ndarray
     iterated: Optional[jnp.ndarray] = None
+    recovered: Optional[jnp.ndarray] = None
 
 
 class FilterResult(NamedTuple):

@@ -22,6 +22,14 @@ Jacobians also in the FEJ filter; the other updates keep one (FEJ or standard) l
 ``defer_new=f`` defers a new landmark (decision DEFERRED, the observation discarded) while
 ``2 r var > f sigma_r``, ``var`` the heading variance given the mapped landmarks (a dense
 solve here), with two or more landmarks mapped.
+
+``recover=settings`` (a :class:`dslam.filter.recover.RecoverySettings`, known association)
+is the divergence recovery of :mod:`dslam.filter.recover`: after each step, a frame whose
+sightings of mapped landmarks were (at least ``min_rejected``, and ``reject_frac`` of them)
+rejected by the outlier gate counts as bad, a frame with a sighting otherwise as good;
+``frames`` bad frames in a row whose rejected sightings hold two or more distinct landmarks
+move the pose by the 2-D Procrustes fit of those sightings and reset its covariance to ``diag(pose_std^2)``
+with no cross terms, pairs summed one by one.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ import numpy as np
 from dslam.reference.models_np import wrap
 
 NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED, DEFERRED = 0, 1, 2, 3, 4, 5, 6
+
 LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -82,22 +91,43 @@ def _poorly_linearised(P, active, z, R, factor) -> bool:
     return bool(2.0 * z[0] * var > factor * math.sqrt(R[0, 0]))
 
 
+def _relocalise(x, P, pairs, pose_std):
+    """The recovery on the dense state: ``pairs`` a list of (q (2,), m (2,), slot); returns (x, P)."""
+    x, P = x.copy(), P.copy()
+    q = np.array([a for a, _, _ in pairs])
+    m = np.array([b for _, b, _ in pairs])
+    mq, mm = q.mean(0), m.mean(0)
+    C = sum(np.outer(a - mq, b - mm) for a, b in zip(q, m)) / len(pairs)
+    theta = math.atan2(C[0, 1] - C[1, 0], C[0, 0] + C[1, 1])
+    Rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    t = mm - Rot @ mq
+    x[:2] = Rot @ x[:2] + t
+    x[2] = wrap(x[2] + theta)
+    P[:3, :] = 0.0
+    P[:, :3] = 0.0
+    P[:3, :3] = np.diag(np.asarray(pose_std, np.float64) ** 2)
+    return x, P
+
+
 def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
                    gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False,
-                   iterations=1, defer_new=None, iterate_when=None) -> dict:
+                   iterations=1, defer_new=None, iterate_when=None, recover=None) -> dict:
     """Run the reference filter.
 
     Args:
         steps: a :class:`dslam.data.stream.Steps` of NumPy arrays (T steps, M obs).
         pose0: (3,) initial pose.
         motion, meas: NumPy models from :mod:`dslam.reference.models_np`.
-        fej, iterations, defer_new, iterate_when: the filter variants of the module docstring
-            (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``, ``filter.iterate_when``).
+        fej, iterations, defer_new, iterate_when, recover: the filter variants of the module docstring
+            (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``, ``filter.iterate_when``,
+            ``recover.*``: an object with ``frames``, ``min_rejected``, ``reject_frac`` and
+            ``pose_std`` [m, m, rad], or None).
     Returns:
         dict with ``pose`` (T,3), ``pose_cov`` (T,3,3), ``innov`` (T,M,2), ``nis`` (T,M),
         ``innov_nll`` (T,M), ``decision`` (T,M), ``slot`` (T,M), ``iterated`` (T,M) (bool: an
         iterated update), ``mean`` (D,), ``cov`` (D,D),
-        ``active`` (N,), ``ids`` (N,), and ``covs`` (T,D,D) if ``store_cov``.
+        ``active`` (N,), ``ids`` (N,), ``recovered`` (T,) (bool: the recovery ran after that step;
+        all False without ``recover``), and ``covs`` (T,D,D) if ``store_cov``.
     """
     T, M = steps.z_mask.shape
     N = capacity
@@ -109,8 +139,9 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
     active = np.zeros(N, dtype=bool)
     ids = -np.ones(N, dtype=np.int64)
     out = {k: [] for k in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot", "iterated",
-                           "covs")}
+                           "recovered", "covs")}
     fe = x.copy()                       # FEJ: [propagated pose, first landmark estimates]
+    bad_run, pairs = 0, []              # recovery: bad frames in a row, their rejected (q, m, slot)
 
     for k in range(T):
         dt = float(steps.dt[k])
@@ -138,6 +169,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         row = {"innov": np.zeros((M, 2)), "nis": np.zeros(M), "innov_nll": np.zeros(M),
                "decision": np.zeros(M, dtype=np.int64), "slot": -np.ones(M, dtype=np.int64),
                "iterated": np.zeros(M, dtype=bool)}
+        n_seen = n_rej = 0
         for m in range(M):
             if not steps.z_mask[k, m]:
                 continue
@@ -184,6 +216,11 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             if defer_new is not None and decision == NEW and _poorly_linearised(P, active, z, R, defer_new):
                 decision = DEFERRED       # deferred initialisation
             row["decision"][m] = decision
+            if decision in (UPDATE, REJECTED):     # a sighting of a mapped landmark
+                n_seen += 1
+            if decision == REJECTED:
+                n_rej += 1
+                pairs.append((meas.inverse(x[:3], z)[0], x[3 + 2 * j: 5 + 2 * j].copy(), j))
             iterate = iterations > 1 and (iterate_when is None or (
                 decision == UPDATE and _poorly_linearised(P, active, z, R, iterate_when)))
             cur = stats[j] if n_active > 0 else None
@@ -233,6 +270,18 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                 active[free] = True
                 ids[free] = zid if (assoc_mode == "known" and zid >= 0) else free
                 row["slot"][m] = free
+        fired = False
+        if recover is not None:           # judge the frame; re-localise if the map is lost
+            bad = n_rej >= recover.min_rejected and n_rej >= recover.reject_frac * n_seen
+            if bad:
+                bad_run += 1
+                if bad_run >= recover.frames and len({jj for _, _, jj in pairs}) >= 2:
+                    x, P = _relocalise(x, P, pairs, recover.pose_std)
+                    fe[:3] = x[:3]
+                    fired = True
+            if fired or (n_seen > 0 and not bad):
+                bad_run, pairs = 0, []
+        out["recovered"].append(fired)
         out["pose"].append(x[:3].copy())
         out["pose_cov"].append(P[:3, :3].copy())
         for key in ("innov", "nis", "innov_nll", "decision", "slot", "iterated"):

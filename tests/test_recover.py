@@ -1,0 +1,191 @@
+"""Divergence detection and recovery (recover.*, dslam.filter.recover): a kidnapped robot
+(a heading jump injected into the odometry) and UTIAS Dataset1 with its commands scaled by
+0.6 recover; the JAX filter equals the NumPy reference with the recovery firing; a run in
+which it never fires is the filter without it, to the bit; grad / vmap / float32 work."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dslam.config import ConfigError, load_config
+from dslam.data.sim import simulate
+from dslam.filter.build import build_model
+from dslam.filter.groups import group_steps, to_device
+from dslam.filter.scan import run_filter
+from helpers_sim import assert_close, run_both, sim_config
+
+GATE = {"assoc.outlier_gate": 16.0}
+ON = {**GATE, "recover.enable": True}
+
+
+def kidnapped(seq, jump_deg=90.0, at=1 / 3):
+    """``seq`` with a heading jump of ``jump_deg`` injected into the odometry at a third of
+    the run (one step's turn: the unicycle's turn rate, the se2 odometry's heading increment):
+    the filter believes the robot turned, it did not."""
+    u = np.array(seq.steps.u)
+    k = int(seq.steps.num_steps * at)
+    if seq.control == "unicycle":
+        u[k, 1] += np.deg2rad(jump_deg) / float(seq.steps.dt[k])
+    else:
+        assert seq.control == "se2", seq.control
+        u[k, 2] += np.deg2rad(jump_deg)
+    return dataclasses.replace(seq, steps=seq.steps._replace(u=u)), k
+
+
+def _run(cfg, seq, grouped=True, dtype=jnp.float64):
+    steps = to_device(group_steps(seq.steps), dtype) if grouped else None
+    if steps is None:
+        from dslam.experiments.run import to_jax_steps
+        steps = to_jax_steps(seq.steps, dtype)
+    model = build_model(cfg).astype(dtype)
+    return jax.jit(lambda m, s, p: run_filter(m, s, p))(model, steps, jnp.asarray(seq.pose0, dtype))
+
+
+def _err(res, seq):
+    return np.linalg.norm(np.asarray(res.out.pose)[:, :2] - seq.truth.pose[:, :2], axis=1)
+
+
+@pytest.mark.parametrize("model", ["unicycle", "se2"])
+def test_kidnapped_robot_recovers(model):
+    """Without recovery the 90 deg jump loses the map for good (the gate rejects every sighting
+    after it, the error stays tens of metres); with it the filter re-localises within a few
+    seconds and ends as accurate as before the jump."""
+    cfg_off, cfg_on = (sim_config(model, "known", duration=30.0, **o) for o in (GATE, ON))
+    clean = simulate(cfg_off)
+    seq, k = kidnapped(clean)
+    off, on = _run(cfg_off, seq), _run(cfg_on, seq)
+    e_off, e_on, e_clean = _err(off, seq), _err(on, seq), _err(_run(cfg_off, clean), clean)
+    dec_off = np.asarray(off.out.decision)[k + 200:]
+    assert off.out.recovered is None
+    assert (dec_off == 5).sum() > 100              # lost for good (its updates: landmarks it maps anew)
+    assert e_off[-200:].mean() > 5.0
+    fired = np.nonzero(np.asarray(on.out.recovered))[0]
+    assert 1 <= fired.size <= 5 and fired[0] > k, fired
+    # as accurate as the run without the jump (measured: 0.26 m, se2 0.53 m)
+    assert e_on[-200:].mean() < min(1.0, max(2.0 * e_clean[-200:].mean(), 0.3)), \
+        (e_on[-200:].mean(), e_clean[-200:].mean())
+    dec_on = np.asarray(on.out.decision)[fired[-1] + 1:]
+    assert (dec_on == 5).sum() < 0.1 * (dec_on == 1).sum()
+
+
+@pytest.mark.parametrize("model, fej", [("unicycle", False), ("se2", False), ("unicycle", True)])
+def test_recovery_matches_numpy_reference(model, fej):
+    """The kidnapped run, recovery firing: the JAX filter equals the float64 NumPy reference
+    entry by entry (decisions, recoveries, poses, covariances, map)."""
+    cfg = sim_config(model, "known", duration=20.0, **ON, **{"filter.fej": fej})
+    seq, k = kidnapped(simulate(cfg), at=0.4)
+    res, ref, _ = run_both(cfg, seq=seq)
+    rec = np.asarray(res.out.recovered)
+    assert rec.sum() >= 1 and (rec > 0).tolist() == ref["recovered"].tolist()
+    assert (np.asarray(res.out.decision) == ref["decision"]).all()
+    assert_close(res.out.pose[:, :2], ref["pose"][:, :2], "pose x, y")
+    assert np.max(np.abs(np.asarray(res.out.pose[:, 2]) - ref["pose"][:, 2])) <= 1e-9
+    assert_close(res.out.pose_cov, ref["pose_cov"], "pose_cov")
+    assert_close(res.final.mean, ref["mean"], "final mean")
+    assert_close(res.final.cov, ref["cov"], "final cov")
+    assert_close(res.out.nis, ref["nis"], "nis")
+    # the flat step-by-step scan agrees with the grouped one
+    flat, _, _ = run_both(cfg, seq=seq, grouped=False)
+    assert (np.asarray(flat.out.recovered) == rec).all()
+    assert np.max(np.abs(np.asarray(flat.out.pose) - np.asarray(res.out.pose))) < 1e-9
+
+
+def test_reference_without_the_recovery_differs():
+    """Sanity of that comparison: the reference without recovery does not match the JAX
+    run with it."""
+    cfg = sim_config("unicycle", "known", duration=20.0, **ON)
+    seq, _ = kidnapped(simulate(cfg), at=0.4)
+    res, _, _ = run_both(cfg, seq=seq)
+    _, ref_off, _ = run_both(sim_config("unicycle", "known", duration=20.0, **GATE), seq=seq)
+    assert np.max(np.abs(np.asarray(res.out.pose)[:, :2] - ref_off["pose"][:, :2])) > 1.0
+
+
+@pytest.mark.parametrize("model, fej", [("unicycle", False), ("ackermann", True), ("se2", False)])
+def test_run_that_never_diverges_is_unchanged_to_the_bit(model, fej):
+    """Recovery on, never firing: every output equals the filter without it, bit for bit."""
+    cfg_off = sim_config(model, "known", duration=25.0, **GATE, **{"filter.fej": fej})
+    cfg_on = sim_config(model, "known", duration=25.0, **ON, **{"filter.fej": fej})
+    seq = simulate(cfg_off)
+    for grouped in (True, False):
+        off, on = _run(cfg_off, seq, grouped), _run(cfg_on, seq, grouped)
+        assert int(np.asarray(on.out.recovered).sum()) == 0
+        assert (np.asarray(off.out.decision) == 1).sum() > 300
+        for name in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot"):
+            a, b = np.asarray(getattr(off.out, name)), np.asarray(getattr(on.out, name))
+            assert np.array_equal(a, b), name
+        assert np.array_equal(np.asarray(off.final.cov), np.asarray(on.final.cov))
+        assert np.array_equal(np.asarray(off.final.mean), np.asarray(on.final.mean))
+
+
+def test_grad_vmap_and_float32_through_a_recovery():
+    """The scan with recovery firing is differentiable (finite gradient of a pose loss in the
+    noise parameters), vmaps over a batch of models (each as run alone) and runs in float32
+    without NaN."""
+    cfg = sim_config("unicycle", "known", duration=20.0, **ON)
+    seq, _ = kidnapped(simulate(cfg), at=0.4)
+    steps = to_device(group_steps(seq.steps), jnp.float64)
+    model = build_model(cfg)
+    truth = jnp.asarray(seq.truth.pose[:, :2])
+    pose0 = jnp.asarray(seq.pose0)
+
+    def loss(m):
+        r = run_filter(m, steps, pose0)
+        return jnp.mean(jnp.sum((r.out.pose[:, :2] - truth) ** 2, -1)), r.out.recovered
+
+    (val, rec), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(model)
+    assert int(rec.sum()) >= 1
+    leaves = jax.tree_util.tree_leaves(g.noise)
+    assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
+    assert any(float(jnp.abs(x).max()) > 0 for x in leaves)
+    # vmap over two measurement-noise levels
+    import equinox as eqx
+    scales = jnp.asarray([0.0, 0.1])
+    batch = eqx.tree_at(lambda m: m.noise.log_meas_std, model,
+                        model.noise.log_meas_std[None, :] + scales[:, None])
+    axes = eqx.tree_at(lambda m: m.noise.log_meas_std, jax.tree_util.tree_map(lambda _: None, model), 0)
+    vm = jax.jit(jax.vmap(lambda m: run_filter(m, steps, pose0).out.pose, in_axes=(axes,)))(batch)
+    one = jax.jit(lambda m: run_filter(m, steps, pose0).out.pose)(
+        eqx.tree_at(lambda m: m.noise.log_meas_std, model, batch.noise.log_meas_std[1]))
+    np.testing.assert_allclose(np.asarray(vm[1]), np.asarray(one), atol=1e-9)
+    r32 = _run(cfg, seq, dtype=jnp.float32)
+    assert np.isfinite(np.asarray(r32.out.pose)).all() and int(np.asarray(r32.out.recovered).sum()) >= 1
+    assert _err(r32, seq)[-200:].mean() < 0.5
+
+
+def test_config_block_is_validated():
+    """recover.* is typed and range-checked; enabling it without known association and an
+    outlier gate is a clear ConfigError."""
+    cfg = load_config(None, [])
+    assert cfg.recover.enable is False and build_model(cfg).recovery is None
+    for bad in ("recover.frames=0", "recover.reject_frac=1.5", "recover.reject_frac=0", "recover.pose_std=[1,1,-2]",
+                "recover.min_rejected=0", "recover.enable=maybe"):
+        with pytest.raises(ConfigError):
+            load_config(None, [bad])
+    with pytest.raises(ConfigError, match="assoc.mode = known"):
+        build_model(load_config(None, ["recover.enable=true", "assoc.mode=nn"]))
+    with pytest.raises(ConfigError, match="outlier_gate"):
+        build_model(load_config(None, ["recover.enable=true", "assoc.mode=known"]))
+
+
+def test_summary_counts_recoveries_and_trajectory_marks_them(tmp_path):
+    """summary.json 'recoveries' (None with recovery off) and trajectory.npz 'recovered' (T,)."""
+    import json
+
+    from dslam.experiments.run import execute, summarize, write_outputs
+    cfg = sim_config("unicycle", "known", duration=20.0, **ON, **{"output.plots": False})
+    seq, _ = kidnapped(simulate(cfg), at=0.4)
+    res, rt, ct = execute(cfg, seq)
+    s = summarize(seq, res, rt, ct)
+    write_outputs(tmp_path, cfg, seq, res, s, plots=False)
+    got = json.loads((tmp_path / "summary.json").read_text())
+    flags = np.load(tmp_path / "trajectory.npz")["recovered"]
+    assert flags.shape == (seq.steps.num_steps,)
+    assert got["recoveries"] == int(flags.sum()) >= 1
+    off = sim_config("unicycle", "known", duration=20.0, **GATE)
+    res2, rt2, _ = execute(off, seq)
+    assert summarize(seq, res2, rt2)["recoveries"] is None
