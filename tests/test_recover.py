@@ -142,16 +142,23 @@ def test_grad_vmap_and_float32_through_a_recovery():
     leaves = jax.tree_util.tree_leaves(g.noise)
     assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
     assert any(float(jnp.abs(x).max()) > 0 for x in leaves)
-    # vmap over two measurement-noise levels
+    # vmap over two outlier gates (their runs differ: the cond of the recovery becomes a select)
     import equinox as eqx
-    scales = jnp.asarray([0.0, 0.1])
-    batch = eqx.tree_at(lambda m: m.noise.log_meas_std, model,
-                        model.noise.log_meas_std[None, :] + scales[:, None])
-    axes = eqx.tree_at(lambda m: m.noise.log_meas_std, jax.tree_util.tree_map(lambda _: None, model), 0)
-    vm = jax.jit(jax.vmap(lambda m: run_filter(m, steps, pose0).out.pose, in_axes=(axes,)))(batch)
-    one = jax.jit(lambda m: run_filter(m, steps, pose0).out.pose)(
-        eqx.tree_at(lambda m: m.noise.log_meas_std, model, batch.noise.log_meas_std[1]))
-    np.testing.assert_allclose(np.asarray(vm[1]), np.asarray(one), atol=1e-9)
+    params, static = eqx.partition(model, eqx.is_array)
+    gates = jnp.stack([model.gates.at[2].set(g) for g in (16.0, 9.0)])
+
+    def one(g):
+        r = run_filter(eqx.combine(eqx.tree_at(lambda p: p.gates, params, g), static), steps, pose0)
+        return r.out.pose, r.out.recovered, r.out.decision
+
+    pose_b, rec_b, dec_b = jax.jit(jax.vmap(one))(gates)
+    single = jax.jit(one)
+    for i in range(2):
+        pose_i, rec_i, dec_i = single(gates[i])
+        np.testing.assert_allclose(np.asarray(pose_b[i]), np.asarray(pose_i), rtol=0, atol=1e-9)
+        assert (np.asarray(rec_b[i]) == np.asarray(rec_i)).all() and int(rec_i.sum()) >= 1
+        assert (np.asarray(dec_b[i]) == np.asarray(dec_i)).all()
+    assert not (np.asarray(dec_b[0]) == np.asarray(dec_b[1])).all()
     r32 = _run(cfg, seq, dtype=jnp.float32)
     assert np.isfinite(np.asarray(r32.out.pose)).all() and int(np.asarray(r32.out.recovered).sum()) >= 1
     assert _err(r32, seq)[-200:].mean() < 0.5
@@ -189,3 +196,32 @@ def test_summary_counts_recoveries_and_trajectory_marks_them(tmp_path):
     off = sim_config("unicycle", "known", duration=20.0, **GATE)
     res2, rt2, _ = execute(off, seq)
     assert summarize(seq, res2, rt2)["recoveries"] is None
+
+
+def _utias(config, overrides, scale, spec="utias/MRCLAM_Dataset1/Robot1", checkpoint=None):
+    """summarize() of ``config`` on ``spec`` with the recorded commands scaled by ``scale``."""
+    from dslam.experiments.run import execute, load_data, summarize
+    cfg = load_config(config, ["output.plots=false", *overrides])
+    model = None
+    if checkpoint is not None:
+        from dslam.learn.train import eval_model
+        model = eval_model(cfg, checkpoint)[0]
+    seq = load_data(cfg, spec)
+    seq = dataclasses.replace(seq, steps=seq.steps._replace(u=seq.steps.u * scale))
+    res, rt, ct = execute(cfg, seq, model=model)
+    return summarize(seq, res, rt, ct)
+
+
+def test_utias_commands_scaled_by_0_6_recover():
+    """UTIAS Dataset1 robot 1 with every recorded command scaled by 0.6 (an odometry gain far
+    off): the hand-tuned filter loses its map (measured: ATE 3.89 m, SE(2)-aligned 3.63 m, 74 %
+    of the sightings rejected) and with the recovery keeps it (0.52 m, 0.44 m, 3 %)."""
+    from conftest import require_dataset
+    require_dataset("utias")
+    off = _utias("configs/utias.yaml", ["recover.enable=false"], 0.6)
+    on = _utias("configs/utias.yaml", ["recover.enable=true"], 0.6)
+    frac = lambda s: s["obs_rejected"] / (s["obs_rejected"] + s["obs_update"])  # noqa: E731
+    assert off["recoveries"] is None and on["recoveries"] >= 1
+    assert off["ate_rmse_m"] > 2.5 and off["ate_aligned_rmse_m"] > 2.5 and frac(off) > 0.5
+    assert on["ate_rmse_m"] < 0.8 and on["ate_aligned_rmse_m"] < 0.7 and frac(on) < 0.1
+    assert on["landmark_rmse_m"] < off["landmark_rmse_m"]
