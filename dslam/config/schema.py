@@ -53,6 +53,13 @@ class DataConfig:
                                          doc="UTIAS: drop a measurement that exactly repeats an earlier (barcode, "
                                              "range, bearing) of the same robot within this many seconds (a stale "
                                              "camera reading; None = keep them)")
+    odom_scale: tuple[float, float] = _f((1.0, 1.0), range=(0.05, 20.0),
+                                         doc="UTIAS: multiply the recorded commands (v, omega) by these factors, "
+                                             "a synthetic calibration error for tests and studies (1, 1 = as logged)")
+    odom_shift_s: float = _f(0.0, range=(-5.0, 5.0),
+                             doc="UTIAS: move the recorded commands this many seconds later (a multiple of "
+                                 "0.02 s; negative = earlier), a synthetic latency / clock offset for tests and "
+                                 "studies, or the clock offset dslam calibrate estimated (0 = as logged)")
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,10 @@ DATASET_ONLY = {
     "laser_time_offset_s": (lambda s: s == "carpark", "shifts the car park's laser time stamps", "carpark"),
     "camera_time_offset_s": (lambda s: s == "utias" or s.startswith("utias/"),
                              "shifts a UTIAS robot's measurement time stamps", "utias/MRCLAM_DatasetK/RobotN"),
+    "odom_shift_s": (lambda s: s == "utias" or s.startswith("utias/"),
+                     "shifts a UTIAS robot's recorded commands in time", "utias/MRCLAM_DatasetK/RobotN"),
+    "odom_scale": (lambda s: s == "utias" or s.startswith("utias/"),
+                   "scales a UTIAS robot's recorded commands", "utias/MRCLAM_DatasetK/RobotN"),
 }
 
 
@@ -52,10 +56,10 @@ def check_dataset_only(spec: str, data_cfg: DataConfig) -> None:
     for another dataset (the simulator included)."""
     s = spec.strip().rstrip("/")
     for key, (applies, what, where) in DATASET_ONLY.items():
-        value = getattr(data_cfg, key)
-        if value != 0.0 and not applies(s):
+        value, default = getattr(data_cfg, key), DataConfig.__dataclass_fields__[key].default
+        if value != default and not applies(s):
             raise DataError(f"data.{key} = {value} {what} (datasets {where}); dataset {spec!r} has none to "
-                            f"shift: set it to 0 (or drop it) for this dataset")
+                            f"change: set it to {default} (or drop it) for this dataset")
 
 
 def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
@@ -104,7 +108,8 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         from dslam.data.utias import load_utias, parse_spec
         parse_spec(s)
         return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s,
-                          camera_time_offset_s=cfg.camera_time_offset_s)
+                          camera_time_offset_s=cfg.camera_time_offset_s, odom_scale=cfg.odom_scale,
+                          odom_shift_s=cfg.odom_shift_s)
     raise DataError(f"unknown dataset spec {spec!r}; valid forms: {_valid_forms()} "
                     f"(K, N integers, e.g. 'utias/MRCLAM_Dataset1/Robot3')")
 

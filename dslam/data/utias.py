@@ -34,8 +34,22 @@ Stream built by :func:`load_utias` (control ``"unicycle"``, ``u = (v, omega)``):
   ``drop_repeats_s`` is given: then a row repeating an earlier one (kept or not) within
   that many seconds is dropped (``repeated_measurements_dropped``). Such a repeat is a
   stale reading: while the robot moves, the true range and bearing change.
-* Landmark truth from ``Landmark_Groundtruth.dat`` (ids = subject). Dataset1 only:
-  subjects 11 and 17 are swapped back (report ``landmark_swap_fixed``).
+* Landmark truth from ``Landmark_Groundtruth.dat`` (ids = subject). Swapped subjects are
+  detected, not assumed (:func:`detect_landmark_swaps`): with robot ground truth, each
+  landmark's sightings are placed in the room from the true poses, and a subject whose listed
+  position is far from its sightings while another's listed position is at them takes that
+  position (Dataset1: subjects 11 and 17; report ``landmark_swap_fixed``). Without robot truth
+  no check can be made (``landmark_swap_check``: ``"no robot ground truth"``); the map metrics
+  match by position, so a swap does not change them.
+* Optional files: without ``RobotN_Groundtruth.dat`` (MRCLAM Datasets 3 and 4, a new robot)
+  the sequence has no pose truth (``truth.pose_mask`` all False, report
+  ``groundtruth: "absent"``), starts at the first odometry row (``t0 = 0``) at the origin
+  (``pose0 = 0``: the start pose defines the frame). Without ``Landmark_Groundtruth.dat`` the
+  landmark truth is empty. Barcodes, odometry and measurements are always required.
+* ``odom_scale = (kv, kw)`` multiplies the recorded commands and ``odom_shift_s`` moves them
+  later by that many seconds (whole 0.02 s grid steps; the first / last command is held at
+  the ends): synthetic calibration errors for tests, defaults (1, 1) and 0 leave the data
+  unchanged.
 """
 
 from __future__ import annotations
@@ -53,8 +67,12 @@ DATASET = "utias"
 GRID_DT = 0.02
 #: Subjects that are robots (their barcodes are not landmarks).
 ROBOT_SUBJECTS = (1, 2, 3, 4, 5)
-#: Per-dataset landmark position swaps in Landmark_Groundtruth.dat (see the README).
-LANDMARK_SWAPS = {"MRCLAM_Dataset1": (11, 17)}
+#: Landmark swap detection: a listed position this far [m] from the median of its sightings is
+#: suspect, and is swapped with another subject's if each lies within SWAP_NEAR_M of the other's sightings.
+SWAP_FAR_M = 1.0
+SWAP_NEAR_M = 0.5
+#: Fewest sightings of a subject for the check.
+SWAP_MIN_SIGHTINGS = 20
 SPEC_RE = re.compile(r"^utias/(MRCLAM_Dataset\d+)/Robot(\d+)$")
 #: Window [s] for counting repeats of an earlier (barcode, range, bearing).
 REPEAT_WINDOW_S = 2.0
@@ -211,8 +229,61 @@ def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid
     return pose, mask
 
 
+def sighting_positions(pose: np.ndarray, mask: np.ndarray, mi: np.ndarray, meas: np.ndarray) -> np.ndarray:
+    """(K, 2) world positions of measurements ``meas`` (K, 4: time, barcode, range, bearing) at grid
+    indices ``mi`` (K,) from the true poses ``pose`` (n, 3) with ``mask`` (n,); NaN without a pose."""
+    out = np.full((mi.shape[0], 2), np.nan)
+    ok = (mi >= 0) & (mi < pose.shape[0])
+    ok[ok] = mask[mi[ok]]
+    p = pose[mi[ok]]
+    a = p[:, 2] + meas[ok, 3]
+    out[ok] = p[:, :2] + meas[ok, 2:3] * np.stack([np.cos(a), np.sin(a)], axis=1)
+    return out
+
+
+def detect_landmark_swaps(subj_lm: np.ndarray, lm_xy: np.ndarray, sight_subj: np.ndarray,
+                          sight_xy: np.ndarray) -> list:
+    """Pairs ``(a, b)`` of landmark subjects whose listed positions are swapped.
+
+    ``subj_lm`` (L,), ``lm_xy`` (L, 2): the landmark file; ``sight_subj`` (K,), ``sight_xy`` (K, 2):
+    each sighting's subject and world position (NaN rows ignored). A subject with at least
+    :data:`SWAP_MIN_SIGHTINGS` sightings whose median lies more than :data:`SWAP_FAR_M` from its
+    listed position is suspect; two suspects ``a``, ``b`` are a swap when each one's median lies
+    within :data:`SWAP_NEAR_M` of the other's listed position."""
+    med = {}
+    for s in subj_lm:
+        xy = sight_xy[(sight_subj == s) & np.isfinite(sight_xy[:, 0])]
+        if xy.shape[0] >= SWAP_MIN_SIGHTINGS:
+            med[int(s)] = np.median(xy, axis=0)
+    pos = {int(s): lm_xy[i] for i, s in enumerate(subj_lm)}
+    bad = [s for s in med if np.linalg.norm(med[s] - pos[s]) > SWAP_FAR_M]
+    pairs, used = [], set()
+    for a in bad:
+        for b in bad:
+            if a < b and a not in used and b not in used and np.linalg.norm(med[a] - pos[b]) <= SWAP_NEAR_M \
+                    and np.linalg.norm(med[b] - pos[a]) <= SWAP_NEAR_M:
+                pairs.append((a, b))
+                used.update((a, b))
+    return pairs
+
+
+def modify_commands(u: np.ndarray, scale=(1.0, 1.0), shift_s: float = 0.0, where: str = "") -> np.ndarray:
+    """Commands ``u`` (n, 2) on the 0.02 s grid scaled by ``scale`` (kv, kw) and moved ``shift_s``
+    seconds later (a whole number of grid steps, DataError otherwise; ends hold the first / last row)."""
+    n = int(np.round(shift_s / GRID_DT))
+    if abs(shift_s / GRID_DT - n) > 1e-6:
+        raise DataError(f"{where}: data.odom_shift_s = {shift_s} is not a whole number of odometry grid steps "
+                        f"({GRID_DT} s); use a multiple of {GRID_DT} s (e.g. {n * GRID_DT:.2f})")
+    out = u * np.asarray(scale, np.float64)[None, :]
+    if n != 0 and u.shape[0]:
+        idx = np.clip(np.arange(u.shape[0]) - n, 0, u.shape[0] - 1)
+        out = out[idx]
+    return out
+
+
 def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[float] = None,
-               drop_repeats_s: Optional[float] = None, camera_time_offset_s: float = 0.0) -> Sequence:
+               drop_repeats_s: Optional[float] = None, camera_time_offset_s: float = 0.0,
+               odom_scale=(1.0, 1.0), odom_shift_s: float = 0.0) -> Sequence:
     """Load one MRCLAM robot as a :class:`Sequence` (see the module docstring).
 
     ``max_time_s`` keeps grid times ``t - t_first <= max_time_s`` with ``t_first = 0``
@@ -221,6 +292,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     ``camera_time_offset_s``: a whole number of grid steps (DataError otherwise) that moves every
     measurement from the step it is put in as logged, before the drops by time (at or before t0,
     outside the odometry, after ``max_time_s``); 0 keeps the stamps as logged.
+    ``odom_scale``, ``odom_shift_s``: see the module docstring (defaults: unchanged).
     """
     if drop_repeats_s is not None and not drop_repeats_s > 0:
         raise DataError(f"{spec}: drop_repeats_s must be > 0 seconds (or None to keep repeats), "
@@ -239,7 +311,9 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     folder = f"{DATASET}/{ds}"
     rn = f"Robot{robot}"
     base = paths.dataset_dir(folder)
-    for suffix in ("Odometry", "Measurement", "Groundtruth"):
+    has_gt = (base / f"{rn}_Groundtruth.dat").is_file() or not base.is_dir()
+    has_lmk = (base / "Landmark_Groundtruth.dat").is_file()
+    for suffix in ("Odometry", "Measurement") + (("Groundtruth",) if has_gt else ()):
         if not (base / f"{rn}_{suffix}.dat").is_file():
             try:
                 paths.require_file(folder, f"{rn}_{suffix}.dat")
@@ -247,12 +321,20 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
                 raise DataError(f"{e} {_available(base)}") from None
 
     bar, bar_ln = read_table(folder, "Barcodes.dat", 2, ("subject", "barcode"))
-    lmk, lmk_ln = read_table(folder, "Landmark_Groundtruth.dat", 5, ("subject", "x", "y", "x_std", "y_std"))
+    if has_lmk:
+        lmk, lmk_ln = read_table(folder, "Landmark_Groundtruth.dat", 5, ("subject", "x", "y", "x_std", "y_std"))
+    else:
+        lmk = np.zeros((0, 5))
     odo, odo_ln = read_table(folder, f"{rn}_Odometry.dat", 3, ("time", "v", "omega"))
     meas, meas_ln = read_table(folder, f"{rn}_Measurement.dat", 4, ("time", "barcode", "range", "bearing"))
-    gt, gt_ln = read_table(folder, f"{rn}_Groundtruth.dat", 4, ("time", "x", "y", "theta"))
-    for arr, rel in ((bar, "Barcodes.dat"), (lmk, "Landmark_Groundtruth.dat"), (odo, f"{rn}_Odometry.dat"),
-                     (gt, f"{rn}_Groundtruth.dat")):
+    if has_gt:
+        gt, gt_ln = read_table(folder, f"{rn}_Groundtruth.dat", 4, ("time", "x", "y", "theta"))
+    else:
+        gt, gt_ln = np.zeros((0, 4)), np.zeros(0, np.int64)
+    checks = [(bar, "Barcodes.dat"), (odo, f"{rn}_Odometry.dat")]
+    checks += [(lmk, "Landmark_Groundtruth.dat")] if has_lmk else []
+    checks += [(gt, f"{rn}_Groundtruth.dat")] if has_gt else []
+    for arr, rel in checks:
         if arr.shape[0] == 0:
             raise DataError(f"{folder}: file '{rel}' has no data rows (an empty sequence)")
 
@@ -273,13 +355,20 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
         report["odometry_grid_rows"] = int(u_all.shape[0])
     n_grid = u_all.shape[0]
     grid = GRID_DT * np.arange(n_grid)
+    if tuple(odom_scale) != (1.0, 1.0) or odom_shift_s != 0.0:
+        u_all = modify_commands(u_all, odom_scale, odom_shift_s, where=spec)
+        report["odometry_modified"] = {"scale": [float(x) for x in odom_scale], "shift_s": float(odom_shift_s)}
 
     # --- ground truth on the grid
-    gpose, gmask = _groundtruth_on_grid(gt, gt_ln, f"{rn}_Groundtruth.dat", n_grid, report, raw=raw)
-    if not gmask.any():
+    if has_gt:
+        gpose, gmask = _groundtruth_on_grid(gt, gt_ln, f"{rn}_Groundtruth.dat", n_grid, report, raw=raw)
+    else:                                 # no robot truth: start at the first odometry row, at the origin
+        gpose, gmask = np.zeros((n_grid, 3)), np.zeros(n_grid, dtype=bool)
+        report["groundtruth"] = "absent"
+    if has_gt and not gmask.any():
         raise DataError(f"{folder}: file '{rn}_Groundtruth.dat': no ground-truth pose inside the odometry's "
                         f"time span 0..{grid[-1]:.2f} s")
-    i0 = int(np.argmax(gmask))
+    i0 = int(np.argmax(gmask)) if has_gt else 0
     t0 = float(grid[i0])
     pose0 = gpose[i0].copy()
     report["odometry_rows_before_t0"] = i0   # not steps; the row at t0 is the first control
@@ -296,14 +385,8 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     b2s = {int(b): int(s) for s, b in bar}
     subj_lm = lmk[:, 0].astype(np.int64)
     lm_xy = lmk[:, 1:3].copy()
-    swap = LANDMARK_SWAPS.get(ds)
-    if swap is not None:
-        ia, ib = (np.nonzero(subj_lm == s)[0] for s in swap)
-        if ia.size != 1 or ib.size != 1:
-            raise DataError(f"{folder}: file 'Landmark_Groundtruth.dat' field 'subject': expected subjects "
-                            f"{swap[0]} and {swap[1]} once each for the known swap fix")
-        lm_xy[[ia[0], ib[0]]] = lm_xy[[ib[0], ia[0]]]
-        report["landmark_swap_fixed"] = [int(swap[0]), int(swap[1])]
+    if np.unique(subj_lm).size != subj_lm.size:
+        raise DataError(f"{folder}: file 'Landmark_Groundtruth.dat' field 'subject': a subject is listed twice")
 
     # --- measurements
     rel_m = f"{rn}_Measurement.dat"
@@ -329,7 +412,20 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     report["measurements_at_or_before_t0_dropped"] = int(np.count_nonzero(early & ~is_robot & ~unknown))
     if max_time_s is not None:
         report["measurements_after_max_time"] = int(np.count_nonzero(late & ~is_robot & ~unknown))
-    report["measurements_no_landmark_truth"] = int(np.count_nonzero(keep & ~np.isin(subj, subj_lm)))
+    report["measurements_no_landmark_truth"] = int(np.count_nonzero(keep & ~np.isin(subj, subj_lm))) if has_lmk else None
+    # landmark subjects swapped in the file: detected from the sightings placed by the robot truth
+    if has_gt and has_lmk:
+        sxy = sighting_positions(gpose, gmask, mi, meas)
+        sk = keep & np.isin(subj, subj_lm)
+        swaps = detect_landmark_swaps(subj_lm, lm_xy, subj[sk], sxy[sk])
+        for a, b in swaps:
+            ia, ib = int(np.nonzero(subj_lm == a)[0][0]), int(np.nonzero(subj_lm == b)[0][0])
+            lm_xy[[ia, ib]] = lm_xy[[ib, ia]]
+        if swaps:
+            report["landmark_swap_fixed"] = [int(x) for ab in swaps for x in ab]
+        report["landmark_swap_check"] = "checked against the sightings"
+    else:
+        report["landmark_swap_check"] = "no robot ground truth" if has_lmk else "no landmark truth"
     report["measurement_times_coarse"] = int(np.count_nonzero(keep & (mt >= 1000.0)))
     # exact duplicates within a frame (dropped) and repeats of an earlier reading (kept)
     key = np.stack([mi, barcode, np.round(meas[:, 2] * 1e6), np.round(meas[:, 3] * 1e6)], axis=1)
@@ -382,8 +478,9 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     })
     meta = {
         "dataset": ds, "robot": robot, "t0": t0, "grid_dt": GRID_DT,
-        "files": [str(base / n) for n in ("Barcodes.dat", "Landmark_Groundtruth.dat", f"{rn}_Odometry.dat",
-                                          rel_m, f"{rn}_Groundtruth.dat")],
+        "files": [str(base / n) for n in ("Barcodes.dat",) + (("Landmark_Groundtruth.dat",) if has_lmk else ())
+                  + (f"{rn}_Odometry.dat", rel_m) + ((f"{rn}_Groundtruth.dat",) if has_gt else ())],
+        "has_robot_truth": bool(has_gt), "has_landmark_truth": bool(has_lmk),
         "barcode_to_subject": b2s, "landmark_std": lmk[:, 3:5].copy(),
         "bearing_offset_deg": 0.0, "camera_time_offset_s": float(camera_time_offset_s),
         "duplicates": "exact same-frame duplicates dropped; earlier repeats "

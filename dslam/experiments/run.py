@@ -122,12 +122,30 @@ def final_map(result: FilterResult):
     return lms, covs, np.asarray(st.ids)[active]
 
 
+def map_to_truth_by_id(lms, ids, true_lms, true_ids, outlier_m: float = 1.0):
+    """(R (2, 2), t (2,)) moving the estimated landmarks ``lms`` (K, 2) with ``ids`` (K,) onto the
+    true ones (L, 2) with ``true_ids`` (L,) (least squares over the ids in both; refitted without
+    the pairs more than ``outlier_m`` off), or None with fewer than 3 common ids."""
+    idx = {int(i): j for j, i in enumerate(np.asarray(true_ids))}
+    pairs = [(k, idx[int(i)]) for k, i in enumerate(np.asarray(ids)) if int(i) in idx]
+    if len(pairs) < 3:
+        return None
+    a = np.asarray(lms, np.float64)[[p[0] for p in pairs]]
+    b = np.asarray(true_lms, np.float64)[[p[1] for p in pairs]]
+    r, t = metrics.umeyama_se2(a, b)
+    res = np.linalg.norm(metrics.apply_se2(r, t, a) - b, axis=1)
+    keep = res <= outlier_m
+    if 3 <= keep.sum() < len(pairs):
+        r, t = metrics.umeyama_se2(a[keep], b[keep])
+    return r, t
+
+
 def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: Optional[float] = None,
               match_radius: float = 1.0) -> dict:
     """``summary.json`` content: accuracy, consistency, association counts, timing."""
     pose = np.asarray(result.out.pose, np.float64)
     pose_cov = np.asarray(result.out.pose_cov, np.float64)
-    lms, _, _ = final_map(result)
+    lms, _, lm_ids = final_map(result)
     dec = np.asarray(result.out.decision)
     nis = np.asarray(result.out.nis, np.float64)
     s: dict = {"dataset": seq.name, "steps": int(pose.shape[0])}
@@ -152,6 +170,17 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
         if np.isfinite(n[last30]).any():
             rep = metrics.consistency_report(n[last30], dof=d)
             s.update(nees_last30_mean=rep["mean"], nees_last30_inside=rep["inside"])
+    else:
+        s["trajectory_metrics"] = ("absent: the dataset has no robot ground truth (ATE and NEES are null, "
+                                   "not computed)")
+    if truth is not None and len(truth.landmarks) and not truth.pose_mask.any():
+        # no robot truth: the map is in the start pose's frame, so it is moved onto the landmark truth
+        # by the SE(2) transform of its landmarks matched by id (a robust fit: pairs more than 1 m off
+        # after a first fit, e.g. a swapped pair in the file, are left out of the second)
+        tr = map_to_truth_by_id(lms, lm_ids, truth.landmarks, truth.landmark_ids)
+        if tr is not None:
+            lms = metrics.apply_se2(tr[0], tr[1], lms)
+            s["landmark_frame"] = "the map aligned onto the landmark truth by SE(2) on the landmark ids"
     if truth is not None and len(truth.landmarks):
         s.update(metrics.landmark_report(lms, truth.landmarks, radius=match_radius))
     if seq.reference_landmarks is not None and len(seq.reference_landmarks):
@@ -264,6 +293,8 @@ def format_summary(summary: dict) -> str:
         v = summary.get(key)
         text = "-" if v is None else fmt.format(v)
         lines.append(f"  {label:<22} {text:>12}")
+    if summary.get("trajectory_metrics"):
+        lines.append(f"  note: trajectory metrics {summary['trajectory_metrics']}")
     return "\n".join(lines)
 
 

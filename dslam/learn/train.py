@@ -580,7 +580,8 @@ RESUME_FREE = ("train.epochs", "train.patience", "output.root", "output.plots", 
 FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new")
 #: How the data are read (not the model): ``dslam eval`` runs the config's, and says so when the
 #: checkpoint was trained on data read otherwise.
-DATA_READING = ("data.laser_time_offset_s", "data.camera_time_offset_s", "data.drop_repeats_s")
+DATA_READING = ("data.laser_time_offset_s", "data.camera_time_offset_s", "data.drop_repeats_s",
+                "data.odom_scale", "data.odom_shift_s")
 #: Keys that define the learned structure: eval refuses a config that disagrees.
 STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
               "net.clip_inputs", "net.range_bearing", "net.width", "net.depth", "motion.model")
