@@ -169,12 +169,67 @@ def test_camera_time_offset_is_utias_only():
         load_config("configs/utias.yaml", ["data.camera_time_offset_s=1.5"])
 
 
-def test_dataset1_swap(tmp_data_root):
-    write_dataset(tmp_data_root, ds="MRCLAM_Dataset1", robot=3)
-    seq = load_utias("utias/MRCLAM_Dataset1/Robot3")
+def _sightings(where: dict, n: int = 200) -> list:
+    """Measurement rows (every 0.1 s) of the barcodes in ``where`` (barcode -> world (x, y)) from
+    write_dataset's default true trajectory."""
+    rows = []
+    for i in range(2, n - 1, 5):
+        t = 0.02 * i
+        x, y, th = 0.1 * t, -0.2 * t, 0.3 + 0.05 * t
+        for bc, (lx, ly) in where.items():
+            rows.append((t, bc, float(np.hypot(lx - x, ly - y)), float(np.arctan2(ly - y, lx - x) - th)))
+    return rows
+
+
+def test_landmark_swap_detected_from_sightings(tmp_data_root):
+    """A swap is found from where the robot sees the landmarks, in any dataset (not assumed for
+    Dataset1): barcodes 18 (subject 11) and 61 (subject 17) seen at each other's listed position."""
+    meas = _sightings({18: (-4.0, 0.5), 61: (5.0, 5.0), 72: (1.0, 2.0)})
+    write_dataset(tmp_data_root, ds="MRCLAM_Dataset9", robot=3, meas=meas)
+    seq = load_utias("utias/MRCLAM_Dataset9/Robot3")
     assert seq.report["landmark_swap_fixed"] == [11, 17]
     lm = dict(zip(seq.truth.landmark_ids.tolist(), seq.truth.landmarks.tolist()))
     assert lm[11] == [-4.0, 0.5] and lm[17] == [5.0, 5.0] and lm[6] == [1.0, 2.0]
+    # seen where listed: no swap, Dataset1 included
+    write_dataset(tmp_data_root, ds="MRCLAM_Dataset1", robot=3,
+                  meas=_sightings({18: (5.0, 5.0), 61: (-4.0, 0.5), 72: (1.0, 2.0)}))
+    seq = load_utias("utias/MRCLAM_Dataset1/Robot3")
+    assert "landmark_swap_fixed" not in seq.report
+    assert seq.report["landmark_swap_check"] == "checked against the sightings"
+
+
+def test_no_robot_truth(tmp_data_root):
+    """Without RobotN_Groundtruth.dat (MRCLAM Datasets 3, 4): no pose truth, start at the first
+    odometry row at the origin; without Landmark_Groundtruth.dat: no landmark truth."""
+    def drop(files):
+        files["Robot1_Groundtruth.dat"] = None
+    write_dataset(tmp_data_root, ds="MRCLAM_Dataset3", mutate=drop)
+    seq = load_utias("utias/MRCLAM_Dataset3/Robot1")
+    assert not seq.truth.pose_mask.any() and seq.report["groundtruth"] == "absent"
+    assert seq.meta["t0"] == 0.0 and np.all(seq.pose0 == 0.0) and seq.steps.num_steps == 199
+    assert seq.report["landmark_swap_check"] == "no robot ground truth" and len(seq.truth.landmarks) == 4
+
+    def drop_all(files):
+        files["Robot1_Groundtruth.dat"] = files["Landmark_Groundtruth.dat"] = None
+    write_dataset(tmp_data_root, ds="MRCLAM_Dataset4", mutate=drop_all)
+    seq = load_utias("utias/MRCLAM_Dataset4/Robot1")
+    assert len(seq.truth.landmarks) == 0 and not any("Groundtruth" in f for f in seq.meta["files"])
+
+
+def test_odom_scale_and_shift(tmp_data_root):
+    from dslam.data.utias import modify_commands
+    u = np.stack([np.arange(6.0), 10 + np.arange(6.0)], 1)
+    np.testing.assert_allclose(modify_commands(u, (0.5, 2.0), 0.0), u * [0.5, 2.0])
+    np.testing.assert_allclose(modify_commands(u, (1.0, 1.0), 0.04)[:, 0], [0, 0, 0, 1, 2, 3])   # 2 steps later
+    np.testing.assert_allclose(modify_commands(u, (1.0, 1.0), -0.02)[:, 0], [1, 2, 3, 4, 5, 5])
+    with pytest.raises(DataError, match="odom_shift_s = 0.03 is not a whole number"):
+        modify_commands(u, (1.0, 1.0), 0.03)
+    write_dataset(tmp_data_root)
+    a = load_utias("utias/MRCLAM_Dataset7/Robot1")
+    b = load_utias("utias/MRCLAM_Dataset7/Robot1", odom_scale=(0.6, 1.4), odom_shift_s=0.1)
+    np.testing.assert_allclose(b.steps.u, a.steps.u * [0.6, 1.4])     # constant commands: the shift holds them
+    assert b.report["odometry_modified"] == {"scale": [0.6, 1.4], "shift_s": 0.1}
+    assert "odometry_modified" not in a.report
 
 
 def test_max_time(tmp_data_root):

@@ -55,9 +55,39 @@ def _eval_parser(sub, add_common):
     p.set_defaults(func=cmd_eval)
 
 
+def _calibrate_parser(sub, add_common):
+    p = sub.add_parser("calibrate", help="adapt a trained UTIAS model to a new log without ground truth "
+                                         "(gains, command time shift, lag); writes DIR/checkpoint.eqx")
+    add_common(p, config_positional=False)
+    p.add_argument("--config", required=True, metavar="CONFIG", help="YAML config (e.g. configs/utias_learned.yaml)")
+    p.add_argument("--checkpoint", required=True, metavar="PATH", help="the trained checkpoint.eqx to start from")
+    p.add_argument("--refine-steps", type=int, default=None, metavar="N",
+                   help="gradient refinement steps after the grid search (default 12; 0 = none)")
+    p.set_defaults(func=cmd_calibrate)
+
+
 def add_parsers(sub, add_common) -> None:
     _train_parser(sub, add_common)
     _eval_parser(sub, add_common)
+    _calibrate_parser(sub, add_common)
+
+
+def cmd_calibrate(args) -> int:
+    from dslam.cli import load_cli_config
+    from dslam.learn import checkpoint as ckpt
+    from dslam.learn.calibrate import REFINE_STEPS, calibrate
+    if args.refine_steps is not None and args.refine_steps < 0:
+        print("dslam calibrate: error: --refine-steps must be >= 0", file=sys.stderr)
+        return 2
+    cfg = load_cli_config(args.config, args.overrides, args.data)
+    try:
+        calibrate(cfg, args.checkpoint, spec=args.data, out_dir=args.out,
+                  refine_steps=REFINE_STEPS if args.refine_steps is None else args.refine_steps,
+                  log=lambda m: print(m, flush=True))
+    except ckpt.CheckpointError as e:
+        print(f"dslam calibrate: error: {e}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _specs(values):

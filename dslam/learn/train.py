@@ -817,6 +817,14 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     enable_x64_if_needed(cfg)
     model, header, ck_cfg = eval_model(cfg, checkpoint_path)
     spec = spec or cfg.data.spec
+    cal_shift = float((header.get("calibration") or {}).get("odom_shift_s") or 0.0)
+    if cal_shift != 0.0:        # dslam calibrate's command time shift, a data-reading correction
+        import dataclasses
+        total = round((cfg.data.odom_shift_s + cal_shift) / 0.02) * 0.02
+        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_shift_s=total))
+        log(f"[eval] note: the checkpoint was calibrated by dslam calibrate on "
+            f"{header['calibration'].get('data')}: its recorded commands are read {cal_shift:+.2f} s later "
+            f"(data.odom_shift_s = {total:+.2f} s)")
     seq = load_spec(cfg, spec)
     # the filter variant is an evaluation choice, but the parameters were trained through one
     fc, fk = flat_keys(cfg), flat_keys(ck_cfg)
