@@ -42,7 +42,7 @@ def _safe(spec: str) -> str:
     return spec.replace("utias/MRCLAM_", "").replace("/", "_")
 
 
-def run_one(method: str, spec: str, work: Path, log) -> dict:
+def run_one(method: str, spec: str, work: Path, log, reuse: Path = None) -> dict:
     from dslam.config import load_config
     from dslam.io import write_json
     d = work / method / _safe(spec)
@@ -57,6 +57,14 @@ def run_one(method: str, spec: str, work: Path, log) -> dict:
         from dslam.learn.train import evaluate
         s = evaluate(load_config(LEARNED, ["output.plots=false"]), CKPT, spec=spec, out_dir=d / "eval",
                      log=lambda m: None)
+    elif reuse is not None and (reuse / f"{_safe(spec)}_ref.json").exists():
+        # the calibration check's unmodified case is this very run (same config, checkpoint and log)
+        r = json.loads((reuse / f"{_safe(spec)}_ref.json").read_text())
+        ev = json.loads((reuse / f"{_safe(spec)}_ref" / "eval" / "summary.json").read_text())
+        cal = json.loads((reuse / f"{_safe(spec)}_ref" / "calibration.json").read_text())
+        s = ev
+        extra = {"gain_multiplier": cal["gain_multiplier"], "odom_shift_s": r["odom_shift_s"],
+                 "calibrate_runtime_s": cal["runtime_s"], "from": str(reuse)}
     else:
         from dslam.learn.calibrate import calibrate
         from dslam.learn.train import evaluate
@@ -161,15 +169,19 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", nargs="*", default=list(ROBOTS))
     ap.add_argument("--out", default="results/utias_generalise.md")
     ap.add_argument("--summarise-only", action="store_true")
+    ap.add_argument("--reuse-check", default=None, metavar="DIR",
+                    help="the work folder of scripts/utias_calibrate_check.py: its unmodified ('ref') calibrations "
+                         "are the calibrated runs of those robots")
     args = ap.parse_args(argv)
     work = Path(args.work)
+    reuse = None if args.reuse_check is None else Path(args.reuse_check)
     if not args.summarise_only:
         from dslam.experiments.run import enable_x64_if_needed
         enable_x64_if_needed(None)
         for m in args.only.split(","):
             for spec in args.robots:
                 try:
-                    run_one(m, spec, work, log=lambda s: print(s, flush=True))
+                    run_one(m, spec, work, log=lambda s: print(s, flush=True), reuse=reuse)
                 except Exception as e:  # noqa: BLE001  (a failing run is reported, the others go on)
                     print(f"[generalise] {m} {spec}: FAILED: {type(e).__name__}: {e}", flush=True)
     out = Path(args.out)
