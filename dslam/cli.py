@@ -12,6 +12,8 @@ from typing import Optional, Sequence
 
 from dslam.config import ConfigError, load_config
 from dslam.data.stream import DataError
+from dslam.experiments.cpus import pin_cpus
+from dslam.experiments.run import run_config
 
 
 def add_common(p: argparse.ArgumentParser, config_positional: bool = True) -> None:
@@ -33,7 +35,6 @@ def load_cli_config(path: Optional[str], overrides: Sequence[str], data: Optiona
 
 
 def cmd_run(args) -> int:
-    from dslam.experiments.run import run_config
     cfg = load_cli_config(args.config, args.overrides, args.data)
     run_config(cfg, out_dir=args.out)
     return 0
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     if argv is None:            # the console script (not a call from Python): one XLA thread unless
-        from dslam.experiments.cpus import pin_cpus   # DSLAM_CPUS says otherwise (dslam.experiments.cpus)
+        # DSLAM_CPUS says otherwise (dslam.experiments.cpus)
         try:
             pin_cpus("1", slot=getattr(args, "process_id", None))
         except ValueError as e:

@@ -20,6 +20,8 @@ import pytest  # noqa: E402
 from dslam.cli import main  # noqa: E402
 from dslam.config import load_config  # noqa: E402
 from dslam.learn import checkpoint as ckpt  # noqa: E402
+from dslam.learn import loop as loop_mod  # noqa: E402  (monkeypatch a name where it is used)
+from dslam.learn import setup as setup_mod  # noqa: E402
 from dslam.learn import train as train_mod  # noqa: E402
 from dslam.learn.windows import WindowSet, epoch_plan, make_windows  # noqa: E402
 from helpers_sim import learn_config_text  # noqa: E402
@@ -107,7 +109,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(cfg, tmp_path, monkey
 
     setup = train_mod.prepare(cfg, log=lambda *a: None)
     calls["target"] = setup.steps_per_epoch + 2           # epoch 2, second window (index 1)
-    monkeypatch.setattr(train_mod, "gather", poisoned)
+    monkeypatch.setattr(setup_mod, "gather", poisoned)
     with pytest.raises(train_mod.TrainingError) as e:
         train_mod.train(cfg, out_dir=tmp_path, log=lambda *a: None)
     msg = str(e.value)
@@ -245,7 +247,7 @@ def test_freeze_association_turns_nn_decisions_into_known_ids(monkeypatch):
     from dslam.learn import losses as L
     from dslam.learn import train as train_mod
     from dslam.learn.windows import truth_arrays
-    monkeypatch.setattr(train_mod, "freeze_association", lambda c, s, log=None: frozen)   # checked above
+    monkeypatch.setattr(setup_mod, "freeze_association", lambda c, s, log=None: frozen)   # checked above
     setup = train_mod.prepare(load_config("configs/sim.yaml", ["sim.duration_s=15", "assoc.mode=nn",
                                                                "output.plots=false", "train.freeze_association=true",
                                                                "loss.landmark=1.0"]),
@@ -404,9 +406,9 @@ def test_parameter_average_is_validated_kept_and_resumed(cfg_path, full_run, tmp
         raws.append(res[0])
         return res
 
-    monkeypatch.setattr(train_mod, "train_step", recording)
+    monkeypatch.setattr(loop_mod, "train_step", recording)
     s = train_mod.train(cfg, out_dir=tmp_path / "ema", log=lambda *a: None)
-    monkeypatch.setattr(train_mod, "train_step", real)
+    monkeypatch.setattr(loop_mod, "train_step", real)
     # the raw parameters follow the run without the average
     _, plain, _ = ckpt.load_model(full_run[0] / "last.eqx")
     _, raw_last, _ = ckpt.load_model(tmp_path / "ema" / "last.eqx")
@@ -536,7 +538,7 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
 
     def no_freezing(*a, **k):
         raise AssertionError("freeze_association called")
-    monkeypatch.setattr(train_mod, "freeze_association", no_freezing)
+    monkeypatch.setattr(setup_mod, "freeze_association", no_freezing)
     with pytest.raises(AssertionError, match="freeze_association called"):
         train_mod.prepare(load_config(frozen / "config.yaml"), log=lambda m: None)
     assert not nv.rescore_config(frozen).train.freeze_association

@@ -33,7 +33,7 @@ STALL_S = 25.0
 # A child `dslam train` whose N-th validation run sleeps (once: a marker file records it).
 HANGING_CHILD = textwrap.dedent("""
     import os, sys, time
-    import dslam.learn.train as t
+    import dslam.learn.loop as t
     marker, nth = sys.argv[1], int(sys.argv[2])
     real, calls = t.validate, [0]
     def validate(*a, **k):

@@ -44,6 +44,9 @@ from typing import Any
 
 import yaml
 
+from dslam.errors import ConfigError
+from dslam.io import write_text
+
 from .schema import Config
 
 __all__ = [
@@ -64,8 +67,7 @@ BASE_KEYS = ("base", "defaults")
 """Top-level keys of a YAML file naming the file(s) it inherits from."""
 
 
-class ConfigError(ValueError):
-    """Invalid configuration: unknown key, wrong type, out-of-range value, bad file."""
+# ConfigError lives in dslam.errors (the lowest layer: the models raise it too); importable from here.
 
 
 # --------------------------------------------------------------------------- YAML
@@ -611,5 +613,4 @@ def dump_config(cfg: Any, path: str | os.PathLike) -> None:
     text = (f"# dslam config, config_hash: {config_hash(cfg)}\n"
             + yaml.dump(config_to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
                       allow_unicode=True, width=1000))
-    from dslam.io import write_text
     write_text(path, text)

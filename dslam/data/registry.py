@@ -20,7 +20,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from dslam.config.schema import DataConfig
+from dslam.data.carpark import load_carpark
 from dslam.data.stream import DataError, GroundTruth, Sequence
+from dslam.data.utias import load_utias, parse_spec
+from dslam.data.victoria_park import load_aa3, load_g2o
 
 #: The accepted spec forms and what they load.
 KNOWN_SPECS = {
@@ -87,7 +90,6 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         seq = sim_fn()
         return truncate_sequence(seq, cfg.max_time_s) if cfg.max_time_s is not None else seq
     if s == "carpark":
-        from dslam.data.carpark import load_carpark
         return load_carpark(max_time_s=cfg.max_time_s, initial_heading_deg=cfg.initial_heading_deg,
                             heading_from_gps_s=cfg.heading_from_gps_s,
                             heading_method=cfg.heading_method, pole_radius_m=cfg.pole_radius_m,
@@ -95,13 +97,10 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
                             **({} if sensor_cfg is None else {"range_min": sensor_cfg.range_min_m,
                                                               "range_max": sensor_cfg.range_max_m}))
     if s in ("victoria_park/full", "victoria_park/noassoc"):
-        from dslam.data.victoria_park import load_g2o
         return load_g2o(s.split("/")[1], max_time_s=cfg.max_time_s)
     if s == "victoria_park/aa3":
-        from dslam.data.victoria_park import load_aa3
         return load_aa3(max_time_s=cfg.max_time_s)
     if s.startswith("utias/") or s == "utias":
-        from dslam.data.utias import load_utias, parse_spec
         parse_spec(s)
         return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s,
                           camera_time_offset_s=cfg.camera_time_offset_s)

@@ -17,6 +17,8 @@ from typing import NamedTuple, Optional, Sequence as Seq
 
 import numpy as np
 
+from dslam.errors import DataError  # noqa: F401  (re-exported: dslam.data.stream.DataError)
+
 #: Value written into padded observation slots: finite and harmless (range 1 m, bearing 0).
 PAD_RANGE = 1.0
 
@@ -102,8 +104,7 @@ class Sequence:
     meta: dict = dataclasses.field(default_factory=dict)
 
 
-class DataError(ValueError):
-    """A dataset that cannot be used; the message names dataset, file, field and row."""
+# DataError lives in dslam.errors (the lowest layer); importable from here.
 
 
 def merge_events(

@@ -38,6 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from dslam.filter.model import SlamModel
 from dslam.filter.scan import run_filter
 from dslam.filter.state import FilterResult, SlamState, StepOutputs
+from dslam.pipeline.execute import prepare_stream
 
 #: Config keys whose values only change the SlamModel's array leaves (batchable).
 NUMERIC_KEYS = frozenset({
@@ -163,11 +164,8 @@ class BatchOutputs:
 
 def device_stream(steps, dtype, use_stream_cov: bool = True):
     """NumPy :class:`Steps` -> what ``run_filter`` scans, exactly as ``dslam run`` prepares it
-    (``dslam.experiments.run.prepare_stream``: grouped layout; flat where that is missing)."""
-    from dslam.experiments import run
-    if hasattr(run, "prepare_stream"):
-        return run.prepare_stream(steps, dtype, use_stream_cov, grouped=True)
-    return run.to_jax_steps(steps, dtype, use_stream_cov)
+    (:func:`dslam.pipeline.execute.prepare_stream`, grouped layout)."""
+    return prepare_stream(steps, dtype, use_stream_cov, grouped=True)
 
 
 def batch_mesh(devices=None) -> Mesh:

@@ -14,6 +14,9 @@ import numpy as np
 
 from dslam import metrics
 from dslam.config import load_config
+from dslam.pipeline.execute import execute
+from dslam.pipeline.load import load_data
+from dslam.pipeline.summary import final_map
 
 
 def simulated_maps(seeds: Optional[Sequence[int]] = None, n_seeds: int = 10,
@@ -23,7 +26,6 @@ def simulated_maps(seeds: Optional[Sequence[int]] = None, n_seeds: int = 10,
     The seed fixes the simulator's noise and its systematic errors (steering bias
     uniform in +-2 deg, speed scale error uniform in +-3 %).
     """
-    from dslam.experiments.run import execute, final_map, load_data
     seeds = list(range(n_seeds)) if seeds is None else list(seeds)
     pairs = []
     for s in seeds:

@@ -6,12 +6,17 @@ See :mod:`dslam.experiments.sweep` for the sweep file format and ``docs/sweeps.m
 
 from __future__ import annotations
 
+import argparse
 import sys
+from pathlib import Path
+
+from dslam.experiments.batch import xla_cpu_tuning
+from dslam.experiments.cpus import allowed_cpus
+from dslam.experiments.sweep import (SweepError, default_out_dir, expand, group_points, load_sweep, read_points_csv,
+                                     run_sweep)
 
 
 def cmd_sweep(args) -> int:
-    from dslam.experiments.batch import xla_cpu_tuning
-    from dslam.experiments.sweep import SweepError, expand, group_points, load_sweep, run_sweep
     spec = load_sweep(args.sweep, args.overrides, args.data)
     if args.dry_run:
         points = expand(spec)
@@ -42,9 +47,6 @@ def cmd_sweep(args) -> int:
         print(f"dslam sweep: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        from pathlib import Path
-
-        from dslam.experiments.sweep import default_out_dir, read_points_csv
         out = Path(args.out) if args.out else default_out_dir(spec)
         done = len(read_points_csv(out / "points.csv")[1])
         print(f"\ndslam sweep: interrupted; {done} point(s) are in {out / 'points.csv'} "
@@ -69,13 +71,11 @@ def _workers(value):
     if value is None:
         return None
     if str(value).strip().lower() == "all":
-        from dslam.experiments.cpus import allowed_cpus
         return max(1, len(allowed_cpus()))
     return int(value)
 
 
 def _workers_arg(text: str):
-    import argparse
     if text.strip().lower() == "all":
         return "all"
     try:

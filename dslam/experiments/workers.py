@@ -25,6 +25,7 @@ import signal
 import traceback
 from typing import Callable, Iterator, Optional, Sequence
 
+from dslam.experiments.batch import xla_cpu_tuning
 from dslam.experiments.cpus import allowed_cpus
 
 
@@ -39,7 +40,6 @@ def _worker_main(wid: int, cpu: Optional[int], inbox, outbox) -> None:
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cpu})          # before JAX starts: one CPU, one XLA thread
     os.environ["DSLAM_CPUS"] = "all"            # already pinned: nothing below narrows it again
-    from dslam.experiments.batch import xla_cpu_tuning
     xla_cpu_tuning()
     while True:
         item = inbox.get()

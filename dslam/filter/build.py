@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from dslam.config import ConfigError
 from dslam.filter.model import AssocSettings, SlamModel, make_gates
 from dslam.models.measurement import make_measurement
 from dslam.models.motion import make_motion
@@ -17,14 +18,12 @@ def dtype_of(cfg):
 def gates_from_config(cfg):
     a = cfg.assoc
     if a.new_gate < a.gate:
-        from dslam.config import ConfigError
         raise ConfigError(f"assoc.new_gate = {a.new_gate}: must be >= assoc.gate ({a.gate})")
     return make_gates(a.gate, a.new_gate, a.outlier_gate, dtype_of(cfg))
 
 
 def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
-    from dslam.config import ConfigError
     f = cfg.filter
     if f.fej and f.iterations > 1 and f.iterate_when is None:
         raise ConfigError(f"filter.iterations = {f.iterations} with filter.fej = true: the iterated EKF "

@@ -21,6 +21,8 @@ from typing import Optional
 import equinox as eqx
 import numpy as np
 
+from dslam import device
+
 
 class GroupedSteps(eqx.Module):
     """Attributes (G groups of K sub-steps, M observations, T original steps):
@@ -170,14 +172,8 @@ def flat_groups(steps) -> GroupedSteps:
 
 
 def to_device(groups: GroupedSteps, dtype) -> GroupedSteps:
-    """NumPy groups -> JAX arrays (floats in ``dtype``)."""
-    import jax.numpy as jnp
-    f = lambda a: None if a is None else jnp.asarray(a, dtype)  # noqa: E731
-    return GroupedSteps(dt=f(groups.dt), u=f(groups.u), u_cov=f(groups.u_cov), valid=jnp.asarray(groups.valid),
-                        z=f(groups.z), z_mask=jnp.asarray(groups.z_mask), z_id=jnp.asarray(groups.z_id, jnp.int32),
-                        z_cov=f(groups.z_cov), sub_index=jnp.asarray(groups.sub_index, jnp.int32),
-                        last_step=jnp.asarray(groups.last_step, jnp.int32),
-                        obs_col=jnp.asarray(groups.obs_col, jnp.int32), max_obs=groups.max_obs)
+    """NumPy groups -> JAX arrays (floats in ``dtype``): :func:`dslam.device.to_device`."""
+    return device.to_device(groups, dtype)
 
 
 def pad_groups(groups: GroupedSteps, num_groups: int) -> GroupedSteps:

@@ -29,7 +29,10 @@ import yaml
 
 from dslam.config import config_from_dict, config_to_dict
 from dslam.config.loader import parse_yaml_value
+from dslam.filter.build import build_model, dtype_of
 from dslam.io import atomic_write_bytes
+from dslam.learn.correction import make_correction
+from dslam.learn.optim import make_optimizer, trainable_spec
 
 MAGIC = b"DSLAMCKPT1\n"
 FORMAT_VERSION = 1
@@ -102,8 +105,6 @@ def load(path, model_like, opt_like: Any = None, key_like: Any = None):
 
 def rebuild_model(header: dict, cfg_override=None):
     """The model skeleton described by a checkpoint header (config + correction scales)."""
-    from dslam.filter.build import build_model, dtype_of
-    from dslam.learn.correction import make_correction
     cfg = config_from_text(header["config_yaml"])
     dtype = dtype_of(cfg)
     key = jax.random.PRNGKey(0)
@@ -133,7 +134,15 @@ def load_model(path, cfg: Optional[Any] = None):
 
 def _load_model_only(path, header, like):
     """Read a checkpoint with an optimiser state, rebuilding that skeleton too."""
-    from dslam.learn.train import optimiser_skeleton
     opt_like = optimiser_skeleton(header, like)
     key_like = jax.random.PRNGKey(0) if header["has_key"] else None
     return load(path, like, opt_like, key_like)
+
+
+def optimiser_skeleton(header: dict, model_like):
+    """An optimiser state skeleton for a checkpoint (structure only): the optimiser's state, or
+    ``(its state, the parameter average)`` with ``train.ema_decay`` (see :func:`dslam.learn.optim.ema_update`)."""
+    cfg = config_from_text(header["config_yaml"])
+    trainable, _ = eqx.partition(model_like, trainable_spec(model_like, cfg.net.learn_noise, cfg.train.freeze))
+    opt = make_optimizer(cfg.train.clip_norm).init(trainable)
+    return (opt, trainable) if cfg.train.ema_decay > 0 else opt

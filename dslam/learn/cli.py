@@ -20,7 +20,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
+
+from dslam.cli import load_cli_config
+from dslam.config import apply_overrides, config_from_dict, config_to_dict
+from dslam.learn import checkpoint as ckpt
+from dslam.learn.checkpoint import LAST, CheckpointError
+from dslam.learn.evaluation import evaluate
+from dslam.learn.loop import TrainingError, train
+from dslam.learn.watchdog import Heartbeat, Watchdog, exit_on_stall, supervise
 
 
 def _train_parser(sub, add_common):
@@ -68,9 +77,6 @@ def _specs(values):
 
 
 def cmd_train(args) -> int:
-    from dslam.cli import load_cli_config
-    from dslam.learn.checkpoint import CheckpointError
-    from dslam.learn.train import TrainingError, train
     ov = list(args.overrides)
     specs = _specs(args.data)
     if specs:
@@ -81,7 +87,6 @@ def cmd_train(args) -> int:
         return 2
     if args.restarts > 0:
         return _supervised(args, cfg)
-    from dslam.learn.watchdog import Heartbeat, Watchdog, exit_on_stall
     out = _run_dir(args, cfg)
     hb = Heartbeat(args.heartbeat)
     hint = f"Continue with: dslam train {args.config} --resume --out {out} (and the same --set / --data)."
@@ -120,9 +125,6 @@ def _child_argv(args, resume: bool, heartbeat: str) -> list:
 
 
 def _supervised(args, cfg) -> int:
-    import tempfile
-    from dslam.learn.checkpoint import LAST
-    from dslam.learn.watchdog import supervise
     if args.stall_timeout <= 0:
         print("dslam train: error: --restarts needs a --stall-timeout > 0", file=sys.stderr)
         return 2
@@ -134,12 +136,8 @@ def _supervised(args, cfg) -> int:
 
 
 def cmd_eval(args) -> int:
-    from dslam.cli import load_cli_config
-    from dslam.learn import checkpoint as ckpt
-    from dslam.learn.train import evaluate
     if args.config is None:
         header, _ = ckpt.read_header(args.checkpoint)
-        from dslam.config import apply_overrides, config_from_dict, config_to_dict
         base = config_to_dict(ckpt.config_from_text(header["config_yaml"], args.checkpoint))
         ov = list(args.overrides) + ([f"data.spec={args.data}"] if args.data else [])
         cfg = config_from_dict(apply_overrides(base, ov), args.checkpoint)

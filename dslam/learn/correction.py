@@ -64,6 +64,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dslam.models.motion import make_motion
+
 CONTROL_NAMES = {"ackermann": ("speed", "steer"), "unicycle": ("v", "omega"), "se2": ("dx", "dy", "dtheta")}
 CONTROL_UNITS = {"ackermann": ("m/s", "deg"), "unicycle": ("m/s", "deg/s"), "se2": ("m", "m", "deg")}
 
@@ -272,7 +274,6 @@ def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Corre
     net = cfg.net
     if not any_part(net):
         return None
-    from dslam.models.motion import make_motion
     motion = make_motion(cfg.motion)
     U = motion.control_dim
     sc = dict(output_scales(scales), **scales)

@@ -34,7 +34,8 @@ validation stopping (``max_fail = 6``); with 15 points the thesis's published ou
 map to within ~4 mm) are consistent with fitting all 15, which is what is done here.
 
 All functions are pure; randomness comes only from explicit PRNG keys.  The public entry
-points switch on ``jax_enable_x64`` (float64) when called (not at import).
+points run in float64 (``import dslam`` switches ``jax_enable_x64`` on; they ask for it again when
+called, with :func:`dslam.device.enable_x64`).
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
+
+from dslam.device import enable_x64
 
 __all__ = [
     "MapMinMax",
@@ -72,7 +75,7 @@ _ACTIVE_RANGE = {"tansig": (-2.0, 2.0), "logsig": (-4.0, 4.0)}
 
 def _ensure_x64() -> None:
     if not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
+        enable_x64()
 
 
 def _f64(a) -> jax.Array:

@@ -19,9 +19,11 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Optional
 
+import jax
 import numpy as np
 
 from dslam.data.stream import PAD_RANGE, Sequence, Steps, pad_steps
+from dslam.filter.groups import choose_group_len, choose_group_obs, group_steps, pad_groups
 from dslam.learn.losses import Truth
 
 
@@ -188,8 +190,6 @@ def make_windows(seqs, window: int, length: int, stops, reference: list,
 def group_windows(ws: WindowSet, group_len: Optional[int] = None) -> WindowSet:
     """The same windows with their steps regrouped by :func:`dslam.filter.groups.group_steps`
     (one group length ``K`` for all, every window padded to the same number of groups)."""
-    import jax
-    from dslam.filter.groups import choose_group_len, choose_group_obs, group_steps, pad_groups
     n = ws.steps.dt.shape[0]
     flat = [Steps(*[None if a is None else a[i] for a in ws.steps]) for i in range(n)]
     all_mask = np.concatenate([f.z_mask for f in flat[:-1]] or [flat[0].z_mask])

@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from dslam.config import ConfigError
+from dslam.errors import ConfigError
 
 STD_FLOOR = 1e-12
 

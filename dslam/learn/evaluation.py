@@ -1,0 +1,102 @@
+"""Evaluation of a trained model: the model a checkpoint and a config make, and ``dslam eval``."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Callable, Optional
+
+import equinox as eqx
+import jax
+
+from dslam.config import flat_keys
+from dslam.filter.build import build_model, dtype_of
+from dslam.learn import checkpoint as ckpt
+from dslam.learn.correction import learned_values
+from dslam.pipeline.execute import enable_x64_if_needed, execute
+from dslam.pipeline.load import load_data
+from dslam.pipeline.outputs import write_outputs
+from dslam.pipeline.summary import format_summary, summarize
+
+
+#: Filter and association settings that change the filter a model was trained through (not its structure:
+#: ``dslam eval`` may run another, and says so).
+FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new")
+
+
+#: How the data are read (not the model): ``dslam eval`` runs the config's, and says so when the
+#: checkpoint was trained on data read otherwise.
+DATA_READING = ("data.laser_time_offset_s", "data.camera_time_offset_s", "data.drop_repeats_s")
+
+
+#: Keys that define the learned structure: eval refuses a config that disagrees.
+STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
+              "net.clip_inputs", "net.range_bearing", "net.width", "net.depth", "motion.model")
+
+
+def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"):
+    """(trained SlamModel for ``eval_cfg``, checkpoint header, checkpoint config).
+
+    The learned parts come from the checkpoint (the correction; the noise parameters if
+    the checkpoint's ``net.learn_noise``, else the eval config's); gates, capacity,
+    geometry and association mode from ``eval_cfg``. Raises
+    :class:`~dslam.learn.checkpoint.CheckpointError` if the two configs disagree in
+    a structural key (:data:`STRUCTURAL`); the message calls ``eval_cfg`` ``against``.
+    Switches on JAX's x64 mode first, so that a float64 config gets float64 parameters
+    whoever calls it (without it they were read and built as float32, silently).
+    """
+    enable_x64_if_needed(eval_cfg)
+    header, trained, ck_cfg = ckpt.load_model(checkpoint_path)
+    diff = [k for k in STRUCTURAL if flat_keys(ck_cfg)[k] != flat_keys(eval_cfg)[k]]
+    if diff:
+        fa, fb = flat_keys(ck_cfg), flat_keys(eval_cfg)
+        detail = "; ".join(f"{k}: checkpoint {fa[k]!r} vs config {fb[k]!r}" for k in diff)
+        raise ckpt.CheckpointError(f"{checkpoint_path}: the checkpoint's model structure disagrees with "
+                                   f"{against}: {detail}")
+    dtype = dtype_of(eval_cfg)
+    base = build_model(eval_cfg, correction=None).astype(dtype)
+    cast = lambda t: jax.tree_util.tree_map(  # noqa: E731
+        lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, t)
+    # learned noise from the checkpoint; if the noise was not trained, the eval config's
+    model = eqx.tree_at(lambda m: m.noise, base, cast(trained.noise)) if ck_cfg.net.learn_noise else base
+    corr = None if trained.correction is None else cast(trained.correction)
+    model = eqx.tree_at(lambda m: m.correction, model, corr, is_leaf=lambda x: x is None)
+    return model, header, ck_cfg
+
+
+def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log: Callable = print) -> dict:
+    """Run the trained filter on a dataset; writes summary.json (+ "learned"),
+    trajectory.npz, config.yaml and map.png like ``dslam run``."""
+    enable_x64_if_needed(cfg)
+    model, header, ck_cfg = eval_model(cfg, checkpoint_path)
+    spec = spec or cfg.data.spec
+    seq = load_data(cfg, spec)
+    # the filter variant is an evaluation choice, but the parameters were trained through one
+    fc, fk = flat_keys(cfg), flat_keys(ck_cfg)
+    for k in FILTER_VARIANT:
+        if fk[k] != fc[k]:
+            log(f"[eval] note: the checkpoint was trained with {k}={fk[k]}; this evaluation runs {k}={fc[k]}")
+    for k in DATA_READING:
+        if fk[k] != fc[k]:
+            log(f"[eval] note: the checkpoint was trained on data read with {k}={fk[k]}; this evaluation reads "
+                f"them with {k}={fc[k]}")
+    ignored = [k for k in fc if k.startswith("noise.") and fc[k] != fk[k]] if ck_cfg.net.learn_noise else []
+    if ignored:
+        log(f"[eval] note: the checkpoint learned its noise (net.learn_noise), so this config's "
+            f"{', '.join(ignored)} {'is' if len(ignored) == 1 else 'are'} not used (the learned values run: "
+            f"summary.json 'learned' -> 'noise')")
+    log(f"[eval] {checkpoint_path} (epoch {header['epoch']}) on {seq.name}: {seq.steps.num_steps} steps ...")
+    result, runtime_s, compile_s = execute(cfg, seq, model=model)
+    summary = summarize(seq, result, runtime_s, compile_s)
+    summary["learned"] = learned_values(model)
+    summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
+                             "best_val": header["best_val"], "train_data": header.get("train_data"),
+                             "trained_filter": {k: fk[k] for k in FILTER_VARIANT}}
+    if out_dir is None:
+        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
+        out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
+    write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots,
+                  title=f"{cfg.name} (trained) on {seq.name}")
+    log(format_summary(summary))
+    log(f"[eval] wrote {out_dir}/ (summary.json, trajectory.npz, config.yaml{', map.png' if cfg.output.plots else ''})")
+    return summary

@@ -1,0 +1,87 @@
+"""Compile and run the filter of a config on a sequence (the NumPy stream put on the device)."""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dslam.data.stream import Sequence, Steps, validate_steps
+from dslam.device import enable_x64, to_device
+from dslam.filter.build import build_model, dtype_of
+from dslam.filter.groups import group_steps
+from dslam.filter.scan import run_filter
+from dslam.filter.state import FilterResult
+
+
+def enable_x64_if_needed(cfg) -> None:
+    """float64 runs need JAX's x64 mode: ``import dslam`` switches it on
+    (:func:`dslam.device.enable_x64`); this asks for it again, for a caller that switched it off."""
+    enable_x64()
+
+
+def prepare_stream(steps: Steps, dtype, use_stream_cov: bool = True, grouped: bool = True):
+    """NumPy steps -> what ``run_filter`` scans: grouped (fast, identical results) or flat, on device."""
+    if not use_stream_cov:
+        steps = steps._replace(u_cov=None, z_cov=None)
+    if not grouped:
+        return to_jax_steps(steps, dtype)
+    return to_device(group_steps(steps), dtype)
+
+
+def to_jax_steps(steps: Steps, dtype, use_stream_cov: bool = True) -> Steps:
+    """NumPy steps -> JAX arrays (floats in ``dtype``); drops stream covariances if not used."""
+    if not use_stream_cov:
+        steps = steps._replace(u_cov=None, z_cov=None)
+    return to_device(steps, dtype)
+
+
+def compile_filter(model, steps: Steps, pose0, **kwargs):
+    """Ahead-of-time compile ``run_filter`` for these shapes.
+
+    Returns (fn(model, steps, pose0) -> FilterResult, compile_seconds).
+    """
+    params, static = eqx.partition(model, eqx.is_array)
+    jitted = jax.jit(lambda p, s, p0: run_filter(eqx.combine(p, static), s, p0, **kwargs))
+    t0 = time.perf_counter()
+    compiled = jitted.lower(params, steps, pose0).compile()
+    compile_s = time.perf_counter() - t0
+
+    def fn(m, s, p0):
+        return compiled(eqx.filter(m, eqx.is_array), s, p0)
+
+    return fn, compile_s
+
+
+def check_finite(result: FilterResult, steps: Steps, where: str) -> None:
+    """Raise naming the first step whose pose or covariance is not finite."""
+    pose = np.asarray(result.out.pose)
+    cov = np.asarray(result.out.pose_cov).reshape(pose.shape[0], -1)
+    bad = ~(np.isfinite(pose).all(1) & np.isfinite(cov).all(1))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise FloatingPointError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s)")
+
+
+def execute(cfg, seq: Sequence, model=None, state0=None):
+    """Compile and run the filter of ``cfg`` (or ``model``) on ``seq``.
+
+    Returns (result, runtime_s, compile_s) with NumPy-convertible JAX outputs.
+    """
+    enable_x64_if_needed(cfg)
+    validate_steps(seq.steps, where=f"dataset '{seq.name}'")
+    dtype = dtype_of(cfg)
+    if model is None:
+        model = build_model(cfg)
+    model = model.astype(dtype)
+    steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov)
+    pose0 = jnp.asarray(seq.pose0, dtype)
+    fn, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
+    t0 = time.perf_counter()
+    result = jax.block_until_ready(fn(model, steps, pose0))
+    runtime_s = time.perf_counter() - t0
+    check_finite(result, seq.steps, f"dataset '{seq.name}' ({cfg.filter.dtype})")
+    return result, runtime_s, compile_s
