@@ -353,6 +353,20 @@ def match_landmarks(est, true, radius: float = 1.0) -> dict:
     return out
 
 
+#: The fewest matched landmarks an aligned landmark metric is computed from (a rigid SE(2)
+#: alignment has 3 degrees of freedom: it fits two points almost exactly).
+MIN_ALIGNED_MATCHES = 3
+
+
+def aligned_match_ok(matched: int, n_true: int, n_est: int) -> bool:
+    """Whether a match of ``matched`` pairs between ``n_est`` estimated and ``n_true`` true
+    landmarks supports an aligned landmark metric: at least :data:`MIN_ALIGNED_MATCHES` pairs and
+    at least half of the smaller of the two maps matched. Otherwise the alignment fits the few
+    matched points to themselves (2 of 15 matched, 13 spurious gave 0.003 m) and the metric is
+    undefined (None)."""
+    return matched >= MIN_ALIGNED_MATCHES and 2 * matched >= min(int(n_true), int(n_est))
+
+
 def landmark_report(
     est,
     truth_landmarks,
@@ -384,7 +398,8 @@ def landmark_report(
         dict with ``landmark_rmse_m``, ``landmark_mean_m``, ``landmark_max_m``
         (matched pairs, None without matches), ``landmark_aligned_rmse_m`` (RMSE
         of the same pairs after the best rigid SE(2) alignment of the matched
-        estimated landmarks onto their true positions; no re-matching),
+        estimated landmarks onto their true positions; no re-matching; None where the match is
+        degenerate, see :func:`aligned_match_ok`),
         ``landmarks_true`` (L), ``landmarks_estimated`` (finite rows of est),
         ``landmarks_matched``, ``landmarks_missed``, ``landmarks_spurious``.
     """
@@ -404,7 +419,7 @@ def landmark_report(
     finite = np.all(np.isfinite(est), axis=1)
     m = match_landmarks(est, true, radius)
     aligned = None
-    if m["matched"]:
+    if m["matched"] and aligned_match_ok(m["matched"], true.shape[0], int(finite.sum())):
         a = np.array([p[0] for p in m["pairs"]])
         b = np.array([p[1] for p in m["pairs"]])
         aligned = ate(est[a], true[b], align=True)["rmse"]

@@ -309,11 +309,28 @@ def test_landmark_report_by_hand():
 def test_landmark_aligned_rmse_by_hand():
     # est is the true pair rotated a little and stretched: after the best rigid
     # alignment each point is off by (sqrt(1.01) - 1) along the line.
-    true = np.array([[0.0, 0.0], [2.0, 0.0]])
-    est = np.array([[0.0, 0.1], [2.0, -0.1]])
+    # A third pair, exact and at the centroid of the first two, leaves the best alignment unchanged.
+    true = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 0.0]])
+    est = np.array([[0.0, 0.1], [2.0, -0.1], [1.0, 0.0]])
     rep = M.landmark_report(est, true, radius=1.0)
-    assert rep["landmark_rmse_m"] == pytest.approx(0.1, abs=1e-12)
-    assert rep["landmark_aligned_rmse_m"] == pytest.approx(math.sqrt(1.01) - 1.0, abs=1e-12)
+    assert rep["landmark_rmse_m"] == pytest.approx(math.sqrt(0.02 / 3), abs=1e-12)
+    assert rep["landmark_aligned_rmse_m"] == pytest.approx((math.sqrt(1.01) - 1.0) * math.sqrt(2 / 3), abs=1e-12)
+
+
+def test_landmark_aligned_rmse_undefined_for_a_degenerate_match():
+    # Two matched pairs: an SE(2) alignment fits them almost exactly, so no aligned metric;
+    # three pairs but fewer than half of the smaller map matched: none either.
+    rep = M.landmark_report(np.array([[0.0, 0.1], [2.0, -0.1]]), np.array([[0.0, 0.0], [2.0, 0.0]]))
+    assert rep["landmarks_matched"] == 2 and rep["landmark_rmse_m"] == pytest.approx(0.1)
+    assert rep["landmark_aligned_rmse_m"] is None
+    true = np.array([[10.0 * i, 0.0] for i in range(8)])
+    est = np.vstack([true[:3] + 0.1, true[3:] + 50.0])   # 3 of 8 matched, 5 spurious
+    rep = M.landmark_report(est, true)
+    assert rep["landmarks_matched"] == 3 and rep["landmarks_spurious"] == 5
+    assert rep["landmark_aligned_rmse_m"] is None
+    rep = M.landmark_report(np.vstack([true[:4] + 0.1, true[4:] + 50.0]), true)   # 4 of 8
+    assert rep["landmark_aligned_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    assert not M.aligned_match_ok(2, 15, 15) and M.aligned_match_ok(8, 15, 15) and not M.aligned_match_ok(7, 15, 15)
 
 
 def test_landmark_report_trajectory_alignment_and_none():

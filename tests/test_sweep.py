@@ -277,6 +277,26 @@ def test_best_points_skips_missing_and_honours_direction(tmp_path):
     assert m["values"] == {"noise.range_std_m": 0.1} and m["value"] == pytest.approx(1.1)
 
 
+def test_best_points_skips_an_aligned_metric_of_a_degenerate_match(tmp_path):
+    # 2 of 15 landmarks matched (13 spurious): aligning two points fits them, the 0.003 m is no
+    # result; a points.csv written before the metric itself refused such a match is screened too.
+    spec = sw.load_sweep(write_sweep(tmp_path, """
+        metrics: [landmark_aligned_rmse_m, landmark_rmse_m]
+        params:
+          noise.range_std_m: [0.1, 0.2, 0.4]
+    """))
+    row = {"group": "", "status": "ok", "landmarks_true": "15", "landmarks_estimated": "15"}
+    rows = [dict(row, point="0", **{"noise.range_std_m": "0.1", "landmark_aligned_rmse_m": "0.003",
+                                    "landmark_rmse_m": "0.2", "landmarks_matched": "2"}),
+            dict(row, point="1", **{"noise.range_std_m": "0.2", "landmark_aligned_rmse_m": "0.05",
+                                    "landmark_rmse_m": "0.3", "landmarks_matched": "15"}),
+            dict(row, point="2", **{"noise.range_std_m": "0.4", "landmark_aligned_rmse_m": "",
+                                    "landmark_rmse_m": "0.4", "landmarks_matched": "1"})]
+    best = sw.best_points(spec, rows)["metrics"]
+    assert best["landmark_aligned_rmse_m"]["point"] == 1 and best["landmark_aligned_rmse_m"]["undefined"] == 2
+    assert best["landmark_rmse_m"]["point"] == 0 and "undefined" not in best["landmark_rmse_m"]
+
+
 def test_points_csv_columns_and_atomic_rewrite(tmp_path):
     spec = sw.load_sweep(write_sweep(tmp_path, "params:\n  noise.control_std[1]: [1.0]\n"))
     rows = [{"point": "1", "group": "", "status": "ok", "config_hash": "h", "noise.control_std[1]": "2.0",

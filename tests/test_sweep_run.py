@@ -217,6 +217,25 @@ def test_a_nonfinite_point_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypat
     assert res.best["metrics"]["landmark_rmse_m"]["evaluated"] == 3
 
 
+def test_a_point_whose_covariance_is_not_positive_definite_is_diverged_and_never_ranked(tmp_path):
+    # noise.bearing_std_deg=1e-12: every number stays finite, but the update loses positive
+    # definiteness to rounding (NIS of -1e22): the point is 'diverged', its metrics empty.
+    spec = sw.load_sweep(write_sweep(tmp_path, """
+        name: pd
+        set: [sim.duration_s=10]
+        points_per_chunk: 2
+        params:
+          noise.bearing_std_deg: [1.0e-12, 1.0]
+        metrics: [landmark_rmse_m, ate_rmse_m]
+    """))
+    res = sw.run_sweep(spec, out_dir=tmp_path / "pd", progress=False, plots=False)
+    assert res.rows[0]["status"].startswith("diverged: ") and "not positive definite" in res.rows[0]["status"]
+    assert res.rows[0].get("ate_rmse_m", "") == "" and res.rows[0].get("nis_mean", "") == ""
+    assert res.rows[1]["status"] == "ok"
+    for m in ("landmark_rmse_m", "ate_rmse_m"):
+        assert res.best["metrics"][m]["point"] == 1 and res.best["metrics"][m]["not_ok"] == 1
+
+
 # --------------------------------------------------------------------------- sharding
 
 

@@ -108,7 +108,9 @@ def check_finite(result: FilterResult, steps: Steps, where: str) -> None:
     bad = ~(np.isfinite(pose).all(1) & np.isfinite(cov).all(1))
     if bad.any():
         k = int(np.argmax(bad))
-        raise FloatingPointError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s)")
+        from dslam.experiments.health import FIX_HINT, DivergedError
+        raise DivergedError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s). "
+                            f"Fix: {FIX_HINT}")
 
 
 def final_map(result: FilterResult):
@@ -191,6 +193,8 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     result = jax.block_until_ready(fn(model, steps, pose0))
     runtime_s = time.perf_counter() - t0
     check_finite(result, seq.steps, f"dataset '{seq.name}' ({cfg.filter.dtype})")
+    from dslam.experiments.health import check_covariance      # finite is not enough: positive definite
+    check_covariance(result, seq.steps.t, f"dataset '{seq.name}' ({cfg.filter.dtype})", dtype)
     return result, runtime_s, compile_s
 
 

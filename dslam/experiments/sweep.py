@@ -607,14 +607,34 @@ def _float(cell) -> Optional[float]:
     return x if math.isfinite(x) else None
 
 
+def _defined(metric: str, row: dict) -> bool:
+    """False where ``row``'s value of ``metric`` comes from a degenerate landmark match (an aligned
+    landmark metric of too few matched landmarks, :func:`dslam.metrics.aligned_match_ok`), also in a
+    points.csv written before that rule: such a value is undefined and never ranked."""
+    from dslam.metrics import aligned_match_ok
+    if "landmark_aligned" not in metric:
+        return True
+    prefix = metric[:metric.index("landmark_aligned")]          # "" or "reference_"
+    cells = [_float(row.get(prefix + k)) for k in ("landmarks_matched", "landmarks_true", "landmarks_estimated")]
+    if any(c is None for c in cells):
+        return True                                             # counts not recorded: the metric decided
+    return aligned_match_ok(*(int(c) for c in cells))
+
+
 def best_points(spec: SweepSpec, rows: Sequence[dict]) -> dict:
     """best.json content: per ranked metric the best point (rows with no value skipped);
     with several seeds also the best parameter combination by the mean over seeds."""
     out: dict = {"sweep": spec.name, "points": len(rows), "metrics": {}}
     keys = spec.keys
     for m in spec.metrics:
-        scored = [(v, r) for r in rows if r.get("status", "ok") == "ok" and (v := _float(r.get(m.name))) is not None]
+        ok_rows = [r for r in rows if r.get("status", "ok") == "ok"]
+        scored = [(v, r) for r in ok_rows if (v := _float(r.get(m.name))) is not None and _defined(m.name, r)]
         entry: dict = {"direction": "max" if m.maximize else "min", "evaluated": len(scored)}
+        if len(scored) < len(ok_rows):
+            entry["undefined"] = len(ok_rows) - len(scored)   # ok points without a value of this metric
+        not_ok = len(rows) - len(ok_rows)
+        if not_ok:
+            entry["not_ok"] = not_ok                           # nonfinite / diverged points, never ranked
         if scored:
             sign = -1.0 if m.maximize else 1.0
             v, r = min(scored, key=lambda t: (sign * t[0], int(t[1]["point"])))  # ties: lowest point index
@@ -938,9 +958,13 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
                     run_dir = out / "runs" / f"p{p.index:05d}"
                     log(f"[sweep] point {p.index} "
                         f"({', '.join(f'{k}={format_value(v)}' for k, v in p.values.items())}): training -> {run_dir}/")
-                    summary = train_fn(p.cfg, out_dir=run_dir, log=_quiet)
+                    from dslam.experiments.health import DivergedError
+                    try:
+                        summary, status = train_fn(p.cfg, out_dir=run_dir, log=_quiet), "ok"
+                    except DivergedError as exc:   # its evaluation diverged: a status, not the sweep's end
+                        summary, status = {}, f"diverged: {exc}"
                     stats["chunks"] += 1
-                    flush([summary_row(p, summary)])
+                    flush([summary_row(p, summary, status)])
                 continue
             if n_workers > 1:
                 if pool is None:
@@ -1049,6 +1073,7 @@ def evaluate_chunk(ev, seq, chunk: Sequence[Point]) -> tuple[list, float, bool]:
 
     Returns (points.csv rows, wall seconds without compilation, whether it compiled).
     """
+    from dslam.experiments.health import covariance_fault
     from dslam.experiments.run import summarize
     from dslam.filter.build import build_model, dtype_of
 
@@ -1067,7 +1092,12 @@ def evaluate_chunk(ev, seq, chunk: Sequence[Point]) -> tuple[list, float, bool]:
             status = f"nonfinite at step {bad} (t={float(seq.steps.t[bad]):.3f} s)"
             rows.append(summary_row(p, {"dataset": seq.name, "steps": seq.steps.num_steps}, status))
             continue
-        rows.append(summary_row(p, summarize(seq, res.result(i), per_point, ev.compile_s)))
+        result = res.result(i)
+        fault = covariance_fault(result, seq.steps.t, dtype)
+        if fault is not None:      # finite but meaningless numbers: no metric of this point is ranked
+            rows.append(summary_row(p, {"dataset": seq.name, "steps": seq.steps.num_steps}, f"diverged: {fault}"))
+            continue
+        rows.append(summary_row(p, summarize(seq, result, per_point, ev.compile_s)))
     return rows, wall, not compiled_before
 
 

@@ -1,0 +1,118 @@
+"""Is a finished filter run numerically sound? A covariance that stopped being positive definite.
+
+NaN/inf is caught by :func:`dslam.experiments.run.check_finite`; a filter can also go wrong
+while staying finite: with a tiny measurement noise (``noise.range_std_m=1e-12``) the update
+``P - K S K^T`` loses its positive definiteness to rounding, pose variances turn negative and
+NIS (``nu^T S^-1 nu`` with an indefinite ``S``) goes hugely negative while every number is
+finite. :func:`covariance_fault` finds that after a run, from what every run brings back:
+
+- every step's (3, 3) pose covariance: no variance may be < 0 and the smallest eigenvalue
+  of the symmetrised matrix at least ``-tol * max(|eigenvalue|, tiny)``;
+- every NIS value of an update (decision UPDATE) must be >= ``-tol`` (a negative NIS needs an
+  indefinite innovation covariance);
+- the final joint covariance of the pose and the active landmarks (same eigenvalue test).
+
+``tol`` is ``sqrt(eps)`` of the run's float type (about 3e-4 in float32, 1.5e-8 in float64):
+far above rounding of a healthy covariance, far below the faults seen (variances of -1e3,
+NIS of -5.8e23). ``dslam run``/``eval`` raise :class:`DivergedError` (exit 2 naming the step
+and the fields to change); a sweep point gets the status ``diverged ...``; a training window
+is reported as diverged by the trainer.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from dslam.data.stream import DataError
+
+#: The config fields whose values usually cause a non-positive-definite covariance.
+FIX_HINT = ("raise noise.range_std_m / noise.bearing_std_deg (a measurement noise near zero makes the "
+            "update lose positive definiteness to rounding), or run with filter.dtype=float64")
+
+
+class DivergedError(DataError, FloatingPointError):
+    """(exit 2 like every DataError; a FloatingPointError for older callers) The filter's covariance stopped being positive definite (or became non-finite)."""
+
+
+def _tol(dtype) -> float:
+    dt = np.dtype(dtype)
+    if not np.issubdtype(dt, np.floating):
+        dt = np.dtype(np.float64)
+    return float(np.sqrt(np.finfo(dt).eps))
+
+
+def _not_pd(mats: np.ndarray, tol: float) -> np.ndarray:
+    """(..., n, n) -> (...) bool: not finite, a negative variance or an eigenvalue clearly below 0
+    (positive semi-definite up to rounding passes: a variance of exactly 0 is a state known exactly)."""
+    mats = np.asarray(mats, np.float64)
+    if mats.shape[-1] == 0:
+        return np.zeros(mats.shape[:-2], bool)
+    diag = np.diagonal(mats, axis1=-2, axis2=-1)
+    bad = ~np.isfinite(mats).all((-2, -1)) | (diag < 0).any(-1)   # exact zeros: a known value (init_std 0)
+    ok = ~bad
+    if ok.any():
+        sym = 0.5 * (mats[ok] + np.swapaxes(mats[ok], -1, -2))
+        ev = np.linalg.eigvalsh(sym)
+        scale = np.maximum(np.abs(ev).max(-1), np.finfo(np.float64).tiny)
+        bad[ok] = ev.min(-1) < -tol * scale
+    return bad
+
+
+def covariance_fault(result, t=None, dtype=None) -> Optional[str]:
+    """None if the run's covariances are positive definite, else what went wrong first.
+
+    Args:
+        result: a :class:`~dslam.filter.state.FilterResult` (``out.pose_cov`` (T, 3, 3),
+            ``out.nis`` (T, M) and ``out.decision`` (T, M) if present, ``final.cov`` (D, D),
+            ``final.active`` (N,)).
+        t: (T,) step times [s] for the message, or None.
+        dtype: the run's float type (default: ``out.pose_cov``'s).
+    """
+    from dslam.filter.state import UPDATE
+    out = result.out
+    pose_cov = np.asarray(out.pose_cov)
+    tol = _tol(pose_cov.dtype if dtype is None else dtype)
+
+    def at(k: int) -> str:
+        return f"step {k}" + ("" if t is None else f" (t={float(np.asarray(t)[k]):.3f} s)")
+
+    bad = _not_pd(pose_cov.reshape(-1, 3, 3), tol)
+    first_pose = int(np.argmax(bad)) if bad.any() else None
+    first_nis = None
+    if getattr(out, "nis", None) is not None and getattr(out, "decision", None) is not None:
+        nis = np.asarray(out.nis, np.float64).reshape(pose_cov.shape[0], -1)
+        dec = np.asarray(out.decision).reshape(nis.shape)
+        neg = ((dec == UPDATE) & (nis < -tol)).any(1)
+        if neg.any():
+            first_nis = int(np.argmax(neg))
+    if first_pose is not None and (first_nis is None or first_pose <= first_nis):
+        k = first_pose
+        var = np.diagonal(np.asarray(pose_cov[k], np.float64))
+        return (f"the pose covariance is not positive definite from {at(k)} on "
+                f"(variances {', '.join(f'{v:.3g}' for v in var)})")
+    if first_nis is not None:
+        k = first_nis
+        nis_k = np.asarray(out.nis, np.float64).reshape(pose_cov.shape[0], -1)[k]
+        return (f"a negative NIS ({float(nis_k.min()):.3g}) at {at(k)}: the innovation covariance "
+                "is not positive definite")
+    final = result.final
+    if final is not None and getattr(final, "cov", None) is not None:
+        cov = np.asarray(final.cov, np.float64)
+        active = np.asarray(final.active, bool).reshape(-1)
+        idx = np.concatenate([np.arange(3), 3 + np.stack([2 * np.nonzero(active)[0],
+                                                          2 * np.nonzero(active)[0] + 1], 1).reshape(-1)])
+        idx = idx[idx < cov.shape[-1]].astype(int)
+        if cov.ndim == 2 and cov.shape[0] >= 3 and _not_pd(cov[np.ix_(idx, idx)][None], tol)[0]:
+            return (f"the final joint covariance of the pose and its {int(active.sum())} landmarks "
+                    "is not positive definite")
+    return None
+
+
+def check_covariance(result, t, where: str, dtype=None) -> None:
+    """Raise :class:`DivergedError` (``where``: what ran, e.g. "dataset 'sim' (float64)")."""
+    fault = covariance_fault(result, t, dtype)
+    if fault is not None:
+        raise DivergedError(f"{where}: the filter diverged: {fault}; the numbers of this run would be "
+                            f"meaningless, so nothing was written. Fix: {FIX_HINT}")
