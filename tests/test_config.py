@@ -398,8 +398,11 @@ def test_missing_file_invalid_yaml_and_non_mapping(tmp_path):
     assert "top level must be a mapping" in error_of(load_config, lst)
 
 
-def test_empty_file_is_all_defaults(tmp_path):
-    assert load_config(write(tmp_path / "e.yaml", "# nothing\n")) == Config()
+def test_an_empty_file_is_refused(tmp_path):
+    # (it ran on the schema defaults and, without --out, overwrote the committed results/sim/)
+    for body in ("", "# nothing\n", "{}\n"):
+        p = write(tmp_path / "e.yaml", body)
+        assert error_of(load_config, p).startswith(os.path.normpath(p) + ": the file is empty")
 
 
 # --------------------------------------------------------------------------- overrides

@@ -529,18 +529,40 @@ def replace_path(cfg: Any, dotted_key: str, value: Any) -> Any:
 # --------------------------------------------------------------------------- files
 
 
-def _read_yaml(path: str, source: str) -> dict:
+def read_config_text(path: str | os.PathLike, source: str | None = None, what: str = "file") -> str:
+    """The text of a config or sweep file, or ConfigError naming ``source`` (default ``path``):
+    not found, a folder, unreadable, binary (NUL bytes) or not UTF-8 (with the line, column and
+    byte, e.g. a degree sign saved as Latin-1). The one place such files are read."""
+    source = os.path.normpath(os.fspath(path)) if source is None else source
     try:
-        with open(path, encoding="utf-8") as fh:
-            data = parse_yaml_value(fh.read())
+        with open(path, "rb") as fh:
+            raw = fh.read()
     except FileNotFoundError:
-        _fail(source, "file not found")
+        _fail(source, f"{what} not found")
+    except IsADirectoryError:
+        _fail(source, f"is a folder, not a {what}")
     except OSError as exc:
-        _fail(source, f"cannot read file: {exc}")
+        _fail(source, f"cannot read the {what}: {exc.strerror or exc}")
+    if b"\0" in raw:
+        _fail(source, f"a binary file (NUL bytes), not YAML text: give a YAML {what}")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        col = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
+        _fail(source, f"not UTF-8 text: byte 0x{raw[exc.start]:02x} at line {line}, column {col} "
+                      f"(a character such as a degree sign saved as Latin-1?): save the {what} as UTF-8")
+
+
+def _read_yaml(path: str, source: str) -> dict:
+    text = read_config_text(path, source)
+    try:
+        data = parse_yaml_value(text)
     except yaml.YAMLError as exc:
         _fail(source, f"invalid YAML: {exc}")
-    if data is None:
-        return {}
+    if data is None or data == {}:
+        _fail(source, "the file is empty (no settings, only comments or '{}'): an empty config would run on "
+                      "the schema defaults; give at least name: and data.spec: (or the settings you mean)")
     if not isinstance(data, Mapping):
         _fail(source, f"the top level must be a mapping, got {_type_name(data)}")
     return dict(data)

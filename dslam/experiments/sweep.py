@@ -56,6 +56,7 @@ import numpy as np
 
 from dslam.config import (ConfigError, apply_overrides, config_from_dict, config_hash, config_to_dict, dump_config,
                           flat_keys, load_yaml_tree, parse_yaml_value)
+from dslam.config.loader import read_config_text
 from dslam.experiments.batch import is_numeric_key
 from dslam.io import write_json, write_text
 
@@ -318,11 +319,7 @@ def load_sweep(path, overrides: Sequence[str] = (), data: Optional[str] = None) 
     """Read and validate a sweep file; ``overrides`` (``--set``) and ``data`` (``--data``)
     apply to the base config on top of the file's ``set:``/``data:``."""
     source = os.path.normpath(os.fspath(path))
-    try:
-        with open(path, encoding="utf-8") as fh:
-            text = fh.read()
-    except FileNotFoundError:
-        _fail(source, "sweep file not found")
+    text = read_config_text(path, source, "sweep file")   # not found / a folder / binary / not UTF-8
     try:
         raw = parse_yaml_value(text)
     except Exception as exc:  # yaml.YAMLError
