@@ -14,6 +14,7 @@ Contents:
     * rigid alignment: :func:`umeyama_se2`, :func:`apply_se2`
     * trajectory: :func:`ate`, :func:`ate_report`, :func:`rpe`
     * map: :func:`match_landmarks`, :func:`landmark_report`, :func:`start_rotation`
+    * against a non-truth reference (trajectory and map): :func:`reference_report`
     * consistency: :func:`nees`, :func:`chi2_bounds`, :func:`pose_nees`,
       :func:`consistency_report`
 """
@@ -420,6 +421,79 @@ def landmark_report(
         "landmarks_missed": m["missed"],
         "landmarks_spurious": m["spurious"],
     }
+
+
+#: The distance within which an estimated landmark counts as finding a reference one (by matching).
+REFERENCE_RADIUS_M = 5.0
+
+
+def reference_report(est_pose, est_landmarks, est_ids, reference: GroundTruth, by_id: bool,
+                     radius: float = REFERENCE_RADIUS_M) -> dict:
+    """Trajectory and map error against a reference that is not ground truth (e.g. a batch
+    smoother's solution), under keys that say so (``reference_*``).
+
+    The pose error uses the steps with ``reference.pose_mask`` (no alignment; the reference
+    and the filter share the first pose's frame). The map is paired with the reference
+    **by landmark id** when ``by_id`` (known association: ``est_ids`` are the
+    observations' ids, ``reference.landmark_ids`` the same id space; an estimated
+    landmark whose id the reference lacks is spurious), else by the optimal one-to-one
+    matching of :func:`match_landmarks` within ``radius``.
+
+    Args:
+        est_pose: (T, 3) estimated poses at the end of each step.
+        est_landmarks: (K, 2) estimated landmarks; est_ids (K,) their ids.
+        reference: :class:`GroundTruth` with ``pose`` (T, 3) and ``landmarks`` (L, 2).
+        by_id: pair landmarks by id (True) or by matching (False).
+        radius: the matching gate [m] (and the "within" distance counted in both cases).
+
+    Returns:
+        dict ``reference_pose_rmse_m``, ``reference_pose_max_m``,
+        ``reference_pose_aligned_rmse_m`` (after the best rigid SE(2) alignment),
+        ``reference_heading_rmse_deg``, ``reference_pose_n``, ``reference_map_rmse_m``,
+        ``reference_map_mean_m``, ``reference_map_max_m`` (over the paired landmarks),
+        ``reference_map_pairing`` (``"landmark id"`` or ``"one-to-one matching within R m"``),
+        ``reference_landmarks`` (L), ``reference_landmarks_estimated`` (K finite),
+        ``reference_landmarks_matched``, ``reference_landmarks_missed``,
+        ``reference_landmarks_spurious``, ``reference_landmarks_within_m`` (paired within
+        ``radius``) and ``reference_radius_m``.
+    """
+    est_pose = _poses(est_pose, "est_pose")
+    est = _xy(est_landmarks, "est_landmarks")
+    ids = np.asarray(est_ids).reshape(-1)
+    if ids.shape[0] != est.shape[0]:
+        raise ValueError(f"est_ids has {ids.shape[0]} rows, est_landmarks {est.shape[0]}")
+    ref_lm = _xy(reference.landmarks, "reference.landmarks")
+    out = {}
+    r = ate_report(est_pose, reference)
+    out.update(reference_pose_rmse_m=r["ate_rmse_m"], reference_pose_max_m=r["ate_max_m"],
+               reference_pose_aligned_rmse_m=r["ate_aligned_rmse_m"],
+               reference_heading_rmse_deg=r["ate_heading_rmse_deg"], reference_pose_n=r["ate_n"])
+    finite = np.all(np.isfinite(est), axis=1)
+    if by_id:
+        row_of = {int(v): i for i, v in enumerate(np.asarray(reference.landmark_ids).reshape(-1))}
+        pairs, used = [], set()
+        for a in np.flatnonzero(finite):
+            b = row_of.get(int(ids[a]), -1)
+            if b >= 0 and b not in used:
+                pairs.append((int(a), b))
+                used.add(b)
+        errors = np.array([np.linalg.norm(est[a] - ref_lm[b]) for a, b in pairs])
+        st = _stats(errors)
+        matched, within = len(pairs), int(np.count_nonzero(errors <= radius))
+        pairing = "landmark id"
+    else:
+        m = match_landmarks(est, ref_lm, radius=radius)
+        st = {"rmse": m["rmse"], "mean": m["mean"], "max": m["max"]}
+        matched = within = m["matched"]
+        pairing = f"one-to-one matching within {radius:g} m"
+    n_est = int(finite.sum())
+    out.update(reference_map_rmse_m=st["rmse"], reference_map_mean_m=st["mean"], reference_map_max_m=st["max"],
+               reference_map_pairing=pairing, reference_landmarks=int(ref_lm.shape[0]),
+               reference_landmarks_estimated=n_est, reference_landmarks_matched=int(matched),
+               reference_landmarks_missed=int(ref_lm.shape[0] - matched),
+               reference_landmarks_spurious=int(n_est - matched), reference_landmarks_within_m=int(within),
+               reference_radius_m=float(radius))
+    return out
 
 
 def start_rotation(est, true, origin, radius: float = 1.0) -> dict:

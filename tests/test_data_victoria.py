@@ -81,10 +81,15 @@ def test_synthetic_full(tmp_data_root):
     info = np.array([[4.0, 1.0], [1.0, 2.0]])
     _, zc = rb_from_xy(np.array([[3.0, 4.0]]), np.linalg.inv(info)[None])
     np.testing.assert_allclose(st.z_cov[1, 0], zc[0])
-    np.testing.assert_allclose(seq.reference_landmarks, [[10, 5], [-2, 8]])
-    np.testing.assert_array_equal(seq.meta["reference_landmark_ids"], [3, 6])
+    # the g2o vertices are dead reckoning: kept in meta under their name, never a reference
+    np.testing.assert_allclose(seq.meta["g2o_vertex_landmarks"], [[10, 5], [-2, 8]])
+    np.testing.assert_array_equal(seq.meta["g2o_landmark_ids"], [3, 6])
     np.testing.assert_array_equal(seq.meta["pose_ids"], [0, 1, 2, 4, 5])
-    assert seq.meta["reference_poses"].shape == (5, 3)
+    assert seq.meta["g2o_vertex_poses"].shape == (5, 3)
+    assert seq.reference is None and seq.reference_landmarks is None
+    assert "reference_landmark_ids" not in seq.meta
+    assert seq.meta["reference_status"].startswith("no reference: batch_reference_poses.csv and "
+                                                   "batch_reference_landmarks.csv not found")
     np.testing.assert_allclose(seq.pose0, [0, 0, 0])
     assert seq.report["observations"] == 3 and seq.report["pose0_observations"] == 0
 
@@ -119,8 +124,92 @@ def test_synthetic_noassoc_reference(tmp_data_root):
     assert (seq.steps.z_id == -1).all() and seq.report["reference_from_full"] == 1
     np.testing.assert_array_equal(seq.meta["reference_z_id"][1], [6, 3])  # noassoc's order within pose 2
     np.testing.assert_allclose(seq.steps.z[1, 0], full.steps.z[1, 1])
-    np.testing.assert_allclose(seq.reference_landmarks, full.reference_landmarks)
+    np.testing.assert_array_equal(seq.meta["g2o_landmark_ids"], full.meta["g2o_landmark_ids"])
+    assert seq.reference_landmarks is None                          # no batch reference written
     assert seq.meta["feature_fields"] == [("0", "2")]
+    write_reference(tmp_data_root)
+    seq, full = load_g2o("noassoc"), load_g2o("full")
+    np.testing.assert_allclose(seq.reference.pose, full.reference.pose)
+    np.testing.assert_allclose(seq.reference_landmarks, full.reference_landmarks)
+    np.testing.assert_array_equal(seq.reference.landmark_ids, [3, 6])
+
+
+#: a batch reference of ``full_lines()``'s graph (poses 0 1 2 4 5, landmarks 3 6), unlike its vertices
+REF_POSES = ["vertex_id,x_m,y_m,theta_rad", "0,0,0,0", "1,1.1,0,0.01", "2,2.2,0.1,0.12", "4,3.3,0.2,0.25",
+             "5,4.4,0.4,0.33"]
+REF_LMS = ["vertex_id,x_m,y_m", "3,10.5,5.5", "6,-2.5,8.5"]
+
+
+def write_reference(root, poses=None, lms=None):
+    write(root, "batch_reference_poses.csv", REF_POSES if poses is None else poses)
+    write(root, "batch_reference_landmarks.csv", REF_LMS if lms is None else lms)
+
+
+@pytest.mark.parametrize("pose0_obs", [False, True])
+def test_synthetic_batch_reference(tmp_data_root, pose0_obs):
+    """The CSVs become seq.reference: the pose at the end of each step (step k ends at pose
+    k + 1, or k with the extra dt = 0 step of pose 0's observations), landmarks by vertex id."""
+    write(tmp_data_root, "victoriaPark-full.g2o", full_lines(pose0_obs=pose0_obs))
+    write_reference(tmp_data_root)
+    seq = load_g2o("full")
+    ref = seq.reference
+    poses = np.array([[float(v) for v in r.split(",")[1:]] for r in REF_POSES[1:]])
+    want = np.concatenate([poses[:1], poses[1:]]) if pose0_obs else poses[1:]
+    np.testing.assert_allclose(ref.pose, want)
+    assert ref.pose.shape == (seq.steps.num_steps, 3) and ref.pose_mask.all() and ref.heading_mask.all()
+    np.testing.assert_allclose(ref.landmarks, [[10.5, 5.5], [-2.5, 8.5]])
+    np.testing.assert_array_equal(ref.landmark_ids, [3, 6])
+    np.testing.assert_allclose(seq.reference_landmarks, ref.landmarks)
+    np.testing.assert_array_equal(seq.meta["reference_landmark_ids"], [3, 6])
+    assert seq.meta["reference_status"].startswith("batch reference") and seq.truth is None
+    assert seq.report["reference_poses_missing"] == 0
+    cut = load_g2o("full", max_time_s=2)                 # poses 0..2 kept: the reference is cut with them
+    assert cut.reference.pose.shape == (cut.steps.num_steps, 3)
+    assert load_g2o("full", with_reference=False).reference is None
+
+
+def test_synthetic_batch_reference_missing_pose_is_masked(tmp_data_root):
+    write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
+    write_reference(tmp_data_root, poses=REF_POSES[:3] + REF_POSES[4:])      # no pose 2
+    seq = load_g2o("full")
+    np.testing.assert_array_equal(seq.reference.pose_mask, [True, False, True, True])  # step 1 ends at pose 2
+    assert seq.report["reference_poses_missing"] == 1
+
+
+def test_synthetic_batch_reference_one_file_absent(tmp_data_root):
+    write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
+    write(tmp_data_root, "batch_reference_poses.csv", REF_POSES)
+    seq = load_g2o("full")
+    assert seq.reference is None and seq.reference_landmarks is None
+    assert "batch_reference_landmarks.csv not found" in seq.meta["reference_status"]
+    assert "batch_reference_poses.csv" not in seq.meta["reference_status"].split("not found")[0]
+
+
+REF_BAD = {  # case: (poses, landmarks, file named, message)
+    "header": (["id,x,y,theta"] + REF_POSES[1:], None, "batch_reference_poses.csv",
+               "line 1: expected the header 'vertex_id,x_m,y_m,theta_rad'"),
+    "empty": ([], None, "batch_reference_poses.csv", "line 1: expected the header"),
+    "short row": (REF_POSES[:3] + ["2,2.2,0.1"] + REF_POSES[4:], None, "batch_reference_poses.csv",
+                  "line 4: 3 fields, expected 4"),
+    "text": (None, REF_LMS[:2] + ["6,abc,8.5"], "batch_reference_landmarks.csv", "line 3: a non-numeric field"),
+    "float id": (None, REF_LMS[:2] + ["6.5,1,8.5"], "batch_reference_landmarks.csv",
+                 "line 3: a non-numeric field"),
+    "nan": (REF_POSES[:2] + ["1,nan,0,0"] + REF_POSES[3:], None, "batch_reference_poses.csv",
+            "line 3: NaN or inf"),
+    "repeat": (None, REF_LMS + ["3,1,1"], "batch_reference_landmarks.csv",
+               "line 4: vertex id 3 already given on line 2"),
+    "pose and landmark": (REF_POSES + ["6,1,1,0"], None, "batch_reference_landmarks.csv", "vertex id 6"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REF_BAD))
+def test_synthetic_batch_reference_malformed(tmp_data_root, case):
+    poses, lms, fname, msg = REF_BAD[case]
+    write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
+    write_reference(tmp_data_root, poses, lms)
+    with pytest.raises(DataError) as exc:
+        load_g2o("full")
+    assert f"'{fname}'" in str(exc.value) and msg in str(exc.value), str(exc.value)
 
 
 def _set(i, line):
@@ -294,7 +383,25 @@ def test_real_full(victoria_root):
     ranges = st.z[st.z_mask][:, 0]
     assert 1.0 < ranges.min() and ranges.max() < 50.0
     np.testing.assert_allclose(np.linalg.inv(st.u_cov[0]), np.diag([100, 500, 500]))
-    assert seq.meta["reference_poses"].shape == (6969, 3)
+    assert seq.meta["g2o_vertex_poses"].shape == (6969, 3)
+
+
+def test_real_batch_reference(victoria_root):
+    """The batch reference CSVs: every pose and landmark vertex of the full file, and not the
+    g2o vertices (dead reckoning, tens of metres away by the end)."""
+    d = victoria_root / "victoria_park"
+    if not (d / "batch_reference_poses.csv").is_file() or not (d / "batch_reference_landmarks.csv").is_file():
+        pytest.skip(f"the batch reference CSVs are absent from {d}")
+    seq = load_g2o("full")
+    ref = seq.reference
+    assert ref.pose.shape == (6968, 3) and ref.pose_mask.all() and seq.report["reference_poses_missing"] == 0
+    assert sorted(ref.landmark_ids.tolist()) == sorted(seq.meta["g2o_landmark_ids"].tolist())
+    assert set(np.unique(seq.steps.z_id[seq.steps.z_mask])) <= set(ref.landmark_ids.tolist())
+    drift = np.linalg.norm(ref.pose[:, :2] - seq.meta["g2o_vertex_poses"][1:, :2], axis=1)
+    assert drift[0] < 0.01 and drift.max() > 20.0
+    na = load_g2o("noassoc")
+    np.testing.assert_allclose(na.reference.pose, ref.pose)
+    np.testing.assert_allclose(na.reference_landmarks, seq.reference_landmarks)
 
 
 def test_real_noassoc(victoria_root):
@@ -318,3 +425,35 @@ def test_real_aa3(victoria_root):
     assert part.report["odometry_samples"] == 762
     with pytest.raises(DataError, match=r"no odometry within data.max_time_s=0.5 .* 0.973 s in"):
         load_aa3(max_time_s=0.5)                  # the GPS starts first: a cut before the odometry
+
+
+def test_synthetic_summary_against_the_reference_or_says_there_is_none(tmp_data_root, tmp_path, monkeypatch):
+    """summary.json scores the run against the batch reference under reference_* keys when
+    the CSVs are there, and says there is no reference (no reference metrics) when not."""
+    from dslam.config import load_config
+    from dslam.experiments.run import run_config
+    import json
+    write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
+    cfg = load_config("configs/victoria_park.yaml", ["output.plots=false", "filter.capacity=4"])
+    s = run_config(cfg, out_dir=tmp_path / "none", log=lambda m: None)
+    assert s["reference_status"].startswith("no reference") and "reference_pose_rmse_m" not in s
+    write_reference(tmp_data_root)
+    import dslam.experiments.plots as plots
+    drawn = {}
+    monkeypatch.setattr(plots, "plot_map", lambda path, *a, **kw: drawn.update(kw))
+    s = run_config(load_config("configs/victoria_park.yaml", ["filter.capacity=4"]), out_dir=tmp_path / "ref",
+                   log=lambda m: None)
+    # the figure draws the reference path and map, not the g2o vertices (dead reckoning)
+    np.testing.assert_allclose(drawn["reference_lm"], [[10.5, 5.5], [-2.5, 8.5]])
+    np.testing.assert_allclose(drawn["reference_pose"], load_g2o("full").reference.pose)
+    assert drawn["true_pose"] is None and drawn["lm_true"] is None
+    assert s["reference_map_pairing"] == "landmark id" and s["reference_landmarks_matched"] == 2
+    assert s["reference_pose_n"] == 4 and s["reference_pose_rmse_m"] > 0.0 and s["ate_rmse_m"] is None
+    assert json.loads((tmp_path / "ref" / "summary.json").read_text())["reference_map_rmse_m"] == \
+        pytest.approx(s["reference_map_rmse_m"])
+    tr = np.load(tmp_path / "ref" / "trajectory.npz")
+    assert not [k for k in tr.files if "ref" in k or "true" in k]   # nothing of the reference is written
+    cfg_nn = load_config("configs/victoria_park.yaml", ["output.plots=false", "filter.capacity=4",
+                                                        "assoc.mode=nn"])
+    s = run_config(cfg_nn, out_dir=tmp_path / "nn", log=lambda m: None)
+    assert s["reference_map_pairing"] == "one-to-one matching within 5 m"

@@ -480,3 +480,49 @@ def test_rotation_about_pairs_points_by_row_and_refuses_unpaired_ones():
     with pytest.raises(ValueError, match="finite"):
         M.rotation_about(np.vstack([est[:-1], [np.nan, 0.0]]), true, true[0])
     assert M.rotation_about(np.zeros((3, 2)), true[:3], [0.0, 0.0])["rotation_deg"] == 0.0
+
+
+# --------------------------------------------------------------------------- against a reference
+
+
+def _reference(T=4):
+    pose = np.zeros((T, 3))
+    pose[:, 0] = np.arange(T)
+    mask = np.ones(T, bool)
+    mask[0] = False                                    # a step the reference lacks is ignored
+    return GroundTruth(pose=pose, pose_mask=mask, heading_mask=mask, landmarks=np.array([[0.0, 0.0], [10.0, 0.0],
+                                                                                         [20.0, 0.0]]),
+                       landmark_ids=np.array([7, 9, 11]))
+
+
+def test_reference_report_poses_by_hand():
+    ref = _reference()
+    est = ref.pose.copy()
+    est[0] = [100.0, 0, 0]                             # masked: not counted
+    est[1, 1], est[2, 1], est[3, 2] = 3.0, 4.0, np.radians(3.0)
+    r = M.reference_report(est, np.zeros((0, 2)), np.zeros(0, int), ref, by_id=True)
+    assert r["reference_pose_rmse_m"] == pytest.approx(math.sqrt((9 + 16) / 3))
+    assert r["reference_pose_max_m"] == pytest.approx(4.0) and r["reference_pose_n"] == 3
+    assert r["reference_heading_rmse_deg"] == pytest.approx(math.sqrt(9 / 3))
+    assert r["reference_map_rmse_m"] is None and r["reference_landmarks_missed"] == 3
+    assert all(k.startswith("reference_") for k in r)  # never named as ground truth
+
+
+def test_reference_report_map_by_id_and_by_matching():
+    """By id, a landmark estimated under the wrong id is an error however close it lies to
+    another; the matching pairs it with the nearest (within the radius) instead."""
+    ref = _reference()
+    est = np.array([[10.0, 0.0], [0.0, 3.0], [50.0, 0.0]])   # ids 7 (at 9's place), 9 (3 m from 7), 99
+    ids = np.array([7, 9, 99])
+    by_id = M.reference_report(ref.pose, est, ids, ref, by_id=True)
+    assert by_id["reference_map_pairing"] == "landmark id"
+    assert by_id["reference_landmarks_matched"] == 2 and by_id["reference_landmarks_missed"] == 1
+    assert by_id["reference_landmarks_spurious"] == 1 and by_id["reference_landmarks_estimated"] == 3
+    assert by_id["reference_map_rmse_m"] == pytest.approx(math.sqrt((100 + 109) / 2))
+    assert by_id["reference_landmarks_within_m"] == 0          # neither within 5 m of its own id
+    m = M.reference_report(ref.pose, est, ids, ref, by_id=False)
+    assert m["reference_map_pairing"] == "one-to-one matching within 5 m"
+    assert m["reference_landmarks_matched"] == m["reference_landmarks_within_m"] == 2
+    assert m["reference_map_rmse_m"] == pytest.approx(math.sqrt(9 / 2)) and m["reference_map_max_m"] == 3.0
+    assert m["reference_landmarks_spurious"] == 1 and m["reference_landmarks_missed"] == 1
+    json.dumps(by_id), json.dumps(m)                           # JSON-friendly

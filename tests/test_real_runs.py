@@ -15,7 +15,7 @@ def _run(config, overrides=(), spec=None):
     cfg = load_config(config, list(overrides))
     seq = load_data(cfg, spec)
     res, rt, ct = execute(cfg, seq)
-    return cfg, seq, res, summarize(seq, res, rt, ct)
+    return cfg, seq, res, summarize(seq, res, rt, ct, assoc_mode=cfg.assoc.mode)
 
 
 def test_carpark_thesis_reproduction_maps_all_beacons():
@@ -46,6 +46,14 @@ def test_victoria_park_full_graph_completes(dtype):
     assert np.isfinite(np.asarray(res.out.pose)).all() and np.isfinite(np.asarray(res.final.cov)).all()
     assert s["landmarks_estimated"] == 151 and s["obs_dropped"] == 0
     assert cfg.filter.capacity >= 160
+    if seq.reference is not None:          # scored against the batch reference, by landmark id
+        assert s["reference_map_pairing"] == "landmark id" and s["reference_landmarks_matched"] == 151
+        assert s["reference_pose_n"] == 6968 and s["landmark_rmse_m"] is None and s["ate_rmse_m"] is None
+        if dtype == "float64":             # the measurement of this config (14.6 m, 67 m, 24 m)
+            assert 14.0 < s["reference_pose_rmse_m"] < 15.2 and 60 < s["reference_pose_max_m"] < 75
+            assert 23.0 < s["reference_map_rmse_m"] < 25.5
+    else:
+        assert s["reference_status"].startswith("no reference") and "reference_pose_rmse_m" not in s
 
 
 def test_victoria_park_noassoc_nearest_neighbour_runs():
@@ -54,6 +62,8 @@ def test_victoria_park_noassoc_nearest_neighbour_runs():
                         spec="victoria_park/noassoc")
     assert np.isfinite(np.asarray(res.out.pose)).all()
     assert s["obs_update"] > 0 and s["obs_new"] > 0
+    if "reference_map_pairing" in s:       # no ids: the map is matched one-to-one to the reference
+        assert s["reference_map_pairing"] == "one-to-one matching within 5 m" and s["reference_pose_n"] == 1500
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
@@ -130,7 +140,11 @@ def test_committed_checkpoints_run_in_float32(config, spec, summary, tmp_path):
     for k in ("pose", "pose_cov", "landmarks", "landmark_cov"):
         assert np.isfinite(tr[k]).all(), k
     assert got["landmarks_matched"] == want["landmarks_matched"]
-    for k in ("ate_rmse_m", "ate_aligned_rmse_m"):
+    assert got.get("reference_landmarks_matched") == want.get("reference_landmarks_matched")
+    keys = [k for k in ("ate_rmse_m", "ate_aligned_rmse_m", "reference_pose_rmse_m", "reference_map_rmse_m")
+            if want.get(k) is not None]
+    assert keys
+    for k in keys:
         assert abs(got[k] - want[k]) < 0.01, (k, got[k], want[k])
 
 

@@ -114,7 +114,7 @@ def truncate_sequence(seq: Sequence, max_time_s: Optional[float]) -> Sequence:
 
     ``t_start`` is ``seq.meta['t_first']`` if the loader recorded it (the first event of
     the log), else the time of the initial pose (``t[0] - dt[0]``). Truth is cut with
-    the steps; the report gains ``steps_truncated``. DataError if nothing is left.
+    the steps, and so is ``seq.reference``; the report gains ``steps_truncated``. DataError if nothing is left.
     """
     if max_time_s is None:
         return seq
@@ -130,6 +130,9 @@ def truncate_sequence(seq: Sequence, max_time_s: Optional[float]) -> Sequence:
     if truth is not None:
         truth = GroundTruth(pose=truth.pose[:n], pose_mask=truth.pose_mask[:n], heading_mask=truth.heading_mask[:n],
                             landmarks=truth.landmarks, landmark_ids=truth.landmark_ids)
+    ref = seq.reference
+    if ref is not None:
+        ref = ref._replace(pose=ref.pose[:n], pose_mask=ref.pose_mask[:n], heading_mask=ref.heading_mask[:n])
     report = dict(seq.report)
     report["steps_truncated"] = int(report.get("steps_truncated", 0) + st.num_steps - n)
-    return dataclasses.replace(seq, steps=st.slice(0, n), truth=truth, report=report)
+    return dataclasses.replace(seq, steps=st.slice(0, n), truth=truth, report=report, reference=ref)

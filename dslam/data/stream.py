@@ -88,7 +88,13 @@ class Sequence:
         truth: ground truth, or None.
         report: loader counts (dropped, kept, ...) - nothing is dropped uncounted.
         reference_landmarks: (K, 2) an external reference map that is not ground
-            truth (e.g. an optimised g2o estimate), or None.
+            truth (e.g. a batch smoother's solution), or None.
+        reference: a reference aligned with the steps that is not ground truth (e.g.
+            Victoria Park's batch maximum a posteriori solution): ``pose`` (T, 3) at the
+            end of each step with ``pose_mask`` / ``heading_mask``, ``landmarks`` (K, 2)
+            with ``landmark_ids`` (K,) in the observations' ``z_id`` space. For
+            evaluation only (``summary.json``'s ``reference_*`` keys): training never
+            reads it. None where there is none.
         meta: free-form extra information (vehicle parameters, files read, ...).
     """
 
@@ -100,6 +106,7 @@ class Sequence:
     report: dict = dataclasses.field(default_factory=dict)
     reference_landmarks: Optional[np.ndarray] = None
     meta: dict = dataclasses.field(default_factory=dict)
+    reference: Optional[GroundTruth] = None
 
 
 class DataError(ValueError):

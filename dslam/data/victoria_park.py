@@ -12,10 +12,20 @@ Specs:
   ``z_cov = J inv(info) J^T``. The sensor bearing offset is 0 (meta
   ``bearing_offset_deg``). ``z_id`` holds the original g2o landmark vertex id
   (int32; pose and landmark vertex ids interleave in this file, so landmark ids are
-  neither compact nor small) for ``full`` and -1 for ``noassoc``. The graph's
-  vertices are an optimised estimate, not ground truth: ``truth = None``; the
-  vertex poses go to ``meta['reference_poses']`` and the landmark vertices to
-  ``reference_landmarks`` with ids in ``meta['reference_landmark_ids']``.
+  neither compact nor small) for ``full`` and -1 for ``noassoc``. There is no
+  ground truth (``truth = None``). The graph's vertices are **not** an estimate of
+  the truth: they are the odometry edges composed one after another (dead
+  reckoning, their map drifted by tens of metres); they are kept only as
+  ``meta['g2o_vertex_poses']`` / ``meta['g2o_vertex_landmarks']`` (ids
+  ``meta['g2o_landmark_ids']``) and never used as a reference.
+  The reference is the batch maximum a posteriori solution of the full graph,
+  ``batch_reference_poses.csv`` (vertex id, x, y, theta) and
+  ``batch_reference_landmarks.csv`` (vertex id, x, y) (see the datasets README),
+  read by :func:`read_batch_reference` when both files are present: it becomes
+  ``seq.reference`` (poses aligned with the steps, landmarks with their vertex ids)
+  and ``seq.reference_landmarks`` (ids in ``meta['reference_landmark_ids']``). It is
+  for evaluation only. Without the files there is no reference (``None``;
+  ``meta['reference_status']`` says why).
 * ``victoria_park/aa3`` (``aa3_dr.mat``, ``aa3_gpsx.mat``): :func:`load_aa3`.
   Control ``"ackermann"`` ``u = (speed, steering)``, GPS positions as truth (no
   heading), no observations (M = 1, all masked).
@@ -36,11 +46,99 @@ DATASET = "victoria_park"
 G2O_FILES = {"full": "victoriaPark-full.g2o", "noassoc": "victoriaPark-noassoc.g2o"}
 DR_FILE = "aa3_dr.mat"
 GPS_FILE = "aa3_gpsx.mat"
+#: The batch maximum a posteriori solution of the full graph (evaluation reference, not truth).
+REFERENCE_POSES_FILE = "batch_reference_poses.csv"
+REFERENCE_LANDMARKS_FILE = "batch_reference_landmarks.csv"
 #: Car parameters from the publisher's info.txt.
 VEHICLE = {"L": 2.83, "H": 0.76, "a": 0.95, "b": 0.50}
 
 _NFIELDS = {"VERTEX_SE2": 4, "VERTEX_XY": 3, "EDGE_SE2": 11, "EDGE_SE2_XY": 7,
             "DATA_FEATURE_POINTXY": 7, "FIX": 1}
+
+
+# ---------------------------------------------------------------------------
+# batch reference (CSV)
+# ---------------------------------------------------------------------------
+
+
+def read_reference_csv(path, columns: tuple, dataset: str = DATASET, relpath: Optional[str] = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """One reference CSV: a header line naming ``columns``, then one row per vertex.
+
+    The first column is an integer vertex id (unique), the others finite floats.
+    Returns (ids (N,) int64, values (N, len(columns) - 1) float64). DataError naming
+    the file and the 1-based line for a wrong header, a wrong field count, a
+    non-numeric or non-finite field, or a repeated id.
+    """
+    relpath = relpath or str(path)
+    ids, vals, seen = [], [], {}
+    with open(path, "r") as fh:
+        lines = fh.read().splitlines()
+    if not lines or [c.strip() for c in lines[0].split(",")] != list(columns):
+        got = lines[0].strip() if lines else "an empty file"
+        raise DataError(f"{dataset}: file '{relpath}' line 1: expected the header {','.join(columns)!r}, "
+                        f"got {got!r}")
+    for ln, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        if len(parts) != len(columns):
+            raise DataError(f"{dataset}: file '{relpath}' line {ln}: {len(parts)} fields, expected "
+                            f"{len(columns)} ({','.join(columns)}): {line.strip()!r}")
+        try:
+            vid = int(parts[0])
+            row = [float(v) for v in parts[1:]]
+        except ValueError as exc:
+            raise DataError(f"{dataset}: file '{relpath}' line {ln}: a non-numeric field (the id must be an "
+                            f"integer): {line.strip()!r}") from exc
+        if not np.all(np.isfinite(row)):
+            raise DataError(f"{dataset}: file '{relpath}' line {ln}: NaN or inf: {line.strip()!r}")
+        if vid in seen:
+            raise DataError(f"{dataset}: file '{relpath}' line {ln}: vertex id {vid} already given on line "
+                            f"{seen[vid]}")
+        seen[vid] = ln
+        ids.append(vid)
+        vals.append(row)
+    return (np.asarray(ids, dtype=np.int64).reshape(-1),
+            np.asarray(vals, dtype=np.float64).reshape(-1, len(columns) - 1))
+
+
+def read_batch_reference(dataset: str = DATASET) -> tuple[Optional[dict], str]:
+    """The batch reference of the full graph, if both CSVs are in the dataset folder.
+
+    Returns (``{"pose_ids", "poses" (P, 3), "landmark_ids", "landmarks" (K, 2)}`` or
+    None, a status line for ``meta['reference_status']``). Malformed files raise
+    DataError (:func:`read_reference_csv`).
+    """
+    d = paths.dataset_dir(dataset)
+    missing = [f for f in (REFERENCE_POSES_FILE, REFERENCE_LANDMARKS_FILE) if not (d / f).is_file()]
+    if missing:
+        return None, (f"no reference: {' and '.join(missing)} not found in {d} (no reference metrics; "
+                      f"the g2o vertices are dead reckoning, not a reference)")
+    pid, poses = read_reference_csv(d / REFERENCE_POSES_FILE, ("vertex_id", "x_m", "y_m", "theta_rad"),
+                                    dataset, REFERENCE_POSES_FILE)
+    lid, lms = read_reference_csv(d / REFERENCE_LANDMARKS_FILE, ("vertex_id", "x_m", "y_m"),
+                                  dataset, REFERENCE_LANDMARKS_FILE)
+    both = np.intersect1d(pid, lid)
+    if both.size:
+        raise DataError(f"{dataset}: files '{REFERENCE_POSES_FILE}' and '{REFERENCE_LANDMARKS_FILE}' both give "
+                        f"vertex id {int(both[0])} (a vertex is a pose or a landmark)")
+    return ({"pose_ids": pid, "poses": poses, "landmark_ids": lid, "landmarks": lms},
+            f"batch reference: {REFERENCE_POSES_FILE} ({pid.size} poses), {REFERENCE_LANDMARKS_FILE} "
+            f"({lid.size} landmarks)")
+
+
+def _reference_for_steps(ref: dict, pose_ids: np.ndarray, extra: int, T: int, report: dict) -> GroundTruth:
+    """The batch reference at the end of each step (step k ends at pose k + 1 - extra)."""
+    row_of = {int(v): i for i, v in enumerate(ref["pose_ids"])}
+    end = np.arange(T) + 1 - extra
+    rows = np.array([row_of.get(int(pose_ids[k]), -1) for k in end], dtype=np.int64)
+    mask = rows >= 0
+    pose = np.zeros((T, 3))
+    pose[mask] = ref["poses"][rows[mask]]
+    report["reference_poses_missing"] = int(np.count_nonzero(~mask))
+    return GroundTruth(pose=pose, pose_mask=mask, heading_mask=mask.copy(), landmarks=ref["landmarks"].copy(),
+                       landmark_ids=ref["landmark_ids"].copy())
 
 
 # ---------------------------------------------------------------------------
@@ -172,11 +270,19 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
 
     ``max_time_s`` keeps poses with index <= max_time_s (time = pose index here).
 
-    For ``noassoc`` with ``with_reference`` and the full file present, the landmark
-    vertices of the full file are the reference map and ``meta['reference_z_id']``
-    holds the full file's association for the same observations (for evaluating data
-    association), matched by (pose, x, y): within a pose the two files list the
-    observations in different orders (kept: each stream keeps its file's order).
+    With ``with_reference`` and both batch reference CSVs present
+    (:func:`read_batch_reference`), ``seq.reference`` holds the reference pose at the
+    end of each step (matched by pose vertex id; poses it lacks are masked and counted
+    in ``report['reference_poses_missing']``) and its landmarks with their vertex ids,
+    which are the full file's landmark ids (the ids ``z_id`` carries with known
+    association); ``seq.reference_landmarks`` is that map. Otherwise both are None and
+    ``meta['reference_status']`` says why.
+
+    For ``noassoc`` with ``with_reference`` and the full file present,
+    ``meta['reference_z_id']`` holds the full file's association for the same
+    observations (for evaluating data association), matched by (pose, x, y): within a
+    pose the two files list the observations in different orders (kept: each stream
+    keeps its file's order).
     """
     if variant not in G2O_FILES:
         raise DataError(f"{DATASET}: unknown g2o variant {variant!r}; valid: {sorted(G2O_FILES)}")
@@ -292,29 +398,42 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
         "bearing_offset_deg": 0.0,
         "time_unit": "pose index",
         "file": str(path),
-        "reference_poses": g["poses"][:n_pose].copy(),
         "pose_ids": ids[:n_pose].copy(),
-        "reference_landmark_ids": g["landmark_ids"].copy(),
+        # dead reckoning (the odometry edges composed), not an estimate of the truth
+        "g2o_vertex_poses": g["poses"][:n_pose].copy(),
+        "g2o_vertex_landmarks": g["landmarks"].copy(),
+        "g2o_landmark_ids": g["landmark_ids"].copy(),
         "fixed_vertices": g["fixed"],
         "skipped_tags": g["skipped"],
         "z_id_convention": "original g2o landmark vertex id" if variant == "full" else "unknown (-1)",
     }
-    ref = g["landmarks"].copy() if g["landmark_ids"].size else None
     if variant == "noassoc":
         meta["feature_fields"] = g["feature_fields"]
         if with_reference:
-            ref = _noassoc_reference(g, keep, step_of, slot, (T, M), meta, report)
+            _noassoc_reference(g, keep, step_of, slot, (T, M), meta, report)
+    reference, ref_lms = None, None
+    if with_reference:
+        batch, meta["reference_status"] = read_batch_reference(DATASET)
+        if batch is not None:
+            reference = _reference_for_steps(batch, ids, extra, T, report)
+            ref_lms = reference.landmarks
+            meta["reference_landmark_ids"] = reference.landmark_ids.copy()
+            meta["reference_files"] = [str(paths.dataset_dir(DATASET) / f)
+                                       for f in (REFERENCE_POSES_FILE, REFERENCE_LANDMARKS_FILE)]
+    else:
+        meta["reference_status"] = "no reference: not requested (with_reference=False)"
     return Sequence(name=f"{DATASET}/{variant}", steps=steps, pose0=g["poses"][0].copy(), control="se2",
-                    truth=None, report=report, reference_landmarks=ref, meta=meta)
+                    truth=None, report=report, reference_landmarks=ref_lms, meta=meta, reference=reference)
 
 
-def _noassoc_reference(g: dict, keep, step_of, slot, shape, meta: dict, report: dict):
-    """Reference map and association of the full file for the noassoc observations, if they match."""
+def _noassoc_reference(g: dict, keep, step_of, slot, shape, meta: dict, report: dict) -> None:
+    """The full file's association for the noassoc observations (``meta['reference_z_id']``), if
+    they match, and its landmark vertex ids (``meta['g2o_landmark_ids']``)."""
     rel = G2O_FILES["full"]
     fpath = paths.dataset_dir(DATASET) / rel
     if not fpath.is_file():
         report["reference_from_full"] = 0
-        return None
+        return
     f = parse_g2o(fpath, DATASET, rel)
     # the two files list the same observations per pose, but not always in the same
     # order within a pose: match them by (pose id, x, y)
@@ -328,13 +447,12 @@ def _noassoc_reference(g: dict, keep, step_of, slot, shape, meta: dict, report: 
     same = f["obs"].shape == g["obs"].shape and all(i is not None for i in ids)
     report["reference_from_full"] = int(same)
     if not same:
-        return None
+        return
     zid = -np.ones(shape, dtype=np.int32)
     zid[step_of, slot] = np.asarray(ids, dtype=np.int32)
     meta["reference_z_id"] = zid
-    meta["reference_landmark_ids"] = f["landmark_ids"].copy()
+    meta["g2o_landmark_ids"] = f["landmark_ids"].copy()
     meta["reference_file"] = str(fpath)
-    return f["landmarks"].copy()
 
 
 # ---------------------------------------------------------------------------

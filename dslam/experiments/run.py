@@ -123,11 +123,17 @@ def final_map(result: FilterResult):
 
 
 def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: Optional[float] = None,
-              match_radius: float = 1.0) -> dict:
-    """``summary.json`` content: accuracy, consistency, association counts, timing."""
+              match_radius: float = 1.0, assoc_mode: Optional[str] = None) -> dict:
+    """``summary.json`` content: accuracy, consistency, association counts, timing.
+
+    Against a non-truth reference (``seq.reference``, e.g. Victoria Park's batch solution)
+    the ``reference_*`` keys of :func:`dslam.metrics.reference_report`: the map is paired
+    by landmark id when the association was known (``assoc_mode`` ``"known"``, or None,
+    and every observation of the stream has an id), else by one-to-one matching.
+    ``reference_status`` says which reference was used, or why there is none."""
     pose = np.asarray(result.out.pose, np.float64)
     pose_cov = np.asarray(result.out.pose_cov, np.float64)
-    lms, _, _ = final_map(result)
+    lms, _, lm_ids = final_map(result)
     dec = np.asarray(result.out.decision)
     nis = np.asarray(result.out.nis, np.float64)
     s: dict = {"dataset": seq.name, "steps": int(pose.shape[0])}
@@ -154,9 +160,15 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
             s.update(nees_last30_mean=rep["mean"], nees_last30_inside=rep["inside"])
     if truth is not None and len(truth.landmarks):
         s.update(metrics.landmark_report(lms, truth.landmarks, radius=match_radius))
-    if seq.reference_landmarks is not None and len(seq.reference_landmarks):
+    if seq.reference is not None:
+        zid, zm = np.asarray(seq.steps.z_id), np.asarray(seq.steps.z_mask, bool)
+        by_id = assoc_mode in (None, "known") and bool(zm.any()) and bool((zid[zm] >= 0).all())
+        s.update(metrics.reference_report(pose, lms, lm_ids, seq.reference, by_id=by_id))
+    elif seq.reference_landmarks is not None and len(seq.reference_landmarks):
         ref = metrics.landmark_report(lms, seq.reference_landmarks, radius=match_radius)
         s.update({"reference_" + k: v for k, v in ref.items()})
+    if "reference_status" in seq.meta:
+        s["reference_status"] = seq.meta["reference_status"]
     upd = dec == UPDATE
     s["nis_mean"] = float(nis[upd].mean()) if upd.any() else None
     lo, hi = metrics.chi2_bounds(2, 1)
@@ -233,12 +245,18 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
         lm_true = None if t is None else t.landmarks
         rmse = summary.get("landmark_rmse_m")
         ate_ = summary.get("ate_rmse_m")
+        rp, rm = summary.get("reference_pose_rmse_m"), summary.get("reference_map_rmse_m")
         sub = " ".join(x for x in [
             f"landmark RMSE {rmse:.3f} m" if rmse is not None else "",
-            f"ATE {ate_:.3f} m" if ate_ is not None else ""] if x)
+            f"ATE {ate_:.3f} m" if ate_ is not None else "",
+            f"vs reference: pose RMSE {rp:.2f} m" if rp is not None else "",
+            f"map RMSE {rm:.2f} m" if rm is not None else ""] if x)
+        ref = seq.reference
         plot_map(out_dir / "map.png", arrays["pose"], lms, lm_cov,
                  true_pose=None if t is None else t.pose, true_mask=None if t is None else t.pose_mask,
                  lm_true=lm_true, reference_lm=seq.reference_landmarks,
+                 reference_pose=None if ref is None else ref.pose,
+                 reference_mask=None if ref is None else ref.pose_mask,
                  title=(title or f"{cfg.name} on {seq.name}") + (f"  ({sub})" if sub else ""))
 
 
@@ -249,6 +267,10 @@ SUMMARY_ROWS = [("steps", "steps", "{:d}"), ("ate_rmse_m", "ATE RMSE [m]", "{:.3
                 ("landmarks_true", "landmarks true", "{:d}"),
                 ("landmarks_spurious", "landmarks spurious", "{:d}"),
                 ("landmarks_estimated", "landmarks estimated", "{:d}"),
+                ("reference_pose_rmse_m", "pose RMSE vs ref [m]", "{:.3f}"),
+                ("reference_pose_max_m", "pose max vs ref [m]", "{:.3f}"),
+                ("reference_map_rmse_m", "map RMSE vs ref [m]", "{:.3f}"),
+                ("reference_landmarks_matched", "ref landmarks paired", "{:d}"),
                 ("nees_mean", "pose NEES mean", "{:.2f}"), ("nis_mean", "NIS mean", "{:.2f}"),
                 ("obs_update", "updates", "{:d}"), ("obs_new", "new landmarks", "{:d}"),
                 ("obs_ambiguous", "ambiguous", "{:d}"), ("obs_dropped", "dropped (full)", "{:d}"),
@@ -273,7 +295,7 @@ def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=pr
     log(f"[dslam] {seq.name}: {seq.steps.num_steps} steps, up to {seq.steps.max_obs} observations per step, "
         f"{int(seq.steps.z_mask.sum())} observations; compiling ({cfg.filter.dtype}) ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
-    summary = summarize(seq, result, runtime_s, compile_s)
+    summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
     out_dir = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots)
     log(format_summary(summary))

@@ -833,7 +833,7 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
             f"summary.json 'learned' -> 'noise')")
     log(f"[eval] {checkpoint_path} (epoch {header['epoch']}) on {seq.name}: {seq.steps.num_steps} steps ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
-    summary = summarize(seq, result, runtime_s, compile_s)
+    summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
     summary["learned"] = learned_values(model)
     summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
                              "best_val": header["best_val"], "train_data": header.get("train_data"),
