@@ -82,6 +82,31 @@ def write_npz(path, **arrays) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def write_tum(path, t, pose, mask=None) -> None:
+    """A planar trajectory in the TUM format that evo and most SLAM tools read: one line
+    ``timestamp x y z qx qy qz qw`` per pose, z = 0 and the yaw-only unit quaternion
+    ``(0, 0, sin(theta/2), cos(theta/2))``.
+
+    Args:
+        path: file to write (atomically).
+        t: (T,) timestamps [s].
+        pose: (T, 3) poses ``(x, y, theta)``.
+        mask: optional (T,) bool; only the rows where it holds are written (e.g. the
+            steps with ground truth).
+    """
+    t = np.asarray(t, np.float64).reshape(-1)
+    pose = np.asarray(pose, np.float64)
+    if pose.ndim != 2 or pose.shape[1] != 3 or pose.shape[0] != t.shape[0]:
+        raise ValueError(f"write_tum: pose {pose.shape} must be (T, 3) with T = len(t) = {t.shape[0]}")
+    keep = np.ones(t.shape[0], bool) if mask is None else np.asarray(mask, bool).reshape(-1)
+    half = 0.5 * pose[keep, 2]
+    rows = np.column_stack([t[keep], pose[keep, 0], pose[keep, 1], np.zeros(half.shape),
+                            np.zeros(half.shape), np.zeros(half.shape), np.sin(half), np.cos(half)])
+    buf = io.StringIO()
+    np.savetxt(buf, rows, fmt="%.9f %.9f %.9f %.1f %.1f %.1f %.12f %.12f")
+    write_text(path, buf.getvalue())
+
+
 def save_figure(fig, path, dpi: int = 120) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=dpi, bbox_inches="tight")

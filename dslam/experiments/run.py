@@ -23,7 +23,7 @@ from dslam.filter.groups import group_steps
 from dslam.filter.groups import to_device as groups_to_device
 from dslam.filter.scan import run_filter
 from dslam.filter.state import DECISION_NAMES, FilterResult, UPDATE
-from dslam.io import write_json, write_npz
+from dslam.io import write_json, write_npz, write_tum
 
 
 def enable_x64_if_needed(cfg) -> None:
@@ -196,7 +196,8 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
 
 def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: dict, plots: bool = True,
                   title: str = "") -> None:
-    """Write summary.json, trajectory.npz, config.yaml and map.png into ``out_dir``."""
+    """Write summary.json, trajectory.npz, trajectory.tum (and groundtruth.tum where there is
+    truth), config.yaml and map.png into ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     lms, lm_cov, ids = final_map(result)
@@ -213,6 +214,9 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
                       true_heading_mask=seq.truth.heading_mask, true_landmarks=seq.truth.landmarks,
                       true_landmark_ids=seq.truth.landmark_ids)
     write_npz(out_dir / "trajectory.npz", **arrays)
+    write_tum(out_dir / "trajectory.tum", seq.steps.t, arrays["pose"])      # for evo and other tools
+    if seq.truth is not None and np.asarray(seq.truth.pose_mask).any():   # the steps ATE is computed over
+        write_tum(out_dir / "groundtruth.tum", seq.steps.t, seq.truth.pose, mask=seq.truth.pose_mask)
     summary = dict(summary, config_hash=config_hash(cfg), run_name=cfg.name)
     write_json(out_dir / "summary.json", summary)
     dump_config(cfg, out_dir / "config.yaml")
@@ -277,5 +281,5 @@ def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=pr
     out_dir = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots)
     log(format_summary(summary))
-    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, config.yaml{', map.png' if cfg.output.plots else ''})")
+    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, trajectory.tum, config.yaml{', map.png' if cfg.output.plots else ''})")
     return summary
