@@ -122,7 +122,7 @@ def table_5_3(maps_and_ann):
              "|---|---|---|---|---|" + "---|---|" * len(maps_and_ann)]
     for i in range(15):
         row = f"| {i + 1} | {ORIGINAL[i, 0]:.4f} | {ORIGINAL[i, 1]:.4f} | {THESIS_ANN[i, 0]:.4f} | {THESIS_ANN[i, 1]:.4f} |"
-        for _, est, ra in maps_and_ann:
+        for _, _est, ra in maps_and_ann:
             o = ra["outputs"].mean(axis=0)
             row += f" {o[i, 0]:.4f} | {o[i, 1]:.4f} |"
         lines.append(row)

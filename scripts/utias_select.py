@@ -409,7 +409,7 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
              "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
              "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for n, runs in results.items():
+    for n in results:
         d = list(done[n].values())
         lines.append(f"| {n}{' **(selected)**' if n == best else ''} | `{' '.join(CANDIDATES[n])}` | "
                      f"{f(mean_std([v['r4']['ate_rmse_m'] for v in d]))} | "

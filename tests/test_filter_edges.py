@@ -79,7 +79,7 @@ def _circle_steps(T=400, dt=0.05, v=2.0, w=1.0):
     R = v / w
     pose, poses = np.array([0.0, -R, 0.0]), []
     lms = np.array([[0.0, 0.0], [0.0, -R - 3.0]])
-    for k in range(T):
+    for _ in range(T):
         m = pose[2] + 0.5 * w * dt
         pose = np.array([pose[0] + v * dt * math.cos(m), pose[1] + v * dt * math.sin(m),
                          (pose[2] + w * dt + math.pi) % (2 * math.pi) - math.pi])

@@ -75,7 +75,7 @@ def test_batched_equals_separate_runs(tmp_path):
     decisions_differ = False
     ref0, _, _ = execute(cfgs[0], seq)                     # dslam run's path ...
     fn, _ = compile_filter(models[0], steps, jnp.asarray(seq.pose0))   # ... compiled once for the rest
-    for i, c in enumerate(cfgs):
+    for i in range(len(cfgs)):
         ref = ref0 if i == 0 else fn(models[i], steps, jnp.asarray(seq.pose0))
         got = out.result(i)
         for name in ("pose", "pose_cov", "nis"):
@@ -378,7 +378,7 @@ def test_two_processes_with_jax_distributed_match_one_process(tmp_path):
     procs = [subprocess.Popen(cmd + [str(i)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for i in range(2)]
     results = [p.communicate(timeout=300) for p in procs]
-    for p, (o, e) in zip(procs, results):
+    for p, (_, e) in zip(procs, results):
         assert p.returncode == 0, e[-3000:]
     single = sw.run_sweep(sw.load_sweep(sweep_file), out_dir=tmp_path / "single", progress=False, plots=False)
     cols, rows = sw.read_points_csv(out / "points.csv")

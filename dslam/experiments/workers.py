@@ -105,7 +105,7 @@ class WorkerPool:
                 dead = [(w, p.exitcode) for w, p in enumerate(self._procs) if not p.is_alive()]
                 if dead:
                     w, code = dead[0]
-                    raise WorkerError(f"worker {w} (CPU {self.cpus[w]}) died with exit code {code}")
+                    raise WorkerError(f"worker {w} (CPU {self.cpus[w]}) died with exit code {code}") from None
 
     def close(self) -> None:
         """Stop the workers after their current task."""
