@@ -20,7 +20,13 @@ from dslam.pipeline.execute import (  # noqa: F401
 )
 from dslam.pipeline.load import load_data  # noqa: F401
 from dslam.pipeline.outputs import write_outputs
-from dslam.pipeline.summary import SUMMARY_ROWS, final_map, format_summary, summarize  # noqa: F401
+from dslam.pipeline.summary import (  # noqa: F401
+    SUMMARY_ROWS,
+    final_map,
+    format_summary,
+    map_to_truth_by_id,
+    summarize,
+)
 
 
 def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=print) -> dict:
@@ -29,9 +35,9 @@ def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=pr
     log(f"[dslam] {seq.name}: {seq.steps.num_steps} steps, up to {seq.steps.max_obs} observations per step, "
         f"{int(seq.steps.z_mask.sum())} observations; compiling ({cfg.filter.dtype}) ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
-    summary = summarize(seq, result, runtime_s, compile_s)
+    summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
     out_dir = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots)
     log(format_summary(summary))
-    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, config.yaml{', map.png' if cfg.output.plots else ''})")
+    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, trajectory.tum, config.yaml{', map.png' if cfg.output.plots else ''})")
     return summary

@@ -26,7 +26,8 @@ FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "ass
 
 #: How the data are read (not the model): ``dslam eval`` runs the config's, and says so when the
 #: checkpoint was trained on data read otherwise.
-DATA_READING = ("data.laser_time_offset_s", "data.camera_time_offset_s", "data.drop_repeats_s")
+DATA_READING = ("data.laser_time_offset_s", "data.camera_time_offset_s", "data.drop_repeats_s",
+                "data.odom_scale", "data.odom_shift_s")
 
 
 #: Keys that define the learned structure: eval refuses a config that disagrees.
@@ -87,7 +88,7 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
             f"summary.json 'learned' -> 'noise')")
     log(f"[eval] {checkpoint_path} (epoch {header['epoch']}) on {seq.name}: {seq.steps.num_steps} steps ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
-    summary = summarize(seq, result, runtime_s, compile_s)
+    summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
     summary["learned"] = learned_values(model)
     summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
                              "best_val": header["best_val"], "train_data": header.get("train_data"),

@@ -15,6 +15,7 @@ from dslam.filter.build import build_model, dtype_of
 from dslam.filter.groups import group_steps
 from dslam.filter.scan import run_filter
 from dslam.filter.state import FilterResult
+from dslam.pipeline.health import FIX_HINT, DivergedError, check_covariance
 
 
 def enable_x64_if_needed(cfg) -> None:
@@ -63,7 +64,8 @@ def check_finite(result: FilterResult, steps: Steps, where: str) -> None:
     bad = ~(np.isfinite(pose).all(1) & np.isfinite(cov).all(1))
     if bad.any():
         k = int(np.argmax(bad))
-        raise FloatingPointError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s)")
+        raise DivergedError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s). "
+                            f"Fix: {FIX_HINT}")
 
 
 def execute(cfg, seq: Sequence, model=None, state0=None):
@@ -84,4 +86,5 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     result = jax.block_until_ready(fn(model, steps, pose0))
     runtime_s = time.perf_counter() - t0
     check_finite(result, seq.steps, f"dataset '{seq.name}' ({cfg.filter.dtype})")
+    check_covariance(result, seq.steps.t, f"dataset '{seq.name}' ({cfg.filter.dtype})", dtype)
     return result, runtime_s, compile_s
