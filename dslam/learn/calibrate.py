@@ -103,7 +103,7 @@ def truth_free_root(spec: str):
 
 def load_truth_free(cfg, spec: str):
     """The log ``spec`` read from the three truth-free files only (see :func:`truth_free_root`)."""
-    from dslam.experiments.run import load_data
+    from dslam.pipeline.load import load_data
     with truth_free_root(spec):
         seq = load_data(cfg, spec)
     return seq
@@ -378,7 +378,7 @@ def plot_calibration(path, stage1: dict, stage2: dict, traj_before, traj_after, 
 def calibrate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log: Callable = print,
               refine_steps: int = REFINE_STEPS) -> dict:
     """Everything ``dslam calibrate`` does (module docstring); returns the calibration.json dict."""
-    from dslam.experiments.run import enable_x64_if_needed
+    from dslam.pipeline.execute import enable_x64_if_needed
     from dslam.io import write_json
     from dslam.learn import checkpoint as ckpt
     from dslam.learn.train import eval_model
