@@ -43,14 +43,17 @@ def run_both(cfg, grouped=True, seq=None, model=None):
     from dslam.filter.scan import run_filter
     seq = simulate(cfg) if seq is None else seq
     model = build_model(cfg) if model is None else model
-    steps = to_device(group_steps(seq.steps), jnp.float64) if grouped else to_jax_steps(seq.steps, jnp.float64)
+    g_obs = seq.steps.z_mask.shape[1] if cfg.assoc.mode == "jcbb" else None      # jcbb: whole frames per group
+    steps = to_device(group_steps(seq.steps, group_obs=g_obs), jnp.float64) if grouped \
+        else to_jax_steps(seq.steps, jnp.float64)
     res = jax.jit(lambda m, s, p: run_filter(m, s, p))(model, steps, jnp.asarray(seq.pose0))
     a = cfg.assoc
     ref = numpy_ekf_slam(seq.steps, seq.pose0, NumpyNoise.from_params(model.noise),
                          motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor), cfg.filter.capacity,
                          assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate,
                          fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
-                         iterate_when=cfg.filter.iterate_when)
+                         iterate_when=cfg.filter.iterate_when, jcbb_candidates=a.jcbb_candidates,
+                         jcbb_max_nodes=a.jcbb_max_nodes)
     return res, ref, seq
 
 

@@ -120,7 +120,9 @@ class NoiseConfig:
 
 @dataclass(frozen=True)
 class AssocConfig:
-    mode: str = _f("nn", choices=("known", "nn"))
+    mode: str = _f("nn", choices=("known", "nn", "jcbb"),
+                   doc="data association: known ids, nearest neighbour, or joint compatibility branch and "
+                       "bound over each frame (jcbb; docs/jcbb.md)")
     gate: float = _f(5.99, positive=True, doc="chi2 gate for an update (2 dof, 95 %)")
     new_gate: float = _f(40.0, positive=True, doc="outside this gate of every landmark: new landmark")
     outlier_gate: Optional[float] = _f(None, positive=True,
@@ -133,6 +135,11 @@ class AssocConfig:
                                         "many range stds; None = off. Against the misplaced landmarks of a long "
                                         "blind stretch; a robot that never re-observes a mapped landmark maps "
                                         "nothing new while it holds")
+    jcbb_candidates: int = _f(4, range=(1, 64), doc="jcbb: individually compatible landmarks kept per "
+                                                     "observation (those of lowest NIS)")
+    jcbb_max_nodes: int = _f(2000, range=(1, 10_000_000),
+                             doc="jcbb: most search iterations per frame; a search cut short keeps the best "
+                                 "hypothesis found so far")
 
 
 @dataclass(frozen=True)

@@ -66,13 +66,16 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
     return seq
 
 
-def prepare_stream(steps: Steps, dtype, use_stream_cov: bool = True, grouped: bool = True):
-    """NumPy steps -> what ``run_filter`` scans: grouped (fast, identical results) or flat, on device."""
+def prepare_stream(steps: Steps, dtype, use_stream_cov: bool = True, grouped: bool = True,
+                   whole_frames: bool = False):
+    """NumPy steps -> what ``run_filter`` scans: grouped (fast, identical results) or flat, on device.
+    ``whole_frames``: groups hold a whole frame (never split over groups), as ``assoc.mode: jcbb`` needs."""
     if not use_stream_cov:
         steps = steps._replace(u_cov=None, z_cov=None)
     if not grouped:
         return to_jax_steps(steps, dtype)
-    return groups_to_device(group_steps(steps), dtype)
+    group_obs = max(1, int(steps.z_mask.shape[1])) if whole_frames else None
+    return groups_to_device(group_steps(steps, group_obs=group_obs), dtype)
 
 
 def to_jax_steps(steps: Steps, dtype, use_stream_cov: bool = True) -> Steps:
@@ -184,7 +187,8 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     if model is None:
         model = build_model(cfg)
     model = model.astype(dtype)
-    steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov)
+    steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov,
+                           whole_frames=cfg.assoc.mode == "jcbb")
     pose0 = jnp.asarray(seq.pose0, dtype)
     fn, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
     t0 = time.perf_counter()

@@ -36,7 +36,8 @@ def build_model(cfg, correction=None) -> SlamModel:
                           f"there is nothing to iterate; set filter.iterations >= 2 (or iterate_when: null)")
     motion = make_motion(cfg.motion)
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
-    assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new)
+    assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new,
+                          jcbb_candidates=cfg.assoc.jcbb_candidates, jcbb_max_nodes=cfg.assoc.jcbb_max_nodes)
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
                      assoc=assoc, capacity=f.capacity, correction=correction, fej=f.fej,
                      iterations=f.iterations, iterate_when=f.iterate_when)

@@ -17,12 +17,14 @@ from dslam.models.noise import NoiseParams
 
 
 class AssocSettings(eqx.Module):
-    """Data association structure (static): ``mode`` is "known" or "nn"; ``defer_new``:
+    """Data association structure (static): ``mode`` is "known", "nn" or "jcbb"; ``defer_new``:
     the deferred-initialisation factor (``assoc.defer_new``, see
     :func:`dslam.filter.observe.poorly_linearised`), None = off."""
 
     mode: str = eqx.field(static=True, default="nn")
     defer_new: Optional[float] = eqx.field(static=True, default=None)
+    jcbb_candidates: int = eqx.field(static=True, default=4)     # assoc.jcbb_candidates
+    jcbb_max_nodes: int = eqx.field(static=True, default=2000)   # assoc.jcbb_max_nodes
 
 
 def make_gates(gate=5.99, new_gate=40.0, outlier_gate=None, dtype=jnp.float64):

@@ -104,6 +104,13 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid,
         known = jnp.where(found, upd, new_or_drop)
         decision = jnp.where(zid >= 0, known, nn)
         slot = jnp.where((zid >= 0) & found, j, nearest)
+    elif mode == "jcbb":
+        # ``zid`` is the slot the frame's JCBB search paired this observation with (-1: unpaired,
+        # see dslam.filter.jcbb); an unpaired one is new outside the new-landmark gate of every
+        # landmark, else discarded (it may sit inside the gate of one JCBB rejected)
+        unpaired = jnp.where((n_active == 0) | (dmin > new_gate), new_or_drop, AMBIGUOUS)
+        decision = jnp.where(zid >= 0, UPDATE, unpaired)
+        slot = jnp.where(zid >= 0, zid, nearest).astype(jnp.int32)
     else:
         decision = nn
         slot = nearest

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from dslam.filter import ekf
+from dslam.filter import ekf, jcbb
 from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
 from dslam.filter.observe import make_observe
@@ -44,6 +44,11 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
         return process_observation(model, s, o[0], o[1], o[2], model.meas_cov(o[0], o[3]))
 
     def frame(s):
+        if model.assoc.mode == "jcbb":  # the frame's joint association, as slots in place of the ids
+            pair, _ = jcbb.frame_pairing(s.mean, s.cov, s.active, zc, jax.vmap(model.meas_cov)(zc, zcov), zmask,
+                                         model.meas, model.gates[0], model.assoc.jcbb_candidates,
+                                         model.assoc.jcbb_max_nodes)
+            return lax.scan(obs, s, (zc, zmask, pair, zcov))
         return lax.scan(obs, s, (zc, zmask, zid, zcov))
 
     def skip(s):
@@ -122,6 +127,10 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
     """
     groups = steps if isinstance(steps, GroupedSteps) else flat_groups(steps)
     K = groups.dt.shape[1]
+    if model.assoc.mode == "jcbb" and groups.z.shape[-2] < groups.max_obs:
+        raise ValueError(f"assoc.mode jcbb associates a whole frame at once, but the stream's groups hold "
+                         f"{groups.z.shape[-2]} of up to {groups.max_obs} observations per frame (frames split "
+                         f"over groups): group with group_steps(steps, group_obs={groups.max_obs})")
     if full_cov and K != 1:
         raise ValueError("full_cov needs a flat stream (group length 1)")
     dtype = model.noise.log_init_std.dtype

@@ -22,6 +22,11 @@ Jacobians also in the FEJ filter; the other updates keep one (FEJ or standard) l
 ``defer_new=f`` defers a new landmark (decision DEFERRED, the observation discarded) while
 ``2 r var > f sigma_r``, ``var`` the heading variance given the mapped landmarks (a dense
 solve here), with two or more landmarks mapped.
+
+``assoc_mode="jcbb"``: joint compatibility branch and bound over each frame (:func:`jcbb_np`,
+the search of :mod:`dslam.filter.jcbb` written with dense matrices and a dense solve of the
+joint NIS per node); a paired observation updates its landmark, an unpaired one is new
+outside the new-landmark gate of every landmark, else discarded (AMBIGUOUS).
 """
 
 from __future__ import annotations
@@ -82,9 +87,111 @@ def _poorly_linearised(P, active, z, R, factor) -> bool:
     return bool(2.0 * z[0] * var > factor * math.sqrt(R[0, 0]))
 
 
+def chi2_even_quantiles_np(gate, kmax: int) -> np.ndarray:
+    """(kmax + 1,) chi-square quantiles with 2k dof at the confidence of the 2-dof gate (k = 0: 0)."""
+    from scipy.stats import chi2
+    conf = 1.0 - math.exp(-0.5 * gate)
+    return np.array([0.0] + [float(chi2.ppf(conf, 2 * k)) for k in range(1, kmax + 1)])
+
+
+def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
+    """JCBB over one frame (see :mod:`dslam.filter.jcbb`): the same candidates, the same
+    depth-first order and the same iteration count, each joint NIS by a dense solve.
+
+    x (D,), P (D, D), active (N,), zs (M, 2), Rs (M, 2, 2), mask (M,). Returns
+    (pair (M,) slot or -1, nodes used).
+    """
+    M, N = zs.shape[0], active.shape[0]
+    K = min(K, N)
+    cand = [[] for _ in range(M)]        # per observation: (slot, nu (2,), H (2, D)) by increasing NIS
+    for i in range(M):
+        if not mask[i]:
+            continue
+        ds = []
+        for j in range(N):
+            if not active[j]:
+                continue
+            zhat, Hx, Hl = meas.predict(x[:3], x[3 + 2 * j: 5 + 2 * j])
+            H, S = _dense_H_S(Hx, Hl, j, P, Rs[i])
+            nu = zs[i] - zhat
+            nu[1] = wrap(nu[1])
+            ds.append((float(nu @ np.linalg.solve(S, nu)), j, nu, H))
+        ds.sort(key=lambda t: (t[0], t[1]))
+        cand[i] = [(j, nu, H) for d, j, nu, H in ds[:K] if d < gate]
+    chi2 = chi2_even_quantiles_np(gate, M)
+    has = [len(c) > 0 for c in cand]
+    rem = [sum(has[i + 1:]) for i in range(M)]
+
+    def joint_nis(pairs):
+        """pairs: [(obs, slot, nu, H)] -> joint NIS, or None if S is not positive definite."""
+        nu = np.concatenate([p[2] for p in pairs])
+        H = np.concatenate([p[3] for p in pairs])
+        R = np.zeros((2 * len(pairs), 2 * len(pairs)))
+        for a, p in enumerate(pairs):
+            R[2 * a:2 * a + 2, 2 * a:2 * a + 2] = Rs[p[0]]
+        S = H @ P @ H.T + R
+        S = 0.5 * (S + S.T)
+        try:
+            Lc = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            return None
+        y = np.linalg.solve(Lc, nu)
+        return float(y @ y)
+
+    def can_beat(npair, nis, r):
+        tot = npair + r
+        return tot > best[0] or (tot == best[0] and nis < best[1])
+
+    best = [0, 0.0, [-1] * M]             # pairings, joint NIS, pair
+    i, nodes = 0, 0
+    opt = [0] * M
+    chosen = [None] * M                   # per depth: (obs, slot, nu, H) or None
+    npair, nis = [0] * (M + 1), [0.0] * (M + 1)
+    while i >= 0 and nodes < max_nodes:
+        nodes += 1
+        if i >= M:                        # a leaf: complete hypothesis
+            if npair[M] > best[0] or (npair[M] == best[0] and nis[M] < best[1]):
+                best = [npair[M], nis[M], [c[1] if c is not None else -1 for c in chosen]]
+            i -= 1
+            opt[i] += 1
+            continue
+        o = opt[i]
+        if o > K:                         # every option of this observation tried
+            i -= 1
+            if i >= 0:
+                opt[i] += 1
+            continue
+        if o < K:
+            ok = False
+            if o < len(cand[i]):
+                slot, nu, H = cand[i][o]
+                used = any(c is not None and c[1] == slot for c in chosen[:i])
+                if not used:
+                    pairs = [c for c in chosen[:i] if c is not None] + [(i, slot, nu, H)]
+                    v = joint_nis(pairs)
+                    ok = v is not None and v < chi2[npair[i] + 1] and can_beat(npair[i] + 1, v, rem[i])
+            if ok:
+                chosen[i] = (i, slot, nu, H)
+                npair[i + 1], nis[i + 1] = npair[i] + 1, v
+            else:
+                opt[i] += 1
+                continue
+        else:                             # unpaired
+            if not can_beat(npair[i], nis[i], rem[i]):
+                opt[i] += 1
+                continue
+            chosen[i] = None
+            npair[i + 1], nis[i + 1] = npair[i], nis[i]
+        i += 1
+        if i < M:
+            opt[i] = 0
+    return np.asarray(best[2], dtype=np.int64), nodes
+
+
 def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
                    gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False,
-                   iterations=1, defer_new=None, iterate_when=None) -> dict:
+                   iterations=1, defer_new=None, iterate_when=None, jcbb_candidates=4,
+                   jcbb_max_nodes=2000) -> dict:
     """Run the reference filter.
 
     Args:
@@ -92,12 +199,14 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         pose0: (3,) initial pose.
         motion, meas: NumPy models from :mod:`dslam.reference.models_np`.
         fej, iterations, defer_new, iterate_when: the filter variants of the module docstring
-            (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``, ``filter.iterate_when``).
+            (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``, ``filter.iterate_when``);
+            jcbb_candidates, jcbb_max_nodes: ``assoc.*`` of ``assoc_mode="jcbb"``.
     Returns:
         dict with ``pose`` (T,3), ``pose_cov`` (T,3,3), ``innov`` (T,M,2), ``nis`` (T,M),
         ``innov_nll`` (T,M), ``decision`` (T,M), ``slot`` (T,M), ``iterated`` (T,M) (bool: an
         iterated update), ``mean`` (D,), ``cov`` (D,D),
-        ``active`` (N,), ``ids`` (N,), and ``covs`` (T,D,D) if ``store_cov``.
+        ``active`` (N,), ``ids`` (N,), ``covs`` (T,D,D) if ``store_cov``, and with ``jcbb``
+        ``jcbb_nodes`` (T,) search iterations per frame (0 without observations).
     """
     T, M = steps.z_mask.shape
     N = capacity
@@ -109,7 +218,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
     active = np.zeros(N, dtype=bool)
     ids = -np.ones(N, dtype=np.int64)
     out = {k: [] for k in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot", "iterated",
-                           "covs")}
+                           "covs", "jcbb_nodes")}
     fe = x.copy()                       # FEJ: [propagated pose, first landmark estimates]
 
     for k in range(T):
@@ -138,6 +247,21 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         row = {"innov": np.zeros((M, 2)), "nis": np.zeros(M), "innov_nll": np.zeros(M),
                "decision": np.zeros(M, dtype=np.int64), "slot": -np.ones(M, dtype=np.int64),
                "iterated": np.zeros(M, dtype=bool)}
+
+        def meas_cov(m):
+            if steps.z_cov is not None:
+                s = noise.meas_scale
+                return np.outer(s, s) * steps.z_cov[k, m]
+            return noise.meas_cov
+
+        pair = -np.ones(M, dtype=np.int64)
+        if assoc_mode == "jcbb":
+            nodes = 0
+            if np.any(steps.z_mask[k]):
+                pair, nodes = jcbb_np(x, P, active, np.asarray(steps.z[k], np.float64),
+                                      np.stack([meas_cov(m) for m in range(M)]), steps.z_mask[k], meas, gate,
+                                      jcbb_candidates, jcbb_max_nodes)
+            out["jcbb_nodes"].append(nodes)
         for m in range(M):
             if not steps.z_mask[k, m]:
                 continue
@@ -172,6 +296,11 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             else:
                 decision = AMBIGUOUS
             j = best
+            if assoc_mode == "jcbb":
+                if pair[m] >= 0:
+                    j, decision = int(pair[m]), UPDATE
+                elif decision == UPDATE:           # inside the gate of a landmark JCBB did not pair
+                    decision = AMBIGUOUS
             if assoc_mode == "known" and zid >= 0:
                 match = [jj for jj in range(N) if active[jj] and ids[jj] == zid]
                 if match:
