@@ -43,6 +43,10 @@ DATASET_ONLY = {
     "laser_time_offset_s": (lambda s: s == "carpark", "shifts the car park's laser time stamps", "carpark"),
     "camera_time_offset_s": (lambda s: s == "utias" or s.startswith("utias/"),
                              "shifts a UTIAS robot's measurement time stamps", "utias/MRCLAM_DatasetK/RobotN"),
+    "odom_shift_s": (lambda s: s == "utias" or s.startswith("utias/"),
+                     "shifts a UTIAS robot's recorded commands in time", "utias/MRCLAM_DatasetK/RobotN"),
+    "odom_scale": (lambda s: s == "utias" or s.startswith("utias/"),
+                   "scales a UTIAS robot's recorded commands", "utias/MRCLAM_DatasetK/RobotN"),
 }
 
 
@@ -52,10 +56,10 @@ def check_dataset_only(spec: str, data_cfg: DataConfig) -> None:
     for another dataset (the simulator included)."""
     s = spec.strip().rstrip("/")
     for key, (applies, what, where) in DATASET_ONLY.items():
-        value = getattr(data_cfg, key)
-        if value != 0.0 and not applies(s):
+        value, default = getattr(data_cfg, key), DataConfig.__dataclass_fields__[key].default
+        if value != default and not applies(s):
             raise DataError(f"data.{key} = {value} {what} (datasets {where}); dataset {spec!r} has none to "
-                            f"shift: set it to 0 (or drop it) for this dataset")
+                            f"change: set it to {default} (or drop it) for this dataset")
 
 
 def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
@@ -104,7 +108,8 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         from dslam.data.utias import load_utias, parse_spec
         parse_spec(s)
         return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s,
-                          camera_time_offset_s=cfg.camera_time_offset_s)
+                          camera_time_offset_s=cfg.camera_time_offset_s, odom_scale=cfg.odom_scale,
+                          odom_shift_s=cfg.odom_shift_s)
     raise DataError(f"unknown dataset spec {spec!r}; valid forms: {_valid_forms()} "
                     f"(K, N integers, e.g. 'utias/MRCLAM_Dataset1/Robot3')")
 
@@ -114,7 +119,7 @@ def truncate_sequence(seq: Sequence, max_time_s: Optional[float]) -> Sequence:
 
     ``t_start`` is ``seq.meta['t_first']`` if the loader recorded it (the first event of
     the log), else the time of the initial pose (``t[0] - dt[0]``). Truth is cut with
-    the steps; the report gains ``steps_truncated``. DataError if nothing is left.
+    the steps, and so is ``seq.reference``; the report gains ``steps_truncated``. DataError if nothing is left.
     """
     if max_time_s is None:
         return seq
@@ -130,6 +135,9 @@ def truncate_sequence(seq: Sequence, max_time_s: Optional[float]) -> Sequence:
     if truth is not None:
         truth = GroundTruth(pose=truth.pose[:n], pose_mask=truth.pose_mask[:n], heading_mask=truth.heading_mask[:n],
                             landmarks=truth.landmarks, landmark_ids=truth.landmark_ids)
+    ref = seq.reference
+    if ref is not None:
+        ref = ref._replace(pose=ref.pose[:n], pose_mask=ref.pose_mask[:n], heading_mask=ref.heading_mask[:n])
     report = dict(seq.report)
     report["steps_truncated"] = int(report.get("steps_truncated", 0) + st.num_steps - n)
-    return dataclasses.replace(seq, steps=st.slice(0, n), truth=truth, report=report)
+    return dataclasses.replace(seq, steps=st.slice(0, n), truth=truth, report=report, reference=ref)

@@ -23,7 +23,7 @@ from dslam.filter.groups import group_steps
 from dslam.filter.groups import to_device as groups_to_device
 from dslam.filter.scan import run_filter
 from dslam.filter.state import DECISION_NAMES, FilterResult, UPDATE
-from dslam.io import write_json, write_npz
+from dslam.io import write_json, write_npz, write_tum
 
 
 def enable_x64_if_needed(cfg) -> None:
@@ -111,7 +111,9 @@ def check_finite(result: FilterResult, steps: Steps, where: str) -> None:
     bad = ~(np.isfinite(pose).all(1) & np.isfinite(cov).all(1))
     if bad.any():
         k = int(np.argmax(bad))
-        raise FloatingPointError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s)")
+        from dslam.experiments.health import FIX_HINT, DivergedError
+        raise DivergedError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s). "
+                            f"Fix: {FIX_HINT}")
 
 
 def final_map(result: FilterResult):
@@ -125,12 +127,36 @@ def final_map(result: FilterResult):
     return lms, covs, np.asarray(st.ids)[active]
 
 
+def map_to_truth_by_id(lms, ids, true_lms, true_ids, outlier_m: float = 1.0):
+    """(R (2, 2), t (2,)) moving the estimated landmarks ``lms`` (K, 2) with ``ids`` (K,) onto the
+    true ones (L, 2) with ``true_ids`` (L,) (least squares over the ids in both; refitted without
+    the pairs more than ``outlier_m`` off), or None with fewer than 3 common ids."""
+    idx = {int(i): j for j, i in enumerate(np.asarray(true_ids))}
+    pairs = [(k, idx[int(i)]) for k, i in enumerate(np.asarray(ids)) if int(i) in idx]
+    if len(pairs) < 3:
+        return None
+    a = np.asarray(lms, np.float64)[[p[0] for p in pairs]]
+    b = np.asarray(true_lms, np.float64)[[p[1] for p in pairs]]
+    r, t = metrics.umeyama_se2(a, b)
+    res = np.linalg.norm(metrics.apply_se2(r, t, a) - b, axis=1)
+    keep = res <= outlier_m
+    if 3 <= keep.sum() < len(pairs):
+        r, t = metrics.umeyama_se2(a[keep], b[keep])
+    return r, t
+
+
 def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: Optional[float] = None,
-              match_radius: float = 1.0) -> dict:
-    """``summary.json`` content: accuracy, consistency, association counts, timing."""
+              match_radius: float = 1.0, assoc_mode: Optional[str] = None) -> dict:
+    """``summary.json`` content: accuracy, consistency, association counts, timing.
+
+    Against a non-truth reference (``seq.reference``, e.g. Victoria Park's batch solution)
+    the ``reference_*`` keys of :func:`dslam.metrics.reference_report`: the map is paired
+    by landmark id when the association was known (``assoc_mode`` ``"known"``, or None,
+    and every observation of the stream has an id), else by one-to-one matching.
+    ``reference_status`` says which reference was used, or why there is none."""
     pose = np.asarray(result.out.pose, np.float64)
     pose_cov = np.asarray(result.out.pose_cov, np.float64)
-    lms, _, _ = final_map(result)
+    lms, _, lm_ids = final_map(result)
     dec = np.asarray(result.out.decision)
     nis = np.asarray(result.out.nis, np.float64)
     s: dict = {"dataset": seq.name, "steps": int(pose.shape[0])}
@@ -155,11 +181,28 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
         if np.isfinite(n[last30]).any():
             rep = metrics.consistency_report(n[last30], dof=d)
             s.update(nees_last30_mean=rep["mean"], nees_last30_inside=rep["inside"])
+    else:
+        s["trajectory_metrics"] = ("absent: the dataset has no robot ground truth (ATE and NEES are null, "
+                                   "not computed)")
+    if truth is not None and len(truth.landmarks) and not truth.pose_mask.any():
+        # no robot truth: the map is in the start pose's frame, so it is moved onto the landmark truth
+        # by the SE(2) transform of its landmarks matched by id (a robust fit: pairs more than 1 m off
+        # after a first fit, e.g. a swapped pair in the file, are left out of the second)
+        tr = map_to_truth_by_id(lms, lm_ids, truth.landmarks, truth.landmark_ids)
+        if tr is not None:
+            lms = metrics.apply_se2(tr[0], tr[1], lms)
+            s["landmark_frame"] = "the map aligned onto the landmark truth by SE(2) on the landmark ids"
     if truth is not None and len(truth.landmarks):
         s.update(metrics.landmark_report(lms, truth.landmarks, radius=match_radius))
-    if seq.reference_landmarks is not None and len(seq.reference_landmarks):
+    if seq.reference is not None:
+        zid, zm = np.asarray(seq.steps.z_id), np.asarray(seq.steps.z_mask, bool)
+        by_id = assoc_mode in (None, "known") and bool(zm.any()) and bool((zid[zm] >= 0).all())
+        s.update(metrics.reference_report(pose, lms, lm_ids, seq.reference, by_id=by_id))
+    elif seq.reference_landmarks is not None and len(seq.reference_landmarks):
         ref = metrics.landmark_report(lms, seq.reference_landmarks, radius=match_radius)
         s.update({"reference_" + k: v for k, v in ref.items()})
+    if "reference_status" in seq.meta:
+        s["reference_status"] = seq.meta["reference_status"]
     upd = dec == UPDATE
     s["nis_mean"] = float(nis[upd].mean()) if upd.any() else None
     lo, hi = metrics.chi2_bounds(2, 1)
@@ -195,12 +238,15 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     result = jax.block_until_ready(fn(model, steps, pose0))
     runtime_s = time.perf_counter() - t0
     check_finite(result, seq.steps, f"dataset '{seq.name}' ({cfg.filter.dtype})")
+    from dslam.experiments.health import check_covariance      # finite is not enough: positive definite
+    check_covariance(result, seq.steps.t, f"dataset '{seq.name}' ({cfg.filter.dtype})", dtype)
     return result, runtime_s, compile_s
 
 
 def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: dict, plots: bool = True,
                   title: str = "") -> None:
-    """Write summary.json, trajectory.npz, config.yaml and map.png into ``out_dir``."""
+    """Write summary.json, trajectory.npz, trajectory.tum (and groundtruth.tum where there is
+    truth), config.yaml and map.png into ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     lms, lm_cov, ids = final_map(result)
@@ -217,6 +263,9 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
                       true_heading_mask=seq.truth.heading_mask, true_landmarks=seq.truth.landmarks,
                       true_landmark_ids=seq.truth.landmark_ids)
     write_npz(out_dir / "trajectory.npz", **arrays)
+    write_tum(out_dir / "trajectory.tum", seq.steps.t, arrays["pose"])      # for evo and other tools
+    if seq.truth is not None and np.asarray(seq.truth.pose_mask).any():   # the steps ATE is computed over
+        write_tum(out_dir / "groundtruth.tum", seq.steps.t, seq.truth.pose, mask=seq.truth.pose_mask)
     summary = dict(summary, config_hash=config_hash(cfg), run_name=cfg.name)
     write_json(out_dir / "summary.json", summary)
     dump_config(cfg, out_dir / "config.yaml")
@@ -237,12 +286,18 @@ def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: di
         lm_true = None if t is None else t.landmarks
         rmse = summary.get("landmark_rmse_m")
         ate_ = summary.get("ate_rmse_m")
+        rp, rm = summary.get("reference_pose_rmse_m"), summary.get("reference_map_rmse_m")
         sub = " ".join(x for x in [
             f"landmark RMSE {rmse:.3f} m" if rmse is not None else "",
-            f"ATE {ate_:.3f} m" if ate_ is not None else ""] if x)
+            f"ATE {ate_:.3f} m" if ate_ is not None else "",
+            f"vs reference: pose RMSE {rp:.2f} m" if rp is not None else "",
+            f"map RMSE {rm:.2f} m" if rm is not None else ""] if x)
+        ref = seq.reference
         plot_map(out_dir / "map.png", arrays["pose"], lms, lm_cov,
                  true_pose=None if t is None else t.pose, true_mask=None if t is None else t.pose_mask,
                  lm_true=lm_true, reference_lm=seq.reference_landmarks,
+                 reference_pose=None if ref is None else ref.pose,
+                 reference_mask=None if ref is None else ref.pose_mask,
                  title=(title or f"{cfg.name} on {seq.name}") + (f"  ({sub})" if sub else ""))
 
 
@@ -253,6 +308,10 @@ SUMMARY_ROWS = [("steps", "steps", "{:d}"), ("ate_rmse_m", "ATE RMSE [m]", "{:.3
                 ("landmarks_true", "landmarks true", "{:d}"),
                 ("landmarks_spurious", "landmarks spurious", "{:d}"),
                 ("landmarks_estimated", "landmarks estimated", "{:d}"),
+                ("reference_pose_rmse_m", "pose RMSE vs ref [m]", "{:.3f}"),
+                ("reference_pose_max_m", "pose max vs ref [m]", "{:.3f}"),
+                ("reference_map_rmse_m", "map RMSE vs ref [m]", "{:.3f}"),
+                ("reference_landmarks_matched", "ref landmarks paired", "{:d}"),
                 ("nees_mean", "pose NEES mean", "{:.2f}"), ("nis_mean", "NIS mean", "{:.2f}"),
                 ("obs_update", "updates", "{:d}"), ("obs_new", "new landmarks", "{:d}"),
                 ("obs_ambiguous", "ambiguous", "{:d}"), ("obs_dropped", "dropped (full)", "{:d}"),
@@ -268,6 +327,8 @@ def format_summary(summary: dict) -> str:
         v = summary.get(key)
         text = "-" if v is None else fmt.format(v)
         lines.append(f"  {label:<22} {text:>12}")
+    if summary.get("trajectory_metrics"):
+        lines.append(f"  note: trajectory metrics {summary['trajectory_metrics']}")
     return "\n".join(lines)
 
 
@@ -277,9 +338,9 @@ def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=pr
     log(f"[dslam] {seq.name}: {seq.steps.num_steps} steps, up to {seq.steps.max_obs} observations per step, "
         f"{int(seq.steps.z_mask.sum())} observations; compiling ({cfg.filter.dtype}) ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
-    summary = summarize(seq, result, runtime_s, compile_s)
+    summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
     out_dir = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots)
     log(format_summary(summary))
-    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, config.yaml{', map.png' if cfg.output.plots else ''})")
+    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, trajectory.tum, config.yaml{', map.png' if cfg.output.plots else ''})")
     return summary
