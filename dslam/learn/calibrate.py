@@ -39,6 +39,7 @@ the score and innovation NLL before and after, the search), ``DIR/calibration.pn
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import os
 import tempfile
@@ -51,7 +52,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dslam.data import paths
 from dslam.data.stream import DataError
+from dslam.data.utias import DATASET, parse_spec
+from dslam.filter.build import dtype_of
+from dslam.filter.groups import group_steps, to_device
+from dslam.filter.scan import run_filter
+from dslam.filter.state import NEW, NONE, UPDATE
+from dslam.io import atomic_write_bytes, write_json
+from dslam.learn import checkpoint as ckpt
+from dslam.learn.correction import learned_values
+from dslam.learn.evaluation import eval_model
+from dslam.pipeline.execute import enable_x64_if_needed
+from dslam.pipeline.load import load_data
 
 #: Grid points per batched run (every stage has this many, so one compiled function serves all).
 POINTS = 81
@@ -78,8 +91,6 @@ class CalibrationError(DataError):
 def truth_free_root(spec: str):
     """A temporary data root holding only ``Barcodes.dat``, ``RobotN_Odometry.dat`` and
     ``RobotN_Measurement.dat`` of ``spec`` (symlinks), set as ``DSLAM_DATA`` inside the block."""
-    from dslam.data import paths
-    from dslam.data.utias import DATASET, parse_spec
     ds, robot = parse_spec(spec)
     src = paths.dataset_dir(f"{DATASET}/{ds}")
     names = ("Barcodes.dat", f"Robot{robot}_Odometry.dat", f"Robot{robot}_Measurement.dat")
@@ -103,7 +114,6 @@ def truth_free_root(spec: str):
 
 def load_truth_free(cfg, spec: str):
     """The log ``spec`` read from the three truth-free files only (see :func:`truth_free_root`)."""
-    from dslam.pipeline.load import load_data
     with truth_free_root(spec):
         seq = load_data(cfg, spec)
     return seq
@@ -140,7 +150,6 @@ def robust_score(out, gate: float):
 
     ``out``: StepOutputs. Observations counted: updates and every other decision except
     NEW (a first sighting has no innovation) and NONE (padding)."""
-    from dslam.filter.state import NEW, NONE, UPDATE
     dec = out.decision
     upd = dec == UPDATE
     counted = (dec != NONE) & (dec != NEW)
@@ -181,8 +190,6 @@ class Searcher:
     """One compiled, vmapped whole-log run: scores of :data:`POINTS` (gain multipliers, shift) points."""
 
     def __init__(self, model, seq, cfg, log):
-        from dslam.filter.groups import group_steps, to_device
-        from dslam.filter.build import dtype_of
         self.dtype = dtype_of(cfg)
         self.model = model
         self.gate = float(cfg.assoc.outlier_gate) if cfg.assoc.outlier_gate is not None else 1e6
@@ -198,7 +205,6 @@ class Searcher:
         groups, pose0, gate = self.groups, self.pose0, self.gate
 
         def one(p, gm, ug):
-            from dslam.filter.scan import run_filter
             m = with_motion(eqx.combine(p, static), gm)
             res = run_filter(m, groups._replace(u=ug), pose0)
             return robust_score(res.out, gate)
@@ -270,7 +276,6 @@ def refine(model, searcher: Searcher, best: np.ndarray, steps: int, lr: float, l
     """Adam on the robust score of the motion correction (gain, offset, log tau) from the best grid
     point, its shift fixed. Returns (model, [(step, score)])."""
     import optax
-    from dslam.filter.scan import run_filter
     start = with_motion(model, jnp.asarray(best[:2], searcher.dtype))
     c = start.correction
     theta = {"u_gain": c.u_gain, "u_offset": c.u_offset}
@@ -324,7 +329,6 @@ def refine(model, searcher: Searcher, best: np.ndarray, steps: int, lr: float, l
 
 # ------------------------------------------------------------------ the command
 def _single_run(model, searcher: Searcher, d: float):
-    from dslam.filter.scan import run_filter
     ug = jnp.asarray(searcher.grouped_u(d), searcher.dtype)
     res = eqx.filter_jit(lambda m: run_filter(m, searcher.groups._replace(u=ug), searcher.pose0))(model)
     s, nll, frac = robust_score(res.out, searcher.gate)
@@ -332,7 +336,6 @@ def _single_run(model, searcher: Searcher, d: float):
 
 
 def _motion_values(model) -> dict:
-    from dslam.learn.correction import learned_values
     lv = learned_values(model)
     return {"motion": lv.get("motion"), "lag_tau_s": lv.get("lag_tau_s"), "noise": lv.get("noise")}
 
@@ -341,8 +344,6 @@ def plot_calibration(path, stage1: dict, stage2: dict, traj_before, traj_after, 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from dslam.io import atomic_write_bytes
-    import io
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.6))
     p = np.asarray(stage1["points"])
     s = np.asarray(stage1["scores"])[:, 0]
@@ -378,10 +379,6 @@ def plot_calibration(path, stage1: dict, stage2: dict, traj_before, traj_after, 
 def calibrate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log: Callable = print,
               refine_steps: int = REFINE_STEPS) -> dict:
     """Everything ``dslam calibrate`` does (module docstring); returns the calibration.json dict."""
-    from dslam.pipeline.execute import enable_x64_if_needed
-    from dslam.io import write_json
-    from dslam.learn import checkpoint as ckpt
-    from dslam.learn.train import eval_model
     t_start = time.perf_counter()
     enable_x64_if_needed(cfg)
     spec = spec or cfg.data.spec

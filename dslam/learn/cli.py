@@ -26,6 +26,7 @@ from pathlib import Path
 from dslam.cli import load_cli_config
 from dslam.config import apply_overrides, config_from_dict, config_to_dict
 from dslam.learn import checkpoint as ckpt
+from dslam.learn.calibrate import REFINE_STEPS, calibrate
 from dslam.learn.checkpoint import LAST, CheckpointError
 from dslam.learn.evaluation import evaluate
 from dslam.learn.loop import TrainingError, train
@@ -82,9 +83,6 @@ def add_parsers(sub, add_common) -> None:
 
 
 def cmd_calibrate(args) -> int:
-    from dslam.cli import load_cli_config
-    from dslam.learn import checkpoint as ckpt
-    from dslam.learn.calibrate import REFINE_STEPS, calibrate
     if args.refine_steps is not None and args.refine_steps < 0:
         print("dslam calibrate: error: --refine-steps must be >= 0", file=sys.stderr)
         return 2
