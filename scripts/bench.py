@@ -7,6 +7,17 @@ writes ``results/bench.json`` with ``compile_s``, ``forward_s`` (median after
 compile), ``grad_s`` (``value_and_grad`` of a trajectory loss with respect to the
 noise parameters, median), ``numpy_s`` (the float64 plain-loop reference) and
 the ratios. Timings are whole calls with ``block_until_ready``.
+
+The stream is prepared as ``dslam run`` prepares it (``noise.use_stream_cov``).
+``--checkpoint`` times a trained model (its learned noise and correction, as
+``dslam eval`` builds it). On a dataset without ground truth (Victoria Park) the
+gradient's trajectory loss is the mean squared distance from the start pose (a loss
+of the same cost; only its time is reported). ``--numpy-repeats 0`` skips the NumPy
+reference (``numpy_s`` null).
+
+    python scripts/bench.py --config configs/victoria_park_learned.yaml \
+        --checkpoint results/victoria_park_learned/checkpoint.eqx --numpy-repeats 0 \
+        --out /tmp/bench_vp.json
 """
 
 from __future__ import annotations
@@ -28,6 +39,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--numpy-repeats", type=int, default=1)
     ap.add_argument("--out", default="results/bench.json")
+    ap.add_argument("--checkpoint", default=None, help="time this trained model (dslam eval's build)")
+    ap.add_argument("--no-grad", action="store_true",
+                    help="skip value_and_grad (a whole long run's gradient holds every step's covariance)")
     from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
     add_cpus_argument(ap)
     args = ap.parse_args(argv)
@@ -49,14 +63,21 @@ def main(argv=None) -> int:
     cfg = load_config(args.config, args.overrides)
     seq = load_data(cfg)
     dtype = dtype_of(cfg)
-    model = build_model(cfg).astype(dtype)
-    steps = prepare_stream(seq.steps, dtype)
+    if args.checkpoint:
+        from dslam.learn.train import eval_model
+        model = eval_model(cfg, args.checkpoint)[0].astype(dtype)
+    else:
+        model = build_model(cfg).astype(dtype)
+    steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov)
     pose0 = jnp.asarray(seq.pose0, dtype)
-    truth = jnp.asarray(seq.truth.pose[:, :2], dtype)
+    if seq.truth is not None:
+        truth = jnp.asarray(seq.truth.pose[:, :2], dtype)
+    else:                                   # no ground truth: a loss of the same cost (timing only)
+        truth = jnp.broadcast_to(pose0[:2], (seq.steps.num_steps, 2))
     print(f"[bench] {seq.name}: T={seq.steps.num_steps} steps, M={seq.steps.max_obs}, "
           f"capacity={cfg.filter.capacity}, {cfg.filter.dtype}", flush=True)
 
-    fwd, compile_s = compile_filter(model, steps, pose0)
+    fwd, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
     print(f"[bench] compile {compile_s:.2f} s", flush=True)
 
     def timed(fn, n):
@@ -78,23 +99,29 @@ def main(argv=None) -> int:
         res = run_filter(full, steps, pose0)
         return jnp.mean(jnp.sum((res.out.pose[:, :2] - truth) ** 2, axis=-1))
 
-    vg = jax.jit(jax.value_and_grad(loss))
-    t0 = time.perf_counter()
-    jax.block_until_ready(vg(params.noise, params))
-    grad_compile_s = time.perf_counter() - t0
-    grad_s, grad_all = timed(lambda: vg(params.noise, params), args.repeats)
-    print(f"[bench] value_and_grad median {grad_s * 1e3:.1f} ms (compile+first {grad_compile_s:.1f} s)", flush=True)
+    grad_s, grad_all, grad_compile_s = None, [], None
+    if not args.no_grad:
+        vg = jax.jit(jax.value_and_grad(loss))
+        t0 = time.perf_counter()
+        jax.block_until_ready(vg(params.noise, params))
+        grad_compile_s = time.perf_counter() - t0
+        grad_s, grad_all = timed(lambda: vg(params.noise, params), args.repeats)
+        print(f"[bench] value_and_grad median {grad_s * 1e3:.1f} ms (compile+first {grad_compile_s:.1f} s)",
+              flush=True)
 
     noise_np = NumpyNoise.from_params(model.noise)
     mnp, znp = motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor)
-    numpy_s, np_all = timed(lambda: numpy_ekf_slam(seq.steps, seq.pose0, noise_np, mnp, znp, cfg.filter.capacity,
-                                                   assoc_mode=cfg.assoc.mode, gate=cfg.assoc.gate,
-                                                   new_gate=cfg.assoc.new_gate), args.numpy_repeats)
-    print(f"[bench] numpy reference {numpy_s:.2f} s", flush=True)
+    numpy_s, np_all = None, []
+    if args.numpy_repeats > 0:
+        numpy_s, np_all = timed(lambda: numpy_ekf_slam(seq.steps, seq.pose0, noise_np, mnp, znp, cfg.filter.capacity,
+                                                       assoc_mode=cfg.assoc.mode, gate=cfg.assoc.gate,
+                                                       new_gate=cfg.assoc.new_gate), args.numpy_repeats)
+        print(f"[bench] numpy reference {numpy_s:.2f} s", flush=True)
 
     out = {
         "compile_s": compile_s, "forward_s": forward_s, "grad_s": grad_s, "numpy_s": numpy_s,
-        "speedup_vs_numpy": numpy_s / forward_s, "grad_over_forward": grad_s / forward_s,
+        "speedup_vs_numpy": None if numpy_s is None else numpy_s / forward_s, "grad_over_forward": None if grad_s is None else grad_s / forward_s,
+        "checkpoint": args.checkpoint, "use_stream_cov": cfg.noise.use_stream_cov, "fej": cfg.filter.fej,
         "grad_compile_s": grad_compile_s,
         "forward_all_s": fwd_all, "grad_all_s": grad_all, "numpy_all_s": np_all,
         "steps": seq.steps.num_steps, "max_obs": seq.steps.max_obs, "capacity": cfg.filter.capacity,
@@ -107,8 +134,10 @@ def main(argv=None) -> int:
         "command": command_line("python " + sys.argv[0], argv),
     }
     write_json(args.out, out)
-    print(f"[bench] speedup vs NumPy {out['speedup_vs_numpy']:.1f}x (target >= 50); "
-          f"grad/forward {out['grad_over_forward']:.2f} (target <= 4); compile {compile_s:.2f} s (target <= 30)")
+    sp = "-" if numpy_s is None else f"{out['speedup_vs_numpy']:.1f}x"
+    gf = "-" if grad_s is None else f"{out['grad_over_forward']:.2f}"
+    print(f"[bench] speedup vs NumPy {sp} (target >= 50); "
+          f"grad/forward {gf} (target <= 4); compile {compile_s:.2f} s (target <= 30)")
     print(f"[bench] wrote {args.out}")
     return 0
 
