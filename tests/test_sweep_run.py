@@ -75,7 +75,7 @@ def test_batched_equals_separate_runs(tmp_path):
     decisions_differ = False
     ref0, _, _ = execute(cfgs[0], seq)                     # dslam run's path ...
     fn, _ = compile_filter(models[0], steps, jnp.asarray(seq.pose0))   # ... compiled once for the rest
-    for i, c in enumerate(cfgs):
+    for i in range(len(cfgs)):
         ref = ref0 if i == 0 else fn(models[i], steps, jnp.asarray(seq.pose0))
         got = out.result(i)
         for name in ("pose", "pose_cov", "nis"):
@@ -215,6 +215,25 @@ def test_a_nonfinite_point_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypat
     assert res.rows[1]["landmark_rmse_m"] == "" and res.rows[1]["steps"] == "400"
     assert sw.read_points_csv(tmp_path / "nan" / "points.csv")[1] == res.rows
     assert res.best["metrics"]["landmark_rmse_m"]["evaluated"] == 3
+
+
+def test_a_point_whose_covariance_is_not_positive_definite_is_diverged_and_never_ranked(tmp_path):
+    # noise.bearing_std_deg=1e-12: every number stays finite, but the update loses positive
+    # definiteness to rounding (NIS of -1e22): the point is 'diverged', its metrics empty.
+    spec = sw.load_sweep(write_sweep(tmp_path, """
+        name: pd
+        set: [sim.duration_s=10]
+        points_per_chunk: 2
+        params:
+          noise.bearing_std_deg: [1.0e-12, 1.0]
+        metrics: [landmark_rmse_m, ate_rmse_m]
+    """))
+    res = sw.run_sweep(spec, out_dir=tmp_path / "pd", progress=False, plots=False)
+    assert res.rows[0]["status"].startswith("diverged: ") and "not positive definite" in res.rows[0]["status"]
+    assert res.rows[0].get("ate_rmse_m", "") == "" and res.rows[0].get("nis_mean", "") == ""
+    assert res.rows[1]["status"] == "ok"
+    for m in ("landmark_rmse_m", "ate_rmse_m"):
+        assert res.best["metrics"][m]["point"] == 1 and res.best["metrics"][m]["not_ok"] == 1
 
 
 # --------------------------------------------------------------------------- sharding
@@ -378,7 +397,7 @@ def test_two_processes_with_jax_distributed_match_one_process(tmp_path):
     procs = [subprocess.Popen(cmd + [str(i)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for i in range(2)]
     results = [p.communicate(timeout=300) for p in procs]
-    for p, (o, e) in zip(procs, results):
+    for p, (_, e) in zip(procs, results):
         assert p.returncode == 0, e[-3000:]
     single = sw.run_sweep(sw.load_sweep(sweep_file), out_dir=tmp_path / "single", progress=False, plots=False)
     cols, rows = sw.read_points_csv(out / "points.csv")

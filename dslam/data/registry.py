@@ -20,7 +20,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from dslam.config.schema import DataConfig
+from dslam.data.carpark import load_carpark
 from dslam.data.stream import DataError, GroundTruth, Sequence
+from dslam.data.utias import load_utias, parse_spec
+from dslam.data.victoria_park import load_aa3, load_g2o
 
 #: The accepted spec forms and what they load.
 KNOWN_SPECS = {
@@ -43,6 +46,10 @@ DATASET_ONLY = {
     "laser_time_offset_s": (lambda s: s == "carpark", "shifts the car park's laser time stamps", "carpark"),
     "camera_time_offset_s": (lambda s: s == "utias" or s.startswith("utias/"),
                              "shifts a UTIAS robot's measurement time stamps", "utias/MRCLAM_DatasetK/RobotN"),
+    "odom_shift_s": (lambda s: s == "utias" or s.startswith("utias/"),
+                     "shifts a UTIAS robot's recorded commands in time", "utias/MRCLAM_DatasetK/RobotN"),
+    "odom_scale": (lambda s: s == "utias" or s.startswith("utias/"),
+                   "scales a UTIAS robot's recorded commands", "utias/MRCLAM_DatasetK/RobotN"),
 }
 
 
@@ -52,10 +59,10 @@ def check_dataset_only(spec: str, data_cfg: DataConfig) -> None:
     for another dataset (the simulator included)."""
     s = spec.strip().rstrip("/")
     for key, (applies, what, where) in DATASET_ONLY.items():
-        value = getattr(data_cfg, key)
-        if value != 0.0 and not applies(s):
+        value, default = getattr(data_cfg, key), DataConfig.__dataclass_fields__[key].default
+        if value != default and not applies(s):
             raise DataError(f"data.{key} = {value} {what} (datasets {where}); dataset {spec!r} has none to "
-                            f"shift: set it to 0 (or drop it) for this dataset")
+                            f"change: set it to {default} (or drop it) for this dataset")
 
 
 def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
@@ -87,7 +94,6 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
         seq = sim_fn()
         return truncate_sequence(seq, cfg.max_time_s) if cfg.max_time_s is not None else seq
     if s == "carpark":
-        from dslam.data.carpark import load_carpark
         return load_carpark(max_time_s=cfg.max_time_s, initial_heading_deg=cfg.initial_heading_deg,
                             heading_from_gps_s=cfg.heading_from_gps_s,
                             heading_method=cfg.heading_method, pole_radius_m=cfg.pole_radius_m,
@@ -95,16 +101,14 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
                             **({} if sensor_cfg is None else {"range_min": sensor_cfg.range_min_m,
                                                               "range_max": sensor_cfg.range_max_m}))
     if s in ("victoria_park/full", "victoria_park/noassoc"):
-        from dslam.data.victoria_park import load_g2o
         return load_g2o(s.split("/")[1], max_time_s=cfg.max_time_s)
     if s == "victoria_park/aa3":
-        from dslam.data.victoria_park import load_aa3
         return load_aa3(max_time_s=cfg.max_time_s)
     if s.startswith("utias/") or s == "utias":
-        from dslam.data.utias import load_utias, parse_spec
         parse_spec(s)
         return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s,
-                          camera_time_offset_s=cfg.camera_time_offset_s)
+                          camera_time_offset_s=cfg.camera_time_offset_s, odom_scale=cfg.odom_scale,
+                          odom_shift_s=cfg.odom_shift_s)
     raise DataError(f"unknown dataset spec {spec!r}; valid forms: {_valid_forms()} "
                     f"(K, N integers, e.g. 'utias/MRCLAM_Dataset1/Robot3')")
 

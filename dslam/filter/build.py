@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from dslam.config import ConfigError
 from dslam.filter.model import AssocSettings, SlamModel, make_gates
 from dslam.models.measurement import make_measurement
 from dslam.models.motion import make_motion
@@ -17,14 +18,12 @@ def dtype_of(cfg):
 def gates_from_config(cfg):
     a = cfg.assoc
     if a.new_gate < a.gate:
-        from dslam.config import ConfigError
         raise ConfigError(f"assoc.new_gate = {a.new_gate}: must be >= assoc.gate ({a.gate})")
     return make_gates(a.gate, a.new_gate, a.outlier_gate, dtype_of(cfg))
 
 
 def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
-    from dslam.config import ConfigError
     f = cfg.filter
     if f.fej and f.iterations > 1 and f.iterate_when is None:
         raise ConfigError(f"filter.iterations = {f.iterations} with filter.fej = true: the iterated EKF "
@@ -36,7 +35,8 @@ def build_model(cfg, correction=None) -> SlamModel:
                           f"there is nothing to iterate; set filter.iterations >= 2 (or iterate_when: null)")
     motion = make_motion(cfg.motion)
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
-    assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new)
+    assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new,
+                          jcbb_candidates=cfg.assoc.jcbb_candidates, jcbb_max_nodes=cfg.assoc.jcbb_max_nodes)
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
                      assoc=assoc, capacity=f.capacity, correction=correction, fej=f.fej,
                      iterations=f.iterations, iterate_when=f.iterate_when)
