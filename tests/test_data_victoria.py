@@ -438,7 +438,7 @@ def test_synthetic_summary_against_the_reference_or_says_there_is_none(tmp_data_
     s = run_config(cfg, out_dir=tmp_path / "none", log=lambda m: None)
     assert s["reference_status"].startswith("no reference") and "reference_pose_rmse_m" not in s
     write_reference(tmp_data_root)
-    import dslam.experiments.plots as plots
+    import dslam.pipeline.outputs as plots         # write_outputs draws with the plot_map it imported
     drawn = {}
     monkeypatch.setattr(plots, "plot_map", lambda path, *a, **kw: drawn.update(kw))
     s = run_config(load_config("configs/victoria_park.yaml", ["filter.capacity=4"]), out_dir=tmp_path / "ref",

@@ -1,12 +1,18 @@
-# dslam config, config_hash: 7406e83a852a
+# dslam config, config_hash: afbe8cd5d9f1
 name: victoria_park
 data:
   spec: victoria_park/full
   max_time_s: null
   initial_heading_deg: null
   heading_from_gps_s: 1.0
+  heading_method: odometry
   pole_radius_m: 0.0
   min_intensity: 1
+  laser_time_offset_s: 0.0
+  camera_time_offset_s: 0.0
+  drop_repeats_s: null
+  odom_scale: [1.0, 1.0]
+  odom_shift_s: 0.0
 sim:
   seed: 0
   duration_s: 120.0
@@ -47,12 +53,18 @@ assoc:
   gate: 5.99
   new_gate: 40.0
   outlier_gate: null
+  defer_new: null
+  jcbb_candidates: 4
+  jcbb_max_nodes: 2000
 filter:
   capacity: 160
   max_obs: null
   dtype: float32
   chunk: null
   full_cov: false
+  fej: false
+  iterations: 1
+  iterate_when: null
 net:
   motion: false
   measurement: false
@@ -62,8 +74,10 @@ net:
   learn_noise: true
   affine: both
   residual: true
+  clip_inputs: false
   lag: false
   lag_init_s: 0.1
+  range_bearing: 0
 loss:
   pose: 1.0
   heading: 0.0
@@ -84,9 +98,15 @@ train:
   patience: 10
   train_data: []
   val_data: []
+  val_windows: false
   train_fraction: 1.0
   val_fraction: 0.0
+  test_fraction: 0.0
+  ema_decay: 0.0
+  freeze_association: false
   group: true
+  init_checkpoint: null
+  freeze: []
 output:
   root: results
   plots: true
