@@ -12,8 +12,10 @@ from typing import Optional, Sequence
 
 from dslam.config import ConfigError, load_config
 from dslam.data.stream import DataError
+from dslam.errors import OutputError
 from dslam.experiments.cpus import pin_cpus
 from dslam.experiments.run import run_config
+from dslam.io import check_output_dir
 
 
 def add_common(p: argparse.ArgumentParser, config_positional: bool = True) -> None:
@@ -67,8 +69,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f"dslam: error: {e}", file=sys.stderr)
             return 2
     try:
+        if getattr(args, "out", None) is not None:   # every command: a file or an unwritable folder, before any work
+            check_output_dir(args.out)
         return int(args.func(args) or 0)
-    except (ConfigError, DataError, FileNotFoundError) as e:
+    except (ConfigError, DataError, FileNotFoundError, OutputError) as e:
         print(f"dslam {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -14,3 +14,8 @@ class ConfigError(ValueError):
 
 class DataError(ValueError):
     """A dataset that cannot be used; the message names dataset, file, field and row."""
+
+
+class OutputError(ValueError):
+    """An output folder that cannot be written (a file, under a file, not writable); exit 2 like the
+    others. Raised by :func:`dslam.io.check_output_dir` before any work."""

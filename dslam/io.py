@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dslam.errors import OutputError
+
 
 def atomic_write_bytes(path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temp file in the same folder, fsync, then ``os.replace``."""
@@ -30,6 +32,67 @@ def atomic_write_bytes(path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def check_output_dir(path, what: str = "--out") -> Path:
+    """``path`` as a Path if it is (or can be made) a writable folder, else :class:`OutputError`.
+
+    Checked before any work, so that a run never fails after its filter run because of its
+    folder: ``path`` must not be a file, its nearest existing ancestor must be a folder, and a
+    file can be created there (tried, not guessed from permission bits). Creates nothing."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{what} {path}: is a file, not a folder: give a folder (new or existing) for the outputs")
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise OutputError(f"{what} {path}: {probe} is a file, so no folder can be made there: give another folder")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=probe, prefix=".dslam_write_probe.")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise OutputError(f"{what} {path}: cannot write in {probe} ({exc.strerror or exc}): give a writable "
+                          f"folder") from None
+    return path
+
+
+def staging_dir(out_dir) -> Path:
+    """A new empty hidden folder beside ``out_dir`` (same file system) to write a run into;
+    :func:`publish_dir` then moves it into place."""
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.staging-"))
+
+
+def publish_dir(staging, out_dir, owned=(), marker: str = "summary.json") -> None:
+    """Move every file written in ``staging`` into ``out_dir`` so that it holds one consistent run.
+
+    The old ``marker`` (summary.json) goes first, the new one last: a crash in between leaves a
+    folder without a summary (visibly incomplete), never a new summary beside an old figure.
+    Files named in ``owned`` that this run did not write (``map.png`` of an earlier run with
+    plots, ``table_5_2.md`` of a car-park run under a simulator run) are removed; anything else
+    in ``out_dir`` (other runs' folders, the user's files) is left alone. ``staging`` is removed."""
+    staging, out_dir = Path(staging), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    new = sorted(p.name for p in staging.iterdir() if p.is_file())
+    if (out_dir / marker).exists():
+        os.unlink(out_dir / marker)
+    for name in new:
+        if name != marker:
+            os.replace(staging / name, out_dir / name)
+    for name in owned:
+        if name not in new and name != marker and (out_dir / name).is_file():
+            os.unlink(out_dir / name)
+    if marker in new:
+        os.replace(staging / marker, out_dir / marker)
+    for p in staging.iterdir():            # (nothing but the files moved is written there)
+        if p.is_file():
+            p.unlink()
+    staging.rmdir()
 
 
 def write_text(path, text: str) -> None:

@@ -37,12 +37,19 @@ def test_bad_config_fails_before_running_naming_the_key(tmp_path, capsys, text, 
 
 
 @pytest.mark.parametrize("sets, needle", [
-    (["motion.model=se2"], "sim.control_std has 2 entries; motion model 'se2' needs 3"),
-    (["motion.model=se2", "sim.control_std=[0.1, 0.1, 1.0]"], "noise.control_std has 2 entries; the motion model needs 3"),
+    (["motion.model=se2"], "sim.control_std = [0.1, 1.0] has 2 entries; noise.control_std = [0.1, 1.0] has 2 "
+                           "entries: motion.model 'se2' needs 3"),
+    (["motion.model=se2", "sim.control_std=[0.1, 0.1, 1.0]"],
+     "noise.control_std = [0.1, 1.0] has 2 entries: motion.model 'se2' needs 3"),
 ])
-def test_controls_of_the_wrong_length_for_the_motion_model_are_a_config_error(tmp_path, capsys, sets, needle):
+def test_controls_of_the_wrong_length_for_the_motion_model_are_a_config_error(tmp_path, capsys, sets, needle,
+                                                                              monkeypatch):
+    # refused when the config is loaded (naming the file), not after the data
+    import dslam.experiments.run as run_mod
+    monkeypatch.setattr(run_mod, "load_data", lambda *a, **k: pytest.fail("the data were loaded"))
     rc = main(["run", "configs/sim.yaml", "--out", str(tmp_path / "o"), *[x for s in sets for x in ("--set", s)]])
-    assert rc == 2 and needle in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and "configs/sim.yaml: " in err
 
 
 def test_unknown_set_override_names_the_key(capsys):

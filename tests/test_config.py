@@ -339,8 +339,8 @@ def test_list_of_bases_applied_in_order(tmp_path):
 
 def test_lists_are_replaced_not_merged(tmp_path):
     write(tmp_path / "a.yaml", "noise:\n  control_std: [1, 2, 3]\n")
-    child = write(tmp_path / "b.yaml", "base: a.yaml\nnoise:\n  control_std: [4]\n")
-    assert load_config(child).noise.control_std == (4.0,)
+    child = write(tmp_path / "b.yaml", "base: a.yaml\nnoise:\n  control_std: [4, 5]\n")
+    assert load_config(child).noise.control_std == (4.0, 5.0)      # merged item by item: [4, 5, 3]
 
 
 def test_inheritance_cycle_detected(tmp_path):
@@ -470,7 +470,7 @@ def _non_default_config() -> Config:
     return config_from_dict({
         "name": "exp",
         "data": {"spec": "carpark", "max_time_s": 12.5, "initial_heading_deg": -30},
-        "noise": {"control_std": [0.5, 5, 0.1], "pose_std": [0.01, 0.01, 0.2], "use_stream_cov": False},
+        "noise": {"control_std": [0.5, 5], "pose_std": [0.01, 0.01, 0.2], "use_stream_cov": False},
         "assoc": {"mode": "known", "outlier_gate": 20},
         "filter": {"capacity": 64, "max_obs": 12, "dtype": "float32", "chunk": 100},
         "train": {"train_data": ["sim", "carpark"], "lr": 1e-4, "val_fraction": 0.2},
@@ -483,7 +483,7 @@ def test_round_trip_dict():
         assert config_from_dict(d) == cfg
         json.dumps(d)  # plain, serialisable
     d = config_to_dict(_non_default_config())
-    assert d["noise"]["control_std"] == [0.5, 5.0, 0.1] and isinstance(d["train"]["train_data"], list)
+    assert d["noise"]["control_std"] == [0.5, 5.0] and isinstance(d["train"]["train_data"], list)
 
 
 def test_dump_load_round_trip(tmp_path):

@@ -397,7 +397,32 @@ def config_from_dict(d: Mapping | None, source: str = "<dict>", *, schema: type 
         d = {}
     if not isinstance(d, Mapping):
         _fail(source, f"the top level must be a mapping, got {_type_name(d)}")
-    return _build(schema, d, "", source, schema, together)
+    cfg = _build(schema, d, "", source, schema, together)
+    if together and not str(source).startswith("replace_path("):   # (one key at a time: a pair may change in two)
+        _check_control_lengths(cfg, source)
+    return cfg
+
+
+#: Control dimension of each motion model (the length of noise.control_std / sim.control_std).
+CONTROL_DIMS = {"ackermann": (2, "[m/s, deg]"), "unicycle": (2, "[m/s, deg/s]"), "se2": (3, "[m, m, deg]")}
+
+
+def _check_control_lengths(cfg: Any, source: str | None) -> None:
+    """noise.control_std (and sim.control_std where the simulator runs) must have as many entries as
+    motion.model has controls: checked when the config is loaded, not after the data."""
+    motion, noise = getattr(cfg, "motion", None), getattr(cfg, "noise", None)
+    if motion is None or noise is None or getattr(motion, "model", None) not in CONTROL_DIMS:
+        return
+    n, units = CONTROL_DIMS[motion.model]
+    specs = [getattr(getattr(cfg, "data", None), "spec", "") or ""]
+    specs += list(getattr(getattr(cfg, "train", None), "train_data", ()) or ())
+    keys = [("noise.control_std", noise.control_std)]
+    if hasattr(cfg, "sim") and any(str(sp).split(":")[0] == "sim" for sp in specs):
+        keys.insert(0, ("sim.control_std", cfg.sim.control_std))
+    bad = [f"{k} = {_show(list(v))} has {len(v)} entries" for k, v in keys if len(v) != n]
+    if bad:
+        _fail(source, f"{'; '.join(bad)}: motion.model '{motion.model}' needs {n} {units} "
+                      f"(ackermann / unicycle: 2, se2: 3)")
 
 
 def config_to_dict(cfg: Any) -> dict:

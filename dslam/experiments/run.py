@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
+from dslam.io import check_output_dir
 from dslam.pipeline.execute import (  # noqa: F401
     check_finite,
     compile_filter,
@@ -31,12 +32,13 @@ from dslam.pipeline.summary import (  # noqa: F401
 
 def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=print) -> dict:
     """Everything ``dslam run`` does; returns the summary dict."""
+    out_dir = check_output_dir(Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name,
+                               "--out" if out_dir is not None else "output folder (output.root/name)")
     seq = load_data(cfg, spec)
     log(f"[dslam] {seq.name}: {seq.steps.num_steps} steps, up to {seq.steps.max_obs} observations per step, "
         f"{int(seq.steps.z_mask.sum())} observations; compiling ({cfg.filter.dtype}) ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
     summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
-    out_dir = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots)
     log(format_summary(summary))
     log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, trajectory.tum, config.yaml{', map.png' if cfg.output.plots else ''})")

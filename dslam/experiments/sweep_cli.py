@@ -12,6 +12,7 @@ from pathlib import Path
 
 from dslam.experiments.batch import xla_cpu_tuning
 from dslam.experiments.cpus import allowed_cpus
+from dslam.io import check_output_dir
 from dslam.experiments.sweep import (SweepError, default_out_dir, expand, group_points, load_sweep, read_points_csv,
                                      run_sweep)
 
@@ -26,6 +27,8 @@ def cmd_sweep(args) -> int:
         for label, ps in groups.items():
             print(f"  {label or '(all numeric: one batched group)'}: {len(ps)} points")
         return 0
+    if args.out is None:                 # (--out itself is checked by dslam.cli.main for every command)
+        check_output_dir(default_out_dir(spec), "output folder (output.root/name)")
     xla_cpu_tuning()  # before JAX starts its backend
     if args.coordinator or args.distributed:
         import jax

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from dslam.cli import load_cli_config
 from dslam.config import apply_overrides, config_from_dict, config_to_dict
+from dslam.errors import ConfigError, DataError, OutputError
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.checkpoint import LAST, CheckpointError
 from dslam.learn.evaluation import evaluate
@@ -127,7 +128,7 @@ def cmd_train(args) -> int:
         else:
             train(cfg, out_dir=args.out, resume=args.resume, stop_after=args.stop_after, heartbeat=hb.beat)
     except (TrainingError, CheckpointError, ValueError) as e:
-        if type(e).__name__ in ("ConfigError", "DataError"):
+        if isinstance(e, (ConfigError, DataError, OutputError)):   # exit 2 in dslam.cli.main
             raise
         print(f"dslam train: error: {e}", file=sys.stderr)
         return 3

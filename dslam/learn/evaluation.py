@@ -12,6 +12,7 @@ import jax
 
 from dslam.config import flat_keys
 from dslam.filter.build import build_model, dtype_of
+from dslam.io import check_output_dir
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.correction import learned_values
 from dslam.pipeline.execute import enable_x64_if_needed, execute
@@ -72,6 +73,10 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     enable_x64_if_needed(cfg)
     model, header, ck_cfg = eval_model(cfg, checkpoint_path)
     spec = spec or cfg.data.spec
+    if out_dir is None:
+        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
+        out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
+    out_dir = check_output_dir(out_dir)     # before the run, not after it
     cal_shift = float((header.get("calibration") or {}).get("odom_shift_s") or 0.0)
     if cal_shift != 0.0:        # dslam calibrate's command time shift, a data-reading correction
         total = round((cfg.data.odom_shift_s + cal_shift) / 0.02) * 0.02
@@ -101,9 +106,6 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
                              "best_val": header["best_val"], "train_data": header.get("train_data"),
                              "trained_filter": {k: fk[k] for k in FILTER_VARIANT}}
-    if out_dir is None:
-        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
-        out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots,
                   title=f"{cfg.name} (trained) on {seq.name}")
     log(format_summary(summary))

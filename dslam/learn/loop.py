@@ -15,6 +15,8 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
+import shutil
 import time
 from pathlib import Path
 from typing import Callable, Optional
@@ -25,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dslam.config import config_to_dict, dump_config, flat_keys
-from dslam.io import save_figure, write_json
+from dslam.io import check_output_dir, save_figure, write_json
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.correction import key_values, learned_values
 from dslam.learn.losses import combine
@@ -33,6 +35,7 @@ from dslam.learn.optim import ema_update, lr_schedule, make_optimizer
 from dslam.learn.setup import Setup, ValWindows, _zero_carry_b, make_batch, prepare, zero_carry
 from dslam.learn.step import _all_finite, eval_terms, train_step, val_window_terms
 from dslam.learn.windows import epoch_plan
+from dslam.pipeline.health import state_not_pd
 from dslam.pipeline.plots import pyplot
 
 
@@ -158,7 +161,8 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
     :mod:`dslam.learn.watchdog`).
     """
     beat = heartbeat if heartbeat is not None else (lambda what: None)
-    out = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name
+    out = check_output_dir(Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name)
+    aside = None                            # the previous run, kept until this one has a checkpoint
     last_path, best_path = out / ckpt.LAST, out / ckpt.BEST
     header = None
     if resume:
@@ -198,13 +202,21 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
             log(f"[train] the run had already finished ({stopped}); nothing to do")
             return _finish(out, setup, eqx.combine(trainable, static), history, best, best_epoch, stopped, log)
     else:
-        if last_path.exists():
-            log(f"[train] note: starting afresh in {out} (its previous run is overwritten; --resume continues it)")
+        if last_path.exists() or best_path.exists():
             # all of it, last.eqx too: a fresh run that fails before its first epoch must not leave the old
-            # run's last checkpoint to be named as its own or resumed in its place
-            for p in (last_path, best_path, out / "train_log.csv", out / "train_summary.json"):
+            # run's last checkpoint to be named as its own or resumed in its place; but it is not deleted
+            # either until this run has written its first checkpoint (a crash before then loses nothing)
+            aside = out / f"previous_run-{time.strftime('%Y%m%d-%H%M%S')}"
+            k = 1
+            while aside.exists():
+                aside, k = out / f"previous_run-{time.strftime('%Y%m%d-%H%M%S')}-{k}", k + 1
+            aside.mkdir(parents=True)
+            for p in (last_path, best_path, out / "train_log.csv", out / "train_summary.json",
+                      out / "loss_curve.png", out / "config.yaml"):
                 if p.exists():
-                    p.unlink()
+                    os.replace(p, aside / p.name)
+            log(f"[train] note: starting afresh in {out}; its previous run is kept in {aside}/ until this run "
+                f"writes its first checkpoint, then deleted (--resume continues a run instead)")
         out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     sched = lr_schedule(tc, setup.steps_per_epoch * tc.epochs)
@@ -246,10 +258,18 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
                 what.append("the filter state")
             if not what and not bool(_all_finite(new_tr)):
                 what.append("the updated parameters")
+            lanes = list(idx)
+            if not what:                    # finite but not positive definite: the window diverged
+                div = state_not_pd(finals[0])
+                if div.any():
+                    what.append("the filter state (diverged: a covariance that is not positive definite)")
+                    lanes = [i for i, d in zip(idx, div) if d]
             if what:
-                wins = ", ".join(f"{ws.names[ws.seq[i]]}[window {ws.index[i]}]" for i in idx if ws.seq[i] >= 0)
+                wins = ", ".join(f"{ws.names[ws.seq[i]]}[window {ws.index[i]}]" for i in lanes if ws.seq[i] >= 0)
                 good = f"{last_path} (epoch {epoch - 1})" if last_path.exists() else "none written yet"
-                raise TrainingError(f"training stopped: NaN/inf in {' and '.join(what)} at epoch {epoch}, batch "
+                if aside is not None:
+                    good += f" (the previous run of this folder is kept in {aside}/)"
+                raise TrainingError(f"training stopped: {'' if 'diverged' in what[-1] else 'NaN/inf in '}{' and '.join(what)} at epoch {epoch}, batch "
                                     f"{b + 1} of {len(plan)} ({wins}); loss={lossf}, grad norm={gn}; the last good "
                                     f"checkpoint is kept: {good}")
             trainable, opt_state, carry = new_tr, new_opt, finals
@@ -265,8 +285,10 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         val_loss, val_parts, vfin = validate(setup, model)
         beat(f"checkpoints after epoch {epoch}")
         if not vfin:
-            raise TrainingError(f"training stopped: NaN/inf in the validation run after epoch {epoch}; the last "
-                                f"good checkpoint is kept: {last_path if last_path.exists() else 'none'}")
+            raise TrainingError(f"training stopped: NaN/inf or a covariance that is not positive definite in the "
+                                f"validation run after epoch {epoch}; the last good checkpoint is kept: "
+                                f"{last_path if last_path.exists() else 'none'}"
+                                + (f" (the previous run of this folder is kept in {aside}/)" if aside else ""))
         secs = time.perf_counter() - t0
         monitored = val_loss if val_loss is not None else train_loss
         improved = monitored < best
@@ -291,6 +313,9 @@ def train(cfg, out_dir=None, resume: bool = False, log: Callable = print, stop_a
         raw = model if ema is None else eqx.combine(trainable, static)
         ckpt.save(last_path, _header(setup, "last", epoch, step, best, best_epoch, bad, history, stopped, raw),
                   raw, opt_state if ema is None else (opt_state, ema), key)
+        if aside is not None:               # this run has its own checkpoints now: the previous run goes
+            shutil.rmtree(aside, ignore_errors=True)
+            aside = None
         write_log(out / "train_log.csv", history)
         if cfg.output.plots:
             plot_curve(out / "loss_curve.png", history, title=f"{cfg.name}")

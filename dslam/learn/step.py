@@ -91,11 +91,23 @@ def train_step(trainable, static, opt_state, batch, carry, lr, settings: StepSet
     return new, opt_state, loss, terms, parts, jax.lax.stop_gradient(finals), gnorm, ok
 
 
+def _psd(covs):
+    """Scalar bool: every (..., n, n) covariance in ``covs`` has no negative variance and no eigenvalue
+    below ``-sqrt(eps) * max|eigenvalue|`` (as :mod:`dslam.pipeline.health` checks a run)."""
+    covs = jax.lax.stop_gradient(covs)
+    tol = jnp.sqrt(jnp.finfo(covs.dtype).eps)
+    ev = jnp.linalg.eigvalsh(0.5 * (covs + jnp.swapaxes(covs, -1, -2)))
+    diag = jnp.diagonal(covs, axis1=-2, axis2=-1)
+    return jnp.all(diag >= 0) & jnp.all(ev.min(-1) >= -tol * jnp.abs(ev).max(-1))
+
+
 @eqx.filter_jit
 def eval_terms(model, steps, truth, pose0, mode: str, terms: tuple):
-    """Forward run of a whole sequence: (loss terms, all poses finite)."""
+    """Forward run of a whole sequence: (loss terms, all poses finite and pose covariances
+    positive semi-definite)."""
     res = run_filter(model, steps, pose0)
-    return loss_terms(res, truth, mode, terms), _all_finite(res.out.pose) & _all_finite(res.out.pose_cov)
+    return (loss_terms(res, truth, mode, terms),
+            _all_finite(res.out.pose) & _all_finite(res.out.pose_cov) & _psd(res.out.pose_cov))
 
 
 @eqx.filter_jit
@@ -104,4 +116,4 @@ def val_window_terms(model, batch, carry, settings: StepSettings):
     whether every final state is finite."""
     trainable, static = eqx.partition(model, eqx.is_inexact_array)
     _, (terms, _, finals) = batch_loss(trainable, static, batch, carry, settings)
-    return terms, _all_finite(finals[0].mean) & _all_finite(finals[0].cov)
+    return terms, _all_finite(finals[0].mean) & _all_finite(finals[0].cov) & _psd(finals[0].cov[..., :3, :3])

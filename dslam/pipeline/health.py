@@ -30,7 +30,7 @@ from dslam.filter.state import UPDATE
 
 #: The config fields whose values usually cause a non-positive-definite covariance.
 FIX_HINT = ("raise noise.range_std_m / noise.bearing_std_deg (a measurement noise near zero makes the "
-            "update lose positive definiteness to rounding), or run with filter.dtype=float64")
+            "update lose positive definiteness to rounding)")
 
 
 class DivergedError(DataError, FloatingPointError):
@@ -73,7 +73,8 @@ def covariance_fault(result, t=None, dtype=None) -> Optional[str]:
     """
     out = result.out
     pose_cov = np.asarray(out.pose_cov)
-    tol = _tol(pose_cov.dtype if dtype is None else dtype)
+    tol_dtype = pose_cov.dtype if dtype is None else dtype
+    tol = _tol(tol_dtype)
 
     def at(k: int) -> str:
         return f"step {k}" + ("" if t is None else f" (t={float(np.asarray(t)[k]):.3f} s)")
@@ -98,21 +99,35 @@ def covariance_fault(result, t=None, dtype=None) -> Optional[str]:
         return (f"a negative NIS ({float(nis_k.min()):.3g}) at {at(k)}: the innovation covariance "
                 "is not positive definite")
     final = result.final
-    if final is not None and getattr(final, "cov", None) is not None:
-        cov = np.asarray(final.cov, np.float64)
-        active = np.asarray(final.active, bool).reshape(-1)
-        idx = np.concatenate([np.arange(3), 3 + np.stack([2 * np.nonzero(active)[0],
-                                                          2 * np.nonzero(active)[0] + 1], 1).reshape(-1)])
-        idx = idx[idx < cov.shape[-1]].astype(int)
-        if cov.ndim == 2 and cov.shape[0] >= 3 and _not_pd(cov[np.ix_(idx, idx)][None], tol)[0]:
-            return (f"the final joint covariance of the pose and its {int(active.sum())} landmarks "
-                    "is not positive definite")
+    if final is not None and getattr(final, "cov", None) is not None and np.ndim(final.cov) == 2:
+        if state_not_pd(final, tol_dtype)[0]:
+            return (f"the final joint covariance of the pose and its {int(np.asarray(final.active).sum())} "
+                    "landmarks is not positive definite")
     return None
+
+
+def state_not_pd(state, dtype=None) -> np.ndarray:
+    """(B,) bool per lane of a batched :class:`~dslam.filter.state.SlamState` (``cov`` (B, D, D),
+    ``active`` (B, N); unbatched: (1,)): the pose block or the joint covariance of the pose and the
+    active landmarks is not positive (semi-)definite. A training window's state after its batch."""
+    cov = np.asarray(state.cov)
+    active = np.asarray(state.active, bool)
+    tol = _tol(cov.dtype if dtype is None else dtype)
+    if cov.ndim == 2:
+        cov, active = cov[None], active[None]
+    bad = _not_pd(cov[:, :3, :3], tol)
+    for b in np.nonzero(~bad)[0]:
+        j = np.nonzero(active[b])[0]
+        idx = np.concatenate([np.arange(3), (3 + np.stack([2 * j, 2 * j + 1], 1)).reshape(-1)]).astype(int)
+        bad[b] = _not_pd(cov[b][np.ix_(idx, idx)][None], tol)[0]
+    return bad
 
 
 def check_covariance(result, t, where: str, dtype=None) -> None:
     """Raise :class:`DivergedError` (``where``: what ran, e.g. "dataset 'sim' (float64)")."""
     fault = covariance_fault(result, t, dtype)
     if fault is not None:
+        f32 = dtype is not None and np.dtype(dtype) == np.float32
         raise DivergedError(f"{where}: the filter diverged: {fault}; the numbers of this run would be "
-                            f"meaningless, so nothing was written. Fix: {FIX_HINT}")
+                            f"meaningless, so nothing was written. Fix: {FIX_HINT}"
+                            + (", or run with filter.dtype=float64" if f32 else ""))

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -10,16 +11,35 @@ import numpy as np
 from dslam.config import config_hash, dump_config
 from dslam.data.stream import Sequence
 from dslam.filter.state import FilterResult
-from dslam.io import write_json, write_npz, write_text, write_tum
+from dslam.io import publish_dir, staging_dir, write_json, write_npz, write_text, write_tum
 from dslam.pipeline.plots import plot_map
 from dslam.pipeline.summary import final_map
 from dslam.pipeline.thesis_tables import match_to_original, table_5_2_markdown
 
 
+#: The files a run folder's run owns: a rerun that does not write one of them removes the old one.
+RUN_FILES = ("summary.json", "trajectory.npz", "trajectory.tum", "groundtruth.tum", "config.yaml", "map.png",
+             "landmarks_thesis_order.csv", "table_5_2.md")
+
+
 def write_outputs(out_dir, cfg, seq: Sequence, result: FilterResult, summary: dict, plots: bool = True,
                   title: str = "") -> None:
     """Write summary.json, trajectory.npz, trajectory.tum (and groundtruth.tum where there is
-    truth), config.yaml and map.png into ``out_dir``."""
+    truth), config.yaml and map.png into ``out_dir``, as one set: all are written in a staging
+    folder beside it, then moved in with summary.json last, and the files of :data:`RUN_FILES`
+    this run does not write are removed (:func:`dslam.io.publish_dir`). A crash leaves the old
+    set, or a set without summary.json, never a mixture (and a hidden ``.NAME.staging-*`` folder)."""
+    stage = staging_dir(out_dir)
+    try:
+        _write_outputs_into(stage, cfg, seq, result, summary, plots, title)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    publish_dir(stage, out_dir, RUN_FILES)
+
+
+def _write_outputs_into(out_dir, cfg, seq: Sequence, result: FilterResult, summary: dict, plots: bool = True,
+                        title: str = "") -> None:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     lms, lm_cov, ids = final_map(result)
