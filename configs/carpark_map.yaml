@@ -11,7 +11,7 @@
 #
 # Written, with its rule, BEFORE any run of it (commit history): this config and its
 # checkpoint are committed whatever they give; the reported map number is seed 2's, with
-# seeds 0-8 (configs/sweeps/carpark_map_seeds.yaml) beside it as the procedure's spread;
+# seeds 0-8 (configs/studies/carpark_map/carpark_map_seeds.yaml) beside it as the procedure's spread;
 # the 0.12 m target counts as met only if seed 2 has map RMSE <= 0.12 m, 15/15 beacons and
 # <= 4 spurious landmarks, and the note says too whether the 9-seed mean is under 0.12 m.
 #   DSLAM_DATA=... dslam train configs/carpark_map.yaml
@@ -19,9 +19,9 @@
 #       --checkpoint results/carpark_map/checkpoint.eqx --data carpark
 #
 # Recipe: train.patience 40 (every epoch runs, the lowest training loss is kept), chosen by the
-# pre-registered sweep configs/sweeps/carpark_map_recipe.yaml (mean training loss over seeds 0-8:
+# pre-registered sweep configs/studies/carpark_map/carpark_map_recipe.yaml (mean training loss over seeds 0-8:
 # -0.5435 against -0.4886 with the split config's patience 10, which stopped 4 of 9 seeds after a
-# one-epoch jump; lr 0.001 lost, -0.4467); results/carpark_map_recipe.md. Seed 2 ran all 40
+# one-epoch jump; lr 0.001 lost, -0.4467); results/studies/carpark_map/carpark_map_recipe.md. Seed 2 ran all 40
 # epochs either way, so its run and map are unchanged.
 base: carpark_learned.yaml
 name: carpark_map

@@ -3,7 +3,7 @@
 # (net.affine: physical = a speed gain and a steering offset; the simulator drives at a
 # constant speed, where a speed gain and a speed offset cannot be told apart) recovers
 # them from pose supervision and the innovation likelihood. Chosen over 8 random injected
-# errors (python scripts/sim_recovery.py, --rng-seed 0) and confirmed on 8 others (--rng-seed 1).
+# errors (python scripts/studies/sim_recovery.py, --rng-seed 0) and confirmed on 8 others (--rng-seed 1).
 # For the neural variant set net.residual=true (and
 # net.hetero / net.measurement / net.learn_noise for the ablations).
 #   dslam train configs/sim_learn.yaml
@@ -35,7 +35,7 @@ loss:
   heading: 10.0
   landmark: 0.0
   nll: 0.0
-  innovation_nll: 1.0          # the observations' likelihood: with it all 8 selection draws of scripts/sim_recovery.py
+  innovation_nll: 1.0          # the observations' likelihood: with it all 8 selection draws of scripts/studies/sim_recovery.py
                                # were within 5 % (pose loss alone: 6 of 8 within 10 %; see README)
 train:
   seed: 0

@@ -2,7 +2,7 @@
 # How it was tuned: measurement noise from the datasets README (range sigma
 # 0.08-0.18 m, bearing 0.006-0.024 rad -> 0.15 m, 1.5 deg); odometry noise, additive
 # pose noise and the outlier gate chosen by a 45-point grid on Dataset1 robots 1-3
-# only (scripts/tune_utias.py -> results/utias_tuning.csv, best mean ATE); robots 4
+# only (scripts/studies/tune_utias.py -> results/studies/utias_baseline/utias_tuning.csv, best mean ATE); robots 4
 # and 5 were never looked at while tuning.
 name: utias
 data:

@@ -3,7 +3,7 @@
 # the datasets README describes: commanded velocities that lead the truth (a first-order
 # lag) with gains below one, per-sensor range / bearing biases and the noise levels; and
 # the cameras' range error that grows towards the image edge (net.range_bearing; see
-# results/utias_range_error.md). Stale repeated readings are dropped (data.drop_repeats_s).
+# results/studies/utias_range_error/utias_range_error.md). Stale repeated readings are dropped (data.drop_repeats_s).
 # The filter is the first-estimates Jacobian EKF (filter.fej): it does not gain spurious
 # information on the global heading, which a standard EKF does after long blind stretches.
 # New landmarks wait while the heading is poorly known against the map (assoc.defer_new:
@@ -12,13 +12,13 @@
 # The start pose covariance is learned from 1 cm / 0.5 deg (noise.init_std; from 0, a log-std at
 # its 1e-12 floor, it had a zero gradient and never moved, and the first second's NEES was in the
 # hundreds to 5e5).
-# Chosen by scripts/utias_select.py (results/utias_select.md): of 22 candidates x 3 seeds (and two start candidates),
+# Chosen by scripts/studies/utias_select.py (results/studies/utias_select/utias_select.md): of 22 candidates x 3 seeds (and two start candidates),
 # the lowest mean robot-4 ATE (FEJ, deferred initialisation, heteroscedastic noise, pose NLL
 # weight 0.05, whole-run validation); then, by a rule fixed before they ran, the start candidate
 # '+init' in its place (robot-4 ATE 0.165 against 0.158 m, within 10 %, and robot-4 NEES 1.82
 # against 26.8, inside the bounds); then the seed with the lowest robot-4 ATE (seed 1).
 # Robot 5 played no part in the choice. A challenger written later, the camera stamps read 0.28 s earlier
-# (data.camera_time_offset_s, chosen on robots 1-3 by scripts/utias_latency_scan.py), lost on robot 4
+# (data.camera_time_offset_s, chosen on robots 1-3 by scripts/studies/utias_latency_scan.py), lost on robot 4
 # (0.205 against 0.165 m) and is not adopted.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
@@ -39,7 +39,7 @@ net:
   residual: false
   measurement: true            # range / bearing bias
   hetero: true                 # per-step noise scales (selected on robot 4)
-  clip_inputs: false           # raw net inputs (clipped: robot 4 0.174 +- 0.010 m, lost; results/utias_select.md)
+  clip_inputs: false           # raw net inputs (clipped: robot 4 0.174 +- 0.010 m, lost; results/studies/utias_select/utias_select.md)
   lag: true                    # commanded -> achieved velocity lag
   lag_init_s: 0.1
   range_bearing: 4             # range scale polynomial in the bearing (the camera's range error)
@@ -53,7 +53,7 @@ loss:
   nll: 0.05                    # keep the covariances honest (held-out NEES)
   innovation_nll: 0.0
 train:
-  seed: 1                      # selected on robot 4 (results/utias_select.md)
+  seed: 1                      # selected on robot 4 (results/studies/utias_select/utias_select.md)
   epochs: 20
   lr: 0.01
   lr_schedule: cosine

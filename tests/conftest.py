@@ -8,11 +8,27 @@ point ``DSLAM_DATA`` there (``tmp_data_root``).
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
+import jax
 import pytest
 
 from dslam.data.paths import ENV_VAR, data_root as _data_root
+
+# JAX flags, set once for the whole suite (before any test module compiles anything):
+# float64 (the NumPy reference is matched at 1e-9) and a persistent compilation cache, so a
+# program that many tests trace alike (the same filter on the same shapes) is compiled once,
+# also across the subprocesses some tests start (they read the same variables).
+# DSLAM_TEST_JAX_CACHE picks the folder; "off" disables it.
+_CACHE = os.environ.get("DSLAM_TEST_JAX_CACHE") or str(Path(tempfile.gettempdir()) / f"dslam-jax-cache-{os.getuid()}")
+if _CACHE != "off":
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 #: Files each real dataset needs (relative to the data root).
 DATASET_FILES = {
@@ -35,10 +51,13 @@ def write_points_csv(path, rows: list) -> None:
 
 
 def load_script(name: str):
-    """The module of ``scripts/<name>.py`` (scripts are not a package), freshly executed."""
+    """The module of ``scripts/<name>.py``, ``scripts/studies/<name>.py`` or
+    ``scripts/bench/<name>.py`` (scripts are not a package), freshly executed."""
     import importlib.util
-    spec = importlib.util.spec_from_file_location(f"script_{name}", Path(__file__).resolve().parents[1]
-                                                  / "scripts" / f"{name}.py")
+    scripts = Path(__file__).resolve().parents[1] / "scripts"
+    path = next((d / f"{name}.py" for d in (scripts, scripts / "studies", scripts / "bench")
+                 if (d / f"{name}.py").is_file()), scripts / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(f"script_{name}", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

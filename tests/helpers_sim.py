@@ -16,7 +16,6 @@ from dslam.filter.groups import group_steps, to_device
 from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
 from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
 
-jax.config.update("jax_enable_x64", True)
 
 CONTROL_STD = {"ackermann": (0.1, 1.0), "unicycle": (0.1, 2.0), "se2": (0.003, 0.003, 0.05)}
 

@@ -1,4 +1,4 @@
-"""scripts/carpark_latency_scan.py: the untrained filter against the laser's time stamps."""
+"""scripts/studies/carpark_latency_scan.py: the untrained filter against the laser's time stamps."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def test_the_scan_reproduces_its_committed_rows(tmp_path):
     untrained filter of the ablation's baseline), and the report names the lowest NIS."""
     require_dataset("carpark")
     sc = load_script("carpark_latency_scan")
-    want = {r["offset_s"]: r for r in json.loads(Path("results/carpark_latency_scan.json").read_text())["rows"]}
+    want = {r["offset_s"]: r for r in json.loads(Path("results/studies/carpark_latency_select/carpark_latency_scan.json").read_text())["rows"]}
     out = tmp_path / "scan.md"
     assert sc.main(["--offsets", "0", "-0.025", "--out", str(out)]) == 0
     got = json.loads(out.with_suffix(".json").read_text())["rows"]

@@ -1,4 +1,4 @@
-"""scripts/carpark_map.py: the map protocol's pre-registered rule applied to its seed sweep."""
+"""scripts/studies/carpark_map.py: the map protocol's pre-registered rule applied to its seed sweep."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""scripts/carpark_replicate.py: the config's keep-the-best-of-3-seeds procedure on groups of seeds."""
+"""scripts/studies/carpark_replicate.py: the config's keep-the-best-of-3-seeds procedure on groups of seeds."""
 
 from __future__ import annotations
 

@@ -9,7 +9,6 @@ import pytest
 
 from dslam.models import fastmath as fm
 
-jax.config.update("jax_enable_x64", True)
 RNG = np.random.default_rng(7)
 
 

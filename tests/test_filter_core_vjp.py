@@ -15,7 +15,6 @@ from dslam.filter.state import NEW, NONE, UPDATE, SlamState
 from dslam.models.geometry import wrap_angle
 from dslam.models.measurement import RangeBearing
 
-jax.config.update("jax_enable_x64", True)
 
 N = 4
 D = 3 + 2 * N

@@ -16,7 +16,6 @@ from dslam.filter.scan import run_filter
 from dslam.filter.state import DEFERRED, NEW, UPDATE
 from dslam.reference.models_np import meas_np_from_config
 
-jax.config.update("jax_enable_x64", True)
 
 
 def _spd_state(rng, n_slots=6, active=(0, 2, 3)):

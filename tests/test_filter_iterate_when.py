@@ -17,7 +17,6 @@ from dslam.reference.models_np import meas_np_from_config
 from helpers_sim import rel_err, run_both, sim_config
 from test_filter_reference import _assert_matches_reference
 
-jax.config.update("jax_enable_x64", True)
 
 
 @pytest.mark.parametrize("model,fej", [("unicycle", True), ("ackermann", False), ("se2", True)])

@@ -40,8 +40,8 @@ def test_command_line_quotes_what_a_shell_would_split():
 
     from dslam.io import command_line
     argv = ["results/a", "--labels", "robot 1 (fold 1)", "robot 5 (fold 5, the config)", "--out", "x.md"]
-    cmd = command_line("python scripts/nees_profile.py", argv)
-    assert cmd == ("python scripts/nees_profile.py results/a --labels 'robot 1 (fold 1)' "
+    cmd = command_line("python scripts/studies/nees_profile.py", argv)
+    assert cmd == ("python scripts/studies/nees_profile.py results/a --labels 'robot 1 (fold 1)' "
                    "'robot 5 (fold 5, the config)' --out x.md")
     assert shlex.split(cmd)[2:] == argv
     echoed = subprocess.run(["bash", "-c", "printf '%s\\n' " + cmd.split(" ", 2)[2]], capture_output=True,

@@ -12,7 +12,6 @@ import json
 
 import jax
 
-jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -498,7 +497,7 @@ def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_p
 
 def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(clip_runs, tmp_path,
                                                                                monkeypatch):
-    """scripts/nn_val_rescore.py: rescoring a run trained without frozen associations gives its own
+    """scripts/studies/nn_val_rescore.py: rescoring a run trained without frozen associations gives its own
     validation loss at the kept epoch (the same loss, the same code), and a rescore that disagrees
     with a run's own validation stops the script; a frozen nearest-neighbour run is rescored with
     the freezing off (the association dslam eval uses); the adoption rule compares the means."""
@@ -517,8 +516,7 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
     sweep = tmp_path / "sweep_s"
     (sweep / "runs").mkdir(parents=True)
     (sweep / "runs" / "p00007").symlink_to(run_dir)
-    rep = nv._script("carpark_replicate")
-    monkeypatch.setattr(rep, "config_runs", lambda *a, **k: [{"seed": 0, "sweep": "sweep_s", "point": 7,
+    monkeypatch.setattr(nv.rep, "config_runs", lambda *a, **k: [{"seed": 0, "sweep": "sweep_s", "point": 7,
                                                               "val": kept["val_loss"] + 1.0}])
     with pytest.raises(SystemExit, match="not the training's validation loss"):
         nv.score_arm([sweep], (), terms, {}, frozen=False)

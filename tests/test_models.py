@@ -11,7 +11,6 @@ from dslam.models.measurement import RangeBearing
 from dslam.models.motion import Ackermann, SE2Odometry, Unicycle
 from dslam.reference.models_np import AckermannNP, RangeBearingNP, SE2NP, UnicycleNP
 
-jax.config.update("jax_enable_x64", True)
 RNG = np.random.default_rng(1)
 
 PAIRS = [(Ackermann(), AckermannNP(), [2.0, 0.3]), (Unicycle(), UnicycleNP(), [1.0, 0.4]),

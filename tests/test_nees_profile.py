@@ -1,4 +1,4 @@
-"""scripts/nees_profile.py: the summary's pose NEES, located in time."""
+"""scripts/studies/nees_profile.py: the summary's pose NEES, located in time."""
 
 from __future__ import annotations
 

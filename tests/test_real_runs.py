@@ -90,7 +90,7 @@ def _eval_committed(config, spec, summary, out_dir, *overrides):
 @pytest.mark.parametrize("config, spec, summary", COMMITTED)
 def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
     """`dslam eval` of the committed config + checkpoint gives the committed summary.json
-    (the numbers the README, results/ and scripts/targets.py report): every number but the
+    (the numbers the README, results/ and scripts/studies/targets.py report): every number but the
     timings to 1e-6 relative, NEES / NIS means to 1e-5 (measured: equal to the last bit on the
     machine that wrote them; the margin is for another CPU's rounding through a long filter run),
     every count and in/outside flag exactly, a missing value still missing, and the learned

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import jax
 import pytest
 
 from dslam.config import load_config
@@ -14,9 +13,8 @@ from dslam.filter.build import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
-SWEEPS = sorted((ROOT / "configs" / "sweeps").glob("*.yaml"))
+SWEEPS = sorted((ROOT / "configs" / "sweeps").glob("*.yaml")) + sorted((ROOT / "configs" / "studies").glob("*/*.yaml"))
 
-jax.config.update("jax_enable_x64", True)
 
 
 def test_there_are_shipped_files():

@@ -1,4 +1,4 @@
-"""scripts/sim_recovery.py: bias recovery over several injected errors."""
+"""scripts/studies/sim_recovery.py: bias recovery over several injected errors."""
 
 from __future__ import annotations
 

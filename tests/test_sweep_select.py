@@ -1,4 +1,4 @@
-"""scripts/sweep_select.py: a training sweep's choice by mean validation loss over seeds."""
+"""scripts/studies/sweep_select.py: a training sweep's choice by mean validation loss over seeds."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""scripts/targets.py: issue 4's targets read from the committed results."""
+"""scripts/studies/targets.py: issue 4's targets read from the committed results."""
 
 from __future__ import annotations
 
@@ -26,17 +26,17 @@ def _tree(root: Path, cp=CP, mp=None, r5=R5, base5=0.66, bias=2.1, scale=0.054, 
     files = {
         "carpark_learned/eval_carpark/summary.json": cp,
         "carpark_map/eval_carpark/summary.json": mp or dict(CP, landmark_rmse_m=0.2),
-        "carpark_replicate.json": {"variants": [{"groups": [
+        "studies/carpark_replicate/carpark_replicate.json": {"variants": [{"groups": [
             {"kept": {"landmark_rmse_m": 0.1, "ate_last30_rmse_m": 0.14}},
             {"kept": {"landmark_rmse_m": 0.2, "ate_last30_rmse_m": 0.2}}]}]},
-        "carpark_map.json": {"verdict": {"mean_map_m": 0.3, "std_map_m": 0.2},
+        "studies/carpark_map/carpark_map.json": {"verdict": {"mean_map_m": 0.3, "std_map_m": 0.2},
                              "runs": [{"seed": k} for k in map_seeds]},
         "utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json": r5,
-        "utias_baseline.json": {"robots": {"5": {"ate_rmse_m": base5, "ate_aligned_rmse_m": 0.3}}},
+        "studies/utias_baseline/utias_baseline.json": {"robots": {"5": {"ate_rmse_m": base5, "ate_aligned_rmse_m": 0.3}}},
         "sim_learn/train_summary.json": {"learned_best": {"motion": {"steer": {"equiv_bias": bias},
                                                                      "speed": {"equiv_scale_error": scale}}},
                                          "config": {"sim": {"steer_bias_deg": 2.0, "speed_scale_error": 0.05}}},
-        "sim_recovery.json": [{"bias_rel_err": e, "scale_rel_err": e} if np.isscalar(e)
+        "studies/sim_recovery/sim_recovery.json": [{"bias_rel_err": e, "scale_rel_err": e} if np.isscalar(e)
                               else {"bias_rel_err": e[0], "scale_rel_err": e[1]} for e in draws],
     }
     for rel, data in files.items():
@@ -101,18 +101,18 @@ def test_every_part_follows_its_threshold_and_targets_group_their_parts(tg, tmp_
 
 def test_a_missing_result_names_the_command_that_writes_it(tg, tmp_path):
     root = _tree(tmp_path / "m")
-    (root / "utias_baseline.json").unlink()
-    with pytest.raises(SystemExit, match=r"utias_baseline.json not found; it is written by `python scripts/utias_"):
+    (root / "studies/utias_baseline/utias_baseline.json").unlink()
+    with pytest.raises(SystemExit, match=r"utias_baseline.json not found; it is written by `python scripts/studies/utias_"):
         tg.load(root)
 
 
 def test_the_committed_table_is_current(tg, tmp_path):
-    """results/targets.md is what the script gives on the committed results now (regenerate it
-    with `python scripts/targets.py` when a result changes)."""
+    """results/studies/targets/targets.md is what the script gives on the committed results now (regenerate it
+    with `python scripts/studies/targets.py` when a result changes)."""
     root = Path(__file__).resolve().parents[1] / "results"
     out = tmp_path / "t.md"
     assert tg.main(["--results", str(root), "--out", str(out)]) == 0
-    assert out.read_text() == (root / "targets.md").read_text()
+    assert out.read_text() == (root / "studies" / "targets" / "targets.md").read_text()
     data = json.loads(out.with_suffix(".json").read_text())
     assert len(data["rows"]) == 9 and len(data["targets"]) == 5
 
@@ -130,14 +130,14 @@ def test_the_learned_bias_it_reads_is_the_committed_sim_checkpoints(tmp_path):
 
 
 def test_the_hand_tuned_robot5_baseline_it_reads_is_reproduced(tmp_path):
-    """targets.py's '-64 %' divides by results/utias_baseline.json's robot 5: re-run now, the
+    """targets.py's '-64 %' divides by results/studies/utias_baseline/utias_baseline.json's robot 5: re-run now, the
     hand-tuned config gives that summary (every number but the timings, to 1e-6; NEES / NIS 1e-5)."""
     from conftest import require_dataset
     require_dataset("utias")
     out = tmp_path / "utias_baseline.md"
     assert load_script("utias_baseline").main(["--robots", "5", "--out", str(out)]) == 0
     got = json.loads(out.with_suffix(".json").read_text())["robots"]["5"]
-    want = json.loads(Path("results/utias_baseline.json").read_text())["robots"]["5"]
+    want = json.loads(Path("results/studies/utias_baseline/utias_baseline.json").read_text())["robots"]["5"]
     for k, v in want.items():
         if k in ("runtime_s", "compile_s", "steps_per_s") or isinstance(v, str) or v is None:
             continue
@@ -170,7 +170,7 @@ def test_the_map_protocol_row_lists_the_later_seeds_and_the_fused_maps(tg, tmp_p
     seeds 0-3, and the ensembles' prospective groups are given with how many meet the target;
     the row's verdict stays the config seed's (0.2 m: not met)."""
     root = _tree(tmp_path / "a")
-    f = root / "carpark_map.json"
+    f = root / "studies/carpark_map/carpark_map.json"
     d = json.loads(f.read_text())
     d["prospective_runs"] = [{"seed": 9, "landmark_rmse_m": 0.1}, {"seed": 10, "landmark_rmse_m": 0.3}]
     d["ensemble_runs"] = [{"seed": 11 + k, "landmark_rmse_m": 0.05} for k in range(6)]
@@ -190,7 +190,7 @@ def test_the_map_protocol_row_lists_the_later_seeds_and_the_fused_maps(tg, tmp_p
 
 def test_the_split_row_gives_the_fused_test_groups_and_not_the_ones_seen_before(tg, tmp_path):
     root = _tree(tmp_path / "a")
-    f = root / "carpark_replicate.json"
+    f = root / "studies/carpark_replicate/carpark_replicate.json"
     d = json.loads(f.read_text())
     d["variants"][0]["fused"] = [
         {"seeds": [0, 1, 2], "prospective": False, "missing": [], "fused": {"landmark_rmse_m": 0.01, "met": True}},

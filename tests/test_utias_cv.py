@@ -1,4 +1,4 @@
-"""scripts/utias_cv.py: the learned UTIAS recipe with each Dataset1 robot as the test robot."""
+"""scripts/studies/utias_cv.py: the learned UTIAS recipe with each Dataset1 robot as the test robot."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def test_report_compares_with_the_hand_tuned_run_and_checks_fold_5(cv):
 
 
 def test_run_pool_returns_results_in_job_order_and_logs_each_job(cv):
-    sel = cv._select()
+    sel = cv.sel
     said = []
     got = sel.run_pool(list(range(6)), 2, lambda job, cpu: job % 3 != 1, lambda job: f"job {job}", say=said.append)
     assert got == [True, False, True, True, False, True]

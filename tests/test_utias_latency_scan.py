@@ -1,4 +1,4 @@
-"""scripts/utias_latency_scan.py: the filters against the UTIAS measurement stamps, robots 1-3."""
+"""scripts/studies/utias_latency_scan.py: the filters against the UTIAS measurement stamps, robots 1-3."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def test_the_scan_reproduces_its_committed_rows(tmp_path):
     """The chosen offset and 0 on robot 1, re-run: the committed rows' numbers, both models."""
     require_dataset("utias")
     sc = load_script("utias_latency_scan")
-    js = json.loads(Path("results/utias_latency_scan.json").read_text())
+    js = json.loads(Path("results/studies/utias_latency_scan/utias_latency_scan.json").read_text())
     want = {(r["offset_s"], r["model"], r["robot"]): r for r in js["rows"]}
     assert js["chosen_offset_s"] == sc.choose(js["rows"]) == -0.28
     assert load_script("utias_select").CAM_OFFSET_S == js["chosen_offset_s"]     # the candidate runs the choice
@@ -45,8 +45,8 @@ def test_the_camera_candidate_and_its_fold_5_variant_are_the_same_run():
     config (robots 1-3 train, 4 early-stops, the same offset); trained in two separate invocations,
     they give the same robot-5 numbers: the committed files agree with each other."""
     import numpy as np
-    sel = json.loads(Path("results/utias_select.json").read_text())
-    cv = json.loads(Path("results/utias_cv_cam.json").read_text())
+    sel = json.loads(Path("results/studies/utias_select/utias_select.json").read_text())
+    cv = json.loads(Path("results/studies/utias_cv/utias_cv_cam.json").read_text())
     assert cv["overrides"] == [f"data.camera_time_offset_s={load_script('utias_select').CAM_OFFSET_S}"]
     from dslam.config import load_config
     from dslam.learn.train import config_diff

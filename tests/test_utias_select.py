@@ -1,4 +1,4 @@
-"""scripts/utias_select.py: the selection uses robot 4 only; the report shows every run."""
+"""scripts/studies/utias_select.py: the selection uses robot 4 only; the report shows every run."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_selection_uses_robot4_only_and_reports_every_run(sel, tmp_path):
     # "nll0.5" is better on robot 5, "nll0.05" on robot 4: robot 4 decides, robot 5 is only shown
     results = {"nll0.05": {0: _run(0.30, 2.0), 1: _run(0.20, 1.9), 2: _run(0.25, 1.8)},
                "nll0.5": {0: _run(0.40, 0.3), 1: _run(0.35, 0.2), 2: None}}
-    best, seed = sel.write_report(tmp_path, results, [0, 1, 2], "python scripts/utias_select.py")
+    best, seed = sel.write_report(tmp_path, results, [0, 1, 2], "python scripts/studies/utias_select.py")
     assert (best, seed) == ("nll0.05", 1)
     md = (tmp_path / "utias_select.md").read_text()
     assert "nll0.05 **(selected)**" in md and "not run (failed twice)" in md and "| 2/3 |" in md
@@ -54,7 +54,7 @@ def test_a_finished_run_is_reused_only_with_the_candidates_config(sel, tmp_path)
 
 
 def test_utias_adapt_script_trains_without_truth_and_reports(tmp_path):
-    """scripts/utias_adapt.py on a 120 s cut of robot 4, one epoch for each of the two extreme
+    """scripts/studies/utias_adapt.py on a 120 s cut of robot 4, one epoch for each of the two extreme
     variants (everything adapts; the motion correction only): its 'not adapted' row is the
     committed model's own evaluation, every variant run trains on the innovation NLL alone
     (the supervised terms weigh 0), the others are not run, and the decision line is written."""
@@ -151,7 +151,7 @@ def test_the_report_round_trips_through_the_committed_json(sel, tmp_path):
                 {"ate_rmse_m": ate, "ate_aligned_rmse_m": ate / 2, "landmark_rmse_m": 0.5, "nees_mean": 3.0}))
         dump_config(sel.run_config(seed, sel.CANDIDATES[name]), d / "config.yaml")
     first = sel.collect(tmp_path, [0, 1], {}, say=lambda m: None)
-    sel.write_report(tmp_path, first, [0, 1], "python scripts/utias_select.py")
+    sel.write_report(tmp_path, first, [0, 1], "python scripts/studies/utias_select.py")
     shutil.rmtree(tmp_path / "utias_select")
     said = []
     again = sel.collect(tmp_path, [0, 1], {}, say=said.append)
@@ -230,14 +230,14 @@ def test_the_challengers_rule_replaces_the_selection_only_with_a_lower_ate_and_a
 def test_the_rule_applied_to_every_committed_candidate_picks_only_the_adopted_one(sel, monkeypatch):
     """HONEST_RULE's comment says that the start candidates' rule, applied to every candidate of
     the committed selection (not only the two it was written for), picks the same one. Read from
-    results/utias_select.json and put to the script's own rule (honest_override, with each
+    results/studies/utias_select/utias_select.json and put to the script's own rule (honest_override, with each
     candidate in turn as the rule's only one): of all candidates, only '+init' has a mean robot-4
     ATE within 1.10 x the lowest and a mean robot-4 NEES inside the 3-dof bounds; and it is the
     selection."""
     from pathlib import Path
 
     import numpy as np
-    d = json.loads(Path("results/utias_select.json").read_text())
+    d = json.loads(Path("results/studies/utias_select/utias_select.json").read_text())
     runs = {n: [v for v in r.values() if v is not None] for n, r in d["runs"].items()}
     assert len(runs) >= 20 and all(len(rs) == 3 for rs in runs.values())
     ate = {n: float(np.mean([v["r4"]["ate_rmse_m"] for v in rs])) for n, rs in runs.items()}

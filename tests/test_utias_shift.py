@@ -1,4 +1,4 @@
-"""scripts/utias_shift.py: the learned UTIAS model on commands with other gains / delay."""
+"""scripts/studies/utias_shift.py: the learned UTIAS model on commands with other gains / delay."""
 
 from __future__ import annotations
 

@@ -12,9 +12,7 @@ import sys
 import textwrap
 import time
 
-import jax
 
-jax.config.update("jax_enable_x64", True)
 
 import pytest  # noqa: E402
 

@@ -237,7 +237,7 @@ class TrainConfig:
                                              "those the untrained filter makes on the training data (a "
                                              "smooth loss; evaluation still uses nearest neighbour, and "
                                              "on the car park such models lost validation by far under "
-                                             "it: results/carpark_freeze_select.md)")
+                                             "it: results/studies/carpark_freeze_select/carpark_freeze_select.md)")
     group: bool = _f(True, doc="regroup windows into (predictions..., frame) groups (dslam.filter.groups): "
                                "identical results, fewer full-covariance scan steps")
     init_checkpoint: Optional[str] = _f(None, doc="start from the learned parameters (noise, correction) of "

@@ -74,7 +74,7 @@ def choose_group_obs(z_mask: np.ndarray) -> int:
 
     Padded observation slots cost almost as much as real ones and a split costs one
     extra (prediction-free) group; on the simulator and the car park the median
-    measured fastest (scripts/bench.py)."""
+    measured fastest (scripts/bench/bench.py)."""
     n = np.asarray(z_mask).sum(axis=1)
     n = n[n > 0]
     return int(max(1, np.ceil(np.percentile(n, 50)))) if n.size else 1

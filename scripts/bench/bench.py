@@ -1,0 +1,117 @@
+"""Engine benchmark: compile, forward, value_and_grad and the NumPy reference, in one run.
+
+    python scripts/bench/bench.py [--config configs/sim.yaml] [--repeats 7] [--out results/bench/bench.json]
+
+Runs on the simulator's car-park-length sequence (capacity 32 by default) and
+writes ``results/bench/bench.json`` with ``compile_s``, ``forward_s`` (median after
+compile), ``grad_s`` (``value_and_grad`` of a trajectory loss with respect to the
+noise parameters, median), ``numpy_s`` (the float64 plain-loop reference) and
+the ratios. Timings are whole calls with ``block_until_ready``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/sim.yaml")
+    ap.add_argument("--set", dest="overrides", action="append", default=[])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--numpy-repeats", type=int, default=1)
+    ap.add_argument("--out", default="results/bench/bench.json")
+    from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
+    add_cpus_argument(ap)
+    args = ap.parse_args(argv)
+    cpus = pin_from_arg(args.cpus)          # before JAX starts (one XLA thread; see dslam.experiments.cpus)
+
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    jax.config.update("jax_enable_x64", True)
+
+    from dslam.config import load_config
+    from dslam.experiments.run import compile_filter, load_data, prepare_stream
+    from dslam.filter.build import build_model, dtype_of
+    from dslam.filter.scan import run_filter
+    from dslam.io import command_line, write_json
+    from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
+    from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
+
+    cfg = load_config(args.config, args.overrides)
+    seq = load_data(cfg)
+    dtype = dtype_of(cfg)
+    model = build_model(cfg).astype(dtype)
+    steps = prepare_stream(seq.steps, dtype)
+    pose0 = jnp.asarray(seq.pose0, dtype)
+    truth = jnp.asarray(seq.truth.pose[:, :2], dtype)
+    print(f"[bench] {seq.name}: T={seq.steps.num_steps} steps, M={seq.steps.max_obs}, "
+          f"capacity={cfg.filter.capacity}, {cfg.filter.dtype}", flush=True)
+
+    fwd, compile_s = compile_filter(model, steps, pose0)
+    print(f"[bench] compile {compile_s:.2f} s", flush=True)
+
+    def timed(fn, n):
+        ts = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts)), ts
+
+    jax.block_until_ready(fwd(model, steps, pose0))
+    forward_s, fwd_all = timed(lambda: fwd(model, steps, pose0), args.repeats)
+    print(f"[bench] forward median {forward_s * 1e3:.1f} ms", flush=True)
+
+    params, static = eqx.partition(model, eqx.is_array)
+
+    def loss(noise, rest):
+        full = eqx.tree_at(lambda mm: mm.noise, eqx.combine(rest, static), noise)
+        res = run_filter(full, steps, pose0)
+        return jnp.mean(jnp.sum((res.out.pose[:, :2] - truth) ** 2, axis=-1))
+
+    vg = jax.jit(jax.value_and_grad(loss))
+    t0 = time.perf_counter()
+    jax.block_until_ready(vg(params.noise, params))
+    grad_compile_s = time.perf_counter() - t0
+    grad_s, grad_all = timed(lambda: vg(params.noise, params), args.repeats)
+    print(f"[bench] value_and_grad median {grad_s * 1e3:.1f} ms (compile+first {grad_compile_s:.1f} s)", flush=True)
+
+    noise_np = NumpyNoise.from_params(model.noise)
+    mnp, znp = motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor)
+    numpy_s, np_all = timed(lambda: numpy_ekf_slam(seq.steps, seq.pose0, noise_np, mnp, znp, cfg.filter.capacity,
+                                                   assoc_mode=cfg.assoc.mode, gate=cfg.assoc.gate,
+                                                   new_gate=cfg.assoc.new_gate), args.numpy_repeats)
+    print(f"[bench] numpy reference {numpy_s:.2f} s", flush=True)
+
+    out = {
+        "compile_s": compile_s, "forward_s": forward_s, "grad_s": grad_s, "numpy_s": numpy_s,
+        "speedup_vs_numpy": numpy_s / forward_s, "grad_over_forward": grad_s / forward_s,
+        "grad_compile_s": grad_compile_s,
+        "forward_all_s": fwd_all, "grad_all_s": grad_all, "numpy_all_s": np_all,
+        "steps": seq.steps.num_steps, "max_obs": seq.steps.max_obs, "capacity": cfg.filter.capacity,
+        "dtype": cfg.filter.dtype, "dataset": seq.name, "repeats": args.repeats,
+        "targets": {"speedup_vs_numpy": ">= 50", "grad_over_forward": "<= 4", "compile_s": "<= 30"},
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "pinned_cpus": cpus,
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
+                    "platform": platform.platform()},
+        "command": command_line("python " + sys.argv[0], argv),
+    }
+    write_json(args.out, out)
+    print(f"[bench] speedup vs NumPy {out['speedup_vs_numpy']:.1f}x (target >= 50); "
+          f"grad/forward {out['grad_over_forward']:.2f} (target <= 4); compile {compile_s:.2f} s (target <= 30)")
+    print(f"[bench] wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
