@@ -224,7 +224,7 @@ def main(argv=None) -> int:
                       "initialisation (`assoc.defer_new`). \"+ all\" leaves out the heteroscedastic noise "
                       "(`net.hetero`), which the config has. Every learned row starts from the config's start "
                       "covariance (`noise.init_std`); rows that do not learn the noise keep it there. The full "
-                      "config's selection over seeds and its robot-5 numbers are in [utias_select.md](utias_select.md)."]
+                      "config's selection over seeds and its robot-5 numbers are in [utias_select.md](studies/utias_select/utias_select.md)."]
         lines += ["", "forward [s]: the wall time of one evaluation run, measured while other jobs may share the "
                   "cores; not a benchmark (those are `scripts/bench*.py`, under `results/bench*.json`)."]
         lines.append("")
