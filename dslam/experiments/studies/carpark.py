@@ -4,11 +4,16 @@ its start, and the runs of one config found across training sweeps (used by
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
+from dslam.config import load_config
+from dslam.experiments.ensemble import fuse_maps
 from dslam.experiments.studies.select import add_term_metric, load_points
+from dslam.io import write_json
+from dslam.metrics import landmark_report, rotation_about, start_rotation
 
 TARGET_M, MAX_SPURIOUS, N_BEACONS = 0.12, 4, 15
 
@@ -60,7 +65,6 @@ def start_rotations(maps: dict) -> dict:
     """``{seed: metrics.start_rotation(...)}`` of each run's final map (``maps``: :func:`final_maps`)
     against the beacons, about its first position: how much of the map's error is one rotation
     about the start."""
-    from dslam.metrics import start_rotation
     return {s: start_rotation(m["landmarks"], m["true_landmarks"], m["start"]) for s, m in maps.items()}
 
 
@@ -73,7 +77,6 @@ def config_runs(sweep_dirs, config_path: Path, terms: dict, seed_key: str = "tra
     up to the seed:
     dicts with ``seed``, ``sweep``, ``point``, ``val`` (the ``terms`` score) and the test columns,
     one per seed (a seed found twice must agree, else SystemExit)."""
-    from dslam.config import load_config
     names = [Path(d).name for d in sweep_dirs]
     same = sorted({n for n in names if names.count(n) > 1})
     if same:        # a run is known by its sweep's folder name (and point): two such folders would mix
@@ -132,7 +135,6 @@ def tail_track_rotation(traj) -> float | None:
     (the car park's held-out part, as ``ate_last30_rmse_m``; ``dslam.metrics.rotation_about``),
     from a ``trajectory.npz``'s arrays (steps without GPS or with a non-finite pose left out);
     None where no step is left."""
-    from dslam.metrics import rotation_about
     if "true_pose" not in getattr(traj, "files", traj):
         return None
     n = len(traj["pose"])
@@ -179,9 +181,7 @@ def final_maps(sweep: Path, runs: list[dict]) -> dict:
     ``runs/p<point>/eval/trajectory.npz`` where the run folder is there, else from the sweep's
     :data:`MAPS_FILE` (written here, atomically, whenever a run folder gave something new, so a
     fresh clone rebuilds the same report). Seeds in neither are left out."""
-    import json
 
-    from dslam.io import write_json
     path = Path(sweep) / MAPS_FILE
     kept = json.loads(path.read_text()) if path.is_file() else {}
     out, fresh = {}, False
@@ -204,8 +204,6 @@ def final_maps(sweep: Path, runs: list[dict]) -> dict:
 def fused_score(members: list[dict]) -> dict:
     """The fused map of ``members`` (:func:`final_maps` entries) scored against their beacons:
     ``landmark_rmse_m`` (None without a match), ``landmarks_matched``, ``landmarks_spurious``, ``met``."""
-    from dslam.experiments.ensemble import fuse_maps
-    from dslam.metrics import landmark_report
     rep = landmark_report(fuse_maps([m["landmarks"] for m in members])["landmarks"], members[0]["true_landmarks"])
     row = {k: rep[k] for k in ("landmark_rmse_m", "landmarks_matched", "landmarks_spurious")}
     return {**row, "met": row["landmark_rmse_m"] is not None and meets(row)}

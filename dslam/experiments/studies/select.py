@@ -9,14 +9,15 @@ take no part in a choice.
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 
 def load_points(sweep_dir: Path) -> tuple[list[dict], list[str]]:
     """(rows of points.csv, the swept keys) of a sweep folder."""
-    import yaml
     path = sweep_dir / "points.csv"
     if not path.exists():
         raise SystemExit(f"sweep_select: {path} does not exist (run the sweep first)")
@@ -43,7 +44,6 @@ def parse_terms(text: str) -> dict:
 def add_term_metric(rows: list[dict], sweep_dir: Path, terms: dict) -> str:
     """Add to every ok row the metric ``sum_k w_k * val_k`` at its kept epoch (see the module
     docstring); returns the metric's name."""
-    import json
     name = "val(" + ", ".join(f"{k}={w:g}" for k, w in terms.items()) + ")"
     for r in rows:
         if r.get("status") != "ok":
