@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from conftest import load_script, require_dataset
 
+pytestmark = pytest.mark.slow          # real-data scans over many time offsets
+
 
 def test_the_scan_reproduces_its_committed_rows(tmp_path):
     """Two offsets of the committed scan, re-run: the same numbers (the 0 row is the whole-log

@@ -10,6 +10,8 @@ from dslam.config import load_config
 from dslam.experiments.run import execute, final_map, load_data, summarize
 from dslam.experiments.thesis_tables import ORIGINAL, match_to_original
 
+pytestmark = pytest.mark.slow          # real-data full runs and committed-checkpoint reproductions
+
 
 def _run(config, overrides=(), spec=None):
     cfg = load_config(config, list(overrides))

@@ -22,6 +22,7 @@ def test_draws_are_fixed_by_the_rng_seed_and_in_range(rec):
         assert 1.0 <= abs(bias) <= 5.0 and 0.02 <= abs(scale) <= 0.10
 
 
+@pytest.mark.slow
 def test_script_trains_each_draw_and_reports_what_it_learned(rec, tmp_path):
     out, runs = tmp_path / "rec.md", tmp_path / "runs"
     sets = ["train.epochs=1", "sim.duration_s=8.0"]

@@ -16,6 +16,8 @@ import pytest
 from dslam.config import load_config, replace_path
 from dslam.experiments import sweep as sw
 
+pytestmark = pytest.mark.slow          # sweeps of many points, some in subprocesses (jax.distributed)
+
 ROOT = Path(__file__).resolve().parents[1]
 SIM = ROOT / "configs" / "sim.yaml"
 SHORT = ["sim.duration_s=10"]

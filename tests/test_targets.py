@@ -117,6 +117,7 @@ def test_the_committed_table_is_current(tg, tmp_path):
     assert len(data["rows"]) == 9 and len(data["targets"]) == 5
 
 
+@pytest.mark.slow
 def test_the_learned_bias_it_reads_is_the_committed_sim_checkpoints(tmp_path):
     """targets.py reads the simulator recovery from results/sim_learn/train_summary.json; the
     committed checkpoint beside it, evaluated now, reports the same learned bias and scale."""
@@ -129,6 +130,7 @@ def test_the_learned_bias_it_reads_is_the_committed_sim_checkpoints(tmp_path):
         assert got[part][key] == pytest.approx(want[part][key], rel=1e-9), (part, key)
 
 
+@pytest.mark.slow
 def test_the_hand_tuned_robot5_baseline_it_reads_is_reproduced(tmp_path):
     """targets.py's '-64 %' divides by results/studies/utias_baseline/utias_baseline.json's robot 5: re-run now, the
     hand-tuned config gives that summary (every number but the timings, to 1e-6; NEES / NIS 1e-5)."""

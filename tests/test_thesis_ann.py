@@ -193,6 +193,7 @@ def test_sim_to_real_uses_only_sim_targets():
         ta.sim_to_real_protocol([], real_slam, real_true, jax.random.PRNGKey(0))
 
 
+@pytest.mark.slow
 def test_script_smoke(tmp_path):
     mod = load_script("thesis_ann")
     tdir = tmp_path / "thesis"

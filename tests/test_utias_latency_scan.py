@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from conftest import load_script, require_dataset
 
+pytestmark = pytest.mark.slow          # real-data scans over many time offsets
+
 
 def test_the_rule_reads_the_hand_tuned_nis_only():
     """choose(): the lowest robot-mean NIS of the hand-tuned filter, whatever the learned model's

@@ -53,6 +53,7 @@ def test_a_finished_run_is_reused_only_with_the_candidates_config(sel, tmp_path)
     assert sel.stale_config(run, 1, ["loss.nll=0.5"]) == ["train.seed"]
 
 
+@pytest.mark.slow
 def test_utias_adapt_script_trains_without_truth_and_reports(tmp_path):
     """scripts/studies/utias_adapt.py on a 120 s cut of robot 4, one epoch for each of the two extreme
     variants (everything adapts; the motion correction only): its 'not adapted' row is the

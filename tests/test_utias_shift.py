@@ -10,6 +10,8 @@ from conftest import load_script, require_dataset
 
 from dslam.data.stream import Sequence, Steps
 
+pytestmark = pytest.mark.slow          # the learned UTIAS model on shifted real robots
+
 
 @pytest.fixture(scope="module")
 def shift():

@@ -24,6 +24,8 @@ from dslam.learn import train as train_mod  # noqa: E402
 from dslam.learn.watchdog import EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
 from helpers_sim import learn_config_text  # noqa: E402
 
+pytestmark = pytest.mark.slow          # trainings in subprocesses made to hang
+
 # The first training step's compile is the longest silence of a healthy run: 10-13 s for this
 # config in a fresh process on a lightly loaded 2-core machine. The children share a compilation
 # cache (cache_env), so only the first one compiles cold.

@@ -13,6 +13,8 @@ from dslam.experiments.workers import WorkerError, WorkerPool
 
 from test_sweep_run import RESUME_SWEEP as SWEEP, assert_rows_close, write_sweep  # noqa: E402 (shared helpers)
 
+pytestmark = pytest.mark.slow          # worker processes for sweeps
+
 ROOT_DIR = Path(__file__).resolve().parents[1]
 needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs Linux CPU affinity")
 
