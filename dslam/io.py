@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dslam.errors import OutputError
+
 
 def atomic_write_bytes(path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temp file in the same folder, fsync, then ``os.replace``."""
@@ -30,6 +32,67 @@ def atomic_write_bytes(path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def check_output_dir(path, what: str = "--out") -> Path:
+    """``path`` as a Path if it is (or can be made) a writable folder, else :class:`OutputError`.
+
+    Checked before any work, so that a run never fails after its filter run because of its
+    folder: ``path`` must not be a file, its nearest existing ancestor must be a folder, and a
+    file can be created there (tried, not guessed from permission bits). Creates nothing."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{what} {path}: is a file, not a folder: give a folder (new or existing) for the outputs")
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise OutputError(f"{what} {path}: {probe} is a file, so no folder can be made there: give another folder")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=probe, prefix=".dslam_write_probe.")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise OutputError(f"{what} {path}: cannot write in {probe} ({exc.strerror or exc}): give a writable "
+                          f"folder") from None
+    return path
+
+
+def staging_dir(out_dir) -> Path:
+    """A new empty hidden folder beside ``out_dir`` (same file system) to write a run into;
+    :func:`publish_dir` then moves it into place."""
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.staging-"))
+
+
+def publish_dir(staging, out_dir, owned=(), marker: str = "summary.json") -> None:
+    """Move every file written in ``staging`` into ``out_dir`` so that it holds one consistent run.
+
+    The old ``marker`` (summary.json) goes first, the new one last: a crash in between leaves a
+    folder without a summary (visibly incomplete), never a new summary beside an old figure.
+    Files named in ``owned`` that this run did not write (``map.png`` of an earlier run with
+    plots, ``table_5_2.md`` of a car-park run under a simulator run) are removed; anything else
+    in ``out_dir`` (other runs' folders, the user's files) is left alone. ``staging`` is removed."""
+    staging, out_dir = Path(staging), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    new = sorted(p.name for p in staging.iterdir() if p.is_file())
+    if (out_dir / marker).exists():
+        os.unlink(out_dir / marker)
+    for name in new:
+        if name != marker:
+            os.replace(staging / name, out_dir / name)
+    for name in owned:
+        if name not in new and name != marker and (out_dir / name).is_file():
+            os.unlink(out_dir / name)
+    if marker in new:
+        os.replace(staging / marker, out_dir / marker)
+    for p in staging.iterdir():            # (nothing but the files moved is written there)
+        if p.is_file():
+            p.unlink()
+    staging.rmdir()
 
 
 def write_text(path, text: str) -> None:
@@ -80,6 +143,31 @@ def write_npz(path, **arrays) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
     atomic_write_bytes(path, buf.getvalue())
+
+
+def write_tum(path, t, pose, mask=None) -> None:
+    """A planar trajectory in the TUM format that evo and most SLAM tools read: one line
+    ``timestamp x y z qx qy qz qw`` per pose, z = 0 and the yaw-only unit quaternion
+    ``(0, 0, sin(theta/2), cos(theta/2))``.
+
+    Args:
+        path: file to write (atomically).
+        t: (T,) timestamps [s].
+        pose: (T, 3) poses ``(x, y, theta)``.
+        mask: optional (T,) bool; only the rows where it holds are written (e.g. the
+            steps with ground truth).
+    """
+    t = np.asarray(t, np.float64).reshape(-1)
+    pose = np.asarray(pose, np.float64)
+    if pose.ndim != 2 or pose.shape[1] != 3 or pose.shape[0] != t.shape[0]:
+        raise ValueError(f"write_tum: pose {pose.shape} must be (T, 3) with T = len(t) = {t.shape[0]}")
+    keep = np.ones(t.shape[0], bool) if mask is None else np.asarray(mask, bool).reshape(-1)
+    half = 0.5 * pose[keep, 2]
+    rows = np.column_stack([t[keep], pose[keep, 0], pose[keep, 1], np.zeros(half.shape),
+                            np.zeros(half.shape), np.zeros(half.shape), np.sin(half), np.cos(half)])
+    buf = io.StringIO()
+    np.savetxt(buf, rows, fmt="%.9f %.9f %.9f %.1f %.1f %.1f %.12f %.12f")
+    write_text(path, buf.getvalue())
 
 
 def save_figure(fig, path, dpi: int = 120) -> None:

@@ -309,11 +309,28 @@ def test_landmark_report_by_hand():
 def test_landmark_aligned_rmse_by_hand():
     # est is the true pair rotated a little and stretched: after the best rigid
     # alignment each point is off by (sqrt(1.01) - 1) along the line.
-    true = np.array([[0.0, 0.0], [2.0, 0.0]])
-    est = np.array([[0.0, 0.1], [2.0, -0.1]])
+    # A third pair, exact and at the centroid of the first two, leaves the best alignment unchanged.
+    true = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 0.0]])
+    est = np.array([[0.0, 0.1], [2.0, -0.1], [1.0, 0.0]])
     rep = M.landmark_report(est, true, radius=1.0)
-    assert rep["landmark_rmse_m"] == pytest.approx(0.1, abs=1e-12)
-    assert rep["landmark_aligned_rmse_m"] == pytest.approx(math.sqrt(1.01) - 1.0, abs=1e-12)
+    assert rep["landmark_rmse_m"] == pytest.approx(math.sqrt(0.02 / 3), abs=1e-12)
+    assert rep["landmark_aligned_rmse_m"] == pytest.approx((math.sqrt(1.01) - 1.0) * math.sqrt(2 / 3), abs=1e-12)
+
+
+def test_landmark_aligned_rmse_undefined_for_a_degenerate_match():
+    # Two matched pairs: an SE(2) alignment fits them almost exactly, so no aligned metric;
+    # three pairs but fewer than half of the smaller map matched: none either.
+    rep = M.landmark_report(np.array([[0.0, 0.1], [2.0, -0.1]]), np.array([[0.0, 0.0], [2.0, 0.0]]))
+    assert rep["landmarks_matched"] == 2 and rep["landmark_rmse_m"] == pytest.approx(0.1)
+    assert rep["landmark_aligned_rmse_m"] is None
+    true = np.array([[10.0 * i, 0.0] for i in range(8)])
+    est = np.vstack([true[:3] + 0.1, true[3:] + 50.0])   # 3 of 8 matched, 5 spurious
+    rep = M.landmark_report(est, true)
+    assert rep["landmarks_matched"] == 3 and rep["landmarks_spurious"] == 5
+    assert rep["landmark_aligned_rmse_m"] is None
+    rep = M.landmark_report(np.vstack([true[:4] + 0.1, true[4:] + 50.0]), true)   # 4 of 8
+    assert rep["landmark_aligned_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    assert not M.aligned_match_ok(2, 15, 15) and M.aligned_match_ok(8, 15, 15) and not M.aligned_match_ok(7, 15, 15)
 
 
 def test_landmark_report_trajectory_alignment_and_none():
@@ -480,3 +497,49 @@ def test_rotation_about_pairs_points_by_row_and_refuses_unpaired_ones():
     with pytest.raises(ValueError, match="finite"):
         M.rotation_about(np.vstack([est[:-1], [np.nan, 0.0]]), true, true[0])
     assert M.rotation_about(np.zeros((3, 2)), true[:3], [0.0, 0.0])["rotation_deg"] == 0.0
+
+
+# --------------------------------------------------------------------------- against a reference
+
+
+def _reference(T=4):
+    pose = np.zeros((T, 3))
+    pose[:, 0] = np.arange(T)
+    mask = np.ones(T, bool)
+    mask[0] = False                                    # a step the reference lacks is ignored
+    return GroundTruth(pose=pose, pose_mask=mask, heading_mask=mask, landmarks=np.array([[0.0, 0.0], [10.0, 0.0],
+                                                                                         [20.0, 0.0]]),
+                       landmark_ids=np.array([7, 9, 11]))
+
+
+def test_reference_report_poses_by_hand():
+    ref = _reference()
+    est = ref.pose.copy()
+    est[0] = [100.0, 0, 0]                             # masked: not counted
+    est[1, 1], est[2, 1], est[3, 2] = 3.0, 4.0, np.radians(3.0)
+    r = M.reference_report(est, np.zeros((0, 2)), np.zeros(0, int), ref, by_id=True)
+    assert r["reference_pose_rmse_m"] == pytest.approx(math.sqrt((9 + 16) / 3))
+    assert r["reference_pose_max_m"] == pytest.approx(4.0) and r["reference_pose_n"] == 3
+    assert r["reference_heading_rmse_deg"] == pytest.approx(math.sqrt(9 / 3))
+    assert r["reference_map_rmse_m"] is None and r["reference_landmarks_missed"] == 3
+    assert all(k.startswith("reference_") for k in r)  # never named as ground truth
+
+
+def test_reference_report_map_by_id_and_by_matching():
+    """By id, a landmark estimated under the wrong id is an error however close it lies to
+    another; the matching pairs it with the nearest (within the radius) instead."""
+    ref = _reference()
+    est = np.array([[10.0, 0.0], [0.0, 3.0], [50.0, 0.0]])   # ids 7 (at 9's place), 9 (3 m from 7), 99
+    ids = np.array([7, 9, 99])
+    by_id = M.reference_report(ref.pose, est, ids, ref, by_id=True)
+    assert by_id["reference_map_pairing"] == "landmark id"
+    assert by_id["reference_landmarks_matched"] == 2 and by_id["reference_landmarks_missed"] == 1
+    assert by_id["reference_landmarks_spurious"] == 1 and by_id["reference_landmarks_estimated"] == 3
+    assert by_id["reference_map_rmse_m"] == pytest.approx(math.sqrt((100 + 109) / 2))
+    assert by_id["reference_landmarks_within_m"] == 0          # neither within 5 m of its own id
+    m = M.reference_report(ref.pose, est, ids, ref, by_id=False)
+    assert m["reference_map_pairing"] == "one-to-one matching within 5 m"
+    assert m["reference_landmarks_matched"] == m["reference_landmarks_within_m"] == 2
+    assert m["reference_map_rmse_m"] == pytest.approx(math.sqrt(9 / 2)) and m["reference_map_max_m"] == 3.0
+    assert m["reference_landmarks_spurious"] == 1 and m["reference_landmarks_missed"] == 1
+    json.dumps(by_id), json.dumps(m)                           # JSON-friendly

@@ -44,6 +44,9 @@ from typing import Any
 
 import yaml
 
+from dslam.errors import ConfigError
+from dslam.io import write_text
+
 from .schema import Config
 
 __all__ = [
@@ -64,8 +67,7 @@ BASE_KEYS = ("base", "defaults")
 """Top-level keys of a YAML file naming the file(s) it inherits from."""
 
 
-class ConfigError(ValueError):
-    """Invalid configuration: unknown key, wrong type, out-of-range value, bad file."""
+# ConfigError lives in dslam.errors (the lowest layer: the models raise it too); importable from here.
 
 
 # --------------------------------------------------------------------------- YAML
@@ -395,7 +397,32 @@ def config_from_dict(d: Mapping | None, source: str = "<dict>", *, schema: type 
         d = {}
     if not isinstance(d, Mapping):
         _fail(source, f"the top level must be a mapping, got {_type_name(d)}")
-    return _build(schema, d, "", source, schema, together)
+    cfg = _build(schema, d, "", source, schema, together)
+    if together and not str(source).startswith("replace_path("):   # (one key at a time: a pair may change in two)
+        _check_control_lengths(cfg, source)
+    return cfg
+
+
+#: Control dimension of each motion model (the length of noise.control_std / sim.control_std).
+CONTROL_DIMS = {"ackermann": (2, "[m/s, deg]"), "unicycle": (2, "[m/s, deg/s]"), "se2": (3, "[m, m, deg]")}
+
+
+def _check_control_lengths(cfg: Any, source: str | None) -> None:
+    """noise.control_std (and sim.control_std where the simulator runs) must have as many entries as
+    motion.model has controls: checked when the config is loaded, not after the data."""
+    motion, noise = getattr(cfg, "motion", None), getattr(cfg, "noise", None)
+    if motion is None or noise is None or getattr(motion, "model", None) not in CONTROL_DIMS:
+        return
+    n, units = CONTROL_DIMS[motion.model]
+    specs = [getattr(getattr(cfg, "data", None), "spec", "") or ""]
+    specs += list(getattr(getattr(cfg, "train", None), "train_data", ()) or ())
+    keys = [("noise.control_std", noise.control_std)]
+    if hasattr(cfg, "sim") and any(str(sp).split(":")[0] == "sim" for sp in specs):
+        keys.insert(0, ("sim.control_std", cfg.sim.control_std))
+    bad = [f"{k} = {_show(list(v))} has {len(v)} entries" for k, v in keys if len(v) != n]
+    if bad:
+        _fail(source, f"{'; '.join(bad)}: motion.model '{motion.model}' needs {n} {units} "
+                      f"(ackermann / unicycle: 2, se2: 3)")
 
 
 def config_to_dict(cfg: Any) -> dict:
@@ -529,18 +556,40 @@ def replace_path(cfg: Any, dotted_key: str, value: Any) -> Any:
 # --------------------------------------------------------------------------- files
 
 
-def _read_yaml(path: str, source: str) -> dict:
+def read_config_text(path: str | os.PathLike, source: str | None = None, what: str = "file") -> str:
+    """The text of a config or sweep file, or ConfigError naming ``source`` (default ``path``):
+    not found, a folder, unreadable, binary (NUL bytes) or not UTF-8 (with the line, column and
+    byte, e.g. a degree sign saved as Latin-1). The one place such files are read."""
+    source = os.path.normpath(os.fspath(path)) if source is None else source
     try:
-        with open(path, encoding="utf-8") as fh:
-            data = parse_yaml_value(fh.read())
+        with open(path, "rb") as fh:
+            raw = fh.read()
     except FileNotFoundError:
-        _fail(source, "file not found")
+        _fail(source, f"{what} not found")
+    except IsADirectoryError:
+        _fail(source, f"is a folder, not a {what}")
     except OSError as exc:
-        _fail(source, f"cannot read file: {exc}")
+        _fail(source, f"cannot read the {what}: {exc.strerror or exc}")
+    if b"\0" in raw:
+        _fail(source, f"a binary file (NUL bytes), not YAML text: give a YAML {what}")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        col = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
+        _fail(source, f"not UTF-8 text: byte 0x{raw[exc.start]:02x} at line {line}, column {col} "
+                      f"(a character such as a degree sign saved as Latin-1?): save the {what} as UTF-8")
+
+
+def _read_yaml(path: str, source: str) -> dict:
+    text = read_config_text(path, source)
+    try:
+        data = parse_yaml_value(text)
     except yaml.YAMLError as exc:
         _fail(source, f"invalid YAML: {exc}")
-    if data is None:
-        return {}
+    if data is None or data == {}:
+        _fail(source, "the file is empty (no settings, only comments or '{}'): an empty config would run on "
+                      "the schema defaults; give at least name: and data.spec: (or the settings you mean)")
     if not isinstance(data, Mapping):
         _fail(source, f"the top level must be a mapping, got {_type_name(data)}")
     return dict(data)
@@ -611,5 +660,4 @@ def dump_config(cfg: Any, path: str | os.PathLike) -> None:
     text = (f"# dslam config, config_hash: {config_hash(cfg)}\n"
             + yaml.dump(config_to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
                       allow_unicode=True, width=1000))
-    from dslam.io import write_text
     write_text(path, text)

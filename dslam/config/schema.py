@@ -53,6 +53,13 @@ class DataConfig:
                                          doc="UTIAS: drop a measurement that exactly repeats an earlier (barcode, "
                                              "range, bearing) of the same robot within this many seconds (a stale "
                                              "camera reading; None = keep them)")
+    odom_scale: tuple[float, float] = _f((1.0, 1.0), range=(0.05, 20.0),
+                                         doc="UTIAS: multiply the recorded commands (v, omega) by these factors, "
+                                             "a synthetic calibration error for tests and studies (1, 1 = as logged)")
+    odom_shift_s: float = _f(0.0, range=(-5.0, 5.0),
+                             doc="UTIAS: move the recorded commands this many seconds later (a multiple of "
+                                 "0.02 s; negative = earlier), a synthetic latency / clock offset for tests and "
+                                 "studies, or the clock offset dslam calibrate estimated (0 = as logged)")
 
 
 @dataclass(frozen=True)
@@ -120,7 +127,9 @@ class NoiseConfig:
 
 @dataclass(frozen=True)
 class AssocConfig:
-    mode: str = _f("nn", choices=("known", "nn"))
+    mode: str = _f("nn", choices=("known", "nn", "jcbb"),
+                   doc="data association: known ids, nearest neighbour, or joint compatibility branch and "
+                       "bound over each frame (jcbb; docs/jcbb.md)")
     gate: float = _f(5.99, positive=True, doc="chi2 gate for an update (2 dof, 95 %)")
     new_gate: float = _f(40.0, positive=True, doc="outside this gate of every landmark: new landmark")
     outlier_gate: Optional[float] = _f(None, positive=True,
@@ -133,6 +142,11 @@ class AssocConfig:
                                         "many range stds; None = off. Against the misplaced landmarks of a long "
                                         "blind stretch; a robot that never re-observes a mapped landmark maps "
                                         "nothing new while it holds")
+    jcbb_candidates: int = _f(4, range=(1, 64), doc="jcbb: individually compatible landmarks kept per "
+                                                     "observation (those of lowest NIS)")
+    jcbb_max_nodes: int = _f(2000, range=(1, 10_000_000),
+                             doc="jcbb: most search iterations per frame; a search cut short keeps the best "
+                                 "hypothesis found so far")
 
 
 @dataclass(frozen=True)
@@ -256,7 +270,7 @@ class TrainConfig:
                                              "those the untrained filter makes on the training data (a "
                                              "smooth loss; evaluation still uses nearest neighbour, and "
                                              "on the car park such models lost validation by far under "
-                                             "it: results/carpark_freeze_select.md)")
+                                             "it: results/studies/carpark_freeze_select/carpark_freeze_select.md)")
     group: bool = _f(True, doc="regroup windows into (predictions..., frame) groups (dslam.filter.groups): "
                                "identical results, fewer full-covariance scan steps")
     init_checkpoint: Optional[str] = _f(None, doc="start from the learned parameters (noise, correction) of "

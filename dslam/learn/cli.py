@@ -20,7 +20,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
+
+from dslam.cli import load_cli_config
+from dslam.config import apply_overrides, config_from_dict, config_to_dict
+from dslam.errors import ConfigError, DataError, OutputError
+from dslam.learn import checkpoint as ckpt
+from dslam.learn.calibrate import REFINE_STEPS, calibrate
+from dslam.learn.checkpoint import LAST, CheckpointError
+from dslam.learn.evaluation import evaluate
+from dslam.learn.loop import TrainingError, train
+from dslam.learn.watchdog import Heartbeat, Watchdog, exit_on_stall, supervise
 
 
 def _train_parser(sub, add_common):
@@ -55,9 +66,36 @@ def _eval_parser(sub, add_common):
     p.set_defaults(func=cmd_eval)
 
 
+def _calibrate_parser(sub, add_common):
+    p = sub.add_parser("calibrate", help="adapt a trained UTIAS model to a new log without ground truth "
+                                         "(gains, command time shift, lag); writes DIR/checkpoint.eqx")
+    add_common(p, config_positional=False)
+    p.add_argument("--config", required=True, metavar="CONFIG", help="YAML config (e.g. configs/utias_learned.yaml)")
+    p.add_argument("--checkpoint", required=True, metavar="PATH", help="the trained checkpoint.eqx to start from")
+    p.add_argument("--refine-steps", type=int, default=None, metavar="N",
+                   help="gradient refinement steps after the grid search (default 12; 0 = none)")
+    p.set_defaults(func=cmd_calibrate)
+
+
 def add_parsers(sub, add_common) -> None:
     _train_parser(sub, add_common)
     _eval_parser(sub, add_common)
+    _calibrate_parser(sub, add_common)
+
+
+def cmd_calibrate(args) -> int:
+    if args.refine_steps is not None and args.refine_steps < 0:
+        print("dslam calibrate: error: --refine-steps must be >= 0", file=sys.stderr)
+        return 2
+    cfg = load_cli_config(args.config, args.overrides, args.data)
+    try:
+        calibrate(cfg, args.checkpoint, spec=args.data, out_dir=args.out,
+                  refine_steps=REFINE_STEPS if args.refine_steps is None else args.refine_steps,
+                  log=lambda m: print(m, flush=True))
+    except ckpt.CheckpointError as e:
+        print(f"dslam calibrate: error: {e}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _specs(values):
@@ -68,9 +106,6 @@ def _specs(values):
 
 
 def cmd_train(args) -> int:
-    from dslam.cli import load_cli_config
-    from dslam.learn.checkpoint import CheckpointError
-    from dslam.learn.train import TrainingError, train
     ov = list(args.overrides)
     specs = _specs(args.data)
     if specs:
@@ -81,7 +116,6 @@ def cmd_train(args) -> int:
         return 2
     if args.restarts > 0:
         return _supervised(args, cfg)
-    from dslam.learn.watchdog import Heartbeat, Watchdog, exit_on_stall
     out = _run_dir(args, cfg)
     hb = Heartbeat(args.heartbeat)
     hint = f"Continue with: dslam train {args.config} --resume --out {out} (and the same --set / --data)."
@@ -92,7 +126,7 @@ def cmd_train(args) -> int:
         else:
             train(cfg, out_dir=args.out, resume=args.resume, stop_after=args.stop_after, heartbeat=hb.beat)
     except (TrainingError, CheckpointError, ValueError) as e:
-        if type(e).__name__ in ("ConfigError", "DataError"):
+        if isinstance(e, (ConfigError, DataError, OutputError)):   # exit 2 in dslam.cli.main
             raise
         print(f"dslam train: error: {e}", file=sys.stderr)
         return 3
@@ -120,9 +154,6 @@ def _child_argv(args, resume: bool, heartbeat: str) -> list:
 
 
 def _supervised(args, cfg) -> int:
-    import tempfile
-    from dslam.learn.checkpoint import LAST
-    from dslam.learn.watchdog import supervise
     if args.stall_timeout <= 0:
         print("dslam train: error: --restarts needs a --stall-timeout > 0", file=sys.stderr)
         return 2
@@ -134,12 +165,8 @@ def _supervised(args, cfg) -> int:
 
 
 def cmd_eval(args) -> int:
-    from dslam.cli import load_cli_config
-    from dslam.learn import checkpoint as ckpt
-    from dslam.learn.train import evaluate
     if args.config is None:
         header, _ = ckpt.read_header(args.checkpoint)
-        from dslam.config import apply_overrides, config_from_dict, config_to_dict
         base = config_to_dict(ckpt.config_from_text(header["config_yaml"], args.checkpoint))
         ov = list(args.overrides) + ([f"data.spec={args.data}"] if args.data else [])
         cfg = config_from_dict(apply_overrides(base, ov), args.checkpoint)
