@@ -19,6 +19,9 @@ DATASET_FILES = {
     "carpark": ["carpark/data_set.mat", "carpark/beac_juan3.mat"],
     "victoria_park": ["victoria_park/victoriaPark-full.g2o", "victoria_park/victoriaPark-noassoc.g2o",
                       "victoria_park/aa3_dr.mat", "victoria_park/aa3_gpsx.mat"],
+    "victoria_park_reference": ["victoria_park/victoriaPark-full.g2o", "victoria_park/victoriaPark-noassoc.g2o",
+                                "victoria_park/batch_reference_poses.csv",
+                                "victoria_park/batch_reference_landmarks.csv"],
     "utias": ["utias/MRCLAM_Dataset1/Barcodes.dat", "utias/MRCLAM_Dataset1/Landmark_Groundtruth.dat"]
              + [f"utias/MRCLAM_Dataset1/Robot{r}_{k}.dat" for r in range(1, 6)
                 for k in ("Odometry", "Measurement", "Groundtruth")],

@@ -81,6 +81,8 @@ COMMITTED = [
     ("configs/carpark_map.yaml", "carpark", "results/carpark_map/eval_carpark/summary.json"),
     ("configs/utias_learned.yaml", "utias/MRCLAM_Dataset1/Robot5",
      "results/utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"),
+    ("configs/victoria_park_learned.yaml", "victoria_park/full",
+     "results/victoria_park_learned/eval_victoria_park_full/summary.json"),
 ]
 
 
@@ -90,7 +92,8 @@ def _eval_committed(config, spec, summary, out_dir, *overrides):
     from pathlib import Path
 
     from dslam.learn.train import evaluate
-    require_dataset(spec.split("/")[0])
+    # Victoria Park's committed numbers are against the batch reference: its CSVs must be there too
+    require_dataset("victoria_park_reference" if spec.startswith("victoria_park/") else spec.split("/")[0])
     cfg = load_config(config, ["output.plots=false", *overrides])
     got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec, out_dir=out_dir,
                    log=lambda m: None)

@@ -1,0 +1,62 @@
+# Victoria Park (victoriaPark-full.g2o), the noise learned through the filter from the
+# innovation likelihood alone (loss.innovation_nll; every truth / reference loss 0): there is
+# no ground truth, and the batch reference (batch_reference_*.csv) is for evaluation only; it
+# enters neither training nor the choice of this config. Trained on the first 70 % of the
+# log (carried state, windows of 1000 poses), validated (early stopping, and the choice among
+# the candidates of docs/victoria_park.md) by the innovation likelihood on the last 30 %, the
+# filter run from the start. The rule (lowest held-out innovation NLL per update, written down
+# before any trained candidate was scored against the reference) picked candidate C: the
+# standard EKF (filter.fej false), the noise learned (results/victoria_park.md, written by
+# scripts/victoria_park_report.py, has every candidate against the reference).
+# Starting point (issue 26): the file's loose constant information matrices not used
+# (noise.use_stream_cov false), control std [0.02 m, 0.01 m, 1.0 deg] per step, range 0.3 m,
+# bearing 1.5 deg.
+#   DSLAM_DATA=... dslam train configs/victoria_park_learned.yaml
+#   DSLAM_DATA=... dslam eval --config configs/victoria_park_learned.yaml \
+#       --checkpoint results/victoria_park_learned/checkpoint.eqx --data victoria_park/full
+# Without association: --data victoria_park/noassoc --set assoc.mode=nn (or =jcbb).
+base: victoria_park.yaml
+name: victoria_park_learned
+filter:
+  fej: false                   # candidate C (FEJ, candidate A, lost on held-out likelihood)
+  iterations: 1
+  capacity: 200                # 151 landmarks + a margin for spurious ones without association
+noise:
+  use_stream_cov: false
+  control_std: [0.02, 0.01, 1.0]
+  range_std_m: 0.3
+  bearing_std_deg: 1.5
+  init_std: [0.0, 0.0, 0.0]
+assoc:
+  mode: known
+net:
+  motion: false
+  measurement: false
+  hetero: false
+  width: 32
+  depth: 2
+  affine: both
+  residual: true
+  learn_noise: true
+loss:
+  pose: 0.0
+  heading: 0.0
+  landmark: 0.0
+  nll: 0.0
+  innovation_nll: 1.0
+train:
+  seed: 0
+  epochs: 12
+  lr: 0.03
+  lr_schedule: cosine
+  lr_decay: 0.1
+  clip_norm: 1.0
+  window: 1000
+  carry_state: true
+  batch_size: 1
+  patience: 4
+  train_data: [victoria_park/full]
+  val_data: []
+  train_fraction: 0.7
+  val_fraction: 0.3
+  test_fraction: 0.0
