@@ -85,6 +85,14 @@ class SimConfig:
     steer_bias_deg: float = _f(0.0, doc="added to the measured steering angle")
     speed_scale_error: float = _f(0.0, range=(-0.9, 10.0), doc="measured speed = true * (1 + this)")
     range_bias_m: float = _f(0.0, doc="added to the measured range")
+    # hard association
+    clutter_per_frame: float = _f(0.0, nonneg=True,
+                                  doc="mean (Poisson) number of spurious returns per frame, uniform in range and "
+                                      "field of view, id -1; drawn from their own generator (seed, 1), so the "
+                                      "rest of the run is the same as without")
+    twin_beacons_m: Optional[float] = _f(None, positive=True,
+                                         doc="give every beacon a twin this far away (close landmarks that "
+                                             "nearest neighbour confuses); None = the 15 beacons alone")
     ORDERED: ClassVar[tuple] = (("range_min_m", "range_max_m"),)
 
 

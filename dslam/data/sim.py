@@ -92,6 +92,15 @@ def drive(duration_s, speed, rate_hz, L, H, a, b):
     return pose0, u
 
 
+def beacons(twin_m=None) -> np.ndarray:
+    """(L, 2) simulated landmarks: :data:`BEACONS`, and with ``twin_m`` (``sim.twin_beacons_m``)
+    a twin of beacon i at ``twin_m`` from it in direction ``i`` times the golden angle."""
+    if twin_m is None:
+        return BEACONS.copy()
+    ang = np.arange(len(BEACONS)) * math.pi * (3.0 - math.sqrt(5.0))
+    return np.concatenate([BEACONS, BEACONS + twin_m * np.stack([np.cos(ang), np.sin(ang)], 1)])
+
+
 def simulate(cfg, seed: int | None = None) -> Sequence:
     """Simulate one run from a :class:`dslam.config.schema.Config`.
 
@@ -163,12 +172,14 @@ def simulate(cfg, seed: int | None = None) -> Sequence:
 
     meas = RangeBearingNP(cfg.sensor.offset_x_m, cfg.sensor.offset_y_m, math.radians(cfg.sensor.bearing_offset_deg))
     half_fov = math.radians(sc.fov_deg) / 2.0
+    lms_true = beacons(sc.twin_beacons_m)
+    clutter_rng = np.random.default_rng([sc.seed if seed is None else seed, 1])
     frames, ids = [], []
     n_seen = 0
     for tick in frame_ticks:
         pose = poses[tick - 1]
         obs, oid = [], []
-        for i, lm in enumerate(BEACONS):
+        for i, lm in enumerate(lms_true):
             zhat, _, _ = meas.predict(pose, lm)
             rel = wrap(zhat[1] - meas.boff)
             if sc.range_min_m <= zhat[0] <= sc.range_max_m and abs(rel) <= half_fov:
@@ -180,6 +191,12 @@ def simulate(cfg, seed: int | None = None) -> Sequence:
             obs = obs + noise
             obs[:, 0] += sc.range_bias_m
             obs[:, 1] = wrap(obs[:, 1])
+        if sc.clutter_per_frame > 0:
+            n_c = clutter_rng.poisson(sc.clutter_per_frame)
+            rb = np.stack([clutter_rng.uniform(sc.range_min_m, sc.range_max_m, n_c),
+                           wrap(meas.boff + clutter_rng.uniform(-half_fov, half_fov, n_c))], 1)
+            obs = np.concatenate([obs, rb.reshape(-1, 2)])
+            oid = oid + [-1] * n_c
         n_seen += obs.shape[0]
         frames.append(obs)
         ids.append(np.asarray(oid, dtype=np.int32))
@@ -193,7 +210,7 @@ def simulate(cfg, seed: int | None = None) -> Sequence:
     pose0_est = pose0 + rng.standard_normal(3) * init_std
     pose0_est[2] = wrap(pose0_est[2])
     truth = GroundTruth(pose=poses, pose_mask=np.ones(K, bool), heading_mask=np.ones(K, bool),
-                        landmarks=BEACONS.copy(), landmark_ids=np.arange(len(BEACONS)))
+                        landmarks=lms_true, landmark_ids=np.arange(len(lms_true)))
     report = {"odometry": K, "frames": len(frames), "observations": n_seen,
               "seed": int(sc.seed if seed is None else seed)}
     return Sequence(name="sim", steps=steps, pose0=pose0_est, control=mc.model, truth=truth, report=report,

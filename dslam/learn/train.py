@@ -353,6 +353,11 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
         train_seqs = [load_spec(cfg, s) for s in train_specs(cfg)]
     if val_seqs is None:
         val_seqs = [load_spec(cfg, s) for s in tc.val_data]
+    if cfg.assoc.mode == "jcbb":
+        from dslam.config import ConfigError
+        raise ConfigError("assoc.mode = jcbb: training splits frames over the filter's groups, which the joint "
+                          "search cannot take; train with assoc.mode known or nn and evaluate with "
+                          "--set assoc.mode=jcbb (docs/jcbb.md)")
     model_cfg = cfg
     if tc.freeze_association and cfg.assoc.mode == "nn":
         train_seqs = [freeze_association(cfg, s, log) for s in train_seqs]

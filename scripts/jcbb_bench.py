@@ -1,0 +1,139 @@
+"""Victoria Park without association: nearest neighbour against JCBB (issue 26 §3).
+
+Runs the filter of ``--config`` (optionally a trained ``--checkpoint``) on
+``victoria_park/noassoc`` once per association mode and scores each observation's decision
+against the true landmark ids, which ``victoriaPark-full.g2o`` carries for the same
+observations (matched per step by the measurement itself: the two files list a step's
+observations in different orders).
+
+* A filter landmark's identity is the true id of the observation that created it.
+* **Precision**: the updates whose landmark has the observation's true id, over all updates.
+* **Recall**: those correct updates over the observations whose true landmark was already
+  mapped at the time (some filter landmark had its id), i.e. that could have been paired right.
+
+Also the batch-reference metrics of ``summary.json`` (pose RMSE, landmarks within 5 m,
+spurious ones) and the cost per frame: the forward run's wall time (one run after the
+compile; the machine's load inflates it) over the frames with observations, and with
+``--nodes`` the JCBB search iterations per frame from the NumPy reference (the same search).
+
+    python scripts/jcbb_bench.py --config configs/victoria_park.yaml [--checkpoint CK] \
+        [--set KEY=VALUE ...] [--out results/victoria_park_jcbb.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+
+def true_ids(noassoc_steps, full_steps) -> np.ndarray:
+    """(T, M) true landmark id of every noassoc observation (-1: padding), matched per step to
+    the full file's observation with the same measurement (raises if one has no match)."""
+    T, M = noassoc_steps.z_mask.shape
+    ids = -np.ones((T, M), np.int64)
+    for k in np.nonzero(noassoc_steps.z_mask.any(axis=1))[0]:
+        cols = np.nonzero(full_steps.z_mask[k])[0]
+        used = set()
+        for m in np.nonzero(noassoc_steps.z_mask[k])[0]:
+            d = np.abs(full_steps.z[k, cols] - noassoc_steps.z[k, m]).max(axis=1)
+            order = [c for c in np.argsort(d) if c not in used]
+            if not order or d[order[0]] > 1e-6:
+                raise ValueError(f"step {k}: observation {m} of the noassoc file has no twin in the full file")
+            used.add(order[0])
+            ids[k, m] = full_steps.z_id[k, cols[order[0]]]
+    return ids
+
+
+def association_scores(decision, slot, mask, ids) -> dict:
+    """Precision and recall of the updates (see the module docstring); decision, slot, mask,
+    ids (T, M) in step order (observations in their order within a step)."""
+    from dslam.filter.state import NEW, UPDATE
+    label: dict = {}
+    mapped: set = set()
+    n_upd = correct = possible = 0
+    for k, m in zip(*np.nonzero(mask)):
+        tid, dk, s = int(ids[k, m]), int(decision[k, m]), int(slot[k, m])
+        could = tid in mapped
+        possible += could
+        if dk == UPDATE:
+            n_upd += 1
+            correct += label.get(s) == tid
+        elif dk == NEW:
+            label[s] = tid
+            mapped.add(tid)
+    return {"updates": n_upd, "correct_updates": correct, "pairable_observations": possible,
+            "precision": correct / n_upd if n_upd else None, "recall": correct / possible if possible else None,
+            "filter_landmarks": len(label), "distinct_true_ids_mapped": len(mapped)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/victoria_park.yaml")
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--set", dest="overrides", action="append", default=[])
+    ap.add_argument("--modes", nargs="+", default=["nn", "jcbb"])
+    ap.add_argument("--nodes", action="store_true", help="count JCBB's search iterations per frame (NumPy, slow)")
+    ap.add_argument("--out", default="results/victoria_park_jcbb.json")
+    args = ap.parse_args(argv)
+
+    from dslam.config import load_config
+    from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
+    from dslam.filter.build import build_model
+    from dslam.io import command_line, write_json
+
+    rows = {}
+    for mode in args.modes:
+        cfg = load_config(args.config, list(args.overrides) + [f"assoc.mode={mode}"])
+        enable_x64_if_needed(cfg)
+        seq = load_data(cfg, "victoria_park/noassoc")
+        full = load_data(cfg, "victoria_park/full")
+        ids = true_ids(seq.steps, full.steps)
+        if args.checkpoint:
+            from dslam.learn.train import eval_model
+            model = eval_model(cfg, args.checkpoint)[0]
+        else:
+            model = build_model(cfg)
+        print(f"[jcbb_bench] {mode}: running ...", flush=True)
+        t0 = time.perf_counter()
+        result, runtime_s, compile_s = execute(cfg, seq, model=model)
+        summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=mode)
+        dec, slot = np.asarray(result.out.decision), np.asarray(result.out.slot)
+        frames = int(seq.steps.z_mask.any(axis=1).sum())
+        row = {"association": association_scores(dec, slot, seq.steps.z_mask, ids),
+               "reference": {k: v for k, v in summary.items() if k.startswith("reference_")},
+               "decisions": {k: summary.get(k) for k in ("obs_update", "obs_new", "obs_ambiguous", "obs_dropped")},
+               "forward_s": runtime_s, "compile_s": compile_s, "frames": frames,
+               "forward_per_frame_ms": 1e3 * runtime_s / frames, "wall_s": time.perf_counter() - t0}
+        if args.nodes and mode == "jcbb":
+            from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
+            from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
+            a = cfg.assoc
+            st = seq.steps if cfg.noise.use_stream_cov else seq.steps._replace(u_cov=None, z_cov=None)
+            ref = numpy_ekf_slam(st, seq.pose0, NumpyNoise.from_params(model.noise),
+                                 motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor),
+                                 cfg.filter.capacity, assoc_mode="jcbb", gate=a.gate, new_gate=a.new_gate,
+                                 fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
+                                 iterate_when=cfg.filter.iterate_when, jcbb_candidates=a.jcbb_candidates,
+                                 jcbb_max_nodes=a.jcbb_max_nodes)
+            n = ref["jcbb_nodes"][seq.steps.z_mask.any(axis=1)]
+            row["jcbb_nodes_per_frame"] = {"mean": float(n.mean()), "max": int(n.max()),
+                                           "at_limit": int((n >= a.jcbb_max_nodes).sum())}
+            row["numpy_decisions_equal"] = bool((ref["decision"] == dec).all())
+        rows[mode] = row
+        a, r = row["association"], row["reference"]
+        print(f"[jcbb_bench] {mode}: precision {a['precision']}, recall {a['recall']}, pose RMSE "
+              f"{r.get('reference_pose_rmse_m')} m, within 5 m {r.get('reference_landmarks_within_m')}, spurious "
+              f"{r.get('reference_landmarks_spurious')}, {row['forward_per_frame_ms']:.3f} ms/frame", flush=True)
+    out = {"command": command_line("python scripts/jcbb_bench.py", argv), "config": args.config,
+           "checkpoint": args.checkpoint, "overrides": args.overrides, "modes": rows,
+           "note": "wall times measured on a shared, loaded machine (inflated)"}
+    write_json(args.out, out)
+    print(f"[jcbb_bench] wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
