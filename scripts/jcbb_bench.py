@@ -17,7 +17,7 @@ compile; the machine's load inflates it) over the frames with observations, and 
 ``--nodes`` the JCBB search iterations per frame from the NumPy reference (the same search).
 
     python scripts/jcbb_bench.py --config configs/victoria_park.yaml [--checkpoint CK] \
-        [--set KEY=VALUE ...] [--out results/victoria_park_jcbb.json]
+        [--set KEY=VALUE ...] [--out results/victoria_park_jcbb.md]
 """
 
 from __future__ import annotations
@@ -74,22 +74,24 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="configs/victoria_park.yaml")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--set", dest="overrides", action="append", default=[])
-    ap.add_argument("--modes", nargs="+", default=["nn", "jcbb"])
+    ap.add_argument("--modes", nargs="+", default=["nn", "jcbb"],
+                    help="association modes on victoria_park/noassoc (known: on victoria_park/full, the baseline)")
     ap.add_argument("--nodes", action="store_true", help="count JCBB's search iterations per frame (NumPy, slow)")
-    ap.add_argument("--out", default="results/victoria_park_jcbb.json")
+    ap.add_argument("--out", default="results/victoria_park_jcbb.md", help="the report (.md; the JSON beside it)")
     args = ap.parse_args(argv)
 
     from dslam.config import load_config
     from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
     from dslam.filter.build import build_model
-    from dslam.io import command_line, write_json
+    from dslam.io import command_line, write_report
 
     rows = {}
     for mode in args.modes:
         cfg = load_config(args.config, list(args.overrides) + [f"assoc.mode={mode}"])
         enable_x64_if_needed(cfg)
-        seq = load_data(cfg, "victoria_park/noassoc")
         full = load_data(cfg, "victoria_park/full")
+        # "known": the baseline with the full file's ids (the same observations, associated)
+        seq = full if mode == "known" else load_data(cfg, "victoria_park/noassoc")
         ids = true_ids(seq.steps, full.steps)
         if args.checkpoint:
             from dslam.learn.train import eval_model
@@ -130,9 +132,43 @@ def main(argv=None) -> int:
     out = {"command": command_line("python scripts/jcbb_bench.py", argv), "config": args.config,
            "checkpoint": args.checkpoint, "overrides": args.overrides, "modes": rows,
            "note": "wall times measured on a shared, loaded machine (inflated)"}
-    write_json(args.out, out)
-    print(f"[jcbb_bench] wrote {args.out}")
+    json_path = write_report(args.out, report_lines(out), out)
+    print(f"[jcbb_bench] wrote {args.out} and {json_path}")
     return 0
+
+
+def _fmt(v, f="{:.3f}"):
+    return "-" if v is None else f.format(v)
+
+
+def report_lines(out) -> list:
+    """The markdown table of :func:`main`'s results."""
+    lines = ["# Victoria Park without association: nearest neighbour and JCBB", "",
+             "Written by `scripts/jcbb_bench.py` (docs/jcbb.md). Association scored against the true ids of the "
+             "same observations in `victoriaPark-full.g2o`; pose and map against the batch reference "
+             "(`batch_reference_*.csv`, not ground truth).", "",
+             f"Command: `{out['command']}`", "",
+             "| mode | precision | recall | updates | pose RMSE vs ref [m] | ref landmarks within 5 m (of 151) "
+             "| spurious | forward [ms/frame] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for mode, r in out["modes"].items():
+        a, ref = r["association"], r["reference"]
+        lines.append(f"| {mode} | {_fmt(a['precision'])} | {_fmt(a['recall'])} | {a['updates']} "
+                     f"| {_fmt(ref.get('reference_pose_rmse_m'), '{:.2f}')} "
+                     f"| {_fmt(ref.get('reference_landmarks_within_m'), '{:d}')} "
+                     f"| {_fmt(ref.get('reference_landmarks_spurious'), '{:d}')} "
+                     f"| {r['forward_per_frame_ms']:.3f} |")
+    for mode, r in out["modes"].items():
+        if "jcbb_nodes_per_frame" in r:
+            n = r["jcbb_nodes_per_frame"]
+            lines += ["", f"{mode}: search iterations per frame (NumPy reference, same search): mean {n['mean']:.1f}, "
+                          f"max {n['max']}, frames at the limit {n['at_limit']}; NumPy decisions equal the scan's: "
+                          f"{r['numpy_decisions_equal']}."]
+    lines += ["", "Precision: correct updates / updates (a filter landmark's identity is the true id of the "
+                  "observation that created it). Recall: correct updates / observations whose true landmark "
+                  "was already mapped. Forward time: one run after compilation over the frames with "
+                  "observations, " + out["note"] + "."]
+    return lines
 
 
 if __name__ == "__main__":

@@ -291,3 +291,28 @@ def test_carpark_with_jcbb_maps_the_15_beacons(tmp_path):
     s = run_config(cfg, out_dir=tmp_path, log=lambda *a, **k: None)
     assert s["landmarks_true"] == 15 and s["landmarks_matched"] == 15, s
     assert s["landmarks_spurious"] == 0 and s["ate_rmse_m"] < 1.0, s
+
+
+def test_bench_scores_precision_and_recall_by_the_true_ids():
+    """scripts/jcbb_bench.py: the noassoc observations get the full file's ids by their
+    measurement (whatever their order in a step), and the scores count as documented."""
+    from types import SimpleNamespace
+
+    from conftest import load_script
+    bench = load_script("jcbb_bench")
+    z = np.array([[[5.0, 0.1], [7.0, 0.2]], [[5.1, 0.1], [7.1, 0.2]], [[9.0, -0.3], [1.0, 0.0]],
+                  [[7.2, 0.2], [5.2, 0.1]]])
+    mask = np.array([[1, 1], [1, 1], [1, 0], [1, 1]], bool)
+    full = SimpleNamespace(z=z, z_mask=mask, z_id=np.array([[10, 20], [10, 20], [30, -1], [20, 10]]))
+    noassoc = SimpleNamespace(z=z[:, ::-1].copy(), z_mask=mask[:, ::-1].copy(), z_id=-np.ones((4, 2), int))
+    ids = bench.true_ids(noassoc, full)
+    assert ids.tolist() == [[20, 10], [20, 10], [-1, 30], [10, 20]]
+    with pytest.raises(ValueError, match="no twin"):
+        bench.true_ids(SimpleNamespace(z=z + 0.5, z_mask=mask, z_id=full.z_id), full)
+    # step 0: two new landmarks (slots 0: id 20, 1: id 10); step 1: one right, one wrong update;
+    # step 2: a new landmark (id 30); step 3: both right
+    dec = np.array([[2, 2], [1, 1], [0, 2], [1, 1]])
+    slot = np.array([[0, 1], [0, 0], [-1, 2], [1, 0]])
+    s = bench.association_scores(dec, slot, noassoc.z_mask, ids)
+    assert s["updates"] == 4 and s["correct_updates"] == 3 and s["pairable_observations"] == 4
+    assert s["precision"] == 0.75 and s["recall"] == 0.75
