@@ -131,3 +131,80 @@ def check_covariance(result, t, where: str, dtype=None) -> None:
         raise DivergedError(f"{where}: the filter diverged: {fault}; the numbers of this run would be "
                             f"meaningless, so nothing was written. Fix: {FIX_HINT}"
                             + (", or run with filter.dtype=float64" if f32 else ""))
+
+
+# --------------------------------------------------------------------------- the inputs' face value
+
+#: Ground truth covering less of the run than this (first to last truth time over the run's
+#: duration), or with a hole longer than this fraction of the run, is reported as partial.
+TRUTH_SPAN_MIN = 0.9
+TRUTH_GAP_MAX = 0.1
+#: The truth is inconsistent with the run on its face when the ATE RMSE exceeds the RMS spread of
+#: the true positions about their mean (the estimate is further from the truth than the trajectory
+#: is wide: a filter that tracked nothing, or the truth of another run), or the NEES mean exceeds
+#: this many times its chi-square upper bound. Measured on the committed runs: ATE / spread at most
+#: 0.35 (UTIAS Robot5 learned), NEES mean / bound at most 4.7; robot 2's truth under robot 1's run:
+#: ATE 4.1 m against a spread of 2.5 m, NEES 7,139 (760 x the bound).
+TRUTH_NEES_FACTOR = 100.0
+
+
+def _report_counts(report: dict) -> dict:
+    """The loader's report for summary.json: its counts and short values (not long arrays)."""
+    out = {}
+    for k, v in (report or {}).items():
+        if isinstance(v, (bool, int, float, str, np.integer, np.floating, np.bool_)):
+            out[str(k)] = v.item() if isinstance(v, np.generic) else v
+        elif isinstance(v, (list, tuple, dict)) and len(v) <= 16:
+            out[str(k)] = v
+    return out
+
+
+def input_checks(seq, summary: dict) -> dict:
+    """summary.json keys that say how far the inputs can be trusted, with ``warnings`` (a list of
+    sentences, empty when all is well; ``dslam run`` / ``eval`` print them).
+
+    - ``data_report``: the loader's counts (every observation it dropped, by reason);
+    - ``observations``: observations in the stream; none at all is a warning (dead reckoning only,
+      e.g. an empty ``RobotN_Measurement.dat``);
+    - ``truth_steps_fraction`` (steps with a true pose), ``truth_span_fraction`` (first to last
+      truth time over the run), ``truth_max_gap_s``, ``truth_spread_m`` (RMS distance of the true
+      positions from their mean); a warning when the truth is partial (:data:`TRUTH_SPAN_MIN`,
+      :data:`TRUTH_GAP_MAX`) or inconsistent with the run on its face (:data:`TRUTH_NEES_FACTOR`).
+    """
+    out: dict = {"data_report": _report_counts(getattr(seq, "report", {})), "warnings": []}
+    warn = out["warnings"]
+    zm = np.asarray(seq.steps.z_mask, bool)
+    out["observations"] = int(zm.sum())
+    if not zm.any():
+        rows = (seq.report or {}).get("measurement_rows")
+        files = [f for f in (seq.meta or {}).get("files", []) if "Measurement" in str(f)]
+        what = f" (file {files[0]}: {rows} rows)" if files and rows is not None else ""
+        warn.append(f"dataset '{seq.name}' has no observations{what}: the run is dead reckoning only, the map "
+                    "is empty and no map metric is computed")
+    truth = seq.truth
+    mask = None if truth is None else np.asarray(truth.pose_mask, bool)
+    if mask is not None and mask.any():
+        t = np.asarray(seq.steps.t, np.float64)
+        dur = float(t[-1] - t[0]) if t.size > 1 else 0.0
+        tt = t[mask]
+        gaps = np.diff(np.concatenate([[t[0]], tt, [t[-1]]]))
+        span = float(tt[-1] - tt[0]) / dur if dur > 0 else 1.0
+        p = np.asarray(truth.pose, np.float64)[mask, :2]
+        spread = float(np.sqrt(((p - p.mean(0)) ** 2).sum(1).mean()))
+        out.update(truth_steps_fraction=float(mask.mean()), truth_span_fraction=span,
+                   truth_max_gap_s=float(gaps.max()), truth_spread_m=spread)
+        if span < TRUTH_SPAN_MIN or (dur > 0 and gaps.max() > TRUTH_GAP_MAX * dur):
+            warn.append(f"the ground truth of '{seq.name}' covers only t={tt[0]:.2f}..{tt[-1]:.2f} s of the run's "
+                        f"{t[0]:.2f}..{t[-1]:.2f} s (largest gap {gaps.max():.2f} s): ATE and NEES are over "
+                        f"{int(mask.sum())} of {mask.size} steps only")
+        ate = summary.get("ate_rmse_m")
+        nees, hi = summary.get("nees_mean"), summary.get("nees_hi")
+        bad = []
+        if ate is not None and spread > 0 and ate > spread:
+            bad.append(f"the ATE RMSE ({ate:.3g} m) exceeds the spread of the true trajectory ({spread:.3g} m)")
+        if nees is not None and hi and nees > TRUTH_NEES_FACTOR * hi:
+            bad.append(f"the NEES mean ({nees:.4g}) is over {TRUTH_NEES_FACTOR:g} x its upper bound ({hi:.3g})")
+        if bad:
+            warn.append(f"the ground truth looks inconsistent with this run of '{seq.name}': {'; '.join(bad)}. "
+                        "Check that the truth file belongs to this robot and run (or the filter lost track)")
+    return out

@@ -6,6 +6,8 @@ import dataclasses
 import re
 from typing import Optional
 
+import numpy as np
+
 from dslam.data.registry import check_dataset_only, load_sequence, truncate_sequence
 from dslam.data.sim import simulate
 from dslam.data.stream import DataError, Sequence, gate_ranges, set_max_obs, validate_steps
@@ -38,4 +40,11 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
         raise DataError(f"dataset '{spec}' provides '{seq.control}' controls but motion.model is "
                         f"'{cfg.motion.model}': set --set motion.model={seq.control} (or use a config for this dataset)")
     validate_steps(seq.steps, where=f"dataset '{spec}'")
+    if cfg.assoc.mode == "known":           # known association needs every observation's landmark id
+        zm = np.asarray(seq.steps.z_mask, bool)
+        missing = int((np.asarray(seq.steps.z_id)[zm] < 0).sum())
+        if missing:
+            raise DataError(f"dataset '{spec}': assoc.mode is 'known' but {missing} of {int(zm.sum())} observations "
+                            f"carry no landmark id (this dataset gives no association): set --set assoc.mode=nn "
+                            f"or --set assoc.mode=jcbb")
     return seq

@@ -9,6 +9,7 @@ import numpy as np
 from dslam import metrics
 from dslam.data.stream import Sequence
 from dslam.filter.state import DECISION_NAMES, UPDATE, FilterResult
+from dslam.pipeline.health import input_checks
 
 
 def final_map(result: FilterResult):
@@ -111,6 +112,7 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
     s["runtime_s"] = float(runtime_s)
     s["compile_s"] = None if compile_s is None else float(compile_s)
     s["steps_per_s"] = float(pose.shape[0] / runtime_s) if runtime_s > 0 else None
+    s.update(input_checks(seq, s))          # data_report, truth coverage, warnings
     return s
 
 
@@ -142,4 +144,6 @@ def format_summary(summary: dict) -> str:
         lines.append(f"  {label:<22} {text:>12}")
     if summary.get("trajectory_metrics"):
         lines.append(f"  note: trajectory metrics {summary['trajectory_metrics']}")
+    for w in summary.get("warnings") or ():
+        lines.append(f"  warning: {w}")
     return "\n".join(lines)
