@@ -232,6 +232,8 @@ G2O_BAD_LINES = {  # case: (edit of full_lines(), expected message)
     "information not PD": (_set(7, "EDGE_SE2 0 1 1 0 0 100 0 0 -500 0 500"),
                            "line 8: EDGE_SE2 information matrix is not positive definite"),
     "unknown pose": (lambda L: L.append(f"EDGE_SE2_XY 9 3 1 1 {OBS_INFO}"), "line 15: observation of pose 9"),
+    "unknown landmark": (lambda L: L.append(f"EDGE_SE2_XY 2 77 1 1 {OBS_INFO}"),
+                         "line 15: observation of landmark 77, which is not a declared VERTEX_XY"),
 }
 
 
@@ -261,11 +263,16 @@ def test_g2o_bad_files(tmp_data_root):
         load_g2o("noassoc")
 
 
-def test_parse_g2o_skips_unknown_and_comments(tmp_path):
+def test_parse_g2o_skips_comments_and_refuses_an_unknown_tag(tmp_path):
+    # an unknown tag was skipped without a word (a typo'd EDGE_SE2_XYZ lost its observations);
+    # it is refused with its line, like an observation of an undeclared pose
     p = tmp_path / "x.g2o"
-    p.write_text("# comment\n\nVERTEX_SE2 0 0 0 0\nPARAMS_SE2OFFSET 0 0 0 0\n")
+    p.write_text("# comment\n\nVERTEX_SE2 0 0 0 0\n")
     g = parse_g2o(p)
-    assert g["skipped"] == {"PARAMS_SE2OFFSET": 1} and g["poses"].shape == (1, 3)
+    assert g["skipped"] == {} and g["poses"].shape == (1, 3)
+    p.write_text("# comment\n\nVERTEX_SE2 0 0 0 0\nPARAMS_SE2OFFSET 0 0 0 0\n")
+    with pytest.raises(DataError, match="line 4: unknown tag 'PARAMS_SE2OFFSET'"):
+        parse_g2o(p)
 
 
 # --------------------------------------------------------------------------- aa3

@@ -408,8 +408,12 @@ CONTROL_DIMS = {"ackermann": (2, "[m/s, deg]"), "unicycle": (2, "[m/s, deg/s]"),
 
 
 def _check_control_lengths(cfg: Any, source: str | None) -> None:
-    """noise.control_std (and sim.control_std where the simulator runs) must have as many entries as
-    motion.model has controls: checked when the config is loaded, not after the data."""
+    """Checks across keys, made when the config is loaded (not after the data, naming no file):
+    assoc.new_gate >= assoc.gate, and noise.control_std (and sim.control_std where the simulator
+    runs) with as many entries as motion.model has controls."""
+    assoc = getattr(cfg, "assoc", None)
+    if assoc is not None and hasattr(assoc, "gate") and hasattr(assoc, "new_gate") and assoc.new_gate < assoc.gate:
+        _fail(source, f"assoc.new_gate = {_show(assoc.new_gate)}: must be >= assoc.gate ({_show(assoc.gate)})")
     motion, noise = getattr(cfg, "motion", None), getattr(cfg, "noise", None)
     if motion is None or noise is None or getattr(motion, "model", None) not in CONTROL_DIMS:
         return

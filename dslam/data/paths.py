@@ -60,6 +60,26 @@ def require_file(dataset: str, relpath: str) -> Path:
 # dataset, file, field and row).
 # ---------------------------------------------------------------------------
 
+def read_text(dataset: str, relpath: str, path=None) -> str:
+    """The text of a required data file (``path``, default ``require_file(dataset, relpath)``);
+    DataError naming the file and line for a file that is not UTF-8 text (a binary file, a
+    Latin-1 character) or cannot be read."""
+    path = require_file(dataset, relpath) if path is None else Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"{dataset}: file '{relpath}' cannot be read ({exc.strerror or exc})") from None
+    if b"\0" in raw:
+        line = raw.count(b"\n", 0, raw.index(b"\0")) + 1
+        raise DataError(f"{dataset}: file '{relpath}' line {line}: a binary file (NUL bytes), not a text table")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise DataError(f"{dataset}: file '{relpath}' line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x}): "
+                        f"give the file as published (plain ASCII numbers)") from None
+
+
 def load_mat(dataset: str, relpath: str) -> tuple[dict, Path]:
     """``scipy.io.loadmat`` of a required file; DataError if it is missing or unreadable."""
     import scipy.io
@@ -102,27 +122,39 @@ def mat_var(mat: dict, name: str, dataset: str, relpath: str, *, vector: bool = 
 
 def check_finite(a: np.ndarray, dataset: str, relpath: str, field: str, row_offset: int = 0,
                  row_name: str = "row") -> None:
-    """DataError naming the first row (0-based + ``row_offset``) holding NaN or inf."""
+    """DataError naming the first row (0-based + ``row_offset``) holding NaN or inf, and in a
+    wide row (a 361-beam laser scan) the first bad column and how many are bad, not every value."""
     a = np.asarray(a)
     if a.size == 0:
         return
-    bad = ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+    flat = a.reshape(a.shape[0], -1)
+    bad = ~np.isfinite(flat).all(axis=1)
     if bad.any():
         i = int(np.argmax(bad))
+        row = flat[i]
+        if row.size <= 8:
+            shown = np.asarray(a[i]).tolist()
+        else:
+            cols = np.nonzero(~np.isfinite(row))[0]
+            shown = (f"{cols.size} of {row.size} values, the first at column {int(cols[0])} "
+                     f"({row[cols[0]]!r})")
         raise DataError(f"{dataset}: file '{relpath}' field '{field}' has NaN or inf at {row_name} "
-                        f"{i + row_offset}: {np.asarray(a[i]).tolist()}")
+                        f"{i + row_offset}: {shown}")
 
 
 def check_increasing(t: np.ndarray, dataset: str, relpath: str, field: str, *, strict: bool = False,
-                     row_offset: int = 0, row_name: str = "row") -> None:
-    """DataError naming the first row where the timestamps go backwards (or repeat if strict)."""
+                     row_offset: int = 0, row_name: str = "row", lines=None) -> None:
+    """DataError naming the first row where the timestamps go backwards (or repeat if strict);
+    with ``lines`` (the 1-based file line of each row, text files) the line as well."""
     t = np.asarray(t)
     d = np.diff(t)
     bad = np.nonzero(d <= 0 if strict else d < 0)[0]
     if bad.size:
         i = int(bad[0]) + 1
         what = "does not increase" if strict else "goes backwards"
-        raise DataError(f"{dataset}: file '{relpath}' field '{field}' {what} at {row_name} {i + row_offset} "
+        at = f"line {int(np.asarray(lines)[i])} ({row_name} {i + row_offset})" if lines is not None \
+            else f"{row_name} {i + row_offset}"
+        raise DataError(f"{dataset}: file '{relpath}' field '{field}' {what} at {at} "
                         f"({float(t[i - 1])!r} -> {float(t[i])!r}): timestamps must be "
                         f"{'strictly increasing' if strict else 'non-decreasing'}")
 

@@ -105,9 +105,7 @@ def read_table(dataset: str, relpath: str, ncols: int, names: tuple) -> tuple[np
     DataError (naming file, field and line) for a missing file, a wrong column count,
     a non-numeric entry, NaN or inf.
     """
-    path = paths.require_file(dataset, relpath)
-    with open(path, "r") as fh:
-        lines = fh.read().splitlines()
+    lines = paths.read_text(dataset, relpath).splitlines()
     idx = [i for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
     line_no = np.asarray(idx, dtype=np.int64) + 1
     if not idx:
@@ -161,7 +159,7 @@ def check_grid(t: np.ndarray, lines: np.ndarray, relpath: str, field: str = "tim
 RAW_TIME_TOL_S = 1e-6
 
 
-def resample_raw_odometry(odo: np.ndarray, folder: str, relpath: str) -> tuple[np.ndarray, float]:
+def resample_raw_odometry(odo: np.ndarray, folder: str, relpath: str, lines=None) -> tuple[np.ndarray, float]:
     """Raw odometry rows (time, v, omega) at irregular absolute times -> ``(u (n, 2), origin)``.
 
     The commands are held from each row to the next (zero-order hold, as commands are)
@@ -169,7 +167,7 @@ def resample_raw_odometry(odo: np.ndarray, folder: str, relpath: str) -> tuple[n
     the last row's time. DataError if the times go backwards.
     """
     t = odo[:, 0]
-    paths.check_increasing(t, folder, relpath, "time", strict=False)
+    paths.check_increasing(t, folder, relpath, "time", strict=False, lines=lines)
     rel = t - t[0]
     n = int(np.floor(rel[-1] / GRID_DT + 1e-9)) + 1
     g = GRID_DT * np.arange(n)
@@ -195,7 +193,7 @@ def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid
         report["groundtruth_on_grid"] = 1
         report["groundtruth_rows_outside_odometry"] = int(gt.shape[0] - n)
         return pose, mask
-    paths.check_increasing(t, DATASET, relpath, "time", strict=False)
+    paths.check_increasing(t, DATASET, relpath, "time", strict=False, lines=lines)
     # rows on the grid with gaps: each row takes the first grid index after the previous row's that its
     # printed time allows. After 1000 s several rows print alike (0.1 s); they take consecutive indices,
     # so a gap among them is placed after them, within the printing precision. The rows before the
@@ -346,7 +344,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
         check_grid(odo[:, 0], odo_ln, f"{rn}_Odometry.dat")
         u_all = odo[:, 1:3]
     else:                                 # the publisher's raw files: absolute, irregular times
-        u_all, origin = resample_raw_odometry(odo, folder, f"{rn}_Odometry.dat")
+        u_all, origin = resample_raw_odometry(odo, folder, f"{rn}_Odometry.dat", odo_ln)
         meas, gt = meas.copy(), gt.copy()
         meas[:, 0] -= origin
         gt[:, 0] -= origin
@@ -392,7 +390,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     rel_m = f"{rn}_Measurement.dat"
     report["measurement_rows"] = int(meas.shape[0])
     if meas.shape[0]:
-        paths.check_increasing(meas[:, 0], folder, rel_m, "time", row_name="row")
+        paths.check_increasing(meas[:, 0], folder, rel_m, "time", row_name="row", lines=meas_ln)
     mt = meas[:, 0]
     mi = np.round(mt / GRID_DT).astype(np.int64) + shift   # the offset moves each reading by whole steps
     barcode = meas[:, 1].astype(np.int64)

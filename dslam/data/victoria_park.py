@@ -72,8 +72,7 @@ def read_reference_csv(path, columns: tuple, dataset: str = DATASET, relpath: Op
     """
     relpath = relpath or str(path)
     ids, vals, seen = [], [], {}
-    with open(path, "r") as fh:
-        lines = fh.read().splitlines()
+    lines = paths.read_text(dataset, relpath, path).splitlines()
     if not lines or [c.strip() for c in lines[0].split(",")] != list(columns):
         got = lines[0].strip() if lines else "an empty file"
         raise DataError(f"{dataset}: file '{relpath}' line 1: expected the header {','.join(columns)!r}, "
@@ -158,21 +157,20 @@ def parse_g2o(path, dataset: str = DATASET, relpath: Optional[str] = None) -> di
     """
     relpath = relpath or str(path)
     pose_ids, poses, pose_line = [], [], []
-    lm_ids, lms = [], []
+    lm_ids, lms, lm_line = [], [], []
     edges, emeas, einfo, eline = [], [], [], []
     obs, oxy, oinfo, oline = [], [], [], []
     fixed, feat_fields = [], set()
     skipped: dict = {}
     last_pose = None
-    with open(path, "r") as fh:
-        for ln, line in enumerate(fh, start=1):
+    for ln, line in enumerate(paths.read_text(dataset, relpath, path).splitlines(), start=1):
             parts = line.split()
             if not parts or parts[0].startswith("#"):
                 continue
             tag = parts[0]
-            if tag not in _NFIELDS:
-                skipped[tag] = skipped.get(tag, 0) + 1
-                continue
+            if tag not in _NFIELDS:             # refused, like an undeclared pose: never dropped unsaid
+                raise DataError(f"{dataset}: file '{relpath}' line {ln}: unknown tag {tag!r} (this loader reads "
+                                f"{', '.join(_NFIELDS)}); remove the line or fix the tag")
             n = _NFIELDS[tag]
             if len(parts) - 1 < n:
                 raise DataError(f"{dataset}: file '{relpath}' line {ln}: {tag} has {len(parts) - 1} fields, "
@@ -192,6 +190,7 @@ def parse_g2o(path, dataset: str = DATASET, relpath: Optional[str] = None) -> di
             elif tag == "VERTEX_XY":
                 lm_ids.append(int(vals[0]))
                 lms.append(vals[1:3])
+                lm_line.append(ln)
             elif tag == "EDGE_SE2":
                 edges.append((int(vals[0]), int(vals[1])))
                 emeas.append(vals[2:5])
@@ -221,6 +220,7 @@ def parse_g2o(path, dataset: str = DATASET, relpath: Optional[str] = None) -> di
         "pose_ids": arr(pose_ids, (-1,), np.int64), "poses": arr(poses, (-1, 3)),
         "pose_line": arr(pose_line, (-1,), np.int64),
         "landmark_ids": arr(lm_ids, (-1,), np.int64), "landmarks": arr(lms, (-1, 2)),
+        "landmark_line": arr(lm_line, (-1,), np.int64),
         "edges": arr(edges, (-1, 2), np.int64), "edge_meas": arr(emeas, (-1, 3)),
         "edge_info": arr(einfo, (-1, 6)), "edge_line": arr(eline, (-1,), np.int64),
         "obs": arr(obs, (-1, 2), np.int64), "obs_xy": arr(oxy, (-1, 2)), "obs_info": arr(oinfo, (-1, 3)),
@@ -298,7 +298,18 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     if first.shape[0] != P:
         dup = np.setdiff1d(np.arange(P), first)[0]
         raise DataError(f"{DATASET}: file '{rel}' line {int(g['pose_line'][dup])}: VERTEX_SE2 id {ids[dup]} "
-                        f"declared twice")
+                        f"declared twice (first on line {int(g['pose_line'][list(ids).index(ids[dup])])})")
+    seen_lm: dict = {}
+    pose_line_of = {int(v): int(ln) for v, ln in zip(ids, g["pose_line"])}
+    for v, ln in zip(g["landmark_ids"], g.get("landmark_line", np.zeros(len(g["landmark_ids"]), np.int64))):
+        v, ln = int(v), int(ln)
+        if v in seen_lm:
+            raise DataError(f"{DATASET}: file '{rel}' line {ln}: VERTEX_XY id {v} declared twice (first on line "
+                            f"{seen_lm[v]}): give each landmark vertex one line")
+        if v in pose_line_of:
+            raise DataError(f"{DATASET}: file '{rel}' line {ln}: VERTEX_XY id {v} is also a VERTEX_SE2 id (line "
+                            f"{pose_line_of[v]}): a vertex id names one pose or one landmark")
+        seen_lm[v] = ln
     index_of = {int(v): i for i, v in enumerate(ids)}
     # odometry: edge (pose i -> pose i+1)
     eidx = np.full(P - 1, -1, dtype=np.int64)
@@ -331,7 +342,12 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     report: dict = {"observations_in_file": int(g["obs"].shape[0])}
     obs_lm = g["obs"][:, 1].astype(np.int64)
     if variant == "full":
-        report["observations_undeclared_landmark"] = int(sum(int(v) not in lm_set for v in obs_lm))
+        undeclared = np.array([int(v) not in lm_set for v in obs_lm], dtype=bool)
+        if undeclared.any():                # refused like an observation of an undeclared pose
+            i = int(np.argmax(undeclared))
+            raise DataError(f"{DATASET}: file '{rel}' line {int(g['obs_line'][i])}: observation of landmark "
+                            f"{int(obs_lm[i])}, which is not a declared VERTEX_XY")
+        report["observations_undeclared_landmark"] = 0
     r_xy = np.hypot(g["obs_xy"][:, 0], g["obs_xy"][:, 1])
     keep = r_xy > 1e-9
     report["observations_zero_range_dropped"] = int(np.count_nonzero(~keep))

@@ -131,7 +131,7 @@ def cmd_train(args) -> int:
         if isinstance(e, (ConfigError, DataError, OutputError)):   # exit 2 in dslam.cli.main
             raise
         print(f"dslam train: error: {e}", file=sys.stderr)
-        return 3
+        return 2 if isinstance(e, CheckpointError) else 3    # a bad checkpoint is bad input
     return 0
 
 
@@ -167,14 +167,14 @@ def _supervised(args, cfg) -> int:
 
 
 def cmd_eval(args) -> int:
-    if args.config is None:
-        header, _ = ckpt.read_header(args.checkpoint)
-        base = config_to_dict(ckpt.config_from_text(header["config_yaml"], args.checkpoint))
-        ov = list(args.overrides) + ([f"data.spec={args.data}"] if args.data else [])
-        cfg = config_from_dict(apply_overrides(base, ov), args.checkpoint)
-    else:
-        cfg = load_cli_config(args.config, args.overrides, args.data)
-    try:
+    try:                                    # the checkpoint's header is read first without --config
+        if args.config is None:
+            header, _ = ckpt.read_header(args.checkpoint)
+            base = config_to_dict(ckpt.config_from_text(header["config_yaml"], args.checkpoint))
+            ov = list(args.overrides) + ([f"data.spec={args.data}"] if args.data else [])
+            cfg = config_from_dict(apply_overrides(base, ov), args.checkpoint)
+        else:
+            cfg = load_cli_config(args.config, args.overrides, args.data)
         evaluate(cfg, args.checkpoint, spec=args.data, out_dir=args.out)
     except ckpt.CheckpointError as e:
         print(f"dslam eval: error: {e}", file=sys.stderr)
