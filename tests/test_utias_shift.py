@@ -1,4 +1,4 @@
-"""scripts/utias_shift.py: the learned UTIAS model on commands with other gains / delay."""
+"""scripts/studies/utias_shift.py: the learned UTIAS model on commands with other gains / delay."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import pytest
 from conftest import load_script, require_dataset
 
 from dslam.data.stream import Sequence, Steps
+
+pytestmark = pytest.mark.slow          # the learned UTIAS model on shifted real robots
 
 
 @pytest.fixture(scope="module")
