@@ -10,7 +10,8 @@ The public API (``dslam.<name>``; each is also importable from the module that d
   models, association; a pytree to ``jax.grad`` / ``jax.vmap`` over); the plug-in interfaces
   :class:`AbstractMotionModel`, :class:`AbstractMeasurementModel`, :class:`AbstractCorrection`;
 * filter: :func:`prepare_stream` puts a stream on the device, :func:`run_filter` runs the
-  filter over it (one ``lax.scan``; jit / vmap / grad compatible) -> :class:`FilterResult`;
+  filter over it (one ``lax.scan``; jit / vmap / grad compatible) -> :class:`FilterResult`
+  (association decisions: :class:`Decision`);
   :func:`execute` compiles and runs the filter of a config, :func:`run_config` is ``dslam run``;
 * learning: :func:`train` (``dslam train``), :func:`eval_model` / :func:`evaluate` (``dslam eval``);
 * evaluation: :func:`summarize` (``summary.json``'s numbers) and :mod:`metrics` (ATE, RPE,
@@ -37,9 +38,11 @@ from dslam.experiments.run import run_config  # noqa: E402
 from dslam.filter.build import build_model  # noqa: E402
 from dslam.filter.model import SlamModel  # noqa: E402
 from dslam.filter.scan import run_filter  # noqa: E402
-from dslam.filter.state import FilterResult  # noqa: E402
+from dslam.filter.state import Decision, FilterResult  # noqa: E402
 from dslam.learn.evaluation import eval_model, evaluate  # noqa: E402
 from dslam.learn.loop import train  # noqa: E402
+from dslam.models.base import (AbstractCorrection, AbstractMeasurementModel, AbstractMotionModel,  # noqa: E402
+                               NoCorrection)
 from dslam.models.noise import NoiseParams  # noqa: E402
 from dslam.pipeline.execute import execute, prepare_stream  # noqa: E402
 from dslam.pipeline.load import load_data  # noqa: E402
@@ -58,11 +61,16 @@ __all__ = [
     "Sequence",
     "Steps",
     "load_data",
-    # the model
+    # the model and its plug-in interfaces
+    "AbstractCorrection",
+    "AbstractMeasurementModel",
+    "AbstractMotionModel",
+    "NoCorrection",
     "NoiseParams",
     "SlamModel",
     "build_model",
     # the filter
+    "Decision",
     "FilterResult",
     "execute",
     "prepare_stream",

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -58,11 +57,7 @@ def predict_pose(x, Pxx, motion, u, dt, control_cov, pose_cov_rate, fej_shift=No
     is J (x' - x)[:2] with J a 90 deg rotation; FEJ evaluates it at the propagated
     positions instead, J (x' - x_propagated)[:2] = F[:2, 2] + J fej_shift.
     """
-    if hasattr(motion, "step_and_jacobians"):
-        new, F, G = motion.step_and_jacobians(x, u, dt)
-    else:
-        F, G = jax.jacfwd(motion.step, argnums=(0, 1))(x, u, dt)
-        new = motion.step(x, u, dt)
+    new, F, G = motion.step_and_jacobians(x, u, dt)      # closed form, or jacfwd (AbstractMotionModel)
     if fej_shift is not None:
         F = F.at[:2, 2].add(jnp.stack([-fej_shift[1], fej_shift[0]]))
     Q = mm(mm(G, control_cov), G.T) + pose_cov_rate * dt

@@ -8,11 +8,13 @@ and ``jax.vmap`` over a batch of parameters work on the whole model.
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Optional
 
 import equinox as eqx
 import jax.numpy as jnp
 
+from dslam.models.base import (AbstractCorrection, AbstractMeasurementModel, AbstractMotionModel, NoCorrection,
+                               as_correction)
 from dslam.models.noise import NoiseParams
 
 
@@ -40,46 +42,40 @@ GATE_OFF = 1e30
 class SlamModel(eqx.Module):
     """The filter's models and parameters.
 
-    ``correction`` is an optional module (see ``dslam.learn.correction``) with
-    methods ``init_aux(dtype) -> aux`` (a pytree of recurrent state carried
-    through the scan, e.g. a control lag filter), ``controls(u, dt, aux) ->
-    (u', aux')``, ``observations(z) -> z'``, ``control_scales(u, dt) -> (U,)``
-    and ``meas_scales(z) -> (2,)`` (noise std multipliers). None = the plain EKF.
+    ``motion`` and ``meas`` are the plug-in models (:class:`~dslam.models.base.AbstractMotionModel`,
+    :class:`~dslam.models.base.AbstractMeasurementModel`); ``correction`` an
+    :class:`~dslam.models.base.AbstractCorrection` (e.g. :class:`dslam.learn.correction.Correction`):
+    ``init_aux(dtype) -> aux`` (a pytree of recurrent state carried through the scan, e.g. a
+    control lag filter), ``controls(u, dt, aux) -> (u', aux')``, ``observations(z) -> z'`` and the
+    noise std multipliers. :class:`~dslam.models.base.NoCorrection` (the default; ``None`` is
+    turned into it) = the plain EKF.
     """
 
     noise: NoiseParams
     gates: jnp.ndarray
-    motion: Any = eqx.field(static=True)
-    meas: Any = eqx.field(static=True)
+    motion: AbstractMotionModel = eqx.field(static=True)
+    meas: AbstractMeasurementModel = eqx.field(static=True)
     assoc: AssocSettings = eqx.field(static=True)
     capacity: int = eqx.field(static=True)
-    correction: Any = None
+    correction: AbstractCorrection = eqx.field(default_factory=NoCorrection, converter=as_correction)
     fej: bool = eqx.field(static=True, default=False)   # first-estimates Jacobian EKF (filter.fej)
     iterations: int = eqx.field(static=True, default=1)  # linearisations per update (filter.iterations)
     iterate_when: Optional[float] = eqx.field(static=True, default=None)  # filter.iterate_when
 
     def init_aux(self, dtype):
-        return () if self.correction is None else self.correction.init_aux(dtype)
+        return self.correction.init_aux(dtype)
 
     def controls(self, u, dt, aux):
-        return (u, aux) if self.correction is None else self.correction.controls(u, dt, aux)
+        return self.correction.controls(u, dt, aux)
 
     def observations(self, z):
-        return z if self.correction is None else self.correction.observations(z)
+        return self.correction.observations(z)
 
     def control_cov(self, u, dt, u_cov=None):
-        Q = self.noise.control_cov(u_cov)
-        if self.correction is None:
-            return Q
-        q = self.correction.control_scales(u, dt)
-        return q[:, None] * Q * q[None, :]
+        return self.correction.scale_control_cov(self.noise.control_cov(u_cov), u, dt)
 
     def meas_cov(self, z, z_cov=None):
-        R = self.noise.meas_cov(z_cov)
-        if self.correction is None:
-            return R
-        r = self.correction.meas_scales(z)
-        return r[:, None] * R * r[None, :]
+        return self.correction.scale_meas_cov(self.noise.meas_cov(z_cov), z)
 
     def astype(self, dtype) -> "SlamModel":
         """Cast every floating leaf to ``dtype``."""

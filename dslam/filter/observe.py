@@ -30,6 +30,7 @@ from dslam.filter.state import (
     NONE,
     REJECTED,
     UPDATE,
+    ObsOutputs,
     SlamState,
 )
 from dslam.models.geometry import wrap_angle
@@ -210,7 +211,7 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
 
     observe(mean (D,), cov (D, D), fe, z (2,), R (2, 2), active (N,), ids (N,),
     mask (), zid (), gates (3,)) -> ((mean, cov, fe, active, ids),
-    (innov (2,), nis, innov_nll, decision, slot, iterated)); differentiable in mean,
+    ObsOutputs(innov (2,), nis, innov_nll, decision, slot, iterated)); differentiable in mean,
     cov, fe, z and R. ``fe``: the first estimates (D,) of the FEJ filter (``fej``;
     a new landmark's is written into its slot), else a (0,) placeholder passed
     through. The association decision uses the Jacobians at the current estimate
@@ -287,10 +288,10 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         active2 = active | at_free
         ids2 = jnp.where(at_free, new_id, ids)
         slot = jnp.where(is_upd, j, jnp.where(is_new, free, -1)).astype(jnp.int32)
-        return (mean2, P2, fe2, active2, ids2), outs + (decision, slot, ints[ITERATE])
+        return (mean2, P2, fe2, active2, ids2), ObsOutputs(*outs, decision, slot, ints[ITERATE])
 
     def kept(mean, P, fe, active, ids, outs, ints):
-        return (mean, P, fe, active, ids), outs + (ints[DECISION], jnp.int32(-1), ints[ITERATE])
+        return (mean, P, fe, active, ids), ObsOutputs(*outs, ints[DECISION], jnp.int32(-1), ints[ITERATE])
 
     @jax.custom_vjp
     def observe(*args):

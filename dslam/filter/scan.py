@@ -18,14 +18,14 @@ from dslam.filter import ekf
 from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
 from dslam.filter.observe import make_observe
-from dslam.filter.state import NONE, FilterResult, SlamState, StepOutputs, init_state
+from dslam.filter.state import NONE, FilterResult, ObsOutputs, SlamState, StepOutputs, init_state
 
 
 
 def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
     """One observation: associate, then update / initialise / skip (see :mod:`dslam.filter.observe`).
 
-    Returns (state, (innov (2,), nis, innov_nll, decision, slot, iterated)).
+    Returns (state, ObsOutputs(innov (2,), nis, innov_nll, decision, slot, iterated)).
     """
     observe = make_observe(model.meas, model.assoc.mode, model.fej, model.iterations, model.assoc.defer_new,
                            model.iterate_when)
@@ -48,8 +48,8 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
 
     def skip(s):
         zero = jnp.zeros(M, z.dtype)
-        return s, (jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32),
-                   jnp.zeros(M, jnp.int32))
+        return s, ObsOutputs(jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32),
+                             jnp.zeros(M, jnp.int32))
 
     return lax.cond(jnp.any(zmask), frame, skip, state)
 

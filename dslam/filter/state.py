@@ -8,13 +8,27 @@ they influence nothing.
 
 from __future__ import annotations
 
+import enum
 from typing import Any, NamedTuple, Optional
 
 import jax.numpy as jnp
 
-# association decisions, one per observation
-NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED, DEFERRED = 0, 1, 2, 3, 4, 5, 6
-DECISION_NAMES = ("none", "update", "new", "ambiguous", "dropped", "rejected", "deferred")
+
+class Decision(enum.IntEnum):
+    """The association decision of one observation (``StepOutputs.decision`` holds their values)."""
+
+    NONE = 0         # no observation (padding)
+    UPDATE = 1       # updated the landmark it was associated with
+    NEW = 2          # initialised a new landmark
+    AMBIGUOUS = 3    # between the update gate and the new-landmark gate: discarded
+    DROPPED = 4      # a new landmark, but the map is full
+    REJECTED = 5     # known association, outside the outlier gate
+    DEFERRED = 6     # a new landmark whose initialisation waits (assoc.defer_new)
+
+
+# the same values as plain ints, for the traced code (jnp.where of Python ints keeps weak types)
+NONE, UPDATE, NEW, AMBIGUOUS, DROPPED, REJECTED, DEFERRED = (int(d) for d in Decision)
+DECISION_NAMES = tuple(d.name.lower() for d in Decision)
 
 
 class SlamState(NamedTuple):
@@ -77,6 +91,19 @@ class StepOutputs(NamedTuple):
     slot: jnp.ndarray
     cov: jnp.ndarray
     iterated: Optional[jnp.ndarray] = None
+
+
+class ObsOutputs(NamedTuple):
+    """What one observation step gives out (:func:`dslam.filter.observe.make_observe`), stacked
+    over a frame's M observations by the scan: innov (2,), nis (), innov_nll (), decision
+    (int32, a :class:`Decision` value), slot (int32, -1 = none), iterated (int32, 0 or 1)."""
+
+    innov: jnp.ndarray
+    nis: jnp.ndarray
+    innov_nll: jnp.ndarray
+    decision: jnp.ndarray
+    slot: jnp.ndarray
+    iterated: jnp.ndarray
 
 
 class FilterResult(NamedTuple):

@@ -64,6 +64,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dslam.models.base import AbstractCorrection, NoCorrection, has_correction
 from dslam.models.motion import make_motion
 
 CONTROL_NAMES = {"ackermann": ("speed", "steer"), "unicycle": ("v", "omega"), "se2": ("dx", "dy", "dtheta")}
@@ -82,7 +83,7 @@ def zero_mlp(in_size: int, out_size: int, width: int, depth: int, key, dtype, fi
     return mlp
 
 
-class Correction(eqx.Module):
+class Correction(AbstractCorrection):
     """Neural / affine correction of the filter's inputs (see the module docstring).
 
     Array fields are ``None`` when their part is switched off.
@@ -265,7 +266,7 @@ def any_part(net_cfg) -> bool:
     return bool(net_cfg.motion or net_cfg.measurement or net_cfg.hetero or net_cfg.lag or net_cfg.range_bearing)
 
 
-def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Correction]:
+def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> AbstractCorrection:
     """The :class:`Correction` of ``cfg.net`` (None if every part is off).
 
     ``scales``: :func:`input_scales` (``u_in``, ``dt_in``, ``r_in``, ``b_in``), optionally
@@ -273,7 +274,7 @@ def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Corre
     """
     net = cfg.net
     if not any_part(net):
-        return None
+        return NoCorrection()
     motion = make_motion(cfg.motion)
     U = motion.control_dim
     sc = dict(output_scales(scales), **scales)
@@ -306,9 +307,10 @@ def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> Optional[Corre
         box=input_box(sc) if net.clip_inputs else None)
 
 
-def correction_scales(c: Optional[Correction]) -> Optional[dict]:
-    """The static scales of a correction (what :func:`make_correction` needs to rebuild it)."""
-    if c is None:
+def correction_scales(c: Optional[AbstractCorrection]) -> Optional[dict]:
+    """The static scales of a correction (what :func:`make_correction` needs to rebuild it); None
+    for none (``None`` or :class:`~dslam.models.base.NoCorrection`)."""
+    if c is None or isinstance(c, NoCorrection):
         return None
     out = {"u_in": list(c.u_in), "dt_in": c.dt_in, "r_in": c.r_in, "b_in": c.b_in, "u_out": list(c.u_out),
            "z_out": list(c.z_out)}
@@ -327,7 +329,7 @@ def learned_values(model) -> dict:
     their equivalent injected scale error / bias, lag tau, hetero flag."""
     out = {"noise": model.noise.stds()}
     c = model.correction
-    if c is None:
+    if not has_correction(model):
         return out
     deg = 180.0 / math.pi
     names = CONTROL_NAMES.get(c.control, tuple(f"u{i}" for i in range(len(c.u_in))))

@@ -13,6 +13,7 @@ from dslam.config import flat_keys
 from dslam.filter.build import build_model, dtype_of
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.correction import learned_values
+from dslam.models.base import NoCorrection
 from dslam.pipeline.execute import enable_x64_if_needed, execute
 from dslam.pipeline.load import load_data
 from dslam.pipeline.outputs import write_outputs
@@ -60,8 +61,8 @@ def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"
         lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, t)
     # learned noise from the checkpoint; if the noise was not trained, the eval config's
     model = eqx.tree_at(lambda m: m.noise, base, cast(trained.noise)) if ck_cfg.net.learn_noise else base
-    corr = None if trained.correction is None else cast(trained.correction)
-    model = eqx.tree_at(lambda m: m.correction, model, corr, is_leaf=lambda x: x is None)
+    model = eqx.tree_at(lambda m: m.correction, model, cast(trained.correction),
+                        is_leaf=lambda x: isinstance(x, NoCorrection))   # a leafless node is replaced as a leaf
     return model, header, ck_cfg
 
 

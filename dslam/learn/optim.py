@@ -18,6 +18,8 @@ import equinox as eqx
 import jax
 import optax
 
+from dslam.models.base import has_correction
+
 
 #: ``train.freeze`` groups -> the Correction fields they hold (``noise`` is the model's noise).
 FREEZE_GROUPS = {"motion": ("u_gain", "u_offset", "u_net", "log_tau"),
@@ -32,7 +34,7 @@ def trainable_spec(model, learn_noise: bool, freeze=()):
     if learn_noise and "noise" not in freeze:
         spec = eqx.tree_at(lambda m: m.noise, spec, jax.tree_util.tree_map(eqx.is_inexact_array, model.noise))
     c = model.correction
-    if c is not None:
+    if has_correction(model):
         cs = jax.tree_util.tree_map(eqx.is_inexact_array, c)
         for g in freeze:
             for name in FREEZE_GROUPS.get(g, ()):

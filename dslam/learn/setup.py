@@ -12,24 +12,26 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any, Optional
+from typing import Optional, Union
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dslam.config import replace_path
+from dslam.config import Config, replace_path
 from dslam.data.stream import Sequence, Steps
 from dslam.device import to_device
 from dslam.filter.build import build_model, dtype_of
-from dslam.filter.groups import group_steps
+from dslam.filter.groups import GroupedSteps, group_steps
+from dslam.filter.model import SlamModel
 from dslam.filter.state import NEW, UPDATE, init_state
 from dslam.learn.correction import input_scales, make_correction
 from dslam.learn.evaluation import eval_model
 from dslam.learn.losses import Truth, active_terms
 from dslam.learn.optim import trainable_spec
 from dslam.learn.step import StepSettings
+from dslam.models.base import has_correction
 from dslam.learn.windows import (WindowSet, auto_chunk, batch_size_of, epoch_plan, gather, group_windows,
                                  make_windows, max_landmarks, stream_cov_policy, truth_arrays)
 from dslam.pipeline.execute import enable_x64_if_needed, execute
@@ -101,7 +103,7 @@ class ValSet(eqx.Module):
     """One validation run: a whole sequence, the loss masked to the validation steps."""
 
     name: str = eqx.field(static=True)
-    steps: Any
+    steps: Union[Steps, GroupedSteps]
     truth: Truth
     pose0: jnp.ndarray
 
@@ -120,10 +122,10 @@ class ValWindows:
 
 @dataclasses.dataclass
 class Setup:
-    cfg: Any
-    dtype: Any
-    model: Any                # the initial model (skeleton + initial values)
-    spec: Any
+    cfg: Config
+    dtype: jnp.dtype
+    model: SlamModel          # the initial model (skeleton + initial values)
+    spec: SlamModel           # the same tree of booleans: True = trained (eqx.partition's filter spec)
     windows: WindowSet
     val: list
     settings: StepSettings
@@ -134,7 +136,7 @@ class Setup:
     length: int
     n_iter: int               # scan iterations per window (groups if grouped, else steps)
     train_names: tuple
-    key: Any                  # loop key (after the MLP-initialisation split)
+    key: jax.Array            # loop key (after the MLP-initialisation split)
 
 
 def freeze_association(cfg, seq: Sequence, log=print) -> Sequence:
@@ -201,7 +203,7 @@ def prepare(cfg, train_seqs=None, val_seqs=None, scales: Optional[dict] = None, 
                                    for s, (stop, _, _) in zip(train_seqs, splits)])
         corr = make_correction(cfg, scales, k_init, dtype)
         model = build_model(model_cfg, correction=corr).astype(dtype)
-    if model.correction is None:
+    if not has_correction(model):
         scales = None
     spec = trainable_spec(model, cfg.net.learn_noise, tc.freeze)
     if not any(jax.tree_util.tree_leaves(spec)):

@@ -12,13 +12,14 @@ time); otherwise every window restarts at the reference pose with an empty map.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Optional
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optax
 
+from dslam.config import LossConfig
 from dslam.filter.scan import run_filter
 from dslam.filter.state import init_state
 from dslam.learn.losses import combine, loss_terms, sum_terms
@@ -29,7 +30,7 @@ from dslam.learn.optim import make_optimizer
 class StepSettings:
     """Static (hashable) settings of the jitted step."""
 
-    loss: Any
+    loss: LossConfig
     clip_norm: float
     chunk: Optional[int]
     mode: str

@@ -8,6 +8,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from dslam.models import fastmath
+from dslam.models.base import AbstractMeasurementModel, innovation  # noqa: F401  (innovation: re-exported)
 from dslam.models.geometry import wrap_angle
 
 
@@ -23,7 +24,7 @@ def _range_and_jacobians(dx, dy, jx, jy):
     return r, Hx, Hl
 
 
-class RangeBearing(eqx.Module):
+class RangeBearing(AbstractMeasurementModel):
     """z = (range, bearing) of landmark l (2,) seen from pose (3,).
 
     The sensor sits at ``offset`` (forward, left) [m] in the pose frame; the
@@ -99,12 +100,6 @@ class RangeBearing(eqx.Module):
     def safe_landmark(self, pose):
         """A landmark position 1 m from the sensor: stands in for inactive slots (no 0/0)."""
         return self.sensor_xy(pose) + jnp.array([1.0, 0.0], dtype=pose.dtype)
-
-
-def innovation(z, zhat):
-    """z - zhat with the bearing wrapped; (..., 2)."""
-    nu = z - zhat
-    return nu.at[..., 1].set(wrap_angle(nu[..., 1]))
 
 
 def make_measurement(cfg) -> RangeBearing:

@@ -1,7 +1,7 @@
 """Pluggable motion models: pose (3,) x control (U,) x dt -> next pose (3,).
 
-Each model is a small ``eqx.Module`` with static (non-learnable) geometry, a
-``step`` method and a closed-form ``step_and_jacobians`` (cheaper inside the scan;
+Each model is a small :class:`~dslam.models.base.AbstractMotionModel` with static
+(non-learnable) geometry, a ``step`` method and a closed-form ``step_and_jacobians`` (cheaper inside the scan;
 tests check it against ``jax.jacfwd`` of ``step`` and against the independent
 NumPy reference in ``dslam.reference``). Control noise enters through the Jacobian with respect to the controls.
 
@@ -18,10 +18,11 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from dslam.models import fastmath
+from dslam.models.base import AbstractMotionModel
 from dslam.models.geometry import wrap_angle
 
 
-class Ackermann(eqx.Module):
+class Ackermann(AbstractMotionModel):
     """ACFR utility car (Guivant & Nebot); the pose is the laser-carrying frame.
 
     Control u = (v_e, alpha): speed measured at the rear-left encoder [m/s] and
@@ -80,7 +81,7 @@ class Ackermann(eqx.Module):
         return new, F, G
 
 
-class Unicycle(eqx.Module):
+class Unicycle(AbstractMotionModel):
     """Differential-drive robot: u = (v [m/s], omega [rad/s]), midpoint heading."""
 
     control_dim: int = eqx.field(static=True, default=2)
@@ -107,7 +108,7 @@ class Unicycle(eqx.Module):
         return new, F, G
 
 
-class SE2Odometry(eqx.Module):
+class SE2Odometry(AbstractMotionModel):
     """Relative-pose increments u = (dx, dy, dtheta) in the body frame; dt is unused."""
 
     control_dim: int = eqx.field(static=True, default=3)
@@ -129,7 +130,7 @@ class SE2Odometry(eqx.Module):
         return new, F, G
 
 
-def make_motion(cfg) -> eqx.Module:
+def make_motion(cfg) -> AbstractMotionModel:
     """Motion model from a :class:`dslam.config.schema.MotionConfig`."""
     if cfg.model == "ackermann":
         return Ackermann(wheelbase=cfg.wheelbase_m, encoder_offset=cfg.encoder_offset_m,
