@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 from typing import Callable, Optional
@@ -11,6 +12,7 @@ import jax
 
 from dslam.config import flat_keys
 from dslam.filter.build import build_model, dtype_of
+from dslam.io import check_output_dir
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.correction import learned_values
 from dslam.models.base import NoCorrection
@@ -72,6 +74,17 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     enable_x64_if_needed(cfg)
     model, header, ck_cfg = eval_model(cfg, checkpoint_path)
     spec = spec or cfg.data.spec
+    if out_dir is None:
+        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
+        out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
+    out_dir = check_output_dir(out_dir)     # before the run, not after it
+    cal_shift = float((header.get("calibration") or {}).get("odom_shift_s") or 0.0)
+    if cal_shift != 0.0:        # dslam calibrate's command time shift, a data-reading correction
+        total = round((cfg.data.odom_shift_s + cal_shift) / 0.02) * 0.02
+        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_shift_s=total))
+        log(f"[eval] note: the checkpoint was calibrated by dslam calibrate on "
+            f"{header['calibration'].get('data')}: its recorded commands are read {cal_shift:+.2f} s later "
+            f"(data.odom_shift_s = {total:+.2f} s)")
     seq = load_data(cfg, spec)
     # the filter variant is an evaluation choice, but the parameters were trained through one
     fc, fk = flat_keys(cfg), flat_keys(ck_cfg)
@@ -94,9 +107,6 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
                              "best_val": header["best_val"], "train_data": header.get("train_data"),
                              "trained_filter": {k: fk[k] for k in FILTER_VARIANT}}
-    if out_dir is None:
-        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
-        out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots,
                   title=f"{cfg.name} (trained) on {seq.name}")
     log(format_summary(summary))
