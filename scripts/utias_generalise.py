@@ -29,8 +29,9 @@ ROBOTS = ([f"utias/MRCLAM_Dataset1/Robot{r}" for r in range(1, 6)]
           + [f"utias/MRCLAM_Dataset4/Robot{r}" for r in range(1, 6)])
 ROLE = {"utias/MRCLAM_Dataset1/Robot1": "train", "utias/MRCLAM_Dataset1/Robot2": "train",
         "utias/MRCLAM_Dataset1/Robot3": "train", "utias/MRCLAM_Dataset1/Robot4": "selection"}
-METHODS = ("plain", "committed", "calibrated")
+METHODS = ("plain", "committed", "recover", "calibrated")
 LABEL = {"plain": "hand-tuned configs/utias.yaml", "committed": "committed model",
+         "recover": "committed model with recover.enable=true (issue 25 §2)",
          "calibrated": "committed model after dslam calibrate"}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean", "nees_inside", "recoveries",
         "obs_rejected", "obs_update")
@@ -53,10 +54,10 @@ def run_one(method: str, spec: str, work: Path, log, reuse: Path = None) -> dict
     if method == "plain":
         from dslam.experiments.run import run_config
         s = run_config(load_config(PLAIN, ["output.plots=false"]), out_dir=d / "run", spec=spec, log=lambda m: None)
-    elif method == "committed":
+    elif method in ("committed", "recover"):
         from dslam.learn.train import evaluate
-        s = evaluate(load_config(LEARNED, ["output.plots=false"]), CKPT, spec=spec, out_dir=d / "eval",
-                     log=lambda m: None)
+        sets = ["output.plots=false"] + (["recover.enable=true"] if method == "recover" else [])
+        s = evaluate(load_config(LEARNED, sets), CKPT, spec=spec, out_dir=d / "eval", log=lambda m: None)
     elif reuse is not None and (reuse / f"{_safe(spec)}_ref.json").exists():
         # the calibration check's unmodified case is this very run (same config, checkpoint and log)
         r = json.loads((reuse / f"{_safe(spec)}_ref.json").read_text())
@@ -124,9 +125,10 @@ def report(work: Path, out_md: Path, out_json: Path) -> dict:
              "`calibrated` = `dslam calibrate --config configs/utias_learned.yaml --checkpoint "
              "results/utias_learned/checkpoint.eqx --data SPEC --out DIR` (no truth file read) then `dslam eval "
              "--config configs/utias_learned.yaml --checkpoint DIR/checkpoint.eqx --data SPEC`.", "",
-             "Recoveries: " + ("from summary.json `recoveries`." if recov_available else
-                               "not yet available (the divergence recovery of issue 25 §2 is not in this branch); "
-                               "shown as –."), "",
+             "Recoveries: summary.json `recoveries`. The recovery of issue 25 §2 is off in the shipped configs "
+             "(`recover.enable: false`), so `plain`, `committed` and `calibrated` have none (–: not run with it); "
+             "`recover` is the committed model with `--set recover.enable=true`."
+             + ("" if recov_available else " No run with it was made yet."), "",
              "## Targets (issue 25 §3), test runs with robot truth (Dataset1 robot 5, Datasets 6 and 7)", "",
              "| method | runs | mean ATE [m] (<= 0.40) | mean aligned ATE [m] (<= 0.15) | max aligned ATE [m] (<= 0.6) | "
              "NEES inside bounds (most runs) | targets met |", "|---|---|---|---|---|---|---|"]
