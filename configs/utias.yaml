@@ -25,3 +25,6 @@ assoc:
 filter:
   capacity: 20
   dtype: float64
+recover:
+  enable: true                 # re-localise against the map when it is lost (docs/recovery.md); it never
+                               # fires on Dataset1 robots 1-5 (these runs are the filter without it, to the bit)

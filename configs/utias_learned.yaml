@@ -20,6 +20,8 @@
 # Robot 5 played no part in the choice. A challenger written later, the camera stamps read 0.28 s earlier
 # (data.camera_time_offset_s, chosen on robots 1-3 by scripts/studies/utias_latency_scan.py), lost on robot 4
 # (0.205 against 0.165 m) and is not adopted.
+# The divergence recovery (recover.enable, from utias.yaml; docs/recovery.md) was added after training; it
+# never fires on Dataset1 robots 1-5, so those runs and the committed numbers are unchanged to the bit.
 #   DSLAM_DATA=... dslam train configs/utias_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/utias_learned.yaml \
 #       --checkpoint results/utias_learned/checkpoint.eqx --data utias/MRCLAM_Dataset1/Robot5

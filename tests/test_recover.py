@@ -20,7 +20,10 @@ from dslam.filter.scan import run_filter
 from helpers_sim import assert_close, run_both, sim_config
 
 GATE = {"assoc.outlier_gate": 16.0}
-ON = {**GATE, "recover.enable": True}
+# 5 bad frames (the default, 10, has a margin over the longest bad run of a healthy UTIAS run, 5;
+# on the simulator's sparse landmarks a lost filter's bad runs are shorter: new landmarks that
+# it maps in its wrong frame give good frames)
+ON = {**GATE, "recover.enable": True, "recover.frames": 5}
 
 
 def kidnapped(seq, jump_deg=90.0, at=1 / 3):

@@ -182,7 +182,7 @@ class RecoverConfig:
     enable: bool = _f(False, doc="detect a lost map (mapped landmarks re-observed but rejected by "
                                  "assoc.outlier_gate for recover.frames frames in a row) and re-localise "
                                  "against the map; off = the filter without it (to the bit)")
-    frames: int = _f(5, range=(1, 100_000), doc="bad frames in a row (no good frame between) that declare "
+    frames: int = _f(10, range=(1, 100_000), doc="bad frames in a row (no good frame between) that declare "
                                                 "the map lost")
     min_rejected: int = _f(1, range=(1, 4096), doc="a frame is bad when at least this many of its sightings "
                                                    "of mapped landmarks were rejected ...")

@@ -50,7 +50,7 @@ from dslam.models.geometry import wrap_angle
 class RecoverySettings(eqx.Module):
     """Static recovery settings (``recover.*``); ``pose_std`` (3,) in [m, m, rad]."""
 
-    frames: int = eqx.field(static=True, default=5)
+    frames: int = eqx.field(static=True, default=10)
     min_rejected: int = eqx.field(static=True, default=1)
     reject_frac: float = eqx.field(static=True, default=1.0)
     pose_std: tuple = eqx.field(static=True, default=(1.0, 1.0, 0.35))
