@@ -48,7 +48,8 @@ CANDIDATES = [
 #: (label, config, overrides) of the untrained rows
 UNTRAINED = [
     ("configs/victoria_park.yaml: the file's information matrices, standard EKF", "configs/victoria_park.yaml", []),
-    ("start point (issue 26): FEJ, control std [0.02 m, 0.01 m, 1.0°], range 0.3 m, bearing 1.5°", LEARNED, []),
+    ("start point (issue 26): FEJ, control std [0.02 m, 0.01 m, 1.0°], range 0.3 m, bearing 1.5°", LEARNED,
+     ["filter.fej=true"]),
     ("start point, standard EKF", LEARNED, ["filter.fej=false"]),
     ("start point, iterated EKF (3 linearisations)", LEARNED, ["filter.fej=false", "filter.iterations=3"]),
 ]
@@ -124,7 +125,8 @@ def main(argv=None) -> int:
     ap.add_argument("--learned-run", default="results/victoria_park_learned")
     ap.add_argument("--train", action="store_true", help="train the candidates whose run folder is missing")
     ap.add_argument("--missing", nargs="*", default=[],
-                    help="candidates (keys) whose run did not finish: listed as such, left out of the rule")
+                    help="candidates (keys) whose training stopped without a checkpoint: listed as such, left "
+                         "out of the rule")
     ap.add_argument("--out", default="results/victoria_park.md")
     args = ap.parse_args(argv)
     from dslam.config import config_hash, flat_keys, load_config
@@ -222,8 +224,8 @@ def main(argv=None) -> int:
                      f"{f(s['reference_heading_rmse_deg'], 2)} | {f(s['reference_map_rmse_m'])} | "
                      f"{f(s['reference_map_max_m'], 2)} | {f(s['nis_mean'], 2)} | {f(s['runtime_s'], 2)} |")
     for key, label in missing:
-        lines.append(f"| {key}: {label} | did not finish training in the time this session had (left out of the "
-                     f"rule) | | | | | | | | | |")
+        lines.append(f"| {key}: {label} | training stopped without a checkpoint: NaN in the validation run after "
+                     f"epoch 1, at train.lr 0.03 and at 0.002 (left out of the rule) | | | | | | | | | |")
     lines += ["", f"Selection (the rule of docs/victoria_park.md, applied by this script): **{winner['key']}** has the "
                   f"lowest held-out innovation NLL ({winner['best_loss']:.4f}); `configs/victoria_park_learned.yaml` "
                   f"{'is that candidate' if same else 'is NOT that candidate (fix the config)'} "
