@@ -268,7 +268,7 @@ def test_elementwise_tuple_bounds():
 
 def test_choice_violation():
     msg = error_of(config_from_dict, {"assoc": {"mode": "foo"}}, "configs/x.yaml")
-    assert msg == "configs/x.yaml: assoc.mode = 'foo': must be one of 'known', 'nn'"
+    assert msg == "configs/x.yaml: assoc.mode = 'foo': must be one of 'known', 'nn', 'jcbb'"
 
 
 @pytest.mark.parametrize("section,key,value,interval", [
@@ -447,7 +447,7 @@ def test_override_bad_value_names_command_line():
     msg = error_of(load_config, None, ["noise.range_std_m=-1"])
     assert msg.startswith("--set noise.range_std_m=-1: ") and "noise.range_std_m = -1: must be > 0" in msg
     msg = error_of(load_config, None, ["assoc.mode=foo"])
-    assert msg == "--set assoc.mode=foo: assoc.mode = 'foo': must be one of 'known', 'nn'"
+    assert msg == "--set assoc.mode=foo: assoc.mode = 'foo': must be one of 'known', 'nn', 'jcbb'"
 
 
 def test_override_malformed():
