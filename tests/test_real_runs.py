@@ -10,6 +10,8 @@ from dslam.config import load_config
 from dslam.experiments.run import execute, final_map, load_data, summarize
 from dslam.experiments.thesis_tables import ORIGINAL, match_to_original
 
+pytestmark = pytest.mark.slow          # real-data full runs and committed-checkpoint reproductions
+
 
 def _run(config, overrides=(), spec=None):
     cfg = load_config(config, list(overrides))
@@ -81,6 +83,8 @@ COMMITTED = [
     ("configs/carpark_map.yaml", "carpark", "results/carpark_map/eval_carpark/summary.json"),
     ("configs/utias_learned.yaml", "utias/MRCLAM_Dataset1/Robot5",
      "results/utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"),
+    ("configs/victoria_park_learned.yaml", "victoria_park/full",
+     "results/victoria_park_learned/eval_victoria_park_full/summary.json"),
 ]
 
 
@@ -90,7 +94,8 @@ def _eval_committed(config, spec, summary, out_dir, *overrides):
     from pathlib import Path
 
     from dslam.learn.train import evaluate
-    require_dataset(spec.split("/")[0])
+    # Victoria Park's committed numbers are against the batch reference: its CSVs must be there too
+    require_dataset("victoria_park_reference" if spec.startswith("victoria_park/") else spec.split("/")[0])
     cfg = load_config(config, ["output.plots=false", *overrides])
     got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec, out_dir=out_dir,
                    log=lambda m: None)
@@ -100,7 +105,7 @@ def _eval_committed(config, spec, summary, out_dir, *overrides):
 @pytest.mark.parametrize("config, spec, summary", COMMITTED)
 def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, summary, tmp_path):
     """`dslam eval` of the committed config + checkpoint gives the committed summary.json
-    (the numbers the README, results/ and scripts/targets.py report): every number but the
+    (the numbers the README, results/ and scripts/studies/targets.py report): every number but the
     timings to 1e-6 relative, NEES / NIS means to 1e-5 (measured: equal to the last bit on the
     machine that wrote them; the margin is for another CPU's rounding through a long filter run),
     every count and in/outside flag exactly, a missing value still missing, and the learned

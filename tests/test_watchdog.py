@@ -12,9 +12,7 @@ import sys
 import textwrap
 import time
 
-import jax
 
-jax.config.update("jax_enable_x64", True)
 
 import pytest  # noqa: E402
 
@@ -26,6 +24,8 @@ from dslam.learn import train as train_mod  # noqa: E402
 from dslam.learn.watchdog import EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
 from helpers_sim import learn_config_text  # noqa: E402
 
+pytestmark = pytest.mark.slow          # trainings in subprocesses made to hang
+
 # The first training step's compile is the longest silence of a healthy run: 10-13 s for this
 # config in a fresh process on a lightly loaded 2-core machine. The children share a compilation
 # cache (cache_env), so only the first one compiles cold.
@@ -33,7 +33,7 @@ STALL_S = 25.0
 # A child `dslam train` whose N-th validation run sleeps (once: a marker file records it).
 HANGING_CHILD = textwrap.dedent("""
     import os, sys, time
-    import dslam.learn.train as t
+    import dslam.learn.loop as t
     marker, nth = sys.argv[1], int(sys.argv[2])
     real, calls = t.validate, [0]
     def validate(*a, **k):

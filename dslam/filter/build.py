@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from dslam.config import ConfigError
 from dslam.filter.model import AssocSettings, SlamModel, make_gates
 from dslam.models.measurement import make_measurement
 from dslam.models.motion import make_motion
@@ -17,14 +18,12 @@ def dtype_of(cfg):
 def gates_from_config(cfg):
     a = cfg.assoc
     if a.new_gate < a.gate:
-        from dslam.config import ConfigError
         raise ConfigError(f"assoc.new_gate = {a.new_gate}: must be >= assoc.gate ({a.gate})")
     return make_gates(a.gate, a.new_gate, a.outlier_gate, dtype_of(cfg))
 
 
 def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
-    from dslam.config import ConfigError
     f = cfg.filter
     if f.fej and f.iterations > 1 and f.iterate_when is None:
         raise ConfigError(f"filter.iterations = {f.iterations} with filter.fej = true: the iterated EKF "
@@ -40,4 +39,23 @@ def build_model(cfg, correction=None) -> SlamModel:
                           jcbb_candidates=cfg.assoc.jcbb_candidates, jcbb_max_nodes=cfg.assoc.jcbb_max_nodes)
     return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
                      assoc=assoc, capacity=f.capacity, correction=correction, fej=f.fej,
-                     iterations=f.iterations, iterate_when=f.iterate_when)
+                     iterations=f.iterations, iterate_when=f.iterate_when, recovery=recovery_from_config(cfg))
+
+
+def recovery_from_config(cfg):
+    """:class:`~dslam.filter.recover.RecoverySettings` of ``cfg.recover`` (None if off)."""
+    import math
+
+    from dslam.config import ConfigError
+    from dslam.filter.recover import RecoverySettings
+    r = cfg.recover
+    if not r.enable:
+        return None
+    if cfg.assoc.mode != "known" or cfg.assoc.outlier_gate is None:
+        raise ConfigError(f"recover.enable = true needs assoc.mode = known and an assoc.outlier_gate (it watches "
+                          f"the sightings of mapped landmarks that the gate rejects); this config has "
+                          f"assoc.mode = {cfg.assoc.mode}, assoc.outlier_gate = {cfg.assoc.outlier_gate}: set "
+                          f"them, or recover.enable: false")
+    sx, sy, sh = r.pose_std
+    return RecoverySettings(frames=r.frames, min_rejected=r.min_rejected, reject_frac=float(r.reject_frac),
+                            pose_std=(float(sx), float(sy), math.radians(sh)))

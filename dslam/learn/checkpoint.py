@@ -29,7 +29,10 @@ import yaml
 
 from dslam.config import config_from_dict, config_to_dict
 from dslam.config.loader import parse_yaml_value
+from dslam.filter.build import build_model, dtype_of
 from dslam.io import atomic_write_bytes
+from dslam.learn.correction import make_correction
+from dslam.learn.optim import make_optimizer, trainable_spec
 
 MAGIC = b"DSLAMCKPT1\n"
 FORMAT_VERSION = 1
@@ -72,10 +75,19 @@ def read_header(path) -> tuple[dict, bytes]:
     if not path.exists():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     data = path.read_bytes()
+    if len(data) < len(MAGIC) and data and MAGIC.startswith(data):
+        raise CheckpointError(f"{path}: truncated ({len(data)} bytes): the write was cut off; use another "
+                              f"checkpoint (last.eqx / checkpoint.eqx) or retrain")
     if not data.startswith(MAGIC):
         raise CheckpointError(f"{path}: not a dslam checkpoint (bad magic)")
-    n = struct.unpack("<Q", data[len(MAGIC):len(MAGIC) + 8])[0]
     start = len(MAGIC) + 8
+    if len(data) < start:
+        raise CheckpointError(f"{path}: truncated ({len(data)} bytes, the file ends inside its header): the "
+                              f"write was cut off; use another checkpoint (last.eqx / checkpoint.eqx) or retrain")
+    n = struct.unpack("<Q", data[len(MAGIC):start])[0]
+    if len(data) < start + n:
+        raise CheckpointError(f"{path}: truncated ({len(data)} bytes, the header alone needs {start + n}): the "
+                              f"write was cut off; use another checkpoint (last.eqx / checkpoint.eqx) or retrain")
     try:
         header = json.loads(data[start:start + n].decode("utf-8"))
     except ValueError as e:
@@ -94,7 +106,16 @@ def load(path, model_like, opt_like: Any = None, key_like: Any = None):
             key_like if header["has_key"] else None)
     try:
         model, opt_state, key = eqx.tree_deserialise_leaves(io.BytesIO(leaves), like)
-    except Exception as e:  # shape / structure mismatch
+    except Exception as e:  # shape / structure mismatch, or a file cut short
+        want = io.BytesIO()
+        try:
+            eqx.tree_serialise_leaves(want, like)       # the bytes the skeleton's leaves take
+        except Exception:
+            want = None
+        if want is not None and len(leaves) < len(want.getvalue()):
+            raise CheckpointError(f"{path}: truncated ({len(leaves)} of the {len(want.getvalue())} bytes its "
+                                  f"parameters need): the write was cut off; use another checkpoint "
+                                  f"(last.eqx / checkpoint.eqx) or retrain") from None
         raise CheckpointError(f"{path}: the stored parameters do not fit the model built from its "
                               f"config: {e}") from e
     return header, model, opt_state, key
@@ -102,8 +123,6 @@ def load(path, model_like, opt_like: Any = None, key_like: Any = None):
 
 def rebuild_model(header: dict, cfg_override=None):
     """The model skeleton described by a checkpoint header (config + correction scales)."""
-    from dslam.filter.build import build_model, dtype_of
-    from dslam.learn.correction import make_correction
     cfg = config_from_text(header["config_yaml"])
     dtype = dtype_of(cfg)
     key = jax.random.PRNGKey(0)
@@ -133,7 +152,15 @@ def load_model(path, cfg: Optional[Any] = None):
 
 def _load_model_only(path, header, like):
     """Read a checkpoint with an optimiser state, rebuilding that skeleton too."""
-    from dslam.learn.train import optimiser_skeleton
     opt_like = optimiser_skeleton(header, like)
     key_like = jax.random.PRNGKey(0) if header["has_key"] else None
     return load(path, like, opt_like, key_like)
+
+
+def optimiser_skeleton(header: dict, model_like):
+    """An optimiser state skeleton for a checkpoint (structure only): the optimiser's state, or
+    ``(its state, the parameter average)`` with ``train.ema_decay`` (see :func:`dslam.learn.optim.ema_update`)."""
+    cfg = config_from_text(header["config_yaml"])
+    trainable, _ = eqx.partition(model_like, trainable_spec(model_like, cfg.net.learn_noise, cfg.train.freeze))
+    opt = make_optimizer(cfg.train.clip_norm).init(trainable)
+    return (opt, trainable) if cfg.train.ema_decay > 0 else opt
