@@ -75,6 +75,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (ConfigError, DataError, FileNotFoundError, OutputError) as e:
         print(f"dslam {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:        # a file the command was given that the system refuses: named, no traceback
+        print(f"dslam {args.command}: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -329,7 +329,7 @@ def test_raw_times_going_backwards(tmp_data_root):
     def raw(files):
         files["Robot1_Odometry.dat"] = "".join(f"{RAW_T0 + a:.3f} 0.1 0.0\n" for a in (0.0, 0.02, 0.01, 0.04))
     write_dataset(tmp_data_root, mutate=raw)
-    with pytest.raises(DataError, match="Robot1_Odometry.dat' field 'time' goes backwards at row 2"):
+    with pytest.raises(DataError, match=r"Robot1_Odometry.dat' field 'time' goes backwards at line 3 \(row 2\)"):
         load_utias("utias/MRCLAM_Dataset7/Robot1")
 
 
@@ -383,7 +383,7 @@ BAD_ROWS = {  # case: (write_dataset keyword arguments, expected message)
     "skipped row": ({"mutate": _edit_line("Robot1_Odometry.dat", 50, None)},
                     r"line 51 \(row 50\) field 'time'.*not on the 0.02 s grid"),
     "time backwards": ({"meas": [(0.5, 72, 1.0, 0.0), (0.3, 72, 1.0, 0.0)]},
-                       "Robot1_Measurement.dat' field 'time' goes backwards at row 1"),
+                       r"Robot1_Measurement.dat' field 'time' goes backwards at line 2 \(row 1\)"),
     "empty": ({"mutate": _set_file("Robot1_Odometry.dat", "# nothing\n")},
               "Robot1_Odometry.dat' has no data rows"),
 }

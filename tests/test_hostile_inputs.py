@@ -232,6 +232,7 @@ def test_checkpoint_that_is_not_one_or_is_missing(tmp_path, capsys):
     p.write_bytes(os.urandom(200))
     refused(capsys, ["eval", "--checkpoint", p], str(p), "not a dslam checkpoint")
     refused(capsys, ["eval", "--checkpoint", tmp_path / "none.eqx"], "none.eqx", "does not exist")
+    refused(capsys, ["eval", "--checkpoint", tmp_path], str(tmp_path), "is a folder")
 
 
 def test_resume_from_a_truncated_or_missing_last_checkpoint(tmp_path, capsys):
@@ -239,7 +240,7 @@ def test_resume_from_a_truncated_or_missing_last_checkpoint(tmp_path, capsys):
     run.mkdir()
     learn = str(ROOT / "configs" / "sim_learn.yaml")
     refused(capsys, ["train", learn, "--resume", "--out", run], "--resume: no", "last.eqx")
-    (run / "last.eqx").write_bytes(CKPT.read_bytes()[:-300])
+    (run / "last.eqx").write_bytes(CKPT.read_bytes()[:3000])      # cut inside its header
     refused(capsys, ["train", learn, "--resume", "--out", run], "last.eqx", "truncated")
 
 

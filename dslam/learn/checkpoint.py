@@ -74,7 +74,12 @@ def read_header(path) -> tuple[dict, bytes]:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
-    data = path.read_bytes()
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder, not a checkpoint file (give e.g. {path / 'checkpoint.eqx'})")
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise CheckpointError(f"{path}: cannot be read ({e.strerror or e})") from None
     if len(data) < len(MAGIC) and data and MAGIC.startswith(data):
         raise CheckpointError(f"{path}: truncated ({len(data)} bytes): the write was cut off; use another "
                               f"checkpoint (last.eqx / checkpoint.eqx) or retrain")
