@@ -127,7 +127,7 @@ def test_resume_evaluates_no_point_twice_and_gives_the_same_csv(tmp_path, monkey
         evaluated.append(point.index)
         return real_row(point, summary, status)
 
-    monkeypatch.setattr(sw, "summary_row", counting_row)
+    monkeypatch.setattr(sw.runner, "summary_row", counting_row)   # where run_sweep looks it up
 
     sw._EVALUATORS.clear()
     full = sw.run_sweep(spec, out_dir=tmp_path / "full", progress=False, plots=False)

@@ -48,7 +48,13 @@ def trainable_spec(model, learn_noise: bool, freeze=()):
 def lr_schedule(tc, total_steps: int) -> Callable:
     """Learning rate (a float) per optimiser step: linear warmup over ``warmup_steps``, then
     constant, cosine (to ``lr * lr_decay``) or exponential (``lr * lr_decay ** frac``)
-    over the remaining steps of the whole run."""
+    over the remaining steps of the whole run.
+
+    Kept in float64 Python rather than built from ``optax`` schedules: the same curves built from
+    ``optax.linear_schedule`` / ``cosine_decay_schedule`` / ``exponential_decay`` differ from these
+    values in the last bit at 372 of 5526 steps checked (float64 rounding of other formulas), which
+    would change the numbers of every committed checkpoint. The clipping and the global norm are
+    optax's (``clip_by_global_norm``, ``optax.tree.norm``)."""
     lr, warm, d = float(tc.lr), int(tc.warmup_steps), float(tc.lr_decay)
     span = max(int(total_steps) - warm, 1)
     kind = tc.lr_schedule
