@@ -52,7 +52,7 @@ def run_both(cfg, grouped=True, seq=None, model=None):
                          assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate,
                          fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
                          iterate_when=cfg.filter.iterate_when, jcbb_candidates=a.jcbb_candidates,
-                         jcbb_max_nodes=a.jcbb_max_nodes)
+                         jcbb_max_nodes=a.jcbb_max_nodes, recover=model.recovery)
     return res, ref, seq
 
 

@@ -85,6 +85,14 @@ class SimConfig:
     steer_bias_deg: float = _f(0.0, doc="added to the measured steering angle")
     speed_scale_error: float = _f(0.0, range=(-0.9, 10.0), doc="measured speed = true * (1 + this)")
     range_bias_m: float = _f(0.0, doc="added to the measured range")
+    # hard association
+    clutter_per_frame: float = _f(0.0, nonneg=True,
+                                  doc="mean (Poisson) number of spurious returns per frame, uniform in range and "
+                                      "field of view, id -1; drawn from their own generator (seed, 1), so the "
+                                      "rest of the run is the same as without")
+    twin_beacons_m: Optional[float] = _f(None, positive=True,
+                                         doc="give every beacon a twin this far away (close landmarks that "
+                                             "nearest neighbour confuses); None = the 15 beacons alone")
     ORDERED: ClassVar[tuple] = (("range_min_m", "range_max_m"),)
 
 
@@ -172,6 +180,25 @@ class FilterConfig:
                                            "assoc.defer_new, 2 r sigma^2 above this many range stds; the other "
                                            "updates keep one linearisation (FEJ's with filter.fej). None = "
                                            "iterate every update (filter.iterations > 1)")
+
+
+@dataclass(frozen=True)
+class RecoverConfig:
+    """Divergence detection and recovery inside the scan (:mod:`dslam.filter.recover`; docs/recovery.md).
+
+    Needs assoc.mode = known and an assoc.outlier_gate (it watches what the gate rejects)."""
+    enable: bool = _f(False, doc="detect a lost map (mapped landmarks re-observed but rejected by "
+                                 "assoc.outlier_gate for recover.frames frames in a row) and re-localise "
+                                 "against the map; off = the filter without it (to the bit)")
+    frames: int = _f(5, range=(1, 100_000), doc="bad frames in a row (no good frame between) that declare "
+                                                "the map lost")
+    min_rejected: int = _f(1, range=(1, 4096), doc="a frame is bad when at least this many of its sightings "
+                                                   "of mapped landmarks were rejected ...")
+    reject_frac: float = _f(1.0, range=(0.0, 1.0), positive=True,
+                            doc="... and they are at least this fraction of its sightings (1 = all)")
+    pose_std: tuple[float, float, float] = _f((1.0, 1.0, 20.0), positive=True,
+                                              doc="the re-localised pose's prior std [m, m, deg] (no "
+                                                  "correlation with the map)")
 
 
 @dataclass(frozen=True)
@@ -280,3 +307,4 @@ class Config:
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    recover: RecoverConfig = field(default_factory=RecoverConfig)

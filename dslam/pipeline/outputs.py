@@ -51,6 +51,8 @@ def _write_outputs_into(out_dir, cfg, seq: Sequence, result: FilterResult, summa
                   innov=np.asarray(result.out.innov), z_mask=seq.steps.z_mask)
     if result.out.iterated is not None:
         arrays["iterated"] = np.asarray(result.out.iterated)
+    if result.out.recovered is not None:                 # (T,) 1 where the recovery ran (recover.enable)
+        arrays["recovered"] = np.asarray(result.out.recovered)
     if seq.truth is not None:
         arrays.update(true_pose=seq.truth.pose, true_pose_mask=seq.truth.pose_mask,
                       true_heading_mask=seq.truth.heading_mask, true_landmarks=seq.truth.landmarks,
