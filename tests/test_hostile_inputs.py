@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.io
 
 from dslam.cli import main
 from dslam.data.carpark import NUM_BEAMS
@@ -30,7 +29,7 @@ from dslam.pipeline.health import input_checks
 
 from test_data_carpark import write_carpark
 from test_data_utias import RAW_T0, write_dataset
-from test_data_victoria import EDGE_INFO, OBS_INFO, full_lines, noassoc_lines, write, write_aa3
+from test_data_victoria import OBS_INFO, full_lines, noassoc_lines, write, write_aa3
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM = str(ROOT / "configs" / "sim.yaml")

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
 from dslam.config import load_config
 from test_data_victoria import full_lines, write, write_reference
