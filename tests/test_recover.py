@@ -69,7 +69,7 @@ def test_kidnapped_robot_recovers(model):
     assert e_off[-200:].mean() > 5.0
     fired = np.nonzero(np.asarray(on.out.recovered))[0]
     assert 1 <= fired.size <= 5 and fired[0] > k, fired
-    # as accurate as the run without the jump (measured: 0.26 m, se2 0.53 m)
+    # as accurate as the run without the jump (measured: 0.18 m against 0.23 m; se2 0.53 against 0.57 m)
     assert e_on[-200:].mean() < min(1.0, max(2.0 * e_clean[-200:].mean(), 0.3)), \
         (e_on[-200:].mean(), e_clean[-200:].mean())
     dec_on = np.asarray(on.out.decision)[fired[-1] + 1:]
