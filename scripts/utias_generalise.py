@@ -29,8 +29,9 @@ ROBOTS = ([f"utias/MRCLAM_Dataset1/Robot{r}" for r in range(1, 6)]
           + [f"utias/MRCLAM_Dataset4/Robot{r}" for r in range(1, 6)])
 ROLE = {"utias/MRCLAM_Dataset1/Robot1": "train", "utias/MRCLAM_Dataset1/Robot2": "train",
         "utias/MRCLAM_Dataset1/Robot3": "train", "utias/MRCLAM_Dataset1/Robot4": "selection"}
-METHODS = ("plain", "committed", "calibrated")
+METHODS = ("plain", "committed", "recover", "calibrated")
 LABEL = {"plain": "hand-tuned configs/utias.yaml", "committed": "committed model",
+         "recover": "committed model with recover.enable=true (issue 25 §2)",
          "calibrated": "committed model after dslam calibrate"}
 KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean", "nees_inside", "recoveries",
         "obs_rejected", "obs_update")
@@ -42,7 +43,7 @@ def _safe(spec: str) -> str:
     return spec.replace("utias/MRCLAM_", "").replace("/", "_")
 
 
-def run_one(method: str, spec: str, work: Path, log) -> dict:
+def run_one(method: str, spec: str, work: Path, log, reuse: Path = None) -> dict:
     from dslam.config import load_config
     from dslam.io import write_json
     d = work / method / _safe(spec)
@@ -53,10 +54,18 @@ def run_one(method: str, spec: str, work: Path, log) -> dict:
     if method == "plain":
         from dslam.experiments.run import run_config
         s = run_config(load_config(PLAIN, ["output.plots=false"]), out_dir=d / "run", spec=spec, log=lambda m: None)
-    elif method == "committed":
+    elif method in ("committed", "recover"):
         from dslam.learn.train import evaluate
-        s = evaluate(load_config(LEARNED, ["output.plots=false"]), CKPT, spec=spec, out_dir=d / "eval",
-                     log=lambda m: None)
+        sets = ["output.plots=false"] + (["recover.enable=true"] if method == "recover" else [])
+        s = evaluate(load_config(LEARNED, sets), CKPT, spec=spec, out_dir=d / "eval", log=lambda m: None)
+    elif reuse is not None and (reuse / f"{_safe(spec)}_ref.json").exists():
+        # the calibration check's unmodified case is this very run (same config, checkpoint and log)
+        r = json.loads((reuse / f"{_safe(spec)}_ref.json").read_text())
+        ev = json.loads((reuse / f"{_safe(spec)}_ref" / "eval" / "summary.json").read_text())
+        cal = json.loads((reuse / f"{_safe(spec)}_ref" / "calibration.json").read_text())
+        s = ev
+        extra = {"gain_multiplier": cal["gain_multiplier"], "odom_shift_s": r["odom_shift_s"],
+                 "calibrate_runtime_s": cal["runtime_s"], "from": str(reuse)}
     else:
         from dslam.learn.calibrate import calibrate
         from dslam.learn.train import evaluate
@@ -116,9 +125,10 @@ def report(work: Path, out_md: Path, out_json: Path) -> dict:
              "`calibrated` = `dslam calibrate --config configs/utias_learned.yaml --checkpoint "
              "results/utias_learned/checkpoint.eqx --data SPEC --out DIR` (no truth file read) then `dslam eval "
              "--config configs/utias_learned.yaml --checkpoint DIR/checkpoint.eqx --data SPEC`.", "",
-             "Recoveries: " + ("from summary.json `recoveries`." if recov_available else
-                               "not yet available (the divergence recovery of issue 25 §2 is not in this branch); "
-                               "shown as –."), "",
+             "Recoveries: summary.json `recoveries`. The recovery of issue 25 §2 is off in the shipped configs "
+             "(`recover.enable: false`), so `plain`, `committed` and `calibrated` have none (–: not run with it); "
+             "`recover` is the committed model with `--set recover.enable=true`."
+             + ("" if recov_available else " No run with it was made yet."), "",
              "## Targets (issue 25 §3), test runs with robot truth (Dataset1 robot 5, Datasets 6 and 7)", "",
              "| method | runs | mean ATE [m] (<= 0.40) | mean aligned ATE [m] (<= 0.15) | max aligned ATE [m] (<= 0.6) | "
              "NEES inside bounds (most runs) | targets met |", "|---|---|---|---|---|---|---|"]
@@ -161,15 +171,19 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", nargs="*", default=list(ROBOTS))
     ap.add_argument("--out", default="results/utias_generalise.md")
     ap.add_argument("--summarise-only", action="store_true")
+    ap.add_argument("--reuse-check", default=None, metavar="DIR",
+                    help="the work folder of scripts/utias_calibrate_check.py: its unmodified ('ref') calibrations "
+                         "are the calibrated runs of those robots")
     args = ap.parse_args(argv)
     work = Path(args.work)
+    reuse = None if args.reuse_check is None else Path(args.reuse_check)
     if not args.summarise_only:
         from dslam.experiments.run import enable_x64_if_needed
         enable_x64_if_needed(None)
         for m in args.only.split(","):
             for spec in args.robots:
                 try:
-                    run_one(m, spec, work, log=lambda s: print(s, flush=True))
+                    run_one(m, spec, work, log=lambda s: print(s, flush=True), reuse=reuse)
                 except Exception as e:  # noqa: BLE001  (a failing run is reported, the others go on)
                     print(f"[generalise] {m} {spec}: FAILED: {type(e).__name__}: {e}", flush=True)
     out = Path(args.out)

@@ -16,7 +16,6 @@ from dslam.filter.groups import group_steps, to_device
 from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
 from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
 
-jax.config.update("jax_enable_x64", True)
 
 CONTROL_STD = {"ackermann": (0.1, 1.0), "unicycle": (0.1, 2.0), "se2": (0.003, 0.003, 0.05)}
 
@@ -53,7 +52,7 @@ def run_both(cfg, grouped=True, seq=None, model=None):
                          assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate,
                          fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
                          iterate_when=cfg.filter.iterate_when, jcbb_candidates=a.jcbb_candidates,
-                         jcbb_max_nodes=a.jcbb_max_nodes)
+                         jcbb_max_nodes=a.jcbb_max_nodes, recover=model.recovery)
     return res, ref, seq
 
 

@@ -16,6 +16,8 @@ import pytest
 from dslam.config import load_config, replace_path
 from dslam.experiments import sweep as sw
 
+pytestmark = pytest.mark.slow          # sweeps of many points, some in subprocesses (jax.distributed)
+
 ROOT = Path(__file__).resolve().parents[1]
 SIM = ROOT / "configs" / "sim.yaml"
 SHORT = ["sim.duration_s=10"]
@@ -125,7 +127,7 @@ def test_resume_evaluates_no_point_twice_and_gives_the_same_csv(tmp_path, monkey
         evaluated.append(point.index)
         return real_row(point, summary, status)
 
-    monkeypatch.setattr(sw, "summary_row", counting_row)
+    monkeypatch.setattr(sw.runner, "summary_row", counting_row)   # where run_sweep looks it up
 
     sw._EVALUATORS.clear()
     full = sw.run_sweep(spec, out_dir=tmp_path / "full", progress=False, plots=False)

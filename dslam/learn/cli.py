@@ -25,7 +25,9 @@ from pathlib import Path
 
 from dslam.cli import load_cli_config
 from dslam.config import apply_overrides, config_from_dict, config_to_dict
+from dslam.errors import ConfigError, DataError, OutputError
 from dslam.learn import checkpoint as ckpt
+from dslam.learn.calibrate import REFINE_STEPS, calibrate
 from dslam.learn.checkpoint import LAST, CheckpointError
 from dslam.learn.evaluation import evaluate
 from dslam.learn.loop import TrainingError, train
@@ -82,9 +84,6 @@ def add_parsers(sub, add_common) -> None:
 
 
 def cmd_calibrate(args) -> int:
-    from dslam.cli import load_cli_config
-    from dslam.learn import checkpoint as ckpt
-    from dslam.learn.calibrate import REFINE_STEPS, calibrate
     if args.refine_steps is not None and args.refine_steps < 0:
         print("dslam calibrate: error: --refine-steps must be >= 0", file=sys.stderr)
         return 2
@@ -127,10 +126,10 @@ def cmd_train(args) -> int:
         else:
             train(cfg, out_dir=args.out, resume=args.resume, stop_after=args.stop_after, heartbeat=hb.beat)
     except (TrainingError, CheckpointError, ValueError) as e:
-        if type(e).__name__ in ("ConfigError", "DataError"):
+        if isinstance(e, (ConfigError, DataError, OutputError)):   # exit 2 in dslam.cli.main
             raise
         print(f"dslam train: error: {e}", file=sys.stderr)
-        return 3
+        return 2 if isinstance(e, CheckpointError) else 3    # a bad checkpoint is bad input
     return 0
 
 
@@ -166,14 +165,14 @@ def _supervised(args, cfg) -> int:
 
 
 def cmd_eval(args) -> int:
-    if args.config is None:
-        header, _ = ckpt.read_header(args.checkpoint)
-        base = config_to_dict(ckpt.config_from_text(header["config_yaml"], args.checkpoint))
-        ov = list(args.overrides) + ([f"data.spec={args.data}"] if args.data else [])
-        cfg = config_from_dict(apply_overrides(base, ov), args.checkpoint)
-    else:
-        cfg = load_cli_config(args.config, args.overrides, args.data)
-    try:
+    try:                                    # the checkpoint's header is read first without --config
+        if args.config is None:
+            header, _ = ckpt.read_header(args.checkpoint)
+            base = config_to_dict(ckpt.config_from_text(header["config_yaml"], args.checkpoint))
+            ov = list(args.overrides) + ([f"data.spec={args.data}"] if args.data else [])
+            cfg = config_from_dict(apply_overrides(base, ov), args.checkpoint)
+        else:
+            cfg = load_cli_config(args.config, args.overrides, args.data)
         evaluate(cfg, args.checkpoint, spec=args.data, out_dir=args.out)
     except ckpt.CheckpointError as e:
         print(f"dslam eval: error: {e}", file=sys.stderr)

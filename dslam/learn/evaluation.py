@@ -12,8 +12,10 @@ import jax
 
 from dslam.config import flat_keys
 from dslam.filter.build import build_model, dtype_of
+from dslam.io import check_output_dir
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.correction import learned_values
+from dslam.models.base import NoCorrection
 from dslam.pipeline.execute import enable_x64_if_needed, execute
 from dslam.pipeline.load import load_data
 from dslam.pipeline.outputs import write_outputs
@@ -61,8 +63,8 @@ def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"
         lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, t)
     # learned noise from the checkpoint; if the noise was not trained, the eval config's
     model = eqx.tree_at(lambda m: m.noise, base, cast(trained.noise)) if ck_cfg.net.learn_noise else base
-    corr = None if trained.correction is None else cast(trained.correction)
-    model = eqx.tree_at(lambda m: m.correction, model, corr, is_leaf=lambda x: x is None)
+    model = eqx.tree_at(lambda m: m.correction, model, cast(trained.correction),
+                        is_leaf=lambda x: isinstance(x, NoCorrection))   # a leafless node is replaced as a leaf
     return model, header, ck_cfg
 
 
@@ -72,6 +74,10 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     enable_x64_if_needed(cfg)
     model, header, ck_cfg = eval_model(cfg, checkpoint_path)
     spec = spec or cfg.data.spec
+    if out_dir is None:
+        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
+        out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
+    out_dir = check_output_dir(out_dir)     # before the run, not after it
     cal_shift = float((header.get("calibration") or {}).get("odom_shift_s") or 0.0)
     if cal_shift != 0.0:        # dslam calibrate's command time shift, a data-reading correction
         total = round((cfg.data.odom_shift_s + cal_shift) / 0.02) * 0.02
@@ -101,9 +107,6 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
                              "best_val": header["best_val"], "train_data": header.get("train_data"),
                              "trained_filter": {k: fk[k] for k in FILTER_VARIANT}}
-    if out_dir is None:
-        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
-        out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots,
                   title=f"{cfg.name} (trained) on {seq.name}")
     log(format_summary(summary))

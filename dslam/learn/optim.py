@@ -18,6 +18,8 @@ import equinox as eqx
 import jax
 import optax
 
+from dslam.models.base import has_correction
+
 
 #: ``train.freeze`` groups -> the Correction fields they hold (``noise`` is the model's noise).
 FREEZE_GROUPS = {"motion": ("u_gain", "u_offset", "u_net", "log_tau"),
@@ -32,7 +34,7 @@ def trainable_spec(model, learn_noise: bool, freeze=()):
     if learn_noise and "noise" not in freeze:
         spec = eqx.tree_at(lambda m: m.noise, spec, jax.tree_util.tree_map(eqx.is_inexact_array, model.noise))
     c = model.correction
-    if c is not None:
+    if has_correction(model):
         cs = jax.tree_util.tree_map(eqx.is_inexact_array, c)
         for g in freeze:
             for name in FREEZE_GROUPS.get(g, ()):
@@ -46,7 +48,13 @@ def trainable_spec(model, learn_noise: bool, freeze=()):
 def lr_schedule(tc, total_steps: int) -> Callable:
     """Learning rate (a float) per optimiser step: linear warmup over ``warmup_steps``, then
     constant, cosine (to ``lr * lr_decay``) or exponential (``lr * lr_decay ** frac``)
-    over the remaining steps of the whole run."""
+    over the remaining steps of the whole run.
+
+    Kept in float64 Python rather than built from ``optax`` schedules: the same curves built from
+    ``optax.linear_schedule`` / ``cosine_decay_schedule`` / ``exponential_decay`` differ from these
+    values in the last bit at 372 of 5526 steps checked (float64 rounding of other formulas), which
+    would change the numbers of every committed checkpoint. The clipping and the global norm are
+    optax's (``clip_by_global_norm``, ``optax.tree.norm``)."""
     lr, warm, d = float(tc.lr), int(tc.warmup_steps), float(tc.lr_decay)
     span = max(int(total_steps) - warm, 1)
     kind = tc.lr_schedule

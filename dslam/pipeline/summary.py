@@ -9,6 +9,7 @@ import numpy as np
 from dslam import metrics
 from dslam.data.stream import Sequence
 from dslam.filter.state import DECISION_NAMES, UPDATE, FilterResult
+from dslam.pipeline.health import input_checks
 
 
 def final_map(result: FilterResult):
@@ -108,9 +109,12 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
             s[f"obs_{name}"] = int((dec == code).sum())
     it = result.out.iterated
     s["obs_iterated"] = None if it is None else int((np.asarray(it) > 0).sum())
+    rec = result.out.recovered                           # recover.enable: divergence recoveries
+    s["recoveries"] = None if rec is None else int((np.asarray(rec) > 0).sum())
     s["runtime_s"] = float(runtime_s)
     s["compile_s"] = None if compile_s is None else float(compile_s)
     s["steps_per_s"] = float(pose.shape[0] / runtime_s) if runtime_s > 0 else None
+    s.update(input_checks(seq, s))          # data_report, truth coverage, warnings
     return s
 
 
@@ -129,7 +133,7 @@ SUMMARY_ROWS = [("steps", "steps", "{:d}"), ("ate_rmse_m", "ATE RMSE [m]", "{:.3
                 ("obs_update", "updates", "{:d}"), ("obs_new", "new landmarks", "{:d}"),
                 ("obs_ambiguous", "ambiguous", "{:d}"), ("obs_dropped", "dropped (full)", "{:d}"),
                 ("obs_rejected", "rejected (outlier)", "{:d}"), ("obs_deferred", "deferred (new)", "{:d}"),
-                ("obs_iterated", "iterated updates", "{:d}"),
+                ("obs_iterated", "iterated updates", "{:d}"), ("recoveries", "recoveries", "{:d}"),
                 ("compile_s", "compile [s]", "{:.2f}"), ("runtime_s", "forward [s]", "{:.3f}")]
 
 
@@ -142,4 +146,6 @@ def format_summary(summary: dict) -> str:
         lines.append(f"  {label:<22} {text:>12}")
     if summary.get("trajectory_metrics"):
         lines.append(f"  note: trajectory metrics {summary['trajectory_metrics']}")
+    for w in summary.get("warnings") or ():
+        lines.append(f"  warning: {w}")
     return "\n".join(lines)
