@@ -16,7 +16,7 @@ of the same cost; only its time is reported). ``--numpy-repeats 0`` skips the Nu
 reference (``numpy_s`` null).
 
     python scripts/bench/bench.py --config configs/victoria_park_learned.yaml \
-        --checkpoint results/victoria_park_learned/checkpoint.eqx --numpy-repeats 0 \
+        --checkpoint results/victoria_park_learned/checkpoint.eqx --numpy-repeats 0 --no-grad \
         --out /tmp/bench_vp.json
 """
 
