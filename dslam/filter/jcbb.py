@@ -17,7 +17,8 @@ The search (all inside ``jit``, fixed shapes):
 * the (2C, 2C) covariance ``G`` of the innovations of all C = M K candidate pairings,
   from the state covariance restricted to the pose and the candidates' slots;
 * depth-first branch and bound over the observations in order (at each depth the
-  candidates by increasing NIS, then "unpaired"), in a ``lax.while_loop`` whose state is
+  candidates by increasing NIS, then "unpaired", straight to it past the last valid
+  candidate), in a ``lax.while_loop`` whose state is
   one (2M, 2M) Cholesky factor of the current partial hypothesis, built one 2-row block per
   depth (unpaired observations hold identity rows), its whitened innovation (2M,) and the
   prefix NIS and pairing counts (M+1,): adding a pairing costs one masked triangular solve
@@ -230,7 +231,8 @@ def search(slots, valid, nu, G, chi2, max_nodes: int):
         ib = jnp.clip(i_back, 0, M - 1)
         opt_back = jnp.where(i_back >= 0, opt.at[ib].add(1), opt)
         opt_desc = opt.at[jnp.minimum(ii + 1, M - 1)].set(jnp.where(ii + 1 < M, 0, opt[M - 1]))
-        opt_next = opt.at[ii].add(1)
+        # the valid candidates are a prefix: past the last one, go straight to "unpaired"
+        opt_next = opt.at[ii].set(jnp.where((o < K) & ~valid[ii, oc], K, o + 1))
         new["i"] = jnp.where(back, i_back, jnp.where(descend, ii + 1, i))
         new["opt"] = jnp.where(back, opt_back, jnp.where(descend, opt_desc, opt_next))
         new["choice"] = jnp.where(descend, choice_d, choice)

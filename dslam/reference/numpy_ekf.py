@@ -200,8 +200,8 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
             if ok:
                 chosen[i] = (i, slot, nu, H)
                 npair[i + 1], nis[i + 1] = npair[i] + 1, v
-            else:
-                opt[i] += 1
+            else:                         # past the last candidate: straight to "unpaired"
+                opt[i] = K if o >= len(cand[i]) else opt[i] + 1
                 continue
         else:                             # unpaired
             if not can_beat(npair[i], nis[i], rem[i]):
