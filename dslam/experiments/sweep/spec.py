@@ -53,6 +53,9 @@ SUMMARY_KEYS = (
     "nees_hi", "nees_inside", "nees_dof", "nees_last30_mean", "nees_last30_inside", "nis_mean", "nis_lo", "nis_hi",
     "obs_update", "obs_new", "obs_ambiguous", "obs_dropped", "obs_rejected", "obs_deferred", "obs_iterated",
     "runtime_s", "compile_s", "steps_per_s",
+    # the inputs' face value (dslam.pipeline.health.input_checks); data_report / warnings are no table cells
+    "observations", "truth_steps_fraction", "truth_span_fraction", "truth_max_gap_s", "truth_spread_m",
+    "data_report", "warnings",
 )
 
 
