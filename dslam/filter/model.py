@@ -13,6 +13,7 @@ from typing import Optional
 import equinox as eqx
 import jax.numpy as jnp
 
+from dslam.filter.recover import RecoverySettings
 from dslam.models.base import (AbstractCorrection, AbstractMeasurementModel, AbstractMotionModel, NoCorrection,
                                as_correction)
 from dslam.models.noise import NoiseParams
@@ -63,7 +64,7 @@ class SlamModel(eqx.Module):
     fej: bool = eqx.field(static=True, default=False)   # first-estimates Jacobian EKF (filter.fej)
     iterations: int = eqx.field(static=True, default=1)  # linearisations per update (filter.iterations)
     iterate_when: Optional[float] = eqx.field(static=True, default=None)  # filter.iterate_when
-    recovery: Any = eqx.field(static=True, default=None)   # RecoverySettings (recover.*), None = off
+    recovery: Optional[RecoverySettings] = eqx.field(static=True, default=None)   # recover.*, None = off
 
     def init_aux(self, dtype):
         return self.correction.init_aux(dtype)

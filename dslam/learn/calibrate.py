@@ -63,6 +63,7 @@ from dslam.io import atomic_write_bytes, write_json
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.correction import learned_values
 from dslam.learn.evaluation import eval_model
+from dslam.models.base import has_correction
 from dslam.pipeline.execute import enable_x64_if_needed
 from dslam.pipeline.load import load_data
 
@@ -385,7 +386,7 @@ def calibrate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, lo
     if not (spec.startswith("utias/")):
         raise DataError(f"dslam calibrate: supports UTIAS MRCLAM logs (utias/MRCLAM_DatasetK/RobotN), got {spec!r}")
     model, header, ck_cfg = eval_model(cfg, checkpoint_path)
-    if model.correction is None or model.correction.u_gain is None:
+    if not has_correction(model) or model.correction.u_gain is None:
         raise ckpt.CheckpointError(f"{checkpoint_path}: the model has no motion correction (net.motion) to calibrate")
     seq = load_truth_free(cfg, spec)
     check_log(seq, spec)
