@@ -100,7 +100,7 @@ def _whiten(e, P) -> tuple:
     array operations over the batch), not ``jnp.linalg.cholesky`` / ``solve_triangular``:
     those are LAPACK calls that split a batch over XLA's CPU thread pool and wait for it,
     and two of them running side by side have deadlocked that pool (README, Known
-    problems). Same algorithm, so the same numbers to rounding (tests/test_learn_losses.py)."""
+    problems). Same algorithm, so the same numbers to rounding (tests/learn/test_learn_losses.py)."""
     k = e.shape[-1]
     if k > 4:
         raise ValueError(f"_whiten: written out for k <= 4, got k = {k}")

@@ -13,7 +13,7 @@ are plain elementwise arithmetic that XLA fuses and vectorises:
 * ``atan2``: |y|/|x| or its inverse in [0, 1], reduced to |t| <= tan(pi/32) about the
   nearest of tan(k pi/16), k = 0..4, then the Taylor series of atan through t^17.
 
-Accuracy (tests/test_fastmath.py, against NumPy): a few units in the last place for
+Accuracy (tests/models/test_fastmath.py, against NumPy): a few units in the last place for
 |x| up to 1e4 (sincos) and for all finite (y, x) with x, y not both zero (atan2).
 Derivatives are the exact ones (``custom_jvp``: d sin = cos, ...), evaluated with
 the same functions. ``atan2(0, 0)`` is 0, as in NumPy; signed zeros are not

@@ -261,7 +261,7 @@ def collect(out: Path, seeds, ok: dict, say=None) -> dict:
 #: candidate's and its mean robot-4 pose NEES is inside the 95 % bounds of one step's 3-dof NEES;
 #: a start candidate is never chosen by its ATE alone. The order below (the first that meets it)
 #: was added after the runs; only '+init' meets it, so it decides nothing. Applied to every
-#: candidate, the same rule picks the same one (tests/test_utias_select.py checks it on the committed runs).
+#: candidate, the same rule picks the same one (tests/studies/test_utias_select.py checks it on the committed runs).
 HONEST_RULE = ("nll0.05+fej+defer+hetero+start", "nll0.05+fej+defer+hetero+init")
 HONEST_ATE_FACTOR = 1.10
 #: Challengers of the selection (the rules above): their rule, fixed before they ran (in

@@ -129,7 +129,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(cfg, tmp_path, monkey
 
 def test_cli_train_stop_after_and_eval(cfg_path, tmp_path, capsys):
     """`dslam train --stop-after` and `dslam eval` through the CLI (`--resume` through the CLI:
-    tests/test_watchdog.py; resume equals an uninterrupted run: test_resume_equals_uninterrupted)."""
+    tests/learn/test_watchdog.py; resume equals an uninterrupted run: test_resume_equals_uninterrupted)."""
     out = tmp_path / "run"
     assert main(["train", cfg_path, "--out", str(out), "--stop-after", "1"]) == 0
     assert ckpt.read_header(out / "last.eqx")[0]["epoch"] == 1

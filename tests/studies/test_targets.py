@@ -109,7 +109,7 @@ def test_a_missing_result_names_the_command_that_writes_it(tg, tmp_path):
 def test_the_committed_table_is_current(tg, tmp_path):
     """results/studies/targets/targets.md is what the script gives on the committed results now (regenerate it
     with `python scripts/studies/targets.py` when a result changes)."""
-    root = Path(__file__).resolve().parents[1] / "results"
+    root = Path(__file__).resolve().parents[2] / "results"
     out = tmp_path / "t.md"
     assert tg.main(["--results", str(root), "--out", str(out)]) == 0
     assert out.read_text() == (root / "studies" / "targets" / "targets.md").read_text()

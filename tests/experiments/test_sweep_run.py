@@ -18,7 +18,7 @@ from dslam.experiments import sweep as sw
 
 pytestmark = pytest.mark.slow          # sweeps of many points, some in subprocesses (jax.distributed)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SIM = ROOT / "configs" / "sim.yaml"
 SHORT = ["sim.duration_s=10"]
 

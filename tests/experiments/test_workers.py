@@ -15,7 +15,7 @@ from test_sweep_run import RESUME_SWEEP as SWEEP, assert_rows_close, write_sweep
 
 pytestmark = pytest.mark.slow          # worker processes for sweeps
 
-ROOT_DIR = Path(__file__).resolve().parents[1]
+ROOT_DIR = Path(__file__).resolve().parents[2]
 needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs Linux CPU affinity")
 
 

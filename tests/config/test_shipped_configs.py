@@ -11,7 +11,7 @@ from dslam.config import load_config
 from dslam.experiments import sweep as sw
 from dslam.filter.build import build_model
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 SWEEPS = sorted((ROOT / "configs" / "sweeps").glob("*.yaml")) + sorted((ROOT / "configs" / "studies").glob("*/*.yaml"))
 

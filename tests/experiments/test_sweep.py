@@ -11,7 +11,7 @@ import pytest
 from dslam.config import ConfigError, load_config
 from dslam.experiments import sweep as sw
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SIM = ROOT / "configs" / "sim.yaml"
 
 

@@ -529,7 +529,7 @@ def test_hash_is_independent_of_process_hash_seed():
     code = "from dslam.config import Config, config_hash; print(config_hash(Config()))"
     env = dict(os.environ, PYTHONHASHSEED="12345")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
-                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+                         cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     assert out.stdout.strip() == config_hash(Config())
 
 

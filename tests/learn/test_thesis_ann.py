@@ -12,7 +12,7 @@ import pytest
 from conftest import load_script
 from dslam.learn import thesis_ann as ta
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # Thesis Table 5.1 (true beacons), 5.2 (SLAM) and 5.3 (first ANN output), copied from
 # shared/thesis/table_5_2_and_5_3.csv so the tests do not depend on that folder.

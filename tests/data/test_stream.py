@@ -60,7 +60,7 @@ def test_group_layout_maps_every_step_and_observation_once(K, Mg):
     np.testing.assert_array_equal(g.z[g.z_mask], steps.z[rows, cols])
     assert g.dt.shape[1] == K and g.z.shape[1] == Mg
     # (that each frame is applied after its step's prediction is checked where it matters:
-    # the grouped filter equals the flat one, tests/test_filter_reference.py)
+    # the grouped filter equals the flat one, tests/filter/test_filter_reference.py)
 
 
 def test_pad_steps_are_noops_shape():

@@ -31,7 +31,7 @@ from test_data_carpark import write_carpark
 from test_data_utias import RAW_T0, write_dataset
 from test_data_victoria import OBS_INFO, full_lines, noassoc_lines, write, write_aa3
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SIM = str(ROOT / "configs" / "sim.yaml")
 UTIAS = str(ROOT / "configs" / "utias.yaml")
 VP = str(ROOT / "configs" / "victoria_park.yaml")

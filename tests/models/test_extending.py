@@ -20,7 +20,7 @@ from dslam.models.motion import Unicycle
 from extending_example import DiffDrive
 from helpers_sim import sim_config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_doc_shows_the_example_file_verbatim():
