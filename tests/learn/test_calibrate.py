@@ -88,6 +88,7 @@ def test_calibrate_refuses_a_log_without_sightings(tmp_path, monkeypatch, capsys
     assert not (out / "checkpoint.eqx").exists()
 
 
+@pytest.mark.slow                       # a calibration search over 300 s of a real robot
 def test_calibrate_recovers_a_gross_speed_gain_on_a_short_cut(tmp_path, monkeypatch):
     """Dataset1 robot 4 (the selection robot), first 300 s, speeds recorded x0.6: the search finds a
     speed-gain multiplier near 1/0.6 and the turn-rate gain near unchanged (within 8 %, the grid
