@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.io
 
 from dslam.cli import main
 from dslam.data.carpark import NUM_BEAMS
@@ -30,9 +29,9 @@ from dslam.pipeline.health import input_checks
 
 from test_data_carpark import write_carpark
 from test_data_utias import RAW_T0, write_dataset
-from test_data_victoria import EDGE_INFO, OBS_INFO, full_lines, noassoc_lines, write, write_aa3
+from test_data_victoria import OBS_INFO, full_lines, noassoc_lines, write, write_aa3
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SIM = str(ROOT / "configs" / "sim.yaml")
 UTIAS = str(ROOT / "configs" / "utias.yaml")
 VP = str(ROOT / "configs" / "victoria_park.yaml")
@@ -232,6 +231,7 @@ def test_checkpoint_that_is_not_one_or_is_missing(tmp_path, capsys):
     p.write_bytes(os.urandom(200))
     refused(capsys, ["eval", "--checkpoint", p], str(p), "not a dslam checkpoint")
     refused(capsys, ["eval", "--checkpoint", tmp_path / "none.eqx"], "none.eqx", "does not exist")
+    refused(capsys, ["eval", "--checkpoint", tmp_path], str(tmp_path), "is a folder")
 
 
 def test_resume_from_a_truncated_or_missing_last_checkpoint(tmp_path, capsys):
@@ -239,7 +239,7 @@ def test_resume_from_a_truncated_or_missing_last_checkpoint(tmp_path, capsys):
     run.mkdir()
     learn = str(ROOT / "configs" / "sim_learn.yaml")
     refused(capsys, ["train", learn, "--resume", "--out", run], "--resume: no", "last.eqx")
-    (run / "last.eqx").write_bytes(CKPT.read_bytes()[:-300])
+    (run / "last.eqx").write_bytes(CKPT.read_bytes()[:3000])      # cut inside its header
     refused(capsys, ["train", learn, "--resume", "--out", run], "last.eqx", "truncated")
 
 
