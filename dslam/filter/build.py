@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 from dslam.config import ConfigError
 from dslam.filter.model import AssocSettings, SlamModel, make_gates
+from dslam.filter.recover import RecoverySettings
 from dslam.models.measurement import make_measurement
 from dslam.models.motion import make_motion
 from dslam.models.noise import noise_from_config
@@ -44,10 +47,6 @@ def build_model(cfg, correction=None) -> SlamModel:
 
 def recovery_from_config(cfg):
     """:class:`~dslam.filter.recover.RecoverySettings` of ``cfg.recover`` (None if off)."""
-    import math
-
-    from dslam.config import ConfigError
-    from dslam.filter.recover import RecoverySettings
     r = cfg.recover
     if not r.enable:
         return None
