@@ -8,7 +8,7 @@ and ``jax.vmap`` over a batch of parameters work on the whole model.
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Optional
 
 import equinox as eqx
 import jax.numpy as jnp
