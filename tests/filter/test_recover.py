@@ -125,6 +125,7 @@ def test_run_that_never_diverges_is_unchanged_to_the_bit(model, fej):
         assert np.array_equal(np.asarray(off.final.mean), np.asarray(on.final.mean))
 
 
+@pytest.mark.slow
 def test_grad_vmap_and_float32_through_a_recovery():
     """The scan with recovery firing is differentiable (finite gradient of a pose loss in the
     noise parameters), vmaps over a batch of models (each as run alone) and runs in float32
@@ -215,6 +216,7 @@ def _utias(config, overrides, scale, spec="utias/MRCLAM_Dataset1/Robot1", checkp
     return summarize(seq, res, rt, ct)
 
 
+@pytest.mark.slow
 def test_utias_commands_scaled_by_0_6_recover():
     """UTIAS Dataset1 robot 1 with every recorded command scaled by 0.6 (an odometry gain far
     off): the hand-tuned filter loses its map for good (measured: ATE 3.89 m, SE(2)-aligned
