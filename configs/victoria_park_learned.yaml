@@ -7,7 +7,7 @@
 # filter run from the start. The rule (lowest held-out innovation NLL per update, written down
 # before any trained candidate was scored against the reference) picked candidate C: the
 # standard EKF (filter.fej false), the noise learned (results/victoria_park.md, written by
-# scripts/victoria_park_report.py, has every candidate against the reference).
+# scripts/studies/victoria_park_report.py, has every candidate against the reference).
 # Starting point (issue 26): the file's loose constant information matrices not used
 # (noise.use_stream_cov false), control std [0.02 m, 0.01 m, 1.0 deg] per step, range 0.3 m,
 # bearing 1.5 deg.

@@ -101,7 +101,7 @@ def test_cli_workers_argument():
 def test_a_worker_loads_a_groups_data_once_and_compiles_once(tmp_path, monkeypatch):
     """The group dispatch with an in-process stand-in for the pool (one worker): the data and
     the compiled evaluator of a group are kept between its chunks."""
-    from dslam.experiments import run
+    from dslam.experiments.sweep import runner as run     # the module whose load_data the workers call
 
     class InProcessPool:
         size, cpus = 1, [None]

@@ -294,7 +294,7 @@ def test_carpark_with_jcbb_maps_the_15_beacons(tmp_path):
 
 
 def test_bench_scores_precision_and_recall_by_the_true_ids():
-    """scripts/jcbb_bench.py: the noassoc observations get the full file's ids by their
+    """scripts/bench/jcbb_bench.py: the noassoc observations get the full file's ids by their
     measurement (whatever their order in a step), and the scores count as documented."""
     from types import SimpleNamespace
 

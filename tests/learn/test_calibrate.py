@@ -1,7 +1,7 @@
 """``dslam calibrate`` (issue 25 §1): truth-free loading, the robust score, bad logs, and a gross
 calibration error recovered on a short cut of Dataset1 robot 4 (the selection robot).
 
-The full check on whole logs of Dataset1, 6 and 7 is ``scripts/utias_calibrate_check.py``
+The full check on whole logs of Dataset1, 6 and 7 is ``scripts/studies/utias_calibrate_check.py``
 (docs/calibration.md); the slow test here runs one of its Dataset1 cases."""
 
 from __future__ import annotations

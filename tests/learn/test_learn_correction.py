@@ -76,8 +76,10 @@ def test_range_bearing_polynomial_scales_the_range_only(with_affine):
 
 
 def test_all_parts_off_gives_no_correction():
+    from dslam.models.base import NoCorrection
     cfg = cfg_with()
-    assert make_correction(cfg, SCALES, jax.random.PRNGKey(0)) is None
+    corr = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
+    assert isinstance(corr, NoCorrection)
 
 
 def test_affine_correction_and_equivalent_injected_values():

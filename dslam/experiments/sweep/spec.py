@@ -56,6 +56,7 @@ SUMMARY_KEYS = (
     # the inputs' face value (dslam.pipeline.health.input_checks); data_report / warnings are no table cells
     "observations", "truth_steps_fraction", "truth_span_fraction", "truth_max_gap_s", "truth_spread_m",
     "data_report", "warnings",
+    "recoveries",   # divergence recoveries (None when recover.enable is off)
 )
 
 

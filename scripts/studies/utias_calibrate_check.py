@@ -1,6 +1,6 @@
 """The calibration check of issue 25 §1 (docs/calibration.md, fixed before it was run).
 
-    DSLAM_DATA=../shared/datasets python scripts/utias_calibrate_check.py [--robots utias/MRCLAM_Dataset1/Robot5 ...]
+    DSLAM_DATA=../shared/datasets python scripts/studies/utias_calibrate_check.py [--robots utias/MRCLAM_Dataset1/Robot5 ...]
         [--cases ref,v0.6,...] [--work /tmp/calib_check] [--out results/utias_calibrate_check.json]
 
 For each robot: ``dslam eval`` of the committed model on the unmodified log (the baseline ATE);

@@ -1,6 +1,6 @@
 """Issue 25 §3: the UTIAS models on every MRCLAM robot we have, before and after ``dslam calibrate``.
 
-    DSLAM_DATA=../shared/datasets python scripts/utias_generalise.py [--work /tmp/utias_generalise]
+    DSLAM_DATA=../shared/datasets python scripts/studies/utias_generalise.py [--work /tmp/utias_generalise]
         [--only plain,committed,calibrated] [--robots SPEC ...] [--summarise-only]
 
 Methods: ``plain`` = ``dslam run configs/utias.yaml`` (hand-tuned), ``committed`` = ``dslam eval`` of
@@ -117,7 +117,7 @@ def report(work: Path, out_md: Path, out_json: Path) -> dict:
                                   "NEES inside its 95 % bounds on most runs": sum(ins) > len(ins) / 2,
                                   "all test runs present": len(test) == len(planned)}}
     lines = ["# UTIAS MRCLAM: generalisation to unseen robots and datasets, before and after `dslam calibrate`", "",
-             "Command: `DSLAM_DATA=../shared/datasets python scripts/utias_generalise.py` (runs kept under its "
+             "Command: `DSLAM_DATA=../shared/datasets python scripts/studies/utias_generalise.py` (runs kept under its "
              "`--work` folder). Split fixed before the test numbers were looked at (docs/calibration.md): Dataset1 "
              "robots 1-3 train the committed model, Dataset1 robot 4 selects (the model, and every design choice of "
              "`dslam calibrate`), all other robots are test runs. Datasets 3 and 4 have no robot truth: map RMSE "
@@ -172,7 +172,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/utias_generalise.md")
     ap.add_argument("--summarise-only", action="store_true")
     ap.add_argument("--reuse-check", default=None, metavar="DIR",
-                    help="the work folder of scripts/utias_calibrate_check.py: its unmodified ('ref') calibrations "
+                    help="the work folder of scripts/studies/utias_calibrate_check.py: its unmodified ('ref') calibrations "
                          "are the calibrated runs of those robots")
     args = ap.parse_args(argv)
     work = Path(args.work)

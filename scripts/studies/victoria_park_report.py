@@ -1,7 +1,7 @@
 """Victoria Park against the batch reference: the untrained configs, the learned candidates
 (trained with the innovation likelihood alone) and the one the selection rule picks.
 
-    DSLAM_DATA=../shared/datasets python scripts/victoria_park_report.py [--train]
+    DSLAM_DATA=../shared/datasets python scripts/studies/victoria_park_report.py [--train]
 
 Writes ``results/victoria_park.md`` (+ ``.json``: the aggregate numbers only, nothing row by
 row from the reference) and ``results/victoria_park.png`` (reference vs estimate: paths and
@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     from dslam.io import command_line, write_report
     from dslam.learn.train import split_points
 
-    cmd = command_line("python scripts/victoria_park_report.py", argv)
+    cmd = command_line("python scripts/studies/victoria_park_report.py", argv)
     learned_cfg = load_config(LEARNED)
     enable_x64_if_needed(learned_cfg)
     seq = load_data(learned_cfg)

@@ -16,7 +16,7 @@ spurious ones) and the cost per frame: the forward run's wall time (one run afte
 compile; the machine's load inflates it) over the frames with observations, and with
 ``--nodes`` the JCBB search iterations per frame from the NumPy reference (the same search).
 
-    python scripts/jcbb_bench.py --config configs/victoria_park.yaml [--checkpoint CK] \
+    python scripts/bench/jcbb_bench.py --config configs/victoria_park.yaml [--checkpoint CK] \
         [--set KEY=VALUE ...] [--out results/victoria_park_jcbb.md]
 """
 
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
         print(f"[jcbb_bench] {mode}: precision {a['precision']}, recall {a['recall']}, pose RMSE "
               f"{r.get('reference_pose_rmse_m')} m, within 5 m {r.get('reference_landmarks_within_m')}, spurious "
               f"{r.get('reference_landmarks_spurious')}, {row['forward_per_frame_ms']:.3f} ms/frame", flush=True)
-    out = {"command": command_line("python scripts/jcbb_bench.py", argv), "config": args.config,
+    out = {"command": command_line("python scripts/bench/jcbb_bench.py", argv), "config": args.config,
            "checkpoint": args.checkpoint, "overrides": args.overrides, "modes": rows,
            "note": "wall times measured on a shared, loaded machine (inflated)"}
     json_path = write_report(args.out, report_lines(out), out)
@@ -144,7 +144,7 @@ def _fmt(v, f="{:.3f}"):
 def report_lines(out) -> list:
     """The markdown table of :func:`main`'s results."""
     lines = ["# Victoria Park without association: nearest neighbour and JCBB", "",
-             "Written by `scripts/jcbb_bench.py` (docs/jcbb.md). Association scored against the true ids of the "
+             "Written by `scripts/bench/jcbb_bench.py` (docs/jcbb.md). Association scored against the true ids of the "
              "same observations in `victoriaPark-full.g2o`; pose and map against the batch reference "
              "(`batch_reference_*.csv`, not ground truth).", "",
              f"Command: `{out['command']}`", "",
