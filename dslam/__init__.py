@@ -41,8 +41,12 @@ from dslam.filter.scan import run_filter  # noqa: E402
 from dslam.filter.state import Decision, FilterResult  # noqa: E402
 from dslam.learn.evaluation import eval_model, evaluate  # noqa: E402
 from dslam.learn.loop import train  # noqa: E402
-from dslam.models.base import (AbstractCorrection, AbstractMeasurementModel, AbstractMotionModel,  # noqa: E402
-                               NoCorrection)
+from dslam.models.base import (  # noqa: E402
+    AbstractCorrection,
+    AbstractMeasurementModel,
+    AbstractMotionModel,
+    NoCorrection,
+)
 from dslam.models.noise import NoiseParams  # noqa: E402
 from dslam.pipeline.execute import execute, prepare_stream  # noqa: E402
 from dslam.pipeline.load import load_data  # noqa: E402

@@ -21,11 +21,21 @@ from dslam.io import check_output_dir
 def add_common(p: argparse.ArgumentParser, config_positional: bool = True) -> None:
     if config_positional:
         p.add_argument("config", help="YAML config file (e.g. configs/sim.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set noise.range_std_m=0.2 (repeatable)")
-    p.add_argument("--data", default=None, metavar="SPEC",
-                   help="dataset spec overriding data.spec: sim, carpark, victoria_park/full, "
-                        "victoria_park/noassoc, victoria_park/aa3, utias/MRCLAM_DatasetK/RobotN")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set noise.range_std_m=0.2 (repeatable)",
+    )
+    p.add_argument(
+        "--data",
+        default=None,
+        metavar="SPEC",
+        help="dataset spec overriding data.spec: sim, carpark, victoria_park/full, "
+        "victoria_park/noassoc, victoria_park/aa3, utias/MRCLAM_DatasetK/RobotN",
+    )
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/<name>/)")
 
 
@@ -61,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
-    if argv is None:            # the console script (not a call from Python): one XLA thread unless
+    if argv is None:  # the console script (not a call from Python): one XLA thread unless
         # DSLAM_CPUS says otherwise (dslam.experiments.cpus)
         try:
             pin_cpus("1", slot=getattr(args, "process_id", None))
@@ -69,13 +79,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f"dslam: error: {e}", file=sys.stderr)
             return 2
     try:
-        if getattr(args, "out", None) is not None:   # every command: a file or an unwritable folder, before any work
+        if getattr(args, "out", None) is not None:  # every command: a file or an unwritable folder, before any work
             check_output_dir(args.out)
         return int(args.func(args) or 0)
     except (ConfigError, DataError, FileNotFoundError, OutputError) as e:
         print(f"dslam {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except OSError as e:        # a file the command was given that the system refuses: named, no traceback
+    except OSError as e:  # a file the command was given that the system refuses: named, no traceback
         print(f"dslam {args.command}: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
         return 2
 

@@ -25,7 +25,7 @@ def enable_x64() -> None:
 
 def _leaf(a, dtype):
     if not isinstance(a, (np.ndarray, np.generic, jax.Array)):
-        return a                                   # static: Python scalars, strings
+        return a  # static: Python scalars, strings
     kind = np.dtype(a.dtype).kind
     if kind == "f":
         return jnp.asarray(a, dtype)

@@ -55,8 +55,9 @@ def check_output_dir(path, what: str = "--out") -> Path:
         os.close(fd)
         os.unlink(tmp)
     except OSError as exc:
-        raise OutputError(f"{what} {path}: cannot write in {probe} ({exc.strerror or exc}): give a writable "
-                          f"folder") from None
+        raise OutputError(
+            f"{what} {path}: cannot write in {probe} ({exc.strerror or exc}): give a writable folder"
+        ) from None
     return path
 
 
@@ -89,7 +90,7 @@ def publish_dir(staging, out_dir, owned=(), marker: str = "summary.json") -> Non
             os.unlink(out_dir / name)
     if marker in new:
         os.replace(staging / marker, out_dir / marker)
-    for p in staging.iterdir():            # (nothing but the files moved is written there)
+    for p in staging.iterdir():  # (nothing but the files moved is written there)
         if p.is_file():
             p.unlink()
     staging.rmdir()
@@ -126,6 +127,7 @@ def command_line(prefix: str, argv=None) -> str:
     arguments (``argv``, default ``sys.argv[1:]``) quoted for a POSIX shell, so that a
     pasted command runs as it ran (``--labels 'robot 1 (fold 1)'``, not a syntax error)."""
     import shlex
+
     args = list(sys.argv[1:] if argv is None else argv)
     return f"{prefix} {shlex.join(args)}".strip()
 
@@ -163,8 +165,18 @@ def write_tum(path, t, pose, mask=None) -> None:
         raise ValueError(f"write_tum: pose {pose.shape} must be (T, 3) with T = len(t) = {t.shape[0]}")
     keep = np.ones(t.shape[0], bool) if mask is None else np.asarray(mask, bool).reshape(-1)
     half = 0.5 * pose[keep, 2]
-    rows = np.column_stack([t[keep], pose[keep, 0], pose[keep, 1], np.zeros(half.shape),
-                            np.zeros(half.shape), np.zeros(half.shape), np.sin(half), np.cos(half)])
+    rows = np.column_stack(
+        [
+            t[keep],
+            pose[keep, 0],
+            pose[keep, 1],
+            np.zeros(half.shape),
+            np.zeros(half.shape),
+            np.zeros(half.shape),
+            np.sin(half),
+            np.cos(half),
+        ]
+    )
     buf = io.StringIO()
     np.savetxt(buf, rows, fmt="%.9f %.9f %.9f %.1f %.1f %.1f %.12f %.12f")
     write_text(path, buf.getvalue())

@@ -412,9 +412,7 @@ def landmark_report(
         pe = np.asarray(align_pose_est, dtype=np.float64)
         pt = np.asarray(align_pose_true, dtype=np.float64)
         if pe.ndim != 2 or pe.shape[1] not in (2, 3) or pe.shape != pt.shape:
-            raise ValueError(
-                f"align poses must be matching (N, 2) or (N, 3), got {pe.shape} and {pt.shape}"
-            )
+            raise ValueError(f"align poses must be matching (N, 2) or (N, 3), got {pe.shape} and {pt.shape}")
         r, t = umeyama_se2(pe[:, :2], pt[:, :2])
         est = apply_se2(r, t, est)
     finite = np.all(np.isfinite(est), axis=1)
@@ -442,8 +440,9 @@ def landmark_report(
 REFERENCE_RADIUS_M = 5.0
 
 
-def reference_report(est_pose, est_landmarks, est_ids, reference: GroundTruth, by_id: bool,
-                     radius: float = REFERENCE_RADIUS_M) -> dict:
+def reference_report(
+    est_pose, est_landmarks, est_ids, reference: GroundTruth, by_id: bool, radius: float = REFERENCE_RADIUS_M
+) -> dict:
     """Trajectory and map error against a reference that is not ground truth (e.g. a batch
     smoother's solution), under keys that say so (``reference_*``).
 
@@ -480,9 +479,13 @@ def reference_report(est_pose, est_landmarks, est_ids, reference: GroundTruth, b
     ref_lm = _xy(reference.landmarks, "reference.landmarks")
     out = {}
     r = ate_report(est_pose, reference)
-    out.update(reference_pose_rmse_m=r["ate_rmse_m"], reference_pose_max_m=r["ate_max_m"],
-               reference_pose_aligned_rmse_m=r["ate_aligned_rmse_m"],
-               reference_heading_rmse_deg=r["ate_heading_rmse_deg"], reference_pose_n=r["ate_n"])
+    out.update(
+        reference_pose_rmse_m=r["ate_rmse_m"],
+        reference_pose_max_m=r["ate_max_m"],
+        reference_pose_aligned_rmse_m=r["ate_aligned_rmse_m"],
+        reference_heading_rmse_deg=r["ate_heading_rmse_deg"],
+        reference_pose_n=r["ate_n"],
+    )
     finite = np.all(np.isfinite(est), axis=1)
     if by_id:
         row_of = {int(v): i for i, v in enumerate(np.asarray(reference.landmark_ids).reshape(-1))}
@@ -502,12 +505,19 @@ def reference_report(est_pose, est_landmarks, est_ids, reference: GroundTruth, b
         matched = within = m["matched"]
         pairing = f"one-to-one matching within {radius:g} m"
     n_est = int(finite.sum())
-    out.update(reference_map_rmse_m=st["rmse"], reference_map_mean_m=st["mean"], reference_map_max_m=st["max"],
-               reference_map_pairing=pairing, reference_landmarks=int(ref_lm.shape[0]),
-               reference_landmarks_estimated=n_est, reference_landmarks_matched=int(matched),
-               reference_landmarks_missed=int(ref_lm.shape[0] - matched),
-               reference_landmarks_spurious=int(n_est - matched), reference_landmarks_within_m=int(within),
-               reference_radius_m=float(radius))
+    out.update(
+        reference_map_rmse_m=st["rmse"],
+        reference_map_mean_m=st["mean"],
+        reference_map_max_m=st["max"],
+        reference_map_pairing=pairing,
+        reference_landmarks=int(ref_lm.shape[0]),
+        reference_landmarks_estimated=n_est,
+        reference_landmarks_matched=int(matched),
+        reference_landmarks_missed=int(ref_lm.shape[0] - matched),
+        reference_landmarks_spurious=int(n_est - matched),
+        reference_landmarks_within_m=int(within),
+        reference_radius_m=float(radius),
+    )
     return out
 
 
@@ -572,8 +582,10 @@ def rotation_about(est, true, origin) -> dict:
     th = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
     c, s = np.cos(th), np.sin(th)
     moved = a @ np.array([[c, -s], [s, c]]).T
-    return {"rotation_deg": float(np.degrees(wrap_angle(th))),
-            "rotated_rmse_m": float(np.sqrt(np.mean(np.sum((moved - b) ** 2, axis=1))))}
+    return {
+        "rotation_deg": float(np.degrees(wrap_angle(th))),
+        "rotated_rmse_m": float(np.sqrt(np.mean(np.sum((moved - b) ** 2, axis=1)))),
+    }
 
 
 # --------------------------------------------------------------------------- consistency
@@ -605,7 +617,7 @@ def nees(err, cov) -> np.ndarray:
     ok = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
     if ok.any():
         c = cov[ok]
-        lam = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))    # ascending
+        lam = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))  # ascending
         ok[ok] = (lam[:, 0] > 0.0) & (lam[:, 0] > 1e-12 * lam[:, -1])  # PD, rcond = lam_min / lam_max
     if ok.any():
         e = err[ok]
@@ -666,9 +678,7 @@ def pose_nees(est_pose, est_cov, truth: GroundTruth, return_dof: bool = False):
     est_cov = np.asarray(est_cov, dtype=np.float64)
     t = est_pose.shape[0]
     if true_pose.shape[0] != t or est_cov.shape != (t, 3, 3):
-        raise ValueError(
-            f"est_pose {est_pose.shape}, est_cov {est_cov.shape}, truth.pose {true_pose.shape} disagree"
-        )
+        raise ValueError(f"est_pose {est_pose.shape}, est_cov {est_cov.shape}, truth.pose {true_pose.shape} disagree")
     pmask = np.asarray(truth.pose_mask, dtype=bool)
     full = pmask & np.asarray(truth.heading_mask, dtype=bool)
     pos = pmask & ~full
@@ -737,8 +747,7 @@ def consistency_report(nees_values, dof: int, n_runs: Optional[int] = None, alph
     n = int(v.size)
     out = {"lo": lo, "hi": hi, "dof": int(dof), "n_runs": int(n_runs), "n_steps": n}
     if n == 0:
-        out.update(mean=None, inside=False, fraction_inside=None,
-                   avg_lo=None, avg_hi=None, avg_inside=False)
+        out.update(mean=None, inside=False, fraction_inside=None, avg_lo=None, avg_hi=None, avg_inside=False)
         return out
     mean = float(np.mean(v))
     avg_lo, avg_hi = chi2_bounds(dof, n_runs * n, alpha)

@@ -44,12 +44,14 @@ def row(readme: Path) -> str:
     missing = [k for k in ("Question", "Command", "Verdict") if not sec.get(k)]
     if missing:
         raise SystemExit(f"{readme}: section(s) {', '.join('## ' + k for k in missing)} missing or empty")
-    command = next((line.strip() for line in sec["Command"].splitlines()
-                    if line.strip() and not line.startswith("```")), "")
-    cell = lambda s: " ".join(s.split()).replace("|", "\\|")          # noqa: E731
+    command = next(
+        (line.strip() for line in sec["Command"].splitlines() if line.strip() and not line.startswith("```")), ""
+    )
+    cell = lambda s: " ".join(s.split()).replace("|", "\\|")  # noqa: E731
     name = readme.parent.name
-    return (f"| [{name}](studies/{name}/README.md) | {cell(sec['Question'])} | `{cell(command)}` "
-            f"| {cell(sec['Verdict'])} |")
+    return (
+        f"| [{name}](studies/{name}/README.md) | {cell(sec['Question'])} | `{cell(command)}` | {cell(sec['Verdict'])} |"
+    )
 
 
 def index(results: Path) -> str:
@@ -71,6 +73,7 @@ def main(argv=None) -> int:
             return 1
         return 0
     from dslam.io import write_text
+
     write_text(out, text)
     print(f"wrote {out} ({text.count(chr(10)) - HEAD.count(chr(10))} studies)")
     return 0

@@ -48,15 +48,20 @@ def log(msg: str) -> None:
 def load_thesis_table(thesis_dir: Path) -> dict:
     path = thesis_dir / TABLE
     if not path.is_file():
-        raise SystemExit(f"error: thesis table not found: {path.resolve()} "
-                         f"(pass --thesis-dir pointing at the folder holding {TABLE})")
+        raise SystemExit(
+            f"error: thesis table not found: {path.resolve()} "
+            f"(pass --thesis-dir pointing at the folder holding {TABLE})"
+        )
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     col = lambda a, b: np.array([[float(r[a]), float(r[b])] for r in rows])
-    return {"beacon_row": np.array([int(r["beacon_row"]) for r in rows]),
-            "true": col("original_x", "original_y"),
-            "slam": col("thesis_slam_x", "thesis_slam_y"),
-            "ann": col("thesis_ann_x", "thesis_ann_y"), "path": path}
+    return {
+        "beacon_row": np.array([int(r["beacon_row"]) for r in rows]),
+        "true": col("original_x", "original_y"),
+        "slam": col("thesis_slam_x", "thesis_slam_y"),
+        "ann": col("thesis_ann_x", "thesis_ann_y"),
+        "path": path,
+    }
 
 
 def load_our_slam(path: Path, beacon_row: np.ndarray) -> np.ndarray:
@@ -92,12 +97,12 @@ def get_sim_pairs(n_maps: int):
             kw["seeds"] = list(range(n_maps))
         if "key" in params:
             kw["key"] = jax.random.PRNGKey(12345)
-        pairs = [(np.asarray(s, float).reshape(-1, 2), np.asarray(t, float).reshape(-1, 2))
-                 for s, t in simulated_maps(**kw)]
+        pairs = [
+            (np.asarray(s, float).reshape(-1, 2), np.asarray(t, float).reshape(-1, 2)) for s, t in simulated_maps(**kw)
+        ]
     except Exception as e:  # noqa: BLE001
         return None, f"`simulated_maps` failed ({type(e).__name__}: {e})"
-    if not pairs or any(len(s) != len(t) or len(s) == 0 or not np.all(np.isfinite(s))
-                        for s, t in pairs):
+    if not pairs or any(len(s) != len(t) or len(s) == 0 or not np.all(np.isfinite(s)) for s, t in pairs):
         return None, "`simulated_maps` returned no usable (slam, true) pairs"
     return pairs, None
 
@@ -109,15 +114,19 @@ def pm(v: tuple, n: int, digits: int = 3) -> str:
 
 
 def rows_table(rows: list[dict], source: str | None = None) -> str:
-    head = ("| SLAM map | protocol | input | target | evaluated on | RMSE (m) | mean (m) | "
-            "max (m) | fits |\n|---|---|---|---|---|---|---|---|---|\n")
+    head = (
+        "| SLAM map | protocol | input | target | evaluated on | RMSE (m) | mean (m) | "
+        "max (m) | fits |\n|---|---|---|---|---|---|---|---|---|\n"
+    )
     out = []
     for r in rows:
         n = r["n_seeds"]
         name = r["protocol"] + (" *(in-sample)*" if r["in_sample"] else "")
-        out.append(f"| {source or r.get('source', '')} | {name} | {r['input']} | {r['target']} | "
-                   f"{r['evaluated_on']} | {pm(r['rmse'], n)} | {pm(r['mean'], n)} | "
-                   f"{pm(r['max'], n)} | {n} |")
+        out.append(
+            f"| {source or r.get('source', '')} | {name} | {r['input']} | {r['target']} | "
+            f"{r['evaluated_on']} | {pm(r['rmse'], n)} | {pm(r['mean'], n)} | "
+            f"{pm(r['max'], n)} | {n} |"
+        )
     return head + "\n".join(out) + "\n"
 
 
@@ -126,9 +135,11 @@ def stop_summary(info: dict) -> str:
     parts = [f"{reasons.count(k)}× {k}" for k in ("goal", "min_grad", "epochs") if k in reasons]
     final = np.array([p[int(k)] for p, k in zip(info["perf"], info["n_epochs"])])
     mse = np.array([p[int(k)] for p, k in zip(info["mse"], info["n_epochs"])])
-    return (f"stopped by {', '.join(parts)}; epochs {int(info['n_epochs'].min())}–"
-            f"{int(info['n_epochs'].max())}; final msereg {final.min():.4g}–{final.max():.4g}, "
-            f"final training mse {mse.min():.3g}–{mse.max():.3g} m²")
+    return (
+        f"stopped by {', '.join(parts)}; epochs {int(info['n_epochs'].min())}–"
+        f"{int(info['n_epochs'].max())}; final msereg {final.min():.4g}–{final.max():.4g}, "
+        f"final training mse {mse.min():.3g}–{mse.max():.3g} m²"
+    )
 
 
 def _verdict(ann: dict, raw: dict, se2: dict) -> str:
@@ -147,18 +158,24 @@ def _sweep_text(sweep, default_ratio, raw, se2, aff) -> str:
     v = best["rmse"][0]
     beaten = [nm for nm, b in (("rigid SE(2)", se2), ("affine", aff)) if v < b["rmse"][0]]
     head = "Regularisation matters." if beaten else "Regularisation matters, but does not rescue it."
-    s = (f"- **{head}** Across γ ∈ "
-         f"{{{', '.join(f'{r:g}' for r, _ in sweep)}}} (besides the default {default_ratio:g}) the best "
-         f"held-out RMSE is {pm(best['rmse'], n)} m at γ = {r_best:g}, chosen in hindsight on the "
-         f"held-out beacons; ")
+    s = (
+        f"- **{head}** Across γ ∈ "
+        f"{{{', '.join(f'{r:g}' for r, _ in sweep)}}} (besides the default {default_ratio:g}) the best "
+        f"held-out RMSE is {pm(best['rmse'], n)} m at γ = {r_best:g}, chosen in hindsight on the "
+        f"held-out beacons; "
+    )
     rel = "better" if v < raw["rmse"] else "worse"
     s += f"that is {rel} than raw SLAM ({raw['rmse']:.3f} m) and "
     if beaten:
-        s += (f"beats the {' and '.join(beaten)} baseline(s) (SE(2) {se2['rmse'][0]:.3f} m, affine "
-              f"{aff['rmse'][0]:.3f} m), but only with γ picked on the test beacons.\n")
+        s += (
+            f"beats the {' and '.join(beaten)} baseline(s) (SE(2) {se2['rmse'][0]:.3f} m, affine "
+            f"{aff['rmse'][0]:.3f} m), but only with γ picked on the test beacons.\n"
+        )
     else:
-        s += (f"still worse than the 3-parameter rigid alignment ({se2['rmse'][0]:.3f} m) and the "
-              f"affine fit ({aff['rmse'][0]:.3f} m).\n")
+        s += (
+            f"still worse than the 3-parameter rigid alignment ({se2['rmse'][0]:.3f} m) and the "
+            f"affine fit ({aff['rmse'][0]:.3f} m).\n"
+        )
     return s
 
 
@@ -167,24 +184,29 @@ def fig_error_hist(res_a: dict, res_b: dict, true, slam, path: Path) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
     t_minus_y = (slam[None] - res_a["outputs"]).reshape(-1, 2) * 1000.0
     ax[0].hist([t_minus_y[:, 0], t_minus_y[:, 1]], bins=20, label=["x", "y"])
-    ax[0].set(title="thesis protocol: training error t − y\n(targets = SLAM; MATLAB ploterrhist)",
-              xlabel="error (mm)", ylabel="count (beacons × fits)")
+    ax[0].set(
+        title="thesis protocol: training error t − y\n(targets = SLAM; MATLAB ploterrhist)",
+        xlabel="error (mm)",
+        ylabel="count (beacons × fits)",
+    )
     ax[0].legend()
     e_out = (true[None] - res_a["outputs"]).reshape(-1, 2)
     e_se2 = true - res_b["se2_heldout"]
     bins = np.linspace(min(e_out.min(), e_se2.min()), max(e_out.max(), e_se2.max()), 25)
     for j, (c, nm) in enumerate((("C0", "x"), ("C1", "y"))):
-        ax[1].hist(e_out[:, j], bins=bins, color=c, alpha=0.45,
-                   label=f"thesis ANN {nm} (beacons × fits)")
-        ax[1].hist(e_se2[:, j], bins=bins, color=c, histtype="step", lw=2,
-                   label=f"LOO SE(2) {nm} (beacons)")
-    ax[1].set(title="error vs surveyed beacons, true − output\n(thesis output vs LOO rigid alignment)",
-              xlabel="error (m)", ylabel="count")
+        ax[1].hist(e_out[:, j], bins=bins, color=c, alpha=0.45, label=f"thesis ANN {nm} (beacons × fits)")
+        ax[1].hist(e_se2[:, j], bins=bins, color=c, histtype="step", lw=2, label=f"LOO SE(2) {nm} (beacons)")
+    ax[1].set(
+        title="error vs surveyed beacons, true − output\n(thesis output vs LOO rigid alignment)",
+        xlabel="error (m)",
+        ylabel="count",
+    )
     ax[1].legend(fontsize=8)
     e_loo = (true[None] - res_b["heldout"]).reshape(-1, 2)
     ax[2].hist([e_loo[:, 0], e_loo[:, 1]], bins=30, label=["x", "y"])
-    ax[2].set(title="LOO ANN (input SLAM): held-out error\ntrue − output",
-              xlabel="error (m)", ylabel="count (beacons × fits)")
+    ax[2].set(
+        title="LOO ANN (input SLAM): held-out error\ntrue − output", xlabel="error (m)", ylabel="count (beacons × fits)"
+    )
     ax[2].legend()
     fig.tight_layout()
     save_figure(fig, path)
@@ -193,18 +215,23 @@ def fig_error_hist(res_a: dict, res_b: dict, true, slam, path: Path) -> None:
 
 def fig_training(res_a: dict, goal: float, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name, info, c in (("thesis (true→SLAM)", res_a["info"], "C0"),
-                          ("inverted (SLAM→true)", res_a["inverted_info"], "C1")):
+    for name, info, c in (
+        ("thesis (true→SLAM)", res_a["info"], "C0"),
+        ("inverted (SLAM→true)", res_a["inverted_info"], "C1"),
+    ):
         for s in range(info["perf"].shape[0]):
             n = int(info["n_epochs"][s]) + 1
             ep = np.arange(n)
-            ax.semilogy(ep, info["perf"][s, :n], color=c, lw=1,
-                        label=f"{name}: msereg" if s == 0 else None)
-            ax.semilogy(ep, info["mse"][s, :n], color=c, lw=0.8, ls="--",
-                        label=f"{name}: mse part (m²)" if s == 0 else None)
+            ax.semilogy(ep, info["perf"][s, :n], color=c, lw=1, label=f"{name}: msereg" if s == 0 else None)
+            ax.semilogy(
+                ep, info["mse"][s, :n], color=c, lw=0.8, ls="--", label=f"{name}: mse part (m²)" if s == 0 else None
+            )
     ax.axhline(goal, color="k", ls=":", label=f"goal {goal:g}")
-    ax.set(xlabel="epoch", ylabel="training performance",
-           title="Training performance (thesis Fig. 5.10 analogue), all fits")
+    ax.set(
+        xlabel="epoch",
+        ylabel="training performance",
+        title="Training performance (thesis Fig. 5.10 analogue), all fits",
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
@@ -221,8 +248,9 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=50_000)
     p.add_argument("--goal", type=float, default=1e-3)
     p.add_argument("--reg-ratio", type=float, default=0.9, help="msereg ratio γ")
-    p.add_argument("--sweep-ratios", default="1.0,0.5,0.1,0.01",
-                   help="extra γ values for a LOO sensitivity table ('' to skip)")
+    p.add_argument(
+        "--sweep-ratios", default="1.0,0.5,0.1,0.01", help="extra γ values for a LOO sensitivity table ('' to skip)"
+    )
     p.add_argument("--sweep-seeds", type=int, default=3)
     p.add_argument("--sim-maps", type=int, default=10, help="simulated maps for section (c)")
     p.add_argument("--key", type=int, default=0)
@@ -244,22 +272,31 @@ def main(argv=None) -> int:
     for si, (src, slam) in enumerate(sources):
         log(f"[{src}] (a) thesis protocol, {a.seeds} fits ...")
         ra = ta.thesis_protocol(true, slam, jax.random.fold_in(keys[0], si), n_seeds=a.seeds, **fit_kw)
-        log(f"[{src}]     RMSE vs truth {ra['rows'][1]['rmse'][0]:.4f} m "
+        log(
+            f"[{src}]     RMSE vs truth {ra['rows'][1]['rmse'][0]:.4f} m "
             f"(raw SLAM {ra['raw']['rmse']:.4f}); inverted in-sample {ra['rows'][2]['rmse'][0]:.4f} m "
-            f"({time.time() - t0:.0f} s)")
+            f"({time.time() - t0:.0f} s)"
+        )
         log(f"[{src}] (b) leave-one-beacon-out, {len(true)} folds × {a.seeds} fits ...")
         rb = ta.loo_protocol(slam, true, jax.random.fold_in(keys[1], si), n_seeds=a.seeds, **fit_kw)
-        log(f"[{src}]     held-out RMSE: ANN {rb['rows'][1]['rmse'][0]:.3f} m, SE(2) "
+        log(
+            f"[{src}]     held-out RMSE: ANN {rb['rows'][1]['rmse'][0]:.3f} m, SE(2) "
             f"{rb['rows'][2]['rmse'][0]:.3f} m, affine {rb['rows'][3]['rmse'][0]:.3f} m "
-            f"({time.time() - t0:.0f} s)")
+            f"({time.time() - t0:.0f} s)"
+        )
         res[src] = (ra, rb)
 
     sweep = []
     ratios = [float(r) for r in a.sweep_ratios.split(",") if r.strip()]
     for r in ratios:
         log(f"LOO sensitivity: γ = {r:g}, {a.sweep_seeds} fits per fold ...")
-        rs = ta.loo_protocol(slam_thesis, true, jax.random.fold_in(keys[2], int(r * 1e6)),
-                             n_seeds=a.sweep_seeds, **{**fit_kw, "reg_ratio": r})
+        rs = ta.loo_protocol(
+            slam_thesis,
+            true,
+            jax.random.fold_in(keys[2], int(r * 1e6)),
+            n_seeds=a.sweep_seeds,
+            **{**fit_kw, "reg_ratio": r},
+        )
         sweep.append((r, rs["rows"][1]))
         log(f"    held-out RMSE {rs['rows'][1]['rmse'][0]:.3f} m ({time.time() - t0:.0f} s)")
 
@@ -282,8 +319,10 @@ def main(argv=None) -> int:
     # ------------------------------------------------------------------ report
     L = []
     L.append("# The thesis's ANN baseline, reproduced and evaluated honestly\n")
-    L.append(f"Generated by `python scripts/thesis_ann.py` ({time.strftime('%Y-%m-%d %H:%M')}); "
-             f"thesis table: `{tab['path']}`; library `dslam/learn/thesis_ann.py`.\n")
+    L.append(
+        f"Generated by `python scripts/thesis_ann.py` ({time.strftime('%Y-%m-%d %H:%M')}); "
+        f"thesis table: `{tab['path']}`; library `dslam/learn/thesis_ann.py`.\n"
+    )
     L.append("## Setup\n")
     L.append(
         f"- Network: MATLAB `feedforwardnet(30, 'trainrp')` re-implemented in JAX/equinox, float64: "
@@ -297,43 +336,60 @@ def main(argv=None) -> int:
         f"- Not reproduced: MATLAB `train`'s default random 70/15/15 split with validation stopping "
         f"(all training points are fitted, as the thesis's near-identical output suggests).\n"
         f"- Every ANN number is the mean ± std (sample std) over independent random initialisations "
-        f"(\"fits\"); alignment baselines are deterministic (1 fit). Errors are 2-D Euclidean "
-        f"distances to the surveyed beacons (`estbeac`).\n")
+        f'("fits"); alignment baselines are deterministic (1 fit). Errors are 2-D Euclidean '
+        f"distances to the surveyed beacons (`estbeac`).\n"
+    )
 
     L.append("## The thesis's ½(t − y)² averages (Table 5.10)\n")
     L.append("| map | x | y | published (x, y) |\n|---|---|---|---|")
     hs = ta.thesis_half_sq_errors(true, slam_thesis)["avg"]
-    L.append(f"| SLAM, thesis Table 5.2 | {hs[0]:.4f} | {hs[1]:.4f} | "
-             f"{PUBLISHED_HALF_SQ['SLAM'][0]:.4f}, {PUBLISHED_HALF_SQ['SLAM'][1]:.4f} |")
+    L.append(
+        f"| SLAM, thesis Table 5.2 | {hs[0]:.4f} | {hs[1]:.4f} | "
+        f"{PUBLISHED_HALF_SQ['SLAM'][0]:.4f}, {PUBLISHED_HALF_SQ['SLAM'][1]:.4f} |"
+    )
     hs = ta.thesis_half_sq_errors(true, tab["ann"])["avg"]
-    L.append(f"| ANN, thesis Table 5.3 | {hs[0]:.4f} | {hs[1]:.4f} | "
-             f"{PUBLISHED_HALF_SQ['ANN'][0]:.4f}, {PUBLISHED_HALF_SQ['ANN'][1]:.4f} |")
+    L.append(
+        f"| ANN, thesis Table 5.3 | {hs[0]:.4f} | {hs[1]:.4f} | "
+        f"{PUBLISHED_HALF_SQ['ANN'][0]:.4f}, {PUBLISHED_HALF_SQ['ANN'][1]:.4f} |"
+    )
     hv = np.array([ta.thesis_half_sq_errors(true, o)["avg"] for o in ra0["outputs"]])
-    L.append(f"| ANN, this reproduction (thesis protocol) | {hv[:, 0].mean():.4f} ± {hv[:, 0].std(ddof=1):.4f} "
-             f"| {hv[:, 1].mean():.4f} ± {hv[:, 1].std(ddof=1):.4f} | – |\n")
-    L.append("The published SLAM y-average (0.0152) and ANN x-average (0.0770) do not follow from the "
-             "published tables; recomputed, the ANN averages equal the SLAM ones.\n")
+    L.append(
+        f"| ANN, this reproduction (thesis protocol) | {hv[:, 0].mean():.4f} ± {hv[:, 0].std(ddof=1):.4f} "
+        f"| {hv[:, 1].mean():.4f} ± {hv[:, 1].std(ddof=1):.4f} | – |\n"
+    )
+    L.append(
+        "The published SLAM y-average (0.0152) and ANN x-average (0.0770) do not follow from the "
+        "published tables; recomputed, the ANN averages equal the SLAM ones.\n"
+    )
 
     L.append("## (a) The published protocol: inputs = true beacons, targets = SLAM, scored on the same beacons\n")
     for src, (ra, _) in res.items():
         L.append(rows_table(ra["rows"], src))
         dev = ra["dev_from_slam"]
         pub_dev = ta.error_metrics(tab["ann"], slam_thesis)["rmse"]
-        L.append(f"*{src}*: the network output lies {dev.mean() * 100:.1f} ± {dev.std(ddof=1) * 100:.1f} cm "
-                 f"(RMS) from the SLAM map it was trained to reproduce (thesis Table 5.3 vs 5.2: "
-                 f"{pub_dev * 100:.1f} cm). Thesis protocol: {stop_summary(ra['info'])}. "
-                 f"Inverted: {stop_summary(ra['inverted_info'])}.\n")
+        L.append(
+            f"*{src}*: the network output lies {dev.mean() * 100:.1f} ± {dev.std(ddof=1) * 100:.1f} cm "
+            f"(RMS) from the SLAM map it was trained to reproduce (thesis Table 5.3 vs 5.2: "
+            f"{pub_dev * 100:.1f} cm). Thesis protocol: {stop_summary(ra['info'])}. "
+            f"Inverted: {stop_summary(ra['inverted_info'])}.\n"
+        )
     L.append("Per beacon (thesis Table 5.2 SLAM; our ANN = mean over fits of the thesis-protocol output):\n")
-    L.append("| beacon | true x | true y | SLAM x | SLAM y | published ANN x | published ANN y | "
-             "our ANN x | our ANN y |\n|---|---|---|---|---|---|---|---|---|")
+    L.append(
+        "| beacon | true x | true y | SLAM x | SLAM y | published ANN x | published ANN y | "
+        "our ANN x | our ANN y |\n|---|---|---|---|---|---|---|---|---|"
+    )
     mo = ra0["outputs"].mean(0)
     for i, b in enumerate(tab["beacon_row"]):
-        L.append(f"| {b} | {true[i, 0]:.4f} | {true[i, 1]:.4f} | {slam_thesis[i, 0]:.4f} | "
-                 f"{slam_thesis[i, 1]:.4f} | {tab['ann'][i, 0]:.4f} | {tab['ann'][i, 1]:.4f} | "
-                 f"{mo[i, 0]:.4f} | {mo[i, 1]:.4f} |")
+        L.append(
+            f"| {b} | {true[i, 0]:.4f} | {true[i, 1]:.4f} | {slam_thesis[i, 0]:.4f} | "
+            f"{slam_thesis[i, 1]:.4f} | {tab['ann'][i, 0]:.4f} | {tab['ann'][i, 1]:.4f} | "
+            f"{mo[i, 0]:.4f} | {mo[i, 1]:.4f} |"
+        )
     L.append("")
 
-    L.append("## (b) Leave-one-beacon-out: input = SLAM estimate, target = true position, scored on the held-out beacon\n")
+    L.append(
+        "## (b) Leave-one-beacon-out: input = SLAM estimate, target = true position, scored on the held-out beacon\n"
+    )
     for src, (_, rb) in res.items():
         L.append(rows_table(rb["rows"], src))
         L.append(f"*{src}* LOO ANN: {stop_summary(rb['info'])}.\n")
@@ -344,19 +400,25 @@ def main(argv=None) -> int:
     e_aff = np.linalg.norm(rb0["affine_heldout"] - true, axis=-1)
     e_raw = rb0["raw"]["err"]
     for i, b in enumerate(tab["beacon_row"]):
-        L.append(f"| {b} | {e_raw[i]:.3f} | {e_ann[:, i].mean():.3f} ± {e_ann[:, i].std(ddof=1):.3f} | "
-                 f"{e_se2[i]:.3f} | {e_aff[i]:.3f} |")
+        L.append(
+            f"| {b} | {e_raw[i]:.3f} | {e_ann[:, i].mean():.3f} ± {e_ann[:, i].std(ddof=1):.3f} | "
+            f"{e_se2[i]:.3f} | {e_aff[i]:.3f} |"
+        )
     L.append("")
     if sweep:
         L.append("### Sensitivity of the LOO ANN to the msereg ratio γ (thesis Table 5.2 SLAM)\n")
-        L.append("The γ values were not selected by any inner validation: reading the best row as "
-                 "\"the\" ANN result would be choosing γ on the held-out beacons (optimistic).\n")
+        L.append(
+            "The γ values were not selected by any inner validation: reading the best row as "
+            '"the" ANN result would be choosing γ on the held-out beacons (optimistic).\n'
+        )
         L.append("| γ | held-out RMSE (m) | mean (m) | max (m) | fits per fold |\n|---|---|---|---|---|")
         allr = sorted(sweep + [(a.reg_ratio, rb0["rows"][1])], key=lambda t: -t[0])
         for r, row in allr:
             n = row["n_seeds"]
-            L.append(f"| {r:g}{' (default)' if r == a.reg_ratio else ''} | {pm(row['rmse'], n)} | "
-                     f"{pm(row['mean'], n)} | {pm(row['max'], n)} | {n} |")
+            L.append(
+                f"| {r:g}{' (default)' if r == a.reg_ratio else ''} | {pm(row['rmse'], n)} | "
+                f"{pm(row['mean'], n)} | {pm(row['max'], n)} | {n} |"
+            )
         L.append("")
 
     L.append("## (c) Simulator to car park: train on simulated (SLAM → truth) maps, test on the 15 real beacons\n")
@@ -388,17 +450,23 @@ def main(argv=None) -> int:
         f"residual {rb_t['rows'][4]['rmse'][0]:.3f} m), which three parameters capture and 152 do not "
         f"generalise from 14 points.\n"
         + _sweep_text(sweep, a.reg_ratio, ra_t["raw"], loo_se2, loo_aff)
-        + ("- **Simulator to car park:** not run (see (c)).\n" if rc is None else
-           f"- **Simulator to car park:** {rc['rows'][1]['rmse'][0]:.3f} ± {rc['rows'][1]['rmse'][1]:.3f} m "
-           f"on the real beacons, against {rc['raw']['rmse']:.3f} m uncorrected.\n"))
+        + (
+            "- **Simulator to car park:** not run (see (c)).\n"
+            if rc is None
+            else f"- **Simulator to car park:** {rc['rows'][1]['rmse'][0]:.3f} ± {rc['rows'][1]['rmse'][1]:.3f} m "
+            f"on the real beacons, against {rc['raw']['rmse']:.3f} m uncorrected.\n"
+        )
+    )
 
     L.append("## Figures\n")
-    L.append("- `thesis_ann/error_histogram.png`: (left) Fig. 5.9 analogue, the thesis-protocol training "
-             "errors t − y (mm), i.e. how closely the network reproduces the SLAM targets; (middle) errors "
-             "against the surveyed beacons of the thesis output beside the LOO SE(2) alignment; (right) "
-             "held-out LOO ANN errors.\n"
-             "- `thesis_ann/training_performance.png`: Fig. 5.10 analogue, msereg and its mse part per epoch "
-             "(log scale) for every fit of (a), with the goal.\n")
+    L.append(
+        "- `thesis_ann/error_histogram.png`: (left) Fig. 5.9 analogue, the thesis-protocol training "
+        "errors t − y (mm), i.e. how closely the network reproduces the SLAM targets; (middle) errors "
+        "against the surveyed beacons of the thesis output beside the LOO SE(2) alignment; (right) "
+        "held-out LOO ANN errors.\n"
+        "- `thesis_ann/training_performance.png`: Fig. 5.10 analogue, msereg and its mse part per epoch "
+        "(log scale) for every fit of (a), with the goal.\n"
+    )
     L.append(f"Runtime {time.time() - t0:.0f} s.\n")
     report = a.out / "thesis_ann.md"
     write_text(report, "\n".join(L))

@@ -27,26 +27,38 @@ if _CACHE != "off":
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
     jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs",
-                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+    jax.config.update(
+        "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+    )
 
 #: Files each real dataset needs (relative to the data root).
 DATASET_FILES = {
     "carpark": ["carpark/data_set.mat", "carpark/beac_juan3.mat"],
-    "victoria_park": ["victoria_park/victoriaPark-full.g2o", "victoria_park/victoriaPark-noassoc.g2o",
-                      "victoria_park/aa3_dr.mat", "victoria_park/aa3_gpsx.mat"],
-    "victoria_park_reference": ["victoria_park/victoriaPark-full.g2o", "victoria_park/victoriaPark-noassoc.g2o",
-                                "victoria_park/batch_reference_poses.csv",
-                                "victoria_park/batch_reference_landmarks.csv"],
+    "victoria_park": [
+        "victoria_park/victoriaPark-full.g2o",
+        "victoria_park/victoriaPark-noassoc.g2o",
+        "victoria_park/aa3_dr.mat",
+        "victoria_park/aa3_gpsx.mat",
+    ],
+    "victoria_park_reference": [
+        "victoria_park/victoriaPark-full.g2o",
+        "victoria_park/victoriaPark-noassoc.g2o",
+        "victoria_park/batch_reference_poses.csv",
+        "victoria_park/batch_reference_landmarks.csv",
+    ],
     "utias": ["utias/MRCLAM_Dataset1/Barcodes.dat", "utias/MRCLAM_Dataset1/Landmark_Groundtruth.dat"]
-             + [f"utias/MRCLAM_Dataset1/Robot{r}_{k}.dat" for r in range(1, 6)
-                for k in ("Odometry", "Measurement", "Groundtruth")],
+    + [
+        f"utias/MRCLAM_Dataset1/Robot{r}_{k}.dat"
+        for r in range(1, 6)
+        for k in ("Odometry", "Measurement", "Groundtruth")
+    ],
 }
 
 
 def write_points_csv(path, rows: list) -> None:
     """A sweep's ``points.csv`` at ``path``: ``rows`` (dicts with the same keys) under a header."""
     import csv
+
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
@@ -57,9 +69,12 @@ def load_script(name: str):
     """The module of ``scripts/<name>.py``, ``scripts/studies/<name>.py`` or
     ``scripts/bench/<name>.py`` (scripts are not a package), freshly executed."""
     import importlib.util
+
     scripts = Path(__file__).resolve().parents[1] / "scripts"
-    path = next((d / f"{name}.py" for d in (scripts, scripts / "studies", scripts / "bench")
-                 if (d / f"{name}.py").is_file()), scripts / f"{name}.py")
+    path = next(
+        (d / f"{name}.py" for d in (scripts, scripts / "studies", scripts / "bench") if (d / f"{name}.py").is_file()),
+        scripts / f"{name}.py",
+    )
     spec = importlib.util.spec_from_file_location(f"script_{name}", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -75,8 +90,10 @@ def require_dataset(name: str) -> Path:
         pytest.skip(f"data root {root} is absent (set {ENV_VAR} to the datasets folder)")
     missing = [f for f in DATASET_FILES[name] if not (root / f).is_file()]
     if missing:
-        pytest.skip(f"dataset '{name}' is absent from the data root {root}: missing {missing[:3]}"
-                    f"{' ...' if len(missing) > 3 else ''}")
+        pytest.skip(
+            f"dataset '{name}' is absent from the data root {root}: missing {missing[:3]}"
+            f"{' ...' if len(missing) > 3 else ''}"
+        )
     return root
 
 

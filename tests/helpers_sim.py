@@ -40,19 +40,36 @@ def run_both(cfg, grouped=True, seq=None, model=None):
     """(jax FilterResult, numpy reference dict, sequence) for ``cfg``; ``model`` (default
     ``build_model(cfg)``) lets a test set parameters the config has no key for."""
     from dslam.filter.scan import run_filter
+
     seq = simulate(cfg) if seq is None else seq
     model = build_model(cfg) if model is None else model
-    g_obs = seq.steps.z_mask.shape[1] if cfg.assoc.mode == "jcbb" else None      # jcbb: whole frames per group
-    steps = to_device(group_steps(seq.steps, group_obs=g_obs), jnp.float64) if grouped \
+    g_obs = seq.steps.z_mask.shape[1] if cfg.assoc.mode == "jcbb" else None  # jcbb: whole frames per group
+    steps = (
+        to_device(group_steps(seq.steps, group_obs=g_obs), jnp.float64)
+        if grouped
         else to_jax_steps(seq.steps, jnp.float64)
+    )
     res = jax.jit(lambda m, s, p: run_filter(m, s, p))(model, steps, jnp.asarray(seq.pose0))
     a = cfg.assoc
-    ref = numpy_ekf_slam(seq.steps, seq.pose0, NumpyNoise.from_params(model.noise),
-                         motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor), cfg.filter.capacity,
-                         assoc_mode=a.mode, gate=a.gate, new_gate=a.new_gate, outlier_gate=a.outlier_gate,
-                         fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
-                         iterate_when=cfg.filter.iterate_when, jcbb_candidates=a.jcbb_candidates,
-                         jcbb_max_nodes=a.jcbb_max_nodes, recover=model.recovery)
+    ref = numpy_ekf_slam(
+        seq.steps,
+        seq.pose0,
+        NumpyNoise.from_params(model.noise),
+        motion_np_from_config(cfg.motion),
+        meas_np_from_config(cfg.sensor),
+        cfg.filter.capacity,
+        assoc_mode=a.mode,
+        gate=a.gate,
+        new_gate=a.new_gate,
+        outlier_gate=a.outlier_gate,
+        fej=cfg.filter.fej,
+        iterations=cfg.filter.iterations,
+        defer_new=a.defer_new,
+        iterate_when=cfg.filter.iterate_when,
+        jcbb_candidates=a.jcbb_candidates,
+        jcbb_max_nodes=a.jcbb_max_nodes,
+        recover=model.recovery,
+    )
     return res, ref, seq
 
 
@@ -75,8 +92,10 @@ def assert_close(a, b, what: str, rtol: float = 1e-9, atol_frac: float = 1e-11) 
     bad = err > bound
     if bad.any():
         i = np.unravel_index(int(np.argmax(np.where(bad, err - bound, -np.inf))), a.shape)
-        raise AssertionError(f"{what}: {int(bad.sum())} of {a.size} entries differ; worst at {i}: "
-                             f"{a[i]!r} against {b[i]!r} (bound {bound[i]:.3g})")
+        raise AssertionError(
+            f"{what}: {int(bad.sum())} of {a.size} entries differ; worst at {i}: "
+            f"{a[i]!r} against {b[i]!r} (bound {bound[i]:.3g})"
+        )
 
 
 def replace(cfg, **sections):
@@ -101,5 +120,9 @@ output: {plots: false}
 
 def learn_config_text(name: str, epochs: int) -> str:
     import os
-    return (LEARN_CONFIG.replace("BASE", os.path.abspath("configs/sim.yaml")).replace("NAME", name)
-            .replace("EPOCHS", str(int(epochs))))
+
+    return (
+        LEARN_CONFIG.replace("BASE", os.path.abspath("configs/sim.yaml"))
+        .replace("NAME", name)
+        .replace("EPOCHS", str(int(epochs)))
+    )

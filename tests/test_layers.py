@@ -40,7 +40,7 @@ LAYERS = (
     ("learn", ("dslam.learn",)),
     ("experiments", ("dslam.experiments",)),
     ("cli", ("dslam.cli", "dslam.learn.cli", "dslam.experiments.sweep_cli")),
-    ("api", ("dslam",)),           # the package entry (dslam/__init__.py): the public API
+    ("api", ("dslam",)),  # the package entry (dslam/__init__.py): the public API
 )
 
 #: (importing module, imported module) pairs allowed inside a function body, with the reason.
@@ -63,7 +63,7 @@ def layer_of(mod: str) -> int:
     best, best_len = None, -1
     for i, (_, prefixes) in enumerate(LAYERS):
         for pre in prefixes:
-            hit = mod == pre or (pre != "dslam" and mod.startswith(pre + "."))   # the entry: itself only
+            hit = mod == pre or (pre != "dslam" and mod.startswith(pre + "."))  # the entry: itself only
             if hit and len(pre) > best_len:
                 best, best_len = i, len(pre)
     if best is None:
@@ -101,7 +101,7 @@ def imports_of(mod: str, source: str, modules: set, is_package: bool) -> list:
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = mod.split(".") if is_package else mod.split(".")[:-1]
-                base = base[:len(base) - (node.level - 1)]
+                base = base[: len(base) - (node.level - 1)]
                 pkg = ".".join(base + ([node.module] if node.module else []))
             else:
                 pkg = node.module or ""
@@ -140,11 +140,10 @@ def violations(sources: dict) -> list:
                 out.append(f"{mod}:{line} imports {tgt}, which is in no layer")
                 continue
             if lt > lm:
-                out.append(f"{mod}:{line} imports {tgt}: upward, from layer '{LAYERS[lm][0]}' to "
-                           f"'{LAYERS[lt][0]}'")
+                out.append(f"{mod}:{line} imports {tgt}: upward, from layer '{LAYERS[lm][0]}' to '{LAYERS[lt][0]}'")
             if in_func and (mod, tgt) not in FUNCTION_IMPORTS_ALLOWED:
                 out.append(f"{mod}:{line} imports {tgt} inside a function (move it to the top of the module)")
-    out = list(dict.fromkeys(out))             # one line per statement (``from m import a, b``)
+    out = list(dict.fromkeys(out))  # one line per statement (``from m import a, b``)
     out.extend(f"import cycle: {' -> '.join(c)}" for c in cycles(graph))
     return out
 
@@ -166,7 +165,7 @@ def cycles(graph: dict) -> list:
                 stack.pop()
                 path.pop()
             elif colour[nxt] == 1:
-                found.append(path[path.index(nxt):] + [nxt])
+                found.append(path[path.index(nxt) :] + [nxt])
             elif colour[nxt] == 0:
                 colour[nxt] = 1
                 stack.append((nxt, iter(adj[nxt])))
@@ -224,8 +223,9 @@ def test_an_injected_cycle_inside_one_layer_is_caught():
     # motion imports geometry; geometry importing motion closes a cycle in the models layer
     bad = _with(sources, "dslam.models.geometry", "import dslam.models.motion")
     found = violations(bad)
-    assert any(v.startswith("import cycle") and "dslam.models.geometry" in v and "dslam.models.motion" in v
-               for v in found), found
+    assert any(
+        v.startswith("import cycle") and "dslam.models.geometry" in v and "dslam.models.motion" in v for v in found
+    ), found
 
 
 def test_a_module_outside_every_layer_is_caught():

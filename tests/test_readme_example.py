@@ -32,12 +32,14 @@ def test_readme_python_example_runs(tmp_path):
     code = first_python_block((ROOT / "README.md").read_text(encoding="utf-8"))
     if code is None:
         pytest.skip("README.md has no ```python block yet (the Python API example is pasted in at the merge)")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
-               MPLBACKEND="Agg")
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+        MPLBACKEND="Agg",
+    )
     script = tmp_path / "readme_example.py"
     script.write_text(code)
-    proc = subprocess.run([sys.executable, str(script)], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=900)
+    proc = subprocess.run([sys.executable, str(script)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, f"the README example failed:\n{proc.stdout}\n{proc.stderr}"
     numbers = [float(x) for x in re.findall(r"-?\d+\.\d+(?:e[-+]?\d+)?", proc.stdout)]
     assert numbers and np.all(np.isfinite(numbers)), proc.stdout

@@ -81,15 +81,18 @@ class _Loader(yaml.SafeLoader):
     def construct_mapping(self, node, deep=False):
         seen = set()
         for key_node, _ in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":    # '<<: *anchor' merges; its keys may be overridden
+            if key_node.tag == "tag:yaml.org,2002:merge":  # '<<: *anchor' merges; its keys may be overridden
                 continue
             key = self.construct_object(key_node, deep=True)
             if not isinstance(key, typing.Hashable):
-                continue                                     # SafeLoader's own error follows
+                continue  # SafeLoader's own error follows
             if key in seen:
                 raise yaml.constructor.ConstructorError(
-                    "while reading a mapping", node.start_mark,
-                    f"the key {key!r} is given twice (line {key_node.start_mark.line + 1}); keep one", key_node.start_mark)
+                    "while reading a mapping",
+                    node.start_mark,
+                    f"the key {key!r} is given twice (line {key_node.start_mark.line + 1}); keep one",
+                    key_node.start_mark,
+                )
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
@@ -192,8 +195,9 @@ def _unknown_key(source: str | None, key: str, cls: type, prefix: str, root: typ
         guesses = [_join(prefix, local[0])]
     else:  # maybe a valid key in the wrong section
         everywhere = _all_dotted_keys(root)
-        guesses = ([k for k in everywhere if k.rsplit(".", 1)[-1] == name][:3]
-                   or difflib.get_close_matches(key, everywhere, n=1))
+        guesses = [k for k in everywhere if k.rsplit(".", 1)[-1] == name][:3] or difflib.get_close_matches(
+            key, everywhere, n=1
+        )
     if guesses:
         hint = " (did you mean " + " or ".join(f"'{g}'" for g in guesses) + "?)"
     else:
@@ -245,8 +249,15 @@ class _Mismatch(Exception):
         self.key, self.value, self.message = key, value, message
 
 
-def _convert(tp: Any, value: Any, key: str, field_: dataclasses.Field | None,
-             source: str | None, root: type, together: bool = True) -> Any:
+def _convert(
+    tp: Any,
+    value: Any,
+    key: str,
+    field_: dataclasses.Field | None,
+    source: str | None,
+    root: type,
+    together: bool = True,
+) -> Any:
     """Check ``value`` against annotation ``tp`` and return it in canonical form."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)
 
@@ -285,14 +296,17 @@ def _convert(tp: Any, value: Any, key: str, field_: dataclasses.Field | None,
         if len(args) == 2 and args[1] is Ellipsis:
             min_len = 0 if field_ is not None and _default_of(field_) == () else 1
             if len(value) < min_len:
-                raise _Mismatch(key, value, f"expected {_expected(tp)} with at least {min_len} element, got an empty list")
+                raise _Mismatch(
+                    key, value, f"expected {_expected(tp)} with at least {min_len} element, got an empty list"
+                )
             elem_types = [args[0]] * len(value)
         else:
             if len(value) != len(args):
                 raise _Mismatch(key, value, f"expected {_expected(tp)}, got {len(value)} element(s)")
             elem_types = list(args)
-        return tuple(_convert(et, v, f"{key}[{i}]", None, source, root)
-                     for i, (et, v) in enumerate(zip(elem_types, value)))
+        return tuple(
+            _convert(et, v, f"{key}[{i}]", None, source, root) for i, (et, v) in enumerate(zip(elem_types, value))
+        )
 
     if tp is bool:
         if isinstance(value, bool):
@@ -385,8 +399,7 @@ def _build(cls: type, tree: Mapping, prefix: str, source: str | None, root: type
     return obj
 
 
-def config_from_dict(d: Mapping | None, source: str = "<dict>", *, schema: type = Config,
-                     together: bool = True) -> Any:
+def config_from_dict(d: Mapping | None, source: str = "<dict>", *, schema: type = Config, together: bool = True) -> Any:
     """Validate a nested mapping and return the frozen ``schema`` instance.
 
     Missing keys take their defaults. ``source`` prefixes every error message.
@@ -398,7 +411,7 @@ def config_from_dict(d: Mapping | None, source: str = "<dict>", *, schema: type 
     if not isinstance(d, Mapping):
         _fail(source, f"the top level must be a mapping, got {_type_name(d)}")
     cfg = _build(schema, d, "", source, schema, together)
-    if together and not str(source).startswith("replace_path("):   # (one key at a time: a pair may change in two)
+    if together and not str(source).startswith("replace_path("):  # (one key at a time: a pair may change in two)
         _check_control_lengths(cfg, source)
     return cfg
 
@@ -425,8 +438,10 @@ def _check_control_lengths(cfg: Any, source: str | None) -> None:
         keys.insert(0, ("sim.control_std", cfg.sim.control_std))
     bad = [f"{k} = {_show(list(v))} has {len(v)} entries" for k, v in keys if len(v) != n]
     if bad:
-        _fail(source, f"{'; '.join(bad)}: motion.model '{motion.model}' needs {n} {units} "
-                      f"(ackermann / unicycle: 2, se2: 3)")
+        _fail(
+            source,
+            f"{'; '.join(bad)}: motion.model '{motion.model}' needs {n} {units} (ackermann / unicycle: 2, se2: 3)",
+        )
 
 
 def config_to_dict(cfg: Any) -> dict:
@@ -581,8 +596,11 @@ def read_config_text(path: str | os.PathLike, source: str | None = None, what: s
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
         col = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
-        _fail(source, f"not UTF-8 text: byte 0x{raw[exc.start]:02x} at line {line}, column {col} "
-                      f"(a character such as a degree sign saved as Latin-1?): save the {what} as UTF-8")
+        _fail(
+            source,
+            f"not UTF-8 text: byte 0x{raw[exc.start]:02x} at line {line}, column {col} "
+            f"(a character such as a degree sign saved as Latin-1?): save the {what} as UTF-8",
+        )
 
 
 def _read_yaml(path: str, source: str) -> dict:
@@ -592,8 +610,11 @@ def _read_yaml(path: str, source: str) -> dict:
     except yaml.YAMLError as exc:
         _fail(source, f"invalid YAML: {exc}")
     if data is None or data == {}:
-        _fail(source, "the file is empty (no settings, only comments or '{}'): an empty config would run on "
-                      "the schema defaults; give at least name: and data.spec: (or the settings you mean)")
+        _fail(
+            source,
+            "the file is empty (no settings, only comments or '{}'): an empty config would run on "
+            "the schema defaults; give at least name: and data.spec: (or the settings you mean)",
+        )
     if not isinstance(data, Mapping):
         _fail(source, f"the top level must be a mapping, got {_type_name(data)}")
     return dict(data)
@@ -641,8 +662,7 @@ def load_yaml_tree(path: str, *, schema: type = Config, _stack: tuple[str, ...] 
     return _deep_merge(merged, own)
 
 
-def load_config(path: str | os.PathLike | None, overrides: Sequence[str] = (), *,
-                schema: type = Config) -> Any:
+def load_config(path: str | os.PathLike | None, overrides: Sequence[str] = (), *, schema: type = Config) -> Any:
     """Load, merge, override and validate a configuration; nothing else runs first.
 
     ``path=None`` starts from the schema defaults.
@@ -661,7 +681,7 @@ def dump_config(cfg: Any, path: str | os.PathLike) -> None:
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
-    text = (f"# dslam config, config_hash: {config_hash(cfg)}\n"
-            + yaml.dump(config_to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
-                      allow_unicode=True, width=1000))
+    text = f"# dslam config, config_hash: {config_hash(cfg)}\n" + yaml.dump(
+        config_to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False, allow_unicode=True, width=1000
+    )
     write_text(path, text)

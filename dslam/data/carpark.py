@@ -116,8 +116,12 @@ def extract_beacons(
         n_drop = int(np.count_nonzero(~keep))
         out = np.stack([mean_r[keep] + pole_radius, mean_b[keep]], axis=1)
     if stats is not None:
-        for k, v in (("runs", n_runs), ("runs_split", n_split), ("dropped_by_range", n_drop),
-                     ("detections", out.shape[0])):
+        for k, v in (
+            ("runs", n_runs),
+            ("runs_split", n_split),
+            ("dropped_by_range", n_drop),
+            ("detections", out.shape[0]),
+        ):
             stats[k] = stats.get(k, 0) + v
     return out
 
@@ -126,8 +130,14 @@ def extract_beacons(
 WINDOW_TOL_S = 0.01
 
 
-def dead_reckon_track(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: float,
-                      times: np.ndarray, vehicle: Optional[dict] = None) -> np.ndarray:
+def dead_reckon_track(
+    t_odo: np.ndarray,
+    v_e: np.ndarray,
+    steer: np.ndarray,
+    t_start: float,
+    times: np.ndarray,
+    vehicle: Optional[dict] = None,
+) -> np.ndarray:
     """Dead-reckoned poses (x, y, phi) of the laser frame at ``times`` (>= ``t_start``).
 
     Starts at the origin with heading 0 at ``t_start`` and integrates the Ackermann
@@ -169,8 +179,9 @@ def dead_reckon_track(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_s
     return out
 
 
-def dead_reckon(t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: float, t_end: float,
-                vehicle: Optional[dict] = None) -> np.ndarray:
+def dead_reckon(
+    t_odo: np.ndarray, v_e: np.ndarray, steer: np.ndarray, t_start: float, t_end: float, vehicle: Optional[dict] = None
+) -> np.ndarray:
     """Pose (x, y, phi) at ``t_end`` of the laser frame, from the origin at ``t_start``
     (see :func:`dead_reckon_track`). Used to fix the initial heading from the GPS track."""
     return dead_reckon_track(t_odo, v_e, steer, t_start, np.array([t_end]), vehicle)[0]
@@ -182,9 +193,16 @@ def track_rotation(d: np.ndarray, g: np.ndarray) -> float:
     return float(np.arctan2(np.sum(d[:, 0] * g[:, 1] - d[:, 1] * g[:, 0]), np.sum(d * g)))
 
 
-def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: float,
-                       odometry: Optional[tuple] = None, vehicle: Optional[dict] = None,
-                       min_displacement: float = 0.1, fit: bool = False) -> float:
+def heading_from_track(
+    t: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    duration_s: float,
+    odometry: Optional[tuple] = None,
+    vehicle: Optional[dict] = None,
+    min_displacement: float = 0.1,
+    fit: bool = False,
+) -> float:
     """Initial heading [rad] at ``t[0]`` from the GPS track over the first ``duration_s``.
 
     Uses the displacement from the first fix to the last fix within the window.
@@ -212,7 +230,8 @@ def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: 
             raise DataError(
                 f"{DATASET}: file '{DATA_FILE}' fields 'GPSLon'/'GPSLat': the GPS track moves "
                 f"{moved:.3f} m over the first {duration_s} s ({sel.shape[0]} fixes), too little to "
-                f"fix the initial heading; set data.initial_heading_deg or a longer data.heading_from_gps_s")
+                f"fix the initial heading; set data.initial_heading_deg or a longer data.heading_from_gps_s"
+            )
         return track_rotation(dead_reckon_track(*odometry, float(t[0]), t[sel], vehicle)[:, :2], g)
     j = int(sel[-1])
     d = np.hypot(x[j] - x[0], y[j] - y[0])
@@ -220,7 +239,8 @@ def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: 
         raise DataError(
             f"{DATASET}: file '{DATA_FILE}' fields 'GPSLon'/'GPSLat': the GPS track moves {d:.3f} m over "
             f"the first {duration_s} s (rows 0..{j}), too little to fix the initial heading; set "
-            f"data.initial_heading_deg or a longer data.heading_from_gps_s")
+            f"data.initial_heading_deg or a longer data.heading_from_gps_s"
+        )
     chord = float(np.arctan2(y[j] - y[0], x[j] - x[0]))
     if odometry is None:
         return chord
@@ -229,7 +249,8 @@ def heading_from_track(t: np.ndarray, x: np.ndarray, y: np.ndarray, duration_s: 
         raise DataError(
             f"{DATASET}: file '{DATA_FILE}' fields 'Velocity'/'Steering': the odometry moves "
             f"{np.hypot(dr[0], dr[1]):.3f} m over the GPS heading window (GPS rows 0..{j}), too little "
-            f"to fix the initial heading; set data.initial_heading_deg or heading_method='chord'")
+            f"to fix the initial heading; set data.initial_heading_deg or heading_method='chord'"
+        )
     return float(np.arctan2(np.sin(chord - np.arctan2(dr[1], dr[0])), np.cos(chord - np.arctan2(dr[1], dr[0]))))
 
 
@@ -274,21 +295,31 @@ def load_carpark(
     laser = paths.mat_var(mat, "Laser", DATASET, f, shape=(None, None))
     inten = paths.mat_var(mat, "Intensity", DATASET, f, shape=(None, None))
     if laser.shape[0] != t_l.shape[0]:
-        raise DataError(f"{DATASET}: file '{f}' field 'Laser' has shape {laser.shape}, expected "
-                        f"({t_l.shape[0]}, {NUM_BEAMS}) to match 'TimeLaser'")
+        raise DataError(
+            f"{DATASET}: file '{f}' field 'Laser' has shape {laser.shape}, expected "
+            f"({t_l.shape[0]}, {NUM_BEAMS}) to match 'TimeLaser'"
+        )
     if laser.shape[1] != NUM_BEAMS:
-        raise DataError(f"{DATASET}: file '{f}' field 'Laser' has shape {laser.shape}, expected "
-                        f"(N, {NUM_BEAMS}) beams")
+        raise DataError(f"{DATASET}: file '{f}' field 'Laser' has shape {laser.shape}, expected (N, {NUM_BEAMS}) beams")
     if inten.shape != laser.shape:
-        raise DataError(f"{DATASET}: file '{f}' field 'Intensity' has shape {inten.shape}, expected "
-                        f"{laser.shape} like 'Laser'")
+        raise DataError(
+            f"{DATASET}: file '{f}' field 'Intensity' has shape {inten.shape}, expected {laser.shape} like 'Laser'"
+        )
     t_g = paths.mat_var(mat, "TimeGPS", DATASET, f, vector=True)
     gx = paths.mat_var(mat, "GPSLon", DATASET, f, vector=True)
     gy = paths.mat_var(mat, "GPSLat", DATASET, f, vector=True)
     paths.check_lengths(DATASET, f, TimeGPS=t_g, GPSLon=gx, GPSLat=gy)
-    for name, a in (("Time_VS", t_vs), ("Velocity", vel), ("Steering", steer), ("TimeLaser", t_l),
-                    ("Laser", laser), ("Intensity", inten), ("TimeGPS", t_g), ("GPSLon", gx),
-                    ("GPSLat", gy)):
+    for name, a in (
+        ("Time_VS", t_vs),
+        ("Velocity", vel),
+        ("Steering", steer),
+        ("TimeLaser", t_l),
+        ("Laser", laser),
+        ("Intensity", inten),
+        ("TimeGPS", t_g),
+        ("GPSLon", gx),
+        ("GPSLat", gy),
+    ):
         paths.check_finite(a, DATASET, f, name)
     for name, a in (("Time_VS", t_vs), ("TimeLaser", t_l), ("TimeGPS", t_g)):
         paths.check_increasing(a, DATASET, f, name, strict=True)
@@ -314,12 +345,16 @@ def load_carpark(
         t_l, laser, inten = t_l[kl], laser[kl], inten[kl]
         t_g, gx, gy = t_g[kg], gx[kg], gy[kg]
     if t_g.size == 0:
-        raise DataError(f"{DATASET}: file '{f}' field 'TimeGPS': no GPS fix"
-                        f"{'' if max_time_s is None else f' within max_time_s={max_time_s}'}; "
-                        f"the initial pose needs the first fix")
+        raise DataError(
+            f"{DATASET}: file '{f}' field 'TimeGPS': no GPS fix"
+            f"{'' if max_time_s is None else f' within max_time_s={max_time_s}'}; "
+            f"the initial pose needs the first fix"
+        )
     if t_vs.size == 0:
-        raise DataError(f"{DATASET}: file '{f}' field 'Time_VS': no odometry"
-                        f"{'' if max_time_s is None else f' within max_time_s={max_time_s}'}")
+        raise DataError(
+            f"{DATASET}: file '{f}' field 'Time_VS': no odometry"
+            f"{'' if max_time_s is None else f' within max_time_s={max_time_s}'}"
+        )
 
     t0 = float(t_g[0])
     if initial_heading_deg is not None:
@@ -327,21 +362,23 @@ def load_carpark(
         heading_src = "config"
     else:
         if heading_method not in CARPARK_HEADING_METHODS:
-            raise ValueError(f"heading_method must be one of {', '.join(CARPARK_HEADING_METHODS)}, "
-                             f"got {heading_method!r}")
+            raise ValueError(
+                f"heading_method must be one of {', '.join(CARPARK_HEADING_METHODS)}, got {heading_method!r}"
+            )
         odo = None if heading_method == "chord" else (t_vs, vel, steer)
         phi0 = heading_from_track(t_g, gx, gy, heading_from_gps_s, odo, fit=heading_method == "fit")
         heading_src = f"gps_track_{heading_from_gps_s}s_{heading_method}"
     pose0 = np.array([gx[0], gy[0], phi0])
 
     stats: dict = {}
-    frames = [extract_beacons(laser[i], inten[i], min_intensity, range_min, range_max,
-                              pole_radius_m, range_jump, stats) for i in range(t_l.shape[0])]
+    frames = [
+        extract_beacons(laser[i], inten[i], min_intensity, range_min, range_max, pole_radius_m, range_jump, stats)
+        for i in range(t_l.shape[0])
+    ]
     n_det = [fr.shape[0] for fr in frames]
 
     # GPS fixes after t0 become steps carrying the truth (the first fix is pose0)
-    steps, info = merge_events(t_vs, np.stack([vel, steer], axis=1), t_l, frames,
-                               extra_t=t_g, t0=t0)
+    steps, info = merge_events(t_vs, np.stack([vel, steer], axis=1), t_l, frames, extra_t=t_g, t0=t0)
     validate_steps(steps, where=DATASET)
     T = steps.num_steps
     pose = np.zeros((T, 3))
@@ -350,38 +387,51 @@ def load_carpark(
     k = info["extra_step"][after]
     pose[k, 0], pose[k, 1] = gx[after], gy[after]
     pose_mask[k] = True
-    truth = GroundTruth(pose=pose, pose_mask=pose_mask, heading_mask=np.zeros(T, dtype=bool),
-                        landmarks=beacons, landmark_ids=np.arange(beacons.shape[0]))
+    truth = GroundTruth(
+        pose=pose,
+        pose_mask=pose_mask,
+        heading_mask=np.zeros(T, dtype=bool),
+        landmarks=beacons,
+        landmark_ids=np.arange(beacons.shape[0]),
+    )
 
-    report.update({
-        "frames": int(t_l.shape[0]),
-        "frames_without_detections": int(sum(n == 0 for n in n_det)),
-        "detections": int(stats.get("detections", 0)),
-        "detections_per_frame": float(np.mean(n_det)) if n_det else 0.0,
-        "high_intensity_runs": int(stats.get("runs", 0)),
-        "runs_split": int(stats.get("runs_split", 0)),
-        "detections_dropped_by_range": int(stats.get("dropped_by_range", 0)),
-        "odometry_samples": int(t_vs.shape[0]),
-        "gps_fixes": int(t_g.shape[0]),
-        "gps_truth_steps": int(np.count_nonzero(pose_mask)),
-        "events_before_t0": int(np.count_nonzero(t_vs < t0) + np.count_nonzero(t_l < t0)),
-        "frames_at_or_before_t0_dropped": int(np.count_nonzero(t_l <= t0)),
-        "steps": int(T),
-    })
+    report.update(
+        {
+            "frames": int(t_l.shape[0]),
+            "frames_without_detections": int(sum(n == 0 for n in n_det)),
+            "detections": int(stats.get("detections", 0)),
+            "detections_per_frame": float(np.mean(n_det)) if n_det else 0.0,
+            "high_intensity_runs": int(stats.get("runs", 0)),
+            "runs_split": int(stats.get("runs_split", 0)),
+            "detections_dropped_by_range": int(stats.get("dropped_by_range", 0)),
+            "odometry_samples": int(t_vs.shape[0]),
+            "gps_fixes": int(t_g.shape[0]),
+            "gps_truth_steps": int(np.count_nonzero(pose_mask)),
+            "events_before_t0": int(np.count_nonzero(t_vs < t0) + np.count_nonzero(t_l < t0)),
+            "frames_at_or_before_t0_dropped": int(np.count_nonzero(t_l <= t0)),
+            "steps": int(T),
+        }
+    )
     meta = dict(VEHICLE)
-    meta.update({
-        "bearing_offset_deg": 90.0,
-        "t0": t0,
-        "t_first": t_first,
-        "t0_source": "first GPS fix",
-        "laser_time_offset_s": float(laser_time_offset_s),
-        "initial_heading_source": heading_src,
-        "initial_heading_deg": float(np.rad2deg(phi0)),
-        "files": [str(paths.dataset_dir(DATASET) / DATA_FILE), str(paths.dataset_dir(DATASET) / BEACON_FILE)],
-        "extraction": {"min_intensity": min_intensity, "range_min": range_min, "range_max": range_max,
-                       "pole_radius": pole_radius_m, "range_jump": range_jump},
-        "gps_step": info["extra_step"][after],
-        "frame_step": info["frame_step"],
-    })
-    return Sequence(name=DATASET, steps=steps, pose0=pose0, control="ackermann", truth=truth,
-                    report=report, meta=meta)
+    meta.update(
+        {
+            "bearing_offset_deg": 90.0,
+            "t0": t0,
+            "t_first": t_first,
+            "t0_source": "first GPS fix",
+            "laser_time_offset_s": float(laser_time_offset_s),
+            "initial_heading_source": heading_src,
+            "initial_heading_deg": float(np.rad2deg(phi0)),
+            "files": [str(paths.dataset_dir(DATASET) / DATA_FILE), str(paths.dataset_dir(DATASET) / BEACON_FILE)],
+            "extraction": {
+                "min_intensity": min_intensity,
+                "range_min": range_min,
+                "range_max": range_max,
+                "pole_radius": pole_radius_m,
+                "range_jump": range_jump,
+            },
+            "gps_step": info["extra_step"][after],
+            "frame_step": info["frame_step"],
+        }
+    )
+    return Sequence(name=DATASET, steps=steps, pose0=pose0, control="ackermann", truth=truth, report=report, meta=meta)

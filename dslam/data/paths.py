@@ -40,8 +40,11 @@ def require_file(dataset: str, relpath: str) -> Path:
     path = dataset_dir(dataset) / relpath
     if not path.is_file():
         root = data_root()
-        src = f"${ENV_VAR}={os.environ[ENV_VAR]!r}" if os.environ.get(ENV_VAR, "").strip() \
+        src = (
+            f"${ENV_VAR}={os.environ[ENV_VAR]!r}"
+            if os.environ.get(ENV_VAR, "").strip()
             else f"default '{DEFAULT_ROOT}/' relative to {Path.cwd()}"
+        )
         hint = ""
         if not root.is_dir():
             hint = f" (the data root {root.resolve()} does not exist)"
@@ -60,6 +63,7 @@ def require_file(dataset: str, relpath: str) -> Path:
 # dataset, file, field and row).
 # ---------------------------------------------------------------------------
 
+
 def read_text(dataset: str, relpath: str, path=None) -> str:
     """The text of a required data file (``path``, default ``require_file(dataset, relpath)``);
     DataError naming the file and line for a file that is not UTF-8 text (a binary file, a
@@ -76,8 +80,10 @@ def read_text(dataset: str, relpath: str, path=None) -> str:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
-        raise DataError(f"{dataset}: file '{relpath}' line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x}): "
-                        f"give the file as published (plain ASCII numbers)") from None
+        raise DataError(
+            f"{dataset}: file '{relpath}' line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x}): "
+            f"give the file as published (plain ASCII numbers)"
+        ) from None
 
 
 def load_mat(dataset: str, relpath: str) -> tuple[dict, Path]:
@@ -92,8 +98,16 @@ def load_mat(dataset: str, relpath: str) -> tuple[dict, Path]:
     return mat, path
 
 
-def mat_var(mat: dict, name: str, dataset: str, relpath: str, *, vector: bool = False,
-            shape: tuple | None = None, dtype=np.float64) -> np.ndarray:
+def mat_var(
+    mat: dict,
+    name: str,
+    dataset: str,
+    relpath: str,
+    *,
+    vector: bool = False,
+    shape: tuple | None = None,
+    dtype=np.float64,
+) -> np.ndarray:
     """Variable ``name`` of a loaded MAT file as a float array.
 
     Args:
@@ -109,8 +123,9 @@ def mat_var(mat: dict, name: str, dataset: str, relpath: str, *, vector: bool = 
     a = a.astype(dtype)
     if vector:
         if a.ndim > 2 or (a.ndim == 2 and min(a.shape) > 1 and a.size > 0):
-            raise DataError(f"{dataset}: file '{relpath}' field '{name}' has shape {a.shape}, "
-                            f"expected a vector (1×N or N×1)")
+            raise DataError(
+                f"{dataset}: file '{relpath}' field '{name}' has shape {a.shape}, expected a vector (1×N or N×1)"
+            )
         a = a.reshape(-1)
     if shape is not None:
         ok = a.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, a.shape))
@@ -120,8 +135,9 @@ def mat_var(mat: dict, name: str, dataset: str, relpath: str, *, vector: bool = 
     return a
 
 
-def check_finite(a: np.ndarray, dataset: str, relpath: str, field: str, row_offset: int = 0,
-                 row_name: str = "row") -> None:
+def check_finite(
+    a: np.ndarray, dataset: str, relpath: str, field: str, row_offset: int = 0, row_name: str = "row"
+) -> None:
     """DataError naming the first row (0-based + ``row_offset``) holding NaN or inf, and in a
     wide row (a 361-beam laser scan) the first bad column and how many are bad, not every value."""
     a = np.asarray(a)
@@ -136,14 +152,23 @@ def check_finite(a: np.ndarray, dataset: str, relpath: str, field: str, row_offs
             shown = np.asarray(a[i]).tolist()
         else:
             cols = np.nonzero(~np.isfinite(row))[0]
-            shown = (f"{cols.size} of {row.size} values, the first at column {int(cols[0])} "
-                     f"({row[cols[0]]!r})")
-        raise DataError(f"{dataset}: file '{relpath}' field '{field}' has NaN or inf at {row_name} "
-                        f"{i + row_offset}: {shown}")
+            shown = f"{cols.size} of {row.size} values, the first at column {int(cols[0])} ({row[cols[0]]!r})"
+        raise DataError(
+            f"{dataset}: file '{relpath}' field '{field}' has NaN or inf at {row_name} {i + row_offset}: {shown}"
+        )
 
 
-def check_increasing(t: np.ndarray, dataset: str, relpath: str, field: str, *, strict: bool = False,
-                     row_offset: int = 0, row_name: str = "row", lines=None) -> None:
+def check_increasing(
+    t: np.ndarray,
+    dataset: str,
+    relpath: str,
+    field: str,
+    *,
+    strict: bool = False,
+    row_offset: int = 0,
+    row_name: str = "row",
+    lines=None,
+) -> None:
     """DataError naming the first row where the timestamps go backwards (or repeat if strict);
     with ``lines`` (the 1-based file line of each row, text files) the line as well."""
     t = np.asarray(t)
@@ -152,11 +177,16 @@ def check_increasing(t: np.ndarray, dataset: str, relpath: str, field: str, *, s
     if bad.size:
         i = int(bad[0]) + 1
         what = "does not increase" if strict else "goes backwards"
-        at = f"line {int(np.asarray(lines)[i])} ({row_name} {i + row_offset})" if lines is not None \
+        at = (
+            f"line {int(np.asarray(lines)[i])} ({row_name} {i + row_offset})"
+            if lines is not None
             else f"{row_name} {i + row_offset}"
-        raise DataError(f"{dataset}: file '{relpath}' field '{field}' {what} at {at} "
-                        f"({float(t[i - 1])!r} -> {float(t[i])!r}): timestamps must be "
-                        f"{'strictly increasing' if strict else 'non-decreasing'}")
+        )
+        raise DataError(
+            f"{dataset}: file '{relpath}' field '{field}' {what} at {at} "
+            f"({float(t[i - 1])!r} -> {float(t[i])!r}): timestamps must be "
+            f"{'strictly increasing' if strict else 'non-decreasing'}"
+        )
 
 
 def check_lengths(dataset: str, relpath: str, **fields: np.ndarray) -> int:

@@ -44,12 +44,21 @@ def _valid_forms() -> str:
 #: does, the specs it is for).
 DATASET_ONLY = {
     "laser_time_offset_s": (lambda s: s == "carpark", "shifts the car park's laser time stamps", "carpark"),
-    "camera_time_offset_s": (lambda s: s == "utias" or s.startswith("utias/"),
-                             "shifts a UTIAS robot's measurement time stamps", "utias/MRCLAM_DatasetK/RobotN"),
-    "odom_shift_s": (lambda s: s == "utias" or s.startswith("utias/"),
-                     "shifts a UTIAS robot's recorded commands in time", "utias/MRCLAM_DatasetK/RobotN"),
-    "odom_scale": (lambda s: s == "utias" or s.startswith("utias/"),
-                   "scales a UTIAS robot's recorded commands", "utias/MRCLAM_DatasetK/RobotN"),
+    "camera_time_offset_s": (
+        lambda s: s == "utias" or s.startswith("utias/"),
+        "shifts a UTIAS robot's measurement time stamps",
+        "utias/MRCLAM_DatasetK/RobotN",
+    ),
+    "odom_shift_s": (
+        lambda s: s == "utias" or s.startswith("utias/"),
+        "shifts a UTIAS robot's recorded commands in time",
+        "utias/MRCLAM_DatasetK/RobotN",
+    ),
+    "odom_scale": (
+        lambda s: s == "utias" or s.startswith("utias/"),
+        "scales a UTIAS robot's recorded commands",
+        "utias/MRCLAM_DatasetK/RobotN",
+    ),
 }
 
 
@@ -61,12 +70,15 @@ def check_dataset_only(spec: str, data_cfg: DataConfig) -> None:
     for key, (applies, what, where) in DATASET_ONLY.items():
         value, default = getattr(data_cfg, key), DataConfig.__dataclass_fields__[key].default
         if value != default and not applies(s):
-            raise DataError(f"data.{key} = {value} {what} (datasets {where}); dataset {spec!r} has none to "
-                            f"change: set it to {default} (or drop it) for this dataset")
+            raise DataError(
+                f"data.{key} = {value} {what} (datasets {where}); dataset {spec!r} has none to "
+                f"change: set it to {default} (or drop it) for this dataset"
+            )
 
 
-def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
-                  sim_fn: Optional[Callable[[], Sequence]] = None, sensor_cfg=None) -> Sequence:
+def load_sequence(
+    spec: str, data_cfg: Optional[DataConfig] = None, sim_fn: Optional[Callable[[], Sequence]] = None, sensor_cfg=None
+) -> Sequence:
     """Load the dataset named by ``spec`` (``spec`` wins over ``data_cfg.spec``).
 
     Args:
@@ -89,28 +101,43 @@ def load_sequence(spec: str, data_cfg: Optional[DataConfig] = None,
     check_dataset_only(spec, cfg)
     if s == "sim":
         if sim_fn is None:
-            raise DataError("spec 'sim' is the built-in simulator: build it with dslam.data.sim (it needs the "
-                            "whole Config), or pass sim_fn to load_sequence")
+            raise DataError(
+                "spec 'sim' is the built-in simulator: build it with dslam.data.sim (it needs the "
+                "whole Config), or pass sim_fn to load_sequence"
+            )
         seq = sim_fn()
         return truncate_sequence(seq, cfg.max_time_s) if cfg.max_time_s is not None else seq
     if s == "carpark":
-        return load_carpark(max_time_s=cfg.max_time_s, initial_heading_deg=cfg.initial_heading_deg,
-                            heading_from_gps_s=cfg.heading_from_gps_s,
-                            heading_method=cfg.heading_method, pole_radius_m=cfg.pole_radius_m,
-                            min_intensity=cfg.min_intensity, laser_time_offset_s=cfg.laser_time_offset_s,
-                            **({} if sensor_cfg is None else {"range_min": sensor_cfg.range_min_m,
-                                                              "range_max": sensor_cfg.range_max_m}))
+        return load_carpark(
+            max_time_s=cfg.max_time_s,
+            initial_heading_deg=cfg.initial_heading_deg,
+            heading_from_gps_s=cfg.heading_from_gps_s,
+            heading_method=cfg.heading_method,
+            pole_radius_m=cfg.pole_radius_m,
+            min_intensity=cfg.min_intensity,
+            laser_time_offset_s=cfg.laser_time_offset_s,
+            **(
+                {} if sensor_cfg is None else {"range_min": sensor_cfg.range_min_m, "range_max": sensor_cfg.range_max_m}
+            ),
+        )
     if s in ("victoria_park/full", "victoria_park/noassoc"):
         return load_g2o(s.split("/")[1], max_time_s=cfg.max_time_s)
     if s == "victoria_park/aa3":
         return load_aa3(max_time_s=cfg.max_time_s)
     if s.startswith("utias/") or s == "utias":
         parse_spec(s)
-        return load_utias(s, max_time_s=cfg.max_time_s, drop_repeats_s=cfg.drop_repeats_s,
-                          camera_time_offset_s=cfg.camera_time_offset_s, odom_scale=cfg.odom_scale,
-                          odom_shift_s=cfg.odom_shift_s)
-    raise DataError(f"unknown dataset spec {spec!r}; valid forms: {_valid_forms()} "
-                    f"(K, N integers, e.g. 'utias/MRCLAM_Dataset1/Robot3')")
+        return load_utias(
+            s,
+            max_time_s=cfg.max_time_s,
+            drop_repeats_s=cfg.drop_repeats_s,
+            camera_time_offset_s=cfg.camera_time_offset_s,
+            odom_scale=cfg.odom_scale,
+            odom_shift_s=cfg.odom_shift_s,
+        )
+    raise DataError(
+        f"unknown dataset spec {spec!r}; valid forms: {_valid_forms()} "
+        f"(K, N integers, e.g. 'utias/MRCLAM_Dataset1/Robot3')"
+    )
 
 
 def truncate_sequence(seq: Sequence, max_time_s: Optional[float]) -> Sequence:
@@ -126,14 +153,21 @@ def truncate_sequence(seq: Sequence, max_time_s: Optional[float]) -> Sequence:
     t_start = float(seq.meta.get("t_first", st.t[0] - st.dt[0])) if st.num_steps else 0.0
     n = int(np.searchsorted(st.t, t_start + float(max_time_s), side="right"))
     if n == 0:
-        raise DataError(f"{seq.name}: max_time_s={max_time_s} keeps no step (first step at "
-                        f"t={st.t[0] if st.num_steps else None}, start {t_start})")
+        raise DataError(
+            f"{seq.name}: max_time_s={max_time_s} keeps no step (first step at "
+            f"t={st.t[0] if st.num_steps else None}, start {t_start})"
+        )
     if n == st.num_steps:
         return seq
     truth = seq.truth
     if truth is not None:
-        truth = GroundTruth(pose=truth.pose[:n], pose_mask=truth.pose_mask[:n], heading_mask=truth.heading_mask[:n],
-                            landmarks=truth.landmarks, landmark_ids=truth.landmark_ids)
+        truth = GroundTruth(
+            pose=truth.pose[:n],
+            pose_mask=truth.pose_mask[:n],
+            heading_mask=truth.heading_mask[:n],
+            landmarks=truth.landmarks,
+            landmark_ids=truth.landmark_ids,
+        )
     ref = seq.reference
     if ref is not None:
         ref = ref._replace(pose=ref.pose[:n], pose_mask=ref.pose_mask[:n], heading_mask=ref.heading_mask[:n])

@@ -19,20 +19,44 @@ import numpy as np
 
 from dslam.config import ConfigError
 from dslam.data.stream import DataError, GroundTruth, Sequence, merge_events
-from dslam.reference.models_np import (AckermannNP, RangeBearingNP, SE2NP, UnicycleNP, wrap)
+from dslam.reference.models_np import AckermannNP, RangeBearingNP, SE2NP, UnicycleNP, wrap
 
 #: Table 5.1 of the thesis (= estbeac of the car-park dataset) [m].
-BEACONS = np.array([
-    (2.8953, -4.0353), (9.9489, 6.9239), (12.4595, -4.7855), (4.0361, 11.6744), (2.2772, 5.5880),
-    (2.9600, 7.8134), (-3.6468, -2.1185), (2.8116, -14.2272), (1.9698, -23.4219), (-5.4175, -22.2045),
-    (-4.6090, -14.1417), (-3.5045, -10.3083), (7.3714, 15.3067), (14.6249, 13.6736), (5.7161, 16.4315),
-])
+BEACONS = np.array(
+    [
+        (2.8953, -4.0353),
+        (9.9489, 6.9239),
+        (12.4595, -4.7855),
+        (4.0361, 11.6744),
+        (2.2772, 5.5880),
+        (2.9600, 7.8134),
+        (-3.6468, -2.1185),
+        (2.8116, -14.2272),
+        (1.9698, -23.4219),
+        (-5.4175, -22.2045),
+        (-4.6090, -14.1417),
+        (-3.5045, -10.3083),
+        (7.3714, 15.3067),
+        (14.6249, 13.6736),
+        (5.7161, 16.4315),
+    ]
+)
 
 #: Closed loop between the beacon columns [m] (about 104 m long).
-WAYPOINTS = np.array([
-    (-0.5, 2.0), (-0.5, -18.0), (2.0, -27.0), (7.0, -22.0), (7.5, -10.0), (7.0, 2.0),
-    (11.0, 11.0), (10.0, 19.0), (2.0, 19.0), (-0.5, 10.0),
-])
+WAYPOINTS = np.array(
+    [
+        (-0.5, 2.0),
+        (-0.5, -18.0),
+        (2.0, -27.0),
+        (7.0, -22.0),
+        (7.5, -10.0),
+        (7.0, 2.0),
+        (11.0, 11.0),
+        (10.0, 19.0),
+        (2.0, 19.0),
+        (-0.5, 10.0),
+    ]
+)
 
 MAX_STEER = math.radians(30.0)
 LOOKAHEAD = 4.0
@@ -116,8 +140,10 @@ def simulate(cfg, seed: int | None = None) -> Sequence:
     pose0, u_ack = drive(sc.duration_s, sc.speed_mps, rate, L, H, a, b)
     K = u_ack.shape[0]
     if K < 1:
-        raise DataError(f"sim: sim.duration_s={sc.duration_s} at sim.odom_rate_hz={rate} is no odometry tick; "
-                        f"use at least {1.0 / rate:g} s")
+        raise DataError(
+            f"sim: sim.duration_s={sc.duration_s} at sim.odom_rate_hz={rate} is no odometry tick; "
+            f"use at least {1.0 / rate:g} s"
+        )
     t_odom = np.arange(K) * dt
 
     # true controls in the requested convention, integrated to the truth
@@ -193,25 +219,54 @@ def simulate(cfg, seed: int | None = None) -> Sequence:
             obs[:, 1] = wrap(obs[:, 1])
         if sc.clutter_per_frame > 0:
             n_c = clutter_rng.poisson(sc.clutter_per_frame)
-            rb = np.stack([clutter_rng.uniform(sc.range_min_m, sc.range_max_m, n_c),
-                           wrap(meas.boff + clutter_rng.uniform(-half_fov, half_fov, n_c))], 1)
+            rb = np.stack(
+                [
+                    clutter_rng.uniform(sc.range_min_m, sc.range_max_m, n_c),
+                    wrap(meas.boff + clutter_rng.uniform(-half_fov, half_fov, n_c)),
+                ],
+                1,
+            )
             obs = np.concatenate([obs, rb.reshape(-1, 2)])
             oid = oid + [-1] * n_c
         n_seen += obs.shape[0]
         frames.append(obs)
         ids.append(np.asarray(oid, dtype=np.int32))
     # every tick ends a step, also the last one where no frame falls on it
-    steps, _ = merge_events(t_odom, u_meas, frame_t, frames, ids, extra_t=np.arange(1, K + 1) * dt, t0=0.0,
-                            max_obs=max([1] + [f.shape[0] for f in frames]))
+    steps, _ = merge_events(
+        t_odom,
+        u_meas,
+        frame_t,
+        frames,
+        ids,
+        extra_t=np.arange(1, K + 1) * dt,
+        t0=0.0,
+        max_obs=max([1] + [f.shape[0] for f in frames]),
+    )
     assert steps.num_steps == K, (steps.num_steps, K)
 
     init_std = np.array(sc.init_std, dtype=np.float64)
     init_std[2] = math.radians(init_std[2])
     pose0_est = pose0 + rng.standard_normal(3) * init_std
     pose0_est[2] = wrap(pose0_est[2])
-    truth = GroundTruth(pose=poses, pose_mask=np.ones(K, bool), heading_mask=np.ones(K, bool),
-                        landmarks=lms_true, landmark_ids=np.arange(len(lms_true)))
-    report = {"odometry": K, "frames": len(frames), "observations": n_seen,
-              "seed": int(sc.seed if seed is None else seed)}
-    return Sequence(name="sim", steps=steps, pose0=pose0_est, control=mc.model, truth=truth, report=report,
-                    meta={"true_pose0": pose0, "u_true": u_true})
+    truth = GroundTruth(
+        pose=poses,
+        pose_mask=np.ones(K, bool),
+        heading_mask=np.ones(K, bool),
+        landmarks=lms_true,
+        landmark_ids=np.arange(len(lms_true)),
+    )
+    report = {
+        "odometry": K,
+        "frames": len(frames),
+        "observations": n_seen,
+        "seed": int(sc.seed if seed is None else seed),
+    }
+    return Sequence(
+        name="sim",
+        steps=steps,
+        pose0=pose0_est,
+        control=mc.model,
+        truth=truth,
+        report=report,
+        meta={"true_pose0": pose0, "u_true": u_true},
+    )

@@ -182,8 +182,11 @@ def merge_events(
     sizes = [np.asarray(f).reshape(-1, 2).shape[0] for f in frames]
     frame_step = np.searchsorted(times, frame_t)
     after = frame_t > t0
-    per_step = np.bincount(frame_step[after], weights=np.asarray(sizes, float)[after], minlength=T) if after.any() \
+    per_step = (
+        np.bincount(frame_step[after], weights=np.asarray(sizes, float)[after], minlength=T)
+        if after.any()
         else np.zeros(1)
+    )
     M = max([1] + sizes + [int(per_step.max())]) if max_obs is None else int(max_obs)
     if sizes and max(sizes) > M:
         raise ValueError(f"a frame has {max(sizes)} observations, more than max_obs={M}")
@@ -203,15 +206,14 @@ def merge_events(
         n = f.shape[0]
         if n0 + n > M:
             raise ValueError(f"frames at t={frame_t[i]} exceed max_obs={M}")
-        z[k, n0:n0 + n] = f
-        z_mask[k, n0:n0 + n] = True
+        z[k, n0 : n0 + n] = f
+        z_mask[k, n0 : n0 + n] = True
         if frame_ids is not None:
-            z_id[k, n0:n0 + n] = np.asarray(frame_ids[i], dtype=np.int32)
+            z_id[k, n0 : n0 + n] = np.asarray(frame_ids[i], dtype=np.int32)
         if frame_covs is not None:
-            z_cov[k, n0:n0 + n] = np.asarray(frame_covs[i], dtype=np.float64)
+            z_cov[k, n0 : n0 + n] = np.asarray(frame_covs[i], dtype=np.float64)
         fill[k] += n
-    steps = Steps(t=times, dt=times - t_prev, u=u, z=z, z_mask=z_mask, z_id=z_id,
-                  u_cov=u_cov, z_cov=z_cov)
+    steps = Steps(t=times, dt=times - t_prev, u=u, z=z, z_mask=z_mask, z_id=z_id, u_cov=u_cov, z_cov=z_cov)
     info = {"frame_step": frame_step, "extra_step": np.searchsorted(times, extra_t), "t0": t0}
     return steps, info
 
@@ -240,8 +242,7 @@ def validate_steps(steps: Steps, where: str = "steps") -> None:
         bad = ~np.isfinite(a.reshape(T, -1)).all(axis=1)
         if bad.any():
             k = int(np.argmax(bad))
-            raise DataError(f"{where}: field '{name}' has NaN or inf at step {k} (t={steps.t[k]!r}): "
-                            f"{a[k].tolist()}")
+            raise DataError(f"{where}: field '{name}' has NaN or inf at step {k} (t={steps.t[k]!r}): {a[k].tolist()}")
     neg = np.nonzero(steps.dt < 0)[0]
     if neg.size:
         k = int(neg[0])
@@ -268,10 +269,16 @@ def pad_steps(steps: Steps, length: int) -> Steps:
     zpad[..., 0] = PAD_RANGE
     ucov = None if steps.u_cov is None else np.zeros(steps.u_cov.shape[1:])
     zcov = None if steps.z_cov is None else np.broadcast_to(np.eye(2), steps.z_cov.shape[1:])
-    return Steps(t=pad(steps.t, last_t), dt=pad(steps.dt, 0.0), u=pad(steps.u, 0.0),
-                 z=pad(steps.z, zpad), z_mask=pad(steps.z_mask, False), z_id=pad(steps.z_id, -1),
-                 u_cov=pad(steps.u_cov, ucov) if ucov is not None else None,
-                 z_cov=pad(steps.z_cov, zcov) if zcov is not None else None)
+    return Steps(
+        t=pad(steps.t, last_t),
+        dt=pad(steps.dt, 0.0),
+        u=pad(steps.u, 0.0),
+        z=pad(steps.z, zpad),
+        z_mask=pad(steps.z_mask, False),
+        z_id=pad(steps.z_id, -1),
+        u_cov=pad(steps.u_cov, ucov) if ucov is not None else None,
+        z_cov=pad(steps.z_cov, zcov) if zcov is not None else None,
+    )
 
 
 def gate_ranges(steps: Steps, range_min: float, range_max: float) -> tuple[Steps, int]:
@@ -304,9 +311,11 @@ def set_max_obs(steps: Steps, max_obs: int, where: str = "steps") -> Steps:
     counts = steps.z_mask.sum(axis=1)
     if counts.size and counts.max() > M:
         k = int(np.argmax(counts))
-        raise DataError(f"{where}: step {k} (t = {steps.t[k]:.3f} s) has {int(counts[k])} observations, more than "
-                        f"filter.max_obs={M}: raise filter.max_obs or leave it null (the largest frame)")
-    order = np.argsort(~steps.z_mask, axis=1, kind="stable")       # real observations first, in order
+        raise DataError(
+            f"{where}: step {k} (t = {steps.t[k]:.3f} s) has {int(counts[k])} observations, more than "
+            f"filter.max_obs={M}: raise filter.max_obs or leave it null (the largest frame)"
+        )
+    order = np.argsort(~steps.z_mask, axis=1, kind="stable")  # real observations first, in order
     take = lambda a: np.take_along_axis(a, order.reshape(order.shape + (1,) * (a.ndim - 2)), axis=1)  # noqa: E731
     z, z_mask, z_id = take(steps.z), take(steps.z_mask), take(steps.z_id)
     z_cov = None if steps.z_cov is None else take(steps.z_cov)

@@ -84,8 +84,10 @@ def parse_spec(spec: str) -> tuple[str, int]:
     """``'utias/MRCLAM_DatasetK/RobotN'`` -> (``'MRCLAM_DatasetK'``, N); DataError otherwise."""
     m = SPEC_RE.match(spec.strip().rstrip("/"))
     if not m:
-        raise DataError(f"{DATASET}: malformed spec {spec!r}; expected 'utias/MRCLAM_DatasetK/RobotN' "
-                        f"(e.g. 'utias/MRCLAM_Dataset1/Robot1')")
+        raise DataError(
+            f"{DATASET}: malformed spec {spec!r}; expected 'utias/MRCLAM_DatasetK/RobotN' "
+            f"(e.g. 'utias/MRCLAM_Dataset1/Robot1')"
+        )
     return m.group(1), int(m.group(2))
 
 
@@ -94,8 +96,7 @@ def _available(folder: Path) -> str:
         root = paths.data_root() / DATASET
         have = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
         return f"datasets present under {root.resolve()}: {have}"
-    robots = sorted({m.group(1) for p in folder.iterdir()
-                     for m in [re.match(r"^(Robot\d+)_\w+\.dat$", p.name)] if m})
+    robots = sorted({m.group(1) for p in folder.iterdir() for m in [re.match(r"^(Robot\d+)_\w+\.dat$", p.name)] if m})
     return f"robots present in {folder.resolve()}: {robots}"
 
 
@@ -119,20 +120,24 @@ def read_table(dataset: str, relpath: str, ncols: int, names: tuple) -> tuple[np
         for j, s in enumerate(data):
             parts = s.split()
             if len(parts) != ncols:
-                raise DataError(f"{dataset}: file '{relpath}' line {line_no[j]}: {len(parts)} columns, expected "
-                                f"{ncols} ({', '.join(names)}): {s.strip()!r}")
+                raise DataError(
+                    f"{dataset}: file '{relpath}' line {line_no[j]}: {len(parts)} columns, expected "
+                    f"{ncols} ({', '.join(names)}): {s.strip()!r}"
+                )
             for name, p in zip(names, parts):
                 try:
                     float(p)
                 except ValueError:
-                    raise DataError(f"{dataset}: file '{relpath}' line {line_no[j]} field '{name}': not a number "
-                                    f"({p!r})") from None
+                    raise DataError(
+                        f"{dataset}: file '{relpath}' line {line_no[j]} field '{name}': not a number ({p!r})"
+                    ) from None
         raise DataError(f"{dataset}: file '{relpath}': cannot parse as a {ncols}-column table")
     bad = ~np.isfinite(arr)
     if bad.any():
         j, c = map(int, np.argwhere(bad)[0])
-        raise DataError(f"{dataset}: file '{relpath}' line {line_no[j]} field '{names[c]}': NaN or inf "
-                        f"({data[j].strip()!r})")
+        raise DataError(
+            f"{dataset}: file '{relpath}' line {line_no[j]} field '{names[c]}': NaN or inf ({data[j].strip()!r})"
+        )
     return arr, line_no
 
 
@@ -150,9 +155,11 @@ def check_grid(t: np.ndarray, lines: np.ndarray, relpath: str, field: str = "tim
     bad = np.nonzero(np.abs(t - grid) > time_tolerance(t))[0]
     if bad.size:
         i = int(bad[0])
-        raise DataError(f"{DATASET}: file '{relpath}' line {lines[i]} (row {i}) field '{field}': time {float(t[i])!r} "
-                        f"is not on the {GRID_DT} s grid (expected {grid[i]:.5g} for row {i} within "
-                        f"{time_tolerance(t[i:i + 1])[0]:.2g} s); the rows must be one every {GRID_DT} s from 0")
+        raise DataError(
+            f"{DATASET}: file '{relpath}' line {lines[i]} (row {i}) field '{field}': time {float(t[i])!r} "
+            f"is not on the {GRID_DT} s grid (expected {grid[i]:.5g} for row {i} within "
+            f"{time_tolerance(t[i : i + 1])[0]:.2g} s); the rows must be one every {GRID_DT} s from 0"
+        )
 
 
 #: Timing tolerance [s] for full-precision (raw, absolute) timestamps; the raw files print milliseconds.
@@ -176,8 +183,9 @@ def resample_raw_odometry(odo: np.ndarray, folder: str, relpath: str, lines=None
     return odo[j, 1:3], float(t[0])
 
 
-def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid: int,
-                         report: dict, raw: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def _groundtruth_on_grid(
+    gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid: int, report: dict, raw: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Ground truth -> (poses (n_grid, 3), mask (n_grid,)) on the odometry grid.
 
     ``raw``: the times are full-precision (relative to the odometry's origin), so a row
@@ -187,7 +195,7 @@ def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid
     pose = np.zeros((n_grid, 3))
     mask = np.zeros(n_grid, dtype=bool)
     grid = GRID_DT * np.arange(gt.shape[0])
-    if np.all(np.abs(t - grid) <= tol(t)):                     # row i at 0.02 i (the README's case)
+    if np.all(np.abs(t - grid) <= tol(t)):  # row i at 0.02 i (the README's case)
         n = min(n_grid, gt.shape[0])
         pose[:n], mask[:n] = gt[:n, 1:4], True
         report["groundtruth_on_grid"] = 1
@@ -202,8 +210,8 @@ def _groundtruth_on_grid(gt: np.ndarray, lines: np.ndarray, relpath: str, n_grid
     lo = np.ceil((t - tol(t)) / GRID_DT - 1e-9).astype(np.int64)
     hi = np.floor((t + tol(t)) / GRID_DT + 1e-9).astype(np.int64)
     k = np.arange(t.shape[0])
-    idx = k + np.maximum.accumulate(lo - k)                     # idx[i] = max(lo[i], idx[i-1] + 1)
-    if np.all(idx <= hi):                                       # then late >= idx >= lo as well
+    idx = k + np.maximum.accumulate(lo - k)  # idx[i] = max(lo[i], idx[i-1] + 1)
+    if np.all(idx <= hi):  # then late >= idx >= lo as well
         late = k + np.minimum.accumulate((hi - k)[::-1])[::-1]  # late[i] = min(hi[i], late[i+1] - 1)
         forced = np.nonzero(idx == late)[0]
         head = forced[0] if forced.size else 0
@@ -239,8 +247,7 @@ def sighting_positions(pose: np.ndarray, mask: np.ndarray, mi: np.ndarray, meas:
     return out
 
 
-def detect_landmark_swaps(subj_lm: np.ndarray, lm_xy: np.ndarray, sight_subj: np.ndarray,
-                          sight_xy: np.ndarray) -> list:
+def detect_landmark_swaps(subj_lm: np.ndarray, lm_xy: np.ndarray, sight_subj: np.ndarray, sight_xy: np.ndarray) -> list:
     """Pairs ``(a, b)`` of landmark subjects whose listed positions are swapped.
 
     ``subj_lm`` (L,), ``lm_xy`` (L, 2): the landmark file; ``sight_subj`` (K,), ``sight_xy`` (K, 2):
@@ -258,8 +265,13 @@ def detect_landmark_swaps(subj_lm: np.ndarray, lm_xy: np.ndarray, sight_subj: np
     pairs, used = [], set()
     for a in bad:
         for b in bad:
-            if a < b and a not in used and b not in used and np.linalg.norm(med[a] - pos[b]) <= SWAP_NEAR_M \
-                    and np.linalg.norm(med[b] - pos[a]) <= SWAP_NEAR_M:
+            if (
+                a < b
+                and a not in used
+                and b not in used
+                and np.linalg.norm(med[a] - pos[b]) <= SWAP_NEAR_M
+                and np.linalg.norm(med[b] - pos[a]) <= SWAP_NEAR_M
+            ):
                 pairs.append((a, b))
                 used.update((a, b))
     return pairs
@@ -270,8 +282,10 @@ def modify_commands(u: np.ndarray, scale=(1.0, 1.0), shift_s: float = 0.0, where
     seconds later (a whole number of grid steps, DataError otherwise; ends hold the first / last row)."""
     n = int(np.round(shift_s / GRID_DT))
     if abs(shift_s / GRID_DT - n) > 1e-6:
-        raise DataError(f"{where}: data.odom_shift_s = {shift_s} is not a whole number of odometry grid steps "
-                        f"({GRID_DT} s); use a multiple of {GRID_DT} s (e.g. {n * GRID_DT:.2f})")
+        raise DataError(
+            f"{where}: data.odom_shift_s = {shift_s} is not a whole number of odometry grid steps "
+            f"({GRID_DT} s); use a multiple of {GRID_DT} s (e.g. {n * GRID_DT:.2f})"
+        )
     out = u * np.asarray(scale, np.float64)[None, :]
     if n != 0 and u.shape[0]:
         idx = np.clip(np.arange(u.shape[0]) - n, 0, u.shape[0] - 1)
@@ -279,9 +293,14 @@ def modify_commands(u: np.ndarray, scale=(1.0, 1.0), shift_s: float = 0.0, where
     return out
 
 
-def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[float] = None,
-               drop_repeats_s: Optional[float] = None, camera_time_offset_s: float = 0.0,
-               odom_scale=(1.0, 1.0), odom_shift_s: float = 0.0) -> Sequence:
+def load_utias(
+    spec: str = "utias/MRCLAM_Dataset1/Robot1",
+    max_time_s: Optional[float] = None,
+    drop_repeats_s: Optional[float] = None,
+    camera_time_offset_s: float = 0.0,
+    odom_scale=(1.0, 1.0),
+    odom_shift_s: float = 0.0,
+) -> Sequence:
     """Load one MRCLAM robot as a :class:`Sequence` (see the module docstring).
 
     ``max_time_s`` keeps grid times ``t - t_first <= max_time_s`` with ``t_first = 0``
@@ -293,18 +312,20 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     ``odom_scale``, ``odom_shift_s``: see the module docstring (defaults: unchanged).
     """
     if drop_repeats_s is not None and not drop_repeats_s > 0:
-        raise DataError(f"{spec}: drop_repeats_s must be > 0 seconds (or None to keep repeats), "
-                        f"got {drop_repeats_s!r}")
+        raise DataError(f"{spec}: drop_repeats_s must be > 0 seconds (or None to keep repeats), got {drop_repeats_s!r}")
     if not np.isfinite(camera_time_offset_s):
-        raise DataError(f"{spec}: data.camera_time_offset_s must be a finite number of seconds, "
-                        f"got {camera_time_offset_s!r}")
+        raise DataError(
+            f"{spec}: data.camera_time_offset_s must be a finite number of seconds, got {camera_time_offset_s!r}"
+        )
     shift = int(np.round(camera_time_offset_s / GRID_DT))
     if abs(camera_time_offset_s / GRID_DT - shift) > 1e-6:
-        raise DataError(f"{spec}: data.camera_time_offset_s = {camera_time_offset_s} is not a whole number of "
-                        f"odometry grid steps ({GRID_DT} s): the resampled files' stamps sit on that grid, so a fraction of "
-                        f"a step would round some readings one way and some the other (the offset moves every "
-                        f"reading by whole steps, raw files' too); use a multiple of {GRID_DT} s "
-                        f"(e.g. {shift * GRID_DT:.2f} or {(shift + np.sign(camera_time_offset_s / GRID_DT - shift)) * GRID_DT:.2f})")
+        raise DataError(
+            f"{spec}: data.camera_time_offset_s = {camera_time_offset_s} is not a whole number of "
+            f"odometry grid steps ({GRID_DT} s): the resampled files' stamps sit on that grid, so a fraction of "
+            f"a step would round some readings one way and some the other (the offset moves every "
+            f"reading by whole steps, raw files' too); use a multiple of {GRID_DT} s "
+            f"(e.g. {shift * GRID_DT:.2f} or {(shift + np.sign(camera_time_offset_s / GRID_DT - shift)) * GRID_DT:.2f})"
+        )
     ds, robot = parse_spec(spec)
     folder = f"{DATASET}/{ds}"
     rn = f"Robot{robot}"
@@ -340,10 +361,10 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     # --- odometry on the grid
     report["odometry_rows"] = int(odo.shape[0])
     raw = abs(odo[0, 0]) > time_tolerance(odo[:1, 0])[0]
-    if not raw:                           # the README's files: row i at 0.02 i from t = 0, checked
+    if not raw:  # the README's files: row i at 0.02 i from t = 0, checked
         check_grid(odo[:, 0], odo_ln, f"{rn}_Odometry.dat")
         u_all = odo[:, 1:3]
-    else:                                 # the publisher's raw files: absolute, irregular times
+    else:  # the publisher's raw files: absolute, irregular times
         u_all, origin = resample_raw_odometry(odo, folder, f"{rn}_Odometry.dat", odo_ln)
         meas, gt = meas.copy(), gt.copy()
         meas[:, 0] -= origin
@@ -360,23 +381,27 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     # --- ground truth on the grid
     if has_gt:
         gpose, gmask = _groundtruth_on_grid(gt, gt_ln, f"{rn}_Groundtruth.dat", n_grid, report, raw=raw)
-    else:                                 # no robot truth: start at the first odometry row, at the origin
+    else:  # no robot truth: start at the first odometry row, at the origin
         gpose, gmask = np.zeros((n_grid, 3)), np.zeros(n_grid, dtype=bool)
         report["groundtruth"] = "absent"
     if has_gt and not gmask.any():
-        raise DataError(f"{folder}: file '{rn}_Groundtruth.dat': no ground-truth pose inside the odometry's "
-                        f"time span 0..{grid[-1]:.2f} s")
+        raise DataError(
+            f"{folder}: file '{rn}_Groundtruth.dat': no ground-truth pose inside the odometry's "
+            f"time span 0..{grid[-1]:.2f} s"
+        )
     i0 = int(np.argmax(gmask)) if has_gt else 0
     t0 = float(grid[i0])
     pose0 = gpose[i0].copy()
-    report["odometry_rows_before_t0"] = i0   # not steps; the row at t0 is the first control
+    report["odometry_rows_before_t0"] = i0  # not steps; the row at t0 is the first control
     n_keep = n_grid
     if max_time_s is not None:
         n_keep = min(n_grid, int(np.floor(max_time_s / GRID_DT + 1e-9)) + 1)
         report["odometry_after_max_time"] = int(n_grid - n_keep)
     if n_keep <= i0 + 1:
-        raise DataError(f"{folder}: {rn}: no odometry step after t0={t0} s"
-                        f"{'' if max_time_s is None else f' within max_time_s={max_time_s}'} (an empty sequence)")
+        raise DataError(
+            f"{folder}: {rn}: no odometry step after t0={t0} s"
+            f"{'' if max_time_s is None else f' within max_time_s={max_time_s}'} (an empty sequence)"
+        )
 
     # --- barcodes -> subjects, landmark truth
     bar = bar.astype(np.int64)
@@ -392,7 +417,7 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     if meas.shape[0]:
         paths.check_increasing(meas[:, 0], folder, rel_m, "time", row_name="row", lines=meas_ln)
     mt = meas[:, 0]
-    mi = np.round(mt / GRID_DT).astype(np.int64) + shift   # the offset moves each reading by whole steps
+    mi = np.round(mt / GRID_DT).astype(np.int64) + shift  # the offset moves each reading by whole steps
     barcode = meas[:, 1].astype(np.int64)
     if np.any(meas[:, 1] != barcode):
         j = int(np.argmax(meas[:, 1] != barcode))
@@ -410,7 +435,9 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     report["measurements_at_or_before_t0_dropped"] = int(np.count_nonzero(early & ~is_robot & ~unknown))
     if max_time_s is not None:
         report["measurements_after_max_time"] = int(np.count_nonzero(late & ~is_robot & ~unknown))
-    report["measurements_no_landmark_truth"] = int(np.count_nonzero(keep & ~np.isin(subj, subj_lm))) if has_lmk else None
+    report["measurements_no_landmark_truth"] = (
+        int(np.count_nonzero(keep & ~np.isin(subj, subj_lm))) if has_lmk else None
+    )
     # landmark subjects swapped in the file: detected from the sightings placed by the robot truth
     if has_gt and has_lmk:
         sxy = sighting_positions(gpose, gmask, mi, meas)
@@ -467,22 +494,41 @@ def load_utias(spec: str = "utias/MRCLAM_Dataset1/Robot1", max_time_s: Optional[
     gi = i0 + 1 + np.arange(steps.num_steps)
     if not np.allclose(steps.t, grid[gi]):
         raise AssertionError("internal: UTIAS steps are not on the odometry grid")
-    truth = GroundTruth(pose=np.where(gmask[gi, None], gpose[gi], 0.0), pose_mask=gmask[gi].copy(),
-                        heading_mask=gmask[gi].copy(), landmarks=lm_xy, landmark_ids=subj_lm)
-    report.update({
-        "measurements": int(keep.sum()), "frames": int(len(frames)),
-        "max_obs_per_frame": int(steps.max_obs), "steps": int(steps.num_steps),
-        "groundtruth_steps": int(truth.pose_mask.sum()),
-    })
+    truth = GroundTruth(
+        pose=np.where(gmask[gi, None], gpose[gi], 0.0),
+        pose_mask=gmask[gi].copy(),
+        heading_mask=gmask[gi].copy(),
+        landmarks=lm_xy,
+        landmark_ids=subj_lm,
+    )
+    report.update(
+        {
+            "measurements": int(keep.sum()),
+            "frames": int(len(frames)),
+            "max_obs_per_frame": int(steps.max_obs),
+            "steps": int(steps.num_steps),
+            "groundtruth_steps": int(truth.pose_mask.sum()),
+        }
+    )
     meta = {
-        "dataset": ds, "robot": robot, "t0": t0, "grid_dt": GRID_DT,
-        "files": [str(base / n) for n in ("Barcodes.dat",) + (("Landmark_Groundtruth.dat",) if has_lmk else ())
-                  + (f"{rn}_Odometry.dat", rel_m) + ((f"{rn}_Groundtruth.dat",) if has_gt else ())],
-        "has_robot_truth": bool(has_gt), "has_landmark_truth": bool(has_lmk),
-        "barcode_to_subject": b2s, "landmark_std": lmk[:, 3:5].copy(),
-        "bearing_offset_deg": 0.0, "camera_time_offset_s": float(camera_time_offset_s),
+        "dataset": ds,
+        "robot": robot,
+        "t0": t0,
+        "grid_dt": GRID_DT,
+        "files": [
+            str(base / n)
+            for n in ("Barcodes.dat",)
+            + (("Landmark_Groundtruth.dat",) if has_lmk else ())
+            + (f"{rn}_Odometry.dat", rel_m)
+            + ((f"{rn}_Groundtruth.dat",) if has_gt else ())
+        ],
+        "has_robot_truth": bool(has_gt),
+        "has_landmark_truth": bool(has_lmk),
+        "barcode_to_subject": b2s,
+        "landmark_std": lmk[:, 3:5].copy(),
+        "bearing_offset_deg": 0.0,
+        "camera_time_offset_s": float(camera_time_offset_s),
         "duplicates": "exact same-frame duplicates dropped; earlier repeats "
-                      + ("kept" if drop_repeats_s is None else f"within {drop_repeats_s} s dropped"),
+        + ("kept" if drop_repeats_s is None else f"within {drop_repeats_s} s dropped"),
     }
-    return Sequence(name=spec, steps=steps, pose0=pose0, control="unicycle", truth=truth, report=report,
-                    meta=meta)
+    return Sequence(name=spec, steps=steps, pose0=pose0, control="unicycle", truth=truth, report=report, meta=meta)

@@ -39,8 +39,7 @@ import numpy as np
 
 from dslam.data import paths
 from dslam.data.carpark import dead_reckon_track, track_rotation
-from dslam.data.stream import (PAD_RANGE, DataError, GroundTruth, Sequence, Steps, merge_events,
-                               validate_steps)
+from dslam.data.stream import PAD_RANGE, DataError, GroundTruth, Sequence, Steps, merge_events, validate_steps
 
 DATASET = "victoria_park"
 G2O_FILES = {"full": "victoriaPark-full.g2o", "noassoc": "victoriaPark-noassoc.g2o"}
@@ -52,8 +51,7 @@ REFERENCE_LANDMARKS_FILE = "batch_reference_landmarks.csv"
 #: Car parameters from the publisher's info.txt.
 VEHICLE = {"L": 2.83, "H": 0.76, "a": 0.95, "b": 0.50}
 
-_NFIELDS = {"VERTEX_SE2": 4, "VERTEX_XY": 3, "EDGE_SE2": 11, "EDGE_SE2_XY": 7,
-            "DATA_FEATURE_POINTXY": 7, "FIX": 1}
+_NFIELDS = {"VERTEX_SE2": 4, "VERTEX_XY": 3, "EDGE_SE2": 11, "EDGE_SE2_XY": 7, "DATA_FEATURE_POINTXY": 7, "FIX": 1}
 
 
 # ---------------------------------------------------------------------------
@@ -61,8 +59,9 @@ _NFIELDS = {"VERTEX_SE2": 4, "VERTEX_XY": 3, "EDGE_SE2": 11, "EDGE_SE2_XY": 7,
 # ---------------------------------------------------------------------------
 
 
-def read_reference_csv(path, columns: tuple, dataset: str = DATASET, relpath: Optional[str] = None
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def read_reference_csv(
+    path, columns: tuple, dataset: str = DATASET, relpath: Optional[str] = None
+) -> tuple[np.ndarray, np.ndarray]:
     """One reference CSV: a header line naming ``columns``, then one row per vertex.
 
     The first column is an integer vertex id (unique), the others finite floats.
@@ -75,31 +74,35 @@ def read_reference_csv(path, columns: tuple, dataset: str = DATASET, relpath: Op
     lines = paths.read_text(dataset, relpath, path).splitlines()
     if not lines or [c.strip() for c in lines[0].split(",")] != list(columns):
         got = lines[0].strip() if lines else "an empty file"
-        raise DataError(f"{dataset}: file '{relpath}' line 1: expected the header {','.join(columns)!r}, "
-                        f"got {got!r}")
+        raise DataError(f"{dataset}: file '{relpath}' line 1: expected the header {','.join(columns)!r}, got {got!r}")
     for ln, line in enumerate(lines[1:], start=2):
         if not line.strip():
             continue
         parts = [p.strip() for p in line.split(",")]
         if len(parts) != len(columns):
-            raise DataError(f"{dataset}: file '{relpath}' line {ln}: {len(parts)} fields, expected "
-                            f"{len(columns)} ({','.join(columns)}): {line.strip()!r}")
+            raise DataError(
+                f"{dataset}: file '{relpath}' line {ln}: {len(parts)} fields, expected "
+                f"{len(columns)} ({','.join(columns)}): {line.strip()!r}"
+            )
         try:
             vid = int(parts[0])
             row = [float(v) for v in parts[1:]]
         except ValueError as exc:
-            raise DataError(f"{dataset}: file '{relpath}' line {ln}: a non-numeric field (the id must be an "
-                            f"integer): {line.strip()!r}") from exc
+            raise DataError(
+                f"{dataset}: file '{relpath}' line {ln}: a non-numeric field (the id must be an "
+                f"integer): {line.strip()!r}"
+            ) from exc
         if not np.all(np.isfinite(row)):
             raise DataError(f"{dataset}: file '{relpath}' line {ln}: NaN or inf: {line.strip()!r}")
         if vid in seen:
-            raise DataError(f"{dataset}: file '{relpath}' line {ln}: vertex id {vid} already given on line "
-                            f"{seen[vid]}")
+            raise DataError(f"{dataset}: file '{relpath}' line {ln}: vertex id {vid} already given on line {seen[vid]}")
         seen[vid] = ln
         ids.append(vid)
         vals.append(row)
-    return (np.asarray(ids, dtype=np.int64).reshape(-1),
-            np.asarray(vals, dtype=np.float64).reshape(-1, len(columns) - 1))
+    return (
+        np.asarray(ids, dtype=np.int64).reshape(-1),
+        np.asarray(vals, dtype=np.float64).reshape(-1, len(columns) - 1),
+    )
 
 
 def read_batch_reference(dataset: str = DATASET) -> tuple[Optional[dict], str]:
@@ -112,19 +115,27 @@ def read_batch_reference(dataset: str = DATASET) -> tuple[Optional[dict], str]:
     d = paths.dataset_dir(dataset)
     missing = [f for f in (REFERENCE_POSES_FILE, REFERENCE_LANDMARKS_FILE) if not (d / f).is_file()]
     if missing:
-        return None, (f"no reference: {' and '.join(missing)} not found in {d} (no reference metrics; "
-                      f"the g2o vertices are dead reckoning, not a reference)")
-    pid, poses = read_reference_csv(d / REFERENCE_POSES_FILE, ("vertex_id", "x_m", "y_m", "theta_rad"),
-                                    dataset, REFERENCE_POSES_FILE)
-    lid, lms = read_reference_csv(d / REFERENCE_LANDMARKS_FILE, ("vertex_id", "x_m", "y_m"),
-                                  dataset, REFERENCE_LANDMARKS_FILE)
+        return None, (
+            f"no reference: {' and '.join(missing)} not found in {d} (no reference metrics; "
+            f"the g2o vertices are dead reckoning, not a reference)"
+        )
+    pid, poses = read_reference_csv(
+        d / REFERENCE_POSES_FILE, ("vertex_id", "x_m", "y_m", "theta_rad"), dataset, REFERENCE_POSES_FILE
+    )
+    lid, lms = read_reference_csv(
+        d / REFERENCE_LANDMARKS_FILE, ("vertex_id", "x_m", "y_m"), dataset, REFERENCE_LANDMARKS_FILE
+    )
     both = np.intersect1d(pid, lid)
     if both.size:
-        raise DataError(f"{dataset}: files '{REFERENCE_POSES_FILE}' and '{REFERENCE_LANDMARKS_FILE}' both give "
-                        f"vertex id {int(both[0])} (a vertex is a pose or a landmark)")
-    return ({"pose_ids": pid, "poses": poses, "landmark_ids": lid, "landmarks": lms},
-            f"batch reference: {REFERENCE_POSES_FILE} ({pid.size} poses), {REFERENCE_LANDMARKS_FILE} "
-            f"({lid.size} landmarks)")
+        raise DataError(
+            f"{dataset}: files '{REFERENCE_POSES_FILE}' and '{REFERENCE_LANDMARKS_FILE}' both give "
+            f"vertex id {int(both[0])} (a vertex is a pose or a landmark)"
+        )
+    return (
+        {"pose_ids": pid, "poses": poses, "landmark_ids": lid, "landmarks": lms},
+        f"batch reference: {REFERENCE_POSES_FILE} ({pid.size} poses), {REFERENCE_LANDMARKS_FILE} "
+        f"({lid.size} landmarks)",
+    )
 
 
 def _reference_for_steps(ref: dict, pose_ids: np.ndarray, extra: int, T: int, report: dict) -> GroundTruth:
@@ -136,13 +147,19 @@ def _reference_for_steps(ref: dict, pose_ids: np.ndarray, extra: int, T: int, re
     pose = np.zeros((T, 3))
     pose[mask] = ref["poses"][rows[mask]]
     report["reference_poses_missing"] = int(np.count_nonzero(~mask))
-    return GroundTruth(pose=pose, pose_mask=mask, heading_mask=mask.copy(), landmarks=ref["landmarks"].copy(),
-                       landmark_ids=ref["landmark_ids"].copy())
+    return GroundTruth(
+        pose=pose,
+        pose_mask=mask,
+        heading_mask=mask.copy(),
+        landmarks=ref["landmarks"].copy(),
+        landmark_ids=ref["landmark_ids"].copy(),
+    )
 
 
 # ---------------------------------------------------------------------------
 # g2o
 # ---------------------------------------------------------------------------
+
 
 def parse_g2o(path, dataset: str = DATASET, relpath: Optional[str] = None) -> dict:
     """Parse a 2-D g2o file into arrays (errors name file, tag and line number, 1-based).
@@ -164,73 +181,87 @@ def parse_g2o(path, dataset: str = DATASET, relpath: Optional[str] = None) -> di
     skipped: dict = {}
     last_pose = None
     for ln, line in enumerate(paths.read_text(dataset, relpath, path).splitlines(), start=1):
-            parts = line.split()
-            if not parts or parts[0].startswith("#"):
-                continue
-            tag = parts[0]
-            if tag not in _NFIELDS:             # refused, like an undeclared pose: never dropped unsaid
-                raise DataError(f"{dataset}: file '{relpath}' line {ln}: unknown tag {tag!r} (this loader reads "
-                                f"{', '.join(_NFIELDS)}); remove the line or fix the tag")
-            n = _NFIELDS[tag]
-            if len(parts) - 1 < n:
-                raise DataError(f"{dataset}: file '{relpath}' line {ln}: {tag} has {len(parts) - 1} fields, "
-                                f"expected {n}: {line.strip()!r}")
-            try:
-                vals = [float(v) for v in parts[1:n + 1]]
-            except ValueError as exc:
-                raise DataError(f"{dataset}: file '{relpath}' line {ln}: {tag} has a non-numeric field: "
-                                f"{line.strip()!r}") from exc
-            if not np.all(np.isfinite(vals)):
-                raise DataError(f"{dataset}: file '{relpath}' line {ln}: {tag} has NaN or inf: {line.strip()!r}")
-            if tag == "VERTEX_SE2":
-                last_pose = int(vals[0])
-                pose_ids.append(last_pose)
-                poses.append(vals[1:4])
-                pose_line.append(ln)
-            elif tag == "VERTEX_XY":
-                lm_ids.append(int(vals[0]))
-                lms.append(vals[1:3])
-                lm_line.append(ln)
-            elif tag == "EDGE_SE2":
-                edges.append((int(vals[0]), int(vals[1])))
-                emeas.append(vals[2:5])
-                einfo.append(vals[5:11])
-                eline.append(ln)
-            elif tag == "EDGE_SE2_XY":
-                obs.append((int(vals[0]), int(vals[1])))
-                oxy.append(vals[2:4])
-                oinfo.append(vals[4:7])
-                oline.append(ln)
-            elif tag == "DATA_FEATURE_POINTXY":
-                if last_pose is None:
-                    raise DataError(f"{dataset}: file '{relpath}' line {ln}: DATA_FEATURE_POINTXY before any "
-                                    f"VERTEX_SE2 (a feature belongs to the pose vertex before it)")
-                feat_fields.add((parts[1], parts[2]))
-                obs.append((last_pose, -1))
-                oxy.append(vals[2:4])
-                oinfo.append(vals[4:7])
-                oline.append(ln)
-            elif tag == "FIX":
-                fixed.append(int(vals[0]))
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        tag = parts[0]
+        if tag not in _NFIELDS:  # refused, like an undeclared pose: never dropped unsaid
+            raise DataError(
+                f"{dataset}: file '{relpath}' line {ln}: unknown tag {tag!r} (this loader reads "
+                f"{', '.join(_NFIELDS)}); remove the line or fix the tag"
+            )
+        n = _NFIELDS[tag]
+        if len(parts) - 1 < n:
+            raise DataError(
+                f"{dataset}: file '{relpath}' line {ln}: {tag} has {len(parts) - 1} fields, "
+                f"expected {n}: {line.strip()!r}"
+            )
+        try:
+            vals = [float(v) for v in parts[1 : n + 1]]
+        except ValueError as exc:
+            raise DataError(
+                f"{dataset}: file '{relpath}' line {ln}: {tag} has a non-numeric field: {line.strip()!r}"
+            ) from exc
+        if not np.all(np.isfinite(vals)):
+            raise DataError(f"{dataset}: file '{relpath}' line {ln}: {tag} has NaN or inf: {line.strip()!r}")
+        if tag == "VERTEX_SE2":
+            last_pose = int(vals[0])
+            pose_ids.append(last_pose)
+            poses.append(vals[1:4])
+            pose_line.append(ln)
+        elif tag == "VERTEX_XY":
+            lm_ids.append(int(vals[0]))
+            lms.append(vals[1:3])
+            lm_line.append(ln)
+        elif tag == "EDGE_SE2":
+            edges.append((int(vals[0]), int(vals[1])))
+            emeas.append(vals[2:5])
+            einfo.append(vals[5:11])
+            eline.append(ln)
+        elif tag == "EDGE_SE2_XY":
+            obs.append((int(vals[0]), int(vals[1])))
+            oxy.append(vals[2:4])
+            oinfo.append(vals[4:7])
+            oline.append(ln)
+        elif tag == "DATA_FEATURE_POINTXY":
+            if last_pose is None:
+                raise DataError(
+                    f"{dataset}: file '{relpath}' line {ln}: DATA_FEATURE_POINTXY before any "
+                    f"VERTEX_SE2 (a feature belongs to the pose vertex before it)"
+                )
+            feat_fields.add((parts[1], parts[2]))
+            obs.append((last_pose, -1))
+            oxy.append(vals[2:4])
+            oinfo.append(vals[4:7])
+            oline.append(ln)
+        elif tag == "FIX":
+            fixed.append(int(vals[0]))
 
     def arr(x, shape, dtype=np.float64):
         return np.asarray(x, dtype=dtype).reshape(shape)
 
     return {
-        "pose_ids": arr(pose_ids, (-1,), np.int64), "poses": arr(poses, (-1, 3)),
+        "pose_ids": arr(pose_ids, (-1,), np.int64),
+        "poses": arr(poses, (-1, 3)),
         "pose_line": arr(pose_line, (-1,), np.int64),
-        "landmark_ids": arr(lm_ids, (-1,), np.int64), "landmarks": arr(lms, (-1, 2)),
+        "landmark_ids": arr(lm_ids, (-1,), np.int64),
+        "landmarks": arr(lms, (-1, 2)),
         "landmark_line": arr(lm_line, (-1,), np.int64),
-        "edges": arr(edges, (-1, 2), np.int64), "edge_meas": arr(emeas, (-1, 3)),
-        "edge_info": arr(einfo, (-1, 6)), "edge_line": arr(eline, (-1,), np.int64),
-        "obs": arr(obs, (-1, 2), np.int64), "obs_xy": arr(oxy, (-1, 2)), "obs_info": arr(oinfo, (-1, 3)),
+        "edges": arr(edges, (-1, 2), np.int64),
+        "edge_meas": arr(emeas, (-1, 3)),
+        "edge_info": arr(einfo, (-1, 6)),
+        "edge_line": arr(eline, (-1,), np.int64),
+        "obs": arr(obs, (-1, 2), np.int64),
+        "obs_xy": arr(oxy, (-1, 2)),
+        "obs_info": arr(oinfo, (-1, 3)),
         "obs_line": arr(oline, (-1,), np.int64),
-        "fixed": fixed, "feature_fields": sorted(feat_fields), "skipped": skipped,
+        "fixed": fixed,
+        "feature_fields": sorted(feat_fields),
+        "skipped": skipped,
     }
 
 
-def _info_to_cov(info: np.ndarray, lines: np.ndarray, dim: int, dataset: str, relpath: str,
-                 tag: str) -> np.ndarray:
+def _info_to_cov(info: np.ndarray, lines: np.ndarray, dim: int, dataset: str, relpath: str, tag: str) -> np.ndarray:
     """Upper-triangular information entries (row-major) -> covariance matrices."""
     n = info.shape[0]
     I = np.zeros((n, dim, dim))
@@ -241,8 +272,10 @@ def _info_to_cov(info: np.ndarray, lines: np.ndarray, dim: int, dataset: str, re
     bad = np.nonzero(eig[:, 0] <= 0)[0] if n else np.zeros(0, dtype=int)
     if bad.size:
         i = int(bad[0])
-        raise DataError(f"{dataset}: file '{relpath}' line {int(lines[i])}: {tag} information matrix is not "
-                        f"positive definite: {info[i].tolist()}")
+        raise DataError(
+            f"{dataset}: file '{relpath}' line {int(lines[i])}: {tag} information matrix is not "
+            f"positive definite: {info[i].tolist()}"
+        )
     return np.linalg.inv(I)
 
 
@@ -253,12 +286,11 @@ def rb_from_xy(xy: np.ndarray, cov_xy: np.ndarray) -> tuple[np.ndarray, np.ndarr
     z = np.stack([r, np.arctan2(y, x)], axis=1)
     J = np.zeros((xy.shape[0], 2, 2))
     J[:, 0, 0], J[:, 0, 1] = x / r, y / r
-    J[:, 1, 0], J[:, 1, 1] = -y / r ** 2, x / r ** 2
+    J[:, 1, 0], J[:, 1, 1] = -y / r**2, x / r**2
     return z, J @ cov_xy @ np.swapaxes(J, 1, 2)
 
 
-def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
-             with_reference: bool = True) -> Sequence:
+def load_g2o(variant: str = "full", max_time_s: Optional[float] = None, with_reference: bool = True) -> Sequence:
     """Victoria Park g2o graph (``variant`` ``"full"`` or ``"noassoc"``) as an ``se2`` stream.
 
     Pose order is the file order of the ``VERTEX_SE2`` lines; the first is ``pose0``
@@ -291,24 +323,31 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     g = parse_g2o(path, DATASET, rel)
     P = g["pose_ids"].shape[0]
     if P < 2:
-        raise DataError(f"{DATASET}: file '{rel}' has {P} VERTEX_SE2 pose vertices, need at least 2 "
-                        f"(an empty sequence)")
+        raise DataError(
+            f"{DATASET}: file '{rel}' has {P} VERTEX_SE2 pose vertices, need at least 2 (an empty sequence)"
+        )
     ids = g["pose_ids"]
     _, first = np.unique(ids, return_index=True)
     if first.shape[0] != P:
         dup = np.setdiff1d(np.arange(P), first)[0]
-        raise DataError(f"{DATASET}: file '{rel}' line {int(g['pose_line'][dup])}: VERTEX_SE2 id {ids[dup]} "
-                        f"declared twice (first on line {int(g['pose_line'][list(ids).index(ids[dup])])})")
+        raise DataError(
+            f"{DATASET}: file '{rel}' line {int(g['pose_line'][dup])}: VERTEX_SE2 id {ids[dup]} "
+            f"declared twice (first on line {int(g['pose_line'][list(ids).index(ids[dup])])})"
+        )
     seen_lm: dict = {}
     pose_line_of = {int(v): int(ln) for v, ln in zip(ids, g["pose_line"])}
     for v, ln in zip(g["landmark_ids"], g.get("landmark_line", np.zeros(len(g["landmark_ids"]), np.int64))):
         v, ln = int(v), int(ln)
         if v in seen_lm:
-            raise DataError(f"{DATASET}: file '{rel}' line {ln}: VERTEX_XY id {v} declared twice (first on line "
-                            f"{seen_lm[v]}): give each landmark vertex one line")
+            raise DataError(
+                f"{DATASET}: file '{rel}' line {ln}: VERTEX_XY id {v} declared twice (first on line "
+                f"{seen_lm[v]}): give each landmark vertex one line"
+            )
         if v in pose_line_of:
-            raise DataError(f"{DATASET}: file '{rel}' line {ln}: VERTEX_XY id {v} is also a VERTEX_SE2 id (line "
-                            f"{pose_line_of[v]}): a vertex id names one pose or one landmark")
+            raise DataError(
+                f"{DATASET}: file '{rel}' line {ln}: VERTEX_XY id {v} is also a VERTEX_SE2 id (line "
+                f"{pose_line_of[v]}): a vertex id names one pose or one landmark"
+            )
         seen_lm[v] = ln
     index_of = {int(v): i for i, v in enumerate(ids)}
     # odometry: edge (pose i -> pose i+1)
@@ -317,8 +356,10 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     for e, (i, j) in enumerate(g["edges"]):
         a, b = index_of.get(int(i)), index_of.get(int(j))
         if a is None or b is None:
-            raise DataError(f"{DATASET}: file '{rel}' line {int(g['edge_line'][e])}: EDGE_SE2 {i} {j} refers to "
-                            f"a pose vertex that is not declared")
+            raise DataError(
+                f"{DATASET}: file '{rel}' line {int(g['edge_line'][e])}: EDGE_SE2 {i} {j} refers to "
+                f"a pose vertex that is not declared"
+            )
         if b == a + 1 and eidx[a] < 0:
             eidx[a] = e
         else:
@@ -326,9 +367,11 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     missing = np.nonzero(eidx < 0)[0]
     if missing.size:
         k = int(missing[0])
-        raise DataError(f"{DATASET}: file '{rel}' field 'EDGE_SE2': no odometry edge from pose {ids[k]} to pose "
-                        f"{ids[k + 1]} (VERTEX_SE2 lines {int(g['pose_line'][k])} and "
-                        f"{int(g['pose_line'][k + 1])})")
+        raise DataError(
+            f"{DATASET}: file '{rel}' field 'EDGE_SE2': no odometry edge from pose {ids[k]} to pose "
+            f"{ids[k + 1]} (VERTEX_SE2 lines {int(g['pose_line'][k])} and "
+            f"{int(g['pose_line'][k + 1])})"
+        )
     u = g["edge_meas"][eidx]
     u_cov = _info_to_cov(g["edge_info"][eidx], g["edge_line"][eidx], 3, DATASET, rel, "EDGE_SE2")
 
@@ -336,17 +379,21 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     obs_pose = np.array([index_of.get(int(p), -1) for p in g["obs"][:, 0]], dtype=np.int64)
     if (obs_pose < 0).any():
         i = int(np.argmax(obs_pose < 0))
-        raise DataError(f"{DATASET}: file '{rel}' line {int(g['obs_line'][i])}: observation of pose "
-                        f"{g['obs'][i, 0]}, which is not a declared VERTEX_SE2")
+        raise DataError(
+            f"{DATASET}: file '{rel}' line {int(g['obs_line'][i])}: observation of pose "
+            f"{g['obs'][i, 0]}, which is not a declared VERTEX_SE2"
+        )
     lm_set = set(int(v) for v in g["landmark_ids"])
     report: dict = {"observations_in_file": int(g["obs"].shape[0])}
     obs_lm = g["obs"][:, 1].astype(np.int64)
     if variant == "full":
         undeclared = np.array([int(v) not in lm_set for v in obs_lm], dtype=bool)
-        if undeclared.any():                # refused like an observation of an undeclared pose
+        if undeclared.any():  # refused like an observation of an undeclared pose
             i = int(np.argmax(undeclared))
-            raise DataError(f"{DATASET}: file '{rel}' line {int(g['obs_line'][i])}: observation of landmark "
-                            f"{int(obs_lm[i])}, which is not a declared VERTEX_XY")
+            raise DataError(
+                f"{DATASET}: file '{rel}' line {int(g['obs_line'][i])}: observation of landmark "
+                f"{int(obs_lm[i])}, which is not a declared VERTEX_XY"
+            )
         report["observations_undeclared_landmark"] = 0
     r_xy = np.hypot(g["obs_xy"][:, 0], g["obs_xy"][:, 1])
     keep = r_xy > 1e-9
@@ -356,14 +403,17 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     if max_time_s is not None:
         n_pose = min(P, int(np.floor(max_time_s)) + 1)
         if n_pose < 2:
-            raise DataError(f"{DATASET}: file '{rel}': max_time_s={max_time_s} keeps no odometry step "
-                            f"(time = pose index for the g2o graphs)")
+            raise DataError(
+                f"{DATASET}: file '{rel}': max_time_s={max_time_s} keeps no odometry step "
+                f"(time = pose index for the g2o graphs)"
+            )
         report["poses_after_max_time"] = int(P - n_pose)
         report["observations_after_max_time"] = int(np.count_nonzero(keep & (obs_pose >= n_pose)))
         keep &= obs_pose < n_pose
 
-    cov_xy = _info_to_cov(g["obs_info"], g["obs_line"], 2, DATASET, rel,
-                          "EDGE_SE2_XY" if variant == "full" else "DATA_FEATURE_POINTXY")
+    cov_xy = _info_to_cov(
+        g["obs_info"], g["obs_line"], 2, DATASET, rel, "EDGE_SE2_XY" if variant == "full" else "DATA_FEATURE_POINTXY"
+    )
     z_all, zc_all = np.zeros((0, 2)), np.zeros((0, 2, 2))
     if keep.any():
         z_all, zc_all = rb_from_xy(g["obs_xy"][keep], cov_xy[keep])
@@ -371,9 +421,9 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     oid = obs_lm[keep] if variant == "full" else -np.ones(op.shape[0], dtype=np.int64)
     n0 = int(np.count_nonzero(op == 0))
     report["pose0_observations"] = n0
-    extra = 1 if n0 else 0          # a dt = 0 step at t = 0 for the observations of pose 0
+    extra = 1 if n0 else 0  # a dt = 0 step at t = 0 for the observations of pose 0
     T = n_pose - 1 + extra
-    step_of = op - 1 + extra        # pose k -> step k - 1 (+1 with the extra step)
+    step_of = op - 1 + extra  # pose k -> step k - 1 (+1 with the extra step)
     counts = np.bincount(step_of, minlength=T) if op.size else np.zeros(T, dtype=np.int64)
     M = max(1, int(counts.max()) if counts.size else 1)
     z = np.zeros((T, M, 2))
@@ -393,7 +443,7 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     z_id[step_of, slot] = oid.astype(np.int32)
     z_cov[step_of, slot] = zc_all
 
-    uu, ucov = u[:n_pose - 1], u_cov[:n_pose - 1]
+    uu, ucov = u[: n_pose - 1], u_cov[: n_pose - 1]
     t = np.arange(1, n_pose, dtype=np.float64)
     dt = np.ones(n_pose - 1)
     if extra:
@@ -404,12 +454,17 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
     steps = Steps(t=t, dt=dt, u=uu, z=z, z_mask=z_mask, z_id=z_id, u_cov=ucov, z_cov=z_cov)
     validate_steps(steps, where=f"{DATASET}/{variant}")
 
-    report.update({
-        "poses": int(n_pose), "odometry_edges": int(n_pose - 1), "edges_not_odometry_dropped": int(n_other),
-        "observations": int(op.shape[0]), "max_obs_per_step": int(M),
-        "landmark_vertices": int(g["landmark_ids"].shape[0]),
-        "unknown_lines_skipped": int(sum(g["skipped"].values())),
-    })
+    report.update(
+        {
+            "poses": int(n_pose),
+            "odometry_edges": int(n_pose - 1),
+            "edges_not_odometry_dropped": int(n_other),
+            "observations": int(op.shape[0]),
+            "max_obs_per_step": int(M),
+            "landmark_vertices": int(g["landmark_ids"].shape[0]),
+            "unknown_lines_skipped": int(sum(g["skipped"].values())),
+        }
+    )
     meta = {
         "bearing_offset_deg": 0.0,
         "time_unit": "pose index",
@@ -434,12 +489,22 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None,
             reference = _reference_for_steps(batch, ids, extra, T, report)
             ref_lms = reference.landmarks
             meta["reference_landmark_ids"] = reference.landmark_ids.copy()
-            meta["reference_files"] = [str(paths.dataset_dir(DATASET) / f)
-                                       for f in (REFERENCE_POSES_FILE, REFERENCE_LANDMARKS_FILE)]
+            meta["reference_files"] = [
+                str(paths.dataset_dir(DATASET) / f) for f in (REFERENCE_POSES_FILE, REFERENCE_LANDMARKS_FILE)
+            ]
     else:
         meta["reference_status"] = "no reference: not requested (with_reference=False)"
-    return Sequence(name=f"{DATASET}/{variant}", steps=steps, pose0=g["poses"][0].copy(), control="se2",
-                    truth=None, report=report, reference_landmarks=ref_lms, meta=meta, reference=reference)
+    return Sequence(
+        name=f"{DATASET}/{variant}",
+        steps=steps,
+        pose0=g["poses"][0].copy(),
+        control="se2",
+        truth=None,
+        report=report,
+        reference_landmarks=ref_lms,
+        meta=meta,
+        reference=reference,
+    )
 
 
 def _noassoc_reference(g: dict, keep, step_of, slot, shape, meta: dict, report: dict) -> None:
@@ -475,8 +540,10 @@ def _noassoc_reference(g: dict, keep, step_of, slot, shape, meta: dict, report: 
 # aa3: raw dead reckoning + GPS
 # ---------------------------------------------------------------------------
 
-def filter_gps_jumps(t: np.ndarray, x: np.ndarray, y: np.ndarray, travelled: np.ndarray,
-                     jump_m: float = 5.0, min_run: int = 5) -> tuple[np.ndarray, dict]:
+
+def filter_gps_jumps(
+    t: np.ndarray, x: np.ndarray, y: np.ndarray, travelled: np.ndarray, jump_m: float = 5.0, min_run: int = 5
+) -> tuple[np.ndarray, dict]:
     """Flag GPS fixes that jump away from the track.
 
     A fix is a jump if its distance from the last accepted fix exceeds the distance
@@ -508,7 +575,7 @@ def filter_gps_jumps(t: np.ndarray, x: np.ndarray, y: np.ndarray, travelled: np.
         if pending:
             p = pending[-1]
             ex_p = np.hypot(x[i] - x[p], y[i] - y[p]) - abs(travelled[i] - travelled[p])
-            if ex_p > jump_m:   # not consistent with the pending run either: start a new run
+            if ex_p > jump_m:  # not consistent with the pending run either: start a new run
                 keep[pending] = False
                 pending = []
         pending.append(i)
@@ -563,9 +630,11 @@ def load_aa3(max_time_s: Optional[float] = None, jump_m: float = 5.0, heading_wi
         t_o, v, st = t_o[ko], v[ko], st[ko]
         t_g, gx, gy = t_g[kg], gx[kg], gy[kg]
         if t_o.size == 0:
-            raise DataError(f"{DATASET}: no odometry within data.max_time_s={max_time_s} of the log's first event "
-                            f"(the GPS starts earlier; the first odometry sample is {odo_start - t_first:.3f} s in): "
-                            f"use a longer max_time_s")
+            raise DataError(
+                f"{DATASET}: no odometry within data.max_time_s={max_time_s} of the log's first event "
+                f"(the GPS starts earlier; the first odometry sample is {odo_start - t_first:.3f} s in): "
+                f"use a longer max_time_s"
+            )
     t0 = float(t_o[0])
     # cumulative path length of the encoder wheel at each fix (zero-order hold)
     s = np.concatenate([[0.0], np.cumsum(np.abs(v[:-1]) * np.diff(t_o))])
@@ -573,16 +642,22 @@ def load_aa3(max_time_s: Optional[float] = None, jump_m: float = 5.0, heading_wi
     trav = s[kk] + np.abs(v[kk]) * np.clip(t_g - t_o[kk], 0.0, None)
     keep, js = filter_gps_jumps(t_g, gx, gy, trav, jump_m)
     before = t_g <= t0
-    report.update({
-        "odometry_samples": int(t_o.shape[0]), "gps_fixes": int(t_g.shape[0]),
-        "gps_consecutive_over_jump_m": js["consecutive_over_jump"],
-        "gps_jumps_dropped": js["jumps_dropped"], "gps_reanchors": js["reanchors"],
-        "gps_at_or_before_t0": int(np.count_nonzero(before)),
-    })
+    report.update(
+        {
+            "odometry_samples": int(t_o.shape[0]),
+            "gps_fixes": int(t_g.shape[0]),
+            "gps_consecutive_over_jump_m": js["consecutive_over_jump"],
+            "gps_jumps_dropped": js["jumps_dropped"],
+            "gps_reanchors": js["reanchors"],
+            "gps_at_or_before_t0": int(np.count_nonzero(before)),
+        }
+    )
     use = keep & ~before
     if not use.any():
-        raise DataError(f"{DATASET}: file '{GPS_FILE}' field 'timeGps': no usable GPS fix after the first "
-                        f"odometry sample (t0={t0} s)")
+        raise DataError(
+            f"{DATASET}: file '{GPS_FILE}' field 'timeGps': no usable GPS fix after the first "
+            f"odometry sample (t0={t0} s)"
+        )
 
     # initial pose
     moving = np.nonzero(np.abs(v) > 0.1)[0]
@@ -599,8 +674,7 @@ def load_aa3(max_time_s: Optional[float] = None, jump_m: float = 5.0, heading_wi
         report["heading_fit_fixes"] = 0
     pose0 = np.array([xy0[0], xy0[1], phi0])
 
-    steps, info = merge_events(t_o, np.stack([v, st], axis=1), np.zeros(0), [], extra_t=t_g[use], t0=t0,
-                               max_obs=1)
+    steps, info = merge_events(t_o, np.stack([v, st], axis=1), np.zeros(0), [], extra_t=t_g[use], t0=t0, max_obs=1)
     validate_steps(steps, where=f"{DATASET}/aa3")
     T = steps.num_steps
     pose = np.zeros((T, 3))
@@ -608,13 +682,27 @@ def load_aa3(max_time_s: Optional[float] = None, jump_m: float = 5.0, heading_wi
     k = info["extra_step"]
     pose[k, 0], pose[k, 1] = gx[use], gy[use]
     mask[k] = True
-    truth = GroundTruth(pose=pose, pose_mask=mask, heading_mask=np.zeros(T, dtype=bool),
-                        landmarks=np.zeros((0, 2)), landmark_ids=np.zeros(0, dtype=np.int64))
+    truth = GroundTruth(
+        pose=pose,
+        pose_mask=mask,
+        heading_mask=np.zeros(T, dtype=bool),
+        landmarks=np.zeros((0, 2)),
+        landmark_ids=np.zeros(0, dtype=np.int64),
+    )
     report.update({"gps_truth_steps": int(mask.sum()), "steps": int(T)})
     meta = dict(VEHICLE)
-    meta.update({"bearing_offset_deg": 0.0, "t0": t0, "t_first": t_first, "t_move": t_move,
-                 "initial_heading_deg": float(np.rad2deg(phi0)), "jump_m": jump_m,
-                 "files": [str(paths.dataset_dir(DATASET) / DR_FILE), str(paths.dataset_dir(DATASET) / GPS_FILE)],
-                 "gps_keep": keep})
-    return Sequence(name=f"{DATASET}/aa3", steps=steps, pose0=pose0, control="ackermann", truth=truth,
-                    report=report, meta=meta)
+    meta.update(
+        {
+            "bearing_offset_deg": 0.0,
+            "t0": t0,
+            "t_first": t_first,
+            "t_move": t_move,
+            "initial_heading_deg": float(np.rad2deg(phi0)),
+            "jump_m": jump_m,
+            "files": [str(paths.dataset_dir(DATASET) / DR_FILE), str(paths.dataset_dir(DATASET) / GPS_FILE)],
+            "gps_keep": keep,
+        }
+    )
+    return Sequence(
+        name=f"{DATASET}/aa3", steps=steps, pose0=pose0, control="ackermann", truth=truth, report=report, meta=meta
+    )

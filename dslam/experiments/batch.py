@@ -41,10 +41,18 @@ from dslam.filter.state import FilterResult, SlamState, StepOutputs
 from dslam.pipeline.execute import prepare_stream
 
 #: Config keys whose values only change the SlamModel's array leaves (batchable).
-NUMERIC_KEYS = frozenset({
-    "noise.control_std", "noise.pose_std", "noise.range_std_m", "noise.bearing_std_deg", "noise.init_std",
-    "assoc.gate", "assoc.new_gate", "assoc.outlier_gate",
-})
+NUMERIC_KEYS = frozenset(
+    {
+        "noise.control_std",
+        "noise.pose_std",
+        "noise.range_std_m",
+        "noise.bearing_std_deg",
+        "noise.init_std",
+        "assoc.gate",
+        "assoc.new_gate",
+        "assoc.outlier_gate",
+    }
+)
 
 #: Per-step outputs brought back to the host (``summarize`` needs these and the final state).
 SUMMARY_OUTPUTS = ("pose", "pose_cov", "nis", "decision", "iterated")
@@ -74,6 +82,7 @@ def xla_cpu_tuning(environ=None) -> Optional[str]:
     if environ is None:
         try:
             from jax._src import xla_bridge
+
             if xla_bridge.backends_are_initialized():
                 return None  # too late to take effect
         except (ImportError, AttributeError):
@@ -83,6 +92,7 @@ def xla_cpu_tuning(environ=None) -> Optional[str]:
         return None
     try:
         from importlib.metadata import version
+
         jaxlib = version("jaxlib")
     except Exception:  # noqa: BLE001 - no metadata: do not guess
         return None
@@ -107,8 +117,7 @@ def structure_of(model: SlamModel):
     the static part's tree (static fields compare by value) and the leaves' shapes/dtypes."""
     params, static = split_model(model)
     leaves, treedef = jax.tree_util.tree_flatten(params)
-    return (jax.tree_util.tree_structure(static), treedef,
-            tuple((tuple(x.shape), str(x.dtype)) for x in leaves))
+    return (jax.tree_util.tree_structure(static), treedef, tuple((tuple(x.shape), str(x.dtype)) for x in leaves))
 
 
 def stack_params(models: Sequence[SlamModel]):
@@ -121,8 +130,10 @@ def stack_params(models: Sequence[SlamModel]):
     ref = structure_of(models[0])
     for i, m in enumerate(models[1:], 1):
         if structure_of(m) != ref:
-            raise ValueError(f"stack_params: model {i} differs in structure (static fields, leaf shapes or "
-                             f"dtypes) from model 0; only numeric parameters may differ inside a batch")
+            raise ValueError(
+                f"stack_params: model {i} differs in structure (static fields, leaf shapes or "
+                f"dtypes) from model 0; only numeric parameters may differ inside a batch"
+            )
     params = [split_model(m)[0] for m in models]
     static = split_model(models[0])[1]
     stacked = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *params)
@@ -196,8 +207,9 @@ class BatchEvaluator:
     (compiled lazily on the first call, or with :meth:`compile`).
     """
 
-    def __init__(self, template: SlamModel, steps, pose0, batch_size: int, devices=None,
-                 outputs: Sequence[str] = SUMMARY_OUTPUTS):
+    def __init__(
+        self, template: SlamModel, steps, pose0, batch_size: int, devices=None, outputs: Sequence[str] = SUMMARY_OUTPUTS
+    ):
         self.mesh = batch_mesh(devices)
         self.num_devices = int(self.mesh.devices.size)
         self.batch_size = round_up(max(1, int(batch_size)), self.num_devices)
@@ -222,12 +234,16 @@ class BatchEvaluator:
 
         batched = jax.vmap(one, in_axes=(0, None, None))
         if self.num_devices > 1:
-            batched = jax.shard_map(batched, mesh=self.mesh, in_specs=(P(BATCH_AXIS), P(), P()),
-                                    out_specs=P(BATCH_AXIS), check_vma=False)
+            batched = jax.shard_map(
+                batched, mesh=self.mesh, in_specs=(P(BATCH_AXIS), P(), P()), out_specs=P(BATCH_AXIS), check_vma=False
+            )
         self._batch_sharding = NamedSharding(self.mesh, P(BATCH_AXIS))
         self._replicated = NamedSharding(self.mesh, P())
-        self._fn = jax.jit(batched, in_shardings=(self._batch_sharding, self._replicated, self._replicated),
-                           out_shardings=self._batch_sharding)
+        self._fn = jax.jit(
+            batched,
+            in_shardings=(self._batch_sharding, self._replicated, self._replicated),
+            out_shardings=self._batch_sharding,
+        )
 
     # ------------------------------------------------------------------ placement
 
@@ -238,8 +254,7 @@ class BatchEvaluator:
         return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
 
     def _place(self, stacked_params):
-        params = jax.tree_util.tree_map(lambda a: self._global(np.asarray(a), self._batch_sharding),
-                                        stacked_params)
+        params = jax.tree_util.tree_map(lambda a: self._global(np.asarray(a), self._batch_sharding), stacked_params)
         rep = lambda a: self._global(np.asarray(a), self._replicated)  # noqa: E731
         return params, jax.tree_util.tree_map(rep, self.steps), rep(self.pose0)
 
@@ -250,8 +265,10 @@ class BatchEvaluator:
             raise ValueError(f"BatchEvaluator: {len(models)} models exceed the batch size {self.batch_size}")
         for i, m in enumerate(models):
             if structure_of(m) != self.structure:
-                raise ValueError(f"BatchEvaluator: model {i} differs in structure from the template; "
-                                 f"only numeric parameters may differ inside a batch")
+                raise ValueError(
+                    f"BatchEvaluator: model {i} differs in structure from the template; "
+                    f"only numeric parameters may differ inside a batch"
+                )
         models = list(models) + [models[-1]] * (self.batch_size - len(models))
         stacked, _ = stack_params(models)
         return stacked
@@ -280,23 +297,29 @@ class BatchEvaluator:
         out, final = self._to_host((out, final))
         self.calls += 1
         self.evaluated += n
-        return BatchOutputs(out={k: v[:n] for k, v in out.items()},
-                            final=SlamState(*(a[:n] for a in final)), n=n)
+        return BatchOutputs(out={k: v[:n] for k, v in out.items()}, final=SlamState(*(a[:n] for a in final)), n=n)
 
     def _to_host(self, tree):
         if jax.process_count() == 1:
             return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(tree))
         from jax.experimental import multihost_utils
+
         return jax.tree_util.tree_map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
 
 
-def evaluate_models(models: Sequence[SlamModel], steps, pose0, batch_size: Optional[int] = None,
-                    devices=None, outputs: Sequence[str] = SUMMARY_OUTPUTS) -> list[FilterResult]:
+def evaluate_models(
+    models: Sequence[SlamModel],
+    steps,
+    pose0,
+    batch_size: Optional[int] = None,
+    devices=None,
+    outputs: Sequence[str] = SUMMARY_OUTPUTS,
+) -> list[FilterResult]:
     """Convenience: run ``models`` (one structure) in chunks of ``batch_size``; one FilterResult each."""
     models = list(models)
     ev = BatchEvaluator(models[0], steps, pose0, batch_size or len(models), devices=devices, outputs=outputs)
     results = []
     for start in range(0, len(models), ev.batch_size):
-        chunk = ev(models[start:start + ev.batch_size])
+        chunk = ev(models[start : start + ev.batch_size])
         results.extend(chunk.result(i) for i in range(chunk.n))
     return results

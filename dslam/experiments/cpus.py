@@ -41,7 +41,7 @@ def _current_cpu() -> Optional[int]:
     try:
         with open("/proc/self/stat", encoding="ascii") as fh:
             fields = fh.read().rsplit(")", 1)[1].split()
-        return int(fields[36])              # field 39 of stat(5); fields[0] is field 3
+        return int(fields[36])  # field 39 of stat(5); fields[0] is field 3
     except (OSError, IndexError, ValueError):
         return None
 
@@ -76,6 +76,7 @@ def pin_cpus(default="1", environ=None, slot: Optional[int] = None) -> Optional[
         return None
     try:
         from jax._src import xla_bridge
+
         if xla_bridge.backends_are_initialized():
             return None
     except (ImportError, AttributeError):
@@ -98,8 +99,12 @@ def pin_cpus(default="1", environ=None, slot: Optional[int] = None) -> Optional[
 
 def add_cpus_argument(parser, default: str = "1") -> None:
     """``--cpus N|all`` for a script (default: ``$DSLAM_CPUS``, else ``default``)."""
-    parser.add_argument("--cpus", default=None, metavar="N|all",
-                        help=f"CPUs XLA may use (default ${ENV}, else {default}; 'all' = no limit)")
+    parser.add_argument(
+        "--cpus",
+        default=None,
+        metavar="N|all",
+        help=f"CPUs XLA may use (default ${ENV}, else {default}; 'all' = no limit)",
+    )
 
 
 def pin_from_arg(value: Optional[str], default: str = "1", slot: Optional[int] = None) -> Optional[list]:

@@ -61,7 +61,7 @@ def fuse_maps(maps: Sequence, radius: float = 1.0) -> dict:
         else:
             new = range(len(m))
         clusters += [[m[a]] for a in new]
-    support = np.array([len(c) for c in clusters], dtype=int)   # one member per map: assignment is one-to-one
+    support = np.array([len(c) for c in clusters], dtype=int)  # one member per map: assignment is one-to-one
     keep = 2 * support > len(maps)
     fused = np.array([np.mean(c, axis=0) for c, k in zip(clusters, keep) if k]).reshape(-1, 2)
     return {"landmarks": fused, "support": support[keep], "n_maps": len(maps), "dropped": int((~keep).sum())}

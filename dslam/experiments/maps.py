@@ -19,8 +19,9 @@ from dslam.pipeline.load import load_data
 from dslam.pipeline.summary import final_map
 
 
-def simulated_maps(seeds: Optional[Sequence[int]] = None, n_seeds: int = 10,
-                   config: str = "configs/sim.yaml", radius: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
+def simulated_maps(
+    seeds: Optional[Sequence[int]] = None, n_seeds: int = 10, config: str = "configs/sim.yaml", radius: float = 1.0
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """One (slam (n, 2), true (n, 2)) pair of matched landmarks per seed.
 
     The seed fixes the simulator's noise and its systematic errors (steering bias
@@ -31,9 +32,18 @@ def simulated_maps(seeds: Optional[Sequence[int]] = None, n_seeds: int = 10,
     for s in seeds:
         rng = np.random.default_rng(10_000 + s)
         bias, scale = rng.uniform(-2.0, 2.0), rng.uniform(-0.03, 0.03)
-        cfg = load_config(config, [f"sim.seed={s}", f"sim.steer_bias_deg={bias}", f"sim.speed_scale_error={scale}",
-                                   "noise.control_std=[0.7, 7.0]", "noise.init_std=[0.1, 0.1, 15.0]",
-                                   "sim.init_std=[0.1, 0.1, 2.0]", "output.plots=false"])
+        cfg = load_config(
+            config,
+            [
+                f"sim.seed={s}",
+                f"sim.steer_bias_deg={bias}",
+                f"sim.speed_scale_error={scale}",
+                "noise.control_std=[0.7, 7.0]",
+                "noise.init_std=[0.1, 0.1, 15.0]",
+                "sim.init_std=[0.1, 0.1, 2.0]",
+                "output.plots=false",
+            ],
+        )
         seq = load_data(cfg)
         res, _, _ = execute(cfg, seq)
         lms, _, _ = final_map(res)

@@ -32,14 +32,20 @@ from dslam.pipeline.summary import (  # noqa: F401
 
 def run_config(cfg, out_dir=None, spec: Optional[str] = None, model=None, log=print) -> dict:
     """Everything ``dslam run`` does; returns the summary dict."""
-    out_dir = check_output_dir(Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name,
-                               "--out" if out_dir is not None else "output folder (output.root/name)")
+    out_dir = check_output_dir(
+        Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name,
+        "--out" if out_dir is not None else "output folder (output.root/name)",
+    )
     seq = load_data(cfg, spec)
-    log(f"[dslam] {seq.name}: {seq.steps.num_steps} steps, up to {seq.steps.max_obs} observations per step, "
-        f"{int(seq.steps.z_mask.sum())} observations; compiling ({cfg.filter.dtype}) ...")
+    log(
+        f"[dslam] {seq.name}: {seq.steps.num_steps} steps, up to {seq.steps.max_obs} observations per step, "
+        f"{int(seq.steps.z_mask.sum())} observations; compiling ({cfg.filter.dtype}) ..."
+    )
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
     summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
     write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots)
     log(format_summary(summary))
-    log(f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, trajectory.tum, config.yaml{', map.png' if cfg.output.plots else ''})")
+    log(
+        f"[dslam] wrote {out_dir}/ (summary.json, trajectory.npz, trajectory.tum, config.yaml{', map.png' if cfg.output.plots else ''})"
+    )
     return summary

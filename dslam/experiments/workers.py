@@ -38,8 +38,8 @@ def _worker_main(wid: int, cpu: Optional[int], inbox, outbox) -> None:
     # the workers and keeps the finished chunks), so a worker does not die mid-result.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if cpu is not None and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {cpu})          # before JAX starts: one CPU, one XLA thread
-    os.environ["DSLAM_CPUS"] = "all"            # already pinned: nothing below narrows it again
+        os.sched_setaffinity(0, {cpu})  # before JAX starts: one CPU, one XLA thread
+    os.environ["DSLAM_CPUS"] = "all"  # already pinned: nothing below narrows it again
     xla_cpu_tuning()
     while True:
         item = inbox.get()
@@ -64,8 +64,15 @@ class WorkerPool:
         ctx = mp.get_context("spawn")
         self._outbox = ctx.Queue()
         self._inboxes = [ctx.Queue() for _ in range(n)]
-        self._procs = [ctx.Process(target=_worker_main, args=(w, self.cpus[w], self._inboxes[w], self._outbox),
-                                   daemon=True, name=f"dslam-worker-{w}") for w in range(n)]
+        self._procs = [
+            ctx.Process(
+                target=_worker_main,
+                args=(w, self.cpus[w], self._inboxes[w], self._outbox),
+                daemon=True,
+                name=f"dslam-worker-{w}",
+            )
+            for w in range(n)
+        ]
         for p in self._procs:
             p.start()
 

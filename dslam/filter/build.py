@@ -29,20 +29,38 @@ def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
     f = cfg.filter
     if f.fej and f.iterations > 1 and f.iterate_when is None:
-        raise ConfigError(f"filter.iterations = {f.iterations} with filter.fej = true: the iterated EKF "
-                          f"relinearises at the updated estimate, FEJ keeps the first estimates; choose one "
-                          f"(filter.iterations: 1 or filter.fej: false), or iterate only the poorly "
-                          f"linearised updates (filter.iterate_when)")
+        raise ConfigError(
+            f"filter.iterations = {f.iterations} with filter.fej = true: the iterated EKF "
+            f"relinearises at the updated estimate, FEJ keeps the first estimates; choose one "
+            f"(filter.iterations: 1 or filter.fej: false), or iterate only the poorly "
+            f"linearised updates (filter.iterate_when)"
+        )
     if f.iterate_when is not None and f.iterations < 2:
-        raise ConfigError(f"filter.iterate_when = {f.iterate_when} with filter.iterations = {f.iterations}: "
-                          f"there is nothing to iterate; set filter.iterations >= 2 (or iterate_when: null)")
+        raise ConfigError(
+            f"filter.iterate_when = {f.iterate_when} with filter.iterations = {f.iterations}: "
+            f"there is nothing to iterate; set filter.iterations >= 2 (or iterate_when: null)"
+        )
     motion = make_motion(cfg.motion)
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
-    assoc = AssocSettings(mode=cfg.assoc.mode, defer_new=cfg.assoc.defer_new,
-                          jcbb_candidates=cfg.assoc.jcbb_candidates, jcbb_max_nodes=cfg.assoc.jcbb_max_nodes)
-    return SlamModel(noise=noise, gates=gates_from_config(cfg), motion=motion, meas=make_measurement(cfg.sensor),
-                     assoc=assoc, capacity=f.capacity, correction=correction, fej=f.fej,
-                     iterations=f.iterations, iterate_when=f.iterate_when, recovery=recovery_from_config(cfg))
+    assoc = AssocSettings(
+        mode=cfg.assoc.mode,
+        defer_new=cfg.assoc.defer_new,
+        jcbb_candidates=cfg.assoc.jcbb_candidates,
+        jcbb_max_nodes=cfg.assoc.jcbb_max_nodes,
+    )
+    return SlamModel(
+        noise=noise,
+        gates=gates_from_config(cfg),
+        motion=motion,
+        meas=make_measurement(cfg.sensor),
+        assoc=assoc,
+        capacity=f.capacity,
+        correction=correction,
+        fej=f.fej,
+        iterations=f.iterations,
+        iterate_when=f.iterate_when,
+        recovery=recovery_from_config(cfg),
+    )
 
 
 def recovery_from_config(cfg):
@@ -51,10 +69,16 @@ def recovery_from_config(cfg):
     if not r.enable:
         return None
     if cfg.assoc.mode != "known" or cfg.assoc.outlier_gate is None:
-        raise ConfigError(f"recover.enable = true needs assoc.mode = known and an assoc.outlier_gate (it watches "
-                          f"the sightings of mapped landmarks that the gate rejects); this config has "
-                          f"assoc.mode = {cfg.assoc.mode}, assoc.outlier_gate = {cfg.assoc.outlier_gate}: set "
-                          f"them, or recover.enable: false")
+        raise ConfigError(
+            f"recover.enable = true needs assoc.mode = known and an assoc.outlier_gate (it watches "
+            f"the sightings of mapped landmarks that the gate rejects); this config has "
+            f"assoc.mode = {cfg.assoc.mode}, assoc.outlier_gate = {cfg.assoc.outlier_gate}: set "
+            f"them, or recover.enable: false"
+        )
     sx, sy, sh = r.pose_std
-    return RecoverySettings(frames=r.frames, min_rejected=r.min_rejected, reject_frac=float(r.reject_frac),
-                            pose_std=(float(sx), float(sy), math.radians(sh)))
+    return RecoverySettings(
+        frames=r.frames,
+        min_rejected=r.min_rejected,
+        reject_frac=float(r.reject_frac),
+        pose_std=(float(sx), float(sy), math.radians(sh)),
+    )

@@ -63,8 +63,8 @@ def one_hot_rows(i0, D, dtype):
 
 def update_factors(rows, nu, S, Hx, Hl):
     """(W, Q, a) of the Joseph update of the slot whose rows are ``rows[3:]``."""
-    Gt = mm(Hx, rows[:3]) + mm(Hl, rows[3:])                          # (2, D) = H P
-    Kt = mm(inv2(S), Gt)                                              # (2, D) = K^T
+    Gt = mm(Hx, rows[:3]) + mm(Hl, rows[3:])  # (2, D) = H P
+    Kt = mm(inv2(S), Gt)  # (2, D) = K^T
     return Kt, 0.5 * mm(S, Kt) - Gt, nu
 
 
@@ -75,7 +75,7 @@ def init_factors(rows, i0, lm, Gx, Gz, R):
     derivative is that of writing the block (nothing flows to the old zeros).
     """
     E = one_hot_rows(i0, rows.shape[1], rows.dtype)
-    Px = jnp.where(E[0] + E[1] > 0, 0.0, rows[:3])                    # (3, D)
+    Px = jnp.where(E[0] + E[1] > 0, 0.0, rows[:3])  # (3, D)
     Pll = _sym(mm(mm(Gx, Px[:, :3]), Gx.T) + mm(mm(Gz, R), Gz.T))
     return E, 0.5 * mm(Pll, E) + mm(Gx, Px), lm
 
@@ -89,8 +89,8 @@ def lowrank_apply(mean, P, W, Q, a, wrap):
 
 def lowrank_bwd(g_mean, g_P, W, Q, a):
     """Cotangents (W, Q, a) of ``lowrank_apply``; those of mean and P are g_mean, g_P."""
-    X = jnp.concatenate([W, Q])                                       # (4, D)
-    Y = X @ g_P + (g_P @ X.T).T                                       # (4, D) = X (gP + gP^T)
+    X = jnp.concatenate([W, Q])  # (4, D)
+    Y = X @ g_P + (g_P @ X.T).T  # (4, D) = X (gP + gP^T)
     return Y[2:] + a[:, None] * g_mean[None, :], Y[:2], W @ g_mean
 
 
@@ -120,7 +120,7 @@ def initialise(state: SlamState, meas, j, z, R, lm_id) -> SlamState:
     pose, P = state.mean[:3], state.cov
     Gx, Gz = jax.jacfwd(meas.inverse, argnums=(0, 1))(pose, z)
     i0, zero = _index(j), jnp.zeros((), jnp.int32)
-    cross = Gx @ P[:3, :]                                             # (2, D)
+    cross = Gx @ P[:3, :]  # (2, D)
     Pll = _sym(Gx @ P[:3, :3] @ Gx.T + Gz @ R @ Gz.T)
     P = lax.dynamic_update_slice(P, cross, (i0, zero))
     P = lax.dynamic_update_slice(P, cross.T, (zero, i0))

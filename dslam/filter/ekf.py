@@ -57,7 +57,7 @@ def predict_pose(x, Pxx, motion, u, dt, control_cov, pose_cov_rate, fej_shift=No
     is J (x' - x)[:2] with J a 90 deg rotation; FEJ evaluates it at the propagated
     positions instead, J (x' - x_propagated)[:2] = F[:2, 2] + J fej_shift.
     """
-    new, F, G = motion.step_and_jacobians(x, u, dt)      # closed form, or jacfwd (AbstractMotionModel)
+    new, F, G = motion.step_and_jacobians(x, u, dt)  # closed form, or jacfwd (AbstractMotionModel)
     if fej_shift is not None:
         F = F.at[:2, 2].add(jnp.stack([-fej_shift[1], fej_shift[0]]))
     Q = mm(mm(G, control_cov), G.T) + pose_cov_rate * dt
@@ -66,7 +66,7 @@ def predict_pose(x, Pxx, motion, u, dt, control_cov, pose_cov_rate, fej_shift=No
 
 def with_pose_blocks(state: SlamState, x, Pxx, Pxl) -> SlamState:
     """Write pose mean and pose rows/columns back into the joint state (P stays symmetric)."""
-    rows = jnp.concatenate([Pxx, Pxl], axis=1)                        # (3, D)
+    rows = jnp.concatenate([Pxx, Pxl], axis=1)  # (3, D)
     P = state.cov.at[:3, :].set(rows).at[:, :3].set(rows.T)
     return state._replace(mean=state.mean.at[:3].set(x), cov=P)
 
@@ -93,7 +93,7 @@ def innovation_cov(Hx, Hl, Pxx, Pxl, Pll, R):
     """
     h = [[Hx[..., a, c] for c in range(3)] + [Hl[..., a, e] for e in range(2)] for a in range(2)]
 
-    def q(m, k):                                   # entry (m, k) of P_sub
+    def q(m, k):  # entry (m, k) of P_sub
         if m < 3 and k < 3:
             return Pxx[m, k]
         if m < 3:
@@ -102,11 +102,12 @@ def innovation_cov(Hx, Hl, Pxx, Pxl, Pll, R):
             return Pxl[..., k, m - 3]
         return Pll[..., m - 3, k - 3]
 
-    u = [[sum(h[a][m] * q(m, k) for m in range(5)) for k in range(5)] for a in range(2)]   # H P_sub
+    u = [[sum(h[a][m] * q(m, k) for m in range(5)) for k in range(5)] for a in range(2)]  # H P_sub
     s00 = sum(u[0][k] * h[0][k] for k in range(5)) + R[0, 0]
     s11 = sum(u[1][k] * h[1][k] for k in range(5)) + R[1, 1]
-    s01 = 0.5 * (sum(u[0][k] * h[1][k] for k in range(5)) + sum(u[1][k] * h[0][k] for k in range(5))
-                 + R[0, 1] + R[1, 0])
+    s01 = 0.5 * (
+        sum(u[0][k] * h[1][k] for k in range(5)) + sum(u[1][k] * h[0][k] for k in range(5)) + R[0, 1] + R[1, 0]
+    )
     return jnp.stack([jnp.stack([s00, s01], -1), jnp.stack([s01, s11], -1)], -2)
 
 
@@ -124,10 +125,10 @@ def assoc_stats(state: SlamState, meas, z, R) -> AssocStats:
     lms = jnp.where(state.active[:, None], lms, meas.safe_landmark(pose)[None, :])
     nu, Hx, Hl = meas.innovations_and_jacobians(pose, lms, z)
     P = state.cov
-    Pxl = P[:3, 3:].reshape(3, N, 2).transpose(1, 0, 2)            # (N, 3, 2)
+    Pxl = P[:3, 3:].reshape(3, N, 2).transpose(1, 0, 2)  # (N, 3, 2)
     dg, off = jnp.diagonal(P)[3:], jnp.diagonal(P, offset=1)[3:]
-    a, b, d = dg[0::2], off[0::2], dg[1::2]                        # the (2, 2) diagonal blocks
-    Pll = jnp.stack([jnp.stack([a, b], -1), jnp.stack([b, d], -1)], -2)   # (N, 2, 2)
+    a, b, d = dg[0::2], off[0::2], dg[1::2]  # the (2, 2) diagonal blocks
+    Pll = jnp.stack([jnp.stack([a, b], -1), jnp.stack([b, d], -1)], -2)  # (N, 2, 2)
     S = innovation_cov(Hx, Hl, P[:3, :3], Pxl, Pll, R)
     return AssocStats(nu, S, mahalanobis2(nu, S))
 
@@ -156,4 +157,3 @@ def slot_stats(state: SlamState, meas, z, R, j, fe=None):
     nu = innovation(z, zhat)
     d = nu @ (inv2(S) @ nu)
     return nu, S, d, Hx, Hl
-

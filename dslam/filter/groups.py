@@ -26,15 +26,15 @@ from dslam import device
 
 class GroupedSteps(eqx.Module):
     """Attributes (G groups of K sub-steps, M observations, T original steps):
-        dt: (G, K); u: (G, K, U); u_cov: (G, K, U, U) or None.
-        valid: (G, K) bool, False for padding sub-steps (skipped exactly).
-        z: (G, M, 2); z_mask: (G, M); z_id: (G, M); z_cov: (G, M, 2, 2) or None —
-            the frame at the end of each group (all masked if the group has none).
-        sub_index: (T,) int32 flat index (g * K + k) of each original step's sub-step.
-        last_step: (G,) int32 original index of each group's last step (the frame's step).
-        obs_col: (G, M') int32 column of each group observation in that step's
-            original frame (-1 = padding), to map outputs back to (T, M).
-        max_obs: M of the original stream.
+    dt: (G, K); u: (G, K, U); u_cov: (G, K, U, U) or None.
+    valid: (G, K) bool, False for padding sub-steps (skipped exactly).
+    z: (G, M, 2); z_mask: (G, M); z_id: (G, M); z_cov: (G, M, 2, 2) or None —
+        the frame at the end of each group (all masked if the group has none).
+    sub_index: (T,) int32 flat index (g * K + k) of each original step's sub-step.
+    last_step: (G,) int32 original index of each group's last step (the frame's step).
+    obs_col: (G, M') int32 column of each group observation in that step's
+        original frame (-1 = padding), to map outputs back to (T, M).
+    max_obs: M of the original stream.
     """
 
     dt: np.ndarray
@@ -111,7 +111,7 @@ def group_steps(steps, group_len: Optional[int] = None, group_obs: Optional[int]
     cols = [np.nonzero(z_mask[e])[0] for e in ends]
     n_parts = np.array([max(1, -(-len(c) // Mg)) for c in cols])
     G = int(n_parts.sum())
-    first_group = np.concatenate([[0], np.cumsum(n_parts)[:-1]])       # group index of each base group
+    first_group = np.concatenate([[0], np.cumsum(n_parts)[:-1]])  # group index of each base group
     last_group = first_group + n_parts - 1
     # sub-step slot of each original step: right-aligned in its (first) group
     base_of = np.repeat(np.arange(len(ends)), lengths)
@@ -125,7 +125,7 @@ def group_steps(steps, group_len: Optional[int] = None, group_obs: Optional[int]
     dt = np.zeros(G * K)
     u = np.zeros((G * K, U))
     valid = np.zeros(G * K, dtype=bool)
-    sub_pos = (first_group[base_of] * K + pos)
+    sub_pos = first_group[base_of] * K + pos
     valid[sub_pos] = True
     dt[sub_pos] = steps.dt
     u[sub_pos] = steps.u
@@ -145,7 +145,7 @@ def group_steps(steps, group_len: Optional[int] = None, group_obs: Optional[int]
         for p in range(n_parts[b]):
             g = first_group[b] + p
             group_step[g] = e
-            c = cols[b][p * Mg:(p + 1) * Mg]
+            c = cols[b][p * Mg : (p + 1) * Mg]
             n = len(c)
             z[g, :n] = steps.z[e, c]
             zm[g, :n] = True
@@ -153,22 +153,42 @@ def group_steps(steps, group_len: Optional[int] = None, group_obs: Optional[int]
             obs_col[g, :n] = c
             if z_cov is not None:
                 z_cov[g, :n] = steps.z_cov[e, c]
-    return GroupedSteps(dt=dt.reshape(G, K), u=u.reshape(G, K, U), u_cov=u_cov, valid=valid.reshape(G, K),
-                        z=z, z_mask=zm, z_id=zid, z_cov=z_cov, sub_index=sub_index.astype(np.int32),
-                        last_step=group_step, obs_col=obs_col, max_obs=M)
+    return GroupedSteps(
+        dt=dt.reshape(G, K),
+        u=u.reshape(G, K, U),
+        u_cov=u_cov,
+        valid=valid.reshape(G, K),
+        z=z,
+        z_mask=zm,
+        z_id=zid,
+        z_cov=z_cov,
+        sub_index=sub_index.astype(np.int32),
+        last_step=group_step,
+        obs_col=obs_col,
+        max_obs=M,
+    )
 
 
 def flat_groups(steps) -> GroupedSteps:
     """The trivial grouping (K = 1) of a flat stream; works on traced JAX arrays too."""
     import jax.numpy as jnp
+
     T = steps.dt.shape[0]
     idx = jnp.arange(T, dtype=jnp.int32)
-    return GroupedSteps(dt=steps.dt[:, None], u=steps.u[:, None],
-                        u_cov=None if steps.u_cov is None else steps.u_cov[:, None],
-                        valid=jnp.ones((T, 1), bool), z=steps.z, z_mask=steps.z_mask, z_id=steps.z_id, z_cov=steps.z_cov,
-                        sub_index=idx, last_step=idx,
-                        obs_col=jnp.broadcast_to(jnp.arange(steps.z.shape[1], dtype=jnp.int32), steps.z_mask.shape),
-                        max_obs=steps.z.shape[1])
+    return GroupedSteps(
+        dt=steps.dt[:, None],
+        u=steps.u[:, None],
+        u_cov=None if steps.u_cov is None else steps.u_cov[:, None],
+        valid=jnp.ones((T, 1), bool),
+        z=steps.z,
+        z_mask=steps.z_mask,
+        z_id=steps.z_id,
+        z_cov=steps.z_cov,
+        sub_index=idx,
+        last_step=idx,
+        obs_col=jnp.broadcast_to(jnp.arange(steps.z.shape[1], dtype=jnp.int32), steps.z_mask.shape),
+        max_obs=steps.z.shape[1],
+    )
 
 
 def to_device(groups: GroupedSteps, dtype) -> GroupedSteps:
@@ -182,6 +202,7 @@ def pad_groups(groups: GroupedSteps, num_groups: int) -> GroupedSteps:
     Works on NumPy or JAX arrays. Padded groups map to no original step.
     """
     import jax.numpy as jnp
+
     G = groups.dt.shape[0]
     n = num_groups - G
     if n < 0:
@@ -199,10 +220,23 @@ def pad_groups(groups: GroupedSteps, num_groups: int) -> GroupedSteps:
     zpad = zpad.at[G:, :, 0].set(1.0)
     zcov = None
     if groups.z_cov is not None:
-        zcov = jnp.concatenate([jnp.asarray(groups.z_cov),
-                                jnp.broadcast_to(jnp.eye(2, dtype=groups.z_cov.dtype), (n,) + groups.z_cov.shape[1:])])
-    return GroupedSteps(dt=pad(groups.dt), u=pad(groups.u), u_cov=pad(groups.u_cov), valid=pad(groups.valid, False),
-                        z=zpad, z_mask=pad(groups.z_mask, False), z_id=pad(groups.z_id, -1), z_cov=zcov,
-                        sub_index=jnp.asarray(groups.sub_index),
-                        last_step=pad(groups.last_step, groups.sub_index.shape[0]),
-                        obs_col=pad(groups.obs_col, -1), max_obs=groups.max_obs)
+        zcov = jnp.concatenate(
+            [
+                jnp.asarray(groups.z_cov),
+                jnp.broadcast_to(jnp.eye(2, dtype=groups.z_cov.dtype), (n,) + groups.z_cov.shape[1:]),
+            ]
+        )
+    return GroupedSteps(
+        dt=pad(groups.dt),
+        u=pad(groups.u),
+        u_cov=pad(groups.u_cov),
+        valid=pad(groups.valid, False),
+        z=zpad,
+        z_mask=pad(groups.z_mask, False),
+        z_id=pad(groups.z_id, -1),
+        z_cov=zcov,
+        sub_index=jnp.asarray(groups.sub_index),
+        last_step=pad(groups.last_step, groups.sub_index.shape[0]),
+        obs_col=pad(groups.obs_col, -1),
+        max_obs=groups.max_obs,
+    )

@@ -61,23 +61,23 @@ def chi2_even_quantiles(gate, kmax: int, iterations: int = 80):
     """
     gate = jnp.asarray(gate)
     k = jnp.arange(kmax + 1, dtype=gate.dtype)
-    log_tail_target = -0.5 * gate                      # log(1 - confidence)
+    log_tail_target = -0.5 * gate  # log(1 - confidence)
 
-    def log_tail(x):                                    # (kmax+1,) log P(X > x), X ~ chi2(2k)
+    def log_tail(x):  # (kmax+1,) log P(X > x), X ~ chi2(2k)
         h = 0.5 * x
-        i = jnp.arange(kmax, dtype=gate.dtype)          # terms i = 0 .. kmax-1
+        i = jnp.arange(kmax, dtype=gate.dtype)  # terms i = 0 .. kmax-1
         log_terms = i[None, :] * jnp.log(jnp.maximum(h, 1e-30))[:, None] - jax.scipy.special.gammaln(i + 1.0)[None, :]
         log_terms = jnp.where(i[None, :] < k[:, None], log_terms, -jnp.inf)
         return -h + jax.scipy.special.logsumexp(log_terms, axis=1)
 
     lo = jnp.zeros_like(k)
-    hi = 2.0 * (gate + 2.0 * k) + 20.0 * jnp.sqrt(k + 1.0)   # the quantile lies below (tail < target there)
+    hi = 2.0 * (gate + 2.0 * k) + 20.0 * jnp.sqrt(k + 1.0)  # the quantile lies below (tail < target there)
     hi = jnp.maximum(hi, 2.0 * gate + 10.0)
 
     def body(_, c):
         lo, hi = c
         mid = 0.5 * (lo + hi)
-        above = log_tail(mid) > log_tail_target          # tail still too heavy: quantile is higher
+        above = log_tail(mid) > log_tail_target  # tail still too heavy: quantile is higher
         return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
 
     lo, hi = lax.fori_loop(0, iterations, body, (lo, hi))
@@ -103,7 +103,7 @@ def candidates(mean, P, active, z, R, zmask, meas, gate, K: int):
 
     slots, valid = jax.vmap(one)(z, R, zmask)
     pose = mean[:3]
-    lms = mean[3:].reshape(N, 2)[slots]                                    # (M, K, 2)
+    lms = mean[3:].reshape(N, 2)[slots]  # (M, K, 2)
     lms = jnp.where(active[slots][..., None], lms, meas.safe_landmark(pose))
 
     def inn(zi, lmi):
@@ -121,9 +121,13 @@ def pair_covariance(P, slots, Hx, Hl, R):
     """
     M, K = slots.shape
     C = M * K
-    idx = jnp.concatenate([jnp.arange(3, dtype=jnp.int32),
-                           (3 + 2 * slots.reshape(C)[:, None] + jnp.arange(2, dtype=jnp.int32)).reshape(2 * C)])
-    Pr = P[idx][:, idx]                                                    # (3 + 2C, 3 + 2C)
+    idx = jnp.concatenate(
+        [
+            jnp.arange(3, dtype=jnp.int32),
+            (3 + 2 * slots.reshape(C)[:, None] + jnp.arange(2, dtype=jnp.int32)).reshape(2 * C),
+        ]
+    )
+    Pr = P[idx][:, idx]  # (3 + 2C, 3 + 2C)
     Hxr = Hx.reshape(C, 2, 3)
     Hlr = Hl.reshape(C, 2, 2)
     H = jnp.zeros((C, 2, 3 + 2 * C), P.dtype)
@@ -176,27 +180,33 @@ def search(slots, valid, nu, G, chi2, max_nodes: int):
         before = jnp.arange(M) < ii
         paired_before = before & (choice < K)
         used = jnp.any(paired_before & (slots[jnp.arange(M), jnp.minimum(choice, K - 1)] == slot_c))
-        cprev = jnp.arange(M) * K + jnp.minimum(choice, K - 1)                 # (M,)
-        s = Gb[ci][:, cprev, :]                                                 # (2, M, 2)
+        cprev = jnp.arange(M) * K + jnp.minimum(choice, K - 1)  # (M,)
+        s = Gb[ci][:, cprev, :]  # (2, M, 2)
         s = jnp.where(paired_before[None, :, None], s, 0.0).reshape(2, 2 * M)
         live = rowsM < 2 * ii
         Lm = jnp.where(live[:, None] & live[None, :], c["L"], jnp.eye(2 * M, dtype=dtype))
-        w = solve_triangular(Lm, s.T, lower=True)                               # (2M, 2)
+        w = solve_triangular(Lm, s.T, lower=True)  # (2M, 2)
         w = jnp.where(live[:, None], w, 0.0)
         ym = jnp.where(live, c["y"], 0.0)
         Sc = Gb[ci, :, ci, :] - w.T @ w
         a = Sc[0, 0]
         l00 = jnp.sqrt(jnp.maximum(a, 0.0))
         l10 = Sc[1, 0] / jnp.where(l00 > 0, l00, 1.0)
-        b = Sc[1, 1] - l10 ** 2
+        b = Sc[1, 1] - l10**2
         l11 = jnp.sqrt(jnp.maximum(b, 0.0))
         pd = (a > 0) & (b > 0)
         rvec = nu[ii, oc] - w.T @ ym
         y0 = rvec[0] / jnp.where(pd, l00, 1.0)
         y1 = (rvec[1] - l10 * y0) / jnp.where(pd, l11, 1.0)
-        nis_new = nis_i + y0 ** 2 + y1 ** 2
-        ok_c = (o < K) & valid[ii, oc] & (~used) & pd & (nis_new < chi2[jnp.minimum(npair_i + 1, M)]) \
+        nis_new = nis_i + y0**2 + y1**2
+        ok_c = (
+            (o < K)
+            & valid[ii, oc]
+            & (~used)
+            & pd
+            & (nis_new < chi2[jnp.minimum(npair_i + 1, M)])
             & can_beat(npair_i + 1, nis_new, r, c["best_np"], c["best_nis"])
+        )
         # unpaired (o == K)
         ok_u = (o == K) & can_beat(npair_i, nis_i, r, c["best_np"], c["best_nis"])
         descend = (~leaf) & (~exhausted) & (ok_c | ok_u)
@@ -242,11 +252,19 @@ def search(slots, valid, nu, G, chi2, max_nodes: int):
         new["nis"] = jnp.where(descend, nis_d, c["nis"])
         return new
 
-    c0 = {"i": jnp.int32(0), "opt": jnp.zeros(M, jnp.int32), "choice": jnp.full(M, K, jnp.int32),
-          "L": jnp.eye(2 * M, dtype=dtype), "y": jnp.zeros(2 * M, dtype),
-          "npair": jnp.zeros(M + 1, jnp.int32), "nis": jnp.zeros(M + 1, dtype),
-          "best_choice": jnp.full(M, K, jnp.int32), "best_np": jnp.int32(0), "best_nis": jnp.zeros((), dtype),
-          "nodes": jnp.int32(0)}
+    c0 = {
+        "i": jnp.int32(0),
+        "opt": jnp.zeros(M, jnp.int32),
+        "choice": jnp.full(M, K, jnp.int32),
+        "L": jnp.eye(2 * M, dtype=dtype),
+        "y": jnp.zeros(2 * M, dtype),
+        "npair": jnp.zeros(M + 1, jnp.int32),
+        "nis": jnp.zeros(M + 1, dtype),
+        "best_choice": jnp.full(M, K, jnp.int32),
+        "best_np": jnp.int32(0),
+        "best_nis": jnp.zeros((), dtype),
+        "nodes": jnp.int32(0),
+    }
     c = lax.while_loop(cond, body, c0)
     return c["best_choice"], c["best_np"], c["best_nis"], c["nodes"]
 

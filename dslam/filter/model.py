@@ -14,8 +14,13 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from dslam.filter.recover import RecoverySettings
-from dslam.models.base import (AbstractCorrection, AbstractMeasurementModel, AbstractMotionModel, NoCorrection,
-                               as_correction)
+from dslam.models.base import (
+    AbstractCorrection,
+    AbstractMeasurementModel,
+    AbstractMotionModel,
+    NoCorrection,
+    as_correction,
+)
 from dslam.models.noise import NoiseParams
 
 
@@ -26,8 +31,8 @@ class AssocSettings(eqx.Module):
 
     mode: str = eqx.field(static=True, default="nn")
     defer_new: Optional[float] = eqx.field(static=True, default=None)
-    jcbb_candidates: int = eqx.field(static=True, default=4)     # assoc.jcbb_candidates
-    jcbb_max_nodes: int = eqx.field(static=True, default=2000)   # assoc.jcbb_max_nodes
+    jcbb_candidates: int = eqx.field(static=True, default=4)  # assoc.jcbb_candidates
+    jcbb_max_nodes: int = eqx.field(static=True, default=2000)  # assoc.jcbb_max_nodes
 
 
 def make_gates(gate=5.99, new_gate=40.0, outlier_gate=None, dtype=jnp.float64):
@@ -61,10 +66,10 @@ class SlamModel(eqx.Module):
     assoc: AssocSettings = eqx.field(static=True)
     capacity: int = eqx.field(static=True)
     correction: AbstractCorrection = eqx.field(default_factory=NoCorrection, converter=as_correction)
-    fej: bool = eqx.field(static=True, default=False)   # first-estimates Jacobian EKF (filter.fej)
+    fej: bool = eqx.field(static=True, default=False)  # first-estimates Jacobian EKF (filter.fej)
     iterations: int = eqx.field(static=True, default=1)  # linearisations per update (filter.iterations)
     iterate_when: Optional[float] = eqx.field(static=True, default=None)  # filter.iterate_when
-    recovery: Optional[RecoverySettings] = eqx.field(static=True, default=None)   # recover.*, None = off
+    recovery: Optional[RecoverySettings] = eqx.field(static=True, default=None)  # recover.*, None = off
 
     def init_aux(self, dtype):
         return self.correction.init_aux(dtype)
@@ -83,9 +88,12 @@ class SlamModel(eqx.Module):
 
     def astype(self, dtype) -> "SlamModel":
         """Cast every floating leaf to ``dtype``."""
+
         def cast(x):
             if eqx.is_array(x) and jnp.issubdtype(x.dtype, jnp.floating):
                 return x.astype(dtype)
             return x
+
         import jax
+
         return jax.tree_util.tree_map(cast, self)

@@ -57,7 +57,7 @@ def relative_heading_var(P, active):
     jitter = 10.0 * jnp.finfo(P.dtype).eps * scale
     L = jnp.linalg.cholesky(A + jitter * jnp.eye(A.shape[0], dtype=P.dtype))
     v = L[-1, -1] ** 2
-    return jnp.where(jnp.isfinite(v), v, 0.0)     # a failed factorisation never defers
+    return jnp.where(jnp.isfinite(v), v, 0.0)  # a failed factorisation never defers
 
 
 def poorly_linearised(P, active, z, R, factor):
@@ -76,8 +76,7 @@ def poorly_linearised(P, active, z, R, factor):
     return (jnp.sum(active) >= 2) & (2.0 * z[0] * var > factor * jnp.sqrt(R[0, 0]))
 
 
-def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid, z=None, R=None,
-           defer_new=None):
+def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid, z=None, R=None, defer_new=None):
     """Association decision and slot for one observation.
 
     Returns (decision int32, slot int32 of the matched/nearest landmark, slot
@@ -92,11 +91,12 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid,
     dm = jnp.where(active, d, ekf.BIG)
     nearest = jnp.argmin(dm).astype(jnp.int32)
     dmin = dm[nearest]
-    free = jnp.argmin(active).astype(jnp.int32)           # first inactive slot
+    free = jnp.argmin(active).astype(jnp.int32)  # first inactive slot
     full = n_active >= active.shape[0]
     new_or_drop = jnp.where(full, DROPPED, NEW)
-    nn = jnp.where((n_active > 0) & (dmin < gate), UPDATE,
-                   jnp.where((n_active == 0) | (dmin > new_gate), new_or_drop, AMBIGUOUS))
+    nn = jnp.where(
+        (n_active > 0) & (dmin < gate), UPDATE, jnp.where((n_active == 0) | (dmin > new_gate), new_or_drop, AMBIGUOUS)
+    )
     if mode == "known":
         match = active & (state.ids == zid)
         found = jnp.any(match)
@@ -117,8 +117,9 @@ def decide(state: SlamState, stats: ekf.AssocStats, mode: str, gates, mask, zid,
         slot = nearest
     if defer_new is not None:
         P, zz, RR = lax.stop_gradient((state.cov, z, R))
-        defer = lax.cond(decision == NEW, lambda: poorly_linearised(P, active, zz, RR, defer_new),
-                         lambda: jnp.asarray(False))
+        defer = lax.cond(
+            decision == NEW, lambda: poorly_linearised(P, active, zz, RR, defer_new), lambda: jnp.asarray(False)
+        )
         decision = jnp.where(defer, DEFERRED, decision)
     decision = jnp.where(mask, decision, NONE).astype(jnp.int32)
     return decision, slot, free
@@ -136,9 +137,9 @@ def _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations: i
     """
     Psub = jnp.concatenate([jnp.concatenate([Pxx, Pxl], 1), jnp.concatenate([Pxl.T, Pll], 1)], 0)
     x0 = jnp.concatenate([pose, lm_j])
-    H = jnp.concatenate([Hx, Hl], 1)                                          # (2, 5)
+    H = jnp.concatenate([Hx, Hl], 1)  # (2, 5)
     for _ in range(iterations - 1):
-        K = jnp.where(on, Psub @ H.T @ ekf.inv2(S), 0.0)                      # (5, 2)
+        K = jnp.where(on, Psub @ H.T @ ekf.inv2(S), 0.0)  # (5, 2)
         xi = x0 + K @ nu
         zhat, Hx, Hl = meas.predict_and_jacobians(xi[:3], xi[3:])
         H = jnp.concatenate([Hx, Hl], 1)
@@ -148,8 +149,7 @@ def _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations: i
     return nu, S, Hx, Hl
 
 
-def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=None, iterations: int = 1,
-           iterate=None):
+def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=None, iterations: int = 1, iterate=None):
     """The O(1) algebra of an observation against slot j (differentiable).
 
     flags = (active_j, seen, is_update) booleans. Returns the core's inputs
@@ -181,8 +181,7 @@ def _small(meas, flags, pose, lm_j, Pxx, Pxl, Pll, z, R, pose_fe=None, lm_fe=Non
         nu, S, Hx, Hl = _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S, Hx, Hl, iterations, is_upd)
     elif iterations > 1:
         S_cur = S if pose_fe is None else ekf.innovation_cov(Hx_cur, Hl_cur, Pxx, Pxl, Pll, R)
-        it = _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S_cur, Hx_cur, Hl_cur, iterations,
-                      is_upd & iterate)
+        it = _iterate(meas, pose, lm_j, Pxx, Pxl, Pll, z, R, nu, S_cur, Hx_cur, Hl_cur, iterations, is_upd & iterate)
         nu, S, Hx, Hl = (jnp.where(iterate, a, b) for a, b in zip(it, (nu, S, Hx, Hl)))
     return (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll)
 
@@ -197,9 +196,14 @@ def _factors(is_upd, is_new, rows, i0_free, nu, S, Hx, Hl, lm_new, Gx, Gz, R):
     D = rows.shape[1]
     z2 = jnp.zeros((2, D), rows.dtype)
     branch = jnp.where(is_upd, 1, jnp.where(is_new, 2, 0))
-    return lax.switch(branch, [lambda: (z2, z2, jnp.zeros(2, rows.dtype)),
-                               lambda: core.update_factors(rows, nu, S, Hx, Hl),
-                               lambda: core.init_factors(rows, i0_free, lm_new, Gx, Gz, R)])
+    return lax.switch(
+        branch,
+        [
+            lambda: (z2, z2, jnp.zeros(2, rows.dtype)),
+            lambda: core.update_factors(rows, nu, S, Hx, Hl),
+            lambda: core.init_factors(rows, i0_free, lm_new, Gx, Gz, R),
+        ],
+    )
 
 
 # Layout of the int residuals of one observation (``ints`` (10,)).
@@ -209,8 +213,11 @@ N_INTS = 10
 
 def _blocks(rows, i0):
     """(Pxx, Pxl, Pll) of slot j from its update rows (5, D)."""
-    return rows[:3, :3], lax.dynamic_slice_in_dim(rows[:3], i0, 2, axis=1), \
-        lax.dynamic_slice_in_dim(rows[3:], i0, 2, axis=1)
+    return (
+        rows[:3, :3],
+        lax.dynamic_slice_in_dim(rows[:3], i0, 2, axis=1),
+        lax.dynamic_slice_in_dim(rows[3:], i0, 2, axis=1),
+    )
 
 
 def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_new=None, iterate_when=None):
@@ -256,18 +263,38 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         fe_pts = fe_points(fe, i0)
         if adaptive:
             Pc, zc, Rc = lax.stop_gradient((P, z, R))
-            iterate = lax.cond(is_upd, lambda: poorly_linearised(Pc, active, zc, Rc, iterate_when),
-                               lambda: jnp.asarray(False))
-        else:                                   # every update, or none
+            iterate = lax.cond(
+                is_upd, lambda: poorly_linearised(Pc, active, zc, Rc, iterate_when), lambda: jnp.asarray(False)
+            )
+        else:  # every update, or none
             iterate = is_upd & (iterations > 1)
-        (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll) = _small(meas, flags, pose, lm_j,
-                                                                    *_blocks(rows, i0), z, R, *fe_pts,
-                                                                    iterations=iterations,
-                                                                    iterate=iterate if adaptive else None)
+        (nu, S, Hx, Hl, lm_new, Gx, Gz), (innov, nis, nll) = _small(
+            meas,
+            flags,
+            pose,
+            lm_j,
+            *_blocks(rows, i0),
+            z,
+            R,
+            *fe_pts,
+            iterations=iterations,
+            iterate=iterate if adaptive else None,
+        )
         W, Q, a = _factors(is_upd, is_new, rows, core._index(free), nu, S, Hx, Hl, lm_new, Gx, Gz, R)
-        ints = jnp.stack([(is_upd | is_new).astype(jnp.int32), j, free, flags[0].astype(jnp.int32),
-                          seen.astype(jnp.int32), is_upd.astype(jnp.int32), is_new.astype(jnp.int32),
-                          decision, mask.astype(jnp.int32), iterate.astype(jnp.int32)])
+        ints = jnp.stack(
+            [
+                (is_upd | is_new).astype(jnp.int32),
+                j,
+                free,
+                flags[0].astype(jnp.int32),
+                seen.astype(jnp.int32),
+                is_upd.astype(jnp.int32),
+                is_new.astype(jnp.int32),
+                decision,
+                mask.astype(jnp.int32),
+                iterate.astype(jnp.int32),
+            ]
+        )
         floats = jnp.concatenate([pose, lm_j, z, R.reshape(4), *fe_pts])
         return (W, Q, a), (innov, nis, nll), (ints, floats, rows)
 
@@ -275,8 +302,11 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         D = P.shape[0]
         z2, zero = jnp.zeros((2, D), P.dtype), jnp.zeros((), P.dtype)
         ints = jnp.zeros(N_INTS, jnp.int32)
-        return (z2, z2, jnp.zeros(2, P.dtype)), (jnp.zeros(2, P.dtype), zero, zero), \
-            (ints, jnp.zeros(n_floats, P.dtype), jnp.zeros((5, D), P.dtype))
+        return (
+            (z2, z2, jnp.zeros(2, P.dtype)),
+            (jnp.zeros(2, P.dtype), zero, zero),
+            (ints, jnp.zeros(n_floats, P.dtype), jnp.zeros((5, D), P.dtype)),
+        )
 
     def new_fe(fe, is_new, i0f, a):
         """FEJ: a new landmark's first estimate is where it is initialised (``a`` = lm_new)."""
@@ -291,7 +321,7 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         mean2, P2 = core.lowrank_apply(mean, P, W, Q, a, is_upd)
         fe2 = new_fe(fe, is_new, core._index(free), a)
         new_id = (jnp.where(zid >= 0, zid, free) if mode == "known" else free).astype(ids.dtype)
-        at_free = is_new & (jnp.arange(active.shape[0]) == free)     # (N,) selects, not scatters
+        at_free = is_new & (jnp.arange(active.shape[0]) == free)  # (N,) selects, not scatters
         active2 = active | at_free
         ids2 = jnp.where(at_free, new_id, ids)
         slot = jnp.where(is_upd, j, jnp.where(is_new, free, -1)).astype(jnp.int32)
@@ -306,8 +336,11 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         # one (ambiguous, rejected, dropped) skips the O(D^2) pass.
         mean, P, fe, z, R, active, ids, mask, zid, gates = args
         factors, outs, (ints, _, _) = lax.cond(mask, lambda: associate(*args), lambda: no_association(*args))
-        return lax.cond(ints[CHANGED] > 0, lambda: apply(mean, P, fe, active, ids, zid, factors, outs, ints),
-                        lambda: kept(mean, P, fe, active, ids, outs, ints))
+        return lax.cond(
+            ints[CHANGED] > 0,
+            lambda: apply(mean, P, fe, active, ids, zid, factors, outs, ints),
+            lambda: kept(mean, P, fe, active, ids, outs, ints),
+        )
 
     def fwd(*args):
         # Differentiated: the same without the second cond (an O(D^2) pass with zero
@@ -327,22 +360,23 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         i0, i0f = core._index(j), core._index(free)
         small_in = (pose, lm_j) + _blocks(rows, i0) + (z, R) + fe_pts
         iterate = ints[ITERATE] > 0 if adaptive else None
-        (big_in, _), small_vjp = jax.vjp(lambda *a: _small(meas, flags, *a, iterations=iterations, iterate=iterate),
-                                         *small_in)
+        (big_in, _), small_vjp = jax.vjp(
+            lambda *a: _small(meas, flags, *a, iterations=iterations, iterate=iterate), *small_in
+        )
 
         def unchanged_bwd():
             return (g_mean, g_P, g_fe, jnp.zeros_like(rows)) + tuple(jnp.zeros_like(a) for a in big_in + (R,))
 
         def changed_bwd():
-            (W, Q, a), f_vjp = jax.vjp(lambda rows, *small: _factors(is_upd, is_new, rows, i0f, *small),
-                                       rows, *big_in, R)
+            (W, Q, a), f_vjp = jax.vjp(
+                lambda rows, *small: _factors(is_upd, is_new, rows, i0f, *small), rows, *big_in, R
+            )
             gW, gQ, ga = core.lowrank_bwd(g_mean, g_P, W, Q, a)
             # A new landmark overwrites its slot: nothing flows to the old (zero) values.
             keep = jnp.where(is_new, 0.0, 1.0).astype(g_P.dtype)
             gm = lax.dynamic_update_slice(g_mean, keep * lax.dynamic_slice(g_mean, (i0f,), (2,)), (i0f,))
             gP = lax.dynamic_update_slice_in_dim(g_P, keep * core._rows(g_P, i0f), i0f, axis=0)
-            gP = lax.dynamic_update_slice_in_dim(
-                gP, keep * lax.dynamic_slice_in_dim(gP, i0f, 2, axis=1), i0f, axis=1)
+            gP = lax.dynamic_update_slice_in_dim(gP, keep * lax.dynamic_slice_in_dim(gP, i0f, 2, axis=1), i0f, axis=1)
             gfe = g_fe
             if fej:  # its first estimate too is overwritten, by a = lm_new
                 g_slot = lax.dynamic_slice(g_fe, (i0f,), (2,))
@@ -362,7 +396,8 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
         # The blocks' cotangents join the rows' before they are added into gP (two row writes).
         g_rows = g_rows.at[:3, :3].add(g_Pxx)
         g_rows = lax.dynamic_update_slice_in_dim(
-            g_rows, lax.dynamic_slice_in_dim(g_rows, i0, 2, axis=1) + jnp.concatenate([g_Pxl, g_Pll]), i0, axis=1)
+            g_rows, lax.dynamic_slice_in_dim(g_rows, i0, 2, axis=1) + jnp.concatenate([g_Pxl, g_Pll]), i0, axis=1
+        )
         gP = gP.at[:3, :].add(g_rows[:3])
         gP = lax.dynamic_update_slice_in_dim(gP, core._rows(gP, i0) + g_rows[3:], i0, axis=0)
         return (gm, gP, gfe, g_z, gR + g_R, None, None, None, None, None)

@@ -79,14 +79,28 @@ class RecoveryState(NamedTuple):
 
 def init_recovery(capacity: int, dtype) -> RecoveryState:
     z = jnp.zeros((), jnp.int32)
-    return RecoveryState(z, z, z, jnp.zeros((), dtype), jnp.zeros(2, dtype), jnp.zeros(2, dtype),
-                         jnp.zeros((2, 2), dtype), jnp.zeros(capacity, bool))
+    return RecoveryState(
+        z,
+        z,
+        z,
+        jnp.zeros((), dtype),
+        jnp.zeros(2, dtype),
+        jnp.zeros(2, dtype),
+        jnp.zeros((2, 2), dtype),
+        jnp.zeros(capacity, bool),
+    )
 
 
 def _restart(rec: RecoveryState) -> RecoveryState:
     """No bad run: counters and pair sums zero (the frame counters are left to the caller)."""
-    return rec._replace(bad=jnp.zeros_like(rec.bad), n=jnp.zeros_like(rec.n), sq=jnp.zeros_like(rec.sq),
-                        sm=jnp.zeros_like(rec.sm), sqm=jnp.zeros_like(rec.sqm), seen=jnp.zeros_like(rec.seen))
+    return rec._replace(
+        bad=jnp.zeros_like(rec.bad),
+        n=jnp.zeros_like(rec.n),
+        sq=jnp.zeros_like(rec.sq),
+        sm=jnp.zeros_like(rec.sm),
+        sqm=jnp.zeros_like(rec.sqm),
+        seen=jnp.zeros_like(rec.seen),
+    )
 
 
 def sighting(meas, state: SlamState, z, zid):
@@ -108,10 +122,15 @@ def accumulate(rec: RecoveryState, decision, q, m, slot) -> RecoveryState:
     w = rej.astype(rec.n.dtype)
     N = rec.seen.shape[0]
     hit = jnp.any(rej[:, None] & (slot[:, None] == jnp.arange(N)[None, :]), axis=0)
-    return rec._replace(frame_seen=rec.frame_seen + jnp.sum((decision == UPDATE) | rej).astype(jnp.int32),
-                        frame_rej=rec.frame_rej + jnp.sum(rej).astype(jnp.int32),
-                        n=rec.n + jnp.sum(w), sq=rec.sq + w @ q, sm=rec.sm + w @ m,
-                        sqm=rec.sqm + jnp.einsum("k,ki,kj->ij", w, q, m), seen=rec.seen | hit)
+    return rec._replace(
+        frame_seen=rec.frame_seen + jnp.sum((decision == UPDATE) | rej).astype(jnp.int32),
+        frame_rej=rec.frame_rej + jnp.sum(rej).astype(jnp.int32),
+        n=rec.n + jnp.sum(w),
+        sq=rec.sq + w @ q,
+        sm=rec.sm + w @ m,
+        sqm=rec.sqm + jnp.einsum("k,ki,kj->ij", w, q, m),
+        seen=rec.seen | hit,
+    )
 
 
 def procrustes(n, sq, sm, sqm):
@@ -154,8 +173,9 @@ def end_of_group(settings: RecoverySettings, state: SlamState, rec: RecoveryStat
     judged = rec._replace(bad=count)
     zero = jnp.zeros((), jnp.int32)
     after = jax_tree_where(frame_end & (good | fired), _restart(judged), jax_tree_where(frame_end, judged, rec))
-    after = after._replace(frame_seen=jnp.where(frame_end, zero, rec.frame_seen),
-                           frame_rej=jnp.where(frame_end, zero, rec.frame_rej))
+    after = after._replace(
+        frame_seen=jnp.where(frame_end, zero, rec.frame_seen), frame_rej=jnp.where(frame_end, zero, rec.frame_rej)
+    )
     state = lax.cond(fired, lambda s: relocalise(settings, s, rec, fej), lambda s: s, state)
     return state, after, fired
 

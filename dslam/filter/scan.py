@@ -21,17 +21,18 @@ from dslam.filter.observe import make_observe
 from dslam.filter.state import NONE, FilterResult, ObsOutputs, SlamState, StepOutputs, init_state
 
 
-
 def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
     """One observation: associate, then update / initialise / skip (see :mod:`dslam.filter.observe`).
 
     Returns (state, ObsOutputs(innov (2,), nis, innov_nll, decision, slot, iterated)).
     """
-    observe = make_observe(model.meas, model.assoc.mode, model.fej, model.iterations, model.assoc.defer_new,
-                           model.iterate_when)
+    observe = make_observe(
+        model.meas, model.assoc.mode, model.fej, model.iterations, model.assoc.defer_new, model.iterate_when
+    )
     fe = state.fe if model.fej else jnp.zeros((0,), state.mean.dtype)
-    (mean, cov, fe, active, ids), outs = observe(state.mean, state.cov, fe, z, R, state.active, state.ids, mask,
-                                                 zid, model.gates)
+    (mean, cov, fe, active, ids), outs = observe(
+        state.mean, state.cov, fe, z, R, state.active, state.ids, mask, zid, model.gates
+    )
     return SlamState(mean, cov, active, ids, fe), outs
 
 
@@ -50,16 +51,31 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
 
     def frame(s):
         if model.assoc.mode == "jcbb":  # the frame's joint association, as slots in place of the ids
-            pair, _ = jcbb.frame_pairing(s.mean, s.cov, s.active, zc, jax.vmap(model.meas_cov)(zc, zcov), zmask,
-                                         model.meas, model.gates[0], model.assoc.jcbb_candidates,
-                                         model.assoc.jcbb_max_nodes)
+            pair, _ = jcbb.frame_pairing(
+                s.mean,
+                s.cov,
+                s.active,
+                zc,
+                jax.vmap(model.meas_cov)(zc, zcov),
+                zmask,
+                model.meas,
+                model.gates[0],
+                model.assoc.jcbb_candidates,
+                model.assoc.jcbb_max_nodes,
+            )
             return lax.scan(obs, s, (zc, zmask, pair, zcov))
         return lax.scan(obs, s, (zc, zmask, zid, zcov))
 
     def skip(s):
         zero = jnp.zeros(M, z.dtype)
-        out = ObsOutputs(jnp.zeros((M, 2), z.dtype), zero, zero, jnp.zeros(M, jnp.int32), -jnp.ones(M, jnp.int32),
-                         jnp.zeros(M, jnp.int32))
+        out = ObsOutputs(
+            jnp.zeros((M, 2), z.dtype),
+            zero,
+            zero,
+            jnp.zeros(M, jnp.int32),
+            -jnp.ones(M, jnp.int32),
+            jnp.zeros(M, jnp.int32),
+        )
         if rec:
             out = (out, (jnp.zeros((M, 2), z.dtype), jnp.zeros((M, 2), z.dtype), jnp.zeros(M, jnp.int32)))
         return s, out
@@ -78,15 +94,23 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
     """
     state, aux = carry[:2]
     dt, u, ucov, valid, z, zmask, zid, zcov = g[:8]
-    pose_cov_rate = model.noise.pose_cov_rate()          # loop-invariant: once per group
+    pose_cov_rate = model.noise.pose_cov_rate()  # loop-invariant: once per group
 
     def sub(c, s):
         x, Pxx, F, a, shift = c
         dt_k, u_k, ucov_k, valid_k = s
         u2, a2 = model.controls(u_k, dt_k, a)
-        x2, Pxx2, F_k = ekf.predict_pose(x, Pxx, model.motion, u2, dt_k, model.control_cov(u2, dt_k, ucov_k),
-                                         pose_cov_rate, shift if model.fej else None)
-        new = (x2, Pxx2, ekf.mm(F_k, F), a2, jnp.zeros_like(shift))      # the shift is used once
+        x2, Pxx2, F_k = ekf.predict_pose(
+            x,
+            Pxx,
+            model.motion,
+            u2,
+            dt_k,
+            model.control_cov(u2, dt_k, ucov_k),
+            pose_cov_rate,
+            shift if model.fej else None,
+        )
+        new = (x2, Pxx2, ekf.mm(F_k, F), a2, jnp.zeros_like(shift))  # the shift is used once
         new = jax.tree_util.tree_map(lambda n, o: jnp.where(valid_k, n, o), new, c)
         return new, (new[0], new[1])
 
@@ -106,7 +130,7 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
         # (a group without a valid prediction keeps the last one, so no shift is lost)
         state = state._replace(fe=state.fe.at[:3].set(jnp.where(jnp.any(valid), x, state.fe[:3])))
     state, obs_out = _frame(model, state, z, zmask, zid, zcov)
-    if model.recovery is not None:    # judge the frame; re-localise if the map is lost
+    if model.recovery is not None:  # judge the frame; re-localise if the map is lost
         obs_out, (q, m, j) = obs_out
         rec = recover.accumulate(carry[2], obs_out[3], q, m, j)
         state, rec, fired = recover.end_of_group(model.recovery, state, rec, g[8], model.fej)
@@ -118,8 +142,15 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
     return (state, aux), (poses, pcovs, obs_out, cov)
 
 
-def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = None,
-               chunk: Optional[int] = None, full_cov: bool = False, aux0=None) -> FilterResult:
+def run_filter(
+    model: SlamModel,
+    steps,
+    pose0,
+    state0: Optional[SlamState] = None,
+    chunk: Optional[int] = None,
+    full_cov: bool = False,
+    aux0=None,
+) -> FilterResult:
     """Run the EKF-SLAM over a whole stream.
 
     Args:
@@ -144,16 +175,18 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
     groups = steps if isinstance(steps, GroupedSteps) else flat_groups(steps)
     K = groups.dt.shape[1]
     if model.assoc.mode == "jcbb" and groups.z.shape[-2] < groups.max_obs:
-        raise ValueError(f"assoc.mode jcbb associates a whole frame at once, but the stream's groups hold "
-                         f"{groups.z.shape[-2]} of up to {groups.max_obs} observations per frame (frames split "
-                         f"over groups): group with group_steps(steps, group_obs={groups.max_obs})")
+        raise ValueError(
+            f"assoc.mode jcbb associates a whole frame at once, but the stream's groups hold "
+            f"{groups.z.shape[-2]} of up to {groups.max_obs} observations per frame (frames split "
+            f"over groups): group with group_steps(steps, group_obs={groups.max_obs})"
+        )
     if full_cov and K != 1:
         raise ValueError("full_cov needs a flat stream (group length 1)")
     dtype = model.noise.log_init_std.dtype
     if state0 is None:
         state0 = init_state(pose0, model.noise.init_cov(), model.capacity, dtype, model.fej)
     elif model.fej and (state0.fe is None or state0.fe.shape != state0.mean.shape):
-        state0 = state0._replace(fe=state0.mean)       # the given estimates are the first ones
+        state0 = state0._replace(fe=state0.mean)  # the given estimates are the first ones
     elif not model.fej and (state0.fe is None or state0.fe.shape[-1] != 0):
         state0 = state0._replace(fe=jnp.zeros((0,), state0.mean.dtype))
     carry0 = (state0, model.init_aux(dtype) if aux0 is None else aux0)
@@ -191,18 +224,21 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
     poses, pcovs, (innov, nis, nll, decision, slot, iterated), covs = ys[:4]
     G = poses.shape[0]
     both = jnp.concatenate([poses.reshape(G * K, 3), pcovs.reshape(G * K, 9)], axis=1)[groups.sub_index]
-    pose, pose_cov = both[:, :3], both[:, 3:].reshape(T, 3, 3)       # one gather of (T, 12) rows
+    pose, pose_cov = both[:, :3], both[:, 3:].reshape(T, 3, 3)  # one gather of (T, 12) rows
 
     M = groups.max_obs
     rows = jnp.broadcast_to(groups.last_step[:, None], groups.obs_col.shape)
-    cols = jnp.where(groups.obs_col >= 0, groups.obs_col, M)            # padding -> dropped
+    cols = jnp.where(groups.obs_col >= 0, groups.obs_col, M)  # padding -> dropped
 
     # Map the (G, M') group observations back to (T, M): one integer scatter of
     # source indices, then a gather per output (XLA CPU gathers are much
     # cheaper than five float scatters).
     target = jnp.where(cols < M, rows * M + cols, T * M).reshape(-1)
-    src = jnp.full((T * M + 1,), -1, jnp.int32).at[target].set(
-        jnp.arange(target.shape[0], dtype=jnp.int32), mode="drop")[:T * M]
+    src = (
+        jnp.full((T * M + 1,), -1, jnp.int32)
+        .at[target]
+        .set(jnp.arange(target.shape[0], dtype=jnp.int32), mode="drop")[: T * M]
+    )
     has = src >= 0
     src = jnp.maximum(src, 0)
 
@@ -211,11 +247,18 @@ def run_filter(model: SlamModel, steps, pose0, state0: Optional[SlamState] = Non
         keep = has.reshape(has.shape + (1,) * (a.ndim - 2))
         return jnp.where(keep, flat, jnp.asarray(fill, a.dtype)).reshape((T, M) + a.shape[2:])
 
-    out = StepOutputs(pose=pose, pose_cov=pose_cov, innov=per_step(innov, 0), nis=per_step(nis, 0),
-                      innov_nll=per_step(nll, 0), decision=per_step(decision, NONE), slot=per_step(slot, -1),
-                      cov=covs[groups.last_step] if full_cov else jnp.zeros((T, 0), dtype),
-                      iterated=per_step(iterated, 0))
-    if rec:   # (T,) int32: 1 at the step after whose frame the recovery ran
+    out = StepOutputs(
+        pose=pose,
+        pose_cov=pose_cov,
+        innov=per_step(innov, 0),
+        nis=per_step(nis, 0),
+        innov_nll=per_step(nll, 0),
+        decision=per_step(decision, NONE),
+        slot=per_step(slot, -1),
+        cov=covs[groups.last_step] if full_cov else jnp.zeros((T, 0), dtype),
+        iterated=per_step(iterated, 0),
+    )
+    if rec:  # (T,) int32: 1 at the step after whose frame the recovery ran
         fired = jnp.zeros(T, jnp.int32).at[groups.last_step].max(ys[4].astype(jnp.int32), mode="drop")
         out = out._replace(recovered=fired)
     return FilterResult(final, out, aux)

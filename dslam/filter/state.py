@@ -17,13 +17,13 @@ import jax.numpy as jnp
 class Decision(enum.IntEnum):
     """The association decision of one observation (``StepOutputs.decision`` holds their values)."""
 
-    NONE = 0         # no observation (padding)
-    UPDATE = 1       # updated the landmark it was associated with
-    NEW = 2          # initialised a new landmark
-    AMBIGUOUS = 3    # between the update gate and the new-landmark gate: discarded
-    DROPPED = 4      # a new landmark, but the map is full
-    REJECTED = 5     # known association, outside the outlier gate
-    DEFERRED = 6     # a new landmark whose initialisation waits (assoc.defer_new)
+    NONE = 0  # no observation (padding)
+    UPDATE = 1  # updated the landmark it was associated with
+    NEW = 2  # initialised a new landmark
+    AMBIGUOUS = 3  # between the update gate and the new-landmark gate: discarded
+    DROPPED = 4  # a new landmark, but the map is full
+    REJECTED = 5  # known association, outside the outlier gate
+    DEFERRED = 6  # a new landmark whose initialisation waits (assoc.defer_new)
 
 
 # the same values as plain ints, for the traced code (jnp.where of Python ints keeps weak types)
@@ -33,14 +33,14 @@ DECISION_NAMES = tuple(d.name.lower() for d in Decision)
 
 class SlamState(NamedTuple):
     """Attributes:
-        mean: (D,) joint mean, D = 3 + 2 N.
-        cov: (D, D) joint covariance.
-        active: (N,) bool slot in use.
-        ids: (N,) int32 landmark id per slot (-1 = empty).
-        fe: first estimates of the FEJ filter (``filter.fej``), laid out like ``mean``
-            (D,): ``fe[:3]`` the pose propagated to the last frame (before its updates),
-            ``fe[3:]`` each landmark where it was initialised; a (0,) placeholder (or
-            None) for the standard EKF.
+    mean: (D,) joint mean, D = 3 + 2 N.
+    cov: (D, D) joint covariance.
+    active: (N,) bool slot in use.
+    ids: (N,) int32 landmark id per slot (-1 = empty).
+    fe: first estimates of the FEJ filter (``filter.fej``), laid out like ``mean``
+        (D,): ``fe[:3]`` the pose propagated to the last frame (before its updates),
+        ``fe[3:]`` each landmark where it was initialised; a (0,) placeholder (or
+        None) for the standard EKF.
     """
 
     mean: jnp.ndarray
@@ -124,5 +124,6 @@ def init_state(pose0, pose_cov0, capacity: int, dtype=jnp.float64, fej: bool = F
     D = 3 + 2 * capacity
     mean = jnp.zeros(D, dtype).at[:3].set(jnp.asarray(pose0, dtype))
     cov = jnp.zeros((D, D), dtype).at[:3, :3].set(jnp.asarray(pose_cov0, dtype))
-    return SlamState(mean, cov, jnp.zeros(capacity, bool), -jnp.ones(capacity, jnp.int32),
-                     mean if fej else jnp.zeros((0,), dtype))
+    return SlamState(
+        mean, cov, jnp.zeros(capacity, bool), -jnp.ones(capacity, jnp.int32), mean if fej else jnp.zeros((0,), dtype)
+    )

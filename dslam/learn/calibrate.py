@@ -126,13 +126,17 @@ def check_log(seq, spec: str) -> None:
     n_obs = int(np.asarray(seq.steps.z_mask).sum())
     ids = np.unique(np.asarray(seq.steps.z_id)[np.asarray(seq.steps.z_mask)])
     if dur < MIN_DURATION_S:
-        raise CalibrationError(f"{spec}: the log is {dur:.1f} s long; calibration needs at least {MIN_DURATION_S:.0f} s "
-                               f"of odometry with landmark sightings (files RobotN_Odometry.dat / "
-                               f"RobotN_Measurement.dat); no checkpoint written")
+        raise CalibrationError(
+            f"{spec}: the log is {dur:.1f} s long; calibration needs at least {MIN_DURATION_S:.0f} s "
+            f"of odometry with landmark sightings (files RobotN_Odometry.dat / "
+            f"RobotN_Measurement.dat); no checkpoint written"
+        )
     if n_obs < MIN_OBSERVATIONS or ids.size < MIN_LANDMARKS:
-        raise CalibrationError(f"{spec}: {n_obs} landmark observations of {ids.size} landmarks in "
-                               f"RobotN_Measurement.dat (after dropping robots' and unknown barcodes); calibration "
-                               f"needs at least {MIN_OBSERVATIONS} of {MIN_LANDMARKS} landmarks; no checkpoint written")
+        raise CalibrationError(
+            f"{spec}: {n_obs} landmark observations of {ids.size} landmarks in "
+            f"RobotN_Measurement.dat (after dropping robots' and unknown barcodes); calibration "
+            f"needs at least {MIN_OBSERVATIONS} of {MIN_LANDMARKS} landmarks; no checkpoint written"
+        )
     dt = np.asarray(seq.steps.dt)
     if not np.allclose(dt, GRID_DT, atol=1e-9):
         raise CalibrationError(f"{spec}: the steps are not on the {GRID_DT} s odometry grid (internal)")
@@ -213,8 +217,9 @@ class Searcher:
         self._batched = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
         self._params = params
         t0 = time.perf_counter()
-        self._compiled = self._batched.lower(params, jnp.ones((POINTS, 2), self.dtype),
-                                             jnp.zeros((POINTS,) + self.groups.u.shape, self.dtype)).compile()
+        self._compiled = self._batched.lower(
+            params, jnp.ones((POINTS, 2), self.dtype), jnp.zeros((POINTS,) + self.groups.u.shape, self.dtype)
+        ).compile()
         log(f"[calibrate] compiled the batched filter ({POINTS} points) in {time.perf_counter() - t0:.1f} s")
 
     def grouped_u(self, d: float):
@@ -249,8 +254,10 @@ def search(searcher: Searcher, log: Callable = print) -> dict:
     res = searcher.scores(pts)
     stages.append({"name": "gains", "points": pts.tolist(), "scores": res.tolist()})
     b = pts[int(np.argmin(res[:, 0]))]
-    log(f"[calibrate] stage 1/3 gains: best g_v x{b[0]:.3f}, g_w x{b[1]:.3f} (score {res[:, 0].min():.3f}, "
-        f"{100 * res[int(np.argmin(res[:, 0])), 2]:.0f} % of observations unused) [{time.perf_counter() - t0:.0f} s]")
+    log(
+        f"[calibrate] stage 1/3 gains: best g_v x{b[0]:.3f}, g_w x{b[1]:.3f} (score {res[:, 0].min():.3f}, "
+        f"{100 * res[int(np.argmin(res[:, 0])), 2]:.0f} % of observations unused) [{time.perf_counter() - t0:.0f} s]"
+    )
     # stage 2: shifts with a 3 x 3 gain neighbourhood (one coarse grid step either side)
     step = GAIN_GRID[1] / GAIN_GRID[0]
     nb = np.array([1 / step, 1.0, step])
@@ -258,8 +265,10 @@ def search(searcher: Searcher, log: Callable = print) -> dict:
     res = searcher.scores(pts)
     stages.append({"name": "shift", "points": pts.tolist(), "scores": res.tolist()})
     b = pts[int(np.argmin(res[:, 0]))]
-    log(f"[calibrate] stage 2/3 shift: best shift {b[2]:+.2f} s, g_v x{b[0]:.3f}, g_w x{b[1]:.3f} "
-        f"(score {res[:, 0].min():.3f}) [{time.perf_counter() - t0:.0f} s]")
+    log(
+        f"[calibrate] stage 2/3 shift: best shift {b[2]:+.2f} s, g_v x{b[0]:.3f}, g_w x{b[1]:.3f} "
+        f"(score {res[:, 0].min():.3f}) [{time.perf_counter() - t0:.0f} s]"
+    )
     # stage 3: fine grid, gains x 1.035^{-1,0,1}, shifts +-0.08 s in 0.02 s steps
     fine = np.array([1 / 1.035, 1.0, 1.035])
     pts = np.array([[b[0] * a, b[1] * c, _snap(b[2] + 0.02 * k)] for k in range(-4, 5) for a in fine for c in fine])
@@ -267,8 +276,10 @@ def search(searcher: Searcher, log: Callable = print) -> dict:
     stages.append({"name": "fine", "points": pts.tolist(), "scores": res.tolist()})
     i = int(np.argmin(res[:, 0]))
     b = pts[i]
-    log(f"[calibrate] stage 3/3 fine: best shift {b[2]:+.2f} s, g_v x{b[0]:.3f}, g_w x{b[1]:.3f} "
-        f"(score {res[i, 0]:.3f}) [{time.perf_counter() - t0:.0f} s]")
+    log(
+        f"[calibrate] stage 3/3 fine: best shift {b[2]:+.2f} s, g_v x{b[0]:.3f}, g_w x{b[1]:.3f} "
+        f"(score {res[i, 0]:.3f}) [{time.perf_counter() - t0:.0f} s]"
+    )
     return {"best": b, "best_score": res[i].tolist(), "stages": stages}
 
 
@@ -277,6 +288,7 @@ def refine(model, searcher: Searcher, best: np.ndarray, steps: int, lr: float, l
     """Adam on the robust score of the motion correction (gain, offset, log tau) from the best grid
     point, its shift fixed. Returns (model, [(step, score)])."""
     import optax
+
     start = with_motion(model, jnp.asarray(best[:2], searcher.dtype))
     c = start.correction
     theta = {"u_gain": c.u_gain, "u_offset": c.u_offset}
@@ -343,14 +355,21 @@ def _motion_values(model) -> dict:
 
 def plot_calibration(path, stage1: dict, stage2: dict, traj_before, traj_after, title: str) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.6))
     p = np.asarray(stage1["points"])
     s = np.asarray(stage1["scores"])[:, 0]
     n = int(round(math.sqrt(p.shape[0])))
-    im = ax[0].imshow(np.clip(s, None, np.nanpercentile(s[np.isfinite(s)], 90)).reshape(n, n).T, origin="lower",
-                      extent=(0, n, 0, n), aspect="auto", cmap="viridis")
+    im = ax[0].imshow(
+        np.clip(s, None, np.nanpercentile(s[np.isfinite(s)], 90)).reshape(n, n).T,
+        origin="lower",
+        extent=(0, n, 0, n),
+        aspect="auto",
+        cmap="viridis",
+    )
     ax[0].set_xticks(np.arange(n) + 0.5, [f"{x:.2f}" for x in p[::n, 0]], rotation=60)
     ax[0].set_yticks(np.arange(n) + 0.5, [f"{x:.2f}" for x in p[:n, 1]])
     ax[0].set_xlabel("speed gain multiplier")
@@ -377,8 +396,14 @@ def plot_calibration(path, stage1: dict, stage2: dict, traj_before, traj_after, 
     atomic_write_bytes(path, buf.getvalue())
 
 
-def calibrate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log: Callable = print,
-              refine_steps: int = REFINE_STEPS) -> dict:
+def calibrate(
+    cfg,
+    checkpoint_path,
+    spec: Optional[str] = None,
+    out_dir=None,
+    log: Callable = print,
+    refine_steps: int = REFINE_STEPS,
+) -> dict:
     """Everything ``dslam calibrate`` does (module docstring); returns the calibration.json dict."""
     t_start = time.perf_counter()
     enable_x64_if_needed(cfg)
@@ -391,12 +416,16 @@ def calibrate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, lo
     seq = load_truth_free(cfg, spec)
     check_log(seq, spec)
     dur = float(seq.steps.t[-1] - seq.steps.t[0])
-    log(f"[calibrate] {spec}: {dur:.0f} s, {seq.steps.num_steps} steps, {int(seq.steps.z_mask.sum())} landmark "
-        f"observations (read: Barcodes.dat, Robot{spec.rsplit('Robot', 1)[1]}_Odometry.dat, _Measurement.dat)")
+    log(
+        f"[calibrate] {spec}: {dur:.0f} s, {seq.steps.num_steps} steps, {int(seq.steps.z_mask.sum())} landmark "
+        f"observations (read: Barcodes.dat, Robot{spec.rsplit('Robot', 1)[1]}_Odometry.dat, _Measurement.dat)"
+    )
     searcher = Searcher(model, seq, cfg, log)
     traj0, s0, nll0, frac0 = _single_run(model, searcher, 0.0)
-    log(f"[calibrate] before: score {s0:.3f}, innovation NLL {nll0:.3f} per update, {100 * frac0:.1f} % of "
-        f"mapped-landmark observations unused")
+    log(
+        f"[calibrate] before: score {s0:.3f}, innovation NLL {nll0:.3f} per update, {100 * frac0:.1f} % of "
+        f"mapped-landmark observations unused"
+    )
     found = search(searcher, log)
     best = found["best"]
     grid_model = with_motion(model, jnp.asarray(best[:2], searcher.dtype))
@@ -414,20 +443,28 @@ def calibrate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, lo
     # the checkpoint: the checkpoint's own model skeleton with the new correction
     _, trained, _ = ckpt.load_model(checkpoint_path)
     cast = lambda t: jax.tree_util.tree_map(  # noqa: E731
-        lambda x: x.astype(trained.correction.u_gain.dtype) if eqx.is_inexact_array(x) else x, t)
+        lambda x: x.astype(trained.correction.u_gain.dtype) if eqx.is_inexact_array(x) else x, t
+    )
     out_model = eqx.tree_at(lambda m: m.correction, trained, cast(new_model.correction))
     shift = float(_snap(best[2]))
     before, after = _motion_values(model), _motion_values(new_model)
     report = {
-        "data": spec, "checkpoint": str(checkpoint_path), "config": cfg.name,
-        "files_read": ["Barcodes.dat", f"Robot{spec.rsplit('Robot', 1)[1]}_Odometry.dat",
-                       f"Robot{spec.rsplit('Robot', 1)[1]}_Measurement.dat"],
-        "duration_s": dur, "observations": int(seq.steps.z_mask.sum()),
+        "data": spec,
+        "checkpoint": str(checkpoint_path),
+        "config": cfg.name,
+        "files_read": [
+            "Barcodes.dat",
+            f"Robot{spec.rsplit('Robot', 1)[1]}_Odometry.dat",
+            f"Robot{spec.rsplit('Robot', 1)[1]}_Measurement.dat",
+        ],
+        "duration_s": dur,
+        "observations": int(seq.steps.z_mask.sum()),
         "odom_shift_s": shift,
-        "gain_multiplier": {"v": float(after["motion"]["v"]["gain"] / before["motion"]["v"]["gain"]),
-                            "omega": float(after["motion"]["omega"]["gain"] / before["motion"]["omega"]["gain"])},
-        "grid_best": {"v": float(best[0]), "omega": float(best[1]), "shift_s": float(best[2]),
-                      "score": grid_score},
+        "gain_multiplier": {
+            "v": float(after["motion"]["v"]["gain"] / before["motion"]["v"]["gain"]),
+            "omega": float(after["motion"]["omega"]["gain"] / before["motion"]["omega"]["gain"]),
+        },
+        "grid_best": {"v": float(best[0]), "omega": float(best[1]), "shift_s": float(best[2]), "score": grid_score},
         "before": dict(before, score=s0, innovation_nll=nll0, unused_fraction=frac0),
         "after": dict(after, score=s1, innovation_nll=nll1, unused_fraction=frac1),
         "refinement": [{"step": int(k), "score": float(v)} for k, v in hist],
@@ -438,18 +475,33 @@ def calibrate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, lo
     out.mkdir(parents=True, exist_ok=True)
     report["runtime_s"] = time.perf_counter() - t_start
     head = {k: v for k, v in header.items() if k not in ("format", "has_opt_state", "has_key")}
-    head["calibration"] = {"odom_shift_s": shift, "data": spec, "from_checkpoint": str(checkpoint_path),
-                           "score_before": s0, "score_after": s1}
+    head["calibration"] = {
+        "odom_shift_s": shift,
+        "data": spec,
+        "from_checkpoint": str(checkpoint_path),
+        "score_before": s0,
+        "score_after": s1,
+    }
     ckpt.save(out / ckpt.BEST, head, out_model)
     write_json(out / "calibration.json", report)
     if cfg.output.plots:
-        plot_calibration(out / "calibration.png", found["stages"][0], found["stages"][1], traj0, traj1,
-                         f"dslam calibrate {spec}: shift {shift:+.2f} s, gains x{report['gain_multiplier']['v']:.3f} "
-                         f"/ x{report['gain_multiplier']['omega']:.3f}")
-    log(f"[calibrate] gains v x{report['gain_multiplier']['v']:.3f} ({before['motion']['v']['gain']:.3f} -> "
+        plot_calibration(
+            out / "calibration.png",
+            found["stages"][0],
+            found["stages"][1],
+            traj0,
+            traj1,
+            f"dslam calibrate {spec}: shift {shift:+.2f} s, gains x{report['gain_multiplier']['v']:.3f} "
+            f"/ x{report['gain_multiplier']['omega']:.3f}",
+        )
+    log(
+        f"[calibrate] gains v x{report['gain_multiplier']['v']:.3f} ({before['motion']['v']['gain']:.3f} -> "
         f"{after['motion']['v']['gain']:.3f}), omega x{report['gain_multiplier']['omega']:.3f} "
         f"({before['motion']['omega']['gain']:.3f} -> {after['motion']['omega']['gain']:.3f}), command shift "
-        f"{shift:+.2f} s, lag {before['lag_tau_s']:.3f} -> {after['lag_tau_s']:.3f} s")
-    log(f"[calibrate] wrote {out}/ (checkpoint.eqx, calibration.json{', calibration.png' if cfg.output.plots else ''}) "
-        f"in {report['runtime_s']:.0f} s")
+        f"{shift:+.2f} s, lag {before['lag_tau_s']:.3f} -> {after['lag_tau_s']:.3f} s"
+    )
+    log(
+        f"[calibrate] wrote {out}/ (checkpoint.eqx, calibration.json{', calibration.png' if cfg.output.plots else ''}) "
+        f"in {report['runtime_s']:.0f} s"
+    )
     return report

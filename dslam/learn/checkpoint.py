@@ -81,25 +81,31 @@ def read_header(path) -> tuple[dict, bytes]:
     except OSError as e:
         raise CheckpointError(f"{path}: cannot be read ({e.strerror or e})") from None
     if len(data) < len(MAGIC) and data and MAGIC.startswith(data):
-        raise CheckpointError(f"{path}: truncated ({len(data)} bytes): the write was cut off; use another "
-                              f"checkpoint (last.eqx / checkpoint.eqx) or retrain")
+        raise CheckpointError(
+            f"{path}: truncated ({len(data)} bytes): the write was cut off; use another "
+            f"checkpoint (last.eqx / checkpoint.eqx) or retrain"
+        )
     if not data.startswith(MAGIC):
         raise CheckpointError(f"{path}: not a dslam checkpoint (bad magic)")
     start = len(MAGIC) + 8
     if len(data) < start:
-        raise CheckpointError(f"{path}: truncated ({len(data)} bytes, the file ends inside its header): the "
-                              f"write was cut off; use another checkpoint (last.eqx / checkpoint.eqx) or retrain")
-    n = struct.unpack("<Q", data[len(MAGIC):start])[0]
+        raise CheckpointError(
+            f"{path}: truncated ({len(data)} bytes, the file ends inside its header): the "
+            f"write was cut off; use another checkpoint (last.eqx / checkpoint.eqx) or retrain"
+        )
+    n = struct.unpack("<Q", data[len(MAGIC) : start])[0]
     if len(data) < start + n:
-        raise CheckpointError(f"{path}: truncated ({len(data)} bytes, the header alone needs {start + n}): the "
-                              f"write was cut off; use another checkpoint (last.eqx / checkpoint.eqx) or retrain")
+        raise CheckpointError(
+            f"{path}: truncated ({len(data)} bytes, the header alone needs {start + n}): the "
+            f"write was cut off; use another checkpoint (last.eqx / checkpoint.eqx) or retrain"
+        )
     try:
-        header = json.loads(data[start:start + n].decode("utf-8"))
+        header = json.loads(data[start : start + n].decode("utf-8"))
     except ValueError as e:
         raise CheckpointError(f"{path}: unreadable header: {e}") from e
     if header.get("format") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: checkpoint format {header.get('format')} != {FORMAT_VERSION}")
-    return header, data[start + n:]
+    return header, data[start + n :]
 
 
 def load(path, model_like, opt_like: Any = None, key_like: Any = None):
@@ -107,22 +113,22 @@ def load(path, model_like, opt_like: Any = None, key_like: Any = None):
     header, leaves = read_header(path)
     if opt_like is None and header["has_opt_state"]:
         raise CheckpointError(f"{path}: holds an optimiser state; pass its skeleton")
-    like = (model_like, opt_like if header["has_opt_state"] else None,
-            key_like if header["has_key"] else None)
+    like = (model_like, opt_like if header["has_opt_state"] else None, key_like if header["has_key"] else None)
     try:
         model, opt_state, key = eqx.tree_deserialise_leaves(io.BytesIO(leaves), like)
     except Exception as e:  # shape / structure mismatch, or a file cut short
         want = io.BytesIO()
         try:
-            eqx.tree_serialise_leaves(want, like)       # the bytes the skeleton's leaves take
+            eqx.tree_serialise_leaves(want, like)  # the bytes the skeleton's leaves take
         except Exception:
             want = None
         if want is not None and len(leaves) < len(want.getvalue()):
-            raise CheckpointError(f"{path}: truncated ({len(leaves)} of the {len(want.getvalue())} bytes its "
-                                  f"parameters need): the write was cut off; use another checkpoint "
-                                  f"(last.eqx / checkpoint.eqx) or retrain") from None
-        raise CheckpointError(f"{path}: the stored parameters do not fit the model built from its "
-                              f"config: {e}") from e
+            raise CheckpointError(
+                f"{path}: truncated ({len(leaves)} of the {len(want.getvalue())} bytes its "
+                f"parameters need): the write was cut off; use another checkpoint "
+                f"(last.eqx / checkpoint.eqx) or retrain"
+            ) from None
+        raise CheckpointError(f"{path}: the stored parameters do not fit the model built from its config: {e}") from e
     return header, model, opt_state, key
 
 

@@ -37,22 +37,48 @@ from dslam.learn.watchdog import Heartbeat, Watchdog, exit_on_stall, supervise
 def _train_parser(sub, add_common):
     p = sub.add_parser("train", help="train noise parameters / a neural correction through the filter")
     p.add_argument("config", help="YAML config file (e.g. configs/sim_learn.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value (repeatable)")
-    p.add_argument("--data", action="append", default=None, metavar="SPEC",
-                   help="training dataset spec(s), replacing train.train_data (repeatable or comma-separated; "
-                        "sim:SEED for another simulator seed)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value (repeatable)",
+    )
+    p.add_argument(
+        "--data",
+        action="append",
+        default=None,
+        metavar="SPEC",
+        help="training dataset spec(s), replacing train.train_data (repeatable or comma-separated; "
+        "sim:SEED for another simulator seed)",
+    )
     p.add_argument("--out", default=None, metavar="DIR", help="run folder (default results/<name>/)")
     p.add_argument("--resume", action="store_true", help="continue from DIR/last.eqx exactly where it stopped")
-    p.add_argument("--stop-after", type=int, default=None, metavar="N",
-                   help="stop after N epochs of this invocation (resume later with --resume)")
-    p.add_argument("--stall-timeout", type=float, default=900.0, metavar="S",
-                   help="stop (exit status 75) when no training step or validation run has finished for S "
-                        "seconds, a guard against hangs such as the XLA CPU deadlock in the README's Known "
-                        "problems (0 = never; default 900; must exceed the first step's compile time)")
-    p.add_argument("--restarts", type=int, default=0, metavar="N",
-                   help="run the training in a child process and restart it with --resume when it stalls, at "
-                        "most N times (the resumed run gives the same numbers as an uninterrupted one)")
+    p.add_argument(
+        "--stop-after",
+        type=int,
+        default=None,
+        metavar="N",
+        help="stop after N epochs of this invocation (resume later with --resume)",
+    )
+    p.add_argument(
+        "--stall-timeout",
+        type=float,
+        default=900.0,
+        metavar="S",
+        help="stop (exit status 75) when no training step or validation run has finished for S "
+        "seconds, a guard against hangs such as the XLA CPU deadlock in the README's Known "
+        "problems (0 = never; default 900; must exceed the first step's compile time)",
+    )
+    p.add_argument(
+        "--restarts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the training in a child process and restart it with --resume when it stalls, at "
+        "most N times (the resumed run gives the same numbers as an uninterrupted one)",
+    )
     p.add_argument("--heartbeat", default=None, help=argparse.SUPPRESS)  # set by --restarts for its child
     p.set_defaults(func=cmd_train)
 
@@ -60,20 +86,32 @@ def _train_parser(sub, add_common):
 def _eval_parser(sub, add_common):
     p = sub.add_parser("eval", help="run a trained filter (checkpoint) on a dataset; writes summary.json etc.")
     add_common(p, config_positional=False)
-    p.add_argument("--config", default=None, metavar="CONFIG",
-                   help="YAML config for the data / evaluation settings (default: the checkpoint's config)")
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="CONFIG",
+        help="YAML config for the data / evaluation settings (default: the checkpoint's config)",
+    )
     p.add_argument("--checkpoint", required=True, metavar="PATH", help="checkpoint.eqx (or last.eqx)")
     p.set_defaults(func=cmd_eval)
 
 
 def _calibrate_parser(sub, add_common):
-    p = sub.add_parser("calibrate", help="adapt a trained UTIAS model to a new log without ground truth "
-                                         "(gains, command time shift, lag); writes DIR/checkpoint.eqx")
+    p = sub.add_parser(
+        "calibrate",
+        help="adapt a trained UTIAS model to a new log without ground truth "
+        "(gains, command time shift, lag); writes DIR/checkpoint.eqx",
+    )
     add_common(p, config_positional=False)
     p.add_argument("--config", required=True, metavar="CONFIG", help="YAML config (e.g. configs/utias_learned.yaml)")
     p.add_argument("--checkpoint", required=True, metavar="PATH", help="the trained checkpoint.eqx to start from")
-    p.add_argument("--refine-steps", type=int, default=None, metavar="N",
-                   help="gradient refinement steps after the grid search (default 12; 0 = none)")
+    p.add_argument(
+        "--refine-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="gradient refinement steps after the grid search (default 12; 0 = none)",
+    )
     p.set_defaults(func=cmd_calibrate)
 
 
@@ -89,9 +127,14 @@ def cmd_calibrate(args) -> int:
         return 2
     cfg = load_cli_config(args.config, args.overrides, args.data)
     try:
-        calibrate(cfg, args.checkpoint, spec=args.data, out_dir=args.out,
-                  refine_steps=REFINE_STEPS if args.refine_steps is None else args.refine_steps,
-                  log=lambda m: print(m, flush=True))
+        calibrate(
+            cfg,
+            args.checkpoint,
+            spec=args.data,
+            out_dir=args.out,
+            refine_steps=REFINE_STEPS if args.refine_steps is None else args.refine_steps,
+            log=lambda m: print(m, flush=True),
+        )
     except ckpt.CheckpointError as e:
         print(f"dslam calibrate: error: {e}", file=sys.stderr)
         return 2
@@ -126,10 +169,10 @@ def cmd_train(args) -> int:
         else:
             train(cfg, out_dir=args.out, resume=args.resume, stop_after=args.stop_after, heartbeat=hb.beat)
     except (TrainingError, CheckpointError, ValueError) as e:
-        if isinstance(e, (ConfigError, DataError, OutputError)):   # exit 2 in dslam.cli.main
+        if isinstance(e, (ConfigError, DataError, OutputError)):  # exit 2 in dslam.cli.main
             raise
         print(f"dslam train: error: {e}", file=sys.stderr)
-        return 2 if isinstance(e, CheckpointError) else 3    # a bad checkpoint is bad input
+        return 2 if isinstance(e, CheckpointError) else 3  # a bad checkpoint is bad input
     return 0
 
 
@@ -159,13 +202,19 @@ def _supervised(args, cfg) -> int:
         return 2
     last = _run_dir(args, cfg) / LAST
     with tempfile.TemporaryDirectory(prefix="dslam_heartbeat_") as tmp:
-        return supervise(lambda resume, hb: _child_argv(args, resume, hb), args.restarts, args.stall_timeout,
-                         last.exists, str(Path(tmp) / "beat"), log=lambda m: print(m, file=sys.stderr, flush=True),
-                         resume=args.resume)
+        return supervise(
+            lambda resume, hb: _child_argv(args, resume, hb),
+            args.restarts,
+            args.stall_timeout,
+            last.exists,
+            str(Path(tmp) / "beat"),
+            log=lambda m: print(m, file=sys.stderr, flush=True),
+            resume=args.resume,
+        )
 
 
 def cmd_eval(args) -> int:
-    try:                                    # the checkpoint's header is read first without --config
+    try:  # the checkpoint's header is read first without --config
         if args.config is None:
             header, _ = ckpt.read_header(args.checkpoint)
             base = config_to_dict(ckpt.config_from_text(header["config_yaml"], args.checkpoint))

@@ -74,8 +74,9 @@ CONTROL_UNITS = {"ackermann": ("m/s", "deg"), "unicycle": ("m/s", "deg/s"), "se2
 def zero_mlp(in_size: int, out_size: int, width: int, depth: int, key, dtype, final_bias: bool = True) -> eqx.nn.MLP:
     """tanh MLP whose last layer is zero: outputs exactly 0 at init. ``final_bias=False``
     for residuals next to an explicit offset (which would duplicate it exactly)."""
-    mlp = eqx.nn.MLP(in_size, out_size, width, depth, activation=jnp.tanh, use_final_bias=final_bias,
-                     key=key, dtype=dtype)
+    mlp = eqx.nn.MLP(
+        in_size, out_size, width, depth, activation=jnp.tanh, use_final_bias=final_bias, key=key, dtype=dtype
+    )
     last = mlp.layers[-1]
     mlp = eqx.tree_at(lambda m: m.layers[-1].weight, mlp, jnp.zeros_like(last.weight))
     if final_bias:
@@ -89,17 +90,17 @@ class Correction(AbstractCorrection):
     Array fields are ``None`` when their part is switched off.
     """
 
-    u_gain: Optional[jnp.ndarray]      # (U,) w: gain 1 + w
-    u_offset: Optional[jnp.ndarray]    # (U,) c: offset c * u_out
-    u_net: Optional[eqx.nn.MLP]        # (U + 1) -> U residual (units of u_out)
-    log_tau: Optional[jnp.ndarray]     # () lag time constant log [s]
-    z_gain: Optional[jnp.ndarray]      # (2,)
-    z_offset: Optional[jnp.ndarray]    # (2,) units of z_out
-    z_net: Optional[eqx.nn.MLP]        # 3 -> 2 residual (units of z_out)
-    q_net: Optional[eqx.nn.MLP]        # (U + 1) -> U log control-noise std multipliers
-    r_net: Optional[eqx.nn.MLP]        # 3 -> 2 log measurement-noise std multipliers
-    z_rb: Optional[jnp.ndarray]        # (K,) range scale polynomial in bearing / b_in (k = 1..K)
-    u_gain_mask: tuple = eqx.field(static=True)   # (U,) 1.0 where the gain is used (net.affine)
+    u_gain: Optional[jnp.ndarray]  # (U,) w: gain 1 + w
+    u_offset: Optional[jnp.ndarray]  # (U,) c: offset c * u_out
+    u_net: Optional[eqx.nn.MLP]  # (U + 1) -> U residual (units of u_out)
+    log_tau: Optional[jnp.ndarray]  # () lag time constant log [s]
+    z_gain: Optional[jnp.ndarray]  # (2,)
+    z_offset: Optional[jnp.ndarray]  # (2,) units of z_out
+    z_net: Optional[eqx.nn.MLP]  # 3 -> 2 residual (units of z_out)
+    q_net: Optional[eqx.nn.MLP]  # (U + 1) -> U log control-noise std multipliers
+    r_net: Optional[eqx.nn.MLP]  # 3 -> 2 log measurement-noise std multipliers
+    z_rb: Optional[jnp.ndarray]  # (K,) range scale polynomial in bearing / b_in (k = 1..K)
+    u_gain_mask: tuple = eqx.field(static=True)  # (U,) 1.0 where the gain is used (net.affine)
     u_offset_mask: tuple = eqx.field(static=True)
     u_in: tuple = eqx.field(static=True)
     dt_in: float = eqx.field(static=True)
@@ -154,7 +155,7 @@ class Correction(AbstractCorrection):
             return uc, aux
         u_eff, started = aux
         tau = jnp.exp(self.log_tau)
-        a = dt / jnp.maximum(tau + dt, 1e-30)               # 0 on no-op steps (dt = 0)
+        a = dt / jnp.maximum(tau + dt, 1e-30)  # 0 on no-op steps (dt = 0)
         prev = jnp.where(started > 0, u_eff, uc)
         new = (1.0 - a) * prev + a * uc
         started = jnp.where(dt > 0, jnp.ones_like(started), started)
@@ -167,7 +168,7 @@ class Correction(AbstractCorrection):
             return jnp.zeros_like(bearing)
         x = bearing / self.b_in
         acc = jnp.zeros_like(bearing)
-        for a in self.z_rb[::-1]:                       # Horner: x (a_1 + x (a_2 + ...))
+        for a in self.z_rb[::-1]:  # Horner: x (a_1 + x (a_2 + ...))
             acc = (acc + a) * x
         return acc
 
@@ -225,19 +226,25 @@ def input_scales(seqs: Seq, cfg=None) -> dict:
     u, dt = cat(us, np.zeros((0, 1))), cat(dts, np.zeros(0))
     r, b = cat(rs, np.zeros(0)), cat(bs, np.zeros(0))
     u_all, dt_all = cat(u_all, np.zeros((0, u.shape[1]))), cat(dt_all, np.zeros(0))
-    u_rms = np.sqrt(np.mean(u ** 2, axis=0)) if u.shape[0] else np.ones(u.shape[1])
+    u_rms = np.sqrt(np.mean(u**2, axis=0)) if u.shape[0] else np.ones(u.shape[1])
     u_rms = np.where(np.isfinite(u_rms) & (u_rms > 1e-6), u_rms, 1.0)
     dt_med = float(np.median(dt)) if dt.size else 1.0
-    r_rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 1.0
+    r_rms = float(np.sqrt(np.mean(r**2))) if r.size else 1.0
     b_std = float(np.std(b)) if b.size else 1.0
     # the ranges are over every step (no-op steps too), so that the clip is the identity on
     # every input of the training data
     span = lambda a: [float(np.min(a)), float(np.max(a))] if a.size else None  # noqa: E731
-    return {"u_in": [float(x) for x in u_rms], "dt_in": dt_med if dt_med > 0 else 1.0,
-            "r_in": r_rms if r_rms > 1e-6 else 1.0, "b_in": b_std if b_std > 1e-6 else 1.0,
-            "u_lo": [float(x) for x in u_all.min(axis=0)] if u_all.shape[0] else None,
-            "u_hi": [float(x) for x in u_all.max(axis=0)] if u_all.shape[0] else None,
-            "dt_span": span(dt_all), "r_span": span(r), "b_span": span(b)}
+    return {
+        "u_in": [float(x) for x in u_rms],
+        "dt_in": dt_med if dt_med > 0 else 1.0,
+        "r_in": r_rms if r_rms > 1e-6 else 1.0,
+        "b_in": b_std if b_std > 1e-6 else 1.0,
+        "u_lo": [float(x) for x in u_all.min(axis=0)] if u_all.shape[0] else None,
+        "u_hi": [float(x) for x in u_all.max(axis=0)] if u_all.shape[0] else None,
+        "dt_span": span(dt_all),
+        "r_span": span(r),
+        "b_span": span(b),
+    }
 
 
 BOX_KEYS = ("u_lo", "u_hi", "dt_span", "r_span", "b_span")
@@ -250,9 +257,11 @@ def input_box(scales: dict, source: str = "the correction scales") -> tuple:
     ``net.clip_inputs`` existed) are a ValueError naming ``source``."""
     missing = [k for k in BOX_KEYS if k not in scales]
     if missing or scales["u_lo"] is None:
-        raise ValueError(f"net.clip_inputs: {source} have no training input ranges ({', '.join(missing or ['u_lo'])}"
-                         f"; a checkpoint written before net.clip_inputs existed): retrain, or set "
-                         f"net.clip_inputs=false to run it as it was trained")
+        raise ValueError(
+            f"net.clip_inputs: {source} have no training input ranges ({', '.join(missing or ['u_lo'])}"
+            f"; a checkpoint written before net.clip_inputs existed): retrain, or set "
+            f"net.clip_inputs=false to run it as it was trained"
+        )
     opt = lambda k: None if scales[k] is None else tuple(scales[k])  # noqa: E731
     return ((tuple(scales["u_lo"]), tuple(scales["u_hi"])), tuple(scales["dt_span"]), opt("r_span"), opt("b_span"))
 
@@ -279,13 +288,17 @@ def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> AbstractCorrec
     U = motion.control_dim
     sc = dict(output_scales(scales), **scales)
     if len(sc["u_in"]) != U or len(sc["u_out"]) != U:
-        raise ValueError(f"correction scales have {len(sc['u_in'])} controls; motion model "
-                         f"{cfg.motion.model!r} has {U}")
+        raise ValueError(
+            f"correction scales have {len(sc['u_in'])} controls; motion model {cfg.motion.model!r} has {U}"
+        )
     k_u, k_z, k_q, k_r = jax.random.split(key, 4)
     lin = [0.0 if i in motion.angular_controls else 1.0 for i in range(U)]
-    gain_mask, offset_mask = {"both": ([1.0] * U, [1.0] * U), "gain": ([1.0] * U, [0.0] * U),
-                              "offset": ([0.0] * U, [1.0] * U),
-                              "physical": (lin, [1.0 - x for x in lin])}[net.affine]
+    gain_mask, offset_mask = {
+        "both": ([1.0] * U, [1.0] * U),
+        "gain": ([1.0] * U, [0.0] * U),
+        "offset": ([0.0] * U, [1.0] * U),
+        "physical": (lin, [1.0 - x for x in lin]),
+    }[net.affine]
     W, D = net.width, net.depth
     zeros = lambda n: jnp.zeros(n, dtype)  # noqa: E731
     return Correction(
@@ -300,11 +313,17 @@ def make_correction(cfg, scales: dict, key, dtype=jnp.float64) -> AbstractCorrec
         r_net=zero_mlp(3, 2, W, D, k_r, dtype) if net.hetero else None,
         z_rb=zeros(net.range_bearing) if net.range_bearing else None,
         b_in=float(sc.get("b_in", 1.0)),
-        u_gain_mask=tuple(gain_mask), u_offset_mask=tuple(offset_mask),
-        u_in=tuple(float(x) for x in sc["u_in"]), dt_in=float(sc["dt_in"]), r_in=float(sc["r_in"]),
-        u_out=tuple(float(x) for x in sc["u_out"]), z_out=tuple(float(x) for x in sc["z_out"]),
-        control=cfg.motion.model, angular=tuple(motion.angular_controls),
-        box=input_box(sc) if net.clip_inputs else None)
+        u_gain_mask=tuple(gain_mask),
+        u_offset_mask=tuple(offset_mask),
+        u_in=tuple(float(x) for x in sc["u_in"]),
+        dt_in=float(sc["dt_in"]),
+        r_in=float(sc["r_in"]),
+        u_out=tuple(float(x) for x in sc["u_out"]),
+        z_out=tuple(float(x) for x in sc["z_out"]),
+        control=cfg.motion.model,
+        angular=tuple(motion.angular_controls),
+        box=input_box(sc) if net.clip_inputs else None,
+    )
 
 
 def correction_scales(c: Optional[AbstractCorrection]) -> Optional[dict]:
@@ -312,12 +331,23 @@ def correction_scales(c: Optional[AbstractCorrection]) -> Optional[dict]:
     for none (``None`` or :class:`~dslam.models.base.NoCorrection`)."""
     if c is None or isinstance(c, NoCorrection):
         return None
-    out = {"u_in": list(c.u_in), "dt_in": c.dt_in, "r_in": c.r_in, "b_in": c.b_in, "u_out": list(c.u_out),
-           "z_out": list(c.z_out)}
+    out = {
+        "u_in": list(c.u_in),
+        "dt_in": c.dt_in,
+        "r_in": c.r_in,
+        "b_in": c.b_in,
+        "u_out": list(c.u_out),
+        "z_out": list(c.z_out),
+    }
     if c.box is not None:
         (u_lo, u_hi), dt_span, r_span, b_span = c.box
-        out.update(u_lo=list(u_lo), u_hi=list(u_hi), dt_span=list(dt_span),
-                   r_span=None if r_span is None else list(r_span), b_span=None if b_span is None else list(b_span))
+        out.update(
+            u_lo=list(u_lo),
+            u_hi=list(u_hi),
+            dt_span=list(dt_span),
+            r_span=None if r_span is None else list(r_span),
+            b_span=None if b_span is None else list(b_span),
+        )
     return out
 
 
@@ -340,8 +370,13 @@ def learned_values(model) -> dict:
         mot = {}
         for i, n in enumerate(names):
             f = deg if i in c.angular else 1.0
-            mot[n] = {"gain": float(g[i]), "offset": float(o[i] * f), "unit": units[i],
-                      "equiv_scale_error": float(1.0 / g[i] - 1.0), "equiv_bias": float(-o[i] / g[i] * f)}
+            mot[n] = {
+                "gain": float(g[i]),
+                "offset": float(o[i] * f),
+                "unit": units[i],
+                "equiv_scale_error": float(1.0 / g[i] - 1.0),
+                "equiv_bias": float(-o[i] / g[i] * f),
+            }
         out["motion"] = mot
     if c.log_tau is not None:
         out["lag_tau_s"] = float(np.exp(np.asarray(c.log_tau, np.float64)))
@@ -349,16 +384,29 @@ def learned_values(model) -> dict:
         g = 1.0 + np.asarray(c.z_gain, np.float64)
         o = np.asarray(c.z_offset, np.float64) * np.asarray(c.z_out)
         out["measurement"] = {
-            "range": {"gain": float(g[0]), "offset": float(o[0]), "unit": "m",
-                      "equiv_scale_error": float(1.0 / g[0] - 1.0), "equiv_bias": float(-o[0] / g[0])},
-            "bearing": {"gain": float(g[1]), "offset": float(o[1] * deg), "unit": "deg",
-                        "equiv_scale_error": float(1.0 / g[1] - 1.0), "equiv_bias": float(-o[1] / g[1] * deg)}}
+            "range": {
+                "gain": float(g[0]),
+                "offset": float(o[0]),
+                "unit": "m",
+                "equiv_scale_error": float(1.0 / g[0] - 1.0),
+                "equiv_bias": float(-o[0] / g[0]),
+            },
+            "bearing": {
+                "gain": float(g[1]),
+                "offset": float(o[1] * deg),
+                "unit": "deg",
+                "equiv_scale_error": float(1.0 / g[1] - 1.0),
+                "equiv_bias": float(-o[1] / g[1] * deg),
+            },
+        }
     if c.z_rb is not None:
         at = (-30.0, -15.0, 0.0, 15.0, 30.0)
         scale = np.asarray(c.range_scale(jnp.asarray(np.radians(at), c.z_rb.dtype)), np.float64)
-        out["range_bearing"] = {"coefficients": [float(a) for a in np.asarray(c.z_rb, np.float64)],
-                                "bearing_unit_deg": float(np.degrees(c.b_in)),
-                                "range_scale_at_deg": {f"{a:+.0f}": float(1.0 + x) for a, x in zip(at, scale)}}
+        out["range_bearing"] = {
+            "coefficients": [float(a) for a in np.asarray(c.z_rb, np.float64)],
+            "bearing_unit_deg": float(np.degrees(c.b_in)),
+            "range_scale_at_deg": {f"{a:+.0f}": float(1.0 + x) for a, x in zip(at, scale)},
+        }
     out["hetero"] = c.q_net is not None
     return out
 

@@ -29,13 +29,29 @@ FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "ass
 
 #: How the data are read (not the model): ``dslam eval`` runs the config's, and says so when the
 #: checkpoint was trained on data read otherwise.
-DATA_READING = ("data.laser_time_offset_s", "data.camera_time_offset_s", "data.drop_repeats_s",
-                "data.odom_scale", "data.odom_shift_s")
+DATA_READING = (
+    "data.laser_time_offset_s",
+    "data.camera_time_offset_s",
+    "data.drop_repeats_s",
+    "data.odom_scale",
+    "data.odom_shift_s",
+)
 
 
 #: Keys that define the learned structure: eval refuses a config that disagrees.
-STRUCTURAL = ("net.motion", "net.measurement", "net.hetero", "net.lag", "net.residual", "net.affine",
-              "net.clip_inputs", "net.range_bearing", "net.width", "net.depth", "motion.model")
+STRUCTURAL = (
+    "net.motion",
+    "net.measurement",
+    "net.hetero",
+    "net.lag",
+    "net.residual",
+    "net.affine",
+    "net.clip_inputs",
+    "net.range_bearing",
+    "net.width",
+    "net.depth",
+    "motion.model",
+)
 
 
 def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"):
@@ -55,16 +71,19 @@ def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"
     if diff:
         fa, fb = flat_keys(ck_cfg), flat_keys(eval_cfg)
         detail = "; ".join(f"{k}: checkpoint {fa[k]!r} vs config {fb[k]!r}" for k in diff)
-        raise ckpt.CheckpointError(f"{checkpoint_path}: the checkpoint's model structure disagrees with "
-                                   f"{against}: {detail}")
+        raise ckpt.CheckpointError(
+            f"{checkpoint_path}: the checkpoint's model structure disagrees with {against}: {detail}"
+        )
     dtype = dtype_of(eval_cfg)
     base = build_model(eval_cfg, correction=None).astype(dtype)
     cast = lambda t: jax.tree_util.tree_map(  # noqa: E731
-        lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, t)
+        lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, t
+    )
     # learned noise from the checkpoint; if the noise was not trained, the eval config's
     model = eqx.tree_at(lambda m: m.noise, base, cast(trained.noise)) if ck_cfg.net.learn_noise else base
-    model = eqx.tree_at(lambda m: m.correction, model, cast(trained.correction),
-                        is_leaf=lambda x: isinstance(x, NoCorrection))   # a leafless node is replaced as a leaf
+    model = eqx.tree_at(
+        lambda m: m.correction, model, cast(trained.correction), is_leaf=lambda x: isinstance(x, NoCorrection)
+    )  # a leafless node is replaced as a leaf
     return model, header, ck_cfg
 
 
@@ -77,14 +96,16 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     if out_dir is None:
         safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
         out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
-    out_dir = check_output_dir(out_dir)     # before the run, not after it
+    out_dir = check_output_dir(out_dir)  # before the run, not after it
     cal_shift = float((header.get("calibration") or {}).get("odom_shift_s") or 0.0)
-    if cal_shift != 0.0:        # dslam calibrate's command time shift, a data-reading correction
+    if cal_shift != 0.0:  # dslam calibrate's command time shift, a data-reading correction
         total = round((cfg.data.odom_shift_s + cal_shift) / 0.02) * 0.02
         cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_shift_s=total))
-        log(f"[eval] note: the checkpoint was calibrated by dslam calibrate on "
+        log(
+            f"[eval] note: the checkpoint was calibrated by dslam calibrate on "
             f"{header['calibration'].get('data')}: its recorded commands are read {cal_shift:+.2f} s later "
-            f"(data.odom_shift_s = {total:+.2f} s)")
+            f"(data.odom_shift_s = {total:+.2f} s)"
+        )
     seq = load_data(cfg, spec)
     # the filter variant is an evaluation choice, but the parameters were trained through one
     fc, fk = flat_keys(cfg), flat_keys(ck_cfg)
@@ -93,22 +114,32 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
             log(f"[eval] note: the checkpoint was trained with {k}={fk[k]}; this evaluation runs {k}={fc[k]}")
     for k in DATA_READING:
         if fk[k] != fc[k]:
-            log(f"[eval] note: the checkpoint was trained on data read with {k}={fk[k]}; this evaluation reads "
-                f"them with {k}={fc[k]}")
+            log(
+                f"[eval] note: the checkpoint was trained on data read with {k}={fk[k]}; this evaluation reads "
+                f"them with {k}={fc[k]}"
+            )
     ignored = [k for k in fc if k.startswith("noise.") and fc[k] != fk[k]] if ck_cfg.net.learn_noise else []
     if ignored:
-        log(f"[eval] note: the checkpoint learned its noise (net.learn_noise), so this config's "
+        log(
+            f"[eval] note: the checkpoint learned its noise (net.learn_noise), so this config's "
             f"{', '.join(ignored)} {'is' if len(ignored) == 1 else 'are'} not used (the learned values run: "
-            f"summary.json 'learned' -> 'noise')")
+            f"summary.json 'learned' -> 'noise')"
+        )
     log(f"[eval] {checkpoint_path} (epoch {header['epoch']}) on {seq.name}: {seq.steps.num_steps} steps ...")
     result, runtime_s, compile_s = execute(cfg, seq, model=model)
     summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=cfg.assoc.mode)
     summary["learned"] = learned_values(model)
-    summary["checkpoint"] = {"path": str(checkpoint_path), "epoch": header["epoch"], "step": header["step"],
-                             "best_val": header["best_val"], "train_data": header.get("train_data"),
-                             "trained_filter": {k: fk[k] for k in FILTER_VARIANT}}
-    write_outputs(out_dir, cfg, seq, result, summary, plots=cfg.output.plots,
-                  title=f"{cfg.name} (trained) on {seq.name}")
+    summary["checkpoint"] = {
+        "path": str(checkpoint_path),
+        "epoch": header["epoch"],
+        "step": header["step"],
+        "best_val": header["best_val"],
+        "train_data": header.get("train_data"),
+        "trained_filter": {k: fk[k] for k in FILTER_VARIANT},
+    }
+    write_outputs(
+        out_dir, cfg, seq, result, summary, plots=cfg.output.plots, title=f"{cfg.name} (trained) on {seq.name}"
+    )
     log(format_summary(summary))
     log(f"[eval] wrote {out_dir}/ (summary.json, trajectory.npz, config.yaml{', map.png' if cfg.output.plots else ''})")
     return summary

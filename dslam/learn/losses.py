@@ -64,8 +64,8 @@ def pose_terms(pose, truth: Truth):
     pm, hm = truth.pose_mask, truth.pose_mask & truth.heading_mask
     e = pose[:, :2] - truth.pose[:, :2]
     eh = wrap_angle(pose[:, 2] - truth.pose[:, 2])
-    pos = (_safe_sum(jnp.sum(e ** 2, axis=1), pm), jnp.sum(pm).astype(pose.dtype))
-    head = (_safe_sum(eh ** 2, hm), jnp.sum(hm).astype(pose.dtype))
+    pos = (_safe_sum(jnp.sum(e**2, axis=1), pm), jnp.sum(pm).astype(pose.dtype))
+    head = (_safe_sum(eh**2, hm), jnp.sum(hm).astype(pose.dtype))
     return pos, head
 
 
@@ -83,7 +83,7 @@ def landmark_term(final, truth: Truth, mode: str):
         j = jnp.argmax(match, axis=1)
         err = jnp.sum((lms[j] - truth.landmarks) ** 2, axis=1)
         return _safe_sum(err, found), jnp.sum(found).astype(dtype)
-    d2 = jnp.sum((lms[:, None, :] - truth.landmarks[None, :, :]) ** 2, axis=2)        # (N, L)
+    d2 = jnp.sum((lms[:, None, :] - truth.landmarks[None, :, :]) ** 2, axis=2)  # (N, L)
     d2m = jnp.where(truth.landmark_mask[None, :], d2, jnp.inf)
     k = jnp.argmin(lax.stop_gradient(d2m), axis=1)
     err = jnp.take_along_axis(d2, k[:, None], axis=1)[:, 0]
@@ -118,7 +118,7 @@ def _whiten(e, P) -> tuple:
 
 def _nll_of(y, log_d, m: int):
     """Gaussian NLL of the first ``m`` components from :func:`_whiten`'s output."""
-    return 0.5 * (sum(v ** 2 for v in y[:m]) + sum(log_d[:m]) + m * LOG_2PI)
+    return 0.5 * (sum(v**2 for v in y[:m]) + sum(log_d[:m]) + m * LOG_2PI)
 
 
 def _gauss_nll(e, P):
@@ -132,15 +132,14 @@ def pose_nll_term(pose, pose_cov, truth: Truth):
     dtype = pose.dtype
     pm = truth.pose_mask
     hm = pm & truth.heading_mask
-    e = jnp.concatenate([truth.pose[:, :2] - pose[:, :2],
-                         wrap_angle(truth.pose[:, 2] - pose[:, 2])[:, None]], axis=1)
+    e = jnp.concatenate([truth.pose[:, :2] - pose[:, :2], wrap_angle(truth.pose[:, 2] - pose[:, 2])[:, None]], axis=1)
     eye3 = jnp.eye(3, dtype=dtype)
     P = pose_cov + NLL_JITTER * eye3
     # masked rows: a harmless stand-in, so no NaN reaches the gradient through where()
     P = jnp.where(pm[:, None, None], P, eye3)
     e = jnp.where(pm[:, None], e, 0.0)
-    e = e.at[:, 2].set(jnp.where(hm, e[:, 2], 0.0))      # no heading truth: a harmless stand-in
-    y, log_d = _whiten(e, P)                             # one factorisation for the 3-D and 2-D NLL
+    e = e.at[:, 2].set(jnp.where(hm, e[:, 2], 0.0))  # no heading truth: a harmless stand-in
+    y, log_d = _whiten(e, P)  # one factorisation for the 3-D and 2-D NLL
     nll = jnp.where(hm, _nll_of(y, log_d, 3), _nll_of(y, log_d, 2))
     return _safe_sum(nll, pm), jnp.sum(pm).astype(dtype)
 
@@ -154,9 +153,11 @@ def innovation_nll_term(out, truth: Truth):
 def loss_terms(result: FilterResult, truth: Truth, mode: str = "known", terms=TERMS) -> dict:
     """The requested terms (default all, see :data:`TERMS`) as (sum, count) pairs."""
     out = result.out
-    fns = {"landmark": lambda: landmark_term(result.final, truth, mode),
-           "nll": lambda: pose_nll_term(out.pose, out.pose_cov, truth),
-           "innovation_nll": lambda: innovation_nll_term(out, truth)}
+    fns = {
+        "landmark": lambda: landmark_term(result.final, truth, mode),
+        "nll": lambda: pose_nll_term(out.pose, out.pose_cov, truth),
+        "innovation_nll": lambda: innovation_nll_term(out, truth),
+    }
     res = {}
     if "pose" in terms or "heading" in terms:
         pos, head = pose_terms(out.pose, truth)

@@ -22,9 +22,11 @@ from dslam.models.base import has_correction
 
 
 #: ``train.freeze`` groups -> the Correction fields they hold (``noise`` is the model's noise).
-FREEZE_GROUPS = {"motion": ("u_gain", "u_offset", "u_net", "log_tau"),
-                 "measurement": ("z_gain", "z_offset", "z_net", "z_rb"),
-                 "hetero": ("q_net", "r_net")}
+FREEZE_GROUPS = {
+    "motion": ("u_gain", "u_offset", "u_net", "log_tau"),
+    "measurement": ("z_gain", "z_offset", "z_net", "z_rb"),
+    "hetero": ("q_net", "r_net"),
+}
 
 
 def trainable_spec(model, learn_noise: bool, freeze=()):
@@ -39,8 +41,9 @@ def trainable_spec(model, learn_noise: bool, freeze=()):
         for g in freeze:
             for name in FREEZE_GROUPS.get(g, ()):
                 if getattr(c, name) is not None:
-                    cs = eqx.tree_at(lambda x: getattr(x, name), cs,
-                                     jax.tree_util.tree_map(lambda _: False, getattr(c, name)))
+                    cs = eqx.tree_at(
+                        lambda x: getattr(x, name), cs, jax.tree_util.tree_map(lambda _: False, getattr(c, name))
+                    )
         spec = eqx.tree_at(lambda m: m.correction, spec, cs)
     return spec
 
@@ -68,7 +71,7 @@ def lr_schedule(tc, total_steps: int) -> Callable:
         elif kind == "cosine":
             f = d + (1.0 - d) * 0.5 * (1.0 + math.cos(math.pi * frac))
         elif kind == "exponential":
-            f = d ** frac
+            f = d**frac
         else:
             raise ValueError(f"train.lr_schedule: unknown schedule {kind!r}")
         return lr * w * f

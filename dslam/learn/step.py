@@ -34,7 +34,7 @@ class StepSettings:
     clip_norm: float
     chunk: Optional[int]
     mode: str
-    terms: tuple              # loss terms with a non-zero weight
+    terms: tuple  # loss terms with a non-zero weight
 
 
 def _where_tree(c, a, b):
@@ -56,8 +56,18 @@ def batch_loss(trainable, static, batch, carry, settings: StepSettings):
     model = eqx.combine(trainable, static)
     steps, truth, pose0, reinit = batch
     state0, aux0 = carry
-    fn = lambda st, tr, p0, s0, a0, ri: window_terms(model, st, tr, p0, s0, a0, ri,  # noqa: E731
-                                                      settings.chunk, settings.mode, settings.terms)
+    fn = lambda st, tr, p0, s0, a0, ri: window_terms(
+        model,
+        st,
+        tr,
+        p0,
+        s0,
+        a0,
+        ri,  # noqa: E731
+        settings.chunk,
+        settings.mode,
+        settings.terms,
+    )
     args = (steps, truth, pose0, state0, aux0, reinit)
     if pose0.shape[0] == 1:  # one lane: no vmap (same numbers, a smaller program to compile)
         sq = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
@@ -71,8 +81,7 @@ def batch_loss(trainable, static, batch, carry, settings: StepSettings):
 
 
 def _all_finite(tree):
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
-              if eqx.is_inexact_array(x)]
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if eqx.is_inexact_array(x)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
@@ -82,12 +91,13 @@ def train_step(trainable, static, opt_state, batch, carry, lr, settings: StepSet
     Returns (trainable', opt_state', loss, term sums/counts, term means, final
     (state, aux) per lane, gradient norm, state finite)."""
     (loss, (terms, parts, finals)), grads = eqx.filter_value_and_grad(batch_loss, has_aux=True)(
-        trainable, static, batch, carry, settings)
+        trainable, static, batch, carry, settings
+    )
     opt = make_optimizer(settings.clip_norm)
     updates, opt_state = opt.update(grads, opt_state, trainable)
     updates = jax.tree_util.tree_map(lambda u: -lr * u, updates)
     new = eqx.apply_updates(trainable, updates)
-    gnorm = optax.tree.norm(eqx.filter(grads, eqx.is_inexact_array))   # the global norm clip_by_global_norm clips
+    gnorm = optax.tree.norm(eqx.filter(grads, eqx.is_inexact_array))  # the global norm clip_by_global_norm clips
     ok = _all_finite(finals[0].mean) & _all_finite(finals[0].cov)
     return new, opt_state, loss, terms, parts, jax.lax.stop_gradient(finals), gnorm, ok
 
@@ -107,8 +117,10 @@ def eval_terms(model, steps, truth, pose0, mode: str, terms: tuple):
     """Forward run of a whole sequence: (loss terms, all poses finite and pose covariances
     positive semi-definite)."""
     res = run_filter(model, steps, pose0)
-    return (loss_terms(res, truth, mode, terms),
-            _all_finite(res.out.pose) & _all_finite(res.out.pose_cov) & _psd(res.out.pose_cov))
+    return (
+        loss_terms(res, truth, mode, terms),
+        _all_finite(res.out.pose) & _all_finite(res.out.pose_cov) & _psd(res.out.pose_cov),
+    )
 
 
 @eqx.filter_jit

@@ -165,8 +165,7 @@ def _key_bits(keys) -> np.ndarray:
     return np.asarray(keys, dtype=np.uint32).reshape(keys.shape[0], -1)
 
 
-def _init_net(key_bits: np.ndarray, d_in: int, d_out: int, hidden: int,
-              activation: str) -> _Net:
+def _init_net(key_bits: np.ndarray, d_in: int, d_out: int, hidden: int, activation: str) -> _Net:
     """MATLAB ``initnw`` for inputs already in [-1, 1]: Nguyen-Widrow hidden layer (row
     directions random, magnitude 0.7·H^(1/D_in), biases spread over [-mag, mag], then mapped
     to the transfer function's active input range), uniform [-1, 1] output layer.
@@ -179,8 +178,7 @@ def _init_net(key_bits: np.ndarray, d_in: int, d_out: int, hidden: int,
     wdir = rng.uniform(-1.0, 1.0, size=(hidden, d_in))
     wdir /= np.linalg.norm(wdir, axis=1, keepdims=True)
     w1 = mag * wdir
-    b1 = (np.zeros(1) if hidden == 1
-          else mag * np.linspace(-1.0, 1.0, hidden) * np.sign(w1[:, 0]))
+    b1 = np.zeros(1) if hidden == 1 else mag * np.linspace(-1.0, 1.0, hidden) * np.sign(w1[:, 0])
     lo, hi = _ACTIVE_RANGE[activation]
     half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
     w1, b1 = half * w1, half * b1 + mid
@@ -195,8 +193,9 @@ class MatlabRpropState(NamedTuple):
     prev_grads: optax.Updates  # gradient of the previous epoch (0 at the start)
 
 
-def matlab_rprop(delta0: float = 0.07, delt_inc: float = 1.2, delt_dec: float = 0.5,
-                 deltamax: float = 50.0) -> optax.GradientTransformation:
+def matlab_rprop(
+    delta0: float = 0.07, delt_inc: float = 1.2, delt_dec: float = 0.5, deltamax: float = 50.0
+) -> optax.GradientTransformation:
     """MATLAB ``trainrp`` Rprop as an optax transformation (returns the descent update).
 
     Per parameter: delta *= delt_inc if g·g_prev > 0, delt_dec if < 0, 1 if == 0; delta is
@@ -226,8 +225,7 @@ def matlab_rprop(delta0: float = 0.07, delt_inc: float = 1.2, delt_dec: float = 
 
 
 # --------------------------------------------------------------------------- training
-def msereg(net: _Net, xn: jax.Array, t: jax.Array, y_norm: MapMinMax,
-           reg_ratio: float) -> tuple[jax.Array, jax.Array]:
+def msereg(net: _Net, xn: jax.Array, t: jax.Array, y_norm: MapMinMax, reg_ratio: float) -> tuple[jax.Array, jax.Array]:
     """MATLAB ``msereg``: (perf, mse) with perf = ratio·mse + (1 − ratio)·msw.
 
     xn (N, D_in) normalised inputs, t (N, D_out) targets in original units; mse is the mean
@@ -237,12 +235,22 @@ def msereg(net: _Net, xn: jax.Array, t: jax.Array, y_norm: MapMinMax,
     y = y_norm.reverse(net(xn))
     mse = jnp.mean((y - t) ** 2)
     leaves = jax.tree.leaves(net)
-    msw = sum(jnp.sum(w ** 2) for w in leaves) / sum(w.size for w in leaves)
+    msw = sum(jnp.sum(w**2) for w in leaves) / sum(w.size for w in leaves)
     return reg_ratio * mse + (1.0 - reg_ratio) * msw, mse
 
 
-def _train_one(net0: _Net, xn: jax.Array, t: jax.Array, y_norm: MapMinMax, *, epochs: int,
-               goal: float, reg_ratio: float, min_grad: float, delta0: float):
+def _train_one(
+    net0: _Net,
+    xn: jax.Array,
+    t: jax.Array,
+    y_norm: MapMinMax,
+    *,
+    epochs: int,
+    goal: float,
+    reg_ratio: float,
+    min_grad: float,
+    delta0: float,
+):
     """One trainrp run.  Returns (net, perf_hist (epochs+1,), mse_hist (epochs+1,),
     n_epochs (), stop_reason ()); histories are NaN after the stop."""
     # Parameters travel as one flat vector (fewer, larger ops: faster compiles and epochs).
@@ -256,11 +264,11 @@ def _train_one(net0: _Net, xn: jax.Array, t: jax.Array, y_norm: MapMinMax, *, ep
     def step(c, _):
         th, ost, k, reason = c
         (perf, mse), g = vg(th)
-        gnorm = jnp.sqrt(jnp.sum(g ** 2))
+        gnorm = jnp.sqrt(jnp.sum(g**2))
         running = reason == 0
-        new_reason = jnp.where(perf <= goal, 1,
-                               jnp.where(gnorm < min_grad, 2,
-                                         jnp.where(k >= epochs, 3, 0))).astype(jnp.int32)
+        new_reason = jnp.where(perf <= goal, 1, jnp.where(gnorm < min_grad, 2, jnp.where(k >= epochs, 3, 0))).astype(
+            jnp.int32
+        )
         reason = jnp.where(running, new_reason, reason)
         go = reason == 0
         upd, ost2 = opt.update(g, ost, th)
@@ -279,17 +287,34 @@ def _train_one(net0: _Net, xn: jax.Array, t: jax.Array, y_norm: MapMinMax, *, ep
 def _fit_batch_jit(x, y, net0, epochs, goal, reg_ratio, min_grad, delta0):
     def one(xb, yb, nb):
         xnorm, ynorm = MapMinMax.fit(xb), MapMinMax.fit(yb)
-        net, ph, mh, k, r = _train_one(nb, xnorm.apply(xb), yb, ynorm, epochs=epochs,
-                                       goal=goal, reg_ratio=reg_ratio, min_grad=min_grad,
-                                       delta0=delta0)
+        net, ph, mh, k, r = _train_one(
+            nb,
+            xnorm.apply(xb),
+            yb,
+            ynorm,
+            epochs=epochs,
+            goal=goal,
+            reg_ratio=reg_ratio,
+            min_grad=min_grad,
+            delta0=delta0,
+        )
         return ThesisANN(net, xnorm, ynorm), ph, mh, k, r
 
     return jax.vmap(one)(x, y, net0)
 
 
-def fit_thesis_ann_batch(x, y, keys, hidden: int = 30, epochs: int = 50_000,
-                         goal: float = 1e-3, reg_ratio: float = 0.9, min_grad: float = 1e-5,
-                         delta0: float = 0.07, activation: str = "tansig"):
+def fit_thesis_ann_batch(
+    x,
+    y,
+    keys,
+    hidden: int = 30,
+    epochs: int = 50_000,
+    goal: float = 1e-3,
+    reg_ratio: float = 0.9,
+    min_grad: float = 1e-5,
+    delta0: float = 0.07,
+    activation: str = "tansig",
+):
     """B independent fits in one compiled, vmapped scan over epochs.
 
     x (B, N, 2) inputs, y (B, N, 2) targets, keys (B,) PRNG keys (one per fit).
@@ -312,10 +337,10 @@ def fit_thesis_ann_batch(x, y, keys, hidden: int = 30, epochs: int = 50_000,
         raise ValueError(f"need one key per fit: {bits.shape[0]} keys for {x.shape[0]} fits")
     nets = [_init_net(b, x.shape[-1], y.shape[-1], int(hidden), activation) for b in bits]
     net0 = jax.tree.map(lambda *a: jnp.stack(a), *nets)
-    models, ph, mh, k, r = _fit_batch_jit(x, y, net0, int(epochs), dyn(goal), dyn(reg_ratio),
-                                          dyn(min_grad), dyn(delta0))
-    info = {"perf": np.asarray(ph), "mse": np.asarray(mh), "n_epochs": np.asarray(k),
-            "stop_reason": np.asarray(r)}
+    models, ph, mh, k, r = _fit_batch_jit(
+        x, y, net0, int(epochs), dyn(goal), dyn(reg_ratio), dyn(min_grad), dyn(delta0)
+    )
+    info = {"perf": np.asarray(ph), "mse": np.asarray(mh), "n_epochs": np.asarray(k), "stop_reason": np.asarray(r)}
     return models, info
 
 
@@ -324,9 +349,18 @@ def _batched_predict(models: ThesisANN, x) -> jax.Array:
     return jax.vmap(lambda m, xb: m(xb))(models, _f64(x))
 
 
-def fit_thesis_ann(x, y, key: jax.Array, hidden: int = 30, epochs: int = 50_000,
-                   goal: float = 1e-3, reg_ratio: float = 0.9, min_grad: float = 1e-5,
-                   delta0: float = 0.07, activation: str = "tansig"):
+def fit_thesis_ann(
+    x,
+    y,
+    key: jax.Array,
+    hidden: int = 30,
+    epochs: int = 50_000,
+    goal: float = 1e-3,
+    reg_ratio: float = 0.9,
+    min_grad: float = 1e-5,
+    delta0: float = 0.07,
+    activation: str = "tansig",
+):
     """``net = train(feedforwardnet(hidden, 'trainrp'), x', y')`` with ``msereg``.
 
     x (N, 2) inputs, y (N, 2) targets (metres), key a PRNG key.  Returns (model, history):
@@ -335,9 +369,18 @@ def fit_thesis_ann(x, y, key: jax.Array, hidden: int = 30, epochs: int = 50_000,
     ``perf <= goal`` (or gradient norm < ``min_grad``) like MATLAB.
     """
     _ensure_x64()
-    models, info = fit_thesis_ann_batch(_f64(x)[None], _f64(y)[None], jnp.asarray(key)[None],
-                                        hidden, epochs, goal, reg_ratio, min_grad, delta0,
-                                        activation)
+    models, info = fit_thesis_ann_batch(
+        _f64(x)[None],
+        _f64(y)[None],
+        jnp.asarray(key)[None],
+        hidden,
+        epochs,
+        goal,
+        reg_ratio,
+        min_grad,
+        delta0,
+        activation,
+    )
     model = jax.tree.map(lambda a: a[0], models)
     n = int(info["n_epochs"][0])
     return model, info["perf"][0, : n + 1]
@@ -348,8 +391,7 @@ def error_metrics(est, true) -> dict:
     """2-D position errors of est (N, 2) against true (N, 2): rmse, mean, max (metres) and
     the per-point error norms ``err`` (N,)."""
     d = np.linalg.norm(np.asarray(est, float) - np.asarray(true, float), axis=-1)
-    return {"rmse": float(np.sqrt(np.mean(d ** 2))), "mean": float(np.mean(d)),
-            "max": float(np.max(d)), "err": d}
+    return {"rmse": float(np.sqrt(np.mean(d**2))), "mean": float(np.mean(d)), "max": float(np.max(d)), "err": d}
 
 
 def thesis_half_sq_errors(true, est) -> dict:
@@ -373,9 +415,15 @@ def _summ(per_seed: Sequence[dict]) -> dict:
 
 
 def _row(protocol, inp, target, evaluated_on, per_seed, in_sample, note=""):
-    return {"protocol": protocol, "input": inp, "target": target,
-            "evaluated_on": evaluated_on, "in_sample": in_sample, "note": note,
-            **_summ(per_seed)}
+    return {
+        "protocol": protocol,
+        "input": inp,
+        "target": target,
+        "evaluated_on": evaluated_on,
+        "in_sample": in_sample,
+        "note": note,
+        **_summ(per_seed),
+    }
 
 
 def _se2_fit(src: np.ndarray, dst: np.ndarray):
@@ -430,14 +478,36 @@ def thesis_protocol(true, slam, key: jax.Array, n_seeds: int = 5, **fit_kw) -> d
     dev = np.array([error_metrics(o, slam)["rmse"] for o in out1])
     rows = [
         _row("raw SLAM", "-", "-", "all N (no fit)", [raw], False),
-        _row("thesis (as published)", "true beacons", "SLAM", "same N (in-sample)", met1, True,
-             "needs the true map as input"),
-        _row("inverted thesis", "SLAM", "true beacons", "same N (in-sample)", met2, True,
-             "optimistic: scored on its own training points"),
+        _row(
+            "thesis (as published)",
+            "true beacons",
+            "SLAM",
+            "same N (in-sample)",
+            met1,
+            True,
+            "needs the true map as input",
+        ),
+        _row(
+            "inverted thesis",
+            "SLAM",
+            "true beacons",
+            "same N (in-sample)",
+            met2,
+            True,
+            "optimistic: scored on its own training points",
+        ),
     ]
-    return {"rows": rows, "outputs": out1, "inverted_outputs": out2, "metrics": met1,
-            "inverted_metrics": met2, "raw": raw, "dev_from_slam": dev, "info": info1,
-            "inverted_info": info2}
+    return {
+        "rows": rows,
+        "outputs": out1,
+        "inverted_outputs": out2,
+        "metrics": met1,
+        "inverted_metrics": met2,
+        "raw": raw,
+        "dev_from_slam": dev,
+        "info": info1,
+        "inverted_info": info2,
+    }
 
 
 def loo_protocol(slam, true, key: jax.Array, n_seeds: int = 5, **fit_kw) -> dict:
@@ -466,26 +536,37 @@ def loo_protocol(slam, true, key: jax.Array, n_seeds: int = 5, **fit_kw) -> dict
     for i in range(n):
         r, t = _se2_fit(slam[idx[i]], true[idx[i]])
         se2[i] = r @ slam[i] + t
-        aff[i] = _affine_apply(_affine_fit(slam[idx[i]], true[idx[i]]), slam[i:i + 1])[0]
+        aff[i] = _affine_apply(_affine_fit(slam[idx[i]], true[idx[i]]), slam[i : i + 1])[0]
     r_all, t_all = _se2_fit(slam, true)
     se2_in = slam @ r_all.T + t_all
     raw = error_metrics(slam, true)
     rows = [
         _row("raw SLAM", "-", "-", "each beacon (no fit)", [raw], False),
         _row("LOO ANN", "SLAM", "true beacons", "held-out beacon", met, False),
-        _row("LOO SE(2) alignment", "SLAM", "true beacons", "held-out beacon",
-             [error_metrics(se2, true)], False),
-        _row("LOO affine", "SLAM", "true beacons", "held-out beacon",
-             [error_metrics(aff, true)], False),
-        _row("SE(2) alignment (reference)", "SLAM", "true beacons", "same N (in-sample)",
-             [error_metrics(se2_in, true)], True, "how much of the error is a rigid offset"),
+        _row("LOO SE(2) alignment", "SLAM", "true beacons", "held-out beacon", [error_metrics(se2, true)], False),
+        _row("LOO affine", "SLAM", "true beacons", "held-out beacon", [error_metrics(aff, true)], False),
+        _row(
+            "SE(2) alignment (reference)",
+            "SLAM",
+            "true beacons",
+            "same N (in-sample)",
+            [error_metrics(se2_in, true)],
+            True,
+            "how much of the error is a rigid offset",
+        ),
     ]
-    return {"rows": rows, "heldout": held, "se2_heldout": se2, "affine_heldout": aff,
-            "metrics": met, "raw": raw, "info": info}
+    return {
+        "rows": rows,
+        "heldout": held,
+        "se2_heldout": se2,
+        "affine_heldout": aff,
+        "metrics": met,
+        "raw": raw,
+        "info": info,
+    }
 
 
-def sim_to_real_protocol(sim_pairs, real_slam, real_true, key: jax.Array, n_seeds: int = 5,
-                         **fit_kw) -> dict:
+def sim_to_real_protocol(sim_pairs, real_slam, real_true, key: jax.Array, n_seeds: int = 5, **fit_kw) -> dict:
     """Train on simulated maps, test on the real beacons.
 
     sim_pairs: list of (slam (n_k, 2), true (n_k, 2)) from simulator runs (pooled);
@@ -506,8 +587,14 @@ def sim_to_real_protocol(sim_pairs, real_slam, real_true, key: jax.Array, n_seed
     raw = error_metrics(real_slam, real_true)
     rows = [
         _row("raw SLAM", "-", "-", "real beacons (no fit)", [raw], False),
-        _row("sim-to-real ANN", "SLAM (simulated)", "true (simulated)", "real beacons", met,
-             False, f"{len(sim_pairs)} simulated maps, {len(xs)} points"),
+        _row(
+            "sim-to-real ANN",
+            "SLAM (simulated)",
+            "true (simulated)",
+            "real beacons",
+            met,
+            False,
+            f"{len(sim_pairs)} simulated maps, {len(xs)} points",
+        ),
     ]
-    return {"rows": rows, "outputs": out, "metrics": met, "raw": raw, "info": info,
-            "n_train": int(len(xs))}
+    return {"rows": rows, "outputs": out, "metrics": met, "raw": raw, "info": info, "n_train": int(len(xs))}

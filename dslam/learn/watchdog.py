@@ -55,9 +55,11 @@ class Heartbeat:
 
 
 def stall_message(timeout_s: float, what: str, resume_hint: str) -> str:
-    return (f"dslam train: stalled: no training progress for {timeout_s:g} s (last: {what}), like the XLA "
-            f"CPU deadlock in the README's Known problems; the checkpoints written so far are intact. "
-            f"{resume_hint}")
+    return (
+        f"dslam train: stalled: no training progress for {timeout_s:g} s (last: {what}), like the XLA "
+        f"CPU deadlock in the README's Known problems; the checkpoints written so far are intact. "
+        f"{resume_hint}"
+    )
 
 
 class Watchdog:
@@ -65,8 +67,14 @@ class Watchdog:
 
     Use as a context manager around the training; ``poll_s`` is how often it looks."""
 
-    def __init__(self, heartbeat: Heartbeat, timeout_s: float, on_stall: Callable[[str], None],
-                 resume_hint: str = "Continue with --resume.", poll_s: Optional[float] = None):
+    def __init__(
+        self,
+        heartbeat: Heartbeat,
+        timeout_s: float,
+        on_stall: Callable[[str], None],
+        resume_hint: str = "Continue with --resume.",
+        poll_s: Optional[float] = None,
+    ):
         if timeout_s <= 0:
             raise ValueError(f"Watchdog: timeout_s must be > 0, got {timeout_s}")
         self.hb, self.timeout_s, self.on_stall, self.hint = heartbeat, float(timeout_s), on_stall, resume_hint
@@ -98,9 +106,16 @@ def exit_on_stall(message: str) -> None:
     os._exit(EXIT_STALLED)
 
 
-def supervise(child_argv: Callable[[bool, str], Sequence[str]], restarts: int, timeout_s: float,
-              can_resume: Callable[[], bool], heartbeat_path: str, log: Callable[[str], None] = print,
-              poll_s: float = 1.0, resume: bool = False) -> int:
+def supervise(
+    child_argv: Callable[[bool, str], Sequence[str]],
+    restarts: int,
+    timeout_s: float,
+    can_resume: Callable[[], bool],
+    heartbeat_path: str,
+    log: Callable[[str], None] = print,
+    poll_s: float = 1.0,
+    resume: bool = False,
+) -> int:
     """Run ``child_argv(resume, heartbeat_path)`` as a child process (``resume`` as given
     the first time); kill it when the heartbeat file is older than ``timeout_s`` (or when it
     exits with :data:`EXIT_STALLED`) and start it again, resuming when ``can_resume()`` (a
@@ -121,16 +136,23 @@ def supervise(child_argv: Callable[[bool, str], Sequence[str]], restarts: int, t
                 stalled = True
                 proc.kill()
                 proc.wait()
-                log(stall_message(timeout_s, f"heartbeat file {heartbeat_path} {age:.0f} s old",
-                                  "The child process was killed."))
+                log(
+                    stall_message(
+                        timeout_s, f"heartbeat file {heartbeat_path} {age:.0f} s old", "The child process was killed."
+                    )
+                )
         rc = proc.returncode
         if not stalled and rc != EXIT_STALLED:
             return rc
         if attempt == restarts:
-            log(f"dslam train: stalled {attempt + 1} time(s), no restarts left (--restarts {restarts}); "
-                f"continue with --resume")
+            log(
+                f"dslam train: stalled {attempt + 1} time(s), no restarts left (--restarts {restarts}); "
+                f"continue with --resume"
+            )
             return EXIT_STALLED
         attempt += 1
         resume = can_resume()
-        log(f"dslam train: restart {attempt} of {restarts}"
-            f"{' with --resume (the same numbers as an uninterrupted run)' if resume else ' from the start'}")
+        log(
+            f"dslam train: restart {attempt} of {restarts}"
+            f"{' with --resume (the same numbers as an uninterrupted run)' if resume else ' from the start'}"
+        )

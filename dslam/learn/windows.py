@@ -77,14 +77,17 @@ def pad_obs(steps: Steps, M: int) -> Steps:
     z_cov = None
     if steps.z_cov is not None:
         z_cov = np.concatenate([steps.z_cov, np.broadcast_to(np.eye(2), (T, n, 2, 2))], axis=1)
-    return steps._replace(z=np.concatenate([steps.z, zpad], axis=1),
-                          z_mask=np.concatenate([steps.z_mask, np.zeros((T, n), bool)], axis=1),
-                          z_id=np.concatenate([steps.z_id, -np.ones((T, n), np.int32)], axis=1),
-                          z_cov=z_cov)
+    return steps._replace(
+        z=np.concatenate([steps.z, zpad], axis=1),
+        z_mask=np.concatenate([steps.z_mask, np.zeros((T, n), bool)], axis=1),
+        z_id=np.concatenate([steps.z_id, -np.ones((T, n), np.int32)], axis=1),
+        z_cov=z_cov,
+    )
 
 
-def truth_arrays(seq: Sequence, L: int, start: int = 0, stop: Optional[int] = None,
-                 mask_from: int = 0, mask_to: Optional[int] = None):
+def truth_arrays(
+    seq: Sequence, L: int, start: int = 0, stop: Optional[int] = None, mask_from: int = 0, mask_to: Optional[int] = None
+):
     """NumPy Truth for steps [start, stop) with pose masks, and the innovation NLL's
     ``obs_mask``, kept only on [mask_from, mask_to) (absolute step indices) and landmarks padded
     to ``L``."""
@@ -109,8 +112,15 @@ def truth_arrays(seq: Sequence, L: int, start: int = 0, stop: Optional[int] = No
         lm[:k] = tr.landmarks
         lm_id[:k] = tr.landmark_ids
         lm_mask[:k] = True
-    return Truth(np.asarray(tr.pose[start:stop], np.float64), np.asarray(tr.pose_mask[start:stop]) & keep,
-                 np.asarray(tr.heading_mask[start:stop]) & keep, lm, lm_id, lm_mask, keep)
+    return Truth(
+        np.asarray(tr.pose[start:stop], np.float64),
+        np.asarray(tr.pose_mask[start:stop]) & keep,
+        np.asarray(tr.heading_mask[start:stop]) & keep,
+        lm,
+        lm_id,
+        lm_mask,
+        keep,
+    )
 
 
 def _pad_truth(tr: Truth, length: int) -> Truth:
@@ -118,10 +128,12 @@ def _pad_truth(tr: Truth, length: int) -> Truth:
     if n == length:
         return tr
     k = length - n
-    return tr._replace(pose=np.concatenate([tr.pose, np.zeros((k, 3))]),
-                       pose_mask=np.concatenate([tr.pose_mask, np.zeros(k, bool)]),
-                       heading_mask=np.concatenate([tr.heading_mask, np.zeros(k, bool)]),
-                       obs_mask=np.concatenate([tr.obs_mask, np.zeros(k, bool)]))
+    return tr._replace(
+        pose=np.concatenate([tr.pose, np.zeros((k, 3))]),
+        pose_mask=np.concatenate([tr.pose_mask, np.zeros(k, bool)]),
+        heading_mask=np.concatenate([tr.heading_mask, np.zeros(k, bool)]),
+        obs_mask=np.concatenate([tr.obs_mask, np.zeros(k, bool)]),
+    )
 
 
 def stream_cov_policy(seqs, use_stream_cov: bool) -> tuple[bool, bool]:
@@ -133,8 +145,10 @@ def stream_cov_policy(seqs, use_stream_cov: bool) -> tuple[bool, bool]:
         have = [getattr(s.steps, field) is not None for s in seqs]
         if any(have) and not all(have):
             names = [s.name for s, h in zip(seqs, have) if not h]
-            raise ValueError(f"noise.use_stream_cov: sequences {names} have no {field} but others do; "
-                             f"train them separately or set noise.use_stream_cov=false")
+            raise ValueError(
+                f"noise.use_stream_cov: sequences {names} have no {field} but others do; "
+                f"train them separately or set noise.use_stream_cov=false"
+            )
         res.append(all(have) and bool(have))
     return res[0], res[1]
 
@@ -143,8 +157,7 @@ def max_landmarks(seqs) -> int:
     return max([0] + [0 if s.truth is None else len(s.truth.landmarks) for s in seqs])
 
 
-def make_windows(seqs, window: int, length: int, stops, reference: list,
-                 use_stream_cov: bool = True) -> WindowSet:
+def make_windows(seqs, window: int, length: int, stops, reference: list, use_stream_cov: bool = True) -> WindowSet:
     """Windows of ``window`` steps (padded to ``length``) over steps [0, stops[i]) of each sequence.
 
     ``reference[i]``: (T_i, 3) re-initialisation poses (see :func:`reference_poses`).
@@ -156,8 +169,7 @@ def make_windows(seqs, window: int, length: int, stops, reference: list,
     L = max_landmarks(seqs)
     steps_l, truth_l, pose0_l, seq_l, idx_l, per_seq = [], [], [], [], [], []
     for i, (seq, stop) in enumerate(zip(seqs, stops)):
-        st = seq.steps._replace(u_cov=seq.steps.u_cov if keep_u else None,
-                                z_cov=seq.steps.z_cov if keep_z else None)
+        st = seq.steps._replace(u_cov=seq.steps.u_cov if keep_u else None, z_cov=seq.steps.z_cov if keep_z else None)
         st = pad_obs(st, M)
         ids = []
         n_win = max(1, int(math.ceil(stop / window)))
@@ -175,16 +187,32 @@ def make_windows(seqs, window: int, length: int, stops, reference: list,
     null_steps = pad_steps(null_steps.slice(0, 0)._replace(t=np.zeros(0)), length)
     steps_l.append(null_steps)
     t0 = truth_l[0]
-    truth_l.append(Truth(np.zeros((length, 3)), np.zeros(length, bool), np.zeros(length, bool),
-                         t0.landmarks, t0.landmark_ids, np.zeros_like(t0.landmark_mask), np.zeros(length, bool)))
+    truth_l.append(
+        Truth(
+            np.zeros((length, 3)),
+            np.zeros(length, bool),
+            np.zeros(length, bool),
+            t0.landmarks,
+            t0.landmark_ids,
+            np.zeros_like(t0.landmark_mask),
+            np.zeros(length, bool),
+        )
+    )
     pose0_l.append(np.zeros(3))
     seq_l.append(-1)
     idx_l.append(-1)
     stack = lambda xs: None if xs[0] is None else np.stack(xs)  # noqa: E731
     steps = Steps(*[stack([getattr(s, f) for s in steps_l]) for f in Steps._fields])
     truth = Truth(*[np.stack([getattr(t, f) for t in truth_l]) for f in Truth._fields])
-    return WindowSet(steps, truth, np.stack(pose0_l), np.asarray(seq_l), np.asarray(idx_l),
-                     tuple(per_seq), tuple(s.name for s in seqs))
+    return WindowSet(
+        steps,
+        truth,
+        np.stack(pose0_l),
+        np.asarray(seq_l),
+        np.asarray(idx_l),
+        tuple(per_seq),
+        tuple(s.name for s in seqs),
+    )
 
 
 def group_windows(ws: WindowSet, group_len: Optional[int] = None) -> WindowSet:
@@ -208,6 +236,7 @@ def gather(ws: WindowSet, idx) -> tuple:
     :class:`Steps` or (after :func:`group_windows`) ``GroupedSteps``."""
     idx = np.asarray(idx)
     import jax
+
     take = lambda t: jax.tree_util.tree_map(lambda a: a[idx], t)  # noqa: E731
     return take(ws.steps), take(ws.truth), ws.pose0[idx]
 
@@ -228,7 +257,7 @@ def epoch_plan(ws: WindowSet, batch_size: int, carry_state: bool, perm) -> list:
         order = np.asarray(perm)
         plan = []
         for s in range(0, n, B):
-            idx = order[s:s + B]
+            idx = order[s : s + B]
             idx = np.concatenate([idx, np.full(B - idx.size, ws.null)])
             plan.append((idx, np.ones(B, bool), True))
         return plan
@@ -236,11 +265,10 @@ def epoch_plan(ws: WindowSet, batch_size: int, carry_state: bool, perm) -> list:
     order = np.asarray(perm)
     plan = []
     for g in range(0, n_seq, B):
-        group = list(order[g:g + B]) + [None] * (B - len(order[g:g + B]))
+        group = list(order[g : g + B]) + [None] * (B - len(order[g : g + B]))
         K = max(len(ws.per_seq[s]) for s in group if s is not None)
         for k in range(K):
-            idx = np.array([ws.per_seq[s][k] if s is not None and k < len(ws.per_seq[s]) else ws.null
-                            for s in group])
+            idx = np.array([ws.per_seq[s][k] if s is not None and k < len(ws.per_seq[s]) else ws.null for s in group])
             plan.append((idx, np.full(B, k == 0), k == 0))
     return plan
 

@@ -53,14 +53,14 @@ _TWO_OVER_PI = float(2 / _PI)
 _HALF_PI = float(_PI / 2)
 _PI_F = float(_PI)
 
-_SIN = tuple((-1) ** n / math.factorial(2 * n + 1) for n in range(1, 9))   # x^3 ... x^17
-_COS = tuple((-1) ** n / math.factorial(2 * n) for n in range(2, 10))      # x^4 ... x^18
-_ATAN = tuple((-1) ** n / (2 * n + 1) for n in range(1, 9))                # t^3 ... t^17
+_SIN = tuple((-1) ** n / math.factorial(2 * n + 1) for n in range(1, 9))  # x^3 ... x^17
+_COS = tuple((-1) ** n / math.factorial(2 * n) for n in range(2, 10))  # x^4 ... x^18
+_ATAN = tuple((-1) ** n / (2 * n + 1) for n in range(1, 9))  # t^3 ... t^17
 
 # atan(t) = atan(c_k) + atan((t - c_k) / (1 + c_k t)) about c_k = tan(k pi/16), k = 0..4;
 # c_k is chosen when t is above tan((2k - 1) pi/32), so the reduced |t'| <= tan(pi/32).
 _CK = tuple(math.tan(k * math.pi / 16) for k in range(5))
-_ATAN_CK = tuple(math.atan(c) for c in _CK)          # atan of the rounded c_k itself
+_ATAN_CK = tuple(math.atan(c) for c in _CK)  # atan of the rounded c_k itself
 _EDGES = tuple(math.tan((2 * k - 1) * math.pi / 32) for k in range(1, 5))
 
 
@@ -73,11 +73,11 @@ def _horner(z, coeffs):
 
 def _sincos_raw(x):
     k = jnp.round(x * _TWO_OVER_PI)
-    r = ((x - k * _C1) - k * _C2) - k * _C3                             # in [-pi/4, pi/4]
+    r = ((x - k * _C1) - k * _C2) - k * _C3  # in [-pi/4, pi/4]
     z = r * r
     s = r + r * z * _horner(z, _SIN)
     c = (1.0 - 0.5 * z) + z * z * _horner(z, _COS)
-    q = jnp.bitwise_and(k.astype(jnp.int32), 3)                         # quadrant (two's complement: -1 -> 3)
+    q = jnp.bitwise_and(k.astype(jnp.int32), 3)  # quadrant (two's complement: -1 -> 3)
     sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
     cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
     return sin, cos
@@ -115,15 +115,15 @@ def tan(x):
 def _atan2_raw(y, x):
     ax, ay = jnp.abs(x), jnp.abs(y)
     mx, mn = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
-    t = jnp.where(mx > 0, mn / jnp.where(mx > 0, mx, 1.0), 0.0)         # in [0, 1]
+    t = jnp.where(mx > 0, mn / jnp.where(mx > 0, mx, 1.0), 0.0)  # in [0, 1]
     c = jnp.zeros_like(t)
     base = jnp.zeros_like(t)
     for edge, ck, ak in zip(_EDGES, _CK[1:], _ATAN_CK[1:]):
         above = t > edge
         c = jnp.where(above, ck, c)
         base = jnp.where(above, ak, base)
-    u = (t - c) / (1.0 + c * t)                                          # |u| <= tan(pi/32)
-    a = base + (u + u * (u * u) * _horner(u * u, _ATAN))                 # atan(t) in [0, pi/4]
+    u = (t - c) / (1.0 + c * t)  # |u| <= tan(pi/32)
+    a = base + (u + u * (u * u) * _horner(u * u, _ATAN))  # atan(t) in [0, pi/4]
     a = jnp.where(ay > ax, _HALF_PI - a, a)
     a = jnp.where(x < 0, _PI_F - a, a)
     return jnp.where(y < 0, -a, a)

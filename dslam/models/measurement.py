@@ -19,8 +19,13 @@ def _range_and_jacobians(dx, dy, jx, jy):
     r = jnp.sqrt(q)
     h00, h01, h10, h11 = dx / r, dy / r, -dy / q, dx / q
     Hl = jnp.stack([jnp.stack([h00, h01], -1), jnp.stack([h10, h11], -1)], -2)
-    Hx = jnp.stack([jnp.stack([-h00, -h01, -(h00 * jx + h01 * jy)], -1),
-                    jnp.stack([-h10, -h11, -(h10 * jx + h11 * jy) - 1.0], -1)], -2)
+    Hx = jnp.stack(
+        [
+            jnp.stack([-h00, -h01, -(h00 * jx + h01 * jy)], -1),
+            jnp.stack([-h10, -h11, -(h10 * jx + h11 * jy) - 1.0], -1),
+        ],
+        -2,
+    )
     return r, Hx, Hl
 
 
@@ -39,8 +44,12 @@ class RangeBearing(AbstractMeasurementModel):
     def _sensor(self, pose):
         """Sensor position (sx, sy) in the world and its derivative (jx, jy) by the heading."""
         c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-        return (pose[0] + c * self.offset_x - s * self.offset_y, pose[1] + s * self.offset_x + c * self.offset_y,
-                -s * self.offset_x - c * self.offset_y, c * self.offset_x - s * self.offset_y)
+        return (
+            pose[0] + c * self.offset_x - s * self.offset_y,
+            pose[1] + s * self.offset_x + c * self.offset_y,
+            -s * self.offset_x - c * self.offset_y,
+            c * self.offset_x - s * self.offset_y,
+        )
 
     def sensor_xy(self, pose):
         """(2,) sensor position in the world."""
@@ -59,7 +68,7 @@ class RangeBearing(AbstractMeasurementModel):
         Cheaper than ``jax.jacfwd`` inside the association loop; a test checks
         them against autodiff.
         """
-        sx, sy, jx, jy = self._sensor(pose)          # (jx, jy) = d(sensor)/d(phi)
+        sx, sy, jx, jy = self._sensor(pose)  # (jx, jy) = d(sensor)/d(phi)
         dx, dy = lm[0] - sx, lm[1] - sy
         r, Hx, Hl = _range_and_jacobians(dx, dy, jx, jy)
         zhat = jnp.stack([r, wrap_angle(jnp.arctan2(dy, dx) - pose[2] + self.bearing_offset)])
@@ -104,5 +113,6 @@ class RangeBearing(AbstractMeasurementModel):
 
 def make_measurement(cfg) -> RangeBearing:
     """Measurement model from a :class:`dslam.config.schema.SensorConfig`."""
-    return RangeBearing(offset_x=cfg.offset_x_m, offset_y=cfg.offset_y_m,
-                        bearing_offset=math.radians(cfg.bearing_offset_deg))
+    return RangeBearing(
+        offset_x=cfg.offset_x_m, offset_y=cfg.offset_y_m, bearing_offset=math.radians(cfg.bearing_offset_deg)
+    )

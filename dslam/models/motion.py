@@ -32,10 +32,10 @@ class Ackermann(AbstractMotionModel):
     phidot = (v_c/L) tan(alpha).
     """
 
-    wheelbase: float = eqx.field(static=True, default=2.83)   # L
+    wheelbase: float = eqx.field(static=True, default=2.83)  # L
     encoder_offset: float = eqx.field(static=True, default=0.76)  # H
-    laser_forward: float = eqx.field(static=True, default=3.78)   # a
-    laser_side: float = eqx.field(static=True, default=0.50)      # b
+    laser_forward: float = eqx.field(static=True, default=3.78)  # a
+    laser_side: float = eqx.field(static=True, default=0.50)  # b
     control_dim: int = eqx.field(static=True, default=2)
     angular_controls: tuple = eqx.field(static=True, default=(1,))
 
@@ -68,16 +68,22 @@ class Ackermann(AbstractMotionModel):
         B = s + (k / L) * (a * c - b * s)
         new = jnp.stack([pose[0] + dt * vc * A, pose[1] + dt * vc * B, wrap_angle(pose[2] + dt * vc * k / L)])
         zero, one = jnp.zeros_like(vc), jnp.ones_like(vc)
-        F = jnp.stack([jnp.stack([one, zero, dt * vc * (-s - (k / L) * (a * c - b * s))]),
-                       jnp.stack([zero, one, dt * vc * (c - (k / L) * (a * s + b * c))]),
-                       jnp.stack([zero, zero, one])])
+        F = jnp.stack(
+            [
+                jnp.stack([one, zero, dt * vc * (-s - (k / L) * (a * c - b * s))]),
+                jnp.stack([zero, one, dt * vc * (c - (k / L) * (a * s + b * c))]),
+                jnp.stack([zero, zero, one]),
+            ]
+        )
         sec2 = 1.0 + k * k
-        dvc_dal = ve * (H / L) * sec2 / den ** 2
-        G = jnp.stack([
-            jnp.stack([dt * A / den, dt * (dvc_dal * A - vc * (sec2 / L) * (a * s + b * c))]),
-            jnp.stack([dt * B / den, dt * (dvc_dal * B + vc * (sec2 / L) * (a * c - b * s))]),
-            jnp.stack([dt * k / (L * den), dt * (dvc_dal * k / L + vc * sec2 / L)]),
-        ])
+        dvc_dal = ve * (H / L) * sec2 / den**2
+        G = jnp.stack(
+            [
+                jnp.stack([dt * A / den, dt * (dvc_dal * A - vc * (sec2 / L) * (a * s + b * c))]),
+                jnp.stack([dt * B / den, dt * (dvc_dal * B + vc * (sec2 / L) * (a * c - b * s))]),
+                jnp.stack([dt * k / (L * den), dt * (dvc_dal * k / L + vc * sec2 / L)]),
+            ]
+        )
         return new, F, G
 
 
@@ -101,10 +107,16 @@ class Unicycle(AbstractMotionModel):
         sm, cm = fastmath.sincos(m)
         new = jnp.stack([pose[0] + v * dt * cm, pose[1] + v * dt * sm, wrap_angle(pose[2] + w * dt)])
         zero, one = jnp.zeros_like(v), jnp.ones_like(v)
-        F = jnp.stack([jnp.stack([one, zero, -v * dt * sm]), jnp.stack([zero, one, v * dt * cm]),
-                       jnp.stack([zero, zero, one])])
-        G = jnp.stack([jnp.stack([dt * cm, -0.5 * v * dt * dt * sm]), jnp.stack([dt * sm, 0.5 * v * dt * dt * cm]),
-                       jnp.stack([zero, dt * one])])
+        F = jnp.stack(
+            [jnp.stack([one, zero, -v * dt * sm]), jnp.stack([zero, one, v * dt * cm]), jnp.stack([zero, zero, one])]
+        )
+        G = jnp.stack(
+            [
+                jnp.stack([dt * cm, -0.5 * v * dt * dt * sm]),
+                jnp.stack([dt * sm, 0.5 * v * dt * dt * cm]),
+                jnp.stack([zero, dt * one]),
+            ]
+        )
         return new, F, G
 
 
@@ -124,8 +136,13 @@ class SE2Odometry(AbstractMotionModel):
         s, c = fastmath.sincos(pose[2])
         new = jnp.stack([pose[0] + c * u[0] - s * u[1], pose[1] + s * u[0] + c * u[1], wrap_angle(pose[2] + u[2])])
         zero, one = jnp.zeros_like(c), jnp.ones_like(c)
-        F = jnp.stack([jnp.stack([one, zero, -s * u[0] - c * u[1]]), jnp.stack([zero, one, c * u[0] - s * u[1]]),
-                       jnp.stack([zero, zero, one])])
+        F = jnp.stack(
+            [
+                jnp.stack([one, zero, -s * u[0] - c * u[1]]),
+                jnp.stack([zero, one, c * u[0] - s * u[1]]),
+                jnp.stack([zero, zero, one]),
+            ]
+        )
         G = jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])])
         return new, F, G
 
@@ -133,8 +150,12 @@ class SE2Odometry(AbstractMotionModel):
 def make_motion(cfg) -> AbstractMotionModel:
     """Motion model from a :class:`dslam.config.schema.MotionConfig`."""
     if cfg.model == "ackermann":
-        return Ackermann(wheelbase=cfg.wheelbase_m, encoder_offset=cfg.encoder_offset_m,
-                         laser_forward=cfg.laser_forward_m, laser_side=cfg.laser_side_m)
+        return Ackermann(
+            wheelbase=cfg.wheelbase_m,
+            encoder_offset=cfg.encoder_offset_m,
+            laser_forward=cfg.laser_forward_m,
+            laser_side=cfg.laser_side_m,
+        )
     if cfg.model == "unicycle":
         return Unicycle()
     if cfg.model == "se2":

@@ -86,8 +86,10 @@ def noise_from_config(noise_cfg, motion_model, dtype=jnp.float64) -> NoiseParams
     U = motion_model.control_dim
     cs = np.asarray(noise_cfg.control_std, dtype=np.float64)
     if cs.shape != (U,):
-        raise ConfigError(f"noise.control_std has {cs.size} entries; the motion model needs {U} "
-                          f"(motion.model ackermann / unicycle: 2, se2: 3)")
+        raise ConfigError(
+            f"noise.control_std has {cs.size} entries; the motion model needs {U} "
+            f"(motion.model ackermann / unicycle: 2, se2: 3)"
+        )
     cs = cs.copy()
     for i in motion_model.angular_controls:
         cs[i] = math.radians(cs[i])
@@ -99,5 +101,6 @@ def noise_from_config(noise_cfg, motion_model, dtype=jnp.float64) -> NoiseParams
     scale_u = np.ones(U)
     scale_z = np.ones(2)
     arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
-    return NoiseParams(arr(_log(cs)), arr(_log(ps)), arr(_log(ms)), arr(_log(ini)),
-                       arr(np.log(scale_u)), arr(np.log(scale_z)))
+    return NoiseParams(
+        arr(_log(cs)), arr(_log(ps)), arr(_log(ms)), arr(_log(ini)), arr(np.log(scale_u)), arr(np.log(scale_z))
+    )

@@ -24,8 +24,7 @@ def enable_x64_if_needed(cfg) -> None:
     enable_x64()
 
 
-def prepare_stream(steps: Steps, dtype, use_stream_cov: bool = True, grouped: bool = True,
-                   whole_frames: bool = False):
+def prepare_stream(steps: Steps, dtype, use_stream_cov: bool = True, grouped: bool = True, whole_frames: bool = False):
     """NumPy steps -> what ``run_filter`` scans: grouped (fast, identical results) or flat, on device.
     ``whole_frames``: groups hold a whole frame (never split over groups), as ``assoc.mode: jcbb`` needs."""
     if not use_stream_cov:
@@ -67,8 +66,9 @@ def check_finite(result: FilterResult, steps: Steps, where: str) -> None:
     bad = ~(np.isfinite(pose).all(1) & np.isfinite(cov).all(1))
     if bad.any():
         k = int(np.argmax(bad))
-        raise DivergedError(f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s). "
-                            f"Fix: {FIX_HINT}")
+        raise DivergedError(
+            f"{where}: the filter produced NaN/inf at step {k} (t={float(steps.t[k]):.3f} s). Fix: {FIX_HINT}"
+        )
 
 
 def execute(cfg, seq: Sequence, model=None, state0=None):
@@ -82,8 +82,13 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     if model is None:
         model = build_model(cfg)
     model = model.astype(dtype)
-    steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov,
-                           whole_frames=cfg.assoc.mode == "jcbb")
+    steps = prepare_stream(
+        seq.steps,
+        dtype,
+        cfg.noise.use_stream_cov,
+        grouped=not cfg.filter.full_cov,
+        whole_frames=cfg.assoc.mode == "jcbb",
+    )
     pose0 = jnp.asarray(seq.pose0, dtype)
     fn, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
     t0 = time.perf_counter()

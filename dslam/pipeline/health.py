@@ -29,8 +29,10 @@ from dslam.data.stream import DataError
 from dslam.filter.state import UPDATE
 
 #: The config fields whose values usually cause a non-positive-definite covariance.
-FIX_HINT = ("raise noise.range_std_m / noise.bearing_std_deg (a measurement noise near zero makes the "
-            "update lose positive definiteness to rounding)")
+FIX_HINT = (
+    "raise noise.range_std_m / noise.bearing_std_deg (a measurement noise near zero makes the "
+    "update lose positive definiteness to rounding)"
+)
 
 
 class DivergedError(DataError, FloatingPointError):
@@ -51,7 +53,7 @@ def _not_pd(mats: np.ndarray, tol: float) -> np.ndarray:
     if mats.shape[-1] == 0:
         return np.zeros(mats.shape[:-2], bool)
     diag = np.diagonal(mats, axis1=-2, axis2=-1)
-    bad = ~np.isfinite(mats).all((-2, -1)) | (diag < 0).any(-1)   # exact zeros: a known value (init_std 0)
+    bad = ~np.isfinite(mats).all((-2, -1)) | (diag < 0).any(-1)  # exact zeros: a known value (init_std 0)
     ok = ~bad
     if ok.any():
         sym = 0.5 * (mats[ok] + np.swapaxes(mats[ok], -1, -2))
@@ -91,18 +93,23 @@ def covariance_fault(result, t=None, dtype=None) -> Optional[str]:
     if first_pose is not None and (first_nis is None or first_pose <= first_nis):
         k = first_pose
         var = np.diagonal(np.asarray(pose_cov[k], np.float64))
-        return (f"the pose covariance is not positive definite from {at(k)} on "
-                f"(variances {', '.join(f'{v:.3g}' for v in var)})")
+        return (
+            f"the pose covariance is not positive definite from {at(k)} on "
+            f"(variances {', '.join(f'{v:.3g}' for v in var)})"
+        )
     if first_nis is not None:
         k = first_nis
         nis_k = np.asarray(out.nis, np.float64).reshape(pose_cov.shape[0], -1)[k]
-        return (f"a negative NIS ({float(nis_k.min()):.3g}) at {at(k)}: the innovation covariance "
-                "is not positive definite")
+        return (
+            f"a negative NIS ({float(nis_k.min()):.3g}) at {at(k)}: the innovation covariance is not positive definite"
+        )
     final = result.final
     if final is not None and getattr(final, "cov", None) is not None and np.ndim(final.cov) == 2:
         if state_not_pd(final, tol_dtype)[0]:
-            return (f"the final joint covariance of the pose and its {int(np.asarray(final.active).sum())} "
-                    "landmarks is not positive definite")
+            return (
+                f"the final joint covariance of the pose and its {int(np.asarray(final.active).sum())} "
+                "landmarks is not positive definite"
+            )
     return None
 
 
@@ -128,9 +135,11 @@ def check_covariance(result, t, where: str, dtype=None) -> None:
     fault = covariance_fault(result, t, dtype)
     if fault is not None:
         f32 = dtype is not None and np.dtype(dtype) == np.float32
-        raise DivergedError(f"{where}: the filter diverged: {fault}; the numbers of this run would be "
-                            f"meaningless, so nothing was written. Fix: {FIX_HINT}"
-                            + (", or run with filter.dtype=float64" if f32 else ""))
+        raise DivergedError(
+            f"{where}: the filter diverged: {fault}; the numbers of this run would be "
+            f"meaningless, so nothing was written. Fix: {FIX_HINT}"
+            + (", or run with filter.dtype=float64" if f32 else "")
+        )
 
 
 # --------------------------------------------------------------------------- the inputs' face value
@@ -179,8 +188,10 @@ def input_checks(seq, summary: dict) -> dict:
         rows = (seq.report or {}).get("measurement_rows")
         files = [f for f in (seq.meta or {}).get("files", []) if "Measurement" in str(f)]
         what = f" (file {files[0]}: {rows} rows)" if files and rows is not None else ""
-        warn.append(f"dataset '{seq.name}' has no observations{what}: the run is dead reckoning only, the map "
-                    "is empty and no map metric is computed")
+        warn.append(
+            f"dataset '{seq.name}' has no observations{what}: the run is dead reckoning only, the map "
+            "is empty and no map metric is computed"
+        )
     truth = seq.truth
     mask = None if truth is None else np.asarray(truth.pose_mask, bool)
     if mask is not None and mask.any():
@@ -191,12 +202,18 @@ def input_checks(seq, summary: dict) -> dict:
         span = float(tt[-1] - tt[0]) / dur if dur > 0 else 1.0
         p = np.asarray(truth.pose, np.float64)[mask, :2]
         spread = float(np.sqrt(((p - p.mean(0)) ** 2).sum(1).mean()))
-        out.update(truth_steps_fraction=float(mask.mean()), truth_span_fraction=span,
-                   truth_max_gap_s=float(gaps.max()), truth_spread_m=spread)
+        out.update(
+            truth_steps_fraction=float(mask.mean()),
+            truth_span_fraction=span,
+            truth_max_gap_s=float(gaps.max()),
+            truth_spread_m=spread,
+        )
         if span < TRUTH_SPAN_MIN or (dur > 0 and gaps.max() > TRUTH_GAP_MAX * dur):
-            warn.append(f"the ground truth of '{seq.name}' covers only t={tt[0]:.2f}..{tt[-1]:.2f} s of the run's "
-                        f"{t[0]:.2f}..{t[-1]:.2f} s (largest gap {gaps.max():.2f} s): ATE and NEES are over "
-                        f"{int(mask.sum())} of {mask.size} steps only")
+            warn.append(
+                f"the ground truth of '{seq.name}' covers only t={tt[0]:.2f}..{tt[-1]:.2f} s of the run's "
+                f"{t[0]:.2f}..{t[-1]:.2f} s (largest gap {gaps.max():.2f} s): ATE and NEES are over "
+                f"{int(mask.sum())} of {mask.size} steps only"
+            )
         ate = summary.get("ate_rmse_m")
         nees, hi = summary.get("nees_mean"), summary.get("nees_hi")
         bad = []
@@ -205,6 +222,8 @@ def input_checks(seq, summary: dict) -> dict:
         if nees is not None and hi and nees > TRUTH_NEES_FACTOR * hi:
             bad.append(f"the NEES mean ({nees:.4g}) is over {TRUTH_NEES_FACTOR:g} x its upper bound ({hi:.3g})")
         if bad:
-            warn.append(f"the ground truth looks inconsistent with this run of '{seq.name}': {'; '.join(bad)}. "
-                        "Check that the truth file belongs to this robot and run (or the filter lost track)")
+            warn.append(
+                f"the ground truth looks inconsistent with this run of '{seq.name}': {'; '.join(bad)}. "
+                "Check that the truth file belongs to this robot and run (or the filter lost track)"
+            )
     return out

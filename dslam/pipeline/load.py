@@ -24,7 +24,7 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
     per step (:func:`~dslam.data.stream.set_max_obs`)."""
     spec = spec or cfg.data.spec
     m = re.fullmatch(r"sim(?::(\d+))?", spec)
-    if m:                                   # "sim" or "sim:SEED" (another simulator seed)
+    if m:  # "sim" or "sim:SEED" (another simulator seed)
         check_dataset_only(spec, cfg.data)  # (load_sequence checks the other datasets)
         seq = simulate(cfg, seed=seed if m.group(1) is None else int(m.group(1)))
         seq.name = spec
@@ -37,14 +37,18 @@ def load_data(cfg, spec: Optional[str] = None, seed: Optional[int] = None) -> Se
     if cfg.filter.max_obs is not None:
         seq = dataclasses.replace(seq, steps=set_max_obs(seq.steps, cfg.filter.max_obs, where=f"dataset '{spec}'"))
     if seq.control != cfg.motion.model:
-        raise DataError(f"dataset '{spec}' provides '{seq.control}' controls but motion.model is "
-                        f"'{cfg.motion.model}': set --set motion.model={seq.control} (or use a config for this dataset)")
+        raise DataError(
+            f"dataset '{spec}' provides '{seq.control}' controls but motion.model is "
+            f"'{cfg.motion.model}': set --set motion.model={seq.control} (or use a config for this dataset)"
+        )
     validate_steps(seq.steps, where=f"dataset '{spec}'")
-    if cfg.assoc.mode == "known":           # known association needs every observation's landmark id
+    if cfg.assoc.mode == "known":  # known association needs every observation's landmark id
         zm = np.asarray(seq.steps.z_mask, bool)
         missing = int((np.asarray(seq.steps.z_id)[zm] < 0).sum())
         if missing:
-            raise DataError(f"dataset '{spec}': assoc.mode is 'known' but {missing} of {int(zm.sum())} observations "
-                            f"carry no landmark id (this dataset gives no association): set --set assoc.mode=nn "
-                            f"or --set assoc.mode=jcbb")
+            raise DataError(
+                f"dataset '{spec}': assoc.mode is 'known' but {missing} of {int(zm.sum())} observations "
+                f"carry no landmark id (this dataset gives no association): set --set assoc.mode=nn "
+                f"or --set assoc.mode=jcbb"
+            )
     return seq

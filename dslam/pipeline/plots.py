@@ -11,8 +11,10 @@ def pyplot():
     """``matplotlib.pyplot`` with the non-interactive Agg backend: matplotlib is imported when a
     figure is drawn, not with the package (a run with ``output.plots: false`` never loads it)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -25,9 +27,21 @@ def ellipse_points(mean, cov, nsigma=2.0, n=48):
     return mean + nsigma * (circle * np.sqrt(vals)) @ vecs.T
 
 
-def plot_map(path, est_pose, lm_est, lm_cov, true_pose=None, true_mask=None, lm_true=None,
-             reference_lm=None, title="", est_label="estimated path", reference_pose=None, reference_mask=None,
-             reference_label="reference"):
+def plot_map(
+    path,
+    est_pose,
+    lm_est,
+    lm_cov,
+    true_pose=None,
+    true_mask=None,
+    lm_true=None,
+    reference_lm=None,
+    title="",
+    est_label="estimated path",
+    reference_pose=None,
+    reference_mask=None,
+    reference_label="reference",
+):
     """Save a map figure.
 
     est_pose (T,3); lm_est (K,2); lm_cov (K,2,2); true_pose (T,3) with true_mask (T,);
@@ -41,8 +55,15 @@ def plot_map(path, est_pose, lm_est, lm_cov, true_pose=None, true_mask=None, lm_
         ax.plot(true_pose[m, 0], true_pose[m, 1], "-", color="0.55", lw=1.2, label="true path (GT/GPS)")
     if reference_pose is not None:
         m = np.ones(len(reference_pose), bool) if reference_mask is None else np.asarray(reference_mask, bool)
-        ax.plot(reference_pose[m, 0], reference_pose[m, 1], "-", color="tab:green", lw=1.2, alpha=0.8,
-                label=f"{reference_label} path")
+        ax.plot(
+            reference_pose[m, 0],
+            reference_pose[m, 1],
+            "-",
+            color="tab:green",
+            lw=1.2,
+            alpha=0.8,
+            label=f"{reference_label} path",
+        )
     ax.plot(est_pose[:, 0], est_pose[:, 1], "-", color="tab:blue", lw=1.0, label=est_label)
     if lm_true is not None and len(lm_true):
         ax.plot(lm_true[:, 0], lm_true[:, 1], "k*", ms=9, label="true landmarks")

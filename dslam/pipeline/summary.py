@@ -41,8 +41,14 @@ def map_to_truth_by_id(lms, ids, true_lms, true_ids, outlier_m: float = 1.0):
     return r, t
 
 
-def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: Optional[float] = None,
-              match_radius: float = 1.0, assoc_mode: Optional[str] = None) -> dict:
+def summarize(
+    seq: Sequence,
+    result: FilterResult,
+    runtime_s: float,
+    compile_s: Optional[float] = None,
+    match_radius: float = 1.0,
+    assoc_mode: Optional[str] = None,
+) -> dict:
     """``summary.json`` content: accuracy, consistency, association counts, timing.
 
     Against a non-truth reference (``seq.reference``, e.g. Victoria Park's batch solution)
@@ -56,30 +62,47 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
     dec = np.asarray(result.out.decision)
     nis = np.asarray(result.out.nis, np.float64)
     s: dict = {"dataset": seq.name, "steps": int(pose.shape[0])}
-    none_keys = ["ate_rmse_m", "ate_max_m", "ate_last30_rmse_m", "ate_last30_aligned_rmse_m", "ate_aligned_rmse_m", "ate_aligned_max_m", "ate_heading_rmse_deg",
-                 "landmark_rmse_m", "landmark_mean_m", "landmark_max_m", "landmark_aligned_rmse_m",
-                 "landmarks_true", "landmarks_matched", "landmarks_missed", "landmarks_spurious",
-                 "nees_mean", "nees_lo", "nees_hi", "nees_inside", "nees_last30_mean", "nees_last30_inside"]
+    none_keys = [
+        "ate_rmse_m",
+        "ate_max_m",
+        "ate_last30_rmse_m",
+        "ate_last30_aligned_rmse_m",
+        "ate_aligned_rmse_m",
+        "ate_aligned_max_m",
+        "ate_heading_rmse_deg",
+        "landmark_rmse_m",
+        "landmark_mean_m",
+        "landmark_max_m",
+        "landmark_aligned_rmse_m",
+        "landmarks_true",
+        "landmarks_matched",
+        "landmarks_missed",
+        "landmarks_spurious",
+        "nees_mean",
+        "nees_lo",
+        "nees_hi",
+        "nees_inside",
+        "nees_last30_mean",
+        "nees_last30_inside",
+    ]
     s.update({k: None for k in none_keys})
     truth = seq.truth
     if truth is not None and truth.pose_mask.any():
         s.update(metrics.ate_report(pose, truth))
         T = pose.shape[0]
-        last30 = np.arange(T) >= T - int(round(0.3 * T))   # the car park's held-out part, as split_points cuts it
+        last30 = np.arange(T) >= T - int(round(0.3 * T))  # the car park's held-out part, as split_points cuts it
         tail = truth._replace(pose_mask=truth.pose_mask & last30)
         if tail.pose_mask.any():
             r = metrics.ate_report(pose, tail)
             s.update(ate_last30_rmse_m=r["ate_rmse_m"], ate_last30_aligned_rmse_m=r["ate_aligned_rmse_m"])
         n, d = metrics.pose_nees_main(pose, pose_cov, truth)
-        rep = metrics.consistency_report(n, dof=d)         # NaN steps (no truth of that dof) are ignored
-        s.update(nees_mean=rep["mean"], nees_lo=rep["lo"], nees_hi=rep["hi"], nees_inside=rep["inside"],
-                 nees_dof=d)
+        rep = metrics.consistency_report(n, dof=d)  # NaN steps (no truth of that dof) are ignored
+        s.update(nees_mean=rep["mean"], nees_lo=rep["lo"], nees_hi=rep["hi"], nees_inside=rep["inside"], nees_dof=d)
         if np.isfinite(n[last30]).any():
             rep = metrics.consistency_report(n[last30], dof=d)
             s.update(nees_last30_mean=rep["mean"], nees_last30_inside=rep["inside"])
     else:
-        s["trajectory_metrics"] = ("absent: the dataset has no robot ground truth (ATE and NEES are null, "
-                                   "not computed)")
+        s["trajectory_metrics"] = "absent: the dataset has no robot ground truth (ATE and NEES are null, not computed)"
     if truth is not None and len(truth.landmarks) and not truth.pose_mask.any():
         # no robot truth: the map is in the start pose's frame, so it is moved onto the landmark truth
         # by the SE(2) transform of its landmarks matched by id (a robust fit: pairs more than 1 m off
@@ -109,32 +132,41 @@ def summarize(seq: Sequence, result: FilterResult, runtime_s: float, compile_s: 
             s[f"obs_{name}"] = int((dec == code).sum())
     it = result.out.iterated
     s["obs_iterated"] = None if it is None else int((np.asarray(it) > 0).sum())
-    rec = result.out.recovered                           # recover.enable: divergence recoveries
+    rec = result.out.recovered  # recover.enable: divergence recoveries
     s["recoveries"] = None if rec is None else int((np.asarray(rec) > 0).sum())
     s["runtime_s"] = float(runtime_s)
     s["compile_s"] = None if compile_s is None else float(compile_s)
     s["steps_per_s"] = float(pose.shape[0] / runtime_s) if runtime_s > 0 else None
-    s.update(input_checks(seq, s))          # data_report, truth coverage, warnings
+    s.update(input_checks(seq, s))  # data_report, truth coverage, warnings
     return s
 
 
-SUMMARY_ROWS = [("steps", "steps", "{:d}"), ("ate_rmse_m", "ATE RMSE [m]", "{:.3f}"),
-                ("ate_aligned_rmse_m", "ATE aligned [m]", "{:.3f}"),
-                ("landmark_rmse_m", "landmark RMSE [m]", "{:.3f}"),
-                ("landmarks_matched", "landmarks matched", "{:d}"),
-                ("landmarks_true", "landmarks true", "{:d}"),
-                ("landmarks_spurious", "landmarks spurious", "{:d}"),
-                ("landmarks_estimated", "landmarks estimated", "{:d}"),
-                ("reference_pose_rmse_m", "pose RMSE vs ref [m]", "{:.3f}"),
-                ("reference_pose_max_m", "pose max vs ref [m]", "{:.3f}"),
-                ("reference_map_rmse_m", "map RMSE vs ref [m]", "{:.3f}"),
-                ("reference_landmarks_matched", "ref landmarks paired", "{:d}"),
-                ("nees_mean", "pose NEES mean", "{:.2f}"), ("nis_mean", "NIS mean", "{:.2f}"),
-                ("obs_update", "updates", "{:d}"), ("obs_new", "new landmarks", "{:d}"),
-                ("obs_ambiguous", "ambiguous", "{:d}"), ("obs_dropped", "dropped (full)", "{:d}"),
-                ("obs_rejected", "rejected (outlier)", "{:d}"), ("obs_deferred", "deferred (new)", "{:d}"),
-                ("obs_iterated", "iterated updates", "{:d}"), ("recoveries", "recoveries", "{:d}"),
-                ("compile_s", "compile [s]", "{:.2f}"), ("runtime_s", "forward [s]", "{:.3f}")]
+SUMMARY_ROWS = [
+    ("steps", "steps", "{:d}"),
+    ("ate_rmse_m", "ATE RMSE [m]", "{:.3f}"),
+    ("ate_aligned_rmse_m", "ATE aligned [m]", "{:.3f}"),
+    ("landmark_rmse_m", "landmark RMSE [m]", "{:.3f}"),
+    ("landmarks_matched", "landmarks matched", "{:d}"),
+    ("landmarks_true", "landmarks true", "{:d}"),
+    ("landmarks_spurious", "landmarks spurious", "{:d}"),
+    ("landmarks_estimated", "landmarks estimated", "{:d}"),
+    ("reference_pose_rmse_m", "pose RMSE vs ref [m]", "{:.3f}"),
+    ("reference_pose_max_m", "pose max vs ref [m]", "{:.3f}"),
+    ("reference_map_rmse_m", "map RMSE vs ref [m]", "{:.3f}"),
+    ("reference_landmarks_matched", "ref landmarks paired", "{:d}"),
+    ("nees_mean", "pose NEES mean", "{:.2f}"),
+    ("nis_mean", "NIS mean", "{:.2f}"),
+    ("obs_update", "updates", "{:d}"),
+    ("obs_new", "new landmarks", "{:d}"),
+    ("obs_ambiguous", "ambiguous", "{:d}"),
+    ("obs_dropped", "dropped (full)", "{:d}"),
+    ("obs_rejected", "rejected (outlier)", "{:d}"),
+    ("obs_deferred", "deferred (new)", "{:d}"),
+    ("obs_iterated", "iterated updates", "{:d}"),
+    ("recoveries", "recoveries", "{:d}"),
+    ("compile_s", "compile [s]", "{:.2f}"),
+    ("runtime_s", "forward [s]", "{:.3f}"),
+]
 
 
 def format_summary(summary: dict) -> str:

@@ -42,14 +42,16 @@ class AckermannNP:
         F[1, 2] = dt * vc * (c - (k / L) * (a * s + b * c))
         sec2 = 1.0 + k * k
         dvc_dve = 1.0 / den
-        dvc_dal = ve * (H / L) * sec2 / den ** 2
+        dvc_dal = ve * (H / L) * sec2 / den**2
         dA_dal = -(sec2 / L) * (a * s + b * c)
         dB_dal = (sec2 / L) * (a * c - b * s)
-        G = np.array([
-            [dt * dvc_dve * A, dt * (dvc_dal * A + vc * dA_dal)],
-            [dt * dvc_dve * B, dt * (dvc_dal * B + vc * dB_dal)],
-            [dt * dvc_dve * k / L, dt * (dvc_dal * k / L + vc * sec2 / L)],
-        ])
+        G = np.array(
+            [
+                [dt * dvc_dve * A, dt * (dvc_dal * A + vc * dA_dal)],
+                [dt * dvc_dve * B, dt * (dvc_dal * B + vc * dB_dal)],
+                [dt * dvc_dve * k / L, dt * (dvc_dal * k / L + vc * sec2 / L)],
+            ]
+        )
         return new, F, G
 
 
@@ -65,9 +67,7 @@ class UnicycleNP:
         F = np.eye(3)
         F[0, 2] = -v * dt * sm
         F[1, 2] = v * dt * cm
-        G = np.array([[dt * cm, -v * dt * sm * 0.5 * dt],
-                      [dt * sm, v * dt * cm * 0.5 * dt],
-                      [0.0, dt]])
+        G = np.array([[dt * cm, -v * dt * sm * 0.5 * dt], [dt * sm, v * dt * cm * 0.5 * dt], [0.0, dt]])
         return new, F, G
 
 

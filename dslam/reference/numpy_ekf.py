@@ -70,17 +70,21 @@ class NumpyNoise:
     def from_params(cls, params) -> "NumpyNoise":
         """From a :class:`dslam.models.noise.NoiseParams`."""
         e2 = lambda a: np.exp(2.0 * np.asarray(a, dtype=np.float64))  # noqa: E731
-        return cls(np.diag(e2(params.log_control_std)), np.diag(e2(params.log_pose_std)),
-                   np.diag(e2(params.log_meas_std)), np.diag(e2(params.log_init_std)),
-                   np.exp(np.asarray(params.log_control_scale, np.float64)),
-                   np.exp(np.asarray(params.log_meas_scale, np.float64)))
+        return cls(
+            np.diag(e2(params.log_control_std)),
+            np.diag(e2(params.log_pose_std)),
+            np.diag(e2(params.log_meas_std)),
+            np.diag(e2(params.log_init_std)),
+            np.exp(np.asarray(params.log_control_scale, np.float64)),
+            np.exp(np.asarray(params.log_meas_scale, np.float64)),
+        )
 
 
 def _dense_H_S(Hx, Hl, j, P, R):
     """The dense (2, D) Jacobian of an observation of slot ``j`` and its S = H P H^T + R."""
     H = np.zeros((2, P.shape[0]))
     H[:, :3] = Hx
-    H[:, 3 + 2 * j: 5 + 2 * j] = Hl
+    H[:, 3 + 2 * j : 5 + 2 * j] = Hl
     S = H @ P @ H.T + R
     return H, 0.5 * (S + S.T)
 
@@ -117,6 +121,7 @@ def _relocalise(x, P, pairs, pose_std):
 def chi2_even_quantiles_np(gate, kmax: int) -> np.ndarray:
     """(kmax + 1,) chi-square quantiles with 2k dof at the confidence of the 2-dof gate (k = 0: 0)."""
     from scipy.stats import chi2
+
     conf = 1.0 - math.exp(-0.5 * gate)
     return np.array([0.0] + [float(chi2.ppf(conf, 2 * k)) for k in range(1, kmax + 1)])
 
@@ -130,7 +135,7 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
     """
     M, N = zs.shape[0], active.shape[0]
     K = min(K, N)
-    cand = [[] for _ in range(M)]        # per observation: (slot, nu (2,), H (2, D)) by increasing NIS
+    cand = [[] for _ in range(M)]  # per observation: (slot, nu (2,), H (2, D)) by increasing NIS
     for i in range(M):
         if not mask[i]:
             continue
@@ -138,7 +143,7 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
         for j in range(N):
             if not active[j]:
                 continue
-            zhat, Hx, Hl = meas.predict(x[:3], x[3 + 2 * j: 5 + 2 * j])
+            zhat, Hx, Hl = meas.predict(x[:3], x[3 + 2 * j : 5 + 2 * j])
             H, S = _dense_H_S(Hx, Hl, j, P, Rs[i])
             nu = zs[i] - zhat
             nu[1] = wrap(nu[1])
@@ -147,7 +152,7 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
         cand[i] = [(j, nu, H) for d, j, nu, H in ds[:K] if d < gate]
     chi2 = chi2_even_quantiles_np(gate, M)
     has = [len(c) > 0 for c in cand]
-    rem = [sum(has[i + 1:]) for i in range(M)]
+    rem = [sum(has[i + 1 :]) for i in range(M)]
 
     def joint_nis(pairs):
         """pairs: [(obs, slot, nu, H)] -> joint NIS, or None if S is not positive definite."""
@@ -155,7 +160,7 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
         H = np.concatenate([p[3] for p in pairs])
         R = np.zeros((2 * len(pairs), 2 * len(pairs)))
         for a, p in enumerate(pairs):
-            R[2 * a:2 * a + 2, 2 * a:2 * a + 2] = Rs[p[0]]
+            R[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] = Rs[p[0]]
         S = H @ P @ H.T + R
         S = 0.5 * (S + S.T)
         try:
@@ -169,21 +174,21 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
         tot = npair + r
         return tot > best[0] or (tot == best[0] and nis < best[1])
 
-    best = [0, 0.0, [-1] * M]             # pairings, joint NIS, pair
+    best = [0, 0.0, [-1] * M]  # pairings, joint NIS, pair
     i, nodes = 0, 0
     opt = [0] * M
-    chosen = [None] * M                   # per depth: (obs, slot, nu, H) or None
+    chosen = [None] * M  # per depth: (obs, slot, nu, H) or None
     npair, nis = [0] * (M + 1), [0.0] * (M + 1)
     while i >= 0 and nodes < max_nodes:
         nodes += 1
-        if i >= M:                        # a leaf: complete hypothesis
+        if i >= M:  # a leaf: complete hypothesis
             if npair[M] > best[0] or (npair[M] == best[0] and nis[M] < best[1]):
                 best = [npair[M], nis[M], [c[1] if c is not None else -1 for c in chosen]]
             i -= 1
             opt[i] += 1
             continue
         o = opt[i]
-        if o > K:                         # every option of this observation tried
+        if o > K:  # every option of this observation tried
             i -= 1
             if i >= 0:
                 opt[i] += 1
@@ -200,10 +205,10 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
             if ok:
                 chosen[i] = (i, slot, nu, H)
                 npair[i + 1], nis[i + 1] = npair[i] + 1, v
-            else:                         # past the last candidate: straight to "unpaired"
+            else:  # past the last candidate: straight to "unpaired"
                 opt[i] = K if o >= len(cand[i]) else opt[i] + 1
                 continue
-        else:                             # unpaired
+        else:  # unpaired
             if not can_beat(npair[i], nis[i], rem[i]):
                 opt[i] += 1
                 continue
@@ -215,10 +220,26 @@ def jcbb_np(x, P, active, zs, Rs, mask, meas, gate, K: int, max_nodes: int):
     return np.asarray(best[2], dtype=np.int64), nodes
 
 
-def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int, assoc_mode="nn",
-                   gate=5.99, new_gate=40.0, outlier_gate=None, store_cov=False, fej=False,
-                   iterations=1, defer_new=None, iterate_when=None, jcbb_candidates=4,
-                   jcbb_max_nodes=2000, recover=None) -> dict:
+def numpy_ekf_slam(
+    steps,
+    pose0,
+    noise: NumpyNoise,
+    motion,
+    meas,
+    capacity: int,
+    assoc_mode="nn",
+    gate=5.99,
+    new_gate=40.0,
+    outlier_gate=None,
+    store_cov=False,
+    fej=False,
+    iterations=1,
+    defer_new=None,
+    iterate_when=None,
+    jcbb_candidates=4,
+    jcbb_max_nodes=2000,
+    recover=None,
+) -> dict:
     """Run the reference filter.
 
     Args:
@@ -247,17 +268,31 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
     P[:3, :3] = noise.init_cov
     active = np.zeros(N, dtype=bool)
     ids = -np.ones(N, dtype=np.int64)
-    out = {k: [] for k in ("pose", "pose_cov", "innov", "nis", "innov_nll", "decision", "slot", "iterated",
-                           "recovered", "covs", "jcbb_nodes")}
-    fe = x.copy()                       # FEJ: [propagated pose, first landmark estimates]
-    bad_run, pairs = 0, []              # recovery: bad frames in a row, their rejected (q, m, slot)
+    out = {
+        k: []
+        for k in (
+            "pose",
+            "pose_cov",
+            "innov",
+            "nis",
+            "innov_nll",
+            "decision",
+            "slot",
+            "iterated",
+            "recovered",
+            "covs",
+            "jcbb_nodes",
+        )
+    }
+    fe = x.copy()  # FEJ: [propagated pose, first landmark estimates]
+    bad_run, pairs = 0, []  # recovery: bad frames in a row, their rejected (q, m, slot)
 
     for k in range(T):
         dt = float(steps.dt[k])
         u = np.asarray(steps.u[k], dtype=np.float64)
         # ---- predict
         new_pose, F, G = motion.step(x[:3], u, dt)
-        if fej:   # d(new position)/d(heading) = J (new - propagated old), J = rot(90 deg)
+        if fej:  # d(new position)/d(heading) = J (new - propagated old), J = rot(90 deg)
             d = new_pose[:2] - fe[:2]
             F = F.copy()
             F[0, 2], F[1, 2] = -d[1], d[0]
@@ -275,9 +310,14 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         x[:3] = new_pose
         fe[:3] = new_pose
         # ---- observations, one after another
-        row = {"innov": np.zeros((M, 2)), "nis": np.zeros(M), "innov_nll": np.zeros(M),
-               "decision": np.zeros(M, dtype=np.int64), "slot": -np.ones(M, dtype=np.int64),
-               "iterated": np.zeros(M, dtype=bool)}
+        row = {
+            "innov": np.zeros((M, 2)),
+            "nis": np.zeros(M),
+            "innov_nll": np.zeros(M),
+            "decision": np.zeros(M, dtype=np.int64),
+            "slot": -np.ones(M, dtype=np.int64),
+            "iterated": np.zeros(M, dtype=bool),
+        }
         n_seen = n_rej = 0
 
         def meas_cov(m):
@@ -290,9 +330,18 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
         if assoc_mode == "jcbb":
             nodes = 0
             if np.any(steps.z_mask[k]):
-                pair, nodes = jcbb_np(x, P, active, np.asarray(steps.z[k], np.float64),
-                                      np.stack([meas_cov(m) for m in range(M)]), steps.z_mask[k], meas, gate,
-                                      jcbb_candidates, jcbb_max_nodes)
+                pair, nodes = jcbb_np(
+                    x,
+                    P,
+                    active,
+                    np.asarray(steps.z[k], np.float64),
+                    np.stack([meas_cov(m) for m in range(M)]),
+                    steps.z_mask[k],
+                    meas,
+                    gate,
+                    jcbb_candidates,
+                    jcbb_max_nodes,
+                )
             out["jcbb_nodes"].append(nodes)
         for m in range(M):
             if not steps.z_mask[k, m]:
@@ -309,7 +358,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             for j in range(N):
                 if not active[j]:
                     continue
-                lm = x[3 + 2 * j: 5 + 2 * j]
+                lm = x[3 + 2 * j : 5 + 2 * j]
                 zhat, Hx, Hl = meas.predict(x[:3], lm)
                 H, S = _dense_H_S(Hx, Hl, j, P, R)
                 nu = z - zhat
@@ -331,7 +380,7 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             if assoc_mode == "jcbb":
                 if pair[m] >= 0:
                     j, decision = int(pair[m]), UPDATE
-                elif decision == UPDATE:           # inside the gate of a landmark JCBB did not pair
+                elif decision == UPDATE:  # inside the gate of a landmark JCBB did not pair
                     decision = AMBIGUOUS
             if assoc_mode == "known" and zid >= 0:
                 match = [jj for jj in range(N) if active[jj] and ids[jj] == zid]
@@ -343,19 +392,20 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
                 else:
                     decision = new_or_drop
             if defer_new is not None and decision == NEW and _poorly_linearised(P, active, z, R, defer_new):
-                decision = DEFERRED       # deferred initialisation
+                decision = DEFERRED  # deferred initialisation
             row["decision"][m] = decision
-            if decision in (UPDATE, REJECTED):     # a sighting of a mapped landmark
+            if decision in (UPDATE, REJECTED):  # a sighting of a mapped landmark
                 n_seen += 1
             if decision == REJECTED:
                 n_rej += 1
-                pairs.append((meas.inverse(x[:3], z)[0], x[3 + 2 * j: 5 + 2 * j].copy(), j))
-            iterate = iterations > 1 and (iterate_when is None or (
-                decision == UPDATE and _poorly_linearised(P, active, z, R, iterate_when)))
+                pairs.append((meas.inverse(x[:3], z)[0], x[3 + 2 * j : 5 + 2 * j].copy(), j))
+            iterate = iterations > 1 and (
+                iterate_when is None or (decision == UPDATE and _poorly_linearised(P, active, z, R, iterate_when))
+            )
             cur = stats[j] if n_active > 0 else None
-            if n_active > 0 and fej:   # the update's statistics with the first-estimates Jacobians
+            if n_active > 0 and fej:  # the update's statistics with the first-estimates Jacobians
                 nu = stats[j][0]
-                _, Hx, Hl = meas.predict(fe[:3], fe[3 + 2 * j: 5 + 2 * j])
+                _, Hx, Hl = meas.predict(fe[:3], fe[3 + 2 * j : 5 + 2 * j])
                 H, S = _dense_H_S(Hx, Hl, j, P, R)
                 stats[j] = (nu, S, H, float(nu @ np.linalg.solve(S, nu)))
             if n_active > 0:
@@ -364,13 +414,13 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             if decision == UPDATE:
                 nu, S, H, d = stats[j]
                 row["innov_nll"][m] = 0.5 * (d + math.log(np.linalg.det(S))) + LOG_2PI
-                if iterate:                          # from the current estimate's linearisation
+                if iterate:  # from the current estimate's linearisation
                     nu, S, H, _ = cur
                     row["iterated"][m] = True
                 x0 = x.copy()
-                for _ in range(iterations - 1 if iterate else 0):   # iterated EKF: relinearise at the update
+                for _ in range(iterations - 1 if iterate else 0):  # iterated EKF: relinearise at the update
                     xi = x0 + P @ H.T @ np.linalg.solve(S, nu)
-                    zh, Hx, Hl = meas.predict(xi[:3], xi[3 + 2 * j: 5 + 2 * j])
+                    zh, Hx, Hl = meas.predict(xi[:3], xi[3 + 2 * j : 5 + 2 * j])
                     H, S = _dense_H_S(Hx, Hl, j, P, R)
                     dx = x0 - xi
                     dx[2] = wrap(dx[2])
@@ -387,20 +437,20 @@ def numpy_ekf_slam(steps, pose0, noise: NumpyNoise, motion, meas, capacity: int,
             elif decision == NEW:
                 lm, Gx, Gz = meas.inverse(x[:3], z)
                 i0 = 3 + 2 * free
-                x[i0:i0 + 2] = lm
-                fe[i0:i0 + 2] = lm
+                x[i0 : i0 + 2] = lm
+                fe[i0 : i0 + 2] = lm
                 Gfull = np.zeros((2, D))
                 Gfull[:, :3] = Gx
-                cross = Gfull @ P                      # (2, D)
-                P[i0:i0 + 2, :] = cross
-                P[:, i0:i0 + 2] = cross.T
-                P[i0:i0 + 2, i0:i0 + 2] = Gx @ P[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+                cross = Gfull @ P  # (2, D)
+                P[i0 : i0 + 2, :] = cross
+                P[:, i0 : i0 + 2] = cross.T
+                P[i0 : i0 + 2, i0 : i0 + 2] = Gx @ P[:3, :3] @ Gx.T + Gz @ R @ Gz.T
                 P = 0.5 * (P + P.T)
                 active[free] = True
                 ids[free] = zid if (assoc_mode == "known" and zid >= 0) else free
                 row["slot"][m] = free
         fired = False
-        if recover is not None:           # judge the frame; re-localise if the map is lost
+        if recover is not None:  # judge the frame; re-localise if the map is lost
             bad = n_rej >= recover.min_rejected and n_rej >= recover.reject_frac * n_seen
             if bad:
                 bad_run += 1

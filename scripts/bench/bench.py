@@ -40,16 +40,21 @@ def main(argv=None) -> int:
     ap.add_argument("--numpy-repeats", type=int, default=1)
     ap.add_argument("--out", default="results/bench/bench.json")
     ap.add_argument("--checkpoint", default=None, help="time this trained model (dslam eval's build)")
-    ap.add_argument("--no-grad", action="store_true",
-                    help="skip value_and_grad (a whole long run's gradient holds every step's covariance)")
+    ap.add_argument(
+        "--no-grad",
+        action="store_true",
+        help="skip value_and_grad (a whole long run's gradient holds every step's covariance)",
+    )
     from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
+
     add_cpus_argument(ap)
     args = ap.parse_args(argv)
-    cpus = pin_from_arg(args.cpus)          # before JAX starts (one XLA thread; see dslam.experiments.cpus)
+    cpus = pin_from_arg(args.cpus)  # before JAX starts (one XLA thread; see dslam.experiments.cpus)
 
     import equinox as eqx
     import jax
     import jax.numpy as jnp
+
     jax.config.update("jax_enable_x64", True)
 
     from dslam.config import load_config
@@ -65,6 +70,7 @@ def main(argv=None) -> int:
     dtype = dtype_of(cfg)
     if args.checkpoint:
         from dslam.learn.train import eval_model
+
         model = eval_model(cfg, args.checkpoint)[0].astype(dtype)
     else:
         model = build_model(cfg).astype(dtype)
@@ -72,10 +78,13 @@ def main(argv=None) -> int:
     pose0 = jnp.asarray(seq.pose0, dtype)
     if seq.truth is not None:
         truth = jnp.asarray(seq.truth.pose[:, :2], dtype)
-    else:                                   # no ground truth: a loss of the same cost (timing only)
+    else:  # no ground truth: a loss of the same cost (timing only)
         truth = jnp.broadcast_to(pose0[:2], (seq.steps.num_steps, 2))
-    print(f"[bench] {seq.name}: T={seq.steps.num_steps} steps, M={seq.steps.max_obs}, "
-          f"capacity={cfg.filter.capacity}, {cfg.filter.dtype}", flush=True)
+    print(
+        f"[bench] {seq.name}: T={seq.steps.num_steps} steps, M={seq.steps.max_obs}, "
+        f"capacity={cfg.filter.capacity}, {cfg.filter.dtype}",
+        flush=True,
+    )
 
     fwd, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
     print(f"[bench] compile {compile_s:.2f} s", flush=True)
@@ -106,38 +115,66 @@ def main(argv=None) -> int:
         jax.block_until_ready(vg(params.noise, params))
         grad_compile_s = time.perf_counter() - t0
         grad_s, grad_all = timed(lambda: vg(params.noise, params), args.repeats)
-        print(f"[bench] value_and_grad median {grad_s * 1e3:.1f} ms (compile+first {grad_compile_s:.1f} s)",
-              flush=True)
+        print(f"[bench] value_and_grad median {grad_s * 1e3:.1f} ms (compile+first {grad_compile_s:.1f} s)", flush=True)
 
     noise_np = NumpyNoise.from_params(model.noise)
     mnp, znp = motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor)
     numpy_s, np_all = None, []
     if args.numpy_repeats > 0:
-        numpy_s, np_all = timed(lambda: numpy_ekf_slam(seq.steps, seq.pose0, noise_np, mnp, znp, cfg.filter.capacity,
-                                                       assoc_mode=cfg.assoc.mode, gate=cfg.assoc.gate,
-                                                       new_gate=cfg.assoc.new_gate), args.numpy_repeats)
+        numpy_s, np_all = timed(
+            lambda: numpy_ekf_slam(
+                seq.steps,
+                seq.pose0,
+                noise_np,
+                mnp,
+                znp,
+                cfg.filter.capacity,
+                assoc_mode=cfg.assoc.mode,
+                gate=cfg.assoc.gate,
+                new_gate=cfg.assoc.new_gate,
+            ),
+            args.numpy_repeats,
+        )
         print(f"[bench] numpy reference {numpy_s:.2f} s", flush=True)
 
     out = {
-        "compile_s": compile_s, "forward_s": forward_s, "grad_s": grad_s, "numpy_s": numpy_s,
-        "speedup_vs_numpy": None if numpy_s is None else numpy_s / forward_s, "grad_over_forward": None if grad_s is None else grad_s / forward_s,
-        "checkpoint": args.checkpoint, "use_stream_cov": cfg.noise.use_stream_cov, "fej": cfg.filter.fej,
+        "compile_s": compile_s,
+        "forward_s": forward_s,
+        "grad_s": grad_s,
+        "numpy_s": numpy_s,
+        "speedup_vs_numpy": None if numpy_s is None else numpy_s / forward_s,
+        "grad_over_forward": None if grad_s is None else grad_s / forward_s,
+        "checkpoint": args.checkpoint,
+        "use_stream_cov": cfg.noise.use_stream_cov,
+        "fej": cfg.filter.fej,
         "grad_compile_s": grad_compile_s,
-        "forward_all_s": fwd_all, "grad_all_s": grad_all, "numpy_all_s": np_all,
-        "steps": seq.steps.num_steps, "max_obs": seq.steps.max_obs, "capacity": cfg.filter.capacity,
-        "dtype": cfg.filter.dtype, "dataset": seq.name, "repeats": args.repeats,
+        "forward_all_s": fwd_all,
+        "grad_all_s": grad_all,
+        "numpy_all_s": np_all,
+        "steps": seq.steps.num_steps,
+        "max_obs": seq.steps.max_obs,
+        "capacity": cfg.filter.capacity,
+        "dtype": cfg.filter.dtype,
+        "dataset": seq.name,
+        "repeats": args.repeats,
         "targets": {"speedup_vs_numpy": ">= 50", "grad_over_forward": "<= 4", "compile_s": "<= 30"},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "pinned_cpus": cpus,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
-                    "platform": platform.platform()},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "platform": platform.platform(),
+        },
         "command": command_line("python " + sys.argv[0], argv),
     }
     write_json(args.out, out)
     sp = "-" if numpy_s is None else f"{out['speedup_vs_numpy']:.1f}x"
     gf = "-" if grad_s is None else f"{out['grad_over_forward']:.2f}"
-    print(f"[bench] speedup vs NumPy {sp} (target >= 50); "
-          f"grad/forward {gf} (target <= 4); compile {compile_s:.2f} s (target <= 30)")
+    print(
+        f"[bench] speedup vs NumPy {sp} (target >= 50); "
+        f"grad/forward {gf} (target <= 4); compile {compile_s:.2f} s (target <= 30)"
+    )
     print(f"[bench] wrote {args.out}")
     return 0
 

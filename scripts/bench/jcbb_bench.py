@@ -51,6 +51,7 @@ def association_scores(decision, slot, mask, ids) -> dict:
     """Precision and recall of the updates (see the module docstring); decision, slot, mask,
     ids (T, M) in step order (observations in their order within a step)."""
     from dslam.filter.state import NEW, UPDATE
+
     label: dict = {}
     mapped: set = set()
     n_upd = correct = possible = 0
@@ -64,9 +65,15 @@ def association_scores(decision, slot, mask, ids) -> dict:
         elif dk == NEW:
             label[s] = tid
             mapped.add(tid)
-    return {"updates": n_upd, "correct_updates": correct, "pairable_observations": possible,
-            "precision": correct / n_upd if n_upd else None, "recall": correct / possible if possible else None,
-            "filter_landmarks": len(label), "distinct_true_ids_mapped": len(mapped)}
+    return {
+        "updates": n_upd,
+        "correct_updates": correct,
+        "pairable_observations": possible,
+        "precision": correct / n_upd if n_upd else None,
+        "recall": correct / possible if possible else None,
+        "filter_landmarks": len(label),
+        "distinct_true_ids_mapped": len(mapped),
+    }
 
 
 def main(argv=None) -> int:
@@ -74,8 +81,12 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="configs/victoria_park.yaml")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--set", dest="overrides", action="append", default=[])
-    ap.add_argument("--modes", nargs="+", default=["nn", "jcbb"],
-                    help="association modes on victoria_park/noassoc (known: on victoria_park/full, the baseline)")
+    ap.add_argument(
+        "--modes",
+        nargs="+",
+        default=["nn", "jcbb"],
+        help="association modes on victoria_park/noassoc (known: on victoria_park/full, the baseline)",
+    )
     ap.add_argument("--nodes", action="store_true", help="count JCBB's search iterations per frame (NumPy, slow)")
     ap.add_argument("--out", default="results/victoria_park_jcbb.md", help="the report (.md; the JSON beside it)")
     args = ap.parse_args(argv)
@@ -95,6 +106,7 @@ def main(argv=None) -> int:
         ids = true_ids(seq.steps, full.steps)
         if args.checkpoint:
             from dslam.learn.train import eval_model
+
             model = eval_model(cfg, args.checkpoint)[0]
         else:
             model = build_model(cfg)
@@ -104,34 +116,62 @@ def main(argv=None) -> int:
         summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=mode)
         dec, slot = np.asarray(result.out.decision), np.asarray(result.out.slot)
         frames = int(seq.steps.z_mask.any(axis=1).sum())
-        row = {"association": association_scores(dec, slot, seq.steps.z_mask, ids),
-               "reference": {k: v for k, v in summary.items() if k.startswith("reference_")},
-               "decisions": {k: summary.get(k) for k in ("obs_update", "obs_new", "obs_ambiguous", "obs_dropped")},
-               "forward_s": runtime_s, "compile_s": compile_s, "frames": frames,
-               "forward_per_frame_ms": 1e3 * runtime_s / frames, "wall_s": time.perf_counter() - t0}
+        row = {
+            "association": association_scores(dec, slot, seq.steps.z_mask, ids),
+            "reference": {k: v for k, v in summary.items() if k.startswith("reference_")},
+            "decisions": {k: summary.get(k) for k in ("obs_update", "obs_new", "obs_ambiguous", "obs_dropped")},
+            "forward_s": runtime_s,
+            "compile_s": compile_s,
+            "frames": frames,
+            "forward_per_frame_ms": 1e3 * runtime_s / frames,
+            "wall_s": time.perf_counter() - t0,
+        }
         if args.nodes and mode == "jcbb":
             from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
             from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
+
             a = cfg.assoc
             st = seq.steps if cfg.noise.use_stream_cov else seq.steps._replace(u_cov=None, z_cov=None)
-            ref = numpy_ekf_slam(st, seq.pose0, NumpyNoise.from_params(model.noise),
-                                 motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor),
-                                 cfg.filter.capacity, assoc_mode="jcbb", gate=a.gate, new_gate=a.new_gate,
-                                 fej=cfg.filter.fej, iterations=cfg.filter.iterations, defer_new=a.defer_new,
-                                 iterate_when=cfg.filter.iterate_when, jcbb_candidates=a.jcbb_candidates,
-                                 jcbb_max_nodes=a.jcbb_max_nodes)
+            ref = numpy_ekf_slam(
+                st,
+                seq.pose0,
+                NumpyNoise.from_params(model.noise),
+                motion_np_from_config(cfg.motion),
+                meas_np_from_config(cfg.sensor),
+                cfg.filter.capacity,
+                assoc_mode="jcbb",
+                gate=a.gate,
+                new_gate=a.new_gate,
+                fej=cfg.filter.fej,
+                iterations=cfg.filter.iterations,
+                defer_new=a.defer_new,
+                iterate_when=cfg.filter.iterate_when,
+                jcbb_candidates=a.jcbb_candidates,
+                jcbb_max_nodes=a.jcbb_max_nodes,
+            )
             n = ref["jcbb_nodes"][seq.steps.z_mask.any(axis=1)]
-            row["jcbb_nodes_per_frame"] = {"mean": float(n.mean()), "max": int(n.max()),
-                                           "at_limit": int((n >= a.jcbb_max_nodes).sum())}
+            row["jcbb_nodes_per_frame"] = {
+                "mean": float(n.mean()),
+                "max": int(n.max()),
+                "at_limit": int((n >= a.jcbb_max_nodes).sum()),
+            }
             row["numpy_decisions_equal"] = bool((ref["decision"] == dec).all())
         rows[mode] = row
         a, r = row["association"], row["reference"]
-        print(f"[jcbb_bench] {mode}: precision {a['precision']}, recall {a['recall']}, pose RMSE "
-              f"{r.get('reference_pose_rmse_m')} m, within 5 m {r.get('reference_landmarks_within_m')}, spurious "
-              f"{r.get('reference_landmarks_spurious')}, {row['forward_per_frame_ms']:.3f} ms/frame", flush=True)
-    out = {"command": command_line("python scripts/bench/jcbb_bench.py", argv), "config": args.config,
-           "checkpoint": args.checkpoint, "overrides": args.overrides, "modes": rows,
-           "note": "wall times measured on a shared, loaded machine (inflated)"}
+        print(
+            f"[jcbb_bench] {mode}: precision {a['precision']}, recall {a['recall']}, pose RMSE "
+            f"{r.get('reference_pose_rmse_m')} m, within 5 m {r.get('reference_landmarks_within_m')}, spurious "
+            f"{r.get('reference_landmarks_spurious')}, {row['forward_per_frame_ms']:.3f} ms/frame",
+            flush=True,
+        )
+    out = {
+        "command": command_line("python scripts/bench/jcbb_bench.py", argv),
+        "config": args.config,
+        "checkpoint": args.checkpoint,
+        "overrides": args.overrides,
+        "modes": rows,
+        "note": "wall times measured on a shared, loaded machine (inflated)",
+    }
     json_path = write_report(args.out, report_lines(out), out)
     print(f"[jcbb_bench] wrote {args.out} and {json_path}")
     return 0
@@ -143,31 +183,44 @@ def _fmt(v, f="{:.3f}"):
 
 def report_lines(out) -> list:
     """The markdown table of :func:`main`'s results."""
-    lines = ["# Victoria Park without association: nearest neighbour and JCBB", "",
-             "Written by `scripts/bench/jcbb_bench.py` (docs/jcbb.md). Association scored against the true ids of the "
-             "same observations in `victoriaPark-full.g2o`; pose and map against the batch reference "
-             "(`batch_reference_*.csv`, not ground truth).", "",
-             f"Command: `{out['command']}`", "",
-             "| mode | precision | recall | updates | pose RMSE vs ref [m] | ref landmarks within 5 m (of 151) "
-             "| spurious | forward [ms/frame] |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Victoria Park without association: nearest neighbour and JCBB",
+        "",
+        "Written by `scripts/bench/jcbb_bench.py` (docs/jcbb.md). Association scored against the true ids of the "
+        "same observations in `victoriaPark-full.g2o`; pose and map against the batch reference "
+        "(`batch_reference_*.csv`, not ground truth).",
+        "",
+        f"Command: `{out['command']}`",
+        "",
+        "| mode | precision | recall | updates | pose RMSE vs ref [m] | ref landmarks within 5 m (of 151) "
+        "| spurious | forward [ms/frame] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for mode, r in out["modes"].items():
         a, ref = r["association"], r["reference"]
-        lines.append(f"| {mode} | {_fmt(a['precision'])} | {_fmt(a['recall'])} | {a['updates']} "
-                     f"| {_fmt(ref.get('reference_pose_rmse_m'), '{:.2f}')} "
-                     f"| {_fmt(ref.get('reference_landmarks_within_m'), '{:d}')} "
-                     f"| {_fmt(ref.get('reference_landmarks_spurious'), '{:d}')} "
-                     f"| {r['forward_per_frame_ms']:.3f} |")
+        lines.append(
+            f"| {mode} | {_fmt(a['precision'])} | {_fmt(a['recall'])} | {a['updates']} "
+            f"| {_fmt(ref.get('reference_pose_rmse_m'), '{:.2f}')} "
+            f"| {_fmt(ref.get('reference_landmarks_within_m'), '{:d}')} "
+            f"| {_fmt(ref.get('reference_landmarks_spurious'), '{:d}')} "
+            f"| {r['forward_per_frame_ms']:.3f} |"
+        )
     for mode, r in out["modes"].items():
         if "jcbb_nodes_per_frame" in r:
             n = r["jcbb_nodes_per_frame"]
-            lines += ["", f"{mode}: search iterations per frame (NumPy reference, same search): mean {n['mean']:.1f}, "
-                          f"max {n['max']}, frames at the limit {n['at_limit']}; NumPy decisions equal the scan's: "
-                          f"{r['numpy_decisions_equal']}."]
-    lines += ["", "Precision: correct updates / updates (a filter landmark's identity is the true id of the "
-                  "observation that created it). Recall: correct updates / observations whose true landmark "
-                  "was already mapped. Forward time: one run after compilation over the frames with "
-                  "observations, " + out["note"] + "."]
+            lines += [
+                "",
+                f"{mode}: search iterations per frame (NumPy reference, same search): mean {n['mean']:.1f}, "
+                f"max {n['max']}, frames at the limit {n['at_limit']}; NumPy decisions equal the scan's: "
+                f"{r['numpy_decisions_equal']}.",
+            ]
+    lines += [
+        "",
+        "Precision: correct updates / updates (a filter landmark's identity is the true id of the "
+        "observation that created it). Recall: correct updates / observations whose true landmark "
+        "was already mapped. Forward time: one run after compilation over the frames with "
+        "observations, " + out["note"] + ".",
+    ]
     return lines
 
 

@@ -27,21 +27,29 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIGS = {"carpark": "configs/carpark_thesis.yaml", "victoria_park": "configs/victoria_park.yaml",
-           "utias": "configs/utias.yaml", "sim": "configs/sim_learn.yaml"}
+CONFIGS = {
+    "carpark": "configs/carpark_thesis.yaml",
+    "victoria_park": "configs/victoria_park.yaml",
+    "utias": "configs/utias.yaml",
+    "sim": "configs/sim_learn.yaml",
+}
 #: the trained parts used for the measurement (a realistic model: correction + noise)
 NET = ["net.motion=true", "net.measurement=true", "net.residual=true", "net.learn_noise=true"]
-LOSS = {"carpark": ["loss.pose=1.0", "loss.innovation_nll=0.01"],
-        "victoria_park": ["loss.pose=0.0", "loss.heading=0.0", "loss.innovation_nll=1.0"],  # no truth in the g2o
-        "utias": ["loss.pose=1.0", "loss.heading=1.0"], "sim": []}
+LOSS = {
+    "carpark": ["loss.pose=1.0", "loss.innovation_nll=0.01"],
+    "victoria_park": ["loss.pose=0.0", "loss.heading=0.0", "loss.innovation_nll=1.0"],  # no truth in the g2o
+    "utias": ["loss.pose=1.0", "loss.heading=1.0"],
+    "sim": [],
+}
 
 
 def rss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # Linux: KiB
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
 def measure(spec: str, window: int, batch_size: int, carry: bool, overrides: list) -> dict:
     import jax
+
     jax.config.update("jax_enable_x64", True)
     import equinox as eqx
     import jax.numpy as jnp
@@ -52,9 +60,20 @@ def measure(spec: str, window: int, batch_size: int, carry: bool, overrides: lis
 
     family = spec.split("/")[0].split(":")[0]
     cfg_path = ROOT / CONFIGS[family]
-    ov = [f"data.spec={spec}", f"train.train_data=[{json.dumps(spec)}]", "train.val_data=[]",
-          "train.val_fraction=0.0", f"train.batch_size={batch_size}", f"train.carry_state={str(carry).lower()}",
-          "output.plots=false"] + NET + LOSS[family] + list(overrides)
+    ov = (
+        [
+            f"data.spec={spec}",
+            f"train.train_data=[{json.dumps(spec)}]",
+            "train.val_data=[]",
+            "train.val_fraction=0.0",
+            f"train.batch_size={batch_size}",
+            f"train.carry_state={str(carry).lower()}",
+            "output.plots=false",
+        ]
+        + NET
+        + LOSS[family]
+        + list(overrides)
+    )
     if window > 0:
         ov.append(f"train.window={window}")
     else:
@@ -87,29 +106,52 @@ def measure(spec: str, window: int, batch_size: int, carry: bool, overrides: lis
         jax.block_until_ready(out)
         times.append(time.perf_counter() - t0)
     loss = float(out[2])
-    mib = lambda b: None if b is None else float(b) / 2 ** 20  # noqa: E731
+    mib = lambda b: None if b is None else float(b) / 2**20  # noqa: E731
     return {
-        "spec": spec, "config": str(CONFIGS[family]), "overrides": ov,
-        "window_steps": setup.window, "scan_iterations_per_window": setup.n_iter, "grouped": cfg.train.group,
-        "chunk": setup.settings.chunk, "batch_lanes": setup.batch_size, "capacity": cfg.filter.capacity,
-        "state_dim": 3 + 2 * cfg.filter.capacity, "max_obs": int(np.asarray(ws.steps.z).shape[-2]),
-        "windows": int(ws.null), "trainable_parameters": int(sum(x.size for x in jax.tree_util.tree_leaves(trainable))),
-        "loss": loss, "finite": bool(np.isfinite(loss)),
-        "xla_argument_mib": mib(ma.argument_size_in_bytes), "xla_output_mib": mib(ma.output_size_in_bytes),
-        "xla_temp_mib": mib(ma.temp_size_in_bytes), "xla_alias_mib": mib(ma.alias_size_in_bytes),
-        "xla_total_mib": mib(ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes
-                             - ma.alias_size_in_bytes),
-        "peak_rss_mib_start": rss0, "peak_rss_mib_after_data": rss_data, "peak_rss_mib_after_compile": rss_compiled,
-        "peak_rss_mib_after_steps": rss_mib(), "prepare_s": prep_s, "compile_s": compile_s,
-        "step_s": min(times), "jax": jax.__version__, "backend": jax.default_backend(),
+        "spec": spec,
+        "config": str(CONFIGS[family]),
+        "overrides": ov,
+        "window_steps": setup.window,
+        "scan_iterations_per_window": setup.n_iter,
+        "grouped": cfg.train.group,
+        "chunk": setup.settings.chunk,
+        "batch_lanes": setup.batch_size,
+        "capacity": cfg.filter.capacity,
+        "state_dim": 3 + 2 * cfg.filter.capacity,
+        "max_obs": int(np.asarray(ws.steps.z).shape[-2]),
+        "windows": int(ws.null),
+        "trainable_parameters": int(sum(x.size for x in jax.tree_util.tree_leaves(trainable))),
+        "loss": loss,
+        "finite": bool(np.isfinite(loss)),
+        "xla_argument_mib": mib(ma.argument_size_in_bytes),
+        "xla_output_mib": mib(ma.output_size_in_bytes),
+        "xla_temp_mib": mib(ma.temp_size_in_bytes),
+        "xla_alias_mib": mib(ma.alias_size_in_bytes),
+        "xla_total_mib": mib(
+            ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes - ma.alias_size_in_bytes
+        ),
+        "peak_rss_mib_start": rss0,
+        "peak_rss_mib_after_data": rss_data,
+        "peak_rss_mib_after_compile": rss_compiled,
+        "peak_rss_mib_after_steps": rss_mib(),
+        "prepare_s": prep_s,
+        "compile_s": compile_s,
+        "step_s": min(times),
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
     }
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--spec", action="append", default=None)
-    p.add_argument("--window", action="append", type=int, default=None,
-                   help="window length in steps (repeatable; 0 = whole sequence)")
+    p.add_argument(
+        "--window",
+        action="append",
+        type=int,
+        default=None,
+        help="window length in steps (repeatable; 0 = whole sequence)",
+    )
     p.add_argument("--batch-size", type=int, default=1)
     p.add_argument("--no-carry", action="store_true", help="re-initialise every window (train.carry_state=false)")
     p.add_argument("--set", dest="overrides", action="append", default=[])
@@ -117,9 +159,10 @@ def main(argv=None) -> int:
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     sys.path.insert(0, str(ROOT))
     from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
+
     add_cpus_argument(p)
     a = p.parse_args(argv)
-    cpus = None if a.child else pin_from_arg(a.cpus)   # the children inherit it (before JAX starts)
+    cpus = None if a.child else pin_from_arg(a.cpus)  # the children inherit it (before JAX starts)
     specs = a.spec or ["carpark", "victoria_park/full"]
     windows = a.window or [2000]
     if a.child:
@@ -128,8 +171,17 @@ def main(argv=None) -> int:
     results = []
     for spec in specs:
         for w in windows:
-            cmd = [sys.executable, __file__, "--child", "--spec", spec, "--window", str(w),
-                   "--batch-size", str(a.batch_size)] + (["--no-carry"] if a.no_carry else [])
+            cmd = [
+                sys.executable,
+                __file__,
+                "--child",
+                "--spec",
+                spec,
+                "--window",
+                str(w),
+                "--batch-size",
+                str(a.batch_size),
+            ] + (["--no-carry"] if a.no_carry else [])
             for o in a.overrides:
                 cmd += ["--set", o]
             print(f"[train_memory] {spec} window={w or 'all'} batch={a.batch_size} ...", flush=True)
@@ -140,16 +192,22 @@ def main(argv=None) -> int:
                 print(f"[train_memory]   failed: {err}")
                 results.append({"spec": spec, "window_steps": w, "error": err})
                 continue
-            res = json.loads(line[0][len("RESULT "):])
+            res = json.loads(line[0][len("RESULT ") :])
             results.append(res)
-            print(f"[train_memory]   {res['window_steps']} steps ({res['scan_iterations_per_window']} iterations, "
-                  f"chunk {res['chunk']}), D={res['state_dim']}: XLA temp {res['xla_temp_mib']:.1f} MiB, "
-                  f"total {res['xla_total_mib']:.1f} MiB; peak RSS {res['peak_rss_mib_after_steps']:.0f} MiB; "
-                  f"compile {res['compile_s']:.1f} s, step {res['step_s']:.3f} s", flush=True)
+            print(
+                f"[train_memory]   {res['window_steps']} steps ({res['scan_iterations_per_window']} iterations, "
+                f"chunk {res['chunk']}), D={res['state_dim']}: XLA temp {res['xla_temp_mib']:.1f} MiB, "
+                f"total {res['xla_total_mib']:.1f} MiB; peak RSS {res['peak_rss_mib_after_steps']:.0f} MiB; "
+                f"compile {res['compile_s']:.1f} s, step {res['step_s']:.3f} s",
+                flush=True,
+            )
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"data_root": os.environ.get("DSLAM_DATA"), "pinned_cpus": cpus, "results": results}, indent=2) + "\n")
+    tmp.write_text(
+        json.dumps({"data_root": os.environ.get("DSLAM_DATA"), "pinned_cpus": cpus, "results": results}, indent=2)
+        + "\n"
+    )
     os.replace(tmp, out)
     print(f"[train_memory] wrote {out}")
     return 0

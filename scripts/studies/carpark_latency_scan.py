@@ -18,14 +18,22 @@ import argparse
 import sys
 
 DEFAULT_OFFSETS = (-0.2, -0.1, -0.075, -0.0625, -0.05, -0.0375, -0.025, -0.0125, 0.0, 0.025, 0.05, 0.1, 0.2)
-KEYS = ("nis_mean", "ate_rmse_m", "ate_aligned_rmse_m", "obs_update", "landmark_rmse_m", "landmark_aligned_rmse_m",
-        "landmarks_matched")
+KEYS = (
+    "nis_mean",
+    "ate_rmse_m",
+    "ate_aligned_rmse_m",
+    "obs_update",
+    "landmark_rmse_m",
+    "landmark_aligned_rmse_m",
+    "landmarks_matched",
+)
 
 
 def scan(config: str, offsets, log=print) -> list[dict]:
     """One row per offset: ``{"offset_s", *KEYS}`` of the untrained filter's run."""
     from dslam.config import load_config
     from dslam.experiments.run import execute, load_data, summarize
+
     rows = []
     for off in offsets:
         cfg = load_config(config, ["data.max_time_s=null", f"data.laser_time_offset_s={off}", "output.plots=false"])
@@ -39,18 +47,26 @@ def scan(config: str, offsets, log=print) -> list[dict]:
 
 def report(rows: list[dict], cmd: str, config: str) -> list[str]:
     best = min(rows, key=lambda r: r["nis_mean"])
-    lines = ["# Car park: the untrained filter against the laser's time stamps", "",
-             f"Command: `{cmd}`. `{config}` on the whole log, untrained, with each `data.laser_time_offset_s`. "
-             "The NIS needs no ground truth; the GPS ATE is over the whole log, the held-out last 30 % included. "
-             "The map columns (against the surveyed beacons) were computed only after the latency sweep had chosen "
-             "(`results/studies/carpark_latency_select/carpark_latency_select.md`); nothing chooses by them.", "",
-             f"Lowest NIS mean: {1000 * best['offset_s']:+g} ms ({best['nis_mean']:.3f}).", "",
-             "| offset [ms] | laser NIS mean | GPS ATE [m] | GPS ATE aligned [m] | updates | map RMSE [m] "
-             "| map aligned [m] | matched |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Car park: the untrained filter against the laser's time stamps",
+        "",
+        f"Command: `{cmd}`. `{config}` on the whole log, untrained, with each `data.laser_time_offset_s`. "
+        "The NIS needs no ground truth; the GPS ATE is over the whole log, the held-out last 30 % included. "
+        "The map columns (against the surveyed beacons) were computed only after the latency sweep had chosen "
+        "(`results/studies/carpark_latency_select/carpark_latency_select.md`); nothing chooses by them.",
+        "",
+        f"Lowest NIS mean: {1000 * best['offset_s']:+g} ms ({best['nis_mean']:.3f}).",
+        "",
+        "| offset [ms] | laser NIS mean | GPS ATE [m] | GPS ATE aligned [m] | updates | map RMSE [m] "
+        "| map aligned [m] | matched |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {1000 * r['offset_s']:+g} | {r['nis_mean']:.3f} | {r['ate_rmse_m']:.3f} "
-                     f"| {r['ate_aligned_rmse_m']:.3f} | {r['obs_update']} | {r['landmark_rmse_m']:.3f} "
-                     f"| {r['landmark_aligned_rmse_m']:.3f} | {r['landmarks_matched']} |")
+        lines.append(
+            f"| {1000 * r['offset_s']:+g} | {r['nis_mean']:.3f} | {r['ate_rmse_m']:.3f} "
+            f"| {r['ate_aligned_rmse_m']:.3f} | {r['obs_update']} | {r['landmark_rmse_m']:.3f} "
+            f"| {r['landmark_aligned_rmse_m']:.3f} | {r['landmarks_matched']} |"
+        )
     return lines + [""]
 
 
@@ -61,6 +77,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/studies/carpark_latency_select/carpark_latency_scan.md")
     args = ap.parse_args(argv)
     from dslam.io import command_line, write_report
+
     cmd = command_line("DSLAM_DATA=... python scripts/studies/carpark_latency_scan.py", argv)
     rows = scan(args.config, args.offsets)
     lines = report(rows, cmd, args.config)

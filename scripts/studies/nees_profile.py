@@ -26,23 +26,27 @@ def per_step(path: Path) -> tuple[np.ndarray, np.ndarray, int]:
     file when it is missing or holds no ground-truth pose."""
     from dslam import metrics
     from dslam.metrics import GroundTruth
+
     path = Path(path)
     if path.is_dir():
         path = path / "trajectory.npz"
     if not path.is_file():
         raise SystemExit(f"nees_profile: {path} not found (dslam run / dslam eval write it)")
     d = np.load(path)
-    missing = [k for k in ("t", "pose", "pose_cov", "true_pose", "true_pose_mask", "true_heading_mask")
-               if k not in d.files]
+    missing = [
+        k for k in ("t", "pose", "pose_cov", "true_pose", "true_pose_mask", "true_heading_mask") if k not in d.files
+    ]
     if missing:
-        raise SystemExit(f"nees_profile: {path}: no {', '.join(missing)} (a run without ground truth, or one "
-                         "written before trajectory.npz held true_heading_mask: run its dslam eval again)")
+        raise SystemExit(
+            f"nees_profile: {path}: no {', '.join(missing)} (a run without ground truth, or one "
+            "written before trajectory.npz held true_heading_mask: run its dslam eval again)"
+        )
     m = np.asarray(d["true_pose_mask"], bool)
     hm = np.asarray(d["true_heading_mask"], bool)
     gt = GroundTruth(np.asarray(d["true_pose"], np.float64), m, hm, np.zeros((0, 2)), np.zeros(0, int))
     if not m.any():
         raise SystemExit(f"nees_profile: {path}: no step has a ground-truth pose")
-    n, k = metrics.pose_nees_main(d["pose"], d["pose_cov"], gt)     # the NEES summary.json tests
+    n, k = metrics.pose_nees_main(d["pose"], d["pose_cov"], gt)  # the NEES summary.json tests
     t = np.asarray(d["t"], np.float64)
     return t - t[0], n, k
 
@@ -51,6 +55,7 @@ def profile(t: np.ndarray, n: np.ndarray, dof: int, bins: int, skip_s: float) ->
     """Means of the per-step NEES ``n`` (NaN: no value) over the run, its first ``skip_s``
     seconds, the rest, and ``bins`` equal time bins; the 95 % bounds of one step."""
     from dslam import metrics
+
     lo, hi = metrics.chi2_bounds(dof, 1)
 
     def mean(sel):
@@ -59,37 +64,55 @@ def profile(t: np.ndarray, n: np.ndarray, dof: int, bins: int, skip_s: float) ->
 
     edges = np.linspace(0.0, t[-1], bins + 1)
     idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, bins - 1)
-    return {"dof": dof, "lo": lo, "hi": hi, "whole": mean(np.ones_like(t, bool)), "first": mean(t < skip_s),
-            "after": mean(t >= skip_s), "skip_s": skip_s, "edges_s": edges.tolist(),
-            "bins": [mean(idx == b) for b in range(bins)]}
+    return {
+        "dof": dof,
+        "lo": lo,
+        "hi": hi,
+        "whole": mean(np.ones_like(t, bool)),
+        "first": mean(t < skip_s),
+        "after": mean(t >= skip_s),
+        "skip_s": skip_s,
+        "edges_s": edges.tolist(),
+        "bins": [mean(idx == b) for b in range(bins)],
+    }
 
 
 def report(labels, profiles) -> list:
     f = lambda v: "–" if v is None else (f"{v:.3g}" if v >= 1e3 else f"{v:.2f}")  # noqa: E731
     p0 = profiles[0]
-    lines = ["# Pose NEES over time", "",
-             f"Per-step NEES as in `summary.json` (`dslam.metrics.pose_nees`), {p0['dof']} dof: one step's 95 % "
-             f"bounds [{p0['lo']:.2f}, {p0['hi']:.2f}], a consistent filter's mean {p0['dof']}. The target's "
-             "number is the whole run's mean; the columns after it say where that mean comes from.", "",
-             f"| run | whole run | first {p0['skip_s']:g} s | after {p0['skip_s']:g} s | "
-             + " | ".join(f"bin {b + 1}" for b in range(len(p0["bins"]))) + " |",
-             "|---|---|---|---|" + "---|" * len(p0["bins"])]
+    lines = [
+        "# Pose NEES over time",
+        "",
+        f"Per-step NEES as in `summary.json` (`dslam.metrics.pose_nees`), {p0['dof']} dof: one step's 95 % "
+        f"bounds [{p0['lo']:.2f}, {p0['hi']:.2f}], a consistent filter's mean {p0['dof']}. The target's "
+        "number is the whole run's mean; the columns after it say where that mean comes from.",
+        "",
+        f"| run | whole run | first {p0['skip_s']:g} s | after {p0['skip_s']:g} s | "
+        + " | ".join(f"bin {b + 1}" for b in range(len(p0["bins"])))
+        + " |",
+        "|---|---|---|---|" + "---|" * len(p0["bins"]),
+    ]
     for lab, p in zip(labels, profiles):
-        lines.append(f"| {lab} | {f(p['whole'])} | {f(p['first'])} | {f(p['after'])} | "
-                     + " | ".join(f(v) for v in p["bins"]) + " |")
+        lines.append(
+            f"| {lab} | {f(p['whole'])} | {f(p['first'])} | {f(p['after'])} | "
+            + " | ".join(f(v) for v in p["bins"])
+            + " |"
+        )
     return lines + ["", f"Bins: {len(p0['bins'])} equal parts of each run's duration.", ""]
 
 
 def plot(labels, series, profiles, path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from dslam.io import save_figure
+
     fig, ax = plt.subplots(figsize=(8, 4))
     p0 = profiles[0]
     ax.axhspan(p0["lo"], p0["hi"], color="0.85", label="95 % bounds of one step")
     for lab, (t, n) in zip(labels, series):
-        w = max(1, len(t) // 2000)                          # a running mean, to see through the noise
+        w = max(1, len(t) // 2000)  # a running mean, to see through the noise
         ok = np.isfinite(n)
         k = np.convolve(np.where(ok, n, 0.0), np.ones(w), "same") / np.maximum(np.convolve(ok, np.ones(w), "same"), 1)
         ax.plot(t, np.where(ok, k, np.nan), lw=0.8, label=lab)
@@ -115,6 +138,7 @@ def main(argv=None) -> int:
     if args.bins < 1:
         ap.error("--bins must be >= 1")
     from dslam.io import command_line, write_report
+
     series, profiles = [], []
     for r in args.runs:
         t, n, dof = per_step(r)

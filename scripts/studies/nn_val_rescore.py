@@ -33,16 +33,26 @@ from dslam.experiments.studies.select import parse_terms
 CONFIG = "configs/carpark_learned.yaml"
 #: (label, sweep folders, overrides that make the config the runs were made with)
 ARMS = (
-    ("the config (nearest neighbour in training)", ("results/studies/carpark_innov_select/carpark_innov_select", "results/studies/carpark_replicate/carpark_seed_replicate"),
-     ()),
-    ("associations frozen in training (train.freeze_association)", ("results/studies/carpark_freeze_select/carpark_freeze_select",),
-     ("train.freeze_association=true",)),
+    (
+        "the config (nearest neighbour in training)",
+        (
+            "results/studies/carpark_innov_select/carpark_innov_select",
+            "results/studies/carpark_replicate/carpark_seed_replicate",
+        ),
+        (),
+    ),
+    (
+        "associations frozen in training (train.freeze_association)",
+        ("results/studies/carpark_freeze_select/carpark_freeze_select",),
+        ("train.freeze_association=true",),
+    ),
 )
 
 
 def rescore_config(run_dir: Path):
     """The run's resolved config with ``train.freeze_association`` off (and no plots)."""
     from dslam.config import load_config
+
     return load_config(Path(run_dir) / "config.yaml", ["train.freeze_association=false", "output.plots=false"])
 
 
@@ -51,12 +61,15 @@ def nn_val(run_dir: Path, terms: dict, data_cache: dict) -> float:
     nearest-neighbour association (:func:`rescore_config`); ``data_cache`` (a dict) keeps the
     loaded training sequences between calls."""
     from dslam.learn.train import eval_model, load_spec, prepare, train_specs, validate
+
     run_dir = Path(run_dir)
     for f in ("config.yaml", "checkpoint.eqx"):
         if not (run_dir / f).is_file():
-            raise SystemExit(f"nn_val_rescore: {run_dir / f} not found (run folders are git-ignored: run the "
-                             f"sweep of {run_dir.parents[1]} first, e.g. `dslam sweep configs/studies/"
-                             f"{run_dir.parents[1].name}/{run_dir.parents[1].name}.yaml`)")
+            raise SystemExit(
+                f"nn_val_rescore: {run_dir / f} not found (run folders are git-ignored: run the "
+                f"sweep of {run_dir.parents[1]} first, e.g. `dslam sweep configs/studies/"
+                f"{run_dir.parents[1].name}/{run_dir.parents[1].name}.yaml`)"
+            )
     cfg = rescore_config(run_dir)
     specs = tuple(train_specs(cfg))
     if specs not in data_cache:
@@ -66,8 +79,10 @@ def nn_val(run_dir: Path, terms: dict, data_cache: dict) -> float:
     _, parts, finite = validate(setup, model)
     missing = [k for k in terms if k not in parts]
     if missing or not finite:
-        raise SystemExit(f"nn_val_rescore: {run_dir}: " + (f"no validation term(s) {missing}" if missing
-                                                           else "non-finite validation"))
+        raise SystemExit(
+            f"nn_val_rescore: {run_dir}: "
+            + (f"no validation term(s) {missing}" if missing else "non-finite validation")
+        )
     return float(sum(w * parts[k] for k, w in terms.items()))
 
 
@@ -80,8 +95,10 @@ def score_arm(sweeps, overrides, terms: dict, data_cache: dict, frozen: bool) ->
         run_dir = folders[r["sweep"]] / "runs" / f"p{r['point']:05d}"
         r["nn_val"] = nn_val(run_dir, terms, data_cache)
         if not frozen and abs(r["nn_val"] - r["val"]) > 1e-9 * max(1.0, abs(r["val"])):
-            raise SystemExit(f"nn_val_rescore: {run_dir}: rescored {r['nn_val']!r} but the run validated at "
-                             f"{r['val']!r}: the rescore is not the training's validation loss")
+            raise SystemExit(
+                f"nn_val_rescore: {run_dir}: rescored {r['nn_val']!r} but the run validated at "
+                f"{r['val']!r}: the rescore is not the training's validation loss"
+            )
     return runs
 
 
@@ -102,36 +119,56 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/studies/carpark_freeze_select/carpark_freeze_select.md")
     args = ap.parse_args(argv)
     from dslam.io import command_line, write_report
+
     terms = parse_terms(args.terms)
     cache: dict = {}
     arms = [score_arm(sweeps, over, terms, cache, frozen=bool(over)) for _, sweeps, over in ARMS]
     d = decide(arms)
-    verdict = (f"mean validation val({args.terms}) over seeds {d['seeds'][0]}-{d['seeds'][-1]}, nearest-neighbour "
-               f"association: config {d['means'][0]:.4f} ± {d['stds'][0]:.4f}, frozen {d['means'][1]:.4f} ± "
-               f"{d['stds'][1]:.4f} -> {'ADOPT' if d['adopt'] else 'keep the config'}")
+    verdict = (
+        f"mean validation val({args.terms}) over seeds {d['seeds'][0]}-{d['seeds'][-1]}, nearest-neighbour "
+        f"association: config {d['means'][0]:.4f} ± {d['stds'][0]:.4f}, frozen {d['means'][1]:.4f} ± "
+        f"{d['stds'][1]:.4f} -> {'ADOPT' if d['adopt'] else 'keep the config'}"
+    )
     print(verdict)
     cmd = command_line("python scripts/studies/nn_val_rescore.py", argv)
-    lines = ["# Car park: associations frozen in training, against the config", "", f"Command: `{cmd}`.", "",
-             "Rule, fixed before the runs (`configs/studies/carpark_freeze_select/carpark_freeze_select.yaml`): every run scored by "
-             "the same validation loss under nearest-neighbour association; adopt the frozen associations if "
-             "their mean is lower. The decision reads the validation columns only. The config's test "
-             "numbers were published before (`results/studies/carpark_replicate/carpark_replicate.md`); the frozen runs' were first "
-             "looked at after the decision.", "",
-             f"**{verdict}**", ""]
+    lines = [
+        "# Car park: associations frozen in training, against the config",
+        "",
+        f"Command: `{cmd}`.",
+        "",
+        "Rule, fixed before the runs (`configs/studies/carpark_freeze_select/carpark_freeze_select.yaml`): every run scored by "
+        "the same validation loss under nearest-neighbour association; adopt the frozen associations if "
+        "their mean is lower. The decision reads the validation columns only. The config's test "
+        "numbers were published before (`results/studies/carpark_replicate/carpark_replicate.md`); the frozen runs' were first "
+        "looked at after the decision.",
+        "",
+        f"**{verdict}**",
+        "",
+    ]
     data = {"command": cmd, "terms": terms, "decision": d, "arms": []}
     for (label, sweeps, over), runs in zip(ARMS, arms):
         groups = rep.replicate([dict(r, val=r["nn_val"]) for r in runs], 3)
         kept = [g["kept"] for g in groups]
-        lines += [f"## {label}", "", "| seed | own validation | validation, nearest neighbour | map RMSE [m] | "
-                  "matched | spurious | ATE last 30 % [m] | ATE whole [m] | pose NEES |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"## {label}",
+            "",
+            "| seed | own validation | validation, nearest neighbour | map RMSE [m] | "
+            "matched | spurious | ATE last 30 % [m] | ATE whole [m] | pose NEES |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         lines += [f"| {r['seed']} | {r['val']:.4f} | {r['nn_val']:.4f} | {rep.fmt_test_columns(r)} |" for r in runs]
-        lines += ["", "The procedure (keep the lowest score of seeds 0-2, 3-5, 6-8): kept seeds "
-                  + ", ".join(str(k["seed"]) for k in kept) + f"; map {rep.mean_std_text(kept, 'landmark_rmse_m')} m, "
-                  f"last 30 % {rep.mean_std_text(kept, 'ate_last30_rmse_m')} m; every run: map "
-                  f"{rep.mean_std_text(runs, 'landmark_rmse_m')} m, last 30 % {rep.mean_std_text(runs, 'ate_last30_rmse_m')} m.", ""]
-        data["arms"].append({"label": label, "sweeps": list(sweeps), "overrides": list(over), "runs": runs,
-                             "kept": kept})
+        lines += [
+            "",
+            "The procedure (keep the lowest score of seeds 0-2, 3-5, 6-8): kept seeds "
+            + ", ".join(str(k["seed"]) for k in kept)
+            + f"; map {rep.mean_std_text(kept, 'landmark_rmse_m')} m, "
+            f"last 30 % {rep.mean_std_text(kept, 'ate_last30_rmse_m')} m; every run: map "
+            f"{rep.mean_std_text(runs, 'landmark_rmse_m')} m, last 30 % {rep.mean_std_text(runs, 'ate_last30_rmse_m')} m.",
+            "",
+        ]
+        data["arms"].append(
+            {"label": label, "sweeps": list(sweeps), "overrides": list(over), "runs": runs, "kept": kept}
+        )
     write_report(args.out, lines, data)
     return 0
 

@@ -54,6 +54,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default="results/studies/sim_recovery/sim_recovery/runs")
     args = ap.parse_args(argv)
     import jax
+
     jax.config.update("jax_enable_x64", True)
     from dslam.config import config_hash, load_config
     from dslam.io import write_report
@@ -62,38 +63,63 @@ def main(argv=None) -> int:
     rows = []
     validated = bool(load_config(args.config, args.overrides).train.val_data)
     for seed, bias, scale in draws(args.draws, args.rng_seed):
-        sets = args.overrides + [f"sim.seed={seed}", f"sim.steer_bias_deg={bias}", f"sim.speed_scale_error={scale}",
-                                 "output.plots=false"]
-        if validated:                     # another drive with the same injected errors
-            sets.append(f"train.val_data=[\"sim:{seed + 1000}\"]")
+        sets = args.overrides + [
+            f"sim.seed={seed}",
+            f"sim.steer_bias_deg={bias}",
+            f"sim.speed_scale_error={scale}",
+            "output.plots=false",
+        ]
+        if validated:  # another drive with the same injected errors
+            sets.append(f'train.val_data=["sim:{seed + 1000}"]')
         cfg = load_config(args.config, sets)
         t0 = time.perf_counter()
         s = train(cfg, out_dir=Path(args.runs) / f"sim{seed}", log=lambda m: None)
         b, k = recovered(s)
-        row = {"sim_seed": seed, "bias_deg": bias, "scale": scale, "recovered_bias_deg": b, "recovered_scale": k,
-               "bias_rel_err": abs(b - bias) / abs(bias), "scale_rel_err": abs(k - scale) / abs(scale),
-               "best_epoch": s["best_epoch"], "epochs_done": s["epochs_done"],
-               "seconds": time.perf_counter() - t0}
+        row = {
+            "sim_seed": seed,
+            "bias_deg": bias,
+            "scale": scale,
+            "recovered_bias_deg": b,
+            "recovered_scale": k,
+            "bias_rel_err": abs(b - bias) / abs(bias),
+            "scale_rel_err": abs(k - scale) / abs(scale),
+            "best_epoch": s["best_epoch"],
+            "epochs_done": s["epochs_done"],
+            "seconds": time.perf_counter() - t0,
+        }
         rows.append(row)
-        print(f"[sim_recovery] sim {seed}: bias {bias:+.3f} -> {b:+.3f} deg ({100 * row['bias_rel_err']:.1f} %), "
-              f"scale {100 * scale:+.2f} -> {100 * k:+.2f} % ({100 * row['scale_rel_err']:.1f} %), "
-              f"best epoch {s['best_epoch']}/{s['epochs_done']}", flush=True)
+        print(
+            f"[sim_recovery] sim {seed}: bias {bias:+.3f} -> {b:+.3f} deg ({100 * row['bias_rel_err']:.1f} %), "
+            f"scale {100 * scale:+.2f} -> {100 * k:+.2f} % ({100 * row['scale_rel_err']:.1f} %), "
+            f"best epoch {s['best_epoch']}/{s['epochs_done']}",
+            flush=True,
+        )
     be, se = [r["bias_rel_err"] for r in rows], [r["scale_rel_err"] for r in rows]
     ok = sum(a <= 0.10 and c <= 0.10 for a, c in zip(be, se))
-    lines = ["# Simulator: bias recovery over injected errors", "",
-             f"Command: `python scripts/studies/sim_recovery.py --config {args.config} --draws {args.draws} "
-             f"--rng-seed {args.rng_seed}" + "".join(f" --set {x}" for x in args.overrides) + "`. "
-             f"Config hash {config_hash(load_config(args.config, args.overrides))} (before the per-draw "
-             "sim.* overrides).", "",
-             "| sim seed | injected bias [deg] | recovered | rel. error | injected scale error | recovered | "
-             "rel. error | best epoch |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Simulator: bias recovery over injected errors",
+        "",
+        f"Command: `python scripts/studies/sim_recovery.py --config {args.config} --draws {args.draws} "
+        f"--rng-seed {args.rng_seed}" + "".join(f" --set {x}" for x in args.overrides) + "`. "
+        f"Config hash {config_hash(load_config(args.config, args.overrides))} (before the per-draw "
+        "sim.* overrides).",
+        "",
+        "| sim seed | injected bias [deg] | recovered | rel. error | injected scale error | recovered | "
+        "rel. error | best epoch |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['sim_seed']} | {r['bias_deg']:+.3f} | {r['recovered_bias_deg']:+.3f} | "
-                     f"{100 * r['bias_rel_err']:.1f} % | {100 * r['scale']:+.2f} % | {100 * r['recovered_scale']:+.2f} % | "
-                     f"{100 * r['scale_rel_err']:.1f} % | {r['best_epoch']}/{r['epochs_done']} |")
-    lines += ["", f"Both within 10 %: **{ok}/{len(rows)}** draws. Relative error, worst: bias "
-                  f"{100 * max(be):.1f} %, scale {100 * max(se):.1f} %; median: bias {100 * float(np.median(be)):.1f} %, "
-                  f"scale {100 * float(np.median(se)):.1f} %."]
+        lines.append(
+            f"| {r['sim_seed']} | {r['bias_deg']:+.3f} | {r['recovered_bias_deg']:+.3f} | "
+            f"{100 * r['bias_rel_err']:.1f} % | {100 * r['scale']:+.2f} % | {100 * r['recovered_scale']:+.2f} % | "
+            f"{100 * r['scale_rel_err']:.1f} % | {r['best_epoch']}/{r['epochs_done']} |"
+        )
+    lines += [
+        "",
+        f"Both within 10 %: **{ok}/{len(rows)}** draws. Relative error, worst: bias "
+        f"{100 * max(be):.1f} %, scale {100 * max(se):.1f} %; median: bias {100 * float(np.median(be)):.1f} %, "
+        f"scale {100 * float(np.median(se)):.1f} %.",
+    ]
     write_report(args.out, lines, rows)
     print(f"[sim_recovery] {ok}/{len(rows)} draws within 10 %; wrote {args.out}")
     return 0

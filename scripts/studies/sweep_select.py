@@ -27,20 +27,13 @@ import sys
 from pathlib import Path
 
 from dslam.experiments.studies.select import (  # noqa: F401  (the tests and other scripts read them here)
-    ONLY_ARM, add_term_metric, load_points, parse_terms, rank, report)
-
-
-
-
-
-
-
-
-
-
-
-
-
+    ONLY_ARM,
+    add_term_metric,
+    load_points,
+    parse_terms,
+    rank,
+    report,
+)
 
 
 def main(argv=None) -> int:
@@ -48,17 +41,23 @@ def main(argv=None) -> int:
     ap.add_argument("sweep_dir")
     ap.add_argument("--seed-key", default="train.seed")
     ap.add_argument("--metric", default="train_best_loss")
-    ap.add_argument("--terms", default=None, metavar="NAME=W,...",
-                    help="score every run by sum W * val_NAME at its kept epoch instead of --metric")
+    ap.add_argument(
+        "--terms",
+        default=None,
+        metavar="NAME=W,...",
+        help="score every run by sum W * val_NAME at its kept epoch instead of --metric",
+    )
     ap.add_argument("--out", default=None, help="markdown report (default: print only)")
     args = ap.parse_args(argv)
     from dslam.io import command_line, write_text
+
     sweep_dir = Path(args.sweep_dir)
     rows, keys = load_points(sweep_dir)
     metric = args.metric if args.terms is None else add_term_metric(rows, sweep_dir, parse_terms(args.terms))
     ranked = rank(rows, keys, args.seed_key, metric)
-    text = report(ranked, sweep_dir, metric, args.seed_key,
-                  command_line("python scripts/studies/sweep_select.py", argv))
+    text = report(
+        ranked, sweep_dir, metric, args.seed_key, command_line("python scripts/studies/sweep_select.py", argv)
+    )
     print(text)
     if args.out:
         write_text(args.out, text)

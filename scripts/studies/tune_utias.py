@@ -32,9 +32,11 @@ def main(argv=None) -> int:
     from dslam.io import write_text
 
     base = load_config(args.config)
-    grid = {"noise.control_std": [(0.03, 3.0), (0.05, 5.0), (0.1, 10.0), (0.05, 10.0), (0.1, 5.0)],
-            "noise.pose_std": [(0.0, 0.0, 0.0), (0.02, 0.02, 1.0), (0.05, 0.05, 2.0)],
-            "assoc.outlier_gate": [9.0, 16.0, 36.0]}
+    grid = {
+        "noise.control_std": [(0.03, 3.0), (0.05, 5.0), (0.1, 10.0), (0.05, 10.0), (0.1, 5.0)],
+        "noise.pose_std": [(0.0, 0.0, 0.0), (0.02, 0.02, 1.0), (0.05, 0.05, 2.0)],
+        "assoc.outlier_gate": [9.0, 16.0, 36.0],
+    }
     keys = list(grid)
     points = [dict(zip(keys, vals)) for vals in itertools.product(*grid.values())]
     results = {i: [] for i in range(len(points))}
@@ -62,8 +64,10 @@ def main(argv=None) -> int:
     rows.sort(key=lambda x: x[0])
     lines = ["mean_ate_m,mean_ate_aligned_m," + ",".join(keys)]
     for ate, al, pt in rows:
-        lines.append(f"{ate:.4f},{al:.4f}," + ",".join(";".join(map(str, v)) if isinstance(v, tuple) else str(v)
-                                                       for v in pt.values()))
+        lines.append(
+            f"{ate:.4f},{al:.4f},"
+            + ",".join(";".join(map(str, v)) if isinstance(v, tuple) else str(v) for v in pt.values())
+        )
     write_text(args.out, "\n".join(lines) + "\n")
     for ate, al, pt in rows[:8]:
         print(f"ATE {ate:.3f} m  aligned {al:.3f} m  {pt}")

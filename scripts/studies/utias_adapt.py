@@ -24,11 +24,21 @@ from pathlib import Path
 #: The robot on which adaptation is decided (the config's selection robot).
 SELECTION_ROBOT = 4
 #: (label, train.freeze) of each variant
-VARIANTS = (("everything adapts", "[]"),
-            ("motion + measurement corrections", "[noise, hetero]"),
-            ("motion correction only", "[noise, hetero, measurement]"))
-ADAPT = ("loss.pose=0", "loss.heading=0", "loss.nll=0", "loss.innovation_nll=1", "train.val_data=[]",
-         "train.carry_state=true", "train.batch_size=1", "train.train_fraction=1.0")
+VARIANTS = (
+    ("everything adapts", "[]"),
+    ("motion + measurement corrections", "[noise, hetero]"),
+    ("motion correction only", "[noise, hetero, measurement]"),
+)
+ADAPT = (
+    "loss.pose=0",
+    "loss.heading=0",
+    "loss.nll=0",
+    "loss.innovation_nll=1",
+    "train.val_data=[]",
+    "train.carry_state=true",
+    "train.batch_size=1",
+    "train.train_fraction=1.0",
+)
 
 
 def run_dir(work: Path, label: str) -> Path:
@@ -46,11 +56,24 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--work", default="results/studies/utias_adapt/utias_adapt")
     ap.add_argument("--out", default="results/studies/utias_adapt/utias_adapt.md")
-    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                    help="config override for every run, e.g. data.max_time_s=300 (repeatable)")
-    ap.add_argument("--variants", nargs="+", type=int, default=list(range(len(VARIANTS))), metavar="I",
-                    help="which variants to run (indices into: " + "; ".join(
-                        f"{i} = {label}" for i, (label, _) in enumerate(VARIANTS)) + "; default all)")
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for every run, e.g. data.max_time_s=300 (repeatable)",
+    )
+    ap.add_argument(
+        "--variants",
+        nargs="+",
+        type=int,
+        default=list(range(len(VARIANTS))),
+        metavar="I",
+        help="which variants to run (indices into: "
+        + "; ".join(f"{i} = {label}" for i, (label, _) in enumerate(VARIANTS))
+        + "; default all)",
+    )
     args = ap.parse_args(argv)
     bad = [i for i in args.variants if not 0 <= i < len(VARIANTS)]
     if bad:
@@ -68,34 +91,53 @@ def main(argv=None) -> int:
     rows.append(("not adapted (the committed checkpoint)", "–", None, s0))
     print(f"[adapt] not adapted: ATE {s0['ate_rmse_m']:.3f} m", flush=True)
     for label, freeze in (VARIANTS[i] for i in args.variants):
-        over = [f"train.init_checkpoint={args.checkpoint}", f"train.train_data=[{spec}]",
-                f"train.epochs={args.epochs}", f"train.lr={args.lr}", f"train.freeze={freeze}", *ADAPT,
-                *args.overrides]
+        over = [
+            f"train.init_checkpoint={args.checkpoint}",
+            f"train.train_data=[{spec}]",
+            f"train.epochs={args.epochs}",
+            f"train.lr={args.lr}",
+            f"train.freeze={freeze}",
+            *ADAPT,
+            *args.overrides,
+        ]
         cfg = load_config(args.config, over)
         run = run_dir(work, label)
         t = train(cfg, out_dir=run, log=quiet)
         s = evaluate(cfg, run / "checkpoint.eqx", spec=spec, out_dir=run / "eval", log=quiet)
         hist = t["history"]
         rows.append((label, freeze, (hist[0]["train_innovation_nll"], hist[-1]["train_innovation_nll"]), s))
-        print(f"[adapt] {label}: ATE {s['ate_rmse_m']:.3f} m (innovation NLL {hist[0]['train_innovation_nll']:.3f}"
-              f" -> {hist[-1]['train_innovation_nll']:.3f})", flush=True)
+        print(
+            f"[adapt] {label}: ATE {s['ate_rmse_m']:.3f} m (innovation NLL {hist[0]['train_innovation_nll']:.3f}"
+            f" -> {hist[-1]['train_innovation_nll']:.3f})",
+            flush=True,
+        )
     f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
-    lines = [f"# Unsupervised adaptation on {spec} (innovation NLL, no ground truth)", "",
-             f"Command: `{command_line('DSLAM_DATA=... python scripts/studies/utias_adapt.py', argv)}`. Start: "
-             f"`{args.checkpoint}` ({args.config}); {args.epochs} epochs over the whole robot at lr {args.lr}, "
-             f"cosine schedule; losses {', '.join(ADAPT[:4])}; the filter state carried across windows. "
-             "The ground truth scores the result only.", "",
-             "| adapted | train.freeze | innovation NLL per update (epoch 1 -> last) | ATE [m] | ATE aligned [m] | "
-             "pose NEES | landmark RMSE [m] |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Unsupervised adaptation on {spec} (innovation NLL, no ground truth)",
+        "",
+        f"Command: `{command_line('DSLAM_DATA=... python scripts/studies/utias_adapt.py', argv)}`. Start: "
+        f"`{args.checkpoint}` ({args.config}); {args.epochs} epochs over the whole robot at lr {args.lr}, "
+        f"cosine schedule; losses {', '.join(ADAPT[:4])}; the filter state carried across windows. "
+        "The ground truth scores the result only.",
+        "",
+        "| adapted | train.freeze | innovation NLL per update (epoch 1 -> last) | ATE [m] | ATE aligned [m] | "
+        "pose NEES | landmark RMSE [m] |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for label, freeze, nll, s in rows:
         n = "–" if nll is None else f"{nll[0]:.3f} -> {nll[1]:.3f}"
-        lines.append(f"| {label} | {freeze} | {n} | {f(s['ate_rmse_m'])} | {f(s['ate_aligned_rmse_m'])} | "
-                     f"{f(s['nees_mean'])} | {f(s['landmark_rmse_m'])} |")
+        lines.append(
+            f"| {label} | {freeze} | {n} | {f(s['ate_rmse_m'])} | {f(s['ate_aligned_rmse_m'])} | "
+            f"{f(s['nees_mean'])} | {f(s['landmark_rmse_m'])} |"
+        )
     if args.robot != SELECTION_ROBOT:
-        lines += ["", f"Robot {args.robot} is not the selection robot ({SELECTION_ROBOT}): nothing is decided here. "
-                  f"Variants run: {', '.join(repr(VARIANTS[i][0]) for i in args.variants)}; what robot "
-                  f"{SELECTION_ROBOT}'s decision adopted is in results/studies/utias_adapt/utias_adapt.md. The adaptation used no "
-                  "ground truth, which scores the rows only."]
+        lines += [
+            "",
+            f"Robot {args.robot} is not the selection robot ({SELECTION_ROBOT}): nothing is decided here. "
+            f"Variants run: {', '.join(repr(VARIANTS[i][0]) for i in args.variants)}; what robot "
+            f"{SELECTION_ROBOT}'s decision adopted is in results/studies/utias_adapt/utias_adapt.md. The adaptation used no "
+            "ground truth, which scores the rows only.",
+        ]
     else:
         lines += decision(rows, s0)
     write_text(args.out, "\n".join(lines) + "\n")
@@ -107,14 +149,20 @@ def decision(rows: list, s0: dict) -> list:
     """The decision lines of the selection robot's report: the rule and what it adopts."""
     best = min(rows[1:], key=lambda r: r[3]["ate_rmse_m"])
     better = best[3]["ate_rmse_m"] < s0["ate_rmse_m"]
-    return ["", f"Decision rule: adopt the variant with the lowest ATE if it is below the "
-            f"unadapted {s0['ate_rmse_m']:.3f} m. Result: "
-                  + (f"'{best[0]}' ({best[3]['ate_rmse_m']:.3f} m) is below it, so it enters the pipeline: run "
-                     f"on the test robot with `--robot 5 --variants {[v[0] for v in VARIANTS].index(best[0])} "
-                     "--work results/studies/utias_adapt/utias_adapt_r5 --out results/studies/utias_adapt/utias_adapt_r5.md` (and the same --set, "
-                     "--epochs and --lr as this run)." if better else
-                     f"no variant is (best: '{best[0]}', {best[3]['ate_rmse_m']:.3f} m), so adaptation is not "
-                     "part of the pipeline and was not run on the test robot.")]
+    return [
+        "",
+        f"Decision rule: adopt the variant with the lowest ATE if it is below the "
+        f"unadapted {s0['ate_rmse_m']:.3f} m. Result: "
+        + (
+            f"'{best[0]}' ({best[3]['ate_rmse_m']:.3f} m) is below it, so it enters the pipeline: run "
+            f"on the test robot with `--robot 5 --variants {[v[0] for v in VARIANTS].index(best[0])} "
+            "--work results/studies/utias_adapt/utias_adapt_r5 --out results/studies/utias_adapt/utias_adapt_r5.md` (and the same --set, "
+            "--epochs and --lr as this run)."
+            if better
+            else f"no variant is (best: '{best[0]}', {best[3]['ate_rmse_m']:.3f} m), so adaptation is not "
+            "part of the pipeline and was not run on the test robot."
+        ),
+    ]
 
 
 if __name__ == "__main__":

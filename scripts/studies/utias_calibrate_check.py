@@ -22,9 +22,17 @@ from pathlib import Path
 
 ROBOTS = ("utias/MRCLAM_Dataset1/Robot5", "utias/MRCLAM_Dataset6/Robot1", "utias/MRCLAM_Dataset7/Robot3")
 #: name -> (kv, kw, shift s [s]), as fixed in docs/calibration.md
-CASES = {"ref": (1.0, 1.0, 0.0), "v0.6": (0.6, 1.0, 0.0), "v1.4": (1.4, 1.0, 0.0), "w0.6": (1.0, 0.6, 0.0),
-         "w1.4": (1.0, 1.4, 0.0), "late0.5": (1.0, 1.0, 0.5), "early0.5": (1.0, 1.0, -0.5),
-         "mixA": (0.6, 1.4, 0.5), "mixB": (1.4, 0.6, -0.5)}
+CASES = {
+    "ref": (1.0, 1.0, 0.0),
+    "v0.6": (0.6, 1.0, 0.0),
+    "v1.4": (1.4, 1.0, 0.0),
+    "w0.6": (1.0, 0.6, 0.0),
+    "w1.4": (1.0, 1.4, 0.0),
+    "late0.5": (1.0, 1.0, 0.5),
+    "early0.5": (1.0, 1.0, -0.5),
+    "mixA": (0.6, 1.4, 0.5),
+    "mixB": (1.4, 0.6, -0.5),
+}
 GAIN_TOL = 0.05
 SHIFT_TOL_S = 0.1
 ATE_FACTOR = 1.25
@@ -45,6 +53,7 @@ def run_case(spec: str, case: str, work: Path, log) -> dict:
     from dslam.config import load_config
     from dslam.learn.calibrate import calibrate
     from dslam.learn.train import evaluate
+
     path = work / f"{_safe(spec)}_{case}.json"
     if path.exists():
         return json.loads(path.read_text())
@@ -54,22 +63,38 @@ def run_case(spec: str, case: str, work: Path, log) -> dict:
     rep = calibrate(cfg, CHECKPOINT, spec=spec, out_dir=out, log=log)
     wall = time.perf_counter() - t0
     ev = evaluate(cfg, out / "checkpoint.eqx", spec=spec, out_dir=out / "eval", log=lambda m: None)
-    res = {"robot": spec, "case": case, "kv": CASES[case][0], "kw": CASES[case][1], "shift_s": CASES[case][2],
-           "gain_v": rep["after"]["motion"]["v"]["gain"], "gain_omega": rep["after"]["motion"]["omega"]["gain"],
-           "odom_shift_s": rep["odom_shift_s"], "lag_tau_s": rep["after"]["lag_tau_s"],
-           "score_before": rep["before"]["score"], "score_after": rep["after"]["score"],
-           "calibrate_wall_s": wall, "ate_rmse_m": ev["ate_rmse_m"], "ate_aligned_rmse_m": ev["ate_aligned_rmse_m"],
-           "landmark_rmse_m": ev["landmark_rmse_m"], "nees_mean": ev["nees_mean"]}
+    res = {
+        "robot": spec,
+        "case": case,
+        "kv": CASES[case][0],
+        "kw": CASES[case][1],
+        "shift_s": CASES[case][2],
+        "gain_v": rep["after"]["motion"]["v"]["gain"],
+        "gain_omega": rep["after"]["motion"]["omega"]["gain"],
+        "odom_shift_s": rep["odom_shift_s"],
+        "lag_tau_s": rep["after"]["lag_tau_s"],
+        "score_before": rep["before"]["score"],
+        "score_after": rep["after"]["score"],
+        "calibrate_wall_s": wall,
+        "ate_rmse_m": ev["ate_rmse_m"],
+        "ate_aligned_rmse_m": ev["ate_aligned_rmse_m"],
+        "landmark_rmse_m": ev["landmark_rmse_m"],
+        "nees_mean": ev["nees_mean"],
+    }
     from dslam.io import write_json
+
     write_json(path, res)
-    log(f"[check] {spec} {case}: gains {res['gain_v']:.3f} / {res['gain_omega']:.3f}, shift {res['odom_shift_s']:+.2f} s, "
-        f"ATE {res['ate_rmse_m']:.3f} m ({wall:.0f} s)")
+    log(
+        f"[check] {spec} {case}: gains {res['gain_v']:.3f} / {res['gain_omega']:.3f}, shift {res['odom_shift_s']:+.2f} s, "
+        f"ATE {res['ate_rmse_m']:.3f} m ({wall:.0f} s)"
+    )
     return res
 
 
 def baseline(spec: str, work: Path) -> dict:
     from dslam.config import load_config
     from dslam.learn.train import evaluate
+
     path = work / f"{_safe(spec)}_baseline.json"
     if path.exists():
         return json.loads(path.read_text())
@@ -77,6 +102,7 @@ def baseline(spec: str, work: Path) -> dict:
     ev = evaluate(cfg, CHECKPOINT, spec=spec, out_dir=work / f"{_safe(spec)}_baseline", log=lambda m: None)
     res = {"robot": spec, "ate_rmse_m": ev["ate_rmse_m"], "ate_aligned_rmse_m": ev["ate_aligned_rmse_m"]}
     from dslam.io import write_json
+
     write_json(path, res)
     return res
 
@@ -108,16 +134,26 @@ def verdict(results: list, baselines: dict) -> list:
 
 def summarise(work: Path, out: Path) -> dict:
     from dslam.io import write_json
+
     results = [json.loads(p.read_text()) for p in sorted(work.glob("*.json")) if not p.name.endswith("_baseline.json")]
     baselines = {json.loads(p.read_text())["robot"]: json.loads(p.read_text()) for p in work.glob("*_baseline.json")}
     rows = verdict(results, baselines)
     judged = [r for r in rows if r["pass"] is not None]
-    doc = {"protocol": "docs/calibration.md", "config": CONFIG, "checkpoint": CHECKPOINT,
-           "gain_tol": GAIN_TOL, "shift_tol_s": SHIFT_TOL_S, "ate_factor": ATE_FACTOR,
-           "baselines": baselines, "refs": [r for r in results if r["case"] == "ref"], "runs": rows,
-           "runs_planned": len(ROBOTS) * (len(CASES) - 1), "runs_judged": len(judged),
-           "runs_passed": sum(bool(r["pass"]) for r in judged),
-           "all_pass": bool(judged) and all(r["pass"] for r in judged) and len(judged) == len(ROBOTS) * (len(CASES) - 1)}
+    doc = {
+        "protocol": "docs/calibration.md",
+        "config": CONFIG,
+        "checkpoint": CHECKPOINT,
+        "gain_tol": GAIN_TOL,
+        "shift_tol_s": SHIFT_TOL_S,
+        "ate_factor": ATE_FACTOR,
+        "baselines": baselines,
+        "refs": [r for r in results if r["case"] == "ref"],
+        "runs": rows,
+        "runs_planned": len(ROBOTS) * (len(CASES) - 1),
+        "runs_judged": len(judged),
+        "runs_passed": sum(bool(r["pass"]) for r in judged),
+        "all_pass": bool(judged) and all(r["pass"] for r in judged) and len(judged) == len(ROBOTS) * (len(CASES) - 1),
+    }
     write_json(out, doc)
     return doc
 
@@ -134,10 +170,11 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     if not args.summarise_only:
         from dslam.experiments.run import enable_x64_if_needed
+
         enable_x64_if_needed(None)
         for spec in args.robots:
             baseline(spec, work)
-        for case in args.cases.split(","):          # every robot's case before the next case
+        for case in args.cases.split(","):  # every robot's case before the next case
             for spec in args.robots:
                 run_case(spec, case, work, log=lambda m: print(m, flush=True))
     doc = summarise(work, Path(args.out))
@@ -145,9 +182,11 @@ def main(argv=None) -> int:
         if r["pass"] is None:
             print(f"{r['robot']} {r['case']}: no ref / baseline yet")
             continue
-        print(f"{r['robot']:32s} {r['case']:9s} gain err v {100 * r['gain_v_err']:+6.1f} % w {100 * r['gain_omega_err']:+6.1f} %"
-              f"  shift err {r['shift_err_s']:+.2f} s  ATE {r['ate_rmse_m']:.3f} m (x{r['ate_ratio']:.2f})"
-              f"  {'PASS' if r['pass'] else 'FAIL'}")
+        print(
+            f"{r['robot']:32s} {r['case']:9s} gain err v {100 * r['gain_v_err']:+6.1f} % w {100 * r['gain_omega_err']:+6.1f} %"
+            f"  shift err {r['shift_err_s']:+.2f} s  ATE {r['ate_rmse_m']:.3f} m (x{r['ate_ratio']:.2f})"
+            f"  {'PASS' if r['pass'] else 'FAIL'}"
+        )
     print(f"passed {doc['runs_passed']} of {doc['runs_judged']} judged ({doc['runs_planned']} planned)")
     return 0
 

@@ -26,6 +26,7 @@ def run(robot: int, checkpoint: str, overrides: list):
     from dslam.data.registry import load_sequence
     from dslam.experiments.run import execute
     from dslam.learn.train import eval_model
+
     cfg = load_config(CONFIG, overrides + ["output.plots=false"])
     seq = load_sequence(f"utias/MRCLAM_Dataset1/Robot{robot}", cfg.data)
     model, _, _ = eval_model(cfg, checkpoint)
@@ -41,14 +42,17 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/studies/utias_defer")
     args = ap.parse_args(argv)
     import jax
+
     jax.config.update("jax_enable_x64", True)
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from dslam.filter.state import DEFERRED, NEW
     from dslam.io import save_figure
     from dslam.metrics import wrap_angle
+
     runs = {}
     for label, ov in (("deferred initialisation", []), ("off", ["assoc.defer_new=null"])):
         cfg, seq, res = run(args.robot, args.checkpoint, ov)

@@ -62,6 +62,7 @@ def scan(offsets, robots=ROBOTS, log=print) -> list[dict]:
     from dslam.config import load_config
     from dslam.experiments.run import execute, load_data, summarize
     from dslam.learn.train import evaluate
+
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for off in offsets:
@@ -91,39 +92,57 @@ def choose(rows) -> float:
 
 def report(rows, cmd: str) -> list[str]:
     best = choose(rows)
-    lines = ["# UTIAS: the filter against the measurement time stamps (robots 1-3)", "",
-             f"Command: `{cmd}`. Dataset1 robots 1-3 (the training robots) with each `data.camera_time_offset_s`: "
-             f"the untrained `{HAND_TUNED}` (with `data.drop_repeats_s` 2 s) and the committed learned model "
-             "(trained at offset 0). Means over the three robots. The rule (in the script): the lowest hand-tuned "
-             "NIS chooses the offset that the UTIAS selection tries; the ATE columns are not used. The NIS is "
-             "2-dof (a consistent filter averages 2): with the noise fixed, lower means readings that fit the "
-             "predicted pose better, not a more consistent filter. Every offset is a whole number of 0.02 s steps; "
-             "an earlier grid with half steps is in the script's history.", "",
-             f"Chosen: **{1000 * best:+g} ms** (hand-tuned NIS {mean_over_robots(rows, best, 'hand-tuned', 'nis_mean'):.3f}"
-             f" against {mean_over_robots(rows, 0.0, 'hand-tuned', 'nis_mean'):.3f} at 0)."
-             if any(r["offset_s"] == 0.0 for r in rows) and best != 0.0 else
-             "Chosen: **0 ms**: the stamps as logged; nothing to try." if best == 0.0 else
-             f"Chosen: **{1000 * best:+g} ms**.", "",
-             "| offset [ms] | hand-tuned NIS | hand-tuned updates | hand-tuned ATE [m] | learned NIS | learned updates "
-             "| learned ATE [m] | learned ATE aligned [m] |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# UTIAS: the filter against the measurement time stamps (robots 1-3)",
+        "",
+        f"Command: `{cmd}`. Dataset1 robots 1-3 (the training robots) with each `data.camera_time_offset_s`: "
+        f"the untrained `{HAND_TUNED}` (with `data.drop_repeats_s` 2 s) and the committed learned model "
+        "(trained at offset 0). Means over the three robots. The rule (in the script): the lowest hand-tuned "
+        "NIS chooses the offset that the UTIAS selection tries; the ATE columns are not used. The NIS is "
+        "2-dof (a consistent filter averages 2): with the noise fixed, lower means readings that fit the "
+        "predicted pose better, not a more consistent filter. Every offset is a whole number of 0.02 s steps; "
+        "an earlier grid with half steps is in the script's history.",
+        "",
+        f"Chosen: **{1000 * best:+g} ms** (hand-tuned NIS {mean_over_robots(rows, best, 'hand-tuned', 'nis_mean'):.3f}"
+        f" against {mean_over_robots(rows, 0.0, 'hand-tuned', 'nis_mean'):.3f} at 0)."
+        if any(r["offset_s"] == 0.0 for r in rows) and best != 0.0
+        else "Chosen: **0 ms**: the stamps as logged; nothing to try."
+        if best == 0.0
+        else f"Chosen: **{1000 * best:+g} ms**.",
+        "",
+        "| offset [ms] | hand-tuned NIS | hand-tuned updates | hand-tuned ATE [m] | learned NIS | learned updates "
+        "| learned ATE [m] | learned ATE aligned [m] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for off in sorted({r["offset_s"] for r in rows}):
+
         def m(model, key):
             return mean_over_robots(rows, off, model, key)
-        lines.append(f"| {1000 * off:+g} | {m('hand-tuned', 'nis_mean'):.3f} | {m('hand-tuned', 'obs_update'):.0f} "
-                     f"| {m('hand-tuned', 'ate_rmse_m'):.3f} | {m('learned', 'nis_mean'):.3f} "
-                     f"| {m('learned', 'obs_update'):.0f} | {m('learned', 'ate_rmse_m'):.3f} "
-                     f"| {m('learned', 'ate_aligned_rmse_m'):.3f} |")
+
+        lines.append(
+            f"| {1000 * off:+g} | {m('hand-tuned', 'nis_mean'):.3f} | {m('hand-tuned', 'obs_update'):.0f} "
+            f"| {m('hand-tuned', 'ate_rmse_m'):.3f} | {m('learned', 'nis_mean'):.3f} "
+            f"| {m('learned', 'obs_update'):.0f} | {m('learned', 'ate_rmse_m'):.3f} "
+            f"| {m('learned', 'ate_aligned_rmse_m'):.3f} |"
+        )
     return lines + [""]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_OFFSETS))
-    ap.add_argument("--robots", type=int, nargs="+", default=list(ROBOTS), choices=ROBOTS,
-                    help="Dataset1 training robots to run (the rule: all three)")
+    ap.add_argument(
+        "--robots",
+        type=int,
+        nargs="+",
+        default=list(ROBOTS),
+        choices=ROBOTS,
+        help="Dataset1 training robots to run (the rule: all three)",
+    )
     ap.add_argument("--out", default="results/studies/utias_latency_scan/utias_latency_scan.md")
     args = ap.parse_args(argv)
     from dslam.io import command_line, write_report
+
     cmd = command_line("DSLAM_DATA=... python scripts/studies/utias_latency_scan.py", argv)
     rows = scan(args.offsets, args.robots)
     lines = report(rows, cmd)

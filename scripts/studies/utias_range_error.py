@@ -26,6 +26,7 @@ BINS_DEG = np.arange(-35, 36, 5)
 def errors(seq):
     """(true bearing, relative range error, bearing error) [rad, -, rad] of every measurement."""
     from dslam.metrics import wrap_angle
+
     st, g = seq.steps, seq.truth.pose
     lm = {int(i): x for i, x in zip(seq.truth.landmark_ids, seq.truth.landmarks)}
     k, j = np.nonzero(st.z_mask)
@@ -56,6 +57,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from dslam.data.registry import load_sequence
     from dslam.io import command_line, save_figure, write_text
+
     centres = (BINS_DEG[:-1] + BINS_DEG[1:]) / 2
     rows = {}
     for r in args.robots:
@@ -63,25 +65,36 @@ def main(argv=None) -> int:
         b, er, eb = errors(seq)
         rows[r] = (binned(b, er), binned(b, eb), b.size)
     cmd = command_line("DSLAM_DATA=... python scripts/studies/utias_range_error.py", argv)
-    lines = [f"# UTIAS {args.dataset}: range error against the bearing", "",
-             f"Command: `{cmd.strip()}`. Median relative range error `range / true - 1` [%] per 5° bin of the true "
-             "bearing (Vicon pose + surveyed landmarks; |error| > 0.5 m left out; bins with < 20 measurements "
-             "blank). The error is the same shape on every robot: a few % long at the image centre, ~10 % "
-             "short at ±30°, i.e. ~0.7 m at 7 m. `net.range_bearing` learns it through the filter from the "
-             "training robots' Vicon poses alone (no landmark truth).", "",
-             "| robot | measurements | " + " | ".join(f"{c:+.1f}°" for c in centres) + " |",
-             "|---|---|" + "---|" * len(centres)]
+    lines = [
+        f"# UTIAS {args.dataset}: range error against the bearing",
+        "",
+        f"Command: `{cmd.strip()}`. Median relative range error `range / true - 1` [%] per 5° bin of the true "
+        "bearing (Vicon pose + surveyed landmarks; |error| > 0.5 m left out; bins with < 20 measurements "
+        "blank). The error is the same shape on every robot: a few % long at the image centre, ~10 % "
+        "short at ±30°, i.e. ~0.7 m at 7 m. `net.range_bearing` learns it through the filter from the "
+        "training robots' Vicon poses alone (no landmark truth).",
+        "",
+        "| robot | measurements | " + " | ".join(f"{c:+.1f}°" for c in centres) + " |",
+        "|---|---|" + "---|" * len(centres),
+    ]
     for r, (er, _, n) in rows.items():
         lines.append(f"| {r} | {n} | " + " | ".join("" if np.isnan(x) else f"{100 * x:+.1f}" for x in er) + " |")
-    lines += ["", "Median bearing error [deg] per bin:", "",
-              "| robot | " + " | ".join(f"{c:+.1f}°" for c in centres) + " |", "|---|" + "---|" * len(centres)]
+    lines += [
+        "",
+        "Median bearing error [deg] per bin:",
+        "",
+        "| robot | " + " | ".join(f"{c:+.1f}°" for c in centres) + " |",
+        "|---|" + "---|" * len(centres),
+    ]
     for r, (_, eb, _) in rows.items():
         lines.append(f"| {r} | " + " | ".join("" if np.isnan(x) else f"{np.degrees(x):+.2f}" for x in eb) + " |")
     out = Path(args.out)
     write_text(out / "utias_range_error.md", "\n".join(lines) + "\n")
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
     for r, (er, eb, _) in rows.items():
         ax[0].plot(centres, 100 * er, "o-", label=f"robot {r}")

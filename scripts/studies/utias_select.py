@@ -39,8 +39,21 @@ SELECT = "utias/MRCLAM_Dataset1/Robot4"
 TEST = "utias/MRCLAM_Dataset1/Robot5"
 
 
-def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, iterations=1, defer=False,
-               hetero=False, iterate_when=None, ema=0.0, carry=False, clip=False, start=None, cam=0.0) -> list:
+def _overrides(
+    nll=None,
+    range_bearing=None,
+    val_windows=False,
+    fej=False,
+    iterations=1,
+    defer=False,
+    hetero=False,
+    iterate_when=None,
+    ema=0.0,
+    carry=False,
+    clip=False,
+    start=None,
+    cam=0.0,
+) -> list:
     """``--set`` overrides on top of CONFIG. The filter variant (``filter.fej``, deferral,
     ``net.hetero``, ``net.clip_inputs``) is always spelled out, so that a candidate does not change when CONFIG's
     own choice does (finished runs are reused only if their config is unchanged)."""
@@ -49,7 +62,7 @@ def _overrides(nll=None, range_bearing=None, val_windows=False, fej=False, itera
     ov += [f"filter.fej={str(fej).lower()}"] + ([f"filter.iterations={iterations}"] if iterations > 1 else [])
     ov += [] if iterate_when is None else [f"filter.iterate_when={iterate_when}"]
     ov += ["train.val_windows=true"] if val_windows else []
-    ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]   # factor 1 fixed beforehand, not tuned
+    ov += ["assoc.defer_new=1.0" if defer else "assoc.defer_new=null"]  # factor 1 fixed beforehand, not tuned
     ov += [f"train.ema_decay={ema}"] if ema else []
     ov += ["train.carry_state=true"] if carry else []
     ov += [START[0] if start else "noise.init_std=[0.0, 0.0, 0.0]"]
@@ -81,27 +94,34 @@ START = ("noise.init_std=[0.01, 0.01, 0.5]", "noise.pose_std=[0.01, 0.01, 0.5]")
 #: (results/studies/utias_select/utias_select.json before this value); the re-run scan, whole steps only, chose -0.28 s.
 CAM_OFFSET_S = -0.28
 
-_BASE = {"no_range_bearing": dict(range_bearing=0), "nll0.05": dict(nll=0.05), "nll0.5": dict(nll=0.5),
-         "nll1": dict(nll=1.0)}
+_BASE = {
+    "no_range_bearing": dict(range_bearing=0),
+    "nll0.05": dict(nll=0.05),
+    "nll0.5": dict(nll=0.5),
+    "nll1": dict(nll=1.0),
+}
 _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
-    **_BASE, **{f"{n}+val_windows": dict(kw, val_windows=True) for n, kw in _BASE.items()},
-    "nll0.05+fej": dict(nll=0.05, fej=True), "nll0.5+fej": dict(nll=0.5, fej=True),
+    **_BASE,
+    **{f"{n}+val_windows": dict(kw, val_windows=True) for n, kw in _BASE.items()},
+    "nll0.05+fej": dict(nll=0.05, fej=True),
+    "nll0.5+fej": dict(nll=0.5, fej=True),
     "nll0.05+iekf3": dict(nll=0.05, iterations=3),
-    "nll0.05+defer": dict(nll=0.05, defer=True), "nll0.5+defer": dict(nll=0.5, defer=True),
+    "nll0.05+defer": dict(nll=0.05, defer=True),
+    "nll0.5+defer": dict(nll=0.5, defer=True),
     "nll0.05+fej+defer": dict(nll=0.05, fej=True, defer=True),
     "nll0.05+iekf3+defer": dict(nll=0.05, iterations=3, defer=True),
     "nll0.05+fej+defer+hetero": dict(nll=0.05, fej=True, defer=True, hetero=True),
     "nll0.5+fej+defer+hetero": dict(nll=0.5, fej=True, defer=True, hetero=True),
     "nll0.05+iekf3+defer+hetero": dict(nll=0.05, iterations=3, defer=True, hetero=True),
-    "nll0.05+fej+it3+defer+hetero": dict(nll=0.05, fej=True, iterations=3, iterate_when=1.0, defer=True,
-                                         hetero=True),
+    "nll0.05+fej+it3+defer+hetero": dict(nll=0.05, fej=True, iterations=3, iterate_when=1.0, defer=True, hetero=True),
     "nll0.05+fej+defer+hetero+ema": dict(nll=0.05, fej=True, defer=True, hetero=True, ema=0.95),
     "nll0.05+fej+defer+hetero+carry": dict(nll=0.05, fej=True, defer=True, hetero=True, carry=True),
     "nll0.05+fej+defer+hetero+clip": dict(nll=0.05, fej=True, defer=True, hetero=True, clip=True),
     "nll0.05+fej+defer+hetero+start": dict(nll=0.05, fej=True, defer=True, hetero=True, start="both"),
     "nll0.05+fej+defer+hetero+init": dict(nll=0.05, fej=True, defer=True, hetero=True, start="init"),
-    "nll0.05+fej+defer+hetero+init+cam": dict(nll=0.05, fej=True, defer=True, hetero=True, start="init",
-                                              cam=CAM_OFFSET_S),
+    "nll0.05+fej+defer+hetero+init+cam": dict(
+        nll=0.05, fej=True, defer=True, hetero=True, start="init", cam=CAM_OFFSET_S
+    ),
 }
 #: name -> overrides on top of CONFIG: the base candidates with whole-run validation on robot 4
 #: and with windowed validation (``+val_windows``); the first-estimates Jacobian EKF (``+fej``),
@@ -115,8 +135,15 @@ _VARIANTS = {  # name -> the keyword arguments of :func:`_overrides`
 #: see their inputs clipped to the training robots' range (``net.clip_inputs``; every other candidate ran
 #: before the key existed, with the raw inputs).
 CANDIDATES = {n: _overrides(**kw) for n, kw in _VARIANTS.items()}
-KEYS = ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmarks_matched", "landmarks_spurious",
-        "nees_mean", "nees_inside")
+KEYS = (
+    "ate_rmse_m",
+    "ate_aligned_rmse_m",
+    "landmark_rmse_m",
+    "landmarks_matched",
+    "landmarks_spurious",
+    "nees_mean",
+    "nees_inside",
+)
 
 
 def log(msg):
@@ -128,14 +155,28 @@ def run_commands(name, seed, overrides, run_dir: Path):
     dslam = [sys.executable, "-m", "dslam.cli"]
     cmds = [dslam + ["train", CONFIG, *sets, "--out", str(run_dir)]]
     for r, spec in ((4, SELECT), (5, TEST)):
-        cmds.append(dslam + ["eval", "--config", CONFIG, *sets, "--checkpoint", str(run_dir / "checkpoint.eqx"),
-                             "--data", spec, "--out", str(run_dir / f"eval{r}")])
+        cmds.append(
+            dslam
+            + [
+                "eval",
+                "--config",
+                CONFIG,
+                *sets,
+                "--checkpoint",
+                str(run_dir / "checkpoint.eqx"),
+                "--data",
+                spec,
+                "--out",
+                str(run_dir / f"eval{r}"),
+            ]
+        )
     return cmds
 
 
 def run_config(seed, overrides):
     """The resolved config of one (candidate, seed) run."""
     from dslam.config import load_config
+
     return load_config(CONFIG, overrides + [f"train.seed={seed}", "output.plots=false"])
 
 
@@ -145,17 +186,19 @@ def committed_config_differs(stored: dict, seed, overrides) -> list:
     as :func:`stale_config` (keys added to the schema since then read as their defaults);
     ``["<unreadable: ...>"]`` if the stored config no longer loads."""
     from dslam.config.loader import ConfigError, config_from_dict
+
     try:
         was = config_from_dict(stored, "utias_select.json")
     except ConfigError as e:
         return [f"<unreadable: {e}>"]
-    return _differs(was, seed, overrides, ignore=("train.seed",))   # stored once per candidate
+    return _differs(was, seed, overrides, ignore=("train.seed",))  # stored once per candidate
 
 
 def stale_config(run_dir: Path, seed, overrides) -> list:
     """Config keys on which a finished run's ``config.yaml`` differs from what the candidate
     asks for now (``[]``: the run can be reused)."""
     from dslam.config import load_config
+
     return _differs(load_config(str(run_dir / "config.yaml")), seed, overrides)
 
 
@@ -163,6 +206,7 @@ def _differs(was, seed, overrides, ignore=()) -> list:
     """Config keys on which ``was`` differs from the (candidate, seed) run's config, blind to
     where a run was written (``output.root``, ``name``)."""
     from dslam.learn.train import config_diff
+
     return config_diff(run_config(seed, overrides), was, ignore=("output.root", "name", *ignore))
 
 
@@ -195,10 +239,6 @@ def run_job(job, cpu, timeout):
     return run_pinned(run_commands(name, seed, overrides, run_dir), run_dir, cpu, timeout, f"{name} seed {seed}")
 
 
-
-
-
-
 def summary(run_dir: Path, r: int):
     s = json.loads((run_dir / f"eval{r}" / "summary.json").read_text())
     return {k: s.get(k) for k in KEYS} | {"learned": s.get("learned")}
@@ -211,8 +251,11 @@ def mean_std(xs):
 
 def finished(run_dir: Path, seed, overrides) -> bool:
     """A run that is complete (both evaluations written) and made with the candidate's config."""
-    return ((run_dir / "eval4" / "summary.json").exists() and (run_dir / "eval5" / "summary.json").exists()
-            and not stale_config(run_dir, seed, overrides))
+    return (
+        (run_dir / "eval4" / "summary.json").exists()
+        and (run_dir / "eval5" / "summary.json").exists()
+        and not stale_config(run_dir, seed, overrides)
+    )
 
 
 def committed_runs(out: Path) -> tuple[dict, dict]:
@@ -244,9 +287,15 @@ def collect(out: Path, seeds, ok: dict, say=None) -> dict:
             runs[s] = {"r4": summary(d, 4), "r5": summary(d, 5)} if good else None
             if good or (n, s) not in old:
                 continue
-            why = ("run again this time" if (n, s) in ok else f"{d} exists (unfinished or stale)" if d.exists()
-                   else "no stored config" if n not in old_cfg else
-                   ", ".join(committed_config_differs(old_cfg[n], s, overrides)))
+            why = (
+                "run again this time"
+                if (n, s) in ok
+                else f"{d} exists (unfinished or stale)"
+                if d.exists()
+                else "no stored config"
+                if n not in old_cfg
+                else ", ".join(committed_config_differs(old_cfg[n], s, overrides))
+            )
             if why:
                 say(f"{n} seed {s}: the committed run is not reported ({why})")
             else:
@@ -276,6 +325,7 @@ def _first_meeting(names, done: dict, score: dict, best, n_seeds: int, ate_ok):
     ``ate_ok(its, best's)`` and whose mean robot-4 pose NEES is inside the 95 % bounds of one
     step's 3-dof NEES; else ``best``."""
     from dslam.metrics import chi2_bounds
+
     lo, hi = chi2_bounds(3)
     for n in names:
         if best is None or n not in score or len(done[n]) < n_seeds:
@@ -304,23 +354,30 @@ def proxy_correlation(done: dict, n_seeds: int):
     than 3 such candidates."""
     from scipy.stats import spearmanr
 
-    def spearman(a, b):   # None where a side is constant (undefined)
+    def spearman(a, b):  # None where a side is constant (undefined)
         return None if np.ptp(a) == 0 or np.ptp(b) == 0 else float(spearmanr(a, b)[0])
+
     full = [runs for runs in done.values() if len(runs) == n_seeds]
     if len(full) < 3:
         return None
+
     def m(runs, r, k):
         return mean_std([v[r][k] for v in runs.values()])[0]
+
     r4 = [m(runs, "r4", "ate_rmse_m") for runs in full]
     per_run = [(v["r4"]["ate_rmse_m"], v["r5"]["ate_rmse_m"]) for runs in full for v in runs.values()]
-    return {"candidates": len(full), "runs": len(per_run),
-            "ate": spearman(r4, [m(runs, "r5", "ate_rmse_m") for runs in full]),
-            "aligned": spearman(r4, [m(runs, "r5", "ate_aligned_rmse_m") for runs in full]),
-            "per_run": spearman(*map(np.asarray, zip(*per_run)))}
+    return {
+        "candidates": len(full),
+        "runs": len(per_run),
+        "ate": spearman(r4, [m(runs, "r5", "ate_rmse_m") for runs in full]),
+        "aligned": spearman(r4, [m(runs, "r5", "ate_aligned_rmse_m") for runs in full]),
+        "per_run": spearman(*map(np.asarray, zip(*per_run))),
+    }
 
 
 def write_report(out: Path, results: dict, seeds, cmdline: str):
     from dslam.io import write_json, write_text
+
     done = {n: {s: v for s, v in runs.items() if v is not None} for n, runs in results.items()}
     score = {n: mean_std([v["r4"]["ate_rmse_m"] for v in runs.values()])[0] for n, runs in done.items() if runs}
     # the start candidates take part only through their own rule (HONEST_RULE), not by ATE alone
@@ -333,67 +390,103 @@ def write_report(out: Path, results: dict, seeds, cmdline: str):
     if best is not None:
         best_seed = min(done[best], key=lambda s: done[best][s]["r4"]["ate_rmse_m"])
     from dslam.config.loader import config_to_dict
-    write_json(out / "utias_select.json", {"command": cmdline, "selected": best, "selected_seed": best_seed,
-                                           "lowest_robot4_ate": by_ate, "before_challengers": by_rules,
-                                           "robot4_robot5_rank_correlation": rho,
-                                           "score_robot4_mean_ate": score, "runs": done,
-                                           "candidates": {n: CANDIDATES[n] for n in results},
-                                           # every reported run was made with its candidate's config (its
-                                           # seed aside): checked against its folder, or against this
-                                           "configs": {n: config_to_dict(run_config(0, CANDIDATES[n]))
-                                                       for n in results}})
+
+    write_json(
+        out / "utias_select.json",
+        {
+            "command": cmdline,
+            "selected": best,
+            "selected_seed": best_seed,
+            "lowest_robot4_ate": by_ate,
+            "before_challengers": by_rules,
+            "robot4_robot5_rank_correlation": rho,
+            "score_robot4_mean_ate": score,
+            "runs": done,
+            "candidates": {n: CANDIDATES[n] for n in results},
+            # every reported run was made with its candidate's config (its
+            # seed aside): checked against its folder, or against this
+            "configs": {n: config_to_dict(run_config(0, CANDIDATES[n])) for n in results},
+        },
+    )
     from dslam.metrics import chi2_bounds
+
     lo, hi = chi2_bounds(3)
     f = lambda m_s: "–" if m_s[0] is None else f"{m_s[0]:.3f} ± {m_s[1]:.3f}"  # noqa: E731
-    lines = ["# UTIAS: model selection on robot 4, test on robot 5", "",
-             f"Command: `{cmdline}`. Every candidate is `{CONFIG}` plus its overrides; each seed is trained "
-             "on Dataset1 robots 1-3 (robot 4 early-stops). Selection: the lowest mean robot-4 ATE over the "
-             "seeds, then the seed with the lowest robot-4 ATE. Robot 5 is never used to choose; it is "
-             "shown for every run. The start candidates' rule, fixed before they ran: "
-             f"{' / '.join(HONEST_RULE)} replaces that choice if its mean robot-4 ATE is at most "
-             f"{HONEST_ATE_FACTOR:.2f} times the choice's and its mean robot-4 pose NEES is inside the 95 % "
-             f"bounds [{lo:.2f}, {hi:.2f}]. The challengers' rule, fixed before they ran: {' / '.join(CHALLENGERS)} "
-             "replaces the choice made so far if, with all its seeds, its mean robot-4 ATE is lower and its mean "
-             f"robot-4 pose NEES is inside those bounds. Mean ± std over the seeds. Runs this command did not make come from their "
-             "run folders or from the earlier utias_select.json (made with the same config).", "",
-             "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
-             "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# UTIAS: model selection on robot 4, test on robot 5",
+        "",
+        f"Command: `{cmdline}`. Every candidate is `{CONFIG}` plus its overrides; each seed is trained "
+        "on Dataset1 robots 1-3 (robot 4 early-stops). Selection: the lowest mean robot-4 ATE over the "
+        "seeds, then the seed with the lowest robot-4 ATE. Robot 5 is never used to choose; it is "
+        "shown for every run. The start candidates' rule, fixed before they ran: "
+        f"{' / '.join(HONEST_RULE)} replaces that choice if its mean robot-4 ATE is at most "
+        f"{HONEST_ATE_FACTOR:.2f} times the choice's and its mean robot-4 pose NEES is inside the 95 % "
+        f"bounds [{lo:.2f}, {hi:.2f}]. The challengers' rule, fixed before they ran: {' / '.join(CHALLENGERS)} "
+        "replaces the choice made so far if, with all its seeds, its mean robot-4 ATE is lower and its mean "
+        f"robot-4 pose NEES is inside those bounds. Mean ± std over the seeds. Runs this command did not make come from their "
+        "run folders or from the earlier utias_select.json (made with the same config).",
+        "",
+        "| candidate | overrides | robot 4 ATE [m] (selection) | robot 5 ATE [m] | robot 5 ATE aligned [m] "
+        "| robot 5 landmark RMSE [m] | robot 4 pose NEES | robot 5 pose NEES | runs |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for n in results:
         d = list(done[n].values())
-        lines.append(f"| {n}{' **(selected)**' if n == best else ''} | `{' '.join(CANDIDATES[n])}` | "
-                     f"{f(mean_std([v['r4']['ate_rmse_m'] for v in d]))} | "
-                     f"{f(mean_std([v['r5']['ate_rmse_m'] for v in d]))} | "
-                     f"{f(mean_std([v['r5']['ate_aligned_rmse_m'] for v in d]))} | "
-                     f"{f(mean_std([v['r5']['landmark_rmse_m'] for v in d]))} | "
-                     f"{f(mean_std([v['r4'].get('nees_mean') for v in d]))} | "
-                     f"{f(mean_std([v['r5']['nees_mean'] for v in d]))} | {len(d)}/{len(seeds)} |")
+        lines.append(
+            f"| {n}{' **(selected)**' if n == best else ''} | `{' '.join(CANDIDATES[n])}` | "
+            f"{f(mean_std([v['r4']['ate_rmse_m'] for v in d]))} | "
+            f"{f(mean_std([v['r5']['ate_rmse_m'] for v in d]))} | "
+            f"{f(mean_std([v['r5']['ate_aligned_rmse_m'] for v in d]))} | "
+            f"{f(mean_std([v['r5']['landmark_rmse_m'] for v in d]))} | "
+            f"{f(mean_std([v['r4'].get('nees_mean') for v in d]))} | "
+            f"{f(mean_std([v['r5']['nees_mean'] for v in d]))} | {len(d)}/{len(seeds)} |"
+        )
     lines += ["", "Per run (robot 4 ATE / robot 5 ATE / robot 5 aligned / robot 5 NEES):", ""]
     for n, runs in results.items():
         cells = []
         for s in seeds:
             v = runs.get(s)
-            cells.append(f"seed {s}: " + ("not run (failed twice)" if v is None else
-                                          f"{v['r4']['ate_rmse_m']:.3f} / {v['r5']['ate_rmse_m']:.3f} / "
-                                          f"{v['r5']['ate_aligned_rmse_m']:.3f} / {v['r5']['nees_mean']:.1f}"))
+            cells.append(
+                f"seed {s}: "
+                + (
+                    "not run (failed twice)"
+                    if v is None
+                    else f"{v['r4']['ate_rmse_m']:.3f} / {v['r5']['ate_rmse_m']:.3f} / "
+                    f"{v['r5']['ate_aligned_rmse_m']:.3f} / {v['r5']['nees_mean']:.1f}"
+                )
+            )
         lines.append(f"- {n}: " + "; ".join(cells))
     if rho is not None:
         g = lambda x: "undefined (a constant side)" if x is None else f"{x:+.2f}"  # noqa: E731
-        lines += ["", f"How well robot 4 stands for robot 5: over the {rho['candidates']} candidates with all their "
-                      f"runs, the rank correlation (Spearman) of the mean robot-4 ATE with the mean robot-5 ATE is "
-                      f"{g(rho['ate'])} (with the robot-5 aligned ATE {g(rho['aligned'])}); over the "
-                      f"{rho['runs']} runs, robot 4 against robot 5 per run, {g(rho['per_run'])}. 1 would be a "
-                      "perfect stand-in, 0 none."]
+        lines += [
+            "",
+            f"How well robot 4 stands for robot 5: over the {rho['candidates']} candidates with all their "
+            f"runs, the rank correlation (Spearman) of the mean robot-4 ATE with the mean robot-5 ATE is "
+            f"{g(rho['ate'])} (with the robot-5 aligned ATE {g(rho['aligned'])}); over the "
+            f"{rho['runs']} runs, robot 4 against robot 5 per run, {g(rho['per_run'])}. 1 would be a "
+            "perfect stand-in, 0 none.",
+        ]
     if best is not None:
-        why = ("" if by_rules == by_ate else f" (the start candidates' rule, in place of {by_ate}: robot-4 ATE "
-               f"{score[by_rules]:.3f} against {score[by_ate]:.3f} m)")
-        why = why if best == by_rules else (f" (the challengers' rule, in place of {by_rules}{why}: robot-4 ATE "
-                                            f"{score[best]:.3f} against {score[by_rules]:.3f} m)")
-        lines += ["", f"Selected: **{best}**, seed {best_seed} (`results/studies/utias_select/utias_select/{best}/seed{best_seed}/`){why}."]
+        why = (
+            ""
+            if by_rules == by_ate
+            else f" (the start candidates' rule, in place of {by_ate}: robot-4 ATE "
+            f"{score[by_rules]:.3f} against {score[by_ate]:.3f} m)"
+        )
+        why = (
+            why
+            if best == by_rules
+            else (
+                f" (the challengers' rule, in place of {by_rules}{why}: robot-4 ATE "
+                f"{score[best]:.3f} against {score[by_rules]:.3f} m)"
+            )
+        )
+        lines += [
+            "",
+            f"Selected: **{best}**, seed {best_seed} (`results/studies/utias_select/utias_select/{best}/seed{best_seed}/`){why}.",
+        ]
     write_text(out / "utias_select.md", "\n".join(lines) + "\n")
     return best, best_seed
-
-
 
 
 def main(argv=None) -> int:
@@ -402,14 +495,15 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
     args = parse_run_options(ap, argv)
     out = Path(args.out)
-    jobs = [(n, s, CANDIDATES[n], out / "utias_select" / n / f"seed{s}") for n in args.candidates
-            for s in args.seeds]
+    jobs = [(n, s, CANDIDATES[n], out / "utias_select" / n / f"seed{s}") for n in args.candidates for s in args.seeds]
     t0 = time.time()
-    done = run_pool(jobs, args.jobs, lambda job, cpu: run_job(job, cpu, args.timeout),
-                    lambda job: f"{job[0]} seed {job[1]}")
+    done = run_pool(
+        jobs, args.jobs, lambda job, cpu: run_job(job, cpu, args.timeout), lambda job: f"{job[0]} seed {job[1]}"
+    )
     ok = {(job[0], job[1]): r for job, r in zip(jobs, done)}
     results = collect(out, args.seeds, ok)
     from dslam.io import command_line
+
     cmdline = command_line("DSLAM_DATA=... python scripts/studies/utias_select.py", argv)
     best, seed = write_report(out, results, args.seeds, cmdline)
     log(f"selected {best} seed {seed}; wrote {out / 'utias_select.md'} ({time.time() - t0:.0f} s)")

@@ -31,25 +31,42 @@ import numpy as np
 
 LEARNED = "configs/victoria_park_learned.yaml"
 #: every key a candidate sets, so that a candidate does not depend on what the learned config holds
-_BASE = {"filter.fej": "true", "filter.iterations": "1", "net.hetero": "false", "net.width": "32",
-         "net.depth": "2", "train.lr": "0.03", "net.motion": "false", "net.affine": "both",
-         "net.residual": "true"}
+_BASE = {
+    "filter.fej": "true",
+    "filter.iterations": "1",
+    "net.hetero": "false",
+    "net.width": "32",
+    "net.depth": "2",
+    "train.lr": "0.03",
+    "net.motion": "false",
+    "net.affine": "both",
+    "net.residual": "true",
+}
 #: (key, label, overrides of _BASE) -- the candidates of docs/victoria_park.md
 CANDIDATES = [
     ("A", "FEJ, noise learned", {}),
     ("B", "FEJ + heteroscedastic noise (nets 32x2, lr 0.03)", {"net.hetero": "true"}),
-    ("Bs", "FEJ + heteroscedastic noise (nets 8x1, lr 0.01)",
-     {"net.hetero": "true", "net.width": "8", "net.depth": "1", "train.lr": "0.01"}),
+    (
+        "Bs",
+        "FEJ + heteroscedastic noise (nets 8x1, lr 0.01)",
+        {"net.hetero": "true", "net.width": "8", "net.depth": "1", "train.lr": "0.01"},
+    ),
     ("C", "standard EKF, noise learned", {"filter.fej": "false"}),
     ("D", "iterated EKF (3 linearisations), noise learned", {"filter.fej": "false", "filter.iterations": "3"}),
-    ("E", "FEJ + affine odometry correction (gain, offset on dx, dy, dθ)",
-     {"net.motion": "true", "net.residual": "false", "train.lr": "0.002"}),
+    (
+        "E",
+        "FEJ + affine odometry correction (gain, offset on dx, dy, dθ)",
+        {"net.motion": "true", "net.residual": "false", "train.lr": "0.002"},
+    ),
 ]
 #: (label, config, overrides) of the untrained rows
 UNTRAINED = [
     ("configs/victoria_park.yaml: the file's information matrices, standard EKF", "configs/victoria_park.yaml", []),
-    ("start point (issue 26): FEJ, control std [0.02 m, 0.01 m, 1.0°], range 0.3 m, bearing 1.5°", LEARNED,
-     ["filter.fej=true"]),
+    (
+        "start point (issue 26): FEJ, control std [0.02 m, 0.01 m, 1.0°], range 0.3 m, bearing 1.5°",
+        LEARNED,
+        ["filter.fej=true"],
+    ),
     ("start point, standard EKF", LEARNED, ["filter.fej=false"]),
     ("start point, iterated EKF (3 linearisations)", LEARNED, ["filter.fej=false", "filter.iterations=3"]),
 ]
@@ -64,6 +81,7 @@ def overrides_of(key: str) -> list:
 def heldout_nll(seq, result, val_start: int) -> float:
     """Mean innovation NLL of the updates at steps >= ``val_start`` (the validation part)."""
     from dslam.filter.state import UPDATE
+
     dec = np.asarray(result.out.decision)
     nll = np.asarray(result.out.innov_nll, np.float64)
     upd = (dec == UPDATE) & (np.arange(dec.shape[0]) >= val_start)[:, None]
@@ -72,14 +90,17 @@ def heldout_nll(seq, result, val_start: int) -> float:
 
 def run_row(cfg, seq, checkpoint=None):
     from dslam.experiments.run import execute, final_map, summarize
+
     model = None
     if checkpoint is not None:
         from dslam.learn.train import eval_model
+
         model = eval_model(cfg, checkpoint)[0]
     res, rt, ct = execute(cfg, seq, model=model)
     s = summarize(seq, res, rt, ct, assoc_mode=cfg.assoc.mode)
     if model is not None:
         from dslam.learn.correction import learned_values
+
         s["learned"] = learned_values(model)
     return s, res, final_map(res)
 
@@ -87,21 +108,37 @@ def run_row(cfg, seq, checkpoint=None):
 def figure(path, seq, rows: dict) -> None:
     """Reference vs estimate: paths (left) and maps (right), the learned and the start point."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from dslam.io import save_figure
+
     ref = seq.reference
     fig, axes = plt.subplots(1, 2, figsize=(14, 7))
     for ax in axes:
-        ax.plot(ref.pose[ref.pose_mask, 0], ref.pose[ref.pose_mask, 1], "-", color="tab:green", lw=1.4,
-                label="batch reference path" if ax is axes[0] else None)
+        ax.plot(
+            ref.pose[ref.pose_mask, 0],
+            ref.pose[ref.pose_mask, 1],
+            "-",
+            color="tab:green",
+            lw=1.4,
+            label="batch reference path" if ax is axes[0] else None,
+        )
     styles = [("tab:blue", "-", 1.0), ("0.45", "--", 0.8)]
     for (label, (s, res, (lms, _, ids))), (c, ls, lw) in zip(rows.items(), styles):
         pose = np.asarray(res.out.pose)
-        axes[0].plot(pose[:, 0], pose[:, 1], ls, color=c, lw=lw,
-                     label=f"{label}: pose RMSE {s['reference_pose_rmse_m']:.2f} m")
-        axes[1].plot(lms[:, 0], lms[:, 1], "o", mfc="none", color=c, ms=5,
-                     label=f"{label}: map RMSE {s['reference_map_rmse_m']:.2f} m")
+        axes[0].plot(
+            pose[:, 0], pose[:, 1], ls, color=c, lw=lw, label=f"{label}: pose RMSE {s['reference_pose_rmse_m']:.2f} m"
+        )
+        axes[1].plot(
+            lms[:, 0],
+            lms[:, 1],
+            "o",
+            mfc="none",
+            color=c,
+            ms=5,
+            label=f"{label}: map RMSE {s['reference_map_rmse_m']:.2f} m",
+        )
         row_of = {int(v): i for i, v in enumerate(ref.landmark_ids)}
         for p, i in zip(lms, ids):
             j = row_of.get(int(i))
@@ -124,9 +161,12 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default="results/victoria_park_variants")
     ap.add_argument("--learned-run", default="results/victoria_park_learned")
     ap.add_argument("--train", action="store_true", help="train the candidates whose run folder is missing")
-    ap.add_argument("--missing", nargs="*", default=[],
-                    help="candidates (keys) whose training stopped without a checkpoint: listed as such, left "
-                         "out of the rule")
+    ap.add_argument(
+        "--missing",
+        nargs="*",
+        default=[],
+        help="candidates (keys) whose training stopped without a checkpoint: listed as such, left out of the rule",
+    )
     ap.add_argument("--out", default="results/victoria_park.md")
     args = ap.parse_args(argv)
     from dslam.config import config_hash, flat_keys, load_config
@@ -139,8 +179,9 @@ def main(argv=None) -> int:
     enable_x64_if_needed(learned_cfg)
     seq = load_data(learned_cfg)
     if seq.reference is None:
-        raise SystemExit(f"victoria_park_report: {seq.meta.get('reference_status')}: this report scores "
-                         "against the batch reference")
+        raise SystemExit(
+            f"victoria_park_report: {seq.meta.get('reference_status')}: this report scores against the batch reference"
+        )
     tc = learned_cfg.train
     _, val_start, _ = split_points(seq.steps.num_steps, tc.train_fraction, tc.val_fraction, tc.test_fraction)
 
@@ -155,46 +196,80 @@ def main(argv=None) -> int:
             continue
         if not (run / "checkpoint.eqx").is_file():
             if not args.train:
-                raise SystemExit(f"victoria_park_report: {run}/checkpoint.eqx is missing: run with --train "
-                                 f"(dslam train {LEARNED} {' '.join('--set ' + o for o in overrides_of(key))} "
-                                 f"--out {run})")
+                raise SystemExit(
+                    f"victoria_park_report: {run}/checkpoint.eqx is missing: run with --train "
+                    f"(dslam train {LEARNED} {' '.join('--set ' + o for o in overrides_of(key))} "
+                    f"--out {run})"
+                )
             from dslam.learn.train import train
+
             train(cfg, out_dir=run)
             (run / "last.eqx").unlink(missing_ok=True)
         import json
+
         ts = json.loads((run / "train_summary.json").read_text())
-        cand.append({"key": key, "label": label, "cfg": cfg, "run": run, "best_loss": ts["best_loss"],
-                     "best_epoch": ts["best_epoch"], "epochs_done": ts["epochs_done"]})
+        cand.append(
+            {
+                "key": key,
+                "label": label,
+                "cfg": cfg,
+                "run": run,
+                "best_loss": ts["best_loss"],
+                "best_epoch": ts["best_epoch"],
+                "epochs_done": ts["epochs_done"],
+            }
+        )
     winner = min(cand, key=lambda c: c["best_loss"])
     fw, fl = flat_keys(winner["cfg"]), flat_keys(learned_cfg)
     same = all(fw[k] == fl[k] for k in fl if not k.startswith(("name", "output.")))
-    print(f"[vp] rule: lowest held-out innovation NLL: {winner['key']} ({winner['best_loss']:.4f}); "
-          f"configs/victoria_park_learned.yaml is {'that candidate' if same else 'NOT that candidate'}", flush=True)
+    print(
+        f"[vp] rule: lowest held-out innovation NLL: {winner['key']} ({winner['best_loss']:.4f}); "
+        f"configs/victoria_park_learned.yaml is {'that candidate' if same else 'NOT that candidate'}",
+        flush=True,
+    )
 
     rows = []
     for label, config, ov in UNTRAINED:
         cfg = load_config(config, ov + ["output.plots=false"])
         s, res, mp = run_row(cfg, seq)
-        rows.append({"label": label, "kind": "untrained", "summary": s, "nll": heldout_nll(seq, res, val_start),
-                     "res": res, "map": mp})
+        rows.append(
+            {
+                "label": label,
+                "kind": "untrained",
+                "summary": s,
+                "nll": heldout_nll(seq, res, val_start),
+                "res": res,
+                "map": mp,
+            }
+        )
         print(f"[vp] {label}: {s['reference_pose_rmse_m']:.3f} m / {s['reference_map_rmse_m']:.3f} m", flush=True)
     for c in cand:
         s, res, mp = run_row(c["cfg"], seq, c["run"] / "checkpoint.eqx")
-        rows.append({"label": f"{c['key']}: {c['label']}", "kind": "candidate", "summary": s, "cand": c,
-                     "nll": heldout_nll(seq, res, val_start), "res": res, "map": mp})
+        rows.append(
+            {
+                "label": f"{c['key']}: {c['label']}",
+                "kind": "candidate",
+                "summary": s,
+                "cand": c,
+                "nll": heldout_nll(seq, res, val_start),
+                "res": res,
+                "map": mp,
+            }
+        )
         print(f"[vp] {c['key']}: {s['reference_pose_rmse_m']:.3f} m / {s['reference_map_rmse_m']:.3f} m", flush=True)
     learned_ck = Path(args.learned_run) / "checkpoint.eqx"
     import filecmp
+
     win_row = next(r for r in rows if r.get("cand") is winner)
     if same and filecmp.cmp(learned_ck, winner["run"] / "checkpoint.eqx", shallow=False):
-        s_l, res_l, mp_l = win_row["summary"], win_row["res"], win_row["map"]      # the same model
+        s_l, res_l, mp_l = win_row["summary"], win_row["res"], win_row["map"]  # the same model
     else:
         s_l, res_l, mp_l = run_row(learned_cfg, seq, learned_ck)
     noassoc = []
     for mode in ("nn", "jcbb"):
         try:
             cfg = load_config(LEARNED, [f"assoc.mode={mode}", "output.plots=false"])
-        except Exception as exc:                  # jcbb: not in this branch yet
+        except Exception as exc:  # jcbb: not in this branch yet
             noassoc.append({"mode": mode, "error": str(exc).splitlines()[0]})
             continue
         sq = load_data(cfg, "victoria_park/noassoc")
@@ -202,68 +277,119 @@ def main(argv=None) -> int:
         noassoc.append({"mode": mode, "summary": s})
 
     f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
-    lines = ["# Victoria Park against the batch reference", "",
-             f"Command: `DSLAM_DATA=... {cmd}`. The reference is the batch maximum a posteriori solution of the "
-             "whole graph (`batch_reference_*.csv`, datasets README); it is not ground truth, and it enters "
-             "neither training nor selection (docs/victoria_park.md). Known association "
-             f"(`victoria_park/full`, {seq.steps.num_steps} steps, 151 landmarks); the map paired by landmark id. "
-             f"Held-out NLL: the mean innovation NLL per update over steps {val_start}-{seq.steps.num_steps - 1} "
-             "(the last 30 %, the filter run from the start; lower is better; the selection score). "
-             "Forward: one whole run after compiling, wall clock on the shared machine while it was loaded "
-             "(2 cores, 7 sessions): an upper bound, see scripts/bench.py for the timing.", "",
-             "Targets (issue 26, known association): pose RMSE ≤ 1.0 m, map RMSE ≤ 1.5 m, forward ≤ 0.3 s.", "",
-             "| variant | trained | held-out NLL | pose RMSE [m] | pose max [m] | pose RMSE aligned [m] | "
-             "heading RMSE [°] | map RMSE [m] | map max [m] | NIS mean | forward [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Victoria Park against the batch reference",
+        "",
+        f"Command: `DSLAM_DATA=... {cmd}`. The reference is the batch maximum a posteriori solution of the "
+        "whole graph (`batch_reference_*.csv`, datasets README); it is not ground truth, and it enters "
+        "neither training nor selection (docs/victoria_park.md). Known association "
+        f"(`victoria_park/full`, {seq.steps.num_steps} steps, 151 landmarks); the map paired by landmark id. "
+        f"Held-out NLL: the mean innovation NLL per update over steps {val_start}-{seq.steps.num_steps - 1} "
+        "(the last 30 %, the filter run from the start; lower is better; the selection score). "
+        "Forward: one whole run after compiling, wall clock on the shared machine while it was loaded "
+        "(2 cores, 7 sessions): an upper bound, see scripts/bench.py for the timing.",
+        "",
+        "Targets (issue 26, known association): pose RMSE ≤ 1.0 m, map RMSE ≤ 1.5 m, forward ≤ 0.3 s.",
+        "",
+        "| variant | trained | held-out NLL | pose RMSE [m] | pose max [m] | pose RMSE aligned [m] | "
+        "heading RMSE [°] | map RMSE [m] | map max [m] | NIS mean | forward [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         s = r["summary"]
-        tr = "no" if r["kind"] == "untrained" else (f"epoch {r['cand']['best_epoch']} of {r['cand']['epochs_done']}"
-                                                    + (" **(chosen)**" if r["cand"] is winner else ""))
-        lines.append(f"| {r['label']} | {tr} | {f(r['nll'])} | {f(s['reference_pose_rmse_m'])} | "
-                     f"{f(s['reference_pose_max_m'], 2)} | {f(s['reference_pose_aligned_rmse_m'])} | "
-                     f"{f(s['reference_heading_rmse_deg'], 2)} | {f(s['reference_map_rmse_m'])} | "
-                     f"{f(s['reference_map_max_m'], 2)} | {f(s['nis_mean'], 2)} | {f(s['runtime_s'], 2)} |")
+        tr = (
+            "no"
+            if r["kind"] == "untrained"
+            else (
+                f"epoch {r['cand']['best_epoch']} of {r['cand']['epochs_done']}"
+                + (" **(chosen)**" if r["cand"] is winner else "")
+            )
+        )
+        lines.append(
+            f"| {r['label']} | {tr} | {f(r['nll'])} | {f(s['reference_pose_rmse_m'])} | "
+            f"{f(s['reference_pose_max_m'], 2)} | {f(s['reference_pose_aligned_rmse_m'])} | "
+            f"{f(s['reference_heading_rmse_deg'], 2)} | {f(s['reference_map_rmse_m'])} | "
+            f"{f(s['reference_map_max_m'], 2)} | {f(s['nis_mean'], 2)} | {f(s['runtime_s'], 2)} |"
+        )
     for key, label in missing:
-        lines.append(f"| {key}: {label} | training stopped without a checkpoint: NaN in the validation run after "
-                     f"epoch 1, at train.lr 0.03 and at 0.002 (left out of the rule) | | | | | | | | | |")
-    lines += ["", f"Selection (the rule of docs/victoria_park.md, applied by this script): **{winner['key']}** has the "
-                  f"lowest held-out innovation NLL ({winner['best_loss']:.4f}); `configs/victoria_park_learned.yaml` "
-                  f"{'is that candidate' if same else 'is NOT that candidate (fix the config)'} "
-                  f"(config hash {config_hash(learned_cfg)}, run `{args.learned_run}/`).", "",
-              "## The learned config", "",
-              f"`dslam eval --config {LEARNED} --checkpoint {learned_ck} --data victoria_park/full`:", "",
-              f"- pose RMSE {f(s_l['reference_pose_rmse_m'])} m against the reference (max "
-              f"{f(s_l['reference_pose_max_m'], 2)} m; target ≤ 1.0 m: "
-              f"{'met' if s_l['reference_pose_rmse_m'] <= 1.0 else 'not met'})",
-              f"- map RMSE {f(s_l['reference_map_rmse_m'])} m ({s_l['reference_landmarks_matched']} of 151 by id; "
-              f"target ≤ 1.5 m: {'met' if s_l['reference_map_rmse_m'] <= 1.5 else 'not met'})",
-              f"- learned: `{s_l['learned']}`",
-              "", "![paths and maps](victoria_park.png)", "",
-              "## Without association (`victoria_park/noassoc`), the same learned model", "",
-              "| assoc.mode | pose RMSE [m] | pose max [m] | map RMSE [m] (matched within 5 m) | "
-              "reference landmarks within 5 m | other estimated landmarks | forward [s] |",
-              "|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {key}: {label} | training stopped without a checkpoint: NaN in the validation run after "
+            f"epoch 1, at train.lr 0.03 and at 0.002 (left out of the rule) | | | | | | | | | |"
+        )
+    lines += [
+        "",
+        f"Selection (the rule of docs/victoria_park.md, applied by this script): **{winner['key']}** has the "
+        f"lowest held-out innovation NLL ({winner['best_loss']:.4f}); `configs/victoria_park_learned.yaml` "
+        f"{'is that candidate' if same else 'is NOT that candidate (fix the config)'} "
+        f"(config hash {config_hash(learned_cfg)}, run `{args.learned_run}/`).",
+        "",
+        "## The learned config",
+        "",
+        f"`dslam eval --config {LEARNED} --checkpoint {learned_ck} --data victoria_park/full`:",
+        "",
+        f"- pose RMSE {f(s_l['reference_pose_rmse_m'])} m against the reference (max "
+        f"{f(s_l['reference_pose_max_m'], 2)} m; target ≤ 1.0 m: "
+        f"{'met' if s_l['reference_pose_rmse_m'] <= 1.0 else 'not met'})",
+        f"- map RMSE {f(s_l['reference_map_rmse_m'])} m ({s_l['reference_landmarks_matched']} of 151 by id; "
+        f"target ≤ 1.5 m: {'met' if s_l['reference_map_rmse_m'] <= 1.5 else 'not met'})",
+        f"- learned: `{s_l['learned']}`",
+        "",
+        "![paths and maps](victoria_park.png)",
+        "",
+        "## Without association (`victoria_park/noassoc`), the same learned model",
+        "",
+        "| assoc.mode | pose RMSE [m] | pose max [m] | map RMSE [m] (matched within 5 m) | "
+        "reference landmarks within 5 m | other estimated landmarks | forward [s] |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for n in noassoc:
         if "error" in n:
             lines.append(f"| {n['mode']} | not available here: {n['error']} | | | | | |")
             continue
         s = n["summary"]
-        lines.append(f"| {n['mode']} | {f(s['reference_pose_rmse_m'])} | {f(s['reference_pose_max_m'], 2)} | "
-                     f"{f(s['reference_map_rmse_m'])} | {s['reference_landmarks_matched']} of 151 | "
-                     f"{s['reference_landmarks_spurious']} | {f(s['runtime_s'], 2)} |")
-    figure(Path(args.out).with_suffix(".png"), seq,
-           {"learned": (s_l, res_l, mp_l), "start point": (rows[1]["summary"], rows[1]["res"], rows[1]["map"])})
-    keep = ("reference_pose_rmse_m", "reference_pose_max_m", "reference_pose_aligned_rmse_m",
-            "reference_heading_rmse_deg", "reference_map_rmse_m", "reference_map_max_m",
-            "reference_landmarks_matched", "reference_landmarks_spurious", "nis_mean", "runtime_s")
-    data = {"command": cmd, "val_start": val_start, "winner": winner["key"], "learned_is_winner": same,
-            "missing": [k for k, _ in missing],
-            "rows": [{"label": r["label"], "heldout_nll": r["nll"],
-                      "best_loss": r["cand"]["best_loss"] if r["kind"] == "candidate" else None,
-                      **{k: r["summary"].get(k) for k in keep}} for r in rows],
-            "learned": {k: s_l.get(k) for k in keep},
-            "noassoc": [{"mode": n["mode"], **({"error": n["error"]} if "error" in n else
-                                               {k: n["summary"].get(k) for k in keep})} for n in noassoc]}
+        lines.append(
+            f"| {n['mode']} | {f(s['reference_pose_rmse_m'])} | {f(s['reference_pose_max_m'], 2)} | "
+            f"{f(s['reference_map_rmse_m'])} | {s['reference_landmarks_matched']} of 151 | "
+            f"{s['reference_landmarks_spurious']} | {f(s['runtime_s'], 2)} |"
+        )
+    figure(
+        Path(args.out).with_suffix(".png"),
+        seq,
+        {"learned": (s_l, res_l, mp_l), "start point": (rows[1]["summary"], rows[1]["res"], rows[1]["map"])},
+    )
+    keep = (
+        "reference_pose_rmse_m",
+        "reference_pose_max_m",
+        "reference_pose_aligned_rmse_m",
+        "reference_heading_rmse_deg",
+        "reference_map_rmse_m",
+        "reference_map_max_m",
+        "reference_landmarks_matched",
+        "reference_landmarks_spurious",
+        "nis_mean",
+        "runtime_s",
+    )
+    data = {
+        "command": cmd,
+        "val_start": val_start,
+        "winner": winner["key"],
+        "learned_is_winner": same,
+        "missing": [k for k, _ in missing],
+        "rows": [
+            {
+                "label": r["label"],
+                "heldout_nll": r["nll"],
+                "best_loss": r["cand"]["best_loss"] if r["kind"] == "candidate" else None,
+                **{k: r["summary"].get(k) for k in keep},
+            }
+            for r in rows
+        ],
+        "learned": {k: s_l.get(k) for k in keep},
+        "noassoc": [
+            {"mode": n["mode"], **({"error": n["error"]} if "error" in n else {k: n["summary"].get(k) for k in keep})}
+            for n in noassoc
+        ],
+    }
     write_report(args.out, lines, data)
     print(f"[vp] wrote {args.out}, {Path(args.out).with_suffix('.png')}")
     return 0 if same else 1

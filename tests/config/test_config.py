@@ -102,10 +102,13 @@ def test_empty_tuple_allowed_only_where_default_is_empty():
 
 
 def test_unknown_nested_key_suggests_closest(tmp_path):
-    path = write(tmp_path / "x.yaml", """
+    path = write(
+        tmp_path / "x.yaml",
+        """
         noise:
           rang_std_m: 0.1
-    """)
+    """,
+    )
     msg = error_of(load_config, path)
     assert msg == f"{os.path.normpath(path)}: unknown key 'noise.rang_std_m' (did you mean 'noise.range_std_m'?)"
 
@@ -190,8 +193,15 @@ def test_nan_rejected():
     assert "sim.steer_bias_deg" in msg and "NaN" in msg
 
 
-@pytest.mark.parametrize("key, text", [("noise.range_std_m", ".inf"), ("sim.steer_bias_deg", "-.inf"),
-                                       ("data.max_time_s", ".inf"), ("noise.control_std", "[0.7, .inf]")])
+@pytest.mark.parametrize(
+    "key, text",
+    [
+        ("noise.range_std_m", ".inf"),
+        ("sim.steer_bias_deg", "-.inf"),
+        ("data.max_time_s", ".inf"),
+        ("noise.control_std", "[0.7, .inf]"),
+    ],
+)
 def test_infinity_rejected(key, text):
     """An infinite float passes > 0 but breaks the run deep inside, far from the key."""
     msg = error_of(load_config, None, [f"{key}={text}"])
@@ -200,8 +210,10 @@ def test_infinity_rejected(key, text):
 
 def test_a_key_given_twice_in_a_file_is_refused(tmp_path):
     """Plain YAML keeps the last of two equal keys; a second section would replace the first whole."""
-    path = write(tmp_path / "d.yaml", "data:\n  spec: carpark\n  max_time_s: 50\nnoise:\n  range_std_m: 0.1\n"
-                                      "data:\n  pole_radius_m: 0.1\n")
+    path = write(
+        tmp_path / "d.yaml",
+        "data:\n  spec: carpark\n  max_time_s: 50\nnoise:\n  range_std_m: 0.1\ndata:\n  pole_radius_m: 0.1\n",
+    )
     msg = error_of(load_config, path)
     assert str(path) in msg and "the key 'data' is given twice (line 6)" in msg
     path = write(tmp_path / "n.yaml", "noise:\n  range_std_m: 0.1\n  range_std_m: 0.5\n")
@@ -210,16 +222,22 @@ def test_a_key_given_twice_in_a_file_is_refused(tmp_path):
     path = write(tmp_path / "m.yaml", "sim: &s {duration_s: 30.0, seed: 3}\nnoise:\n  range_std_m: 0.2\n")
     assert load_config(path).sim.seed == 3
     from dslam.config.loader import parse_yaml_value
-    assert parse_yaml_value("a: &x {p: 1, q: 2}\nb:\n  <<: *x\n  q: 3\n") == {"a": {"p": 1, "q": 2},
-                                                                               "b": {"p": 1, "q": 3}}
+
+    assert parse_yaml_value("a: &x {p: 1, q: 2}\nb:\n  <<: *x\n  q: 3\n") == {
+        "a": {"p": 1, "q": 2},
+        "b": {"p": 1, "q": 3},
+    }
 
 
 def test_sections_check_their_fields_together(tmp_path):
     for sec in ("sensor", "sim"):
         msg = error_of(load_config, None, [f"{sec}.range_min_m=40"])
         assert f"{sec}.range_min_m = 40.0 must be below {sec}.range_max_m = 30.0" in msg
-        for sets in ([f"{sec}.range_min_m=40", f"{sec}.range_max_m=50"], [f"{sec}.range_max_m=50", f"{sec}.range_min_m=40"]):
-            assert getattr(load_config(None, sets), sec).range_min_m == 40    # both changed, in either order
+        for sets in (
+            [f"{sec}.range_min_m=40", f"{sec}.range_max_m=50"],
+            [f"{sec}.range_max_m=50", f"{sec}.range_min_m=40"],
+        ):
+            assert getattr(load_config(None, sets), sec).range_min_m == 40  # both changed, in either order
         assert "must be below" in error_of(replace_path, Config(), f"{sec}.range_max_m", 0.5)
     # ... and across a base: chain (the base raises the limit, the child the minimum)
     d = tmp_path / "chain"
@@ -227,8 +245,9 @@ def test_sections_check_their_fields_together(tmp_path):
     child = write(d / "child.yaml", "base: base.yaml\nsensor:\n  range_min_m: 50\n")
     assert load_config(child).sensor.range_min_m == 50
     write(d / "bad.yaml", "base: base.yaml\nsensor:\n  range_min_m: 150\n")
-    assert "sensor.range_min_m = 150.0 must be below sensor.range_max_m = 100.0" in error_of(load_config,
-                                                                                           str(d / "bad.yaml"))
+    assert "sensor.range_min_m = 150.0 must be below sensor.range_max_m = 100.0" in error_of(
+        load_config, str(d / "bad.yaml")
+    )
     assert "data.min_intensity = 0: must be > 0" in error_of(load_config, None, ["data.min_intensity=0"])
 
 
@@ -271,12 +290,15 @@ def test_choice_violation():
     assert msg == "configs/x.yaml: assoc.mode = 'foo': must be one of 'known', 'nn', 'jcbb'"
 
 
-@pytest.mark.parametrize("section,key,value,interval", [
-    ("sim", "fov_deg", 400, "[0.0, 360.0]"),
-    ("sim", "fov_deg", -1, "[0.0, 360.0]"),
-    ("filter", "capacity", 0, "[1, 4096]"),
-    ("train", "train_fraction", 1.5, "[0.0, 1.0]"),
-])
+@pytest.mark.parametrize(
+    "section,key,value,interval",
+    [
+        ("sim", "fov_deg", 400, "[0.0, 360.0]"),
+        ("sim", "fov_deg", -1, "[0.0, 360.0]"),
+        ("filter", "capacity", 0, "[1, 4096]"),
+        ("train", "train_fraction", 1.5, "[0.0, 1.0]"),
+    ],
+)
 def test_range_violation(section, key, value, interval):
     msg = error_of(config_from_dict, {section: {key: value}})
     assert msg == f"<dict>: {section}.{key} = {value!r}: out of range (allowed range {interval})"
@@ -297,33 +319,38 @@ def test_optional_with_bounds_skips_null_but_checks_value():
 
 
 def test_child_overrides_parent_deep_merge(tmp_path):
-    write(tmp_path / "base.yaml", """
+    write(
+        tmp_path / "base.yaml",
+        """
         name: parent
         noise:
           range_std_m: 0.3
           bearing_std_deg: 2.0
         assoc:
           mode: known
-    """)
-    child = write(tmp_path / "child.yaml", """
+    """,
+    )
+    child = write(
+        tmp_path / "child.yaml",
+        """
         base: base.yaml
         name: child
         noise:
           range_std_m: 0.5
-    """)
+    """,
+    )
     cfg = load_config(child)
     assert cfg.name == "child"
-    assert cfg.noise.range_std_m == 0.5          # child wins
-    assert cfg.noise.bearing_std_deg == 2.0      # sibling kept from parent (deep merge)
-    assert cfg.assoc.mode == "known"             # untouched section inherited
-    assert cfg.filter == Config().filter          # defaults elsewhere
+    assert cfg.noise.range_std_m == 0.5  # child wins
+    assert cfg.noise.bearing_std_deg == 2.0  # sibling kept from parent (deep merge)
+    assert cfg.assoc.mode == "known"  # untouched section inherited
+    assert cfg.filter == Config().filter  # defaults elsewhere
 
 
 def test_base_relative_to_including_file_across_dirs(tmp_path):
     write(tmp_path / "configs" / "common" / "root.yaml", "sim:\n  seed: 7\n")
     write(tmp_path / "configs" / "common" / "mid.yaml", "base: root.yaml\nsim:\n  duration_s: 10\n")
-    leaf = write(tmp_path / "configs" / "exp" / "deep" / "leaf.yaml",
-                 "defaults: ../../common/mid.yaml\nname: leaf\n")
+    leaf = write(tmp_path / "configs" / "exp" / "deep" / "leaf.yaml", "defaults: ../../common/mid.yaml\nname: leaf\n")
     cfg = load_config(leaf)
     assert (cfg.sim.seed, cfg.sim.duration_s, cfg.name) == (7, 10.0, "leaf")
 
@@ -333,14 +360,14 @@ def test_list_of_bases_applied_in_order(tmp_path):
     write(tmp_path / "b.yaml", "name: b\nsim:\n  seed: 2\n")
     child = write(tmp_path / "c.yaml", "base: [a.yaml, b.yaml]\nsim:\n  speed_mps: 1.5\n")
     cfg = load_config(child)
-    assert cfg.name == "b" and cfg.sim.seed == 2          # later base wins
+    assert cfg.name == "b" and cfg.sim.seed == 2  # later base wins
     assert cfg.sim.duration_s == 5.0 and cfg.sim.speed_mps == 1.5
 
 
 def test_lists_are_replaced_not_merged(tmp_path):
     write(tmp_path / "a.yaml", "noise:\n  control_std: [1, 2, 3]\n")
     child = write(tmp_path / "b.yaml", "base: a.yaml\nnoise:\n  control_std: [4, 5]\n")
-    assert load_config(child).noise.control_std == (4.0, 5.0)      # merged item by item: [4, 5, 3]
+    assert load_config(child).noise.control_std == (4.0, 5.0)  # merged item by item: [4, 5, 3]
 
 
 def test_inheritance_cycle_detected(tmp_path):
@@ -410,8 +437,7 @@ def test_an_empty_file_is_refused(tmp_path):
 
 def test_overrides_nested_list_null_and_choice():
     tree = {"noise": {"range_std_m": 0.3}, "data": {"max_time_s": 60}}
-    out = apply_overrides(tree, ["noise.control_std=[0.5,5]", "assoc.mode=known", "data.max_time_s=null",
-                                 "sim.seed=4"])
+    out = apply_overrides(tree, ["noise.control_std=[0.5,5]", "assoc.mode=known", "data.max_time_s=null", "sim.seed=4"])
     assert out["noise"] == {"range_std_m": 0.3, "control_std": [0.5, 5]}
     assert out["assoc"] == {"mode": "known"} and out["data"] == {"max_time_s": None} and out["sim"]["seed"] == 4
     assert tree == {"noise": {"range_std_m": 0.3}, "data": {"max_time_s": 60}}  # input untouched
@@ -419,8 +445,16 @@ def test_overrides_nested_list_null_and_choice():
 
 def test_load_config_with_overrides(tmp_path):
     path = write(tmp_path / "x.yaml", "noise:\n  range_std_m: 0.3\ndata:\n  max_time_s: 60\n")
-    cfg = load_config(path, ["noise.control_std=[0.5,5]", "assoc.mode=known", "data.max_time_s=null",
-                             "noise.range_std_m=0.4", "noise.range_std_m = 0.6"])
+    cfg = load_config(
+        path,
+        [
+            "noise.control_std=[0.5,5]",
+            "assoc.mode=known",
+            "data.max_time_s=null",
+            "noise.range_std_m=0.4",
+            "noise.range_std_m = 0.6",
+        ],
+    )
     assert cfg.noise.control_std == (0.5, 5.0) and cfg.assoc.mode == "known"
     assert cfg.data.max_time_s is None
     assert cfg.noise.range_std_m == 0.6  # later override wins, spaces allowed
@@ -467,14 +501,16 @@ def test_override_value_with_equals_sign():
 
 
 def _non_default_config() -> Config:
-    return config_from_dict({
-        "name": "exp",
-        "data": {"spec": "carpark", "max_time_s": 12.5, "initial_heading_deg": -30},
-        "noise": {"control_std": [0.5, 5], "pose_std": [0.01, 0.01, 0.2], "use_stream_cov": False},
-        "assoc": {"mode": "known", "outlier_gate": 20},
-        "filter": {"capacity": 64, "max_obs": 12, "dtype": "float32", "chunk": 100},
-        "train": {"train_data": ["sim", "carpark"], "lr": 1e-4, "val_fraction": 0.2},
-    })
+    return config_from_dict(
+        {
+            "name": "exp",
+            "data": {"spec": "carpark", "max_time_s": 12.5, "initial_heading_deg": -30},
+            "noise": {"control_std": [0.5, 5], "pose_std": [0.01, 0.01, 0.2], "use_stream_cov": False},
+            "assoc": {"mode": "known", "outlier_gate": 20},
+            "filter": {"capacity": 64, "max_obs": 12, "dtype": "float32", "chunk": 100},
+            "train": {"train_data": ["sim", "carpark"], "lr": 1e-4, "val_fraction": 0.2},
+        }
+    )
 
 
 def test_round_trip_dict():
@@ -508,11 +544,20 @@ def test_hash_stable_and_sensitive():
     assert config_hash(config_from_dict(reordered)) == config_hash(_non_default_config())
     # int vs float spelling does not matter (validated to float)
     assert config_hash(load_config(None, ["noise.range_std_m=1"])) == config_hash(
-        load_config(None, ["noise.range_std_m=1.0"]))
+        load_config(None, ["noise.range_std_m=1.0"])
+    )
     # any single change changes the hash
-    changed = {config_hash(replace_path(Config(), k, v)) for k, v in [
-        ("noise.range_std_m", 0.11), ("name", "other"), ("assoc.mode", "known"),
-        ("filter.max_obs", 5), ("noise.control_std", (0.7, 7.0, 1.0)), ("net.motion", True)]}
+    changed = {
+        config_hash(replace_path(Config(), k, v))
+        for k, v in [
+            ("noise.range_std_m", 0.11),
+            ("name", "other"),
+            ("assoc.mode", "known"),
+            ("filter.max_obs", 5),
+            ("noise.control_std", (0.7, 7.0, 1.0)),
+            ("net.motion", True),
+        ]
+    }
     assert h not in changed and len(changed) == 6
 
 
@@ -528,8 +573,14 @@ def test_hash_definition_is_sorted_canonical_json():
 def test_hash_is_independent_of_process_hash_seed():
     code = "from dslam.config import Config, config_hash; print(config_hash(Config()))"
     env = dict(os.environ, PYTHONHASHSEED="12345")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
-                         cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+    )
     assert out.stdout.strip() == config_hash(Config())
 
 
@@ -561,19 +612,22 @@ def test_flat_keys():
     assert "noise" not in flat  # leaves only
     # every flat key is addressable by replace_path and by --set, with the same value
     import yaml
+
     for key, value in flat.items():
         assert flat_keys(replace_path(Config(), key, value)) == flat
         text = yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()
         assert flat_keys(load_config(None, [f"{key}={text}"])) == flat, (key, text)
-    n_leaves = sum(len(dataclasses.fields(getattr(Config(), f.name)))
-                   if dataclasses.is_dataclass(getattr(Config(), f.name)) else 1
-                   for f in dataclasses.fields(Config))
+    n_leaves = sum(
+        len(dataclasses.fields(getattr(Config(), f.name))) if dataclasses.is_dataclass(getattr(Config(), f.name)) else 1
+        for f in dataclasses.fields(Config)
+    )
     assert len(flat) == n_leaves
 
 
 @dataclasses.dataclass(frozen=True)
 class Inner:
     """A toy schema (module level so string annotations resolve)."""
+
     k: int = dataclasses.field(default=1, metadata={"range": (0, None)})
     opt: typing.Optional[tuple[float, float]] = None
 

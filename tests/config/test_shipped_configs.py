@@ -16,7 +16,6 @@ CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 SWEEPS = sorted((ROOT / "configs" / "sweeps").glob("*.yaml")) + sorted((ROOT / "configs" / "studies").glob("*/*.yaml"))
 
 
-
 def test_there_are_shipped_files():
     assert len(CONFIGS) >= 6 and len(SWEEPS) >= 5
 

@@ -1,6 +1,5 @@
 """Bad input fails before any work, naming the key / the step."""
 
-
 import numpy as np
 import pytest
 
@@ -18,13 +17,16 @@ def _write(tmp_path, text):
     return str(p)
 
 
-@pytest.mark.parametrize("text,needle", [
-    ("noise:\n  rang_std_m: 0.1\n", "noise.rang_std_m"),
-    ("noise:\n  range_std_m: fast\n", "noise.range_std_m"),
-    ("filter:\n  capacity: 2.5\n", "filter.capacity"),
-    ("noise:\n  range_std_m: -0.1\n", "noise.range_std_m"),
-    ("noise:\n  control_std: [0.7, -7]\n", "noise.control_std"),
-])
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ("noise:\n  rang_std_m: 0.1\n", "noise.rang_std_m"),
+        ("noise:\n  range_std_m: fast\n", "noise.range_std_m"),
+        ("filter:\n  capacity: 2.5\n", "filter.capacity"),
+        ("noise:\n  range_std_m: -0.1\n", "noise.range_std_m"),
+        ("noise:\n  control_std: [0.7, -7]\n", "noise.control_std"),
+    ],
+)
 def test_bad_config_fails_before_running_naming_the_key(tmp_path, capsys, text, needle):
     path = _write(tmp_path, text)
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
@@ -33,19 +35,29 @@ def test_bad_config_fails_before_running_naming_the_key(tmp_path, capsys, text, 
     rc = main(["run", path, "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and needle in err
-    assert not out.exists()                      # nothing ran, nothing written
+    assert not out.exists()  # nothing ran, nothing written
 
 
-@pytest.mark.parametrize("sets, needle", [
-    (["motion.model=se2"], "sim.control_std = [0.1, 1.0] has 2 entries; noise.control_std = [0.1, 1.0] has 2 "
-                           "entries: motion.model 'se2' needs 3"),
-    (["motion.model=se2", "sim.control_std=[0.1, 0.1, 1.0]"],
-     "noise.control_std = [0.1, 1.0] has 2 entries: motion.model 'se2' needs 3"),
-])
-def test_controls_of_the_wrong_length_for_the_motion_model_are_a_config_error(tmp_path, capsys, sets, needle,
-                                                                              monkeypatch):
+@pytest.mark.parametrize(
+    "sets, needle",
+    [
+        (
+            ["motion.model=se2"],
+            "sim.control_std = [0.1, 1.0] has 2 entries; noise.control_std = [0.1, 1.0] has 2 "
+            "entries: motion.model 'se2' needs 3",
+        ),
+        (
+            ["motion.model=se2", "sim.control_std=[0.1, 0.1, 1.0]"],
+            "noise.control_std = [0.1, 1.0] has 2 entries: motion.model 'se2' needs 3",
+        ),
+    ],
+)
+def test_controls_of_the_wrong_length_for_the_motion_model_are_a_config_error(
+    tmp_path, capsys, sets, needle, monkeypatch
+):
     # refused when the config is loaded (naming the file), not after the data
     import dslam.experiments.run as run_mod
+
     monkeypatch.setattr(run_mod, "load_data", lambda *a, **k: pytest.fail("the data were loaded"))
     rc = main(["run", "configs/sim.yaml", "--out", str(tmp_path / "o"), *[x for s in sets for x in ("--set", s)]])
     err = capsys.readouterr().err

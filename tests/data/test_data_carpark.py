@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from dslam.data.carpark import (NUM_BEAMS, VEHICLE, beam_angles, dead_reckon_track, extract_beacons,
-                                load_carpark)
+from dslam.data.carpark import NUM_BEAMS, VEHICLE, beam_angles, dead_reckon_track, extract_beacons, load_carpark
 from dslam.data.stream import DataError, validate_steps
 
 FAR = 81.9  # the laser's "no return" range
@@ -25,6 +24,7 @@ def scan(runs):
 
 
 # --------------------------------------------------------------------------- extract_beacons
+
 
 def test_beam_angles():
     a = beam_angles()
@@ -44,7 +44,7 @@ def test_run_centre_and_pole_radius():
 
 
 def test_runs_separated_by_gap():
-    r, i = scan([(10, 5.0, 5.0), (13, 5.0)])   # beam 12 is low intensity
+    r, i = scan([(10, 5.0, 5.0), (13, 5.0)])  # beam 12 is low intensity
     st = {}
     z = extract_beacons(r, i, stats=st)
     np.testing.assert_allclose(z, [[5.0, np.deg2rad(5.25)], [5.0, np.deg2rad(6.5)]])
@@ -52,7 +52,7 @@ def test_runs_separated_by_gap():
 
 
 def test_adjacent_runs_split_by_range_jump():
-    r, i = scan([(40, 6.0, 6.1, 9.0, 9.1)])     # two poles adjacent in angle at 6 and 9 m
+    r, i = scan([(40, 6.0, 6.1, 9.0, 9.1)])  # two poles adjacent in angle at 6 and 9 m
     st = {}
     z = extract_beacons(r, i, stats=st)
     np.testing.assert_allclose(z, [[6.05, np.deg2rad(20.25)], [9.05, np.deg2rad(21.25)]])
@@ -86,7 +86,7 @@ def test_empty_scan_and_intensity_threshold():
     inten = np.zeros(NUM_BEAMS)
     inten[5] = 8192
     inten[100] = 100
-    assert extract_beacons(r, inten).shape == (2, 2)                       # default: > 0
+    assert extract_beacons(r, inten).shape == (2, 2)  # default: > 0
     assert extract_beacons(r, inten, min_intensity=8192).shape == (1, 2)
 
 
@@ -96,6 +96,7 @@ def test_shape_mismatch():
 
 
 # --------------------------------------------------------------------------- synthetic files
+
 
 def write_carpark(root, T=6.0, v=2.0, steer=0.0, phi0=0.3, mutate=None, skip=()):
     """A tiny car park log: the car drives from (1, 2) at heading phi0, one beacon ahead."""
@@ -114,8 +115,17 @@ def write_carpark(root, T=6.0, v=2.0, steer=0.0, phi0=0.3, mutate=None, skip=())
     inten = np.zeros((t_l.size, NUM_BEAMS), dtype=np.uint16)
     laser[:, 178:181] = 8.0
     inten[:, 178:181] = 8192
-    data = dict(Time_VS=t_vs[None], Velocity=vel[None], Steering=st[None], TimeLaser=t_l[None], Laser=laser,
-                Intensity=inten, TimeGPS=t_g[None], GPSLon=gx[None], GPSLat=gy[None])
+    data = dict(
+        Time_VS=t_vs[None],
+        Velocity=vel[None],
+        Steering=st[None],
+        TimeLaser=t_l[None],
+        Laser=laser,
+        Intensity=inten,
+        TimeGPS=t_g[None],
+        GPSLon=gx[None],
+        GPSLat=gy[None],
+    )
     if mutate:
         mutate(data)
     for k in skip:
@@ -191,6 +201,7 @@ def test_heading_fit_uses_every_fix(tmp_data_root):
     exact on a noise-free turning track, and with GPS noise closer to the truth than the
     last-fix estimate on average (one fix's noise against the window's)."""
     from dslam.data.carpark import heading_from_track
+
     data = write_carpark(tmp_data_root, steer=0.28, phi0=-2.2)
     fit = load_carpark(heading_method="fit", heading_from_gps_s=3.0)
     assert abs(np.angle(np.exp(1j * (fit.pose0[2] + 2.2)))) < 1e-9
@@ -201,7 +212,7 @@ def test_heading_fit_uses_every_fix(tmp_data_root):
     err = {"last": [], "fit": []}
     for _ in range(200):
         nx, ny = gx + rng.normal(0, 0.02, gx.shape), gy + rng.normal(0, 0.02, gy.shape)
-        nx[0], ny[0] = gx[0], gy[0]                      # the first fix is the origin of both
+        nx[0], ny[0] = gx[0], gy[0]  # the first fix is the origin of both
         for k, f in (("last", False), ("fit", True)):
             h = heading_from_track(t_g, nx, ny, 3.0, odo, fit=f)
             err[k].append(np.angle(np.exp(1j * (h + 2.2))))
@@ -241,18 +252,21 @@ def test_wrong_shapes(tmp_data_root):
     def laser_cols(d):
         d["Laser"] = d["Laser"][:, :360]
         d["Intensity"] = d["Intensity"][:, :360]
+
     write_carpark(tmp_data_root, mutate=laser_cols)
     with pytest.raises(DataError, match="'Laser' has shape .*361"):
         load_carpark()
 
     def vel_len(d):
         d["Velocity"] = d["Velocity"][:, :-3]
+
     write_carpark(tmp_data_root, mutate=vel_len)
     with pytest.raises(DataError, match="different lengths"):
         load_carpark()
 
     def vel_matrix(d):
         d["Velocity"] = np.ones((3, 4))
+
     write_carpark(tmp_data_root, mutate=vel_matrix)
     with pytest.raises(DataError, match="'Velocity' has shape"):
         load_carpark()
@@ -261,12 +275,14 @@ def test_wrong_shapes(tmp_data_root):
 def test_nan_names_row(tmp_data_root):
     def nan(d):
         d["Laser"][7, 20] = np.nan
+
     write_carpark(tmp_data_root, mutate=nan)
     with pytest.raises(DataError, match="'Laser' has NaN or inf at row 7"):
         load_carpark()
 
     def inf(d):
         d["Steering"][0, 11] = np.inf
+
     write_carpark(tmp_data_root, mutate=inf)
     with pytest.raises(DataError, match="'Steering' has NaN or inf at row 11"):
         load_carpark()
@@ -275,6 +291,7 @@ def test_nan_names_row(tmp_data_root):
 def test_non_monotonic_names_row(tmp_data_root):
     def back(d):
         d["TimeGPS"][0, 5] = d["TimeGPS"][0, 3]
+
     write_carpark(tmp_data_root, mutate=back)
     with pytest.raises(DataError, match="'TimeGPS' does not increase at row 5"):
         load_carpark()
@@ -284,16 +301,18 @@ def test_empty(tmp_data_root):
     def no_gps(d):
         for k in ("TimeGPS", "GPSLon", "GPSLat"):
             d[k] = np.zeros((1, 0))
+
     write_carpark(tmp_data_root, mutate=no_gps)
     with pytest.raises(DataError, match="no GPS fix"):
         load_carpark()
-    write_carpark(tmp_data_root, v=0.0)   # standing still: no heading from the track
+    write_carpark(tmp_data_root, v=0.0)  # standing still: no heading from the track
     with pytest.raises(DataError, match="initial_heading_deg"):
         load_carpark()
     assert load_carpark(initial_heading_deg=10.0).steps.num_steps > 0
 
 
 # --------------------------------------------------------------------------- real data
+
 
 def gps_heading(seq_t, tg, gx, gy, tv, steer):
     """Laser-frame heading from the GPS track: track direction minus the side-slip angle."""
@@ -374,12 +393,14 @@ def test_laser_time_offset_is_the_car_parks_only_and_bounded():
     from dslam.config import ConfigError, load_config
     from dslam.config.schema import DataConfig
     from dslam.data.registry import load_sequence
+
     with pytest.raises(DataError, match=r"data.laser_time_offset_s = 0.05 .* 'utias/MRCLAM_Dataset1/Robot1'"):
         load_sequence("utias/MRCLAM_Dataset1/Robot1", DataConfig(laser_time_offset_s=0.05))
     with pytest.raises(ConfigError, match="data.laser_time_offset_s"):
         load_config("configs/carpark_thesis.yaml", ["data.laser_time_offset_s=2.0"])
     # the simulator (which `dslam run` builds without the registry) refuses it too
     from dslam.experiments.run import load_data
+
     for spec in ("sim", "sim:3"):
         with pytest.raises(DataError, match=f"data.laser_time_offset_s = 0.05 .* '{spec}'"):
             load_data(load_config("configs/sim.yaml", ["data.laser_time_offset_s=0.05"]), spec)
@@ -390,9 +411,13 @@ def test_eval_says_when_the_checkpoint_read_the_laser_stamps_otherwise(carpark_r
     evaluated with the stamps as logged it runs, and the log says so."""
     from dslam.config import load_config
     from dslam.learn.train import evaluate
+
     cfg = load_config("configs/carpark_learned.yaml", ["data.laser_time_offset_s=0.0", "output.plots=false"])
     lines = []
     evaluate(cfg, "results/carpark_learned/checkpoint.eqx", out_dir=tmp_path, log=lines.append)
     trained = load_config("configs/carpark_learned.yaml").data.laser_time_offset_s
-    assert any(f"trained on data read with data.laser_time_offset_s={trained}; this evaluation reads them with "
-               "data.laser_time_offset_s=0.0" in m for m in lines), lines
+    assert any(
+        f"trained on data read with data.laser_time_offset_s={trained}; this evaluation reads them with "
+        "data.laser_time_offset_s=0.0" in m
+        for m in lines
+    ), lines

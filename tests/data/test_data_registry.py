@@ -15,14 +15,25 @@ from dslam.data.stream import DataError, GroundTruth, Sequence, merge_events, va
 
 def toy_sequence(t_first=None):
     odom_t = np.arange(0.0, 10.0, 0.5)
-    steps, info = merge_events(odom_t, np.ones((odom_t.size, 2)), np.array([1.0, 7.0]),
-                               [np.array([[5.0, 0.1]]), np.array([[6.0, 0.2]])], t0=0.0)
+    steps, info = merge_events(
+        odom_t,
+        np.ones((odom_t.size, 2)),
+        np.array([1.0, 7.0]),
+        [np.array([[5.0, 0.1]]), np.array([[6.0, 0.2]])],
+        t0=0.0,
+    )
     T = steps.num_steps
-    truth = GroundTruth(pose=np.arange(3 * T, dtype=float).reshape(T, 3), pose_mask=np.ones(T, bool),
-                        heading_mask=np.ones(T, bool), landmarks=np.zeros((1, 2)), landmark_ids=np.zeros(1, int))
+    truth = GroundTruth(
+        pose=np.arange(3 * T, dtype=float).reshape(T, 3),
+        pose_mask=np.ones(T, bool),
+        heading_mask=np.ones(T, bool),
+        landmarks=np.zeros((1, 2)),
+        landmark_ids=np.zeros(1, int),
+    )
     meta = {} if t_first is None else {"t_first": t_first}
-    return Sequence(name="toy", steps=steps, pose0=np.zeros(3), control="unicycle", truth=truth,
-                    report={"frames": 2}, meta=meta)
+    return Sequence(
+        name="toy", steps=steps, pose0=np.zeros(3), control="unicycle", truth=truth, report={"frames": 2}, meta=meta
+    )
 
 
 def test_data_root_env(monkeypatch, tmp_path):
@@ -45,12 +56,28 @@ def test_data_root_env(monkeypatch, tmp_path):
 
 
 def test_known_specs_documented():
-    assert {"sim", "carpark", "victoria_park/full", "victoria_park/noassoc", "victoria_park/aa3",
-            "utias/MRCLAM_DatasetK/RobotN"} == set(KNOWN_SPECS)
+    assert {
+        "sim",
+        "carpark",
+        "victoria_park/full",
+        "victoria_park/noassoc",
+        "victoria_park/aa3",
+        "utias/MRCLAM_DatasetK/RobotN",
+    } == set(KNOWN_SPECS)
 
 
-@pytest.mark.parametrize("spec", ["nope", "carpark2", "victoria_park", "victoria_park/other", "utias",
-                                  "utias/MRCLAM_Dataset1", "utias/MRCLAM_Dataset1/RobotA"])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "nope",
+        "carpark2",
+        "victoria_park",
+        "victoria_park/other",
+        "utias",
+        "utias/MRCLAM_Dataset1",
+        "utias/MRCLAM_Dataset1/RobotA",
+    ],
+)
 def test_unknown_or_malformed_spec(spec):
     with pytest.raises(DataError, match="utias/MRCLAM_Dataset"):
         load_sequence(spec, DataConfig())
@@ -85,7 +112,7 @@ def test_truncate_sequence():
     assert cut.steps.t[-1] == 4.0 and cut.steps.num_steps == 8
     assert cut.truth.pose.shape == (8, 3) and cut.report["steps_truncated"] == seq.steps.num_steps - 8
     assert cut.report["frames"] == 2 and seq.report.get("steps_truncated") is None
-    late = truncate_sequence(toy_sequence(t_first=-2.0), 4.0)    # counted from the log's first event
+    late = truncate_sequence(toy_sequence(t_first=-2.0), 4.0)  # counted from the log's first event
     assert late.steps.t[-1] == 2.0
     with pytest.raises(DataError, match="keeps no step"):
         truncate_sequence(seq, 0.1)
@@ -93,9 +120,12 @@ def test_truncate_sequence():
 
 # --------------------------------------------------------------------------- real data
 
+
 def test_real_dispatch_carpark(carpark_root):
-    seq = load_sequence("carpark", DataConfig(spec="carpark", max_time_s=10.0, initial_heading_deg=-112.0,
-                                              pole_radius_m=0.1, min_intensity=1))
+    seq = load_sequence(
+        "carpark",
+        DataConfig(spec="carpark", max_time_s=10.0, initial_heading_deg=-112.0, pole_radius_m=0.1, min_intensity=1),
+    )
     assert seq.name == "carpark" and seq.control == "ackermann"
     assert np.isclose(seq.pose0[2], np.deg2rad(-112.0)) and seq.meta["extraction"]["pole_radius"] == 0.1
     assert seq.steps.t[-1] - seq.meta["t_first"] <= 10.0
@@ -104,8 +134,11 @@ def test_real_dispatch_carpark(carpark_root):
 
 
 def test_real_dispatch_victoria(victoria_root):
-    for spec, control in (("victoria_park/full", "se2"), ("victoria_park/noassoc", "se2"),
-                          ("victoria_park/aa3", "ackermann")):
+    for spec, control in (
+        ("victoria_park/full", "se2"),
+        ("victoria_park/noassoc", "se2"),
+        ("victoria_park/aa3", "ackermann"),
+    ):
         seq = load_sequence(spec, DataConfig(spec=spec, max_time_s=50.0))
         assert seq.name == spec and seq.control == control
         validate_steps(seq.steps)
@@ -124,6 +157,7 @@ def test_load_data_applies_max_time_to_the_simulator_and_filter_max_obs():
     (it used to run the whole sim.duration_s), and filter.max_obs sets the observation slots."""
     from dslam.config import load_config
     from dslam.experiments.run import load_data
+
     cfg = load_config("configs/sim.yaml", ["sim.duration_s=20"])
     whole = load_data(cfg)
     cut = load_data(load_config("configs/sim.yaml", ["sim.duration_s=20", "data.max_time_s=5"]))
@@ -142,6 +176,7 @@ def test_load_data_gates_a_real_dataset_by_the_sensor_range():
 
     from dslam.config import load_config
     from dslam.experiments.run import load_data
+
     require_dataset("carpark")
     full = load_data(load_config("configs/carpark_thesis.yaml"))
     near = load_data(load_config("configs/carpark_thesis.yaml", ["sensor.range_max_m=8"]))
@@ -151,8 +186,10 @@ def test_load_data_gates_a_real_dataset_by_the_sensor_range():
     require_dataset("utias")
     cfg = load_config("configs/utias.yaml", ["data.max_time_s=300"])
     u = load_data(cfg, "utias/MRCLAM_Dataset1/Robot1")
-    v = load_data(load_config("configs/utias.yaml", ["data.max_time_s=300", "sensor.range_max_m=3"]),
-                  "utias/MRCLAM_Dataset1/Robot1")
+    v = load_data(
+        load_config("configs/utias.yaml", ["data.max_time_s=300", "sensor.range_max_m=3"]),
+        "utias/MRCLAM_Dataset1/Robot1",
+    )
     r = u.steps.z[..., 0][u.steps.z_mask]
     assert u.meta["range_gate_dropped"] == 0 and v.meta["range_gate_dropped"] == int((r > 3.0).sum()) > 0
     assert v.steps.z[..., 0][v.steps.z_mask].max() <= 3.0

@@ -7,7 +7,7 @@ import pytest
 import scipy.io
 
 from dslam.data.stream import DataError, validate_steps
-from dslam.data.victoria_park import (VEHICLE, filter_gps_jumps, load_aa3, load_g2o, parse_g2o, rb_from_xy)
+from dslam.data.victoria_park import VEHICLE, filter_gps_jumps, load_aa3, load_g2o, parse_g2o, rb_from_xy
 from dslam.data.carpark import dead_reckon_track
 
 EDGE_INFO = "100 0 0 500 0 500"
@@ -16,15 +16,22 @@ OBS_INFO = "4 1 2"
 
 def full_lines(pose0_obs=False, loop=False):
     """Poses 0 1 2 4 5 (3 is a landmark, 6 another), interleaved like the real file."""
-    L = ["VERTEX_SE2 0 0 0 0", "VERTEX_SE2 1 1 0 0", "VERTEX_SE2 2 2 0 0.1", "VERTEX_XY 3 10 5",
-         "VERTEX_SE2 4 3 0.1 0.2", "VERTEX_SE2 5 4 0.3 0.3", "VERTEX_XY 6 -2 8",
-         f"EDGE_SE2 0 1 1 0 0 {EDGE_INFO}",
-         f"EDGE_SE2 1 2 1 0 0.1 {EDGE_INFO}",
-         f"EDGE_SE2_XY 2 3 3 4 {OBS_INFO}",
-         f"EDGE_SE2_XY 2 6 -1 1 {OBS_INFO}",
-         f"EDGE_SE2 2 4 1 0.1 0.1 {EDGE_INFO}",
-         f"EDGE_SE2_XY 4 3 0 2 {OBS_INFO}",
-         f"EDGE_SE2 4 5 1 0.2 0.1 {EDGE_INFO}"]
+    L = [
+        "VERTEX_SE2 0 0 0 0",
+        "VERTEX_SE2 1 1 0 0",
+        "VERTEX_SE2 2 2 0 0.1",
+        "VERTEX_XY 3 10 5",
+        "VERTEX_SE2 4 3 0.1 0.2",
+        "VERTEX_SE2 5 4 0.3 0.3",
+        "VERTEX_XY 6 -2 8",
+        f"EDGE_SE2 0 1 1 0 0 {EDGE_INFO}",
+        f"EDGE_SE2 1 2 1 0 0.1 {EDGE_INFO}",
+        f"EDGE_SE2_XY 2 3 3 4 {OBS_INFO}",
+        f"EDGE_SE2_XY 2 6 -1 1 {OBS_INFO}",
+        f"EDGE_SE2 2 4 1 0.1 0.1 {EDGE_INFO}",
+        f"EDGE_SE2_XY 4 3 0 2 {OBS_INFO}",
+        f"EDGE_SE2 4 5 1 0.2 0.1 {EDGE_INFO}",
+    ]
     if pose0_obs:
         L.append(f"EDGE_SE2_XY 0 3 5 0 {OBS_INFO}")
     if loop:
@@ -34,11 +41,21 @@ def full_lines(pose0_obs=False, loop=False):
 
 def noassoc_lines():
     """The same observations as ``full_lines``, the two of pose 2 in the other order."""
-    return ["VERTEX_SE2 0 0 0 0", "FIX 0", "VERTEX_SE2 1 1 0 0", "VERTEX_SE2 2 2 0 0.1",
-            f"DATA_FEATURE_POINTXY 0 2 -1 1 {OBS_INFO}", f"DATA_FEATURE_POINTXY 0 2 3 4 {OBS_INFO}",
-            "VERTEX_SE2 4 3 0.1 0.2", f"DATA_FEATURE_POINTXY 0 2 0 2 {OBS_INFO}", "VERTEX_SE2 5 4 0.3 0.3",
-            f"EDGE_SE2 0 1 1 0 0 {EDGE_INFO}", f"EDGE_SE2 1 2 1 0 0.1 {EDGE_INFO}",
-            f"EDGE_SE2 2 4 1 0.1 0.1 {EDGE_INFO}", f"EDGE_SE2 4 5 1 0.2 0.1 {EDGE_INFO}"]
+    return [
+        "VERTEX_SE2 0 0 0 0",
+        "FIX 0",
+        "VERTEX_SE2 1 1 0 0",
+        "VERTEX_SE2 2 2 0 0.1",
+        f"DATA_FEATURE_POINTXY 0 2 -1 1 {OBS_INFO}",
+        f"DATA_FEATURE_POINTXY 0 2 3 4 {OBS_INFO}",
+        "VERTEX_SE2 4 3 0.1 0.2",
+        f"DATA_FEATURE_POINTXY 0 2 0 2 {OBS_INFO}",
+        "VERTEX_SE2 5 4 0.3 0.3",
+        f"EDGE_SE2 0 1 1 0 0 {EDGE_INFO}",
+        f"EDGE_SE2 1 2 1 0 0.1 {EDGE_INFO}",
+        f"EDGE_SE2 2 4 1 0.1 0.1 {EDGE_INFO}",
+        f"EDGE_SE2 4 5 1 0.2 0.1 {EDGE_INFO}",
+    ]
 
 
 def write(root, name, lines):
@@ -88,8 +105,9 @@ def test_synthetic_full(tmp_data_root):
     assert seq.meta["g2o_vertex_poses"].shape == (5, 3)
     assert seq.reference is None and seq.reference_landmarks is None
     assert "reference_landmark_ids" not in seq.meta
-    assert seq.meta["reference_status"].startswith("no reference: batch_reference_poses.csv and "
-                                                   "batch_reference_landmarks.csv not found")
+    assert seq.meta["reference_status"].startswith(
+        "no reference: batch_reference_poses.csv and batch_reference_landmarks.csv not found"
+    )
     np.testing.assert_allclose(seq.pose0, [0, 0, 0])
     assert seq.report["observations"] == 3 and seq.report["pose0_observations"] == 0
 
@@ -125,7 +143,7 @@ def test_synthetic_noassoc_reference(tmp_data_root):
     np.testing.assert_array_equal(seq.meta["reference_z_id"][1], [6, 3])  # noassoc's order within pose 2
     np.testing.assert_allclose(seq.steps.z[1, 0], full.steps.z[1, 1])
     np.testing.assert_array_equal(seq.meta["g2o_landmark_ids"], full.meta["g2o_landmark_ids"])
-    assert seq.reference_landmarks is None                          # no batch reference written
+    assert seq.reference_landmarks is None  # no batch reference written
     assert seq.meta["feature_fields"] == [("0", "2")]
     write_reference(tmp_data_root)
     seq, full = load_g2o("noassoc"), load_g2o("full")
@@ -135,8 +153,14 @@ def test_synthetic_noassoc_reference(tmp_data_root):
 
 
 #: a batch reference of ``full_lines()``'s graph (poses 0 1 2 4 5, landmarks 3 6), unlike its vertices
-REF_POSES = ["vertex_id,x_m,y_m,theta_rad", "0,0,0,0", "1,1.1,0,0.01", "2,2.2,0.1,0.12", "4,3.3,0.2,0.25",
-             "5,4.4,0.4,0.33"]
+REF_POSES = [
+    "vertex_id,x_m,y_m,theta_rad",
+    "0,0,0,0",
+    "1,1.1,0,0.01",
+    "2,2.2,0.1,0.12",
+    "4,3.3,0.2,0.25",
+    "5,4.4,0.4,0.33",
+]
 REF_LMS = ["vertex_id,x_m,y_m", "3,10.5,5.5", "6,-2.5,8.5"]
 
 
@@ -163,14 +187,14 @@ def test_synthetic_batch_reference(tmp_data_root, pose0_obs):
     np.testing.assert_array_equal(seq.meta["reference_landmark_ids"], [3, 6])
     assert seq.meta["reference_status"].startswith("batch reference") and seq.truth is None
     assert seq.report["reference_poses_missing"] == 0
-    cut = load_g2o("full", max_time_s=2)                 # poses 0..2 kept: the reference is cut with them
+    cut = load_g2o("full", max_time_s=2)  # poses 0..2 kept: the reference is cut with them
     assert cut.reference.pose.shape == (cut.steps.num_steps, 3)
     assert load_g2o("full", with_reference=False).reference is None
 
 
 def test_synthetic_batch_reference_missing_pose_is_masked(tmp_data_root):
     write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
-    write_reference(tmp_data_root, poses=REF_POSES[:3] + REF_POSES[4:])      # no pose 2
+    write_reference(tmp_data_root, poses=REF_POSES[:3] + REF_POSES[4:])  # no pose 2
     seq = load_g2o("full")
     np.testing.assert_array_equal(seq.reference.pose_mask, [True, False, True, True])  # step 1 ends at pose 2
     assert seq.report["reference_poses_missing"] == 1
@@ -186,18 +210,28 @@ def test_synthetic_batch_reference_one_file_absent(tmp_data_root):
 
 
 REF_BAD = {  # case: (poses, landmarks, file named, message)
-    "header": (["id,x,y,theta"] + REF_POSES[1:], None, "batch_reference_poses.csv",
-               "line 1: expected the header 'vertex_id,x_m,y_m,theta_rad'"),
+    "header": (
+        ["id,x,y,theta"] + REF_POSES[1:],
+        None,
+        "batch_reference_poses.csv",
+        "line 1: expected the header 'vertex_id,x_m,y_m,theta_rad'",
+    ),
     "empty": ([], None, "batch_reference_poses.csv", "line 1: expected the header"),
-    "short row": (REF_POSES[:3] + ["2,2.2,0.1"] + REF_POSES[4:], None, "batch_reference_poses.csv",
-                  "line 4: 3 fields, expected 4"),
+    "short row": (
+        REF_POSES[:3] + ["2,2.2,0.1"] + REF_POSES[4:],
+        None,
+        "batch_reference_poses.csv",
+        "line 4: 3 fields, expected 4",
+    ),
     "text": (None, REF_LMS[:2] + ["6,abc,8.5"], "batch_reference_landmarks.csv", "line 3: a non-numeric field"),
-    "float id": (None, REF_LMS[:2] + ["6.5,1,8.5"], "batch_reference_landmarks.csv",
-                 "line 3: a non-numeric field"),
-    "nan": (REF_POSES[:2] + ["1,nan,0,0"] + REF_POSES[3:], None, "batch_reference_poses.csv",
-            "line 3: NaN or inf"),
-    "repeat": (None, REF_LMS + ["3,1,1"], "batch_reference_landmarks.csv",
-               "line 4: vertex id 3 already given on line 2"),
+    "float id": (None, REF_LMS[:2] + ["6.5,1,8.5"], "batch_reference_landmarks.csv", "line 3: a non-numeric field"),
+    "nan": (REF_POSES[:2] + ["1,nan,0,0"] + REF_POSES[3:], None, "batch_reference_poses.csv", "line 3: NaN or inf"),
+    "repeat": (
+        None,
+        REF_LMS + ["3,1,1"],
+        "batch_reference_landmarks.csv",
+        "line 4: vertex id 3 already given on line 2",
+    ),
     "pose and landmark": (REF_POSES + ["6,1,1,0"], None, "batch_reference_landmarks.csv", "vertex id 6"),
 }
 
@@ -215,12 +249,14 @@ def test_synthetic_batch_reference_malformed(tmp_data_root, case):
 def _set(i, line):
     def edit(L):
         L[i] = line
+
     return edit
 
 
 def _drop(i):
     def edit(L):
         del L[i]
+
     return edit
 
 
@@ -229,11 +265,15 @@ G2O_BAD_LINES = {  # case: (edit of full_lines(), expected message)
     "NaN": (_set(9, f"EDGE_SE2_XY 2 3 nan 4 {OBS_INFO}"), "line 10: EDGE_SE2_XY has NaN"),
     "text": (_set(9, "EDGE_SE2_XY 2 3 x 4 1 0 1"), "line 10: EDGE_SE2_XY has a non-numeric"),
     "odometry gap": (_drop(11), "no odometry edge from pose 2 to pose 4 .*lines 3 and 5"),
-    "information not PD": (_set(7, "EDGE_SE2 0 1 1 0 0 100 0 0 -500 0 500"),
-                           "line 8: EDGE_SE2 information matrix is not positive definite"),
+    "information not PD": (
+        _set(7, "EDGE_SE2 0 1 1 0 0 100 0 0 -500 0 500"),
+        "line 8: EDGE_SE2 information matrix is not positive definite",
+    ),
     "unknown pose": (lambda L: L.append(f"EDGE_SE2_XY 9 3 1 1 {OBS_INFO}"), "line 15: observation of pose 9"),
-    "unknown landmark": (lambda L: L.append(f"EDGE_SE2_XY 2 77 1 1 {OBS_INFO}"),
-                         "line 15: observation of landmark 77, which is not a declared VERTEX_XY"),
+    "unknown landmark": (
+        lambda L: L.append(f"EDGE_SE2_XY 2 77 1 1 {OBS_INFO}"),
+        "line 15: observation of landmark 77, which is not a declared VERTEX_XY",
+    ),
 }
 
 
@@ -277,14 +317,15 @@ def test_parse_g2o_skips_comments_and_refuses_an_unknown_tag(tmp_path):
 
 # --------------------------------------------------------------------------- aa3
 
+
 def test_filter_gps_jumps():
     t = np.arange(20) * 0.2
     x = np.arange(20) * 0.4
     y = np.zeros(20)
     trav = x.copy()
-    y[5] = 30.0                       # a one-fix spike
+    y[5] = 30.0  # a one-fix spike
     t2, x2, trav2 = t.copy(), x.copy(), trav.copy()
-    x2[12:] += 20.0                   # a gap the car drives through: travelled agrees
+    x2[12:] += 20.0  # a gap the car drives through: travelled agrees
     trav2[12:] += 20.0
     keep, s = filter_gps_jumps(t, x, y, trav)
     np.testing.assert_array_equal(np.nonzero(~keep)[0], [5])
@@ -300,7 +341,7 @@ def test_filter_gps_jumps():
 def write_aa3(root, mutate=None, skip=(), phi0=0.7):
     d = root / "victoria_park"
     d.mkdir(parents=True, exist_ok=True)
-    t = 20000 + 25 * np.arange(4000)              # ms, 100 s
+    t = 20000 + 25 * np.arange(4000)  # ms, 100 s
     speed = np.where(t < 22000, 0.0, 3.0)
     steer = np.where((t > 40000) & (t < 50000), 0.1, 0.0)
     tg = 19500 + 200 * np.arange(490)
@@ -308,7 +349,7 @@ def write_aa3(root, mutate=None, skip=(), phi0=0.7):
     c, s = np.cos(phi0), np.sin(phi0)
     x = 5.0 + c * tr[:, 0] - s * tr[:, 1]
     y = -3.0 + s * tr[:, 0] + c * tr[:, 1]
-    x[100] += 40.0                                 # a GPS jump
+    x[100] += 40.0  # a GPS jump
     dr = dict(speed=speed[:, None], steering=steer[:, None], time=t[:, None].astype(np.int32))
     gps = dict(Lo_m=x[:, None], La_m=y[:, None], timeGps=tg[:, None].astype(np.int32))
     if mutate:
@@ -336,7 +377,7 @@ def test_synthetic_aa3(tmp_data_root):
     np.testing.assert_allclose(seq.pose0, [5.0, -3.0, 0.7], atol=1e-6)
     short = load_aa3(max_time_s=10.0)
     assert short.steps.t[-1] <= 19.5 + 10.0 + 1e-9 and short.report["odometry_after_max_time"] > 0
-    assert short.steps.t[-1] > 19.5 + 10.0 - 0.025                          # ... and not before it
+    assert short.steps.t[-1] > 19.5 + 10.0 - 0.025  # ... and not before it
 
 
 def test_aa3_bad_data(tmp_data_root):
@@ -348,18 +389,21 @@ def test_aa3_bad_data(tmp_data_root):
 
     def nan(dr, gps):
         gps["La_m"][17, 0] = np.nan
+
     write_aa3(tmp_data_root, mutate=nan)
     with pytest.raises(DataError, match="aa3_gpsx.mat' field 'La_m' has NaN or inf at row 17"):
         load_aa3()
 
     def back(dr, gps):
         dr["time"][33, 0] = dr["time"][30, 0]
+
     write_aa3(tmp_data_root, mutate=back)
     with pytest.raises(DataError, match="aa3_dr.mat' field 'time' does not increase at row 33"):
         load_aa3()
 
     def short(dr, gps):
         dr["speed"] = dr["speed"][:-1]
+
     write_aa3(tmp_data_root, mutate=short)
     with pytest.raises(DataError, match="different lengths"):
         load_aa3()
@@ -367,12 +411,14 @@ def test_aa3_bad_data(tmp_data_root):
     def empty(dr, gps):
         for k in dr:
             dr[k] = dr[k][:0]
+
     write_aa3(tmp_data_root, mutate=empty)
     with pytest.raises(DataError, match="no odometry"):
         load_aa3()
 
 
 # --------------------------------------------------------------------------- real data
+
 
 def test_real_full(victoria_root):
     seq = load_g2o("full")
@@ -428,10 +474,10 @@ def test_real_aa3(victoria_root):
     assert 1 <= r["gps_jumps_dropped"] <= 50
     validate_steps(seq.steps)
     part = load_aa3(max_time_s=20.0)
-    assert 20.0 - 0.025 < part.steps.t[-1] - part.meta["t_first"] <= 20.0       # cut at 20 s, not before
+    assert 20.0 - 0.025 < part.steps.t[-1] - part.meta["t_first"] <= 20.0  # cut at 20 s, not before
     assert part.report["odometry_samples"] == 762
     with pytest.raises(DataError, match=r"no odometry within data.max_time_s=0.5 .* 0.973 s in"):
-        load_aa3(max_time_s=0.5)                  # the GPS starts first: a cut before the odometry
+        load_aa3(max_time_s=0.5)  # the GPS starts first: a cut before the odometry
 
 
 def test_synthetic_summary_against_the_reference_or_says_there_is_none(tmp_data_root, tmp_path, monkeypatch):
@@ -440,27 +486,30 @@ def test_synthetic_summary_against_the_reference_or_says_there_is_none(tmp_data_
     from dslam.config import load_config
     from dslam.experiments.run import run_config
     import json
+
     write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
     cfg = load_config("configs/victoria_park.yaml", ["output.plots=false", "filter.capacity=4"])
     s = run_config(cfg, out_dir=tmp_path / "none", log=lambda m: None)
     assert s["reference_status"].startswith("no reference") and "reference_pose_rmse_m" not in s
     write_reference(tmp_data_root)
-    import dslam.pipeline.outputs as plots         # write_outputs draws with the plot_map it imported
+    import dslam.pipeline.outputs as plots  # write_outputs draws with the plot_map it imported
+
     drawn = {}
     monkeypatch.setattr(plots, "plot_map", lambda path, *a, **kw: drawn.update(kw))
-    s = run_config(load_config("configs/victoria_park.yaml", ["filter.capacity=4"]), out_dir=tmp_path / "ref",
-                   log=lambda m: None)
+    s = run_config(
+        load_config("configs/victoria_park.yaml", ["filter.capacity=4"]), out_dir=tmp_path / "ref", log=lambda m: None
+    )
     # the figure draws the reference path and map, not the g2o vertices (dead reckoning)
     np.testing.assert_allclose(drawn["reference_lm"], [[10.5, 5.5], [-2.5, 8.5]])
     np.testing.assert_allclose(drawn["reference_pose"], load_g2o("full").reference.pose)
     assert drawn["true_pose"] is None and drawn["lm_true"] is None
     assert s["reference_map_pairing"] == "landmark id" and s["reference_landmarks_matched"] == 2
     assert s["reference_pose_n"] == 4 and s["reference_pose_rmse_m"] > 0.0 and s["ate_rmse_m"] is None
-    assert json.loads((tmp_path / "ref" / "summary.json").read_text())["reference_map_rmse_m"] == \
-        pytest.approx(s["reference_map_rmse_m"])
+    assert json.loads((tmp_path / "ref" / "summary.json").read_text())["reference_map_rmse_m"] == pytest.approx(
+        s["reference_map_rmse_m"]
+    )
     tr = np.load(tmp_path / "ref" / "trajectory.npz")
-    assert not [k for k in tr.files if "ref" in k or "true" in k]   # nothing of the reference is written
-    cfg_nn = load_config("configs/victoria_park.yaml", ["output.plots=false", "filter.capacity=4",
-                                                        "assoc.mode=nn"])
+    assert not [k for k in tr.files if "ref" in k or "true" in k]  # nothing of the reference is written
+    cfg_nn = load_config("configs/victoria_park.yaml", ["output.plots=false", "filter.capacity=4", "assoc.mode=nn"])
     s = run_config(cfg_nn, out_dir=tmp_path / "nn", log=lambda m: None)
     assert s["reference_map_pairing"] == "one-to-one matching within 5 m"

@@ -39,12 +39,23 @@ def test_training_never_reads_the_reference(tmp_data_root, tmp_path):
     """Train the learned config (shrunk) on a small graph whose reference is a poison: any
     read of it, in training or in validation, fails the test."""
     from dslam.learn.train import load_spec, train
+
     write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
     write_reference(tmp_data_root)
-    cfg = load_config(CONFIG, ["filter.capacity=4", "train.window=2", "train.epochs=2", "output.plots=false",
-                               "train.train_fraction=0.5", "train.val_fraction=0.5"])
+    cfg = load_config(
+        CONFIG,
+        [
+            "filter.capacity=4",
+            "train.window=2",
+            "train.epochs=2",
+            "output.plots=false",
+            "train.train_fraction=0.5",
+            "train.val_fraction=0.5",
+        ],
+    )
     seq = load_spec(cfg, "victoria_park/full")
-    assert seq.reference is not None                  # the loader read it; training gets a poisoned one
-    a = train(cfg, out_dir=tmp_path / "a", log=lambda m: None,
-              train_seqs=[dataclasses.replace(seq, reference=_Poison())])
+    assert seq.reference is not None  # the loader read it; training gets a poisoned one
+    a = train(
+        cfg, out_dir=tmp_path / "a", log=lambda m: None, train_seqs=[dataclasses.replace(seq, reference=_Poison())]
+    )
     assert np.isfinite(a["best_loss"]) and a["epochs_done"] == 2

@@ -10,7 +10,7 @@ from dslam.config import load_config
 from dslam.experiments.run import execute, final_map, load_data, summarize
 from dslam.experiments.thesis_tables import ORIGINAL, match_to_original
 
-pytestmark = pytest.mark.slow          # real-data full runs and committed-checkpoint reproductions
+pytestmark = pytest.mark.slow  # real-data full runs and committed-checkpoint reproductions
 
 
 def _run(config, overrides=(), spec=None):
@@ -25,8 +25,8 @@ def test_carpark_thesis_reproduction_maps_all_beacons():
     cfg, seq, res, s = _run("configs/carpark_thesis.yaml")
     lms, _, _ = final_map(res)
     est, rep = match_to_original(lms, radius=1.0)
-    assert rep["matched"] == 15                               # each beacon within 1 m
-    assert s["landmark_rmse_m"] <= 0.20                       # thesis 0.462, reference EKF 0.167
+    assert rep["matched"] == 15  # each beacon within 1 m
+    assert s["landmark_rmse_m"] <= 0.20  # thesis 0.462, reference EKF 0.167
     assert s["landmarks_spurious"] <= 4
     assert np.all(np.linalg.norm(est - ORIGINAL, axis=1) < 1.0)
     assert s["ate_rmse_m"] is not None and s["ate_aligned_rmse_m"] <= s["ate_rmse_m"] + 1e-12
@@ -48,10 +48,10 @@ def test_victoria_park_full_graph_completes(dtype):
     assert np.isfinite(np.asarray(res.out.pose)).all() and np.isfinite(np.asarray(res.final.cov)).all()
     assert s["landmarks_estimated"] == 151 and s["obs_dropped"] == 0
     assert cfg.filter.capacity >= 160
-    if seq.reference is not None:          # scored against the batch reference, by landmark id
+    if seq.reference is not None:  # scored against the batch reference, by landmark id
         assert s["reference_map_pairing"] == "landmark id" and s["reference_landmarks_matched"] == 151
         assert s["reference_pose_n"] == 6968 and s["landmark_rmse_m"] is None and s["ate_rmse_m"] is None
-        if dtype == "float64":             # the issue's measurement of this config (14.6 m, 67 m, 24 m)
+        if dtype == "float64":  # the issue's measurement of this config (14.6 m, 67 m, 24 m)
             assert 14.0 < s["reference_pose_rmse_m"] < 15.2 and 60 < s["reference_pose_max_m"] < 75
             assert 23.0 < s["reference_map_rmse_m"] < 25.5
     else:
@@ -60,19 +60,21 @@ def test_victoria_park_full_graph_completes(dtype):
 
 def test_victoria_park_noassoc_nearest_neighbour_runs():
     require_dataset("victoria_park")
-    _, _, res, s = _run("configs/victoria_park.yaml", ["assoc.mode=nn", "data.max_time_s=1500"],
-                        spec="victoria_park/noassoc")
+    _, _, res, s = _run(
+        "configs/victoria_park.yaml", ["assoc.mode=nn", "data.max_time_s=1500"], spec="victoria_park/noassoc"
+    )
     assert np.isfinite(np.asarray(res.out.pose)).all()
     assert s["obs_update"] > 0 and s["obs_new"] > 0
-    if "reference_map_pairing" in s:       # no ids: the map is matched one-to-one to the reference
+    if "reference_map_pairing" in s:  # no ids: the map is matched one-to-one to the reference
         assert s["reference_map_pairing"] == "one-to-one matching within 5 m" and s["reference_pose_n"] == 1500
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_utias_robot_runs_with_ground_truth(dtype):
     require_dataset("utias")
-    _, seq, res, s = _run("configs/utias.yaml", [f"filter.dtype={dtype}", "data.max_time_s=400"],
-                          spec="utias/MRCLAM_Dataset1/Robot3")
+    _, seq, res, s = _run(
+        "configs/utias.yaml", [f"filter.dtype={dtype}", "data.max_time_s=400"], spec="utias/MRCLAM_Dataset1/Robot3"
+    )
     assert np.isfinite(np.asarray(res.out.pose)).all()
     assert s["ate_rmse_m"] < 1.0 and s["landmarks_matched"] >= 8
 
@@ -81,10 +83,16 @@ def test_utias_robot_runs_with_ground_truth(dtype):
 COMMITTED = [
     ("configs/carpark_learned.yaml", "carpark", "results/carpark_learned/eval_carpark/summary.json"),
     ("configs/carpark_map.yaml", "carpark", "results/carpark_map/eval_carpark/summary.json"),
-    ("configs/utias_learned.yaml", "utias/MRCLAM_Dataset1/Robot5",
-     "results/utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json"),
-    ("configs/victoria_park_learned.yaml", "victoria_park/full",
-     "results/victoria_park_learned/eval_victoria_park_full/summary.json"),
+    (
+        "configs/utias_learned.yaml",
+        "utias/MRCLAM_Dataset1/Robot5",
+        "results/utias_learned/eval_utias_MRCLAM_Dataset1_Robot5/summary.json",
+    ),
+    (
+        "configs/victoria_park_learned.yaml",
+        "victoria_park/full",
+        "results/victoria_park_learned/eval_victoria_park_full/summary.json",
+    ),
 ]
 
 
@@ -94,11 +102,13 @@ def _eval_committed(config, spec, summary, out_dir, *overrides):
     from pathlib import Path
 
     from dslam.learn.train import evaluate
+
     # Victoria Park's committed numbers are against the batch reference: its CSVs must be there too
     require_dataset("victoria_park_reference" if spec.startswith("victoria_park/") else spec.split("/")[0])
     cfg = load_config(config, ["output.plots=false", *overrides])
-    got = evaluate(cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec, out_dir=out_dir,
-                   log=lambda m: None)
+    got = evaluate(
+        cfg, str(Path(summary).parents[1] / "checkpoint.eqx"), spec=spec, out_dir=out_dir, log=lambda m: None
+    )
     return json.loads(Path(summary).read_text()), got
 
 
@@ -132,8 +142,11 @@ def test_committed_checkpoints_reproduce_their_reported_numbers(config, spec, su
 def _leaves(tree) -> np.ndarray:
     """Every number in a nested dict / list (jax's leaf order: sorted keys), as one float64 vector."""
     import jax
-    return np.asarray([float(x) for x in jax.tree_util.tree_leaves(tree)
-                       if isinstance(x, (int, float)) and not isinstance(x, bool)], np.float64)
+
+    return np.asarray(
+        [float(x) for x in jax.tree_util.tree_leaves(tree) if isinstance(x, (int, float)) and not isinstance(x, bool)],
+        np.float64,
+    )
 
 
 @pytest.mark.parametrize("config, spec, summary", COMMITTED)
@@ -146,8 +159,11 @@ def test_committed_checkpoints_run_in_float32(config, spec, summary, tmp_path):
         assert np.isfinite(tr[k]).all(), k
     assert got["landmarks_matched"] == want["landmarks_matched"]
     assert got.get("reference_landmarks_matched") == want.get("reference_landmarks_matched")
-    keys = [k for k in ("ate_rmse_m", "ate_aligned_rmse_m", "reference_pose_rmse_m", "reference_map_rmse_m")
-            if want.get(k) is not None]
+    keys = [
+        k
+        for k in ("ate_rmse_m", "ate_aligned_rmse_m", "reference_pose_rmse_m", "reference_map_rmse_m")
+        if want.get(k) is not None
+    ]
     assert keys
     for k in keys:
         assert abs(got[k] - want[k]) < 0.01, (k, got[k], want[k])
@@ -162,6 +178,7 @@ def _robot4_in_another_folder(tmp_path, monkeypatch, folder: str, robot: int, wr
 
     from dslam.cli import main
     from dslam.learn.train import evaluate
+
     root = require_dataset("utias")
     src = root / "utias" / "MRCLAM_Dataset1"
     dst = tmp_path / "data" / "utias" / folder
@@ -172,11 +189,25 @@ def _robot4_in_another_folder(tmp_path, monkeypatch, folder: str, robot: int, wr
         a, b = src / f"Robot4_{k}.dat", dst / f"Robot{robot}_{k}.dat"
         b.symlink_to(a) if write is None else write(a, b)
     sets = ["data.max_time_s=300", "output.plots=false"]
-    want = evaluate(load_config("configs/utias_learned.yaml", sets), "results/utias_learned/checkpoint.eqx",
-                    spec="utias/MRCLAM_Dataset1/Robot4", out_dir=tmp_path / "d1", log=lambda m: None)
+    want = evaluate(
+        load_config("configs/utias_learned.yaml", sets),
+        "results/utias_learned/checkpoint.eqx",
+        spec="utias/MRCLAM_Dataset1/Robot4",
+        out_dir=tmp_path / "d1",
+        log=lambda m: None,
+    )
     monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
-    argv = ["eval", "--config", "configs/utias_learned.yaml", "--checkpoint", "results/utias_learned/checkpoint.eqx",
-            "--data", f"utias/{folder}/Robot{robot}", "--out", str(tmp_path / "d2")]
+    argv = [
+        "eval",
+        "--config",
+        "configs/utias_learned.yaml",
+        "--checkpoint",
+        "results/utias_learned/checkpoint.eqx",
+        "--data",
+        f"utias/{folder}/Robot{robot}",
+        "--out",
+        str(tmp_path / "d2"),
+    ]
     assert main(argv + [x for s in sets for x in ("--set", s)]) == 0
     got = json.loads((tmp_path / "d2" / "summary.json").read_text())
     assert got["dataset"] == f"utias/{folder}/Robot{robot}"
@@ -244,6 +275,7 @@ def test_learned_utias_eval_does_not_depend_on_the_world_frame(tmp_path, monkeyp
     The copy is named Dataset7, so Dataset1's landmark-subject swap is not applied to it; the
     landmark metric matches by position, so that does not enter the comparison."""
     from dslam.learn.train import evaluate
+
     root = require_dataset("utias")
     src = root / "utias" / "MRCLAM_Dataset1"
     dst = tmp_path / "data" / "utias" / "MRCLAM_Dataset7"
@@ -254,11 +286,21 @@ def test_learned_utias_eval_does_not_depend_on_the_world_frame(tmp_path, monkeyp
     _moved(src / "Robot4_Groundtruth.dat", dst / "Robot4_Groundtruth.dat", 2.5, (-3.0, 4.0), (1, 2))
     _moved(src / "Landmark_Groundtruth.dat", dst / "Landmark_Groundtruth.dat", 2.5, (-3.0, 4.0), (1, 2))
     cfg = load_config("configs/utias_learned.yaml", ["data.max_time_s=300", "output.plots=false"])
-    want = evaluate(cfg, "results/utias_learned/checkpoint.eqx", spec="utias/MRCLAM_Dataset1/Robot4",
-                    out_dir=tmp_path / "d1", log=lambda m: None)
+    want = evaluate(
+        cfg,
+        "results/utias_learned/checkpoint.eqx",
+        spec="utias/MRCLAM_Dataset1/Robot4",
+        out_dir=tmp_path / "d1",
+        log=lambda m: None,
+    )
     monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
-    got = evaluate(cfg, "results/utias_learned/checkpoint.eqx", spec="utias/MRCLAM_Dataset7/Robot4",
-                   out_dir=tmp_path / "d2", log=lambda m: None)
+    got = evaluate(
+        cfg,
+        "results/utias_learned/checkpoint.eqx",
+        spec="utias/MRCLAM_Dataset7/Robot4",
+        out_dir=tmp_path / "d2",
+        log=lambda m: None,
+    )
     assert want["landmarks_matched"] >= 8 and want["ate_rmse_m"] > 0.05
     for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "landmark_aligned_rmse_m"):
         assert got[k] == pytest.approx(want[k], rel=1e-8), k

@@ -16,7 +16,7 @@ import pytest
 from dslam.config import load_config, replace_path
 from dslam.experiments import sweep as sw
 
-pytestmark = pytest.mark.slow          # sweeps of many points, some in subprocesses (jax.distributed)
+pytestmark = pytest.mark.slow  # sweeps of many points, some in subprocesses (jax.distributed)
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM = ROOT / "configs" / "sim.yaml"
@@ -63,11 +63,13 @@ def test_batched_equals_separate_runs(tmp_path):
 
     base = load_config(SIM, SHORT)
     seq = load_data(base)
-    cfgs = [base,
-            replace_path(replace_path(base, "noise.range_std_m", 0.3), "assoc.gate", 3.0),
-            replace_path(base, "noise.control_std", [0.4, 3.0]),
-            replace_path(replace_path(base, "noise.init_std", [0.2, 0.2, 2.0]), "assoc.new_gate", 20.0),
-            replace_path(base, "noise.pose_std", [0.01, 0.01, 0.1])]
+    cfgs = [
+        base,
+        replace_path(replace_path(base, "noise.range_std_m", 0.3), "assoc.gate", 3.0),
+        replace_path(base, "noise.control_std", [0.4, 3.0]),
+        replace_path(replace_path(base, "noise.init_std", [0.2, 0.2, 2.0]), "assoc.new_gate", 20.0),
+        replace_path(base, "noise.pose_std", [0.01, 0.01, 0.1]),
+    ]
     jax.config.update("jax_enable_x64", True)
     models = [build_model(c) for c in cfgs]
     steps = device_stream(seq.steps, jnp.float64, base.noise.use_stream_cov)
@@ -75,14 +77,19 @@ def test_batched_equals_separate_runs(tmp_path):
     out = ev(models)
     assert out.n == 5 and out.out["pose"].shape[0] == 5 and ev.batch_size == 8
     decisions_differ = False
-    ref0, _, _ = execute(cfgs[0], seq)                     # dslam run's path ...
-    fn, _ = compile_filter(models[0], steps, jnp.asarray(seq.pose0))   # ... compiled once for the rest
+    ref0, _, _ = execute(cfgs[0], seq)  # dslam run's path ...
+    fn, _ = compile_filter(models[0], steps, jnp.asarray(seq.pose0))  # ... compiled once for the rest
     for i in range(len(cfgs)):
         ref = ref0 if i == 0 else fn(models[i], steps, jnp.asarray(seq.pose0))
         got = out.result(i)
         for name in ("pose", "pose_cov", "nis"):
-            np.testing.assert_allclose(got.out._asdict()[name], np.asarray(getattr(ref.out, name)), rtol=0,
-                                       atol=1e-10, err_msg=f"point {i} {name}")
+            np.testing.assert_allclose(
+                got.out._asdict()[name],
+                np.asarray(getattr(ref.out, name)),
+                rtol=0,
+                atol=1e-10,
+                err_msg=f"point {i} {name}",
+            )
         np.testing.assert_array_equal(got.out.decision, np.asarray(ref.out.decision))
         np.testing.assert_allclose(got.final.mean, np.asarray(ref.final.mean), rtol=0, atol=1e-10)
         np.testing.assert_allclose(got.final.cov, np.asarray(ref.final.cov), rtol=0, atol=1e-10)
@@ -127,12 +134,12 @@ def test_resume_evaluates_no_point_twice_and_gives_the_same_csv(tmp_path, monkey
         evaluated.append(point.index)
         return real_row(point, summary, status)
 
-    monkeypatch.setattr(sw.runner, "summary_row", counting_row)   # where run_sweep looks it up
+    monkeypatch.setattr(sw.runner, "summary_row", counting_row)  # where run_sweep looks it up
 
     sw._EVALUATORS.clear()
     full = sw.run_sweep(spec, out_dir=tmp_path / "full", progress=False, plots=False)
     assert full.evaluated == 12 and sorted(evaluated) == list(range(12)) and full.compiles == 1
-    assert full.groups == 2 and full.chunks == 4   # 2 groups x (4 + 2 points)
+    assert full.groups == 2 and full.chunks == 4  # 2 groups x (4 + 2 points)
 
     evaluated.clear()
     out = tmp_path / "interrupted"
@@ -155,11 +162,11 @@ def test_resume_evaluates_no_point_twice_and_gives_the_same_csv(tmp_path, monkey
     cols_a, rows_a = sw.read_points_csv(tmp_path / "full" / "points.csv")
     cols_b, rows_b = sw.read_points_csv(out / "points.csv")
     assert cols_a == cols_b
-    assert_rows_close(rows_b, rows_a)                     # resumed chunks ran at other batch sizes
+    assert_rows_close(rows_b, rows_a)  # resumed chunks ran at other batch sizes
     assert [r["point"] for r in rows_b] == [str(i) for i in range(12)]
     best_a = json.loads((tmp_path / "full" / "best.json").read_text())
     best_b = json.loads((out / "best.json").read_text())
-    for m in best_a["metrics"].values():                  # the same choices; values to rounding
+    for m in best_a["metrics"].values():  # the same choices; values to rounding
         for e in (m, m.get("mean_over_seeds")):
             if e is not None and e["value"] is not None:
                 e["value"] = pytest.approx(e["value"], rel=1e-9)
@@ -177,21 +184,31 @@ def test_resume_evaluates_no_point_twice_and_gives_the_same_csv(tmp_path, monkey
 def test_a_finished_sweep_cut_down_moves_the_dropped_rows_out_of_points_csv(tmp_path):
     """Values removed from a sweep that has finished: nothing is left to run, and the rows of the
     removed values still leave points.csv (for a stale file of their own, one per re-run)."""
-    spec = sw.load_sweep(write_sweep(tmp_path, """
+    spec = sw.load_sweep(
+        write_sweep(
+            tmp_path,
+            """
         name: cut
         set: [sim.duration_s=5]
         params:
           noise.range_std_m: [0.05, 0.1, 0.2]
-    """))
+    """,
+        )
+    )
     out = tmp_path / "out"
     sw.run_sweep(spec, out_dir=out, progress=False, plots=False)
-    cut = sw.load_sweep(write_sweep(tmp_path, """
+    cut = sw.load_sweep(
+        write_sweep(
+            tmp_path,
+            """
         name: cut
         set: [sim.duration_s=5]
         params:
           noise.range_std_m: [0.05, 0.1]
-    """))
-    for _ in range(2):                                       # the second run has nothing more to move
+    """,
+        )
+    )
+    for _ in range(2):  # the second run has nothing more to move
         res = sw.run_sweep(cut, out_dir=out, progress=False, plots=False)
         assert res.evaluated == 0 and res.skipped == 2
         rows = sw.read_points_csv(out / "points.csv")[1]
@@ -203,13 +220,19 @@ def test_a_finished_sweep_cut_down_moves_the_dropped_rows_out_of_points_csv(tmp_
 
 def test_a_nonfinite_point_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
     from dslam.experiments import batch
-    spec = sw.load_sweep(write_sweep(tmp_path, """
+
+    spec = sw.load_sweep(
+        write_sweep(
+            tmp_path,
+            """
         name: nan
         set: [sim.duration_s=10]
         points_per_chunk: 4
         params:
           noise.range_std_m: [0.05, 0.1, 0.2, 0.4]
-    """))
+    """,
+        )
+    )
     real = batch.BatchOutputs.finite
     monkeypatch.setattr(batch.BatchOutputs, "finite", lambda self, i: 7 if i == 1 else real(self, i))
     res = sw.run_sweep(spec, out_dir=tmp_path / "nan", progress=False, plots=False)
@@ -222,14 +245,19 @@ def test_a_nonfinite_point_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypat
 def test_a_point_whose_covariance_is_not_positive_definite_is_diverged_and_never_ranked(tmp_path):
     # noise.bearing_std_deg=1e-12: every number stays finite, but the update loses positive
     # definiteness to rounding (NIS of -1e22): the point is 'diverged', its metrics empty.
-    spec = sw.load_sweep(write_sweep(tmp_path, """
+    spec = sw.load_sweep(
+        write_sweep(
+            tmp_path,
+            """
         name: pd
         set: [sim.duration_s=10]
         points_per_chunk: 2
         params:
           noise.bearing_std_deg: [1.0e-12, 1.0]
         metrics: [landmark_rmse_m, ate_rmse_m]
-    """))
+    """,
+        )
+    )
     res = sw.run_sweep(spec, out_dir=tmp_path / "pd", progress=False, plots=False)
     assert res.rows[0]["status"].startswith("diverged: ") and "not positive definite" in res.rows[0]["status"]
     assert res.rows[0].get("ate_rmse_m", "") == "" and res.rows[0].get("nis_mean", "") == ""
@@ -270,11 +298,12 @@ print(json.dumps({"devices": len(jax.devices()), "mesh": multi.num_devices, "bat
 
 def test_sharded_equals_one_device_in_a_subprocess():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, str(SIM)], capture_output=True, text=True,
-                          env=env, cwd=ROOT, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", SHARD_SCRIPT, str(SIM)], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert res["devices"] == 4 and res["mesh"] == 4 and res["batch"] == 8   # 6 points padded to 8
+    assert res["devices"] == 4 and res["mesh"] == 4 and res["batch"] == 8  # 6 points padded to 8
     assert res["same_decisions"] and res["diff"] <= 1e-12, res
 
 
@@ -283,6 +312,7 @@ def test_sharded_equals_one_device_in_a_subprocess():
 
 def test_cli_sweep_end_to_end(tmp_path, capsys):
     from dslam.cli import main
+
     sweep_file = ROOT / "configs" / "sweeps" / "sim_noise.yaml"
     out = tmp_path / "sim_noise"
     rc = main(["sweep", str(sweep_file), "--set", "sim.duration_s=15", "--out", str(out), "--points-per-chunk", "4"])
@@ -291,8 +321,15 @@ def test_cli_sweep_end_to_end(tmp_path, capsys):
     assert "[sweep] 12/12 points  100%" in captured.err and "ETA" in captured.err
     cols, rows = sw.read_points_csv(out / "points.csv")
     assert len(rows) == 12 and all(r["status"] == "ok" for r in rows)
-    assert cols[:7] == ["point", "group", "status", "config_hash", "noise.range_std_m", "noise.control_std[1]",
-                        "sim.seed"]
+    assert cols[:7] == [
+        "point",
+        "group",
+        "status",
+        "config_hash",
+        "noise.range_std_m",
+        "noise.control_std[1]",
+        "sim.seed",
+    ]
     assert {"landmark_rmse_m", "ate_rmse_m", "nees_mean", "obs_update", "runtime_s"} <= set(cols)
     assert {r["group"] for r in rows} == {"sim.seed=0", "sim.seed=1"}
     best = json.loads((out / "best.json").read_text())
@@ -304,13 +341,14 @@ def test_cli_sweep_end_to_end(tmp_path, capsys):
     base = load_config(out / "base_config.yaml")
     info = json.loads((out / "sweep.json").read_text())
     from dslam.config import config_hash
+
     assert info["base_config_hash"] == config_hash(base) and base.sim.duration_s == 15
     plots = sorted(p.name for p in (out / "plots").iterdir())
     assert len(plots) == 6 and "landmark_rmse_m__noise.control_std_1.png" in plots
     assert "best landmark_rmse_m" in captured.out
 
     rc = main(["sweep", str(sweep_file), "--set", "sim.duration_s=15", "--out", str(out), "--no-progress"])
-    assert rc == 0 and "12 already in" not in capsys.readouterr().err   # quiet, nothing to run
+    assert rc == 0 and "12 already in" not in capsys.readouterr().err  # quiet, nothing to run
     assert sw.read_points_csv(out / "points.csv")[1] == rows
 
     assert main(["sweep", str(sweep_file), "--set", "noise.rang_std_m=1"]) == 2
@@ -365,14 +403,16 @@ def test_training_fallback_trains_then_evaluates_the_best_checkpoint(tmp_path, m
     calls = []
     fake = types.ModuleType("dslam.learn.train")
     fake.train = lambda cfg, out_dir, log=print: calls.append(("train", Path(out_dir))) or {"best_loss": 0.5}
-    fake.evaluate = lambda cfg, ck, spec=None, out_dir=None, log=print: \
+    fake.evaluate = lambda cfg, ck, spec=None, out_dir=None, log=print: (
         calls.append(("eval", Path(ck), spec)) or {"ate_rmse_m": 1.0}
+    )
     monkeypatch.setitem(sys.modules, "dslam.learn.train", fake)
     spec = sw.load_sweep(write_sweep(tmp_path, LR_WIDTH), overrides=["train.val_data=[sim:1]"])
     res = sw.run_sweep(spec, out_dir=tmp_path / "lrw", progress=False, max_points=1, plots=False)
     from dslam.learn import checkpoint as ckpt
+
     run_dir = tmp_path / "lrw" / "runs" / "p00000"
-    assert calls == [("train", run_dir), ("eval", run_dir / ckpt.BEST, "sim:1")]   # held-out data
+    assert calls == [("train", run_dir), ("eval", run_dir / ckpt.BEST, "sim:1")]  # held-out data
     assert res.rows[0]["train_best_loss"] == "0.5" and res.rows[0]["ate_rmse_m"] == "1.0"
     assert res.rows[0]["eval_data"] == "sim:1"
 
@@ -382,22 +422,41 @@ def test_training_fallback_trains_then_evaluates_the_best_checkpoint(tmp_path, m
 
 def test_two_processes_with_jax_distributed_match_one_process(tmp_path):
     import socket
-    sweep_file = write_sweep(tmp_path, """
+
+    sweep_file = write_sweep(
+        tmp_path,
+        """
         name: mp
         set: [sim.duration_s=10]
         params:
           noise.range_std_m: [0.05, 0.1, 0.2]
           noise.bearing_std_deg: [0.5, 2.0]
-    """)
+    """,
+    )
     with socket.socket() as s:
         s.bind(("localhost", 0))
         port = s.getsockname()[1]
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     out = tmp_path / "multi"
-    cmd = [sys.executable, "-m", "dslam.cli", "sweep", str(sweep_file), "--out", str(out), "--no-progress",
-           "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id"]
-    procs = [subprocess.Popen(cmd + [str(i)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for i in range(2)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "dslam.cli",
+        "sweep",
+        str(sweep_file),
+        "--out",
+        str(out),
+        "--no-progress",
+        "--coordinator",
+        f"localhost:{port}",
+        "--num-processes",
+        "2",
+        "--process-id",
+    ]
+    procs = [
+        subprocess.Popen(cmd + [str(i)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in range(2)
+    ]
     results = [p.communicate(timeout=300) for p in procs]
     for p, (_, e) in zip(procs, results):
         assert p.returncode == 0, e[-3000:]

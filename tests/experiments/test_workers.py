@@ -13,7 +13,7 @@ from dslam.experiments.workers import WorkerError, WorkerPool
 
 from test_sweep_run import RESUME_SWEEP as SWEEP, assert_rows_close, write_sweep  # noqa: E402 (shared helpers)
 
-pytestmark = pytest.mark.slow          # worker processes for sweeps
+pytestmark = pytest.mark.slow  # worker processes for sweeps
 
 ROOT_DIR = Path(__file__).resolve().parents[2]
 needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs Linux CPU affinity")
@@ -28,7 +28,7 @@ def test_pool_pins_each_worker_to_its_cpu_and_returns_every_result():
         # two tasks report the two workers' affinities, in completion order
         first = list(pool.map(os.sched_getaffinity, [(0,)] * 2))
         got = list(pool.map(os.sched_getaffinity, [(0,)] * 4))
-    assert all(len(a) == 1 for a in first + got)             # one CPU each
+    assert all(len(a) == 1 for a in first + got)  # one CPU each
     assert sorted(next(iter(a)) for a in first) == sorted([cpus[0], cpus[-1]])
     assert len(got) == 4 and {next(iter(a)) for a in got} <= {cpus[0], cpus[-1]}
 
@@ -66,22 +66,32 @@ def test_sweep_on_two_workers_equals_in_process_and_resumes(tmp_path):
 
 
 def test_workers_refuse_training_sweeps_and_report_worker_errors(tmp_path, monkeypatch):
-    train = sw.load_sweep(write_sweep(tmp_path, """
+    train = sw.load_sweep(
+        write_sweep(
+            tmp_path,
+            """
         name: t
         params:
           train.lr: [0.01, 0.02]
-    """))
+    """,
+        )
+    )
     with pytest.raises(sw.SweepError, match="training sweep"):
         sw.run_sweep(train, out_dir=tmp_path / "t", progress=False, workers=2)
 
     # the car park with no files under the data root: the loader's error comes back from the worker
     monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "empty"))
-    spec = sw.load_sweep(write_sweep(tmp_path, """
+    spec = sw.load_sweep(
+        write_sweep(
+            tmp_path,
+            """
         name: missing
         data: carpark
         params:
           noise.range_std_m: [0.05, 0.1]
-    """))
+    """,
+        )
+    )
     with pytest.raises(sw.SweepError, match=r"(?s)failed in worker.*carpark"):
         sw.run_sweep(spec, out_dir=tmp_path / "m", progress=False, workers=2)
 
@@ -90,6 +100,7 @@ def test_cli_workers_argument():
     import argparse
 
     from dslam.experiments.sweep_cli import _workers, _workers_arg
+
     assert _workers_arg("3") == 3 and _workers_arg("all") == "all"
     for bad in ("0", "-2", "two"):
         with pytest.raises(argparse.ArgumentTypeError, match="positive number of worker processes"):
@@ -101,7 +112,7 @@ def test_cli_workers_argument():
 def test_a_worker_loads_a_groups_data_once_and_compiles_once(tmp_path, monkeypatch):
     """The group dispatch with an in-process stand-in for the pool (one worker): the data and
     the compiled evaluator of a group are kept between its chunks."""
-    from dslam.experiments.sweep import runner as run     # the module whose load_data the workers call
+    from dslam.experiments.sweep import runner as run  # the module whose load_data the workers call
 
     class InProcessPool:
         size, cpus = 1, [None]
@@ -141,15 +152,29 @@ def test_ctrl_c_stops_workers_keeps_finished_chunks_and_a_rerun_completes(tmp_pa
 
     # 24 points in chunks of 2 on 60 s runs: after the compile the chunks are quick, and with 12
     # points of 10 s the whole sweep could end between the first points.csv and the signal
-    body = (SWEEP.replace("set: [sim.duration_s=10]", "set: [sim.duration_s=60]")
-            .replace("points_per_chunk: 4", "points_per_chunk: 2").replace("seeds: [0, 1]", "seeds: [0, 1, 2, 3]"))
+    body = (
+        SWEEP.replace("set: [sim.duration_s=10]", "set: [sim.duration_s=60]")
+        .replace("points_per_chunk: 4", "points_per_chunk: 2")
+        .replace("seeds: [0, 1]", "seeds: [0, 1, 2, 3]")
+    )
     n_points = 24
     sweep_file = write_sweep(tmp_path, body)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-c", CTRL_C_SCRIPT, "sweep", str(sweep_file), "--out", str(out), "--workers", "2",
-           "--no-progress"]
-    proc = subprocess.Popen(cmd, cwd=ROOT_DIR, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    cmd = [
+        sys.executable,
+        "-c",
+        CTRL_C_SCRIPT,
+        "sweep",
+        str(sweep_file),
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT_DIR, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     csv_path = out / "points.csv"
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None and not csv_path.exists():
@@ -160,7 +185,7 @@ def test_ctrl_c_stops_workers_keeps_finished_chunks_and_a_rerun_completes(tmp_pa
     assert proc.returncode == 130, err[-3000:]
     kept = len(sw.read_points_csv(csv_path)[1])
     assert 1 <= kept < n_points and f"interrupted; {kept} point(s) are in" in err
-    for _ in range(50):        # multiprocessing's resource tracker exits once its pipe closes
+    for _ in range(50):  # multiprocessing's resource tracker exits once its pipe closes
         alive = subprocess.run(["pgrep", "-a", "-g", str(proc.pid)], capture_output=True, text=True).stdout
         if not alive.strip():
             break

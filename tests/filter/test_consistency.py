@@ -35,9 +35,18 @@ def _time_averaged_nees(mode):
     (With 3x larger odometry noise and a 2-degree initial heading error the same
     average sits at ~4.0-4.2, on the upper bound: the EKF-SLAM linearisation
     makes it mildly over-confident, a known property of the method.)"""
-    cfg = sim_config("ackermann", mode, duration=120.0, capacity=16,
-                     **{"sim.control_std": [0.1, 1.0], "noise.control_std": [0.1, 1.0],
-                        "sim.init_std": [0.02, 0.02, 0.5], "noise.init_std": [0.02, 0.02, 0.5]})
+    cfg = sim_config(
+        "ackermann",
+        mode,
+        duration=120.0,
+        capacity=16,
+        **{
+            "sim.control_std": [0.1, 1.0],
+            "noise.control_std": [0.1, 1.0],
+            "sim.init_std": [0.02, 0.02, 0.5],
+            "noise.init_std": [0.02, 0.02, 0.5],
+        },
+    )
     model = build_model(cfg)
     run = jax.jit(lambda s, p: run_filter(model, s, p))
     nees = []
@@ -47,8 +56,8 @@ def _time_averaged_nees(mode):
         res = run(steps, jnp.asarray(seq.pose0))
         assert (np.asarray(res.out.decision) != 4).all()
         nees.append(metrics.pose_nees(np.asarray(res.out.pose), np.asarray(res.out.pose_cov), seq.truth))
-    nees = np.stack(nees)                       # (runs, T)
-    per_step = np.nanmean(nees, axis=0)         # average over runs
+    nees = np.stack(nees)  # (runs, T)
+    per_step = np.nanmean(nees, axis=0)  # average over runs
     return per_step[np.isfinite(per_step)]
 
 
@@ -65,19 +74,28 @@ def _check_consistent(mode, min_inside):
 
 
 def test_pose_nees_inside_95_percent_bounds_known_association():
-    _check_consistent("known", 0.90)            # measured: mean 3.36, 95.9 % of the steps inside
+    _check_consistent("known", 0.90)  # measured: mean 3.36, 95.9 % of the steps inside
 
 
 def test_pose_nees_inside_95_percent_bounds_nearest_neighbour():
-    _check_consistent("nn", 0.80)               # measured: mean 3.50, 86.8 % inside (NN is a little
-                                                # over-confident: its wrong or late associations)
+    _check_consistent("nn", 0.80)  # measured: mean 3.50, 86.8 % inside (NN is a little
+    # over-confident: its wrong or late associations)
 
 
 def test_nees_detects_overconfidence():
     """The same check fails when the filter under-states its noise 4x."""
-    cfg = sim_config("ackermann", "known", duration=30.0, capacity=16,
-                     **{"sim.control_std": [0.3, 2.0], "noise.control_std": [0.075, 0.5],
-                        "noise.range_std_m": 0.05, "noise.bearing_std_deg": 0.5})
+    cfg = sim_config(
+        "ackermann",
+        "known",
+        duration=30.0,
+        capacity=16,
+        **{
+            "sim.control_std": [0.3, 2.0],
+            "noise.control_std": [0.075, 0.5],
+            "noise.range_std_m": 0.05,
+            "noise.bearing_std_deg": 0.5,
+        },
+    )
     model = build_model(cfg)
     seq = simulate(cfg)
     steps = to_device(group_steps(seq.steps), jnp.float64)
@@ -90,13 +108,14 @@ def test_summary_reports_the_nees_of_the_last_30_percent():
     """summary.json's nees_last30_*: the same chi-square test as nees_* on the steps from 70 % of
     the run on (the car park's held-out part), not the whole run."""
     from dslam.experiments.run import execute, summarize
+
     cfg = sim_config("ackermann", "known", duration=30.0, capacity=16)
     seq = simulate(cfg)
     res, rt, ct = execute(cfg, seq)
     s = summarize(seq, res, rt, ct)
     n = metrics.pose_nees(np.asarray(res.out.pose, np.float64), np.asarray(res.out.pose_cov, np.float64), seq.truth)
     T = n.shape[0]
-    tail = n[T - int(round(0.3 * T)):]
+    tail = n[T - int(round(0.3 * T)) :]
     assert s["nees_last30_mean"] == pytest.approx(float(np.nanmean(tail)), rel=1e-12)
     assert s["nees_mean"] == pytest.approx(float(np.nanmean(n)), rel=1e-12)
     assert abs(s["nees_last30_mean"] - s["nees_mean"]) > 1e-6

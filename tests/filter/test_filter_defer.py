@@ -17,7 +17,6 @@ from dslam.filter.state import DEFERRED, NEW, UPDATE
 from dslam.reference.models_np import meas_np_from_config
 
 
-
 def _spd_state(rng, n_slots=6, active=(0, 2, 3)):
     D = 3 + 2 * n_slots
     A = rng.normal(size=(D, D))
@@ -47,13 +46,13 @@ def test_relative_heading_var_is_the_schur_complement():
 def test_defer_needs_two_mapped_landmarks_and_a_large_enough_error():
     rng = np.random.default_rng(1)
     P, act, _ = _spd_state(rng, active=(0, 1))
-    R = jnp.diag(jnp.asarray([0.1 ** 2, 0.01 ** 2]))
+    R = jnp.diag(jnp.asarray([0.1**2, 0.01**2]))
     var = float(relative_heading_var(jnp.asarray(P), jnp.asarray(act)))
-    r_edge = 1.0 * 0.1 / (2.0 * var)                 # 2 r var = factor * sigma_r
+    r_edge = 1.0 * 0.1 / (2.0 * var)  # 2 r var = factor * sigma_r
     P, act = jnp.asarray(P), jnp.asarray(act)
     assert bool(poorly_linearised(P, act, jnp.asarray([1.01 * r_edge, 0.0]), R, 1.0))
     assert not bool(poorly_linearised(P, act, jnp.asarray([0.99 * r_edge, 0.0]), R, 1.0))
-    one = act.at[1].set(False)                        # one landmark fixes no orientation
+    one = act.at[1].set(False)  # one landmark fixes no orientation
     assert not bool(poorly_linearised(P, one, jnp.asarray([1e3 * r_edge, 0.0]), R, 1.0))
 
 
@@ -65,18 +64,23 @@ def _blind_stretch(defer_new):
     d = config_to_dict(Config())
     d["motion"]["model"] = "unicycle"
     d["sensor"].update(bearing_offset_deg=0.0, range_min_m=0.0, range_max_m=20.0)
-    d["noise"].update(control_std=[0.05, 30.0], pose_std=[0.0, 0.0, 0.0], range_std_m=0.05,
-                      bearing_std_deg=0.5, init_std=[0.0, 0.0, 0.0])
+    d["noise"].update(
+        control_std=[0.05, 30.0],
+        pose_std=[0.0, 0.0, 0.0],
+        range_std_m=0.05,
+        bearing_std_deg=0.5,
+        init_std=[0.0, 0.0, 0.0],
+    )
     d["assoc"].update(mode="known", defer_new=defer_new)
     d["filter"]["capacity"] = 4
     cfg = config_from_dict(d)
     lms = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 1.0]])
     meas = meas_np_from_config(cfg.sensor)
-    z_of = lambda j: meas.predict(np.zeros(3), lms[j])[0]      # noqa: E731 (the truth: at the origin)
+    z_of = lambda j: meas.predict(np.zeros(3), lms[j])[0]  # noqa: E731 (the truth: at the origin)
     n_blind = 1000
     T = 1 + n_blind + 2
     u = np.zeros((T, 2))
-    u[1:1 + n_blind, 1] = np.deg2rad(23.0) / (n_blind * 0.02)  # claimed turn, never made
+    u[1 : 1 + n_blind, 1] = np.deg2rad(23.0) / (n_blind * 0.02)  # claimed turn, never made
     z = np.tile([1.0, 0.0], (T, 3, 1))
     zm = np.zeros((T, 3), bool)
     zid = -np.ones((T, 3), np.int32)
@@ -96,7 +100,7 @@ def test_deferral_places_a_landmark_seen_after_a_blind_stretch_in_the_maps_frame
     dec1, final1, _, _ = _blind_stretch(1.0)
     k1, k2 = sorted(frames)[1:]
     assert list(dec0[k1]) == [NEW, UPDATE, UPDATE] and dec0[k2, 0] == UPDATE
-    assert list(dec1[k1]) == [DEFERRED, UPDATE, UPDATE] and dec1[k2, 0] == NEW   # after the heading is fixed
+    assert list(dec1[k1]) == [DEFERRED, UPDATE, UPDATE] and dec1[k2, 0] == NEW  # after the heading is fixed
 
     def lm_err(final):
         slot = int(np.where(np.asarray(final.ids) == 2)[0][0])
@@ -113,6 +117,7 @@ def test_deferral_places_a_landmark_seen_after_a_blind_stretch_in_the_maps_frame
 
 def test_defer_new_must_be_positive():
     from dslam.config import ConfigError
+
     d = config_to_dict(Config())
     d["assoc"]["defer_new"] = -1.0
     with pytest.raises(ConfigError, match="assoc.defer_new"):

@@ -17,8 +17,11 @@ from helpers_sim import run_both, sim_config
 
 
 def _finite_tree(t):
-    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(t)
-               if eqx.is_array(x) and jnp.issubdtype(x.dtype, jnp.floating))
+    return all(
+        bool(jnp.all(jnp.isfinite(x)))
+        for x in jax.tree_util.tree_leaves(t)
+        if eqx.is_array(x) and jnp.issubdtype(x.dtype, jnp.floating)
+    )
 
 
 def _loss_and_grad(cfg, seq):
@@ -51,9 +54,9 @@ def test_capacity_overflow_is_counted_and_safe():
     cfg = sim_config("ackermann", "nn", duration=20.0, capacity=4)
     res, ref, seq = run_both(cfg)
     dec = np.asarray(res.out.decision)
-    assert bool(res.final.active.all())                  # full map
+    assert bool(res.final.active.all())  # full map
     assert (dec == NEW).sum() == 4
-    assert (dec == DROPPED).sum() > 0                    # overflow counted, never written
+    assert (dec == DROPPED).sum() > 0  # overflow counted, never written
     assert (dec == ref["decision"]).all()
     val, res2, g = _loss_and_grad(cfg, seq)
     assert np.isfinite(float(val)) and _finite_tree(g) and _finite_tree(res2)
@@ -81,8 +84,13 @@ def _circle_steps(T=400, dt=0.05, v=2.0, w=1.0):
     lms = np.array([[0.0, 0.0], [0.0, -R - 3.0]])
     for _ in range(T):
         m = pose[2] + 0.5 * w * dt
-        pose = np.array([pose[0] + v * dt * math.cos(m), pose[1] + v * dt * math.sin(m),
-                         (pose[2] + w * dt + math.pi) % (2 * math.pi) - math.pi])
+        pose = np.array(
+            [
+                pose[0] + v * dt * math.cos(m),
+                pose[1] + v * dt * math.sin(m),
+                (pose[2] + w * dt + math.pi) % (2 * math.pi) - math.pi,
+            ]
+        )
         poses.append(pose)
     poses = np.array(poses)
     z = np.zeros((T, 2, 2))
@@ -98,18 +106,20 @@ def _circle_steps(T=400, dt=0.05, v=2.0, w=1.0):
 
 def test_angle_wrapping_heading_and_bearing():
     steps, poses, lms = _circle_steps()
-    assert np.sum(np.abs(np.diff(poses[:, 2])) > math.pi) >= 2          # heading crosses +-pi
+    assert np.sum(np.abs(np.diff(poses[:, 2])) > math.pi) >= 2  # heading crosses +-pi
     far = steps.z[steps.z_mask[:, 1], 1, 1]
-    assert np.any(np.abs(far) > math.pi - 0.3)                          # bearings near +-pi
-    cfg = sim_config("unicycle", "known", capacity=4, **{"sensor.bearing_offset_deg": 0.0,
-                                                         "noise.init_std": [0.0, 0.0, 0.0]})
+    assert np.any(np.abs(far) > math.pi - 0.3)  # bearings near +-pi
+    cfg = sim_config(
+        "unicycle", "known", capacity=4, **{"sensor.bearing_offset_deg": 0.0, "noise.init_std": [0.0, 0.0, 0.0]}
+    )
     model = build_model(cfg)
     res = jax.jit(lambda s, p: run_filter(model, s, p))(
-        to_device(group_steps(steps), jnp.float64), jnp.asarray([0.0, -2.0, 0.0]))
+        to_device(group_steps(steps), jnp.float64), jnp.asarray([0.0, -2.0, 0.0])
+    )
     pose = np.asarray(res.out.pose)
     err = pose[:, :2] - poses[:, :2]
     dth = (pose[:, 2] - poses[:, 2] + math.pi) % (2 * math.pi) - math.pi
-    assert np.abs(err).max() < 1e-6 and np.abs(dth).max() < 1e-6   # noise-free data: exact tracking
+    assert np.abs(err).max() < 1e-6 and np.abs(dth).max() < 1e-6  # noise-free data: exact tracking
     assert np.all(pose[:, 2] >= -math.pi) and np.all(pose[:, 2] < math.pi)
     nis = np.asarray(res.out.nis)[np.asarray(res.out.decision) == UPDATE]
-    assert nis.size > 100 and nis.max() < 1e-6                        # no 2*pi innovations
+    assert nis.size > 100 and nis.max() < 1e-6  # no 2*pi innovations

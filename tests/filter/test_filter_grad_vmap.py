@@ -24,7 +24,7 @@ def _setup(duration=8.0, mode="known", chunk=None):
         m = eqx.tree_at(lambda mm: mm.noise, model, noise)
         res = run_filter(m, steps, p0, chunk=chunk)
         e = res.out.pose[:, :2] - truth[:, :2]
-        return jnp.mean(jnp.sum(e ** 2, -1)) + 0.1 * jnp.mean(res.out.innov_nll)
+        return jnp.mean(jnp.sum(e**2, -1)) + 0.1 * jnp.mean(res.out.innov_nll)
 
     return model, loss
 
@@ -37,10 +37,12 @@ def _fd_check(model, loss, eps=1e-5):
     checked = 0
     for li, (leaf, gl) in enumerate(zip(leaves, gleaves)):
         for i in range(leaf.shape[0]):
+
             def at(delta):
                 new = list(leaves)
                 new[li] = leaf.at[i].add(delta)
                 return float(f(jax.tree_util.tree_unflatten(treedef, new)))
+
             fd = (at(eps) - at(-eps)) / (2 * eps)
             an = float(gl[i])
             if abs(fd) < 1e-7 and abs(an) < 1e-7:

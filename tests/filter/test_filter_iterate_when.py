@@ -18,7 +18,6 @@ from helpers_sim import rel_err, run_both, sim_config
 from test_filter_reference import _assert_matches_reference
 
 
-
 @pytest.mark.parametrize("model,fej", [("unicycle", True), ("ackermann", False), ("se2", True)])
 def test_adaptive_iteration_matches_numpy_reference(model, fej):
     """A small factor makes some updates iterate and leaves others alone (the reference
@@ -30,7 +29,7 @@ def test_adaptive_iteration_matches_numpy_reference(model, fej):
     _assert_matches_reference(res, ref)
     n_upd, n_it = int((ref["decision"] == 1).sum()), int(ref["iterated"].sum())
     assert 10 <= n_it <= n_upd - 10, (n_it, n_upd)
-    assert summarize(seq, res, 1.0, None)["obs_iterated"] == n_it     # what summary.json reports
+    assert summarize(seq, res, 1.0, None)["obs_iterated"] == n_it  # what summary.json reports
     one, _, _ = run_both(sim_config(model, "nn", duration=20.0, **{"filter.fej": fej}), seq=seq)
     assert rel_err(res.final.mean, one.final.mean) > 1e-9
     if not fej:
@@ -39,17 +38,20 @@ def test_adaptive_iteration_matches_numpy_reference(model, fej):
 
 
 def test_a_large_factor_never_iterates():
-    res, ref, seq = run_both(sim_config("unicycle", "nn", duration=10.0, **{
-        "filter.iterations": 3, "filter.iterate_when": 1e6, "filter.fej": True}))
+    res, ref, seq = run_both(
+        sim_config(
+            "unicycle", "nn", duration=10.0, **{"filter.iterations": 3, "filter.iterate_when": 1e6, "filter.fej": True}
+        )
+    )
     assert int(ref["iterated"].sum()) == 0 and int(np.asarray(res.out.iterated).sum()) == 0
     fej, _, _ = run_both(sim_config("unicycle", "nn", duration=10.0, **{"filter.fej": True}), seq=seq)
-    assert rel_err(res.final.mean, fej.final.mean) < 1e-12      # two programs: rounding may differ
+    assert rel_err(res.final.mean, fej.final.mean) < 1e-12  # two programs: rounding may differ
 
 
 def test_iterate_when_is_refused_without_iterations_and_fej_iterations_without_it():
     with pytest.raises(ConfigError, match="filter.iterate_when = 1.0 with filter.iterations = 1"):
         build_model(sim_config("unicycle", "nn", **{"filter.iterate_when": 1.0}))
-    with pytest.raises(ConfigError, match="filter.iterate_when"):   # the message names the way out
+    with pytest.raises(ConfigError, match="filter.iterate_when"):  # the message names the way out
         build_model(sim_config("unicycle", "nn", **{"filter.iterations": 3, "filter.fej": True}))
     d = config_to_dict(Config())
     d["filter"]["iterate_when"] = 0.0
@@ -65,8 +67,13 @@ def _drive_blind(filt, drift_deg=40.0, n_blind=1000, v=0.2):
     d = config_to_dict(Config())
     d["motion"]["model"] = "unicycle"
     d["sensor"].update(bearing_offset_deg=0.0, range_min_m=0.0, range_max_m=20.0)
-    d["noise"].update(control_std=[0.05, 30.0], pose_std=[0.0, 0.0, 0.0], range_std_m=0.05,
-                      bearing_std_deg=0.5, init_std=[0.0, 0.0, 0.0])
+    d["noise"].update(
+        control_std=[0.05, 30.0],
+        pose_std=[0.0, 0.0, 0.0],
+        range_std_m=0.05,
+        bearing_std_deg=0.5,
+        init_std=[0.0, 0.0, 0.0],
+    )
     d["assoc"]["mode"] = "known"
     d["filter"].update(capacity=4, **filt)
     cfg = config_from_dict(d)
@@ -74,7 +81,7 @@ def _drive_blind(filt, drift_deg=40.0, n_blind=1000, v=0.2):
     meas = meas_np_from_config(cfg.sensor)
     T = n_blind + 2
     u = np.zeros((T, 2))
-    u[1:1 + n_blind] = [v, np.deg2rad(drift_deg) / (n_blind * 0.02)]   # the claimed turn is never made
+    u[1 : 1 + n_blind] = [v, np.deg2rad(drift_deg) / (n_blind * 0.02)]  # the claimed turn is never made
     end = np.array([v * n_blind * 0.02, 0.0, 0.0])
     z = np.tile([1.0, 0.0], (T, 2, 1))
     zm, zid = np.zeros((T, 2), bool), -np.ones((T, 2), np.int32)
@@ -91,7 +98,7 @@ def _drive_blind(filt, drift_deg=40.0, n_blind=1000, v=0.2):
 
 def test_iterating_the_poorly_linearised_update_stops_the_heading_overshoot():
     before, _, _ = _drive_blind({"fej": True})
-    assert np.degrees(before[2]) > 39.0 and np.hypot(*before[:2]) > 1.0      # 40 deg, 1.4 m off
+    assert np.degrees(before[2]) > 39.0 and np.hypot(*before[:2]) > 1.0  # 40 deg, 1.4 m off
     for plain in ({}, {"fej": True}):
         _, e_lin, _ = _drive_blind(plain)
         _, e_it, s_it = _drive_blind(dict(plain, iterations=3, iterate_when=1.0))

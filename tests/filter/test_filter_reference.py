@@ -79,8 +79,8 @@ def test_fej_gains_no_spurious_heading_information():
     bound = np.deg2rad(5.0) ** 2
     v_fej = np.asarray(fej.out.pose_cov[:, 2, 2])
     v_std = np.asarray(std.out.pose_cov[:, 2, 2])
-    assert (np.asarray(fej.out.decision) == 1).sum() > 500          # many updates, on 15+ landmarks
-    assert v_std.min() < 0.25 * bound, (v_std.min(), bound)        # measured: (1.25 deg)^2 vs (5 deg)^2
+    assert (np.asarray(fej.out.decision) == 1).sum() > 500  # many updates, on 15+ landmarks
+    assert v_std.min() < 0.25 * bound, (v_std.min(), bound)  # measured: (1.25 deg)^2 vs (5 deg)^2
     assert v_fej.min() >= (1.0 - 1e-6) * bound, (v_fej.min(), bound)
 
 
@@ -109,8 +109,9 @@ def test_fej_state_carried_across_windows_equals_one_run():
     np.testing.assert_allclose(second.out.pose, whole.out.pose[a:], rtol=0, atol=1e-12)
     np.testing.assert_allclose(second.final.cov, whole.final.cov, rtol=0, atol=1e-12)
     # restarting with the first estimates reset to the mean is a different filter
-    reset = run(model, to_jax_steps(seq.steps.slice(a, T), jnp.float64), pose0,
-                first.final._replace(fe=first.final.mean))
+    reset = run(
+        model, to_jax_steps(seq.steps.slice(a, T), jnp.float64), pose0, first.final._replace(fe=first.final.mean)
+    )
     assert float(jnp.abs(reset.final.cov - whole.final.cov).max()) > 1e-9
 
 
@@ -123,13 +124,14 @@ def test_iterated_ekf_matches_numpy_reference(model):
     _assert_matches_reference(res, ref)
     std, _, _ = run_both(sim_config(model, "nn", duration=20.0), seq=seq)
     assert rel_err(res.final.mean, std.final.mean) > 1e-9
-    assert ((np.asarray(res.out.iterated) > 0) == (np.asarray(res.out.decision) == 1)).all()   # every update
+    assert ((np.asarray(res.out.iterated) > 0) == (np.asarray(res.out.decision) == 1)).all()  # every update
     assert int(np.asarray(std.out.iterated).sum()) == 0
 
 
 def test_iterated_ekf_and_fej_exclude_each_other():
     from dslam.config import ConfigError
     from dslam.filter.build import build_model
+
     with pytest.raises(ConfigError, match="filter.iterations = 3 with filter.fej"):
         build_model(sim_config("unicycle", "nn", **{"filter.iterations": 3, "filter.fej": True}))
 
@@ -145,7 +147,7 @@ def test_deferred_initialisation_matches_numpy_reference(model, mode):
     dec = np.asarray(res.out.decision)
     assert (dec == 6).sum() >= 20 and (dec == 2).sum() >= 10, ((dec == 6).sum(), (dec == 2).sum())
     std, _, _ = run_both(sim_config(model, mode, duration=20.0), seq=seq)
-    assert (np.asarray(std.out.decision) == 6).sum() == 0           # off by default
+    assert (np.asarray(std.out.decision) == 6).sum() == 0  # off by default
 
 
 def _with_stream_covariances(cfg, seed: int = 0):
@@ -175,8 +177,11 @@ def _with_stream_covariances(cfg, seed: int = 0):
     u_std = np.sqrt(np.diag(np.asarray(model.noise.control_cov(), np.float64)))
     z_std = np.sqrt(np.diag(np.asarray(model.noise.meas_cov(), np.float64)))
     steps = seq.steps._replace(u_cov=spd(u_std, (T,)), z_cov=spd(z_std, (T, M)))
-    model = eqx.tree_at(lambda m: (m.noise.log_control_scale, m.noise.log_meas_scale), model,
-                        (jnp.log(jnp.asarray(np.linspace(0.8, 1.3, U))), jnp.log(jnp.asarray([1.2, 0.9]))))
+    model = eqx.tree_at(
+        lambda m: (m.noise.log_control_scale, m.noise.log_meas_scale),
+        model,
+        (jnp.log(jnp.asarray(np.linspace(0.8, 1.3, U))), jnp.log(jnp.asarray([1.2, 0.9]))),
+    )
     return dataclasses.replace(seq, steps=steps), model
 
 

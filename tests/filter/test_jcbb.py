@@ -40,7 +40,7 @@ def _frame(seed, N=6, M=4, nact=5):
     P = np.where(np.outer(keep, keep), P, 0.0)
     meas = RangeBearingNP()
     z = np.zeros((M, 2))
-    R = np.tile(np.diag([0.1 ** 2, math.radians(2.0) ** 2]), (M, 1, 1))
+    R = np.tile(np.diag([0.1**2, math.radians(2.0) ** 2]), (M, 1, 1))
     pose = x[:3] + rng.normal(0, 0.1, 3)
     for i in range(M):
         if i < M - 1:
@@ -63,15 +63,16 @@ def _brute_force(x, P, active, z, R, mask, K):
     D = x.shape[0]
     conf = 1.0 - math.exp(-GATE / 2)
     from scipy.stats import chi2
+
     opts = []
     for i in range(M):
         c = []
         for j in range(N):
             if not (active[j] and mask[i]):
                 continue
-            zhat, Hx, Hl = meas.predict(x[:3], x[3 + 2 * j: 5 + 2 * j])
+            zhat, Hx, Hl = meas.predict(x[:3], x[3 + 2 * j : 5 + 2 * j])
             H = np.zeros((2, D))
-            H[:, :3], H[:, 3 + 2 * j: 5 + 2 * j] = Hx, Hl
+            H[:, :3], H[:, 3 + 2 * j : 5 + 2 * j] = Hx, Hl
             nu = z[i] - zhat
             nu[1] = wrap(nu[1])
             S = H @ P @ H.T + R[i]
@@ -86,7 +87,7 @@ def _brute_force(x, P, active, z, R, mask, K):
         H = np.concatenate([opts[i][1][j][1] for i, j in pairs])
         Rb = np.zeros((2 * len(pairs),) * 2)
         for a, (i, _) in enumerate(pairs):
-            Rb[2 * a:2 * a + 2, 2 * a:2 * a + 2] = R[i]
+            Rb[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] = R[i]
         return float(nu @ np.linalg.solve(H @ P @ H.T + Rb, nu))
 
     best = (0, 0.0, [-1] * M)
@@ -96,7 +97,7 @@ def _brute_force(x, P, active, z, R, mask, K):
             continue
         pairs = [(i, j) for i, j in enumerate(hyp) if j >= 0]
         ok, v = True, 0.0
-        for n in range(1, len(pairs) + 1):           # every prefix jointly compatible
+        for n in range(1, len(pairs) + 1):  # every prefix jointly compatible
             v = nis_of(pairs[:n])
             if v >= chi2.ppf(conf, 2 * n):
                 ok = False
@@ -113,9 +114,9 @@ def _joint_nis(x, P, z, R, pair):
     for i, j in enumerate(pair):
         if j < 0:
             continue
-        zhat, Hx, Hl = meas.predict(x[:3], x[3 + 2 * j: 5 + 2 * j])
+        zhat, Hx, Hl = meas.predict(x[:3], x[3 + 2 * j : 5 + 2 * j])
         H = np.zeros((2, x.shape[0]))
-        H[:, :3], H[:, 3 + 2 * j: 5 + 2 * j] = Hx, Hl
+        H[:, :3], H[:, 3 + 2 * j : 5 + 2 * j] = Hx, Hl
         nu = z[i] - zhat
         nu[1] = wrap(nu[1])
         rows.append(H)
@@ -126,14 +127,24 @@ def _joint_nis(x, P, z, R, pair):
     H, nu = np.concatenate(rows), np.concatenate(nus)
     Rb = np.zeros((len(nu),) * 2)
     for a, r in enumerate(Rs):
-        Rb[2 * a:2 * a + 2, 2 * a:2 * a + 2] = r
+        Rb[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] = r
     return float(nu @ np.linalg.solve(H @ P @ H.T + Rb, nu))
 
 
 def _jax_pairing(x, P, active, z, R, mask, K, max_nodes):
     f = jax.jit(jcbb.frame_pairing, static_argnums=(6, 8, 9))
-    pair, nodes = f(jnp.asarray(x), jnp.asarray(P), jnp.asarray(active), jnp.asarray(z), jnp.asarray(R),
-                    jnp.asarray(mask), RangeBearing(), jnp.asarray(GATE), K, max_nodes)
+    pair, nodes = f(
+        jnp.asarray(x),
+        jnp.asarray(P),
+        jnp.asarray(active),
+        jnp.asarray(z),
+        jnp.asarray(R),
+        jnp.asarray(mask),
+        RangeBearing(),
+        jnp.asarray(GATE),
+        K,
+        max_nodes,
+    )
     return np.asarray(pair), int(nodes)
 
 
@@ -141,7 +152,7 @@ def test_chi2_quantiles_match_scipy():
     for gate in (5.99, 9.21, 2.0):
         q = np.asarray(jcbb.chi2_even_quantiles(jnp.asarray(gate, jnp.float64), 12))
         np.testing.assert_allclose(q, chi2_even_quantiles_np(gate, 12), rtol=1e-10)
-        assert abs(q[1] - gate) < 1e-9            # one pairing: the individual gate itself
+        assert abs(q[1] - gate) < 1e-9  # one pairing: the individual gate itself
     q32 = np.asarray(jcbb.chi2_even_quantiles(jnp.asarray(5.99, jnp.float32), 12))
     np.testing.assert_allclose(q32, chi2_even_quantiles_np(5.99, 12), rtol=1e-5)
 
@@ -198,8 +209,12 @@ def _run(cfg, seq, dtype=jnp.float64):
     return jax.jit(run_filter)(build_model(cfg).astype(dtype), steps, jnp.asarray(seq.pose0, dtype))
 
 
-CLUTTER = {"sim.twin_beacons_m": 1.0, "sim.clutter_per_frame": 0.2, "sim.control_std": [0.3, 3.0],
-           "noise.control_std": [0.3, 3.0]}
+CLUTTER = {
+    "sim.twin_beacons_m": 1.0,
+    "sim.clutter_per_frame": 0.2,
+    "sim.control_std": [0.3, 3.0],
+    "noise.control_std": [0.3, 3.0],
+}
 
 
 def test_jcbb_matches_numpy_reference_with_clutter_and_twins():
@@ -228,22 +243,24 @@ def test_jcbb_beats_nearest_neighbour_with_clutter_and_close_landmarks():
     observations with the wrong landmark (the twin, or one landmark for two observations);
     JCBB's joint test and one-to-one pairing make far fewer such mistakes."""
     from dslam.data.sim import simulate
+
     out = {}
     for mode in ("nn", "jcbb"):
         cfg = sim_config("ackermann", mode, duration=40.0, capacity=120, **CLUTTER)
         seq = simulate(cfg)
         res = _run(cfg, seq)
         e = np.linalg.norm(np.asarray(res.out.pose)[:, :2] - seq.truth.pose[:, :2], axis=1)
-        out[mode] = _assoc_errors(seq, res) + (float(np.sqrt(np.mean(e ** 2))),)
+        out[mode] = _assoc_errors(seq, res) + (float(np.sqrt(np.mean(e**2))),)
     (g_nn, b_nn, ate_nn), (g_j, b_j, ate_j) = out["nn"], out["jcbb"]
-    assert b_nn >= 30, out                       # nearest neighbour fails
-    assert b_j <= b_nn / 3, out                  # JCBB does not
-    assert g_j >= 0.95 * g_nn, out               # without giving up the right pairings
+    assert b_nn >= 30, out  # nearest neighbour fails
+    assert b_j <= b_nn / 3, out  # JCBB does not
+    assert g_j >= 0.95 * g_nn, out  # without giving up the right pairings
     assert ate_j <= ate_nn * 1.1 + 0.05, out
 
 
 def test_jcbb_float32_runs_without_nan():
     from dslam.data.sim import simulate
+
     cfg = sim_config("ackermann", "jcbb", duration=20.0, capacity=48, **CLUTTER)
     seq = simulate(cfg)
     res = _run(cfg, seq, jnp.float32)
@@ -256,6 +273,7 @@ def test_grad_through_the_jcbb_scan():
     is finite and equals central differences (the decisions do not move for a small step)."""
     import equinox as eqx
     from dslam.data.sim import simulate
+
     cfg = sim_config("ackermann", "jcbb", duration=8.0, capacity=32, **CLUTTER)
     seq = simulate(cfg)
     steps = to_device(group_steps(seq.steps, group_obs=seq.steps.z_mask.shape[1]), jnp.float64)
@@ -283,10 +301,12 @@ def test_grad_through_the_jcbb_scan():
 def test_carpark_with_jcbb_maps_the_15_beacons(tmp_path):
     """configs/carpark_thesis.yaml with assoc.mode=jcbb runs and maps the 15 beacons."""
     import os
+
     if not os.environ.get("DSLAM_DATA"):
         pytest.skip("DSLAM_DATA not set")
     from dslam.config import load_config
     from dslam.experiments.run import run_config
+
     cfg = load_config("configs/carpark_thesis.yaml", ["assoc.mode=jcbb", "output.plots=false"])
     s = run_config(cfg, out_dir=tmp_path, log=lambda *a, **k: None)
     assert s["landmarks_true"] == 15 and s["landmarks_matched"] == 15, s
@@ -299,9 +319,11 @@ def test_bench_scores_precision_and_recall_by_the_true_ids():
     from types import SimpleNamespace
 
     from conftest import load_script
+
     bench = load_script("jcbb_bench")
-    z = np.array([[[5.0, 0.1], [7.0, 0.2]], [[5.1, 0.1], [7.1, 0.2]], [[9.0, -0.3], [1.0, 0.0]],
-                  [[7.2, 0.2], [5.2, 0.1]]])
+    z = np.array(
+        [[[5.0, 0.1], [7.0, 0.2]], [[5.1, 0.1], [7.1, 0.2]], [[9.0, -0.3], [1.0, 0.0]], [[7.2, 0.2], [5.2, 0.1]]]
+    )
     mask = np.array([[1, 1], [1, 1], [1, 0], [1, 1]], bool)
     full = SimpleNamespace(z=z, z_mask=mask, z_id=np.array([[10, 20], [10, 20], [30, -1], [20, 10]]))
     noassoc = SimpleNamespace(z=z[:, ::-1].copy(), z_mask=mask[:, ::-1].copy(), z_id=-np.ones((4, 2), int))

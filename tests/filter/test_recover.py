@@ -44,6 +44,7 @@ def _run(cfg, seq, grouped=True, dtype=jnp.float64):
     steps = to_device(group_steps(seq.steps), dtype) if grouped else None
     if steps is None:
         from dslam.experiments.run import to_jax_steps
+
         steps = to_jax_steps(seq.steps, dtype)
     model = build_model(cfg).astype(dtype)
     return jax.jit(lambda m, s, p: run_filter(m, s, p))(model, steps, jnp.asarray(seq.pose0, dtype))
@@ -63,16 +64,18 @@ def test_kidnapped_robot_recovers(model):
     seq, k = kidnapped(clean)
     off, on = _run(cfg_off, seq), _run(cfg_on, seq)
     e_off, e_on, e_clean = _err(off, seq), _err(on, seq), _err(_run(cfg_off, clean), clean)
-    dec_off = np.asarray(off.out.decision)[k + 200:]
+    dec_off = np.asarray(off.out.decision)[k + 200 :]
     assert off.out.recovered is None
-    assert (dec_off == 5).sum() > 100              # lost for good (its updates: landmarks it maps anew)
+    assert (dec_off == 5).sum() > 100  # lost for good (its updates: landmarks it maps anew)
     assert e_off[-200:].mean() > 5.0
     fired = np.nonzero(np.asarray(on.out.recovered))[0]
     assert 1 <= fired.size <= 5 and fired[0] > k, fired
     # as accurate as the run without the jump (measured: 0.18 m against 0.23 m; se2 0.53 against 0.57 m)
-    assert e_on[-200:].mean() < min(1.0, max(2.0 * e_clean[-200:].mean(), 0.3)), \
-        (e_on[-200:].mean(), e_clean[-200:].mean())
-    dec_on = np.asarray(on.out.decision)[fired[-1] + 1:]
+    assert e_on[-200:].mean() < min(1.0, max(2.0 * e_clean[-200:].mean(), 0.3)), (
+        e_on[-200:].mean(),
+        e_clean[-200:].mean(),
+    )
+    dec_on = np.asarray(on.out.decision)[fired[-1] + 1 :]
     assert (dec_on == 5).sum() < 0.1 * (dec_on == 1).sum()
 
 
@@ -148,6 +151,7 @@ def test_grad_vmap_and_float32_through_a_recovery():
     assert any(float(jnp.abs(x).max()) > 0 for x in leaves)
     # vmap over two outlier gates (their runs differ: the cond of the recovery becomes a select)
     import equinox as eqx
+
     params, static = eqx.partition(model, eqx.is_array)
     gates = jnp.stack([model.gates.at[2].set(g) for g in (16.0, 9.0)])
 
@@ -173,8 +177,14 @@ def test_config_block_is_validated():
     outlier gate is a clear ConfigError."""
     cfg = load_config(None, [])
     assert cfg.recover.enable is False and build_model(cfg).recovery is None
-    for bad in ("recover.frames=0", "recover.reject_frac=1.5", "recover.reject_frac=0", "recover.pose_std=[1,1,-2]",
-                "recover.min_rejected=0", "recover.enable=maybe"):
+    for bad in (
+        "recover.frames=0",
+        "recover.reject_frac=1.5",
+        "recover.reject_frac=0",
+        "recover.pose_std=[1,1,-2]",
+        "recover.min_rejected=0",
+        "recover.enable=maybe",
+    ):
         with pytest.raises(ConfigError):
             load_config(None, [bad])
     with pytest.raises(ConfigError, match="assoc.mode = known"):
@@ -188,6 +198,7 @@ def test_summary_counts_recoveries_and_trajectory_marks_them(tmp_path):
     import json
 
     from dslam.experiments.run import execute, summarize, write_outputs
+
     cfg = sim_config("unicycle", "known", duration=20.0, **ON, **{"output.plots": False})
     seq, _ = kidnapped(simulate(cfg), at=0.4)
     res, rt, ct = execute(cfg, seq)
@@ -205,10 +216,12 @@ def test_summary_counts_recoveries_and_trajectory_marks_them(tmp_path):
 def _utias(config, overrides, scale, spec="utias/MRCLAM_Dataset1/Robot1", checkpoint=None):
     """summarize() of ``config`` on ``spec`` with the recorded commands scaled by ``scale``."""
     from dslam.experiments.run import execute, load_data, summarize
+
     cfg = load_config(config, ["output.plots=false", *overrides])
     model = None
     if checkpoint is not None:
         from dslam.learn.train import eval_model
+
         model = eval_model(cfg, checkpoint)[0]
     seq = load_data(cfg, spec)
     seq = dataclasses.replace(seq, steps=seq.steps._replace(u=seq.steps.u * scale))
@@ -223,6 +236,7 @@ def test_utias_commands_scaled_by_0_6_recover():
     3.63 m, 74 % of the sightings rejected); with the recovery (the default 10 frames) it finds
     it again each time (measured: 9 recoveries, 1.52 m, 1.35 m, 14.5 % rejected)."""
     from conftest import require_dataset
+
     require_dataset("utias")
     off = _utias("configs/utias.yaml", ["recover.enable=false"], 0.6)
     on = _utias("configs/utias.yaml", ["recover.enable=true"], 0.6)

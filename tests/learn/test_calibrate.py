@@ -19,19 +19,30 @@ CKPT = "results/utias_learned/checkpoint.eqx"
 def _fake_out(decision, nll, nis):
     from dslam.filter.state import StepOutputs
     import jax.numpy as jnp
+
     d = jnp.asarray(decision, jnp.int32)[None]
     z = jnp.zeros(d.shape, jnp.float64)
-    return StepOutputs(pose=None, pose_cov=None, innov=None, nis=jnp.asarray(nis, jnp.float64)[None] + z,
-                       innov_nll=jnp.asarray(nll, jnp.float64)[None] + z, decision=d, slot=None, cov=None)
+    return StepOutputs(
+        pose=None,
+        pose_cov=None,
+        innov=None,
+        nis=jnp.asarray(nis, jnp.float64)[None] + z,
+        innov_nll=jnp.asarray(nll, jnp.float64)[None] + z,
+        decision=d,
+        slot=None,
+        cov=None,
+    )
 
 
 def test_robust_score_charges_unused_observations():
     """A run that rejects most observations scores worse than one that uses them, even though its
     few updates have smaller innovations (the plain innovation NLL would prefer it)."""
     import jax
+
     jax.config.update("jax_enable_x64", True)
     from dslam.filter.state import NEW, REJECTED, UPDATE
     from dslam.learn.calibrate import robust_score
+
     good = _fake_out([UPDATE] * 4 + [NEW], [-3.0] * 4 + [0.0], [2.0] * 4 + [0.0])
     bad = _fake_out([UPDATE, REJECTED, REJECTED, REJECTED, NEW], [-4.0, 0, 0, 0, 0], [0.5, 0, 0, 0, 0])
     s_good, nll_good, f_good = map(float, robust_score(good, 36.0))
@@ -49,21 +60,40 @@ def test_truth_free_loading_reads_three_files(monkeypatch):
     monkeypatch.setenv("DSLAM_DATA", str(root))
     from dslam.config import load_config
     from dslam.learn.calibrate import load_truth_free
+
     seq = load_truth_free(load_config(CONFIG, ["data.max_time_s=60"]), "utias/MRCLAM_Dataset1/Robot4")
     assert not seq.truth.pose_mask.any() and len(seq.truth.landmarks) == 0
-    assert sorted(f.rsplit("/", 1)[1] for f in seq.meta["files"]) == ["Barcodes.dat", "Robot4_Measurement.dat",
-                                                                       "Robot4_Odometry.dat"]
+    assert sorted(f.rsplit("/", 1)[1] for f in seq.meta["files"]) == [
+        "Barcodes.dat",
+        "Robot4_Measurement.dat",
+        "Robot4_Odometry.dat",
+    ]
     import os
-    assert os.environ["DSLAM_DATA"] == str(root)          # restored
+
+    assert os.environ["DSLAM_DATA"] == str(root)  # restored
 
 
 def test_calibrate_refuses_a_short_log(tmp_path, monkeypatch, capsys):
     root = require_dataset("utias")
     monkeypatch.setenv("DSLAM_DATA", str(root))
     from dslam.cli import main
+
     out = tmp_path / "cal"
-    rc = main(["calibrate", "--config", CONFIG, "--checkpoint", CKPT, "--data", "utias/MRCLAM_Dataset1/Robot4",
-               "--set", "data.max_time_s=20", "--out", str(out)])
+    rc = main(
+        [
+            "calibrate",
+            "--config",
+            CONFIG,
+            "--checkpoint",
+            CKPT,
+            "--data",
+            "utias/MRCLAM_Dataset1/Robot4",
+            "--set",
+            "data.max_time_s=20",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 2
     assert "calibration needs at least 60 s" in capsys.readouterr().err
     assert not (out / "checkpoint.eqx").exists()
@@ -77,18 +107,32 @@ def test_calibrate_refuses_a_log_without_sightings(tmp_path, monkeypatch, capsys
     dst.mkdir(parents=True)
     for f in ("Barcodes.dat", "Robot4_Odometry.dat"):
         (dst / f).symlink_to(src / f)
-    (dst / "Robot4_Measurement.dat").write_text("# no sightings\n10.0 5 1.0 0.0\n")   # a robot's barcode only
+    (dst / "Robot4_Measurement.dat").write_text("# no sightings\n10.0 5 1.0 0.0\n")  # a robot's barcode only
     monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
     from dslam.cli import main
+
     out = tmp_path / "cal"
-    rc = main(["calibrate", "--config", CONFIG, "--checkpoint", CKPT, "--data", "utias/MRCLAM_Dataset1/Robot4",
-               "--set", "data.max_time_s=200", "--out", str(out)])
+    rc = main(
+        [
+            "calibrate",
+            "--config",
+            CONFIG,
+            "--checkpoint",
+            CKPT,
+            "--data",
+            "utias/MRCLAM_Dataset1/Robot4",
+            "--set",
+            "data.max_time_s=200",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 2
     assert "0 landmark observations" in capsys.readouterr().err
     assert not (out / "checkpoint.eqx").exists()
 
 
-@pytest.mark.slow                       # a calibration search over 300 s of a real robot
+@pytest.mark.slow  # a calibration search over 300 s of a real robot
 def test_calibrate_recovers_a_gross_speed_gain_on_a_short_cut(tmp_path, monkeypatch):
     """Dataset1 robot 4 (the selection robot), first 300 s, speeds recorded x0.6: the search finds a
     speed-gain multiplier near 1/0.6 and the turn-rate gain near unchanged (within 8 %, the grid
@@ -101,23 +145,53 @@ def test_calibrate_recovers_a_gross_speed_gain_on_a_short_cut(tmp_path, monkeypa
         (dst / f).symlink_to(src / f)
     monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
     from dslam.cli import main
+
     out = tmp_path / "cal"
     sets = ["--set", "data.max_time_s=300", "--set", "data.odom_scale=[0.6,1.0]"]
-    rc = main(["calibrate", "--config", CONFIG, "--checkpoint", CKPT, "--data", "utias/MRCLAM_Dataset1/Robot4",
-               "--out", str(out), "--refine-steps", "0"] + sets)
+    rc = main(
+        [
+            "calibrate",
+            "--config",
+            CONFIG,
+            "--checkpoint",
+            CKPT,
+            "--data",
+            "utias/MRCLAM_Dataset1/Robot4",
+            "--out",
+            str(out),
+            "--refine-steps",
+            "0",
+        ]
+        + sets
+    )
     assert rc == 0
     rep = json.loads((out / "calibration.json").read_text())
     assert abs(rep["gain_multiplier"]["v"] * 0.6 - 1) < 0.08
     assert abs(rep["gain_multiplier"]["omega"] - 1) < 0.08
     assert rep["after"]["score"] < rep["before"]["score"]
     assert (out / "checkpoint.eqx").exists() and (out / "calibration.png").exists()
-    rc = main(["eval", "--config", CONFIG, "--checkpoint", str(out / "checkpoint.eqx"), "--data",
-               "utias/MRCLAM_Dataset1/Robot4", "--out", str(tmp_path / "ev"), "--set", "output.plots=false"] + sets)
+    rc = main(
+        [
+            "eval",
+            "--config",
+            CONFIG,
+            "--checkpoint",
+            str(out / "checkpoint.eqx"),
+            "--data",
+            "utias/MRCLAM_Dataset1/Robot4",
+            "--out",
+            str(tmp_path / "ev"),
+            "--set",
+            "output.plots=false",
+        ]
+        + sets
+    )
     assert rc == 0
     s = json.loads((tmp_path / "ev" / "summary.json").read_text())
-    assert s["ate_rmse_m"] is None and "absent" in s["trajectory_metrics"]    # no truth on disk here
+    assert s["ate_rmse_m"] is None and "absent" in s["trajectory_metrics"]  # no truth on disk here
     assert s["landmark_rmse_m"] is None and s["learned"]["motion"]["v"]["gain"] == pytest.approx(
-        rep["after"]["motion"]["v"]["gain"])
+        rep["after"]["motion"]["v"]["gain"]
+    )
 
 
 @pytest.mark.slow
@@ -128,6 +202,7 @@ def test_calibrate_check_dataset1_mixed_case(tmp_path, monkeypatch):
     root = require_dataset("utias")
     monkeypatch.setenv("DSLAM_DATA", str(root))
     from conftest import load_script
+
     chk = load_script("utias_calibrate_check")
     spec = "utias/MRCLAM_Dataset1/Robot5"
     base = chk.baseline(spec, tmp_path)

@@ -27,12 +27,19 @@ def cfg_with(*extra):
 
 
 def test_untrained_correction_is_exactly_the_baseline():
-    cfg = cfg_with("net.motion=true", "net.measurement=true", "net.hetero=true", "net.residual=true",
-                   "net.range_bearing=3", "sim.steer_bias_deg=2.0", "sim.range_bias_m=0.1")
+    cfg = cfg_with(
+        "net.motion=true",
+        "net.measurement=true",
+        "net.hetero=true",
+        "net.residual=true",
+        "net.range_bearing=3",
+        "sim.steer_bias_deg=2.0",
+        "sim.range_bias_m=0.1",
+    )
     seq = load_spec(cfg, "sim")
     base, _, _ = execute(cfg, seq)
     corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(3))
-    assert corr.init_aux(jnp.float64) == ()          # no lag: no recurrent state
+    assert corr.init_aux(jnp.float64) == ()  # no lag: no recurrent state
     assert corr.u_net is not None and corr.z_net is not None and corr.q_net is not None
     assert corr.z_rb is not None and corr.z_rb.shape == (3,)
     learned, _, _ = execute(cfg, seq, model=build_model(cfg, correction=corr))
@@ -54,21 +61,21 @@ def test_range_bearing_polynomial_scales_the_range_only(with_affine):
     corr = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
     assert (corr.z_gain is not None) == with_affine and corr.b_in == SCALES["b_in"]
     z = jnp.array([[10.0, 0.0], [4.0, 0.45], [7.0, -0.9], [1.0, 0.0]])
-    np.testing.assert_array_equal(corr.observations(z), z)            # zero-initialised: identity
+    np.testing.assert_array_equal(corr.observations(z), z)  # zero-initialised: identity
     a1, a2 = 0.02, -0.05
     corr = eqx.tree_at(lambda c: c.z_rb, corr, jnp.array([a1, a2]))
     if with_affine:
         corr = eqx.tree_at(lambda c: c.z_gain, corr, jnp.array([0.1, 0.0]))
     x = np.asarray(z[:, 1]) / SCALES["b_in"]
     g = 1.1 if with_affine else 1.0
-    want_r = np.asarray(z[:, 0]) * (g + a1 * x + a2 * x ** 2)
+    want_r = np.asarray(z[:, 0]) * (g + a1 * x + a2 * x**2)
     got = np.asarray(corr.observations(z))
     np.testing.assert_allclose(got[:, 0], want_r, rtol=1e-14)
     np.testing.assert_array_equal(got[:, 1], z[:, 1])
     v = learned_values(build_model(cfg, correction=corr))["range_bearing"]
     np.testing.assert_allclose(v["coefficients"], [a1, a2])
     xb = math.radians(30.0) / SCALES["b_in"]
-    assert v["range_scale_at_deg"]["+30"] == pytest.approx(1 + a1 * xb + a2 * xb ** 2, rel=1e-12)
+    assert v["range_scale_at_deg"]["+30"] == pytest.approx(1 + a1 * xb + a2 * xb**2, rel=1e-12)
     assert v["range_scale_at_deg"]["+0"] == pytest.approx(1.0, abs=1e-15)
     # a gradient reaches the coefficients through the filter input
     grad = jax.grad(lambda c: jnp.sum(c.observations(z)[:, 0] ** 2))(corr)
@@ -77,6 +84,7 @@ def test_range_bearing_polynomial_scales_the_range_only(with_affine):
 
 def test_all_parts_off_gives_no_correction():
     from dslam.models.base import NoCorrection
+
     cfg = cfg_with()
     corr = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
     assert isinstance(corr, NoCorrection)
@@ -85,10 +93,11 @@ def test_all_parts_off_gives_no_correction():
 def test_affine_correction_and_equivalent_injected_values():
     cfg = cfg_with("net.motion=true", "net.measurement=true", "net.residual=false")
     c = make_correction(cfg, SCALES, jax.random.PRNGKey(0))
-    s, b = 0.05, math.radians(2.0)                    # measured = true (1 + s) + b
+    s, b = 0.05, math.radians(2.0)  # measured = true (1 + s) + b
     g = 1.0 / (1.0 + s)
-    c = eqx.tree_at(lambda m: (m.u_gain, m.u_offset), c,
-                    (jnp.array([g - 1.0, g - 1.0]), jnp.array([-b * g / 2.4, -b * g / 0.3])))
+    c = eqx.tree_at(
+        lambda m: (m.u_gain, m.u_offset), c, (jnp.array([g - 1.0, g - 1.0]), jnp.array([-b * g / 2.4, -b * g / 0.3]))
+    )
     u_true = jnp.array([2.0, 0.1])
     u_meas = u_true * (1 + s) + b
     np.testing.assert_allclose(c.corrected_controls(u_meas, 0.025), u_true, atol=1e-12)
@@ -121,7 +130,7 @@ def test_control_lag_first_order_response():
     a = 0.05 / (0.2 + 0.05)
     u2, aux = c.controls(jnp.array([2.0, 1.0]), 0.05, aux)
     np.testing.assert_allclose(u2, [1.0 + a, a], atol=1e-12)
-    u3, aux2 = c.controls(jnp.array([9.0, 9.0]), 0.0, aux)   # a no-op step holds the state
+    u3, aux2 = c.controls(jnp.array([9.0, 9.0]), 0.0, aux)  # a no-op step holds the state
     np.testing.assert_allclose(u3, u2, atol=0)
     np.testing.assert_allclose(aux2[0], aux[0], atol=0)
 
@@ -141,8 +150,11 @@ def _randomise_mlps(corr, key):
     """Every MLP's last layer random (a trained net), so that its output depends on the input."""
     for i, name in enumerate(("u_net", "z_net", "q_net", "r_net")):
         k = jax.random.fold_in(key, i)
-        corr = eqx.tree_at(lambda c: getattr(c, name).layers[-1].weight, corr,
-                           jax.random.normal(k, getattr(corr, name).layers[-1].weight.shape))
+        corr = eqx.tree_at(
+            lambda c: getattr(c, name).layers[-1].weight,
+            corr,
+            jax.random.normal(k, getattr(corr, name).layers[-1].weight.shape),
+        )
     return corr
 
 
@@ -150,8 +162,9 @@ def test_input_box_is_the_training_range_and_clips_only_outside_it():
     """net.clip_inputs: the box is the training data's range (every step, every real
     observation); inside it every MLP part equals the unclipped net; outside it each part
     gives its value at the box's edge; the affine terms see the raw inputs."""
-    cfg = cfg_with("net.motion=true", "net.measurement=true", "net.hetero=true", "net.residual=true",
-                   "net.clip_inputs=true")
+    cfg = cfg_with(
+        "net.motion=true", "net.measurement=true", "net.hetero=true", "net.residual=true", "net.clip_inputs=true"
+    )
     seq = load_spec(cfg, "sim")
     st = seq.steps
     sc = input_scales([seq])
@@ -163,8 +176,20 @@ def test_input_box_is_the_training_range_and_clips_only_outside_it():
     assert sc["b_span"] == [float(zr[:, 1].min()), float(zr[:, 1].max())]
     key = jax.random.PRNGKey(5)
     clipped = _randomise_mlps(make_correction(cfg, sc, key), key)
-    raw = _randomise_mlps(make_correction(cfg_with("net.motion=true", "net.measurement=true", "net.hetero=true",
-                                                   "net.residual=true", "net.clip_inputs=false"), sc, key), key)
+    raw = _randomise_mlps(
+        make_correction(
+            cfg_with(
+                "net.motion=true",
+                "net.measurement=true",
+                "net.hetero=true",
+                "net.residual=true",
+                "net.clip_inputs=false",
+            ),
+            sc,
+            key,
+        ),
+        key,
+    )
     assert clipped.box is not None and raw.box is None
     # inside: every training step and observation gives the same numbers
     idx = np.linspace(0, st.num_steps - 1, 40).astype(int)
@@ -184,14 +209,22 @@ def test_input_box_is_the_training_range_and_clips_only_outside_it():
     resid = lambda c, u, dt: c.u_net(c._u_features(u, dt))  # noqa: E731
     np.testing.assert_array_equal(resid(clipped, hi_u, dt_hi), resid(raw, edge_u, edge_dt))
     gain = 1.0 + clipped.u_gain * jnp.asarray(clipped.u_gain_mask)
-    np.testing.assert_allclose(clipped.corrected_controls(hi_u, dt_hi) - hi_u * gain,
-                               clipped.corrected_controls(edge_u, edge_dt) - edge_u * gain, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        clipped.corrected_controls(hi_u, dt_hi) - hi_u * gain,
+        clipped.corrected_controls(edge_u, edge_dt) - edge_u * gain,
+        rtol=1e-12,
+        atol=1e-12,
+    )
     z_out = jnp.array([[sc["r_span"][1] + 30.0, sc["b_span"][0] - 0.5]])
     z_edge = jnp.array([[sc["r_span"][1], sc["b_span"][0]]])
     np.testing.assert_array_equal(jax.vmap(clipped.meas_scales)(z_out), jax.vmap(raw.meas_scales)(z_edge))
     assert not np.allclose(jax.vmap(raw.meas_scales)(z_out), jax.vmap(raw.meas_scales)(z_edge))
-    np.testing.assert_allclose(clipped.observations(z_out) - z_out * (1.0 + clipped.z_gain),
-                               clipped.observations(z_edge) - z_edge * (1.0 + clipped.z_gain), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        clipped.observations(z_out) - z_out * (1.0 + clipped.z_gain),
+        clipped.observations(z_edge) - z_edge * (1.0 + clipped.z_gain),
+        rtol=1e-12,
+        atol=1e-12,
+    )
 
 
 def test_input_box_round_trips_and_old_scales_have_none():
@@ -199,15 +232,18 @@ def test_input_box_round_trips_and_old_scales_have_none():
     from them; asking to clip with scales written before the box existed (no range keys) is an
     error that says what to do; without training observations only the controls are clipped."""
     from dslam.learn.correction import correction_scales
+
     cfg = cfg_with("net.motion=true", "net.hetero=true", "net.clip_inputs=true")
     seq = load_spec(cfg, "sim")
     corr = make_correction(cfg, input_scales([seq]), jax.random.PRNGKey(0))
     again = make_correction(cfg, correction_scales(corr), jax.random.PRNGKey(0))
     assert again.box == corr.box and corr.box is not None
     with pytest.raises(ValueError, match="net.clip_inputs: the correction scales have no training input ranges"):
-        make_correction(cfg, SCALES, jax.random.PRNGKey(0))         # scales of an older checkpoint
-    no_obs = dict(input_scales([seq]), r_span=None, b_span=None)      # no training observations
+        make_correction(cfg, SCALES, jax.random.PRNGKey(0))  # scales of an older checkpoint
+    no_obs = dict(input_scales([seq]), r_span=None, b_span=None)  # no training observations
     box = make_correction(cfg, no_obs, jax.random.PRNGKey(0)).box
     assert box[2] is None and box[3] is None and box[0] == corr.box[0]
-    assert make_correction(cfg_with("net.motion=true", "net.hetero=true"), input_scales([seq]),
-                           jax.random.PRNGKey(0)).box is None                  # off by default
+    assert (
+        make_correction(cfg_with("net.motion=true", "net.hetero=true"), input_scales([seq]), jax.random.PRNGKey(0)).box
+        is None
+    )  # off by default

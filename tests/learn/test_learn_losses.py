@@ -35,6 +35,7 @@ def _stream_covariances(seq, noise, seed=0):
     """``seq`` with per-step control and per-observation measurement covariances (the noise's
     own times a random factor in [0.5, 2], as Victoria Park's graph supplies them)."""
     import dataclasses
+
     rng = np.random.default_rng(seed)
     T, U = seq.steps.u.shape
     M = seq.steps.z.shape[1]
@@ -46,11 +47,27 @@ def _stream_covariances(seq, noise, seed=0):
 
 
 def _problem(extra=(), stream_cov=False):
-    cfg = load_config("configs/sim.yaml", [
-        "sim.duration_s=10", "filter.capacity=16", "assoc.mode=known", "sim.steer_bias_deg=1.0",
-        "noise.init_std=[0.1, 0.1, 2.0]", "noise.pose_std=[0.02, 0.02, 0.2]",
-        "net.motion=true", "net.measurement=true", "net.hetero=true", "net.lag=true", "net.residual=true",
-        "net.range_bearing=2", "net.width=4", "net.depth=1", "net.learn_noise=true", *extra])
+    cfg = load_config(
+        "configs/sim.yaml",
+        [
+            "sim.duration_s=10",
+            "filter.capacity=16",
+            "assoc.mode=known",
+            "sim.steer_bias_deg=1.0",
+            "noise.init_std=[0.1, 0.1, 2.0]",
+            "noise.pose_std=[0.02, 0.02, 0.2]",
+            "net.motion=true",
+            "net.measurement=true",
+            "net.hetero=true",
+            "net.lag=true",
+            "net.residual=true",
+            "net.range_bearing=2",
+            "net.width=4",
+            "net.depth=1",
+            "net.learn_noise=true",
+            *extra,
+        ],
+    )
     seq = load_spec(cfg, "sim")
     if stream_cov:
         seq = _stream_covariances(seq, build_model(cfg).noise)
@@ -72,8 +89,15 @@ def _problem(extra=(), stream_cov=False):
         m = L.means(L.loss_terms(res, truth, "known"))
         return sum(w[i] * m[k] for i, k in enumerate(L.TERMS))
 
-    return dict(trainable=trainable, loss=eqx.filter_jit(loss), grad=eqx.filter_jit(eqx.filter_grad(loss)),
-                steps=steps, truth=truth, static=static, pose0=pose0)
+    return dict(
+        trainable=trainable,
+        loss=eqx.filter_jit(loss),
+        grad=eqx.filter_jit(eqx.filter_grad(loss)),
+        steps=steps,
+        truth=truth,
+        static=static,
+        pose0=pose0,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +125,7 @@ def _direction(tr, seed):
     leaves, tdef = jax.tree_util.tree_flatten(tr)
     keys = jax.random.split(jax.random.PRNGKey(seed), len(leaves))
     v = [jax.random.normal(k, x.shape, x.dtype) for x, k in zip(leaves, keys)]
-    n = math.sqrt(sum(float(jnp.sum(a ** 2)) for a in v))
+    n = math.sqrt(sum(float(jnp.sum(a**2)) for a in v))
     return jax.tree_util.tree_unflatten(tdef, [a / n for a in v])
 
 
@@ -118,7 +142,7 @@ def _leaf_direction(tr, i, seed):
     leaves, tdef = jax.tree_util.tree_flatten(tr)
     v = [jnp.zeros_like(x) for x in leaves]
     d = jax.random.normal(jax.random.PRNGKey(seed), leaves[i].shape, leaves[i].dtype)
-    v[i] = d / jnp.sqrt(jnp.sum(d ** 2))
+    v[i] = d / jnp.sqrt(jnp.sum(d**2))
     return jax.tree_util.tree_unflatten(tdef, v)
 
 
@@ -134,11 +158,13 @@ def _check_fd(problem, term):
     g = problem["grad"](tr, w)
     gl = jax.tree_util.tree_leaves(g)
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in gl)
-    assert sum(float(jnp.sum(x ** 2)) for x in gl) > 0.0
+    assert sum(float(jnp.sum(x**2)) for x in gl) > 0.0
     eps = 1e-5
 
     def fd(v):
-        return (float(problem["loss"](_axpy(tr, v, eps), w)) - float(problem["loss"](_axpy(tr, v, -eps), w))) / (2 * eps)
+        return (float(problem["loss"](_axpy(tr, v, eps), w)) - float(problem["loss"](_axpy(tr, v, -eps), w))) / (
+            2 * eps
+        )
 
     for seed in (0, 1):
         v = _direction(tr, seed)
@@ -185,7 +211,7 @@ def test_adaptive_iteration_loss_gradient_matches_finite_differences(problem_ite
     p = problem_iterate_when
     res = eqx.filter_jit(run_filter)(eqx.combine(p["trainable"], p["static"]), p["steps"], p["pose0"])
     n_it, n_upd = int(jnp.sum(res.out.iterated)), int(jnp.sum(res.out.decision == UPDATE))
-    assert 0 < n_it < n_upd, (n_it, n_upd)          # the window has both kinds of update
+    assert 0 < n_it < n_upd, (n_it, n_upd)  # the window has both kinds of update
     _check_fd(p, term)
 
 
@@ -197,8 +223,9 @@ def test_loss_gradient_matches_finite_differences(problem, term):
 @pytest.mark.parametrize("term", ["pose", "nll", "innovation_nll"])
 def test_stream_covariance_loss_gradient_matches_finite_differences(problem_stream_cov, term):
     _check_fd(problem_stream_cov, term)
-    g = problem_stream_cov["grad"](problem_stream_cov["trainable"],
-                                   jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0))
+    g = problem_stream_cov["grad"](
+        problem_stream_cov["trainable"], jnp.zeros(len(L.TERMS)).at[L.TERMS.index(term)].set(1.0)
+    )
     for name in ("log_control_scale", "log_meas_scale"):
         assert float(jnp.min(jnp.abs(getattr(g.noise, name)))) > 0, (term, name)
 
@@ -228,8 +255,16 @@ def _result(pose, pose_cov, final_mean, active, ids, decision=None, nll=None):
     T = pose.shape[0]
     decision = jnp.zeros((T, 1), jnp.int32) if decision is None else decision
     nll = jnp.zeros((T, 1)) if nll is None else nll
-    out = StepOutputs(pose=pose, pose_cov=pose_cov, innov=jnp.zeros((T, 1, 2)), nis=jnp.zeros((T, 1)),
-                      innov_nll=nll, decision=decision, slot=-jnp.ones((T, 1), jnp.int32), cov=jnp.zeros((T, 0)))
+    out = StepOutputs(
+        pose=pose,
+        pose_cov=pose_cov,
+        innov=jnp.zeros((T, 1, 2)),
+        nis=jnp.zeros((T, 1)),
+        innov_nll=nll,
+        decision=decision,
+        slot=-jnp.ones((T, 1), jnp.int32),
+        cov=jnp.zeros((T, 0)),
+    )
     N = active.shape[0]
     final = SlamState(final_mean, jnp.eye(3 + 2 * N), active, ids)
     return FilterResult(final, out, ())
@@ -238,17 +273,29 @@ def _result(pose, pose_cov, final_mean, active, ids, decision=None, nll=None):
 def test_loss_values_by_hand():
     pose = jnp.array([[1.0, 0.0, 0.1], [2.0, 1.0, math.pi - 0.05], [0.0, 0.0, 0.0]])
     tpose = jnp.array([[0.0, 0.0, 0.0], [2.0, 0.0, -math.pi + 0.05], [5.0, 5.0, 1.0]])
-    truth = L.Truth(tpose, jnp.array([True, True, False]), jnp.array([True, False, True]),
-                    jnp.array([[1.0, 1.0], [3.0, 0.0]]), jnp.array([7, 9], jnp.int32), jnp.array([True, True]),
-                    jnp.array([True, True, True]))
+    truth = L.Truth(
+        tpose,
+        jnp.array([True, True, False]),
+        jnp.array([True, False, True]),
+        jnp.array([[1.0, 1.0], [3.0, 0.0]]),
+        jnp.array([7, 9], jnp.int32),
+        jnp.array([True, True]),
+        jnp.array([True, True, True]),
+    )
     # map: slot 0 = id 9 at (3, 1), slot 1 = id 4 (not in the truth), slot 2 inactive
     mean = jnp.concatenate([jnp.zeros(3), jnp.array([3.0, 1.0, 1.0, 1.5, 0.0, 0.0])])
-    res = _result(pose, jnp.broadcast_to(jnp.eye(3), (3, 3, 3)), mean, jnp.array([True, True, False]),
-                  jnp.array([9, 4, -1], jnp.int32), decision=jnp.array([[1], [0], [1]], jnp.int32),
-                  nll=jnp.array([[2.0], [5.0], [4.0]]))
+    res = _result(
+        pose,
+        jnp.broadcast_to(jnp.eye(3), (3, 3, 3)),
+        mean,
+        jnp.array([True, True, False]),
+        jnp.array([9, 4, -1], jnp.int32),
+        decision=jnp.array([[1], [0], [1]], jnp.int32),
+        nll=jnp.array([[2.0], [5.0], [4.0]]),
+    )
     t = L.loss_terms(res, truth, "known")
     assert float(t["pose"][0]) == pytest.approx(1.0 + 1.0) and float(t["pose"][1]) == 2
-    assert float(t["heading"][0]) == pytest.approx(0.01) and float(t["heading"][1]) == 1   # heading only at step 0
+    assert float(t["heading"][0]) == pytest.approx(0.01) and float(t["heading"][1]) == 1  # heading only at step 0
     assert float(t["landmark"][0]) == pytest.approx(1.0) and float(t["landmark"][1]) == 1  # id 9 only
     assert float(t["innovation_nll"][0]) == pytest.approx(6.0) and float(t["innovation_nll"][1]) == 2
     # the innovation NLL counts only the steps of obs_mask (a validation segment's own)
@@ -262,7 +309,7 @@ def test_loss_values_by_hand():
     # with step 1's heading known: its error wraps through pi (pi - 0.05 against -pi + 0.05: 0.1 rad)
     t3 = L.loss_terms(res, truth._replace(heading_mask=jnp.array([True, True, True])), "known")
     assert float(t3["heading"][0]) == pytest.approx(0.02) and float(t3["heading"][1]) == 2
-    assert float(t3["nll"][0]) == pytest.approx(2 * n0, rel=1e-12)        # step 1: 3-D, errors (0, 1, 0.1)
+    assert float(t3["nll"][0]) == pytest.approx(2 * n0, rel=1e-12)  # step 1: 3-D, errors (0, 1, 0.1)
     # NN association: every active slot to its nearest true landmark
     tn = L.landmark_term(res.final, truth, "nn")
     assert float(tn[0]) == pytest.approx(1.0 + 0.25) and float(tn[1]) == 2
@@ -285,30 +332,32 @@ def test_gauss_nll_written_out_equals_the_lapack_cholesky(k):
     A = rng.normal(size=(64, k, k))
     P = A @ np.swapaxes(A, 1, 2) + np.logspace(-8, 1, 64)[:, None, None] * np.eye(k)
     e = rng.normal(size=(64, k))
-    want = np.array([0.5 * (x @ np.linalg.solve(S, x) + np.linalg.slogdet(S)[1] + k * L.LOG_2PI)
-                     for x, S in zip(e, P)])
+    want = np.array([0.5 * (x @ np.linalg.solve(S, x) + np.linalg.slogdet(S)[1] + k * L.LOG_2PI) for x, S in zip(e, P)])
     got = np.asarray(L._gauss_nll(jnp.asarray(e), jnp.asarray(P)))
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
     # the leading m components from the same factorisation: the NLL under the leading block
     y, log_d = L._whiten(jnp.asarray(e), jnp.asarray(P))
     for m in range(1, k):
-        lead = np.array([0.5 * (x[:m] @ np.linalg.solve(S[:m, :m], x[:m]) + np.linalg.slogdet(S[:m, :m])[1]
-                                + m * L.LOG_2PI) for x, S in zip(e, P)])
+        lead = np.array(
+            [
+                0.5 * (x[:m] @ np.linalg.solve(S[:m, :m], x[:m]) + np.linalg.slogdet(S[:m, :m])[1] + m * L.LOG_2PI)
+                for x, S in zip(e, P)
+            ]
+        )
         np.testing.assert_allclose(np.asarray(L._nll_of(y, log_d, m)), lead, rtol=1e-9, atol=1e-9)
 
     def lapack(e, P):
         C = jnp.linalg.cholesky(P)
         y = jax.scipy.linalg.solve_triangular(C, e[..., None], lower=True)[..., 0]
-        return 0.5 * (jnp.sum(y ** 2, -1) + 2 * jnp.sum(jnp.log(jnp.diagonal(C, axis1=-2, axis2=-1)), -1)
-                      + k * L.LOG_2PI)
+        return 0.5 * (jnp.sum(y**2, -1) + 2 * jnp.sum(jnp.log(jnp.diagonal(C, axis1=-2, axis2=-1)), -1) + k * L.LOG_2PI)
 
-    well = slice(32, None)                       # gradients where the conditioning allows 1e-9
+    well = slice(32, None)  # gradients where the conditioning allows 1e-9
     f_new = lambda e, P: jnp.sum(L._gauss_nll(e, P))  # noqa: E731
     f_old = lambda e, P: jnp.sum(lapack(e, P))  # noqa: E731
     for arg in (0, 1):
         g_new = jax.grad(f_new, arg)(jnp.asarray(e[well]), jnp.asarray(P[well]))
         g_old = jax.grad(f_old, arg)(jnp.asarray(e[well]), jnp.asarray(P[well]))
-        if arg == 1:   # the written-out factor reads the lower triangle only: compare symmetrised
+        if arg == 1:  # the written-out factor reads the lower triangle only: compare symmetrised
             g_new, g_old = (g + jnp.swapaxes(g, -1, -2) for g in (g_new, g_old))
         np.testing.assert_allclose(np.asarray(g_new), np.asarray(g_old), rtol=1e-8, atol=1e-10)
 
@@ -318,12 +367,17 @@ def test_training_step_calls_no_lapack_except_the_deferral_cholesky():
     over XLA's CPU thread pool, two at a time. The losses call none; the only LAPACK call
     left in a training step is deferral's Cholesky in the forward filter (no gradient)."""
     import re
+
     for extra, allowed in (((), set()), (("assoc.defer_new=1.0",), {"lapack_dpotrf_ffi"})):
         p = _problem(list(extra))
         w = jnp.ones(len(L.TERMS))
-        hlo = jax.jit(lambda tr: eqx.filter_grad(lambda t: p["loss"].__wrapped__(t, w))(tr)).lower(
-            p["trainable"]).as_text()
+        hlo = (
+            jax.jit(lambda tr: eqx.filter_grad(lambda t: p["loss"].__wrapped__(t, w))(tr))
+            .lower(p["trainable"])
+            .as_text()
+        )
         calls = set(re.findall(r'custom_call_target\s*=\s*"([^"]+)"', hlo)) | set(
-            re.findall(r'stablehlo\.custom_call @(\w+)', hlo))
+            re.findall(r"stablehlo\.custom_call @(\w+)", hlo)
+        )
         lapack = {c for c in calls if "lapack" in c or "potrf" in c or "trsm" in c or "getrf" in c}
         assert lapack == allowed, (extra, sorted(calls))

@@ -107,7 +107,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(cfg, tmp_path, monkey
         return steps, truth, pose0
 
     setup = train_mod.prepare(cfg, log=lambda *a: None)
-    calls["target"] = setup.steps_per_epoch + 2           # epoch 2, second window (index 1)
+    calls["target"] = setup.steps_per_epoch + 2  # epoch 2, second window (index 1)
     monkeypatch.setattr(setup_mod, "gather", poisoned)
     with pytest.raises(train_mod.TrainingError) as e:
         train_mod.train(cfg, out_dir=tmp_path, log=lambda *a: None)
@@ -134,24 +134,73 @@ def test_cli_train_stop_after_and_eval(cfg_path, tmp_path, capsys):
     assert main(["train", cfg_path, "--out", str(out), "--stop-after", "1"]) == 0
     assert ckpt.read_header(out / "last.eqx")[0]["epoch"] == 1
     ev = tmp_path / "eval"
-    assert main(["eval", "--config", cfg_path, "--checkpoint", str(out / "checkpoint.eqx"), "--data", "sim:3",
-                 "--out", str(ev)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--config",
+                cfg_path,
+                "--checkpoint",
+                str(out / "checkpoint.eqx"),
+                "--data",
+                "sim:3",
+                "--out",
+                str(ev),
+            ]
+        )
+        == 0
+    )
     s = json.loads((ev / "summary.json").read_text())
     assert s["dataset"] == "sim:3" and s["ate_rmse_m"] is not None
     assert "motion" in s["learned"] and s["checkpoint"]["epoch"] == 1
     assert (ev / "trajectory.npz").exists()
     # a config whose learned structure differs is refused, naming the key
-    rc = main(["eval", "--config", cfg_path, "--checkpoint", str(out / "checkpoint.eqx"),
-               "--set", "net.affine=both", "--set", "net.residual=true", "--out", str(tmp_path / "bad")])
+    rc = main(
+        [
+            "eval",
+            "--config",
+            cfg_path,
+            "--checkpoint",
+            str(out / "checkpoint.eqx"),
+            "--set",
+            "net.affine=both",
+            "--set",
+            "net.residual=true",
+            "--out",
+            str(tmp_path / "bad"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "net.residual" in err, err
     # another filter variant is allowed (an evaluation choice), and said so
-    assert s["checkpoint"]["trained_filter"] == {"filter.fej": False, "filter.iterations": 1,
-                                                 "filter.iterate_when": None, "assoc.defer_new": None}
-    assert main(["eval", "--config", cfg_path, "--checkpoint", str(out / "checkpoint.eqx"), "--data", "sim:3",
-                 "--set", "filter.fej=true", "--out", str(tmp_path / "fej")]) == 0
-    assert "the checkpoint was trained with filter.fej=False; this evaluation runs filter.fej=True" in \
-        capsys.readouterr().out
+    assert s["checkpoint"]["trained_filter"] == {
+        "filter.fej": False,
+        "filter.iterations": 1,
+        "filter.iterate_when": None,
+        "assoc.defer_new": None,
+    }
+    assert (
+        main(
+            [
+                "eval",
+                "--config",
+                cfg_path,
+                "--checkpoint",
+                str(out / "checkpoint.eqx"),
+                "--data",
+                "sim:3",
+                "--set",
+                "filter.fej=true",
+                "--out",
+                str(tmp_path / "fej"),
+            ]
+        )
+        == 0
+    )
+    assert (
+        "the checkpoint was trained with filter.fej=False; this evaluation runs filter.fej=True"
+        in capsys.readouterr().out
+    )
 
 
 def test_windows_cover_the_sequence_and_carry_plan(cfg):
@@ -166,15 +215,16 @@ def test_windows_cover_the_sequence_and_carry_plan(cfg):
     np.testing.assert_allclose(ws.pose0[1], seq.truth.pose[299])
     plan = epoch_plan(ws, 4, True, np.arange(1))
     assert [p[2] for p in plan] == [True] + [False] * (n - 1)
-    assert [p[0].tolist() for p in plan] == [[k] for k in range(n)]          # the windows in order
-    assert [p[1].tolist() for p in plan] == [[True]] + [[False]] * (n - 1)   # only the first restarts
+    assert [p[0].tolist() for p in plan] == [[k] for k in range(n)]  # the windows in order
+    assert [p[1].tolist() for p in plan] == [[True]] + [[False]] * (n - 1)  # only the first restarts
     # two sequences side by side: the shorter lane runs the null window once it is exhausted
     ws2 = make_windows([seq, seq], 300, 300, [T, 600], ref + ref)
     m = len(ws2.per_seq[0])
     assert len(ws2.per_seq[1]) == 2 and m == n
     plan = epoch_plan(ws2, 2, True, np.arange(2))
-    assert [p[0].tolist() for p in plan] == [[ws2.per_seq[0][k], ws2.per_seq[1][k] if k < 2 else ws2.null]
-                                             for k in range(m)]
+    assert [p[0].tolist() for p in plan] == [
+        [ws2.per_seq[0][k], ws2.per_seq[1][k] if k < 2 else ws2.null] for k in range(m)
+    ]
     assert [p[1].tolist() for p in plan] == [[True, True]] + [[False, False]] * (m - 1)
     plan = epoch_plan(ws, 2, False, np.arange(n)[::-1])
     # reversed order in pairs: the last pair is (1, 0) for even n, (0, null) for odd n
@@ -186,39 +236,63 @@ def test_minibatch_of_windows_from_two_sequences_without_carry(cfg_path, tmp_pat
     import equinox as eqx
 
     from dslam.learn.losses import combine
-    cfg = load_config(cfg_path, ["train.carry_state=false", 'train.train_data=[sim, "sim:1"]', "train.epochs=1",
-                                 "train.batch_size=2", "train.val_fraction=0.0"])
+
+    cfg = load_config(
+        cfg_path,
+        [
+            "train.carry_state=false",
+            'train.train_data=[sim, "sim:1"]',
+            "train.epochs=1",
+            "train.batch_size=2",
+            "train.val_fraction=0.0",
+        ],
+    )
     setup = train_mod.prepare(cfg, log=lambda *a: None)
     ws = setup.windows
-    assert setup.batch_size == 2 and ws.null == 8 and len(ws.per_seq) == 2   # 2 x 800 steps / 200
+    assert setup.batch_size == 2 and ws.null == 8 and len(ws.per_seq) == 2  # 2 x 800 steps / 200
     seq1 = train_mod.load_spec(cfg, "sim:1")
-    k = ws.per_seq[1][1]                       # sim:1, second window: re-initialised at the true pose
+    k = ws.per_seq[1][1]  # sim:1, second window: re-initialised at the true pose
     np.testing.assert_allclose(ws.pose0[k], seq1.truth.pose[199])
     trainable, static = eqx.partition(setup.model, setup.spec)
     loss_fn = eqx.filter_jit(train_mod.batch_loss)
     idx = np.array([ws.per_seq[0][2], k])
-    both = loss_fn(trainable, static, train_mod.make_batch(setup, idx, np.ones(2, bool)),
-                   train_mod.zero_carry(setup, setup.model), setup.settings)
+    both = loss_fn(
+        trainable,
+        static,
+        train_mod.make_batch(setup, idx, np.ones(2, bool)),
+        train_mod.zero_carry(setup, setup.model),
+        setup.settings,
+    )
     one = dataclasses_replace(setup, batch_size=1)
-    singles = [loss_fn(trainable, static, train_mod.make_batch(one, idx[i:i + 1], np.ones(1, bool)),
-                       train_mod.zero_carry(one, setup.model), setup.settings)[1][0] for i in range(2)]
+    singles = [
+        loss_fn(
+            trainable,
+            static,
+            train_mod.make_batch(one, idx[i : i + 1], np.ones(1, bool)),
+            train_mod.zero_carry(one, setup.model),
+            setup.settings,
+        )[1][0]
+        for i in range(2)
+    ]
     summed = {t: (singles[0][t][0] + singles[1][t][0], singles[0][t][1] + singles[1][t][1]) for t in singles[0]}
     total = combine(summed, cfg.loss)[0]
     np.testing.assert_allclose(float(both[0]), float(total), rtol=1e-12)
-    assert both[1][2][0].mean.shape[0] == 2                   # the final states of both lanes
+    assert both[1][2][0].mean.shape[0] == 2  # the final states of both lanes
     summary = train_mod.train(cfg, out_dir=tmp_path, log=lambda *a: None)
     assert len(summary["history"]) == 1 and np.isfinite(summary["history"][0]["train_loss"])
-    assert summary["history"][0]["val_loss"] is None       # no validation data: monitors the train loss
+    assert summary["history"][0]["val_loss"] is None  # no validation data: monitors the train loss
     assert (tmp_path / "checkpoint.eqx").exists()
 
 
 def dataclasses_replace(obj, **kw):
     import dataclasses
+
     return dataclasses.replace(obj, **kw)
 
 
 def test_split_points_keep_the_test_fraction_out_of_training_and_validation():
     from dslam.learn.train import split_points
+
     stop, vstart, vstop = split_points(1000, 0.55, 0.15, 0.30)
     assert (stop, vstart, vstop) == (550, 550, 700)
     stop, vstart, vstop = split_points(1000, 1.0, 0.2, 0.0)
@@ -230,6 +304,7 @@ def test_freeze_association_turns_nn_decisions_into_known_ids(monkeypatch):
     from dslam.config import load_config
     from dslam.experiments.run import execute, load_data
     from dslam.learn.train import freeze_association
+
     cfg = load_config("configs/sim.yaml", ["sim.duration_s=15", "assoc.mode=nn", "output.plots=false"])
     seq = load_data(cfg)
     frozen = freeze_association(cfg, seq, log=lambda m: None)
@@ -246,16 +321,30 @@ def test_freeze_association_turns_nn_decisions_into_known_ids(monkeypatch):
     from dslam.learn import losses as L
     from dslam.learn import train as train_mod
     from dslam.learn.windows import truth_arrays
-    monkeypatch.setattr(setup_mod, "freeze_association", lambda c, s, log=None: frozen)   # checked above
-    setup = train_mod.prepare(load_config("configs/sim.yaml", ["sim.duration_s=15", "assoc.mode=nn",
-                                                               "output.plots=false", "train.freeze_association=true",
-                                                               "loss.landmark=1.0"]),
-                              train_seqs=[seq], val_seqs=[], log=lambda m: None)
+
+    monkeypatch.setattr(setup_mod, "freeze_association", lambda c, s, log=None: frozen)  # checked above
+    setup = train_mod.prepare(
+        load_config(
+            "configs/sim.yaml",
+            [
+                "sim.duration_s=15",
+                "assoc.mode=nn",
+                "output.plots=false",
+                "train.freeze_association=true",
+                "loss.landmark=1.0",
+            ],
+        ),
+        train_seqs=[seq],
+        val_seqs=[],
+        log=lambda m: None,
+    )
     assert setup.settings.mode == "nn" and setup.model.assoc.mode == "known"
     tr = truth_arrays(seq, seq.truth.landmarks.shape[0])
     s_nn, n = (float(x) for x in L.landmark_term(r2.final, tr, "nn"))
-    assert n == int(np.asarray(r2.final.active).sum()) >= 5 and s_nn / n < 0.05   # a good map (0.13 m rms), scored as one
-    assert float(L.landmark_term(r2.final, tr, "known")[0]) / n > 100 * s_nn / n   # id-matched: nonsense
+    assert (
+        n == int(np.asarray(r2.final.active).sum()) >= 5 and s_nn / n < 0.05
+    )  # a good map (0.13 m rms), scored as one
+    assert float(L.landmark_term(r2.final, tr, "known")[0]) / n > 100 * s_nn / n  # id-matched: nonsense
 
 
 def test_windowed_validation_equals_the_windows_run_one_by_one(cfg_path):
@@ -267,6 +356,7 @@ def test_windowed_validation_equals_the_windows_run_one_by_one(cfg_path):
     from dslam.filter.state import init_state
     from dslam.learn.losses import combine
     from dslam.learn.windows import truth_arrays
+
     cfg = load_config(cfg_path, ['train.val_data=["sim:1"]', "train.val_windows=true", "train.val_fraction=0.0"])
     setup = train_mod.prepare(cfg, log=lambda *a: None)
     (vw,) = setup.val
@@ -283,15 +373,26 @@ def test_windowed_validation_equals_the_windows_run_one_by_one(cfg_path):
         steps = train_mod.to_jax_steps(group_steps(seq.steps.slice(a, b)), setup.dtype)
         truth = train_mod.to_jax_truth(truth_arrays(seq, len(seq.truth.landmarks), a, b), setup.dtype)
         s0 = init_state(jax.numpy.asarray(pose0), model.noise.init_cov(), model.capacity)
-        terms, _ = train_mod.window_terms(model, steps, truth, jax.numpy.asarray(pose0), s0,
-                                          model.init_aux(setup.dtype), jax.numpy.asarray(True), None, "known",
-                                          setup.settings.terms)
-        summed = terms if summed is None else {k: (summed[k][0] + terms[k][0], summed[k][1] + terms[k][1])
-                                               for k in terms}
+        terms, _ = train_mod.window_terms(
+            model,
+            steps,
+            truth,
+            jax.numpy.asarray(pose0),
+            s0,
+            model.init_aux(setup.dtype),
+            jax.numpy.asarray(True),
+            None,
+            "known",
+            setup.settings.terms,
+        )
+        summed = (
+            terms if summed is None else {k: (summed[k][0] + terms[k][0], summed[k][1] + terms[k][1]) for k in terms}
+        )
     want = float(combine(summed, cfg.loss)[0])
     np.testing.assert_allclose(loss, want, rtol=1e-9)
-    whole = train_mod.prepare(load_config(cfg_path, ['train.val_data=["sim:1"]', "train.val_fraction=0.0"]),
-                              log=lambda *a: None)
+    whole = train_mod.prepare(
+        load_config(cfg_path, ['train.val_data=["sim:1"]', "train.val_fraction=0.0"]), log=lambda *a: None
+    )
     assert isinstance(whole.val[0], train_mod.ValSet)
     assert abs(train_mod.validate(whole, whole.model)[0] - loss) > 1e-6 * abs(loss)
 
@@ -312,7 +413,7 @@ def test_init_checkpoint_starts_from_the_trained_parameters(cfg_path, full_run):
     assert setup.scales == header["scales"]
     for name in ("u_gain", "u_offset"):
         got, want = getattr(setup.model.correction, name), getattr(trained.correction, name)
-        assert np.any(want != 0.0), name                     # trained, not the zero initialisation
+        assert np.any(want != 0.0), name  # trained, not the zero initialisation
         np.testing.assert_array_equal(got, want)
 
 
@@ -327,8 +428,10 @@ def test_freeze_keeps_the_frozen_group_and_trains_the_rest(cfg_path, full_run, t
     _, m, _ = ckpt.load_model(tmp_path / "a" / "last.eqx")
     np.testing.assert_array_equal(m.correction.u_gain, trained.correction.u_gain)
     np.testing.assert_array_equal(m.correction.u_offset, trained.correction.u_offset)
-    moved = [np.any(np.asarray(a) != np.asarray(b)) for a, b in
-             zip(jax.tree_util.tree_leaves(m.noise), jax.tree_util.tree_leaves(base.noise))]
+    moved = [
+        np.any(np.asarray(a) != np.asarray(b))
+        for a, b in zip(jax.tree_util.tree_leaves(m.noise), jax.tree_util.tree_leaves(base.noise))
+    ]
     assert any(moved)
     # the converse: the noise frozen, the motion correction trained on
     cfg = _ft_cfg(cfg_path, full_run, "net.learn_noise=true", "train.freeze=[noise]", "train.epochs=1")
@@ -341,11 +444,15 @@ def test_freeze_keeps_the_frozen_group_and_trains_the_rest(cfg_path, full_run, t
 
 def test_fine_tuning_refusals(cfg_path, full_run):
     from dslam.config import ConfigError
+
     with pytest.raises(ConfigError, match=r"train\.freeze.*bogus"):
         load_config(cfg_path, ["train.freeze=[bogus]"])
     # the checkpoint's learned structure must be this config's
-    with pytest.raises(ckpt.CheckpointError, match=r"disagrees with this config \(train\.init_checkpoint\): "
-                                                   r"net\.affine: checkpoint 'physical' vs config 'both'"):
+    with pytest.raises(
+        ckpt.CheckpointError,
+        match=r"disagrees with this config \(train\.init_checkpoint\): "
+        r"net\.affine: checkpoint 'physical' vs config 'both'",
+    ):
         train_mod.prepare(_ft_cfg(cfg_path, full_run, "net.affine=both"), log=lambda *a: None)
     with pytest.raises(ValueError, match="nothing to train"):
         train_mod.prepare(_ft_cfg(cfg_path, full_run, "train.freeze=[motion]"), log=lambda *a: None)
@@ -356,18 +463,23 @@ def test_fine_tuning_refusals(cfg_path, full_run):
 def test_init_checkpoint_with_learned_noise_needs_learn_noise(cfg_path, clip_runs):
     """A checkpoint whose noise was learned, fine-tuned with net.learn_noise false, would be
     evaluated with the config's noise: refused, naming the way out (train.freeze)."""
-    ck = clip_runs[False][0] / "checkpoint.eqx"                 # learned noise (CLIP_OVER), raw inputs
+    ck = clip_runs[False][0] / "checkpoint.eqx"  # learned noise (CLIP_OVER), raw inputs
     ft = load_config(cfg_path, ["net.residual=true", f"train.init_checkpoint={ck}"])
     with pytest.raises(ValueError, match=r"net\.learn_noise false.*train\.freeze"):
         train_mod.prepare(ft, log=lambda *a: None)
-    setup = train_mod.prepare(load_config(cfg_path, CLIP_OVER + [f"train.init_checkpoint={ck}",
-                                                                 "train.freeze=[noise]"]), log=lambda *a: None)
+    setup = train_mod.prepare(
+        load_config(cfg_path, CLIP_OVER + [f"train.init_checkpoint={ck}", "train.freeze=[noise]"]), log=lambda *a: None
+    )
     _, trained, _ = ckpt.load_model(ck)
     for a, b in zip(jax.tree_util.tree_leaves(setup.model.noise), jax.tree_util.tree_leaves(trained.noise)):
         np.testing.assert_array_equal(a, b)
     untrained = train_mod.prepare(load_config(cfg_path, CLIP_OVER), log=lambda *a: None).model.noise
-    assert any(np.any(np.asarray(a) != np.asarray(b)) for a, b in       # the noise was learned
-               zip(jax.tree_util.tree_leaves(trained.noise), jax.tree_util.tree_leaves(untrained)))
+    assert any(
+        np.any(np.asarray(a) != np.asarray(b))
+        for a, b in zip(  # the noise was learned
+            jax.tree_util.tree_leaves(trained.noise), jax.tree_util.tree_leaves(untrained)
+        )
+    )
 
 
 def test_eval_model_gives_float64_parameters_without_x64_switched_on_beforehand():
@@ -376,15 +488,23 @@ def test_eval_model_gives_float64_parameters_without_x64_switched_on_beforehand(
     a script calling it first got them silently truncated to float32)."""
     import subprocess
     import sys
-    code = ("import jax, equinox as eqx\n"
-            "from dslam.config import load_config\n"
-            "from dslam.learn.train import eval_model\n"
-            "m, _, _ = eval_model(load_config('configs/carpark_learned.yaml'), "
-            "'results/carpark_learned/checkpoint.eqx')\n"
-            "leaves = [x for x in jax.tree_util.tree_leaves(m) if eqx.is_inexact_array(x)]\n"
-            "print(len(leaves), sorted({str(x.dtype) for x in leaves}))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**__import__("os").environ, "JAX_ENABLE_X64": "0"})
+
+    code = (
+        "import jax, equinox as eqx\n"
+        "from dslam.config import load_config\n"
+        "from dslam.learn.train import eval_model\n"
+        "m, _, _ = eval_model(load_config('configs/carpark_learned.yaml'), "
+        "'results/carpark_learned/checkpoint.eqx')\n"
+        "leaves = [x for x in jax.tree_util.tree_leaves(m) if eqx.is_inexact_array(x)]\n"
+        "print(len(leaves), sorted({str(x.dtype) for x in leaves}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**__import__("os").environ, "JAX_ENABLE_X64": "0"},
+    )
     n, dtypes = out.stdout.split(" ", 1)
     assert int(n) > 10 and dtypes.strip() == "['float64']", out.stdout + out.stderr
 
@@ -395,6 +515,7 @@ def test_parameter_average_is_validated_kept_and_resumed(cfg_path, full_run, tmp
     parameters; training follows the raw ones (the same as without the average), and --resume
     continues the average exactly."""
     import equinox as eqx
+
     d = 0.6
     cfg = load_config(cfg_path, [f"train.ema_decay={d}"])
     real = train_mod.train_step
@@ -464,6 +585,7 @@ def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg
     import dataclasses
 
     from dslam.learn.correction import input_scales
+
     (raw_dir, raw), (clip_dir, clipped) = clip_runs[False], clip_runs[True]
     assert len(raw["history"]) == len(clipped["history"]) == 1
     for a, b in zip(raw["history"], clipped["history"]):
@@ -471,8 +593,9 @@ def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg
     header, model, ck_cfg = ckpt.load_model(clip_dir / "checkpoint.eqx")
     assert ck_cfg.net.clip_inputs and model.correction.u_net is not None
     seq = train_mod.load_spec(ck_cfg, train_mod.train_specs(ck_cfg)[0])
-    stop = train_mod.split_points(seq.steps.num_steps, ck_cfg.train.train_fraction, ck_cfg.train.val_fraction,
-                                  ck_cfg.train.test_fraction)[0]
+    stop = train_mod.split_points(
+        seq.steps.num_steps, ck_cfg.train.train_fraction, ck_cfg.train.val_fraction, ck_cfg.train.test_fraction
+    )[0]
     sc = input_scales([dataclasses.replace(seq, steps=seq.steps.slice(0, stop))])
     (u_lo, u_hi), dt_span, r_span, b_span = model.correction.box
     assert list(u_lo) == sc["u_lo"] and list(u_hi) == sc["u_hi"] and list(dt_span) == sc["dt_span"]
@@ -488,8 +611,9 @@ def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_p
     ck = clip_runs[False][0] / "checkpoint.eqx"
     for over, expect in (([], False), (["noise.range_std_m=0.3"], True)):
         lines = []
-        summary = train_mod.evaluate(load_config(cfg_path, CLIP_OVER + over), ck,
-                                     out_dir=tmp_path / f"eval{len(over)}", log=lines.append)
+        summary = train_mod.evaluate(
+            load_config(cfg_path, CLIP_OVER + over), ck, out_dir=tmp_path / f"eval{len(over)}", log=lines.append
+        )
         said = [m for m in lines if "learned its noise" in m]
         assert bool(said) == expect, lines
         if expect:
@@ -497,8 +621,7 @@ def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_p
         assert summary["learned"]["noise"] == train_mod.learned_values(ckpt.load_model(ck)[1])["noise"]
 
 
-def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(clip_runs, tmp_path,
-                                                                               monkeypatch):
+def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(clip_runs, tmp_path, monkeypatch):
     """scripts/studies/nn_val_rescore.py: rescoring a run trained without frozen associations gives its own
     validation loss at the kept epoch (the same loss, the same code), and a rescore that disagrees
     with a run's own validation stops the script; a frozen nearest-neighbour run is rescored with
@@ -506,6 +629,7 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
     from conftest import load_script
 
     from dslam.config import dump_config
+
     nv = load_script("nn_val_rescore")
     run_dir, summary = clip_runs[False]
     cfg = load_config(run_dir / "config.yaml")
@@ -518,8 +642,11 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
     sweep = tmp_path / "sweep_s"
     (sweep / "runs").mkdir(parents=True)
     (sweep / "runs" / "p00007").symlink_to(run_dir)
-    monkeypatch.setattr(nv.rep, "config_runs", lambda *a, **k: [{"seed": 0, "sweep": "sweep_s", "point": 7,
-                                                              "val": kept["val_loss"] + 1.0}])
+    monkeypatch.setattr(
+        nv.rep,
+        "config_runs",
+        lambda *a, **k: [{"seed": 0, "sweep": "sweep_s", "point": 7, "val": kept["val_loss"] + 1.0}],
+    )
     with pytest.raises(SystemExit, match="not the training's validation loss"):
         nv.score_arm([sweep], (), terms, {}, frozen=False)
     got = nv.score_arm([sweep], (), terms, {}, frozen=True)
@@ -530,19 +657,25 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
     # the rescore does not
     frozen = tmp_path / "frozen"
     frozen.mkdir()
-    dump_config(load_config(run_dir / "config.yaml", ["assoc.mode=nn", "train.freeze_association=true"]),
-                frozen / "config.yaml")
+    dump_config(
+        load_config(run_dir / "config.yaml", ["assoc.mode=nn", "train.freeze_association=true"]), frozen / "config.yaml"
+    )
     (frozen / "checkpoint.eqx").symlink_to(run_dir / "checkpoint.eqx")
 
     def no_freezing(*a, **k):
         raise AssertionError("freeze_association called")
+
     monkeypatch.setattr(setup_mod, "freeze_association", no_freezing)
     with pytest.raises(AssertionError, match="freeze_association called"):
         train_mod.prepare(load_config(frozen / "config.yaml"), log=lambda m: None)
     assert not nv.rescore_config(frozen).train.freeze_association
     assert np.isfinite(nv.nn_val(frozen, terms, {}))
-    d = nv.decide([[{"seed": 0, "nn_val": -1.0}, {"seed": 1, "nn_val": -2.0}],
-                   [{"seed": 1, "nn_val": -1.4}, {"seed": 0, "nn_val": -1.4}]])
+    d = nv.decide(
+        [
+            [{"seed": 0, "nn_val": -1.0}, {"seed": 1, "nn_val": -2.0}],
+            [{"seed": 1, "nn_val": -1.4}, {"seed": 0, "nn_val": -1.4}],
+        ]
+    )
     assert d["means"] == [-1.5, -1.4] and not d["adopt"]
     assert nv.decide([[{"seed": 0, "nn_val": -1.0}], [{"seed": 0, "nn_val": -1.1}]])["adopt"]
     with pytest.raises(SystemExit, match="different seeds"):
@@ -564,8 +697,10 @@ def test_a_validation_segment_never_reads_the_held_out_part(group):
     from dslam.filter.build import build_model
     from dslam.learn.train import _val_set, eval_terms, load_spec, split_points
     from dslam.learn.losses import TERMS
-    cfg = load_config("configs/sim.yaml", ["sim.duration_s=30", "assoc.mode=nn", "output.plots=false",
-                                           "loss.innovation_nll=0.1"])
+
+    cfg = load_config(
+        "configs/sim.yaml", ["sim.duration_s=30", "assoc.mode=nn", "output.plots=false", "loss.innovation_nll=0.1"]
+    )
     seq = load_spec(cfg, "sim")
     T = seq.steps.num_steps
     _, vstart, vstop = split_points(T, 0.55, 0.15, 0.30)
@@ -573,7 +708,7 @@ def test_a_validation_segment_never_reads_the_held_out_part(group):
 
     def terms(s):
         v = _val_set(s, "v", vstart, jnp.float64, cfg, group, stop=vstop)
-        assert v.truth.pose.shape[0] == vstop                        # nothing after vstop is run
+        assert v.truth.pose.shape[0] == vstop  # nothing after vstop is run
         if not group:
             assert v.steps.dt.shape[0] == vstop
         t, ok = eval_terms(model, v.steps, v.truth, v.pose0, "nn", TERMS)
@@ -582,19 +717,20 @@ def test_a_validation_segment_never_reads_the_held_out_part(group):
 
     def bump(lo, hi):
         z = seq.steps.z.copy()
-        z[lo:hi, :, 0] += 0.3                                        # every range in [lo, hi) 30 cm long
+        z[lo:hi, :, 0] += 0.3  # every range in [lo, hi) 30 cm long
         return dataclasses.replace(seq, steps=seq.steps._replace(z=z))
 
     base = terms(seq)
     assert base["innovation_nll"][1] > 0
-    assert base["pose"][1] == base["heading"][1] == vstop - vstart     # the sim has a pose every step
-    assert terms(bump(vstop, T)) == base                             # the held-out part: no effect at all
+    assert base["pose"][1] == base["heading"][1] == vstop - vstart  # the sim has a pose every step
+    assert terms(bump(vstop, T)) == base  # the held-out part: no effect at all
     inside = terms(bump(vstart, vstop))
     assert inside["innovation_nll"][0] != base["innovation_nll"][0]
     # the innovation term's count is exactly the segment's updates
     from dslam.filter.scan import run_filter
     from dslam.filter.state import UPDATE
+
     v = _val_set(seq, "v", vstart, jnp.float64, cfg, group, stop=vstop)
     dec = np.asarray(run_filter(model, v.steps, v.pose0).out.decision)
     assert base["innovation_nll"][1] == float((dec[vstart:vstop] == UPDATE).sum())
-    assert (dec[:vstart] == UPDATE).sum() > 0                      # ... and the steps before had updates
+    assert (dec[:vstart] == UPDATE).sum() > 0  # ... and the steps before had updates

@@ -16,23 +16,25 @@ REPO = Path(__file__).resolve().parents[2]
 
 # Thesis Table 5.1 (true beacons), 5.2 (SLAM) and 5.3 (first ANN output), copied from
 # shared/thesis/table_5_2_and_5_3.csv so the tests do not depend on that folder.
-_TABLE = np.array([
-    [12.4595, -4.7855, 12.7469, -4.5523, 12.7458, -4.5565],
-    [-3.6468, -2.1185, -3.4058, -2.4774, -3.4060, -2.4775],
-    [2.8953, -4.0353, 3.1617, -4.1894, 3.1614, -4.1883],
-    [2.8116, -14.2272, 3.4410, -14.3665, 3.4416, -14.3665],
-    [1.9698, -23.4219, 2.6571, -23.5377, 2.6598, -23.5397],
-    [-5.4175, -22.2045, -4.6989, -22.1780, -4.6974, -22.1774],
-    [-4.6090, -14.1417, -3.8439, -14.1231, -3.8444, -14.1219],
-    [-3.5045, -10.3083, -2.7557, -10.3124, -2.7562, -10.3115],
-    [2.2772, 5.5880, 2.4300, 5.3932, 2.4301, 5.3934],
-    [7.3714, 15.3067, 7.4179, 15.1981, 7.4178, 15.1993],
-    [9.9489, 6.9239, 10.1005, 6.8314, 10.1020, 6.8306],
-    [2.9600, 7.8134, 3.1211, 7.6474, 3.1220, 7.6476],
-    [4.0361, 11.6744, 4.1137, 11.5021, 4.1140, 11.5027],
-    [14.6249, 13.6736, 14.6718, 13.6532, 14.6719, 13.6533],
-    [5.7161, 16.4315, 5.7266, 16.2963, 5.7253, 16.2987],
-])
+_TABLE = np.array(
+    [
+        [12.4595, -4.7855, 12.7469, -4.5523, 12.7458, -4.5565],
+        [-3.6468, -2.1185, -3.4058, -2.4774, -3.4060, -2.4775],
+        [2.8953, -4.0353, 3.1617, -4.1894, 3.1614, -4.1883],
+        [2.8116, -14.2272, 3.4410, -14.3665, 3.4416, -14.3665],
+        [1.9698, -23.4219, 2.6571, -23.5377, 2.6598, -23.5397],
+        [-5.4175, -22.2045, -4.6989, -22.1780, -4.6974, -22.1774],
+        [-4.6090, -14.1417, -3.8439, -14.1231, -3.8444, -14.1219],
+        [-3.5045, -10.3083, -2.7557, -10.3124, -2.7562, -10.3115],
+        [2.2772, 5.5880, 2.4300, 5.3932, 2.4301, 5.3934],
+        [7.3714, 15.3067, 7.4179, 15.1981, 7.4178, 15.1993],
+        [9.9489, 6.9239, 10.1005, 6.8314, 10.1020, 6.8306],
+        [2.9600, 7.8134, 3.1211, 7.6474, 3.1220, 7.6476],
+        [4.0361, 11.6744, 4.1137, 11.5021, 4.1140, 11.5027],
+        [14.6249, 13.6736, 14.6718, 13.6532, 14.6719, 13.6533],
+        [5.7161, 16.4315, 5.7266, 16.2963, 5.7253, 16.2987],
+    ]
+)
 TRUE, SLAM, ANN = _TABLE[:, 0:2], _TABLE[:, 2:4], _TABLE[:, 4:6]
 
 
@@ -62,8 +64,9 @@ def test_network_has_30_sigmoid_hidden_units_and_linear_output(fitted):
     assert np.all(np.abs(np.asarray(yn)) <= np.asarray(bound) + 1e-9)
     # Linear output layer: the output is affine in the hidden activations.
     h = jnp.tanh(model.x_norm.apply(jnp.asarray(TRUE)) @ model.net.w1.T + model.net.b1)
-    np.testing.assert_allclose(model.y_norm.reverse(h @ model.net.w2.T + model.net.b2),
-                               ta.predict(model, TRUE), atol=1e-12)
+    np.testing.assert_allclose(
+        model.y_norm.reverse(h @ model.net.w2.T + model.net.b2), ta.predict(model, TRUE), atol=1e-12
+    )
 
 
 def test_mapminmax_round_trip_and_range():
@@ -94,8 +97,7 @@ def test_fit_reaches_goal_on_linear_problem_and_stops_early():
     x = rng.uniform(-5, 5, size=(15, 2))
     y = x @ np.array([[1.0, 0.3], [-0.2, 0.8]]) + np.array([2.0, -1.0])
     goal = 1e-3
-    model, hist = ta.fit_thesis_ann(x, y, jax.random.PRNGKey(3), epochs=SINGLE_EPOCHS,
-                                    goal=goal, reg_ratio=1.0)
+    model, hist = ta.fit_thesis_ann(x, y, jax.random.PRNGKey(3), epochs=SINGLE_EPOCHS, goal=goal, reg_ratio=1.0)
     assert hist[-1] <= goal < hist[:-1].min()  # stopped at the first epoch under the goal
     assert len(hist) < SINGLE_EPOCHS + 1
     mse = float(np.mean((np.asarray(ta.predict(model, x)) - y) ** 2))
@@ -107,7 +109,7 @@ def test_msereg_weights_regularisation(fitted):
     xn = model.x_norm.apply(jnp.asarray(TRUE))
     perf, mse = ta.msereg(model.net, xn, jnp.asarray(SLAM), model.y_norm, 0.9)
     leaves = [model.net.w1, model.net.b1, model.net.w2, model.net.b2]
-    msw = sum(float(jnp.sum(w ** 2)) for w in leaves) / sum(w.size for w in leaves)
+    msw = sum(float(jnp.sum(w**2)) for w in leaves) / sum(w.size for w in leaves)
     np.testing.assert_allclose(float(perf), 0.9 * float(mse) + 0.1 * msw, rtol=1e-12)
     # The final network is the one after the last update, whose perf the history ends with.
     np.testing.assert_allclose(float(perf), hist[-1], rtol=1e-6)
@@ -199,20 +201,37 @@ def test_script_smoke(tmp_path):
     tdir = tmp_path / "thesis"
     tdir.mkdir()
     hdr = "beacon_row,original_x,original_y,thesis_slam_x,thesis_slam_y,thesis_ann_x,thesis_ann_y\n"
-    (tdir / mod.TABLE).write_text(hdr + "".join(
-        f"{i + 1}," + ",".join(f"{v:.4f}" for v in row) + "\n" for i, row in enumerate(_TABLE)))
+    (tdir / mod.TABLE).write_text(
+        hdr + "".join(f"{i + 1}," + ",".join(f"{v:.4f}" for v in row) + "\n" for i, row in enumerate(_TABLE))
+    )
     ours = tmp_path / "ours.csv"
-    ours.write_text("beacon_row,x,y\n" + "".join(
-        f"{i + 1},{x + 0.1:.4f},{y:.4f}\n" for i, (x, y) in enumerate(TRUE)))
+    ours.write_text("beacon_row,x,y\n" + "".join(f"{i + 1},{x + 0.1:.4f},{y:.4f}\n" for i, (x, y) in enumerate(TRUE)))
     out = tmp_path / "res"
-    rc = mod.main(["--thesis-dir", str(tdir), "--slam-csv", str(ours), "--out", str(out),
-                   "--seeds", "2", "--epochs", "50", "--sweep-ratios", "0.5", "--sweep-seeds", "2",
-                   "--sim-maps", "2"])
+    rc = mod.main(
+        [
+            "--thesis-dir",
+            str(tdir),
+            "--slam-csv",
+            str(ours),
+            "--out",
+            str(out),
+            "--seeds",
+            "2",
+            "--epochs",
+            "50",
+            "--sweep-ratios",
+            "0.5",
+            "--sweep-seeds",
+            "2",
+            "--sim-maps",
+            "2",
+        ]
+    )
     assert rc == 0
     md = (out / "thesis_ann.md").read_text()
     assert "(a) The published protocol" in md and "Leave-one-beacon-out" in md
     assert "ours (ours.csv)" in md
-    assert "sim-to-real ANN" in md and "not run:" not in md      # the simulator is built in
+    assert "sim-to-real ANN" in md and "not run:" not in md  # the simulator is built in
     for f in ("error_histogram.png", "training_performance.png"):
         assert (out / "thesis_ann" / f).stat().st_size > 1000
     with pytest.raises(SystemExit, match="thesis table not found"):
@@ -223,6 +242,7 @@ def test_table_5_2_with_no_beacon_matched():
     """A diverged map (nothing within 1 m of a beacon, or no landmark at all) is a table of
     unmatched rows and dashes, not a crash after summary.json (dslam run / eval / sweeps)."""
     from dslam.experiments.thesis_tables import ORIGINAL, table_5_2_markdown
+
     for lms in (np.array([[100.0, 100.0]]), np.zeros((0, 2))):
         md = table_5_2_markdown(lms)
         assert md.count("unmatched") == len(ORIGINAL)

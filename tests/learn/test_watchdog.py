@@ -13,7 +13,6 @@ import textwrap
 import time
 
 
-
 import pytest  # noqa: E402
 
 from dslam.cli import main  # noqa: E402
@@ -24,7 +23,7 @@ from dslam.learn import train as train_mod  # noqa: E402
 from dslam.learn.watchdog import EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
 from helpers_sim import learn_config_text  # noqa: E402
 
-pytestmark = pytest.mark.slow          # trainings in subprocesses made to hang
+pytestmark = pytest.mark.slow  # trainings in subprocesses made to hang
 
 # The first training step's compile is the longest silence of a healthy run: 10-13 s for this
 # config in a fresh process on a lightly loaded 2-core machine. The children share a compilation
@@ -74,26 +73,48 @@ def test_supervise_kills_a_silent_child_and_restarts_it(tmp_path):
 
     logs = []
     t0 = time.time()
-    rc = supervise(argv, restarts=2, timeout_s=1.0, can_resume=lambda: True,
-                   heartbeat_path=str(tmp_path / "beat"), log=logs.append, poll_s=0.1)
+    rc = supervise(
+        argv,
+        restarts=2,
+        timeout_s=1.0,
+        can_resume=lambda: True,
+        heartbeat_path=str(tmp_path / "beat"),
+        log=logs.append,
+        poll_s=0.1,
+    )
     assert rc == 0 and seen == [False, True] and time.time() - t0 < 30
     assert any("stalled" in m for m in logs) and any("restart 1 of 2 with --resume" in m for m in logs)
     seen.clear()
-    rc = supervise(lambda r, hb: seen.append(r) or [sys.executable, "-c", f"import sys; sys.exit({EXIT_STALLED})"],
-                   restarts=1, timeout_s=30.0, can_resume=lambda: False, heartbeat_path=str(tmp_path / "b2"),
-                   log=logs.append, poll_s=0.05)
+    rc = supervise(
+        lambda r, hb: seen.append(r) or [sys.executable, "-c", f"import sys; sys.exit({EXIT_STALLED})"],
+        restarts=1,
+        timeout_s=30.0,
+        can_resume=lambda: False,
+        heartbeat_path=str(tmp_path / "b2"),
+        log=logs.append,
+        poll_s=0.05,
+    )
     assert rc == EXIT_STALLED and seen == [False, False] and "no restarts left" in logs[-1]
-    seen.clear()                                    # a run started with --resume resumes the first time too
-    rc = supervise(lambda r, hb: seen.append(r) or [sys.executable, "-c", "pass"], restarts=1, timeout_s=30.0,
-                   can_resume=lambda: False, heartbeat_path=str(tmp_path / "b3"), log=logs.append, poll_s=0.05,
-                   resume=True)
+    seen.clear()  # a run started with --resume resumes the first time too
+    rc = supervise(
+        lambda r, hb: seen.append(r) or [sys.executable, "-c", "pass"],
+        restarts=1,
+        timeout_s=30.0,
+        can_resume=lambda: False,
+        heartbeat_path=str(tmp_path / "b3"),
+        log=logs.append,
+        poll_s=0.05,
+        resume=True,
+    )
     assert rc == 0 and seen == [True]
 
 
 def _history(path):
     with open(path) as f:
-        return [{k: float(v) for k, v in r.items() if k in ("train_loss", "val_loss", "steer_bias")}
-                for r in csv.DictReader(f)]
+        return [
+            {k: float(v) for k, v in r.items() if k in ("train_loss", "val_loss", "steer_bias")}
+            for r in csv.DictReader(f)
+        ]
 
 
 def test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly(tmp_path, monkeypatch, capsys):
@@ -104,13 +125,19 @@ def test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly(tmp
     script = tmp_path / "hang.py"
     script.write_text(HANGING_CHILD)
     args = ["train", str(cfg_path), "--out", str(out)]
-    cache_env = {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla_cache"),
-                 "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    for k, v in cache_env.items():          # read by the children's JAX at import; this process's is up
+    cache_env = {
+        "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla_cache"),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
+    for k, v in cache_env.items():  # read by the children's JAX at import; this process's is up
         monkeypatch.setenv(k, v)
     # 1. in-process watchdog: the second validation hangs -> exit 75, epoch 1's checkpoint intact
-    p = subprocess.run([sys.executable, str(script), str(tmp_path / "m1"), "2", *args,
-                        "--stall-timeout", str(STALL_S)], capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "m1"), "2", *args, "--stall-timeout", str(STALL_S)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == EXIT_STALLED, p.stderr[-2000:]
     assert "stalled" in p.stderr and "validation after epoch 2" in p.stderr and "--resume" in p.stderr
     assert ckpt.read_header(out / "last.eqx")[0]["epoch"] == 1
@@ -119,7 +146,7 @@ def test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly(tmp
     real_argv = learn_cli._child_argv
 
     def child_argv(a, resume, hb):
-        cmd = real_argv(a, resume, hb)[3:]                # drop "python -m dslam.cli"
+        cmd = real_argv(a, resume, hb)[3:]  # drop "python -m dslam.cli"
         cmd[cmd.index("--stall-timeout") + 1] = "0"
         return [sys.executable, str(script), str(tmp_path / "m2"), "1", *cmd]
 
@@ -129,8 +156,10 @@ def test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly(tmp
     err = capsys.readouterr().err
     assert rc == 0, err
     assert (tmp_path / "m2").exists() and "killed" in err and "restart 1 of 1 with --resume" in err
-    got, want = _history(out / "train_log.csv"), [{k: r[k] for k in ("train_loss", "val_loss", "steer_bias")}
-                                                   for r in ref["history"]]
+    got, want = (
+        _history(out / "train_log.csv"),
+        [{k: r[k] for k in ("train_loss", "val_loss", "steer_bias")} for r in ref["history"]],
+    )
     assert len(got) == 3
     for a, b in zip(got, want):
         for k in a:

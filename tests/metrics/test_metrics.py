@@ -134,12 +134,14 @@ def test_ate_empty_is_none():
 
 
 def test_ate_report_masks_and_heading():
-    true = np.array([
-        [0.0, 0.0, math.pi - 0.1],
-        [1.0, 0.0, 0.0],
-        [2.0, 0.0, 0.0],
-        [3.0, 0.0, 0.0],
-    ])
+    true = np.array(
+        [
+            [0.0, 0.0, math.pi - 0.1],
+            [1.0, 0.0, 0.0],
+            [2.0, 0.0, 0.0],
+            [3.0, 0.0, 0.0],
+        ]
+    )
     est = true.copy()
     est[0, 2] = -math.pi + 0.1  # heading error +0.2 across the wrap
     est[1, :2] += [0.0, 3.0]  # position error 3, no heading truth here
@@ -324,11 +326,11 @@ def test_landmark_aligned_rmse_undefined_for_a_degenerate_match():
     assert rep["landmarks_matched"] == 2 and rep["landmark_rmse_m"] == pytest.approx(0.1)
     assert rep["landmark_aligned_rmse_m"] is None
     true = np.array([[10.0 * i, 0.0] for i in range(8)])
-    est = np.vstack([true[:3] + 0.1, true[3:] + 50.0])   # 3 of 8 matched, 5 spurious
+    est = np.vstack([true[:3] + 0.1, true[3:] + 50.0])  # 3 of 8 matched, 5 spurious
     rep = M.landmark_report(est, true)
     assert rep["landmarks_matched"] == 3 and rep["landmarks_spurious"] == 5
     assert rep["landmark_aligned_rmse_m"] is None
-    rep = M.landmark_report(np.vstack([true[:4] + 0.1, true[4:] + 50.0]), true)   # 4 of 8
+    rep = M.landmark_report(np.vstack([true[:4] + 0.1, true[4:] + 50.0]), true)  # 4 of 8
     assert rep["landmark_aligned_rmse_m"] == pytest.approx(0.0, abs=1e-12)
     assert not M.aligned_match_ok(2, 15, 15) and M.aligned_match_ok(8, 15, 15) and not M.aligned_match_ok(7, 15, 15)
 
@@ -482,7 +484,7 @@ def test_rotation_about_pairs_points_by_row_and_refuses_unpaired_ones():
     """Paired rows, not a matching: a track turned by -2 deg about its first point is +2 deg,
     even where the points lie closer to other rows than to their own."""
     t = np.linspace(0.0, 1.0, 50)
-    true = np.c_[20.0 * t, 3.0 * np.sin(6.0 * t)]          # 0.4 m between rows
+    true = np.c_[20.0 * t, 3.0 * np.sin(6.0 * t)]  # 0.4 m between rows
     a = np.radians(-2.0)
     est = (true - true[0]) @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T + true[0]
     rep = M.rotation_about(est, true, true[0])
@@ -506,16 +508,20 @@ def _reference(T=4):
     pose = np.zeros((T, 3))
     pose[:, 0] = np.arange(T)
     mask = np.ones(T, bool)
-    mask[0] = False                                    # a step the reference lacks is ignored
-    return GroundTruth(pose=pose, pose_mask=mask, heading_mask=mask, landmarks=np.array([[0.0, 0.0], [10.0, 0.0],
-                                                                                         [20.0, 0.0]]),
-                       landmark_ids=np.array([7, 9, 11]))
+    mask[0] = False  # a step the reference lacks is ignored
+    return GroundTruth(
+        pose=pose,
+        pose_mask=mask,
+        heading_mask=mask,
+        landmarks=np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]),
+        landmark_ids=np.array([7, 9, 11]),
+    )
 
 
 def test_reference_report_poses_by_hand():
     ref = _reference()
     est = ref.pose.copy()
-    est[0] = [100.0, 0, 0]                             # masked: not counted
+    est[0] = [100.0, 0, 0]  # masked: not counted
     est[1, 1], est[2, 1], est[3, 2] = 3.0, 4.0, np.radians(3.0)
     r = M.reference_report(est, np.zeros((0, 2)), np.zeros(0, int), ref, by_id=True)
     assert r["reference_pose_rmse_m"] == pytest.approx(math.sqrt((9 + 16) / 3))
@@ -529,17 +535,17 @@ def test_reference_report_map_by_id_and_by_matching():
     """By id, a landmark estimated under the wrong id is an error however close it lies to
     another; the matching pairs it with the nearest (within the radius) instead."""
     ref = _reference()
-    est = np.array([[10.0, 0.0], [0.0, 3.0], [50.0, 0.0]])   # ids 7 (at 9's place), 9 (3 m from 7), 99
+    est = np.array([[10.0, 0.0], [0.0, 3.0], [50.0, 0.0]])  # ids 7 (at 9's place), 9 (3 m from 7), 99
     ids = np.array([7, 9, 99])
     by_id = M.reference_report(ref.pose, est, ids, ref, by_id=True)
     assert by_id["reference_map_pairing"] == "landmark id"
     assert by_id["reference_landmarks_matched"] == 2 and by_id["reference_landmarks_missed"] == 1
     assert by_id["reference_landmarks_spurious"] == 1 and by_id["reference_landmarks_estimated"] == 3
     assert by_id["reference_map_rmse_m"] == pytest.approx(math.sqrt((100 + 109) / 2))
-    assert by_id["reference_landmarks_within_m"] == 0          # neither within 5 m of its own id
+    assert by_id["reference_landmarks_within_m"] == 0  # neither within 5 m of its own id
     m = M.reference_report(ref.pose, est, ids, ref, by_id=False)
     assert m["reference_map_pairing"] == "one-to-one matching within 5 m"
     assert m["reference_landmarks_matched"] == m["reference_landmarks_within_m"] == 2
     assert m["reference_map_rmse_m"] == pytest.approx(math.sqrt(9 / 2)) and m["reference_map_max_m"] == 3.0
     assert m["reference_landmarks_spurious"] == 1 and m["reference_landmarks_missed"] == 1
-    json.dumps(by_id), json.dumps(m)                           # JSON-friendly
+    json.dumps(by_id), json.dumps(m)  # JSON-friendly

@@ -58,7 +58,7 @@ def test_the_filter_runs_a_new_motion_model_like_the_shipped_one():
     s = seq.steps
     # the stream carries the control covariance of the config's control noise (rad for omega)
     std = np.array([cfg.noise.control_std[0], np.radians(cfg.noise.control_std[1])])
-    steps_vw = s._replace(u_cov=np.broadcast_to(np.diag(std ** 2), (s.num_steps, 2, 2)).copy())
+    steps_vw = s._replace(u_cov=np.broadcast_to(np.diag(std**2), (s.num_steps, 2, 2)).copy())
     track = 0.5
     steps_lr = _wheel_stream(steps_vw, track)
 
@@ -72,8 +72,12 @@ def test_the_filter_runs_a_new_motion_model_like_the_shipped_one():
 
     np.testing.assert_array_equal(np.asarray(new.out.decision), np.asarray(ref.out.decision))
     assert int((np.asarray(ref.out.decision) == dslam.filter.state.Decision.UPDATE).sum()) > 20
-    for a, b in [(new.out.pose, ref.out.pose), (new.out.pose_cov, ref.out.pose_cov),
-                 (new.final.mean, ref.final.mean), (new.final.cov, ref.final.cov)]:
+    for a, b in [
+        (new.out.pose, ref.out.pose),
+        (new.out.pose_cov, ref.out.pose_cov),
+        (new.final.mean, ref.final.mean),
+        (new.final.cov, ref.final.cov),
+    ]:
         a, b = np.asarray(a), np.asarray(b)
         assert np.max(np.abs(a - b)) <= 1e-9 * max(1.0, np.max(np.abs(b)))
     ate = dslam.summarize(seq, new, 0.0)["ate_rmse_m"]
@@ -85,7 +89,7 @@ def test_a_gradient_flows_through_the_new_motion_model():
     seq = simulate(cfg)
     s = seq.steps
     std = np.array([cfg.noise.control_std[0], np.radians(cfg.noise.control_std[1])])
-    steps = _wheel_stream(s._replace(u_cov=np.broadcast_to(np.diag(std ** 2), (s.num_steps, 2, 2)).copy()), 0.5)
+    steps = _wheel_stream(s._replace(u_cov=np.broadcast_to(np.diag(std**2), (s.num_steps, 2, 2)).copy()), 0.5)
     model = dataclasses.replace(dslam.build_model(cfg), motion=DiffDrive(track=0.5))
     dev = dslam.prepare_stream(steps, jnp.float64)
     truth = jnp.asarray(seq.truth.pose[:, :2])

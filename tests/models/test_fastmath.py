@@ -23,7 +23,8 @@ def test_pi_half_split_is_exact_to_double():
     assert fm._C2 != 0.0 and abs(fm._C3) < 1e-20
     # k * C1 and k * C2 are exact (the float product equals the rational one) for |k| < 2^20
     from fractions import Fraction
-    for k in (1.0, 3.0, 2.0 ** 19 - 1, 2.0 ** 20 - 1, -(2.0 ** 20 - 1), 777777.0):
+
+    for k in (1.0, 3.0, 2.0**19 - 1, 2.0**20 - 1, -(2.0**20 - 1), 777777.0):
         for c in (fm._C1, fm._C2):
             assert Fraction(k * c) == Fraction(k) * Fraction(c), (k, c)
 
@@ -68,8 +69,20 @@ def test_atan2_within_two_ulp_of_the_rounded_value_over_all_magnitudes_and_quadr
 
 
 def test_atan2_axes_and_origin_as_numpy():
-    pts = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.0], [1e-300, 1.0], [1.0, 1e-300],
-                    [5.0, 5.0], [-5.0, -5.0], [3.0, -3.0]])
+    pts = np.array(
+        [
+            [0.0, 0.0],
+            [0.0, 1.0],
+            [0.0, -1.0],
+            [1.0, 0.0],
+            [-1.0, 0.0],
+            [1e-300, 1.0],
+            [1.0, 1e-300],
+            [5.0, 5.0],
+            [-5.0, -5.0],
+            [3.0, -3.0],
+        ]
+    )
     np.testing.assert_array_max_ulp(np.asarray(fm.atan2(pts[:, 0], pts[:, 1])), np.arctan2(pts[:, 0], pts[:, 1]), 1)
 
 

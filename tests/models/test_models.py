@@ -13,8 +13,11 @@ from dslam.reference.models_np import AckermannNP, RangeBearingNP, SE2NP, Unicyc
 
 RNG = np.random.default_rng(1)
 
-PAIRS = [(Ackermann(), AckermannNP(), [2.0, 0.3]), (Unicycle(), UnicycleNP(), [1.0, 0.4]),
-         (SE2Odometry(), SE2NP(), [0.1, 0.02, 0.05])]
+PAIRS = [
+    (Ackermann(), AckermannNP(), [2.0, 0.3]),
+    (Unicycle(), UnicycleNP(), [1.0, 0.4]),
+    (SE2Odometry(), SE2NP(), [0.1, 0.02, 0.05]),
+]
 
 
 @pytest.mark.parametrize("jmodel,nmodel,u", PAIRS)
@@ -79,6 +82,7 @@ def test_association_innovations_match_predict_then_wrap(offset):
     """The all-slot innovations (angle between beam and landmark direction, fast atan2) equal
     ``innovation(z, predict(...))`` with its two wraps, and carry the same Jacobians."""
     from dslam.models.measurement import innovation
+
     jm = RangeBearing(*offset)
     for _ in range(5):
         pose = jnp.asarray(RNG.normal(size=3) * [3, 3, 4])
@@ -88,7 +92,7 @@ def test_association_innovations_match_predict_then_wrap(offset):
         zh, Hx2, Hl2 = jax.vmap(jm.predict_and_jacobians, in_axes=(None, 0))(pose, lms)
         nu2 = innovation(z[None], zh)
         db = np.abs(np.asarray(nu[:, 1] - nu2[:, 1]))
-        db = np.minimum(db, 2 * math.pi - db)           # +pi and -pi are the same innovation
+        db = np.minimum(db, 2 * math.pi - db)  # +pi and -pi are the same innovation
         assert db.max() <= 4e-15
         np.testing.assert_allclose(np.asarray(nu[:, 0]), np.asarray(nu2[:, 0]), rtol=0, atol=1e-14)
         np.testing.assert_array_equal(np.asarray(Hx), np.asarray(Hx2))

@@ -10,6 +10,7 @@ def test_the_laser_stamps_row_follows_the_learned_config():
     baseline with the same shift (the learned rows have it, the baseline does not); UTIAS has no
     laser stamps to shift, so no such row."""
     from dslam.config import load_config
+
     ab = load_script("ablation")
     off = load_config("configs/carpark_learned.yaml").data.laser_time_offset_s
     assert off != 0.0

@@ -25,8 +25,15 @@ def _traj(path, nees_of_t, heading=True, T=100, dt=0.1, drop=()):
     pose[:, 0] = e
     m = np.ones(T, bool)
     m[list(drop)] = False
-    write_npz(path, t=t, pose=pose, pose_cov=np.broadcast_to(np.eye(3), (T, 3, 3)).copy(),
-              true_pose=np.zeros((T, 3)), true_pose_mask=m, true_heading_mask=m & heading)
+    write_npz(
+        path,
+        t=t,
+        pose=pose,
+        pose_cov=np.broadcast_to(np.eye(3), (T, 3, 3)).copy(),
+        true_pose=np.zeros((T, 3)),
+        true_pose_mask=m,
+        true_heading_mask=m & heading,
+    )
     return path
 
 
@@ -36,12 +43,11 @@ def test_profile_splits_the_summary_nees_by_time(npf, tmp_path):
     assert dof == 3 and np.isnan(n[50]) and n[0] == pytest.approx(1000.0) and n[-1] == pytest.approx(2.0)
     pr = npf.profile(t, n, dof, bins=5, skip_s=1.0)
     assert pr["first"] == pytest.approx(1000.0) and pr["after"] == pytest.approx(2.0)
-    assert pr["whole"] == pytest.approx((10 * 1000.0 + 89 * 2.0) / 99)        # step 50 has no truth
-    assert pr["bins"][0] == pytest.approx((10 * 1000.0 + 10 * 2.0) / 20) and pr["bins"][1:] == [
-        pytest.approx(2.0)] * 4
+    assert pr["whole"] == pytest.approx((10 * 1000.0 + 89 * 2.0) / 99)  # step 50 has no truth
+    assert pr["bins"][0] == pytest.approx((10 * 1000.0 + 10 * 2.0) / 20) and pr["bins"][1:] == [pytest.approx(2.0)] * 4
     assert (pr["lo"], pr["hi"]) == pytest.approx((0.2158, 9.3484), abs=1e-4)
     _, _, dof2 = npf.per_step(_traj(tmp_path / "b.npz", lambda t: 1.0 + 0 * t, heading=False))
-    assert dof2 == 2                                                             # GPS-like truth
+    assert dof2 == 2  # GPS-like truth
 
 
 def test_main_writes_the_table_and_figure_and_refuses_old_trajectories(npf, tmp_path):
@@ -54,8 +60,14 @@ def test_main_writes_the_table_and_figure_and_refuses_old_trajectories(npf, tmp_
     assert json.loads(out.with_suffix(".json").read_text())["runs"]["B"]["first"] == pytest.approx(50.0)
     assert out.with_suffix(".png").stat().st_size > 1000
     old = tmp_path / "old.npz"
-    write_npz(old, t=np.zeros(3), pose=np.zeros((3, 3)), pose_cov=np.zeros((3, 3, 3)), true_pose=np.zeros((3, 3)),
-              true_pose_mask=np.ones(3, bool))
+    write_npz(
+        old,
+        t=np.zeros(3),
+        pose=np.zeros((3, 3)),
+        pose_cov=np.zeros((3, 3, 3)),
+        true_pose=np.zeros((3, 3)),
+        true_pose_mask=np.ones(3, bool),
+    )
     with pytest.raises(SystemExit, match="true_heading_mask.*run its dslam eval again"):
         npf.per_step(old)
     with pytest.raises(SystemExit, match="not found"):

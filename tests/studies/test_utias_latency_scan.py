@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from conftest import load_script, require_dataset
 
-pytestmark = pytest.mark.slow          # real-data scans over many time offsets
+pytestmark = pytest.mark.slow  # real-data scans over many time offsets
 
 
 def test_the_rule_reads_the_hand_tuned_nis_only():
@@ -18,9 +18,11 @@ def test_the_rule_reads_the_hand_tuned_nis_only():
     rows = []
     for off, hand, learned, ate in ((-0.2, (1.0, 2.0), 0.1, 9.0), (0.0, (1.4, 1.4), 0.9, 0.1), (0.1, (1.3, 1.3), 5, 5)):
         for r, nis in zip((1, 2), hand):
-            rows += [{"offset_s": off, "model": "hand-tuned", "robot": r, "nis_mean": nis, "ate_rmse_m": ate},
-                     {"offset_s": off, "model": "learned", "robot": r, "nis_mean": learned, "ate_rmse_m": 0.0}]
-    assert sc.choose(rows) == 0.1          # means 1.5, 1.4, 1.3
+            rows += [
+                {"offset_s": off, "model": "hand-tuned", "robot": r, "nis_mean": nis, "ate_rmse_m": ate},
+                {"offset_s": off, "model": "learned", "robot": r, "nis_mean": learned, "ate_rmse_m": 0.0},
+            ]
+    assert sc.choose(rows) == 0.1  # means 1.5, 1.4, 1.3
 
 
 def test_the_scan_reproduces_its_committed_rows(tmp_path):
@@ -30,7 +32,7 @@ def test_the_scan_reproduces_its_committed_rows(tmp_path):
     js = json.loads(Path("results/studies/utias_latency_scan/utias_latency_scan.json").read_text())
     want = {(r["offset_s"], r["model"], r["robot"]): r for r in js["rows"]}
     assert js["chosen_offset_s"] == sc.choose(js["rows"]) == -0.28
-    assert load_script("utias_select").CAM_OFFSET_S == js["chosen_offset_s"]     # the candidate runs the choice
+    assert load_script("utias_select").CAM_OFFSET_S == js["chosen_offset_s"]  # the candidate runs the choice
     out = tmp_path / "scan.md"
     assert sc.main(["--offsets", "-0.28", "0", "--robots", "1", "--out", str(out)]) == 0
     got = json.loads(out.with_suffix(".json").read_text())["rows"]
@@ -47,15 +49,23 @@ def test_the_camera_candidate_and_its_fold_5_variant_are_the_same_run():
     config (robots 1-3 train, 4 early-stops, the same offset); trained in two separate invocations,
     they give the same robot-5 numbers: the committed files agree with each other."""
     import numpy as np
+
     sel = json.loads(Path("results/studies/utias_select/utias_select.json").read_text())
     cv = json.loads(Path("results/studies/utias_cv/utias_cv_cam.json").read_text())
     assert cv["overrides"] == [f"data.camera_time_offset_s={load_script('utias_select').CAM_OFFSET_S}"]
     from dslam.config import load_config
     from dslam.learn.train import config_diff
+
     sm, cm = load_script("utias_select"), load_script("utias_cv")
     name = "nll0.05+fej+defer+hetero+init+cam"
-    assert config_diff(sm.run_config(1, sm.CANDIDATES[name]), load_config(cm.CONFIG, cm.overrides(5, 1, cv["overrides"])),
-                       ignore=("output.root", "name")) == []
+    assert (
+        config_diff(
+            sm.run_config(1, sm.CANDIDATES[name]),
+            load_config(cm.CONFIG, cm.overrides(5, 1, cv["overrides"])),
+            ignore=("output.root", "name"),
+        )
+        == []
+    )
     a = sel["runs"][name]["1"]["r5"]
     b = cv["folds"]["5"]["1"]
     for k in ("ate_rmse_m", "ate_aligned_rmse_m", "landmark_rmse_m", "nees_mean"):

@@ -20,8 +20,11 @@ TARGET_M, MAX_SPURIOUS, N_BEACONS = 0.12, 4, 15
 
 def meets(r: dict) -> bool:
     """The target, on one run: map RMSE <= TARGET_M, every beacon matched, <= MAX_SPURIOUS others."""
-    return (r["landmark_rmse_m"] <= TARGET_M and int(r["landmarks_matched"]) == N_BEACONS
-            and int(r["landmarks_spurious"]) <= MAX_SPURIOUS)
+    return (
+        r["landmark_rmse_m"] <= TARGET_M
+        and int(r["landmarks_matched"]) == N_BEACONS
+        and int(r["landmarks_spurious"]) <= MAX_SPURIOUS
+    )
 
 
 #: Seeds per group of the GPS pick: the split protocol's procedure also picks one seed of three.
@@ -34,9 +37,15 @@ def seed_groups(have, group: int = GROUP) -> list[tuple[list[int], list[int]]]:
     in have)``. The groups are fixed by the seed values, so a failed seed leaves its group
     incomplete and moves no other group."""
     have = set(have)
-    return [(list(range(a, a + group)), [s for s in range(a, a + group) if s not in have])
+    return (
+        [
+            (list(range(a, a + group)), [s for s in range(a, a + group) if s not in have])
             for a in range(min(have) // group * group, max(have) + 1, group)
-            if any(s in have for s in range(a, a + group))] if have else []
+            if any(s in have for s in range(a, a + group))
+        ]
+        if have
+        else []
+    )
 
 
 def track_excess(rot: dict, tracks: dict) -> dict | None:
@@ -53,12 +62,20 @@ def track_excess(rot: dict, tracks: dict) -> dict | None:
     mp = np.array([rot[k]["rotation_deg"] for k in both])
     ex = mp - tr
 
-    def corr(x, y):       # None where a side is constant (to rounding)
-        flat = lambda v: np.ptp(v) <= 1e-9 * (1.0 + np.max(np.abs(v)))      # noqa: E731
+    def corr(x, y):  # None where a side is constant (to rounding)
+        flat = lambda v: np.ptp(v) <= 1e-9 * (1.0 + np.max(np.abs(v)))  # noqa: E731
         return None if flat(x) or flat(y) else float(np.corrcoef(x, y)[0, 1])
-    return {"seeds": both, "track_mean": float(tr.mean()), "track_std": float(tr.std()),
-            "excess_mean": float(ex.mean()), "excess_std": float(ex.std()), "excess_positive": int((ex > 0).sum()),
-            "corr_map_track": corr(mp, tr), "corr_track_excess": corr(tr, ex)}
+
+    return {
+        "seeds": both,
+        "track_mean": float(tr.mean()),
+        "track_std": float(tr.std()),
+        "excess_mean": float(ex.mean()),
+        "excess_std": float(ex.std()),
+        "excess_positive": int((ex > 0).sum()),
+        "corr_map_track": corr(mp, tr),
+        "corr_track_excess": corr(tr, ex),
+    }
 
 
 def start_rotations(maps: dict) -> dict:
@@ -68,8 +85,14 @@ def start_rotations(maps: dict) -> dict:
     return {s: start_rotation(m["landmarks"], m["true_landmarks"], m["start"]) for s, m in maps.items()}
 
 
-TEST_COLUMNS = ("landmark_rmse_m", "landmarks_matched", "landmarks_spurious", "ate_last30_rmse_m", "ate_rmse_m",
-                "nees_mean")
+TEST_COLUMNS = (
+    "landmark_rmse_m",
+    "landmarks_matched",
+    "landmarks_spurious",
+    "ate_last30_rmse_m",
+    "ate_rmse_m",
+    "nees_mean",
+)
 
 
 def config_runs(sweep_dirs, config_path: Path, terms: dict, seed_key: str = "train.seed", overrides=()) -> list:
@@ -79,7 +102,7 @@ def config_runs(sweep_dirs, config_path: Path, terms: dict, seed_key: str = "tra
     one per seed (a seed found twice must agree, else SystemExit)."""
     names = [Path(d).name for d in sweep_dirs]
     same = sorted({n for n in names if names.count(n) > 1})
-    if same:        # a run is known by its sweep's folder name (and point): two such folders would mix
+    if same:  # a run is known by its sweep's folder name (and point): two such folders would mix
         raise SystemExit(f"carpark_replicate: two sweep folders are named {', '.join(same)}: rename one")
     base = load_config(config_path, list(overrides))
     runs = {}
@@ -92,16 +115,21 @@ def config_runs(sweep_dirs, config_path: Path, terms: dict, seed_key: str = "tra
             over = [f"{k}={r[k]}" for k in keys if k != seed_key]
             # the overrides go on the sweep's recorded base too: they say how its runs were made
             # (a base_config.yaml written before a key existed reads as that key's default)
-            cfg = load_config(d / "base_config.yaml", list(overrides) + over + [
-                f"{seed_key}={base.train.seed}", f"output.plots={str(base.output.plots).lower()}"])
+            cfg = load_config(
+                d / "base_config.yaml",
+                list(overrides)
+                + over
+                + [f"{seed_key}={base.train.seed}", f"output.plots={str(base.output.plots).lower()}"],
+            )
             if cfg != base:
                 continue
             seed = int(float(r[seed_key]))
             rec = {"seed": seed, "sweep": d.name, "point": int(r["point"]), "val": float(r[metric])}
             rec.update({c: float(r[c]) for c in TEST_COLUMNS})
             if seed in runs and abs(runs[seed]["val"] - rec["val"]) > 1e-9 * max(1.0, abs(rec["val"])):
-                raise SystemExit(f"carpark_replicate: seed {seed} has two different runs "
-                                 f"({runs[seed]['sweep']} and {d.name})")
+                raise SystemExit(
+                    f"carpark_replicate: seed {seed} has two different runs ({runs[seed]['sweep']} and {d.name})"
+                )
             runs.setdefault(seed, rec)
     return [runs[s] for s in sorted(runs)]
 
@@ -112,13 +140,18 @@ def replicate(runs: list, group: int) -> list:
     every seed has a run, each with the run of lowest ``val``: ``[{"seeds": [...], "kept": run}, ...]``;
     an incomplete group is dropped."""
     by = {r["seed"]: r for r in runs}
-    return [{"seeds": seeds, "kept": min((by[s] for s in seeds), key=lambda r: r["val"])}
-            for seeds, missing in seed_groups(by, group) if not missing]
+    return [
+        {"seeds": seeds, "kept": min((by[s] for s in seeds), key=lambda r: r["val"])}
+        for seeds, missing in seed_groups(by, group)
+        if not missing
+    ]
 
 
 def fmt_test_columns(r: dict) -> str:
-    return (f"{r['landmark_rmse_m']:.3f} | {int(r['landmarks_matched'])} | {int(r['landmarks_spurious'])} | "
-            f"{r['ate_last30_rmse_m']:.3f} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f}")
+    return (
+        f"{r['landmark_rmse_m']:.3f} | {int(r['landmarks_matched'])} | {int(r['landmarks_spurious'])} | "
+        f"{r['ate_last30_rmse_m']:.3f} | {r['ate_rmse_m']:.3f} | {r['nees_mean']:.2f}"
+    )
 
 
 def mean_std_text(rs: list, c: str) -> str:
@@ -138,10 +171,16 @@ def tail_track_rotation(traj) -> float | None:
     if "true_pose" not in getattr(traj, "files", traj):
         return None
     n = len(traj["pose"])
-    tail = (np.asarray(traj["true_pose_mask"], bool) & (np.arange(n) >= n - int(round(0.3 * n)))
-            & np.all(np.isfinite(traj["pose"][:, :2]), axis=1))
-    return (rotation_about(traj["pose"][tail, :2], traj["true_pose"][tail, :2], traj["pose"][0, :2])["rotation_deg"]
-            if tail.any() else None)
+    tail = (
+        np.asarray(traj["true_pose_mask"], bool)
+        & (np.arange(n) >= n - int(round(0.3 * n)))
+        & np.all(np.isfinite(traj["pose"][:, :2]), axis=1)
+    )
+    return (
+        rotation_about(traj["pose"][tail, :2], traj["true_pose"][tail, :2], traj["pose"][0, :2])["rotation_deg"]
+        if tail.any()
+        else None
+    )
 
 
 def rotation_spread(rot: dict) -> str:
@@ -153,25 +192,33 @@ def rotation_spread(rot: dict) -> str:
         return ""
     deg = np.array([r["rotation_deg"] for r in rot])
     left = [r["rotated_rmse_m"] for r in rot]
-    sign = ("all of one sign, which a mean does not cancel" if np.all(deg > 0) or np.all(deg < 0)
-            else "of either sign")
-    return (f"the rotations run from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean "
-            f"{deg.mean():+.2f} ± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive: {sign}), leaving "
-            f"{min(left):.3f}-{max(left):.3f} m")
+    sign = "all of one sign, which a mean does not cancel" if np.all(deg > 0) or np.all(deg < 0) else "of either sign"
+    return (
+        f"the rotations run from {deg.min():+.2f} to {deg.max():+.2f} deg over the {len(deg)} seeds (mean "
+        f"{deg.mean():+.2f} ± {deg.std():.2f}, {int((deg > 0).sum())} of {len(deg)} positive: {sign}), leaving "
+        f"{min(left):.3f}-{max(left):.3f} m"
+    )
 
 
 def excess_text(x: dict | None, where: str) -> str:
     """A sentence of :func:`track_excess`' result (``where``: what the tracks' GPS is), '' for None."""
     if x is None:
         return ""
-    corr = [f"{what} {x[k]:+.2f}" for k, what in (("corr_map_track", "the map's and the track's rotations"),
-                                                  ("corr_track_excess", "the track's rotation and the excess"))
-            if x[k] is not None]
-    return (f"The tracks, turned about the start onto the GPS over the last 30 % of the steps ({where}; "
-            f"`dslam.metrics.rotation_about`), need {x['track_mean']:+.2f} ± {x['track_std']:.2f} deg; each map "
-            f"needs {x['excess_mean']:+.2f} ± {x['excess_std']:.2f} deg more than its own track "
-            f"({x['excess_positive']} of {len(x['seeds'])} seeds more; a positive excess: the map lies clockwise of "
-            f"its track)" + (f"; over the seeds these correlate: {', '.join(corr)}" if corr else "") + ".")
+    corr = [
+        f"{what} {x[k]:+.2f}"
+        for k, what in (
+            ("corr_map_track", "the map's and the track's rotations"),
+            ("corr_track_excess", "the track's rotation and the excess"),
+        )
+        if x[k] is not None
+    ]
+    return (
+        f"The tracks, turned about the start onto the GPS over the last 30 % of the steps ({where}; "
+        f"`dslam.metrics.rotation_about`), need {x['track_mean']:+.2f} ± {x['track_std']:.2f} deg; each map "
+        f"needs {x['excess_mean']:+.2f} ± {x['excess_std']:.2f} deg more than its own track "
+        f"({x['excess_positive']} of {len(x['seeds'])} seeds more; a positive excess: the map lies clockwise of "
+        f"its track)" + (f"; over the seeds these correlate: {', '.join(corr)}" if corr else "") + "."
+    )
 
 
 def final_maps(sweep: Path, runs: list[dict]) -> dict:
@@ -186,12 +233,15 @@ def final_maps(sweep: Path, runs: list[dict]) -> dict:
     kept = json.loads(path.read_text()) if path.is_file() else {}
     out, fresh = {}, False
     for r in runs:
-        f = (Path(sweep) / "runs" / f"p{r['point']:05d}" / "eval" / "trajectory.npz"
-             if r["point"] is not None else None)
+        f = Path(sweep) / "runs" / f"p{r['point']:05d}" / "eval" / "trajectory.npz" if r["point"] is not None else None
         if f is not None and f.is_file():
             with np.load(f) as d:
-                m = {"landmarks": d["landmarks"].tolist(), "true_landmarks": d["true_landmarks"].tolist(),
-                     "start": d["pose"][0, :2].tolist(), "track_rotation_deg": tail_track_rotation(d)}
+                m = {
+                    "landmarks": d["landmarks"].tolist(),
+                    "true_landmarks": d["true_landmarks"].tolist(),
+                    "start": d["pose"][0, :2].tolist(),
+                    "track_rotation_deg": tail_track_rotation(d),
+                }
             fresh |= kept.get(str(r["seed"])) != m
             out[r["seed"]] = kept[str(r["seed"])] = m
         elif str(r["seed"]) in kept:

@@ -23,7 +23,7 @@ def run_pinned(cmds: list, run_dir: Path, cpu, timeout, label: str, say=None) ->
     from a bad state). True on success. ``say``: the progress printer (default: print)."""
     say = say or _log
     run_dir.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, DSLAM_CPUS="all")          # the affinity below already is one CPU
+    env = dict(os.environ, DSLAM_CPUS="all")  # the affinity below already is one CPU
     pin = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
     for attempt in (1, 2):
         ok = True
@@ -32,8 +32,9 @@ def run_pinned(cmds: list, run_dir: Path, cpu, timeout, label: str, say=None) ->
                 fh.write(f"$ {' '.join(cmd)}\n")
                 fh.flush()
                 try:
-                    rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, preexec_fn=pin,
-                                        timeout=timeout).returncode
+                    rc = subprocess.run(
+                        cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, preexec_fn=pin, timeout=timeout
+                    ).returncode
                 except subprocess.TimeoutExpired:
                     fh.write(f"TIMEOUT after {timeout} s\n")
                     rc = -1
@@ -43,7 +44,7 @@ def run_pinned(cmds: list, run_dir: Path, cpu, timeout, label: str, say=None) ->
         if ok:
             return True
         say(f"{label}: attempt {attempt} failed (see {run_dir / 'log.txt'})")
-        if attempt == 1:                                   # a fresh start, not a resume of a bad state
+        if attempt == 1:  # a fresh start, not a resume of a bad state
             for f in ("last.eqx", "checkpoint.eqx"):
                 (run_dir / f).unlink(missing_ok=True)
     return False
@@ -72,8 +73,10 @@ def run_pool(jobs: list, n_jobs: int, run, label, say=None) -> list:
             results[i] = run(job, cpu)
             with lock:
                 n_done[0] += 1
-                say(f"{label(job)}: {'done' if results[i] else 'FAILED'} ({n_done[0]}/{len(jobs)}, "
-                    f"{time.time() - t0:.0f} s)")
+                say(
+                    f"{label(job)}: {'done' if results[i] else 'FAILED'} ({n_done[0]}/{len(jobs)}, "
+                    f"{time.time() - t0:.0f} s)"
+                )
 
     threads = [threading.Thread(target=worker, args=(w,)) for w in range(n_jobs)]
     for th in threads:
@@ -85,8 +88,9 @@ def run_pool(jobs: list, n_jobs: int, run, label, say=None) -> list:
 
 def parse_run_options(ap: argparse.ArgumentParser, argv, out_default: str = "results"):
     """Add the runner's options (--jobs, --timeout, --out) to ``ap`` and parse ``argv``."""
-    ap.add_argument("--jobs", type=int, default=min(2, len(os.sched_getaffinity(0))),
-                    help="runs side by side, one CPU each")
+    ap.add_argument(
+        "--jobs", type=int, default=min(2, len(os.sched_getaffinity(0))), help="runs side by side, one CPU each"
+    )
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per command before it is re-run")
     ap.add_argument("--out", default=out_default)
     args = ap.parse_args(argv)

@@ -55,8 +55,10 @@ def add_term_metric(rows: list[dict], sweep_dir: Path, terms: dict) -> str:
         row = s["history"][int(s["best_epoch"]) - 1]
         missing = [k for k in terms if f"val_{k}" not in row]
         if missing:
-            raise SystemExit(f"sweep_select: {path}: no validation term(s) {', '.join('val_' + k for k in missing)} "
-                             f"in its history (terms there: {', '.join(k for k in row if k.startswith('val_'))})")
+            raise SystemExit(
+                f"sweep_select: {path}: no validation term(s) {', '.join('val_' + k for k in missing)} "
+                f"in its history (terms there: {', '.join(k for k in row if k.startswith('val_'))})"
+            )
         r[name] = sum(w * float(row[f"val_{k}"]) for k, w in terms.items())
     return name
 
@@ -75,9 +77,16 @@ def rank(rows: list[dict], keys: list[str], seed_key: str, metric: str) -> list[
         vals = [float(r[metric]) for r in members if r.get("status") == "ok" and r.get(metric) not in (None, "")]
         ok = len(vals) == len(seeds) and all(np.isfinite(vals))
         best_seed = min(members, key=lambda r: float(r[metric]))[seed_key] if ok else None
-        out.append({"values": dict(zip(group_keys, values)), "scores": vals, "eligible": ok, "best_seed": best_seed,
-                    "mean": float(np.mean(vals)) if ok else float("inf"),
-                    "std": float(np.std(vals)) if ok else float("nan")})
+        out.append(
+            {
+                "values": dict(zip(group_keys, values)),
+                "scores": vals,
+                "eligible": ok,
+                "best_seed": best_seed,
+                "mean": float(np.mean(vals)) if ok else float("inf"),
+                "std": float(np.std(vals)) if ok else float("nan"),
+            }
+        )
     return sorted(out, key=lambda g: (not g["eligible"], g["mean"]))
 
 
@@ -87,19 +96,35 @@ ONLY_ARM = "the only arm (only the seed varies)"
 
 def report(ranked: list[dict], sweep_dir: Path, metric: str, seed_key: str, cmdline: str) -> str:
     keys = list(ranked[0]["values"])
-    lines = [f"# Selection from the training sweep `{sweep_dir.name}`", "",
-             f"Command: `{cmdline}`. Score: the mean of `{metric}` (lower is better) over the seeds "
-             f"(`{seed_key}`); only this column is read (the sweep's map and ATE columns include test data "
-             f"and take no part).", "",
-             "| " + (" | ".join(keys) or "arm") + f" | {metric} (mean ± std) | per seed |",
-             "|" + "---|" * (max(len(keys), 1) + 2)]
+    lines = [
+        f"# Selection from the training sweep `{sweep_dir.name}`",
+        "",
+        f"Command: `{cmdline}`. Score: the mean of `{metric}` (lower is better) over the seeds "
+        f"(`{seed_key}`); only this column is read (the sweep's map and ATE columns include test data "
+        f"and take no part).",
+        "",
+        "| " + (" | ".join(keys) or "arm") + f" | {metric} (mean ± std) | per seed |",
+        "|" + "---|" * (max(len(keys), 1) + 2),
+    ]
     for i, g in enumerate(ranked):
         mark = " **(selected)**" if i == 0 and g["eligible"] else ""
         score = f"{g['mean']:.4f} ± {g['std']:.4f}" if g["eligible"] else "not eligible (a seed failed)"
-        lines.append("| " + (" | ".join(g["values"][k] for k in keys) or ONLY_ARM) + f"{mark} | {score} | "
-                     + " / ".join(f"{v:.4f}" for v in g["scores"]) + " |")
+        lines.append(
+            "| "
+            + (" | ".join(g["values"][k] for k in keys) or ONLY_ARM)
+            + f"{mark} | {score} | "
+            + " / ".join(f"{v:.4f}" for v in g["scores"])
+            + " |"
+        )
     best = ranked[0]
-    lines += ["", "Selected: " + ((", ".join(f"`{k}={v}`" for k, v in best["values"].items()) or ONLY_ARM)
-                                  + f"; within it, the seed with the lowest `{metric}`: `{seed_key}={best['best_seed']}`"
-                                  if best["eligible"] else "none (no eligible group)")]
+    lines += [
+        "",
+        "Selected: "
+        + (
+            (", ".join(f"`{k}={v}`" for k, v in best["values"].items()) or ONLY_ARM)
+            + f"; within it, the seed with the lowest `{metric}`: `{seed_key}={best['best_seed']}`"
+            if best["eligible"]
+            else "none (no eligible group)"
+        ),
+    ]
     return "\n".join(lines) + "\n"

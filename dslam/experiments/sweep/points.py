@@ -33,8 +33,10 @@ def sample(spec: SweepSpec) -> list[dict]:
     (``sim.seed``) vary fastest.
     """
     if spec.method == "grid":
-        combos = [dict(zip([p.key for p in spec.params], map(_plain, c)))
-                  for c in itertools.product(*[p.values for p in spec.params])]
+        combos = [
+            dict(zip([p.key for p in spec.params], map(_plain, c)))
+            for c in itertools.product(*[p.values for p in spec.params])
+        ]
     else:
         rng = np.random.default_rng(spec.seed)
         combos = []
@@ -88,8 +90,11 @@ def apply_values(base_cfg, params: Sequence[Param], values: dict, source: str = 
 def group_label(spec: SweepSpec, values: dict) -> str:
     """The structural part of a point: the swept keys that are not numeric filter parameters
     (``""`` if there are none: the whole sweep is one batched group)."""
-    parts = [f"{k}={'null' if v is None else format_value(v)}" for k, v in values.items()
-             if not (k != SEED_KEY and is_numeric_key(_path_of(spec, k)))]
+    parts = [
+        f"{k}={'null' if v is None else format_value(v)}"
+        for k, v in values.items()
+        if not (k != SEED_KEY and is_numeric_key(_path_of(spec, k)))
+    ]
     return ",".join(parts)
 
 

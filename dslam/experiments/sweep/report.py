@@ -41,6 +41,7 @@ def write_plots(out_dir, spec: SweepSpec, rows: Sequence[dict], best: dict) -> l
                 p = params.get(key)
                 if p is not None and p.log and min(xs) > 0:
                     from matplotlib.ticker import FuncFormatter
+
                     ax.set_xscale("log")
                     ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.4g}"))
                     ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
@@ -57,8 +58,9 @@ def write_plots(out_dir, spec: SweepSpec, rows: Sequence[dict], best: dict) -> l
                 r = next(r for r in ok if int(r["point"]) == b["point"])
                 bx = _float(r.get(key, "")) if numeric else pos[r.get(key, "")]
                 if bx is not None:
-                    ax.scatter([bx], [b["value"]], marker="*", s=140, color="red", zorder=3,
-                               label=f"best (point {b['point']})")
+                    ax.scatter(
+                        [bx], [b["value"]], marker="*", s=140, color="red", zorder=3, label=f"best (point {b['point']})"
+                    )
             ax.legend(fontsize=8)
             ax.set_xlabel(key)
             ax.set_ylabel(m.name)

@@ -20,8 +20,7 @@ from dslam.experiments.batch import BatchEvaluator, device_stream, is_numeric_ke
 from dslam.experiments.sweep.points import _path_of, expand, group_points
 from dslam.experiments.sweep.progress import Progress
 from dslam.experiments.sweep.report import write_plots
-from dslam.experiments.sweep.spec import (DEFAULT_POINTS_PER_CHUNK, SEED_KEY, Point, SweepError, SweepSpec,
-                                          format_value)
+from dslam.experiments.sweep.spec import DEFAULT_POINTS_PER_CHUNK, SEED_KEY, Point, SweepError, SweepSpec, format_value
 from dslam.experiments.sweep.table import best_points, columns_for, read_points_csv, summary_row, write_points_csv
 from dslam.experiments.workers import WorkerError, WorkerPool
 from dslam.filter.build import build_model, dtype_of
@@ -65,34 +64,49 @@ def _train_entry():
     try:
         tr = importlib.import_module("dslam.learn.train")
     except ImportError as exc:
-        raise SweepError(f"this sweep varies learning keys (train.*, net.*, loss.*), so every point is a training "
-                         f"run, but dslam.learn.train cannot be imported: {exc}") from exc
+        raise SweepError(
+            f"this sweep varies learning keys (train.*, net.*, loss.*), so every point is a training "
+            f"run, but dslam.learn.train cannot be imported: {exc}"
+        ) from exc
     if hasattr(tr, "train_from_config"):
         return tr.train_from_config
     if hasattr(tr, "train") and hasattr(tr, "evaluate"):
+
         def train_then_evaluate(cfg, out_dir, log=print):
             tsum = tr.train(cfg, out_dir=out_dir, log=log)
             spec = cfg.train.val_data[0] if cfg.train.val_data else cfg.data.spec
-            summary = dict(tr.evaluate(cfg, Path(out_dir) / ckpt.BEST, spec=spec, out_dir=Path(out_dir) / "eval",
-                                       log=log))
+            summary = dict(
+                tr.evaluate(cfg, Path(out_dir) / ckpt.BEST, spec=spec, out_dir=Path(out_dir) / "eval", log=log)
+            )
             summary["eval_data"] = spec
             for k in ("best_loss", "best_epoch", "epochs_done", "stopped", "seconds_per_epoch"):
                 if k in tsum:
                     summary[f"train_{k}"] = tsum[k]
             return summary
+
         return train_then_evaluate
-    raise SweepError("this sweep varies learning keys (train.*, net.*, loss.*), so every point is a training run, "
-                     "but dslam.learn.train has no train_from_config(cfg, out_dir, log) entry point")
+    raise SweepError(
+        "this sweep varies learning keys (train.*, net.*, loss.*), so every point is a training run, "
+        "but dslam.learn.train has no train_from_config(cfg, out_dir, log) entry point"
+    )
 
 
 def _quiet(*_a, **_k):
     pass
 
 
-def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = None,
-              max_points: Optional[int] = None, progress: bool = True, log: Callable = None,
-              on_chunk: Optional[Callable] = None, devices=None, plots: Optional[bool] = None,
-              workers: Optional[int] = None) -> SweepResult:
+def run_sweep(
+    spec: SweepSpec,
+    out_dir=None,
+    points_per_chunk: Optional[int] = None,
+    max_points: Optional[int] = None,
+    progress: bool = True,
+    log: Callable = None,
+    on_chunk: Optional[Callable] = None,
+    devices=None,
+    plots: Optional[bool] = None,
+    workers: Optional[int] = None,
+) -> SweepResult:
     """Run (or resume) a sweep.
 
     Args:
@@ -140,32 +154,38 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
     matched = {id(by_key.get((p.group, p.cells))) for p in points if p.index in rows}
     unmatched = [r for r in old_rows if id(r) not in matched]
     if unmatched and is_main:  # rows of another version of this sweep: keep them aside, never mix them in
-        stamp = time.strftime('%Y%m%d-%H%M%S')
+        stamp = time.strftime("%Y%m%d-%H%M%S")
         stale_path = out / f"points.stale-{stamp}.csv"
         k = 1
-        while stale_path.exists():                          # two runs within one second
+        while stale_path.exists():  # two runs within one second
             stale_path, k = out / f"points.stale-{stamp}-{k}.csv", k + 1
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=list(unmatched[0].keys()), lineterminator="\n", extrasaction="ignore")
         w.writeheader()
         w.writerows(unmatched)
         write_text(stale_path, buf.getvalue())
-        write_points_csv(csv_path, spec, list(rows.values()))   # out of points.csv now, run or no run left
+        write_points_csv(csv_path, spec, list(rows.values()))  # out of points.csv now, run or no run left
     if max_points is not None:
-        pending = pending[:max(0, int(max_points))]
+        pending = pending[: max(0, int(max_points))]
     n_workers = int(workers or 1)
     if n_workers < 1:
         raise SweepError(f"workers must be >= 1, got {workers}")
     if n_workers > 1 and spec.training:
-        raise SweepError("--workers runs batched filter evaluations; a training sweep runs its points one "
-                         "after another in this process (drop --workers)")
+        raise SweepError(
+            "--workers runs batched filter evaluations; a training sweep runs its points one "
+            "after another in this process (drop --workers)"
+        )
     if n_workers > 1 and (jax.process_count() > 1 or devices is not None):
-        raise SweepError("--workers cannot be combined with jax.distributed or explicit devices: "
-                         "use one or the other (docs/sweeps.md)")
+        raise SweepError(
+            "--workers cannot be combined with jax.distributed or explicit devices: "
+            "use one or the other (docs/sweeps.md)"
+        )
     if jax.process_count() > 1:
         if spec.training:
-            raise SweepError("training sweeps run in one process (every point is its own training run); "
-                             "start them without jax.distributed")
+            raise SweepError(
+                "training sweeps run in one process (every point is its own training run); "
+                "start them without jax.distributed"
+            )
         pending = _agree_on_pending(points, pending)
     stopped_early = len(pending) < len(points) - skipped
 
@@ -176,11 +196,17 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
         write_text(out / "sweep.yaml", spec.text)
         dump_config(spec.base_cfg, out / "base_config.yaml")
     groups = group_points(pending)
-    log(f"[sweep] {spec.name}: {len(points)} points in {len(group_points(points))} group(s); "
-        f"{skipped} already in {csv_path}" + (f" ({stale} stale: config changed, re-run)" if stale else "")
-        + (f"; {len(unmatched)} rows of another version of the sweep moved to {stale_path.name}"
-           if unmatched and is_main else "")
-        + f"; {len(pending)} to run, up to {ppc} per chunk -> {out}/")
+    log(
+        f"[sweep] {spec.name}: {len(points)} points in {len(group_points(points))} group(s); "
+        f"{skipped} already in {csv_path}"
+        + (f" ({stale} stale: config changed, re-run)" if stale else "")
+        + (
+            f"; {len(unmatched)} rows of another version of the sweep moved to {stale_path.name}"
+            if unmatched and is_main
+            else ""
+        )
+        + f"; {len(pending)} to run, up to {ppc} per chunk -> {out}/"
+    )
     bar.update(skipped)
 
     stats = {"compiles": 0, "chunks": 0, "evaluated": 0}
@@ -202,11 +228,13 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
             if spec.training:
                 for p in gpoints:
                     run_dir = out / "runs" / f"p{p.index:05d}"
-                    log(f"[sweep] point {p.index} "
-                        f"({', '.join(f'{k}={format_value(v)}' for k, v in p.values.items())}): training -> {run_dir}/")
+                    log(
+                        f"[sweep] point {p.index} "
+                        f"({', '.join(f'{k}={format_value(v)}' for k, v in p.values.items())}): training -> {run_dir}/"
+                    )
                     try:
                         summary, status = train_fn(p.cfg, out_dir=run_dir, log=_quiet), "ok"
-                    except DivergedError as exc:   # its evaluation diverged: a status, not the sweep's end
+                    except DivergedError as exc:  # its evaluation diverged: a status, not the sweep's end
                         summary, status = {}, f"diverged: {exc}"
                     stats["chunks"] += 1
                     flush([summary_row(p, summary, status)])
@@ -228,17 +256,27 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
 
     rows_list = sorted(rows.values(), key=lambda r: int(r["point"]))
     cols = columns_for(spec, rows_list)
-    rows_list = [{c: r.get(c, "") for c in cols} for r in rows_list]   # as in points.csv
+    rows_list = [{c: r.get(c, "") for c in cols} for r in rows_list]  # as in points.csv
     best = best_points(spec, rows_list)
     best["complete"] = len(rows_list) == len(points)
-    info = {"name": spec.name, "source": spec.source, "method": spec.method, "points": len(points),
-            "groups": len(group_points(points)), "keys": spec.keys,
-            "numeric_keys": [p.key for p in spec.params if p.numeric],
-            "structural_keys": [k for k in spec.keys if k == SEED_KEY or not is_numeric_key(_path_of(spec, k))],
-            "training": spec.training, "metrics": [m.name for m in spec.metrics],
-            "base_config_hash": config_hash(spec.base_cfg), "points_per_chunk": ppc,
-            "devices": len(jax.devices()) if devices is None else len(list(devices)),
-            "processes": jax.process_count(), "workers": n_workers, "complete": best["complete"]}
+    info = {
+        "name": spec.name,
+        "source": spec.source,
+        "method": spec.method,
+        "points": len(points),
+        "groups": len(group_points(points)),
+        "keys": spec.keys,
+        "numeric_keys": [p.key for p in spec.params if p.numeric],
+        "structural_keys": [k for k in spec.keys if k == SEED_KEY or not is_numeric_key(_path_of(spec, k))],
+        "training": spec.training,
+        "metrics": [m.name for m in spec.metrics],
+        "base_config_hash": config_hash(spec.base_cfg),
+        "points_per_chunk": ppc,
+        "devices": len(jax.devices()) if devices is None else len(list(devices)),
+        "processes": jax.process_count(),
+        "workers": n_workers,
+        "complete": best["complete"],
+    }
     if is_main:
         write_json(out / "best.json", best)
         write_json(out / "sweep.json", info)
@@ -247,15 +285,27 @@ def run_sweep(spec: SweepSpec, out_dir=None, points_per_chunk: Optional[int] = N
     seconds = time.perf_counter() - t_start
     if stopped_early:
         log(f"[sweep] stopped after {stats['evaluated']} new points (--max-points); re-run to continue")
-    return SweepResult(out_dir=out, rows=rows_list, best=best, points=len(points), evaluated=stats["evaluated"],
-                       skipped=skipped, groups=len(groups), compiles=stats["compiles"], chunks=stats["chunks"],
-                       seconds=seconds, stopped_early=stopped_early, info=info)
+    return SweepResult(
+        out_dir=out,
+        rows=rows_list,
+        best=best,
+        points=len(points),
+        evaluated=stats["evaluated"],
+        skipped=skipped,
+        groups=len(groups),
+        compiles=stats["compiles"],
+        chunks=stats["chunks"],
+        seconds=seconds,
+        stopped_early=stopped_early,
+        info=info,
+    )
 
 
 def _agree_on_pending(points: Sequence[Point], pending: Sequence[Point]) -> list:
     """Multi-process: every process takes process 0's list of points still to run (its
     view of points.csv), so that all of them enter the same batched calls."""
     from jax.experimental import multihost_utils
+
     mask = np.zeros(len(points), dtype=np.int32)
     mask[[p.index for p in pending]] = 1
     mask = np.asarray(multihost_utils.broadcast_one_to_all(mask))
@@ -283,14 +333,16 @@ def group_evaluator(cfg0, n_points: int, ppc: int, devices, cache: dict, data_ca
         seq = load_data(cfg0)
         data = seq, device_stream(seq.steps, dtype, cfg0.noise.use_stream_cov), jnp.asarray(seq.pose0, dtype)
         if data_cache is not None:
-            data_cache.clear()                  # one group's data at a time
+            data_cache.clear()  # one group's data at a time
             data_cache[dkey] = data
     seq, steps, pose0 = data
     model0 = build_model(cfg0).astype(dtype)
     n_dev = len(jax.devices()) if devices is None else len(list(devices))
     bs = round_up(min(ppc, n_points), n_dev)
-    shapes = jax.tree_util.tree_structure(steps), tuple((tuple(a.shape), str(a.dtype))
-                                                        for a in jax.tree_util.tree_leaves(steps))
+    shapes = (
+        jax.tree_util.tree_structure(steps),
+        tuple((tuple(a.shape), str(a.dtype)) for a in jax.tree_util.tree_leaves(steps)),
+    )
     dev_ids = tuple(d.id for d in (jax.devices() if devices is None else devices))
     key = (structure_of(model0), shapes, bs, dev_ids)
     ev = cache.get(key)
@@ -326,35 +378,49 @@ def evaluate_chunk(ev, seq, chunk: Sequence[Point]) -> tuple[list, float, bool]:
             continue
         result = res.result(i)
         fault = covariance_fault(result, seq.steps.t, dtype)
-        if fault is not None:      # finite but meaningless numbers: no metric of this point is ranked
+        if fault is not None:  # finite but meaningless numbers: no metric of this point is ranked
             rows.append(summary_row(p, {"dataset": seq.name, "steps": seq.steps.num_steps}, f"diverged: {fault}"))
             continue
         rows.append(summary_row(p, summarize(seq, result, per_point, ev.compile_s)))
     return rows, wall, not compiled_before
 
 
-def _run_group(spec: SweepSpec, label: str, gpoints: list, ppc: int, devices, cache: dict, stats: dict,
-               flush: Callable, log: Callable) -> None:
+def _run_group(
+    spec: SweepSpec,
+    label: str,
+    gpoints: list,
+    ppc: int,
+    devices,
+    cache: dict,
+    stats: dict,
+    flush: Callable,
+    log: Callable,
+) -> None:
     """One structural group: load the data once, compile once, evaluate in batched chunks."""
     ev, seq, fresh = group_evaluator(gpoints[0].cfg, len(gpoints), ppc, devices, cache)
-    log(f"[sweep] group {label or '(all numeric)'}: {seq.name}, {seq.steps.num_steps} steps, "
+    log(
+        f"[sweep] group {label or '(all numeric)'}: {seq.name}, {seq.steps.num_steps} steps, "
         f"{len(gpoints)} points, batch {ev.batch_size} over {ev.num_devices} device(s)"
-        + ("" if fresh else " (compiled executable reused)"))
+        + ("" if fresh else " (compiled executable reused)")
+    )
     for start in range(0, len(gpoints), ev.batch_size):
-        new_rows, _, compiled = evaluate_chunk(ev, seq, gpoints[start:start + ev.batch_size])
+        new_rows, _, compiled = evaluate_chunk(ev, seq, gpoints[start : start + ev.batch_size])
         stats["compiles"] += compiled
         stats["chunks"] += 1
         flush(new_rows)
 
 
-def _run_group_on_workers(spec: SweepSpec, label: str, gpoints: list, ppc: int, pool, stats: dict,
-                          flush: Callable, log: Callable) -> None:
+def _run_group_on_workers(
+    spec: SweepSpec, label: str, gpoints: list, ppc: int, pool, stats: dict, flush: Callable, log: Callable
+) -> None:
     """One structural group, its chunks handed to the worker processes as they become free."""
     bs = min(ppc, len(gpoints))
-    chunks = [gpoints[s:s + bs] for s in range(0, len(gpoints), bs)]
-    log(f"[sweep] group {label or '(all numeric)'}: {len(gpoints)} points, {len(chunks)} chunk(s) of up to {bs} "
-        f"on {pool.size} worker process(es) (CPUs {', '.join(map(str, pool.cpus))})")
-    cfg0 = gpoints[0].cfg                   # the same for every chunk: each worker loads the data once
+    chunks = [gpoints[s : s + bs] for s in range(0, len(gpoints), bs)]
+    log(
+        f"[sweep] group {label or '(all numeric)'}: {len(gpoints)} points, {len(chunks)} chunk(s) of up to {bs} "
+        f"on {pool.size} worker process(es) (CPUs {', '.join(map(str, pool.cpus))})"
+    )
+    cfg0 = gpoints[0].cfg  # the same for every chunk: each worker loads the data once
     for rows, _, compiled in pool.map(evaluate_chunk_task, [(cfg0, len(gpoints), ppc, c) for c in chunks]):
         stats["compiles"] += compiled
         stats["chunks"] += 1

@@ -14,13 +14,25 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from dslam.config import (ConfigError, apply_overrides, config_from_dict, flat_keys, load_yaml_tree, parse_yaml_value)
+from dslam.config import ConfigError, apply_overrides, config_from_dict, flat_keys, load_yaml_tree, parse_yaml_value
 from dslam.config.loader import read_config_text
 from dslam.experiments.batch import is_numeric_key
 
 
-TOP_KEYS = ("name", "base", "set", "data", "method", "num_points", "seed", "seeds", "points_per_chunk",
-            "metrics", "params", "description")
+TOP_KEYS = (
+    "name",
+    "base",
+    "set",
+    "data",
+    "method",
+    "num_points",
+    "seed",
+    "seeds",
+    "points_per_chunk",
+    "metrics",
+    "params",
+    "description",
+)
 
 
 METHODS = ("grid", "random")
@@ -46,23 +58,68 @@ SEED_KEY = "sim.seed"
 
 #: Summary keys of :func:`dslam.experiments.run.summarize` (plus ``reference_*`` variants).
 SUMMARY_KEYS = (
-    "dataset", "steps", "ate_rmse_m", "ate_max_m", "ate_aligned_rmse_m", "ate_aligned_max_m", "ate_heading_rmse_deg",
-    "ate_last30_rmse_m", "ate_last30_aligned_rmse_m",
-    "ate_n", "landmark_rmse_m", "landmark_mean_m", "landmark_max_m", "landmark_aligned_rmse_m", "landmarks_true",
-    "landmarks_matched", "landmarks_missed", "landmarks_spurious", "landmarks_estimated", "nees_mean", "nees_lo",
-    "nees_hi", "nees_inside", "nees_dof", "nees_last30_mean", "nees_last30_inside", "nis_mean", "nis_lo", "nis_hi",
-    "obs_update", "obs_new", "obs_ambiguous", "obs_dropped", "obs_rejected", "obs_deferred", "obs_iterated",
-    "runtime_s", "compile_s", "steps_per_s",
+    "dataset",
+    "steps",
+    "ate_rmse_m",
+    "ate_max_m",
+    "ate_aligned_rmse_m",
+    "ate_aligned_max_m",
+    "ate_heading_rmse_deg",
+    "ate_last30_rmse_m",
+    "ate_last30_aligned_rmse_m",
+    "ate_n",
+    "landmark_rmse_m",
+    "landmark_mean_m",
+    "landmark_max_m",
+    "landmark_aligned_rmse_m",
+    "landmarks_true",
+    "landmarks_matched",
+    "landmarks_missed",
+    "landmarks_spurious",
+    "landmarks_estimated",
+    "nees_mean",
+    "nees_lo",
+    "nees_hi",
+    "nees_inside",
+    "nees_dof",
+    "nees_last30_mean",
+    "nees_last30_inside",
+    "nis_mean",
+    "nis_lo",
+    "nis_hi",
+    "obs_update",
+    "obs_new",
+    "obs_ambiguous",
+    "obs_dropped",
+    "obs_rejected",
+    "obs_deferred",
+    "obs_iterated",
+    "runtime_s",
+    "compile_s",
+    "steps_per_s",
     # the inputs' face value (dslam.pipeline.health.input_checks); data_report / warnings are no table cells
-    "observations", "truth_steps_fraction", "truth_span_fraction", "truth_max_gap_s", "truth_spread_m",
-    "data_report", "warnings",
-    "recoveries",   # divergence recoveries (None when recover.enable is off)
+    "observations",
+    "truth_steps_fraction",
+    "truth_span_fraction",
+    "truth_max_gap_s",
+    "truth_spread_m",
+    "data_report",
+    "warnings",
+    "recoveries",  # divergence recoveries (None when recover.enable is off)
 )
 
 
 #: Metrics ranked by their maximum (everything else: minimum).
-MAXIMIZE = frozenset({"landmarks_matched", "reference_landmarks_matched", "nees_inside", "nees_last30_inside",
-                      "steps_per_s", "landmarks_estimated"})
+MAXIMIZE = frozenset(
+    {
+        "landmarks_matched",
+        "reference_landmarks_matched",
+        "nees_inside",
+        "nees_last30_inside",
+        "steps_per_s",
+        "landmarks_estimated",
+    }
+)
 
 
 #: Timing columns: they differ between runs (excluded when comparing results).
@@ -179,7 +236,10 @@ def parse_key(key: str, base_cfg, source: str) -> tuple[str, Optional[int]]:
     if path not in flat:
         sections = {k.split(".")[0] for k in flat}
         if path in sections:
-            _fail(source, f"params: '{path}' is a section; sweep its keys (e.g. '{next(k for k in flat if k.startswith(path + '.'))}')")
+            _fail(
+                source,
+                f"params: '{path}' is a section; sweep its keys (e.g. '{next(k for k in flat if k.startswith(path + '.'))}')",
+            )
         _fail(source, f"params: unknown config key '{path}'{_suggest(path, list(flat))}")
     if path == "name" or path.startswith("output."):
         _fail(source, f"params: '{path}' does not change results and cannot be swept")
@@ -188,8 +248,10 @@ def parse_key(key: str, base_cfg, source: str) -> tuple[str, Optional[int]]:
         if not isinstance(cur, tuple):
             _fail(source, f"params: '{key}': '{path}' is not a list-valued key, so it has no elements")
         if not -len(cur) <= index < len(cur):
-            _fail(source, f"params: '{key}': index {index} out of range ('{path}' has {len(cur)} elements "
-                          f"in the base config)")
+            _fail(
+                source,
+                f"params: '{key}': index {index} out of range ('{path}' has {len(cur)} elements in the base config)",
+            )
         index %= len(cur)
     return path, index
 
@@ -215,25 +277,39 @@ def _parse_param(key, spec, method: str, base_cfg, source: str) -> Param:
     where = f"params.{key}"
     if isinstance(spec, dict):
         if len(spec) != 1:
-            _fail(source, f"{where}: a distribution is a mapping with one key "
-                          f"({', '.join(GRID_FORMS if method == 'grid' else RANDOM_FORMS)}), got {len(spec)} keys")
+            _fail(
+                source,
+                f"{where}: a distribution is a mapping with one key "
+                f"({', '.join(GRID_FORMS if method == 'grid' else RANDOM_FORMS)}), got {len(spec)} keys",
+            )
         form, args = next(iter(spec.items()))
         form = str(form)
         allowed = GRID_FORMS if method == "grid" else RANDOM_FORMS
         if form not in allowed:
             other = RANDOM_FORMS if method == "grid" else GRID_FORMS
-            hint = (f" ('{form}' is for method: {'random' if method == 'grid' else 'grid'})" if form in other
-                    else _suggest(form, allowed))
+            hint = (
+                f" ('{form}' is for method: {'random' if method == 'grid' else 'grid'})"
+                if form in other
+                else _suggest(form, allowed)
+            )
             _fail(source, f"{where}: unknown distribution '{form}' for method: {method}{hint}")
         if form in ("values", "choice"):
             if not isinstance(args, list) or not args:
                 _fail(source, f"{where}: {form} needs a non-empty list of values")
             vals = tuple(args)
-            return (Param(key, path, index, values=vals, log=_log_spaced(vals)) if form == "values"
-                    else Param(key, path, index, dist=("choice", vals), log=_log_spaced(vals)))
+            return (
+                Param(key, path, index, values=vals, log=_log_spaced(vals))
+                if form == "values"
+                else Param(key, path, index, dist=("choice", vals), log=_log_spaced(vals))
+            )
         if form in ("linspace", "logspace"):
-            if not (isinstance(args, list) and len(args) == 3 and all(_is_number(a) for a in args)
-                    and float(args[2]).is_integer() and args[2] >= 1):
+            if not (
+                isinstance(args, list)
+                and len(args) == 3
+                and all(_is_number(a) for a in args)
+                and float(args[2]).is_integer()
+                and args[2] >= 1
+            ):
                 _fail(source, f"{where}: {form} needs [lo, hi, n] (numbers, n a positive integer), got {args!r}")
             lo, hi, n = float(args[0]), float(args[1]), int(args[2])
             if form == "logspace":
@@ -265,8 +341,11 @@ def _parse_param(key, spec, method: str, base_cfg, source: str) -> Param:
         if method == "grid":
             return Param(key, path, index, values=vals, log=_log_spaced(vals))
         return Param(key, path, index, dist=("choice", vals), log=_log_spaced(vals))
-    forms = "a list of values or {linspace|logspace: [lo, hi, n]}" if method == "grid" else \
-        "{uniform|loguniform|int: [lo, hi]}, {choice: [...]} or a list of values"
+    forms = (
+        "a list of values or {linspace|logspace: [lo, hi, n]}"
+        if method == "grid"
+        else "{uniform|loguniform|int: [lo, hi]}, {choice: [...]} or a list of values"
+    )
     _fail(source, f"{where}: expected {forms}, got {spec!r}")
 
 
@@ -299,7 +378,7 @@ def load_sweep(path, overrides: Sequence[str] = (), data: Optional[str] = None) 
     """Read and validate a sweep file; ``overrides`` (``--set``) and ``data`` (``--data``)
     apply to the base config on top of the file's ``set:``/``data:``."""
     source = os.path.normpath(os.fspath(path))
-    text = read_config_text(path, source, "sweep file")   # not found / a folder / binary / not UTF-8
+    text = read_config_text(path, source, "sweep file")  # not found / a folder / binary / not UTF-8
     try:
         raw = parse_yaml_value(text)
     except Exception as exc:  # yaml.YAMLError
@@ -331,7 +410,7 @@ def load_sweep(path, overrides: Sequence[str] = (), data: Optional[str] = None) 
         sets = [sets]
     if not isinstance(sets, list) or not all(isinstance(s, str) for s in sets):
         _fail(source, f"set: expected a list of KEY=VALUE strings, got {sets!r}")
-    try:                                    # a bad entry is the file's, not a --set option's
+    try:  # a bad entry is the file's, not a --set option's
         apply_overrides(tree, sets)
     except ConfigError as e:
         _fail(source, f"set: {str(e).replace('--set ', '', 1)}")
@@ -372,14 +451,16 @@ def load_sweep(path, overrides: Sequence[str] = (), data: Optional[str] = None) 
 
     seeds = raw.get("seeds")
     if seeds is not None:
-        if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool)
-                                                          and s >= 0 for s in seeds)):
+        if not (
+            isinstance(seeds, list)
+            and seeds
+            and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)
+        ):
             _fail(source, f"seeds = {seeds!r}: expected a non-empty list of non-negative integers")
         if len(set(seeds)) != len(seeds):
             _fail(source, f"seeds = {seeds!r}: repeated seed")
         if base_cfg.data.spec != "sim":
-            _fail(source, f"seeds: only the simulator has dataset seeds, but data.spec is "
-                          f"'{base_cfg.data.spec}'")
+            _fail(source, f"seeds: only the simulator has dataset seeds, but data.spec is '{base_cfg.data.spec}'")
         if any(p.path == SEED_KEY for p in params):
             _fail(source, f"seeds: sweep either '{SEED_KEY}' in params or seeds:, not both")
         seeds = tuple(seeds)
@@ -391,9 +472,20 @@ def load_sweep(path, overrides: Sequence[str] = (), data: Optional[str] = None) 
     if not isinstance(description, str):
         _fail(source, "description: expected a string")
     training = any(p.training for p in params)
-    return SweepSpec(name=name, source=source, text=text, base_cfg=base_cfg, method=method, params=tuple(params),
-                     metrics=_parse_metrics(raw.get("metrics"), source, training), num_points=num_points,
-                     seed=seed, seeds=seeds, points_per_chunk=ppc, description=description)
+    return SweepSpec(
+        name=name,
+        source=source,
+        text=text,
+        base_cfg=base_cfg,
+        method=method,
+        params=tuple(params),
+        metrics=_parse_metrics(raw.get("metrics"), source, training),
+        num_points=num_points,
+        seed=seed,
+        seeds=seeds,
+        points_per_chunk=ppc,
+        description=description,
+    )
 
 
 def format_value(v) -> str:

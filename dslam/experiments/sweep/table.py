@@ -51,8 +51,7 @@ def write_points_csv(path, spec: SweepSpec, rows: Sequence[dict]) -> None:
 
 def summary_row(point: Point, summary: Optional[dict], status: str = "ok") -> dict:
     """points.csv row (all strings) of an evaluated point."""
-    row = {"point": str(point.index), "group": point.group, "status": status,
-           "config_hash": config_hash(point.cfg)}
+    row = {"point": str(point.index), "group": point.group, "status": status, "config_hash": config_hash(point.cfg)}
     for k, v in point.values.items():
         row[k] = format_value(v)
     for k, v in (summary or {}).items():
@@ -81,10 +80,10 @@ def _defined(metric: str, row: dict) -> bool:
     points.csv written before that rule: such a value is undefined and never ranked."""
     if "landmark_aligned" not in metric:
         return True
-    prefix = metric[:metric.index("landmark_aligned")]          # "" or "reference_"
+    prefix = metric[: metric.index("landmark_aligned")]  # "" or "reference_"
     cells = [_float(row.get(prefix + k)) for k in ("landmarks_matched", "landmarks_true", "landmarks_estimated")]
     if any(c is None for c in cells):
-        return True                                             # counts not recorded: the metric decided
+        return True  # counts not recorded: the metric decided
     return aligned_match_ok(*(int(c) for c in cells))
 
 
@@ -98,28 +97,35 @@ def best_points(spec: SweepSpec, rows: Sequence[dict]) -> dict:
         scored = [(v, r) for r in ok_rows if (v := _float(r.get(m.name))) is not None and _defined(m.name, r)]
         entry: dict = {"direction": "max" if m.maximize else "min", "evaluated": len(scored)}
         if len(scored) < len(ok_rows):
-            entry["undefined"] = len(ok_rows) - len(scored)   # ok points without a value of this metric
+            entry["undefined"] = len(ok_rows) - len(scored)  # ok points without a value of this metric
         not_ok = len(rows) - len(ok_rows)
         if not_ok:
-            entry["not_ok"] = not_ok                           # nonfinite / diverged points, never ranked
+            entry["not_ok"] = not_ok  # nonfinite / diverged points, never ranked
         if scored:
             sign = -1.0 if m.maximize else 1.0
             v, r = min(scored, key=lambda t: (sign * t[0], int(t[1]["point"])))  # ties: lowest point index
-            entry.update(value=v, point=int(r["point"]), group=r["group"], config_hash=r.get("config_hash"),
-                         values={k: _cell_value(r.get(k, "")) for k in keys})
+            entry.update(
+                value=v,
+                point=int(r["point"]),
+                group=r["group"],
+                config_hash=r.get("config_hash"),
+                values={k: _cell_value(r.get(k, "")) for k in keys},
+            )
         else:
             entry.update(value=None, point=None, note="no point produced this metric")
         if spec.seeds is not None and len(spec.seeds) > 1:
-            combos: dict = {}          # combination -> {seed: value} (a combination drawn twice: one value a seed)
+            combos: dict = {}  # combination -> {seed: value} (a combination drawn twice: one value a seed)
             for v, r in scored:
                 combos.setdefault(tuple(r.get(k, "") for k in keys if k != SEED_KEY), {})[r.get(SEED_KEY, "")] = v
             want = {format_value(sd) for sd in spec.seeds}
             full = {c: float(np.mean(list(vs.values()))) for c, vs in combos.items() if set(vs) == want}
             if full:
                 pick = (max if m.maximize else min)(full, key=full.get)
-                entry["mean_over_seeds"] = {"value": full[pick], "seeds": list(spec.seeds),
-                                            "values": {k: _cell_value(c) for k, c in
-                                                       zip([k for k in keys if k != SEED_KEY], pick)}}
+                entry["mean_over_seeds"] = {
+                    "value": full[pick],
+                    "seeds": list(spec.seeds),
+                    "values": {k: _cell_value(c) for k, c in zip([k for k in keys if k != SEED_KEY], pick)},
+                }
         out["metrics"][m.name] = entry
     return out
 
