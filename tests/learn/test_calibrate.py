@@ -73,27 +73,19 @@ def test_truth_free_loading_reads_three_files(monkeypatch):
     assert os.environ["DSLAM_DATA"] == str(root)  # restored
 
 
+def _calibrate_robot4(out, max_time_s):
+    """``dslam calibrate`` of the committed model on Dataset1 robot 4 cut at ``max_time_s``; the exit code."""
+    from dslam.cli import main
+
+    args = ["calibrate", "--config", CONFIG, "--checkpoint", CKPT, "--data", "utias/MRCLAM_Dataset1/Robot4"]
+    return main(args + ["--set", f"data.max_time_s={max_time_s}", "--out", str(out)])
+
+
 def test_calibrate_refuses_a_short_log(tmp_path, monkeypatch, capsys):
     root = require_dataset("utias")
     monkeypatch.setenv("DSLAM_DATA", str(root))
-    from dslam.cli import main
-
     out = tmp_path / "cal"
-    rc = main(
-        [
-            "calibrate",
-            "--config",
-            CONFIG,
-            "--checkpoint",
-            CKPT,
-            "--data",
-            "utias/MRCLAM_Dataset1/Robot4",
-            "--set",
-            "data.max_time_s=20",
-            "--out",
-            str(out),
-        ]
-    )
+    rc = _calibrate_robot4(out, max_time_s=20)
     assert rc == 2
     assert "calibration needs at least 60 s" in capsys.readouterr().err
     assert not (out / "checkpoint.eqx").exists()
@@ -109,24 +101,8 @@ def test_calibrate_refuses_a_log_without_sightings(tmp_path, monkeypatch, capsys
         (dst / f).symlink_to(src / f)
     (dst / "Robot4_Measurement.dat").write_text("# no sightings\n10.0 5 1.0 0.0\n")  # a robot's barcode only
     monkeypatch.setenv("DSLAM_DATA", str(tmp_path / "data"))
-    from dslam.cli import main
-
     out = tmp_path / "cal"
-    rc = main(
-        [
-            "calibrate",
-            "--config",
-            CONFIG,
-            "--checkpoint",
-            CKPT,
-            "--data",
-            "utias/MRCLAM_Dataset1/Robot4",
-            "--set",
-            "data.max_time_s=200",
-            "--out",
-            str(out),
-        ]
-    )
+    rc = _calibrate_robot4(out, max_time_s=200)
     assert rc == 2
     assert "0 landmark observations" in capsys.readouterr().err
     assert not (out / "checkpoint.eqx").exists()
