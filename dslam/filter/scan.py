@@ -14,11 +14,11 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from dslam.filter import ekf, jcbb, recover
+from dslam.filter import ekf, jcbb, preint, recover
 from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
 from dslam.filter.observe import make_observe
-from dslam.filter.state import NONE, FilterResult, ObsOutputs, SlamState, StepOutputs, init_state
+from dslam.filter.state import NONE, FilterResult, SlamState, StepOutputs, init_state
 
 
 def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
@@ -41,9 +41,10 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
 
     Returns (state, outputs) or, with ``model.recovery``, (state, (outputs, sightings)):
     sightings = (q (M, 2), m (M, 2), slot (M,)) of :func:`dslam.filter.recover.sighting`."""
-    M = z.shape[0]
     zc = model.observations(z)
     rec = model.recovery is not None
+    # small frames unrolled: one loop less per group (car park: 13 -> 10 ms forward)
+    unroll = z.shape[0] if z.shape[0] <= 4 else 1
 
     def obs(s, o):
         s2, out = process_observation(model, s, o[0], o[1], o[2], model.meas_cov(o[0], o[3]))
@@ -63,37 +64,19 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
                 model.assoc.jcbb_candidates,
                 model.assoc.jcbb_max_nodes,
             )
-            return lax.scan(obs, s, (zc, zmask, pair, zcov))
-        return lax.scan(obs, s, (zc, zmask, zid, zcov))
+            return lax.scan(obs, s, (zc, zmask, pair, zcov), unroll=unroll)
+        return lax.scan(obs, s, (zc, zmask, zid, zcov), unroll=unroll)
 
-    def skip(s):
-        zero = jnp.zeros(M, z.dtype)
-        out = ObsOutputs(
-            jnp.zeros((M, 2), z.dtype),
-            zero,
-            zero,
-            jnp.zeros(M, jnp.int32),
-            -jnp.ones(M, jnp.int32),
-            jnp.zeros(M, jnp.int32),
-        )
-        if rec:
-            out = (out, (jnp.zeros((M, 2), z.dtype), jnp.zeros((M, 2), z.dtype), jnp.zeros(M, jnp.int32)))
-        return s, out
-
-    return lax.cond(jnp.any(zmask), frame, skip, state)
+    # No cond over the frame: an empty frame's observations are masked (each computes
+    # nothing in its own cond), and a cond whose operand is the whole state makes XLA:CPU
+    # copy P through it (measured on Victoria Park, D = 403: 0.67 s -> 0.32 s forward).
+    return frame(state)
 
 
-def group_step(model: SlamModel, carry, g, full_cov: bool = False):
-    """One group: up to K predictions on the pose blocks, then the group's frame.
+def _predict_steps(model: SlamModel, state: SlamState, aux, dt, u, ucov, valid):
+    """The group's K predictions one after another (any motion model).
 
-    carry = (SlamState, correction aux) (with ``model.recovery``: + RecoveryState);
-    g = (dt (K,), u (K,U), u_cov, valid (K,), z (M,2), z_mask (M,), z_id (M,), z_cov)
-    (with ``model.recovery``: + frame_end (), true if the group ends its step's frame).
-    Returns the new carry and (poses (K,3), pose covs (K,3,3), frame outputs, full cov or
-    placeholder) (with ``model.recovery``: + fired (), the recovery ran after this group).
-    """
-    state, aux = carry[:2]
-    dt, u, ucov, valid, z, zmask, zid, zcov = g[:8]
+    Returns (state, aux, poses (K, 3), pose covs (K, 3, 3))."""
     pose_cov_rate = model.noise.pose_cov_rate()  # loop-invariant: once per group
 
     def sub(c, s):
@@ -119,23 +102,65 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False):
     # FEJ: ``shift`` is what the last frame's updates moved the position by (posterior
     # minus propagated); the group's first prediction takes it into its Jacobian.
     dtype = state.cov.dtype
-    shift = state.mean[:2] - state.fe[:2] if model.fej else jnp.zeros((0,), dtype)
+    shift = _fej_shift(model, state)
     c0 = (state.mean[:3], state.cov[:3, :3], jnp.eye(3, dtype=dtype), aux, shift)
     # Rematerialised sub-steps: the backward pass keeps only their (small) carries
     # instead of a dozen residual arrays per sub-step (measured: ~7 % faster gradient).
     sub_fn = jax.checkpoint(sub, prevent_cse=False)
     (x, Pxx, F, aux, _), (poses, pcovs) = lax.scan(sub_fn, c0, (dt, u, ucov, valid))
+    state = _moved(model, state, x, Pxx, F, jnp.any(valid))
+    return state, aux, poses, pcovs
+
+
+def _fej_shift(model: SlamModel, state: SlamState):
+    """(2,) FEJ: what the last frame's updates moved the position by; (0,) without FEJ."""
+    return state.mean[:2] - state.fe[:2] if model.fej else jnp.zeros((0,), state.cov.dtype)
+
+
+def _moved(model: SlamModel, state: SlamState, x, Pxx, F, any_valid):
+    """The state after the group's predictions: pose x, block Pxx, P_xl moved by F."""
     state = ekf.with_pose_blocks(state, x, Pxx, ekf.mm(F, state.cov[:3, 3:]))
     if model.fej:  # the frame's first estimate of the pose: propagated, before its updates
         # (a group without a valid prediction keeps the last one, so no shift is lost)
-        state = state._replace(fe=state.fe.at[:3].set(jnp.where(jnp.any(valid), x, state.fe[:3])))
+        state = state._replace(fe=state.fe.at[:3].set(jnp.where(any_valid, x, state.fe[:3])))
+    return state
+
+
+def group_step(model: SlamModel, carry, g, full_cov: bool = False, pre: bool = False):
+    """One group: up to K predictions on the pose blocks, then the group's frame.
+
+    carry = (SlamState, correction aux) (with ``model.recovery``: + RecoveryState);
+    g = (dt (K,), u (K,U), u_cov, valid (K,), z (M,2), z_mask (M,), z_id (M,), z_cov)
+    or, with ``pre``, (:class:`~dslam.filter.preint.Preintegrated`, z, z_mask, z_id, z_cov)
+    (with ``model.recovery``: + frame_end (), true if the group ends its step's frame).
+    Returns the new carry and (poses (K,3), pose covs (K,3,3), frame outputs, full cov or
+    placeholder) (with ``model.recovery``: + fired (), the recovery ran after this group);
+    with ``pre`` the first two are the pose (3,) and (cov (3,3), FEJ shift) after its frame,
+    where the next group starts (the sub-steps are replayed by :func:`run_filter`).
+    """
+    state, aux = carry[:2]
+    if pre:
+        p, z, zmask, zid, zcov = g[:5]
+        rest = g[5:]
+        shift = _fej_shift(model, state)
+        x, Pxx, F = preint.apply(
+            p, state.mean[:3], state.cov[:3, :3], model.noise.pose_cov_rate(), shift if model.fej else None
+        )
+        state = _moved(model, state, x, Pxx, F, p.any_valid)
+    else:
+        dt, u, ucov, valid, z, zmask, zid, zcov = g[:8]
+        rest = g[8:]
+        state, aux, poses, pcovs = _predict_steps(model, state, aux, dt, u, ucov, valid)
     state, obs_out = _frame(model, state, z, zmask, zid, zcov)
     if model.recovery is not None:  # judge the frame; re-localise if the map is lost
         obs_out, (q, m, j) = obs_out
         rec = recover.accumulate(carry[2], obs_out[3], q, m, j)
-        state, rec, fired = recover.end_of_group(model.recovery, state, rec, g[8], model.fej)
-    poses = poses.at[-1].set(state.mean[:3])
-    pcovs = pcovs.at[-1].set(state.cov[:3, :3])
+        state, rec, fired = recover.end_of_group(model.recovery, state, rec, rest[0], model.fej)
+    if pre:  # the next group starts here (outputs read from the start would copy P)
+        poses, pcovs = state.mean[:3], (state.cov[:3, :3], _fej_shift(model, state))
+    else:
+        poses = poses.at[-1].set(state.mean[:3])
+        pcovs = pcovs.at[-1].set(state.cov[:3, :3])
     cov = state.cov if full_cov else jnp.zeros((0,), state.cov.dtype)
     if model.recovery is not None:
         return (state, aux, rec), (poses, pcovs, obs_out, cov, fired)
@@ -150,6 +175,7 @@ def run_filter(
     chunk: Optional[int] = None,
     full_cov: bool = False,
     aux0=None,
+    preintegrate: Optional[bool] = None,
 ) -> FilterResult:
     """Run the EKF-SLAM over a whole stream.
 
@@ -168,6 +194,10 @@ def run_filter(
         full_cov: also stack the full joint covariance per step (flat streams only).
         aux0: initial correction state (default ``model.init_aux``), e.g. carried
             over from a previous window with ``state0``.
+        preintegrate: integrate each group's predictions once, outside the sequential
+            scan (:mod:`dslam.filter.preint`); None (default) = whenever the motion
+            model is ``se2_equivariant``; False = the step-by-step loop (same results to
+            float64 rounding).
 
     Returns:
         FilterResult(final SlamState, StepOutputs stacked over T, final aux).
@@ -196,7 +226,10 @@ def run_filter(
     # No per-group rematerialisation: with the hand-written VJP of the observation
     # core the backward pass keeps only O(D) residuals per observation, so storing
     # them is cheaper in time and memory than saving every group's (D, D) carry.
-    step = lambda c, g: group_step(model, c, g, full_cov)  # noqa: E731
+    pre = model.motion.se2_equivariant if preintegrate is None else bool(preintegrate)
+    if pre and not model.motion.se2_equivariant:
+        raise ValueError(f"preintegrate=True needs an se2_equivariant motion model, not {type(model.motion).__name__}")
+    step = lambda c, g: group_step(model, c, g, full_cov, pre)  # noqa: E731
     T = groups.sub_index.shape[0]
     # with recovery: the last group of each step's frame (a big frame is split over groups)
     frame_end = jnp.concatenate([groups.last_step[1:] != groups.last_step[:-1], jnp.ones(1, bool)]) if rec else None
@@ -205,7 +238,23 @@ def run_filter(
         groups = pad_groups(groups, -(-G // chunk) * chunk)
         if rec:
             frame_end = jnp.concatenate([frame_end, jnp.ones(groups.dt.shape[0] - G, bool)])
-    xs = (groups.dt, groups.u, groups.u_cov, groups.valid, groups.z, groups.z_mask, groups.z_id, groups.z_cov)
+    if pre:  # the controls, their noise and each group's predictions, for every group at once
+        Gp = groups.dt.shape[0]
+        u2, aux_end = model.correction.controls_sequence(
+            groups.u.reshape(Gp * K, -1), groups.dt.reshape(-1), groups.valid.reshape(-1), carry0[1]
+        )
+        u2 = u2.reshape(groups.u.shape)
+        ucov = groups.u_cov
+        qcov = (
+            jax.vmap(jax.vmap(model.control_cov))(u2, groups.dt, ucov)
+            if ucov is not None
+            else (jax.vmap(jax.vmap(lambda a, b: model.control_cov(a, b)))(u2, groups.dt))
+        )
+        incs = preint.increments(model.motion, u2, groups.dt, qcov, groups.valid)
+        p = preint.preintegrate(incs)
+        xs = (p, groups.z, groups.z_mask, groups.z_id, groups.z_cov)
+    else:
+        xs = (groups.dt, groups.u, groups.u_cov, groups.valid, groups.z, groups.z_mask, groups.z_id, groups.z_cov)
     if rec:
         xs = xs + (frame_end,)
     if chunk is None:
@@ -222,6 +271,14 @@ def run_filter(
         ys = jax.tree_util.tree_map(lambda a: a.reshape((G,) + a.shape[2:]), ys)
     final, aux = carry[:2]
     poses, pcovs, (innov, nis, nll, decision, slot, iterated), covs = ys[:4]
+    if pre:  # every sub-step's pose and covariance, replayed from each group's start
+        x_end, (P_end, sh_end) = poses, pcovs
+        x0 = jnp.concatenate([state0.mean[None, :3], x_end[:-1]])
+        P0 = jnp.concatenate([state0.cov[None, :3, :3], P_end[:-1]])
+        shift = jnp.concatenate([_fej_shift(model, state0)[None], sh_end[:-1]])
+        poses, pcovs = preint.replay(incs, x0, P0, shift, model.noise.pose_cov_rate())
+        poses, pcovs = poses.at[:, -1].set(x_end), pcovs.at[:, -1].set(P_end)
+        aux = aux_end
     G = poses.shape[0]
     both = jnp.concatenate([poses.reshape(G * K, 3), pcovs.reshape(G * K, 9)], axis=1)[groups.sub_index]
     pose, pose_cov = both[:, :3], both[:, 3:].reshape(T, 3, 3)  # one gather of (T, 12) rows

@@ -62,6 +62,7 @@ from typing import Optional, Sequence as Seq
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax import lax
 import numpy as np
 
 from dslam.models.base import AbstractCorrection, NoCorrection, has_correction
@@ -161,6 +162,32 @@ class Correction(AbstractCorrection):
         started = jnp.where(dt > 0, jnp.ones_like(started), started)
         new = jnp.where(started > 0, new, u_eff)
         return new, (new, started)
+
+    def controls_sequence(self, u, dt, valid, aux):
+        """:meth:`controls` over a sequence (N steps) without a sequential loop: the lag is a
+        first-order linear recurrence u_k = A_k u_(k-1) + b_k, composed with
+        ``lax.associative_scan`` (equal to the step-by-step recursion to rounding)."""
+        uc = jax.vmap(self.corrected_controls)(u, dt)
+        if self.log_tau is None:
+            return uc, aux
+        u_eff0, started0 = aux
+        tau = jnp.exp(self.log_tau)
+        a = (dt / jnp.maximum(tau + dt, 1e-30))[:, None]  # (N, 1)
+        moving = valid & (dt > 0)
+        after = (started0 > 0) | (jnp.cumsum(moving) > 0)  # started after step k
+        before = jnp.concatenate([jnp.reshape(started0 > 0, (1,)), after[:-1]])[:, None]
+        one = jnp.ones_like(a)
+        run = valid[:, None] & before  # the lag runs: (1 - a) u + a uc
+        first = valid[:, None] & ~before & (dt[:, None] > 0)  # the first move: uc
+        A = jnp.where(run, 1.0 - a, jnp.where(first, 0.0 * a, one))
+        b = jnp.where(run, a * uc, jnp.where(first, (1.0 - a) * uc + a * uc, 0.0 * uc))
+
+        def compose(e1, e2):  # e1 earlier: u -> A2 (A1 u + b1) + b2
+            return e2[0] * e1[0], e2[0] * e1[1] + e2[1]
+
+        A_cum, b_cum = lax.associative_scan(compose, (A, b))
+        u_eff = A_cum * u_eff0[None, :] + b_cum
+        return u_eff, (u_eff[-1], after[-1].astype(started0.dtype))
 
     def range_scale(self, bearing):
         """``sum_k a_k (bearing / b_in)^k`` (0 with the part off); any shape."""

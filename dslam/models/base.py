@@ -13,10 +13,12 @@ landmark (2,). Geometry that does not change during a run is static
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from dslam.models.geometry import wrap_angle
 
@@ -32,6 +34,11 @@ class AbstractMotionModel(eqx.Module):
 
     control_dim: eqx.AbstractVar[int]
     angular_controls: eqx.AbstractVar[tuple]
+    #: True if ``step(T x, u, dt) == T step(x, u, dt)`` for every rigid motion T of the plane
+    #: (the model moves by a body-frame displacement that depends on u and dt only). The filter
+    #: then integrates the predictions between frames once per group
+    #: (:mod:`dslam.filter.preint`); False (the safe default) keeps the step-by-step loop.
+    se2_equivariant: ClassVar[bool] = False
 
     @abc.abstractmethod
     def step(self, pose, u, dt):
@@ -119,6 +126,18 @@ class AbstractCorrection(eqx.Module):
         q = self.control_scales(u, dt)
         return q[:, None] * Q * q[None, :]
 
+    def controls_sequence(self, u, dt, valid, aux):
+        """:meth:`controls` over a whole sequence: u (N, U), dt (N,), valid (N,) bool (an invalid
+        step leaves aux as it is) -> (corrected controls (N, U), final aux). By default a scan of
+        :meth:`controls`; a correction whose recurrence has a closed form may override it."""
+
+        def step(a, x):
+            u2, a2 = self.controls(x[0], x[1], a)
+            return jax.tree_util.tree_map(lambda n, o: jnp.where(x[2], n, o), a2, a), u2
+
+        aux, u2 = lax.scan(step, aux, (u, dt, valid))
+        return u2, aux
+
     def scale_meas_cov(self, R, z):
         """R (2, 2) with its standard deviations multiplied by :meth:`meas_scales`."""
         r = self.meas_scales(z)
@@ -132,6 +151,9 @@ class NoCorrection(AbstractCorrection):
         return ()
 
     def controls(self, u, dt, aux):
+        return u, aux
+
+    def controls_sequence(self, u, dt, valid, aux):
         return u, aux
 
     def observations(self, z):

@@ -38,6 +38,7 @@ class Ackermann(AbstractMotionModel):
     laser_side: float = eqx.field(static=True, default=0.50)  # b
     control_dim: int = eqx.field(static=True, default=2)
     angular_controls: tuple = eqx.field(static=True, default=(1,))
+    se2_equivariant = True  # a body-frame displacement rotated by the heading
 
     def rates(self, pose, u):
         """(3,) pose rates for pose (3,) and control (2,)."""
@@ -92,6 +93,7 @@ class Unicycle(AbstractMotionModel):
 
     control_dim: int = eqx.field(static=True, default=2)
     angular_controls: tuple = eqx.field(static=True, default=(1,))
+    se2_equivariant = True
 
     def step(self, pose, u, dt):
         v, w = u[0], u[1]
@@ -125,6 +127,7 @@ class SE2Odometry(AbstractMotionModel):
 
     control_dim: int = eqx.field(static=True, default=3)
     angular_controls: tuple = eqx.field(static=True, default=(2,))
+    se2_equivariant = True
 
     def step(self, pose, u, dt):
         s, c = fastmath.sincos(pose[2])

@@ -41,6 +41,19 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/bench/bench.json")
     ap.add_argument("--checkpoint", default=None, help="time this trained model (dslam eval's build)")
     ap.add_argument(
+        "--tuned-numpy-repeats",
+        type=int,
+        default=1,
+        help="repeats of the speed-tuned plain NumPy EKF-SLAM (dslam.reference.tuned_numpy; known "
+        "association only, else skipped); 0 skips it",
+    )
+    ap.add_argument(
+        "--loop",
+        action="store_true",
+        help="also time the step-by-step prediction loop (run_filter(preintegrate=False)), the "
+        "filter before preintegration, in the same run",
+    )
+    ap.add_argument(
         "--no-grad",
         action="store_true",
         help="skip value_and_grad (a whole long run's gradient holds every step's covariance)",
@@ -117,6 +130,14 @@ def main(argv=None) -> int:
         grad_s, grad_all = timed(lambda: vg(params.noise, params), args.repeats)
         print(f"[bench] value_and_grad median {grad_s * 1e3:.1f} ms (compile+first {grad_compile_s:.1f} s)", flush=True)
 
+    loop_s = None
+    if args.loop:
+        params_l, static_l = eqx.partition(model, eqx.is_array)
+        fl = jax.jit(lambda p, s, p0: run_filter(eqx.combine(p, static_l), s, p0, preintegrate=False))
+        jax.block_until_ready(fl(params_l, steps, pose0))
+        loop_s, _ = timed(lambda: fl(params_l, steps, pose0), args.repeats)
+        print(f"[bench] step-by-step loop forward median {loop_s * 1e3:.1f} ms", flush=True)
+
     noise_np = NumpyNoise.from_params(model.noise)
     mnp, znp = motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor)
     numpy_s, np_all = None, []
@@ -137,12 +158,36 @@ def main(argv=None) -> int:
         )
         print(f"[bench] numpy reference {numpy_s:.2f} s", flush=True)
 
+    tuned_s, tuned_all = None, []
+    if args.tuned_numpy_repeats > 0 and cfg.assoc.mode == "known":
+        from dslam.reference.tuned_numpy import tuned_ekf_slam
+
+        tuned_s, tuned_all = timed(
+            lambda: tuned_ekf_slam(
+                seq.steps,
+                seq.pose0,
+                mnp,
+                znp,
+                noise_np.control_cov,
+                noise_np.meas_cov,
+                noise_np.pose_cov_rate,
+                cfg.filter.capacity,
+            ),
+            args.tuned_numpy_repeats,
+        )
+        print(f"[bench] tuned NumPy EKF-SLAM {tuned_s:.2f} s ({tuned_s / forward_s:.1f}x the forward)", flush=True)
+
     out = {
         "compile_s": compile_s,
         "forward_s": forward_s,
         "grad_s": grad_s,
         "numpy_s": numpy_s,
         "speedup_vs_numpy": None if numpy_s is None else numpy_s / forward_s,
+        "tuned_numpy_s": tuned_s,
+        "speedup_vs_tuned_numpy": None if tuned_s is None else tuned_s / forward_s,
+        "tuned_numpy_all_s": tuned_all,
+        "loop_forward_s": loop_s,
+        "preintegrated": bool(model.motion.se2_equivariant),
         "grad_over_forward": None if grad_s is None else grad_s / forward_s,
         "checkpoint": args.checkpoint,
         "use_stream_cov": cfg.noise.use_stream_cov,
