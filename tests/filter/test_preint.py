@@ -32,7 +32,9 @@ def _compose(T, x):
     return np.array([T[0] + c * x[0] - s * x[1], T[1] + s * x[0] + c * x[1], T[2] + x[2]])
 
 
-@pytest.mark.parametrize("motion,u", [(Ackermann(), [2.0, 0.2]), (Unicycle(), [1.5, 0.4]), (SE2Odometry(), [0.1, 0.02, 0.05])])
+@pytest.mark.parametrize(
+    "motion,u", [(Ackermann(), [2.0, 0.2]), (Unicycle(), [1.5, 0.4]), (SE2Odometry(), [0.1, 0.02, 0.05])]
+)
 def test_shipped_models_are_se2_equivariant(motion, u):
     """step(T x) = T step(x), and F = I + J (x' - x) e3^T, which the closed form relies on."""
     assert motion.se2_equivariant
