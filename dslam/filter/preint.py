@@ -1,21 +1,19 @@
-"""Preintegration of the predictions between frames, in closed form and for all groups at once.
+"""Preintegration of the predictions between frames, for all groups at once.
 
 For a motion model that commutes with rigid motions of the plane (``se2_equivariant``:
 ``step(T x, u, dt) = T step(x, u, dt)``), a prediction is a body-frame increment
 ``delta = step(0, u, dt)`` composed onto the pose, its Jacobian is
 ``F = I + J (p' - p) e3^T`` (J the 90 degree rotation, e3 the heading axis: translating
 the pose translates the result; turning it turns the result about the new position),
-and its control Jacobian is that at the identity pose, rotated by the heading. So the
-product of a run of Jacobians is ``I + J (p_k - p_j) e3^T`` and the noise that a run
-of predictions accumulates,
-
-    Sigma_k = sum_{j <= k} (I + r_jk e3^T) N_j (I + r_jk e3^T)^T,   r_jk = J (p_k - p_j),
-
-is a handful of prefix sums over the run. Nothing here is sequential: the increments,
-headings, positions and sums are computed for every sub-step of every group at once,
-outside the filter's scan, and the scan applies each group's totals to the pose it
-starts from (:func:`apply`). The per-step poses and covariances that the filter reports
-are rebuilt afterwards from each group's start state (:func:`replay`).
+and its control Jacobian is the one at the identity pose, rotated by the heading. So a
+group's whole run of predictions is fixed by its controls, up to the pose it starts
+from: it is integrated once, from the identity pose, outside the filter's sequential
+scan, by a scan over the K sub-steps whose body works on every group at once (one (G,)
+array per component: XLA:CPU vectorises those loops, batched 3x3 products it does not).
+The filter's scan then applies each group's totals to its actual start pose with one
+rotation (:func:`apply`), and the per-step poses and covariances that the filter reports
+are rebuilt afterwards from each group's start state, again for all groups at once
+(:func:`replay`).
 
 This is the step-by-step recursion of :func:`dslam.filter.ekf.predict_pose` rearranged
 (same model, same discretisation), so results agree with it to float64 rounding; tests
@@ -23,7 +21,7 @@ compare the two paths. The world-frame additive pose noise ``pose_cov_rate`` is 
 rotation invariant (its x and y variances may differ), so a group's totals keep it on
 four basis matrices whose coefficients depend on the start heading only.
 
-Shapes: G groups of K sub-steps, U controls.
+Shapes: G groups of K sub-steps, U controls; components are (K, G) or (G,) arrays.
 """
 
 from __future__ import annotations
