@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax.numpy as jnp
+import numpy as np
 
 from dslam.config import ConfigError
 from dslam.filter.model import AssocSettings, SlamModel, make_gates
@@ -82,3 +84,17 @@ def recovery_from_config(cfg):
         reject_frac=float(r.reject_frac),
         pose_std=(float(sx), float(sy), math.radians(sh)),
     )
+
+
+def fit_known_capacity(model: SlamModel, z_id, z_mask) -> SlamModel:
+    """``model`` with its capacity cut to the landmark ids of the stream, with known association.
+
+    A known-association filter takes one slot per distinct id and never frees it, so slots
+    beyond the ids in z_id (T, M) (where z_mask) stay empty: they only carry zeros through
+    every O(D^2) pass. The results are the same (to rounding); other modes are unchanged.
+    """
+    if model.assoc.mode != "known":
+        return model
+    z_id, z_mask = np.asarray(z_id), np.asarray(z_mask, bool)
+    n = max(1, int(np.unique(z_id[z_mask & (z_id >= 0)]).size))
+    return dataclasses.replace(model, capacity=n) if n < model.capacity else model

@@ -11,7 +11,7 @@ import numpy as np
 
 from dslam.data.stream import Sequence, Steps, validate_steps
 from dslam.device import enable_x64, to_device
-from dslam.filter.build import build_model, dtype_of
+from dslam.filter.build import build_model, dtype_of, fit_known_capacity
 from dslam.filter.groups import group_steps
 from dslam.filter.scan import run_filter
 from dslam.filter.state import FilterResult
@@ -81,6 +81,8 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     dtype = dtype_of(cfg)
     if model is None:
         model = build_model(cfg)
+    if state0 is None:  # known association: no slot beyond the stream's landmark ids
+        model = fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask)
     model = model.astype(dtype)
     steps = prepare_stream(
         seq.steps,

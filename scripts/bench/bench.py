@@ -72,7 +72,7 @@ def main(argv=None) -> int:
 
     from dslam.config import load_config
     from dslam.experiments.run import compile_filter, load_data, prepare_stream
-    from dslam.filter.build import build_model, dtype_of
+    from dslam.filter.build import build_model, dtype_of, fit_known_capacity
     from dslam.filter.scan import run_filter
     from dslam.io import command_line, write_json
     from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
@@ -87,6 +87,7 @@ def main(argv=None) -> int:
         model = eval_model(cfg, args.checkpoint)[0].astype(dtype)
     else:
         model = build_model(cfg).astype(dtype)
+    model = fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask)  # as dslam run / eval do
     steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov)
     pose0 = jnp.asarray(seq.pose0, dtype)
     if seq.truth is not None:
@@ -95,7 +96,7 @@ def main(argv=None) -> int:
         truth = jnp.broadcast_to(pose0[:2], (seq.steps.num_steps, 2))
     print(
         f"[bench] {seq.name}: T={seq.steps.num_steps} steps, M={seq.steps.max_obs}, "
-        f"capacity={cfg.filter.capacity}, {cfg.filter.dtype}",
+        f"capacity={model.capacity} (config {cfg.filter.capacity}), {cfg.filter.dtype}",
         flush=True,
     )
 
@@ -198,7 +199,8 @@ def main(argv=None) -> int:
         "numpy_all_s": np_all,
         "steps": seq.steps.num_steps,
         "max_obs": seq.steps.max_obs,
-        "capacity": cfg.filter.capacity,
+        "capacity": model.capacity,
+        "config_capacity": cfg.filter.capacity,
         "dtype": cfg.filter.dtype,
         "dataset": seq.name,
         "repeats": args.repeats,
