@@ -173,10 +173,11 @@ class BatchOutputs:
         return None if ok.all() else int(np.argmax(~ok))
 
 
-def device_stream(steps, dtype, use_stream_cov: bool = True):
+def device_stream(steps, dtype, use_stream_cov: bool = True, whole_frames: bool = False):
     """NumPy :class:`Steps` -> what ``run_filter`` scans, exactly as ``dslam run`` prepares it
-    (:func:`dslam.pipeline.execute.prepare_stream`, grouped layout)."""
-    return prepare_stream(steps, dtype, use_stream_cov, grouped=True)
+    (:func:`dslam.pipeline.execute.prepare_stream`, grouped layout); ``whole_frames``: every
+    frame in one group, as ``assoc.mode: jcbb`` needs (``dslam run`` sets it for jcbb too)."""
+    return prepare_stream(steps, dtype, use_stream_cov, grouped=True, whole_frames=whole_frames)
 
 
 def batch_mesh(devices=None) -> Mesh:

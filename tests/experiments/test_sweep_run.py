@@ -242,6 +242,53 @@ def test_a_nonfinite_point_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypat
     assert res.best["metrics"]["landmark_rmse_m"]["evaluated"] == 3
 
 
+def test_a_jcbb_sweep_keeps_frames_whole_and_equals_separate_runs(tmp_path):
+    """assoc.mode jcbb needs every frame in one group: the sweep's stream keeps them whole (the
+    default observation split, which the scan refuses for jcbb, splits this data), and each point
+    gives what `dslam run` (execute) gives."""
+    import jax.numpy as jnp
+
+    from dslam.experiments.batch import device_stream
+    from dslam.experiments.run import execute, load_data, summarize
+    from dslam.filter.build import build_model
+    from dslam.filter.scan import run_filter
+
+    sets = [
+        "sim.duration_s=6",
+        "assoc.mode=jcbb",
+        "sim.twin_beacons_m=1.0",
+        "sim.clutter_per_frame=0.2",
+        "filter.capacity=40",
+    ]
+    spec = sw.load_sweep(
+        write_sweep(
+            tmp_path,
+            f"""
+        name: jcbb
+        set: [{", ".join(sets)}]
+        points_per_chunk: 2
+        params:
+          noise.range_std_m: [0.05, 0.2]
+    """,
+        )
+    )
+    base = load_config(SIM, sets)
+    seq = load_data(base)
+    split = device_stream(seq.steps, jnp.float64, base.noise.use_stream_cov)
+    with pytest.raises(ValueError, match="whole frame"):  # what the sweep used to scan
+        run_filter(build_model(base), split, jnp.asarray(seq.pose0))
+    sw._EVALUATORS.clear()
+    res = sw.run_sweep(spec, out_dir=tmp_path / "jcbb", progress=False, plots=False)
+    assert [r["status"] for r in res.rows] == ["ok", "ok"]
+    for r, rs in zip(res.rows, (0.05, 0.2)):
+        cfg = replace_path(base, "noise.range_std_m", rs)
+        ref, rt, ct = execute(cfg, seq)
+        want = summarize(seq, ref, rt, ct, assoc_mode="jcbb")
+        assert float(r["ate_rmse_m"]) == pytest.approx(want["ate_rmse_m"], rel=1e-9)
+        assert int(r["landmarks_matched"]) == want["landmarks_matched"]
+        assert int(r["obs_update"]) == want["obs_update"] > 50
+
+
 def test_a_point_whose_covariance_is_not_positive_definite_is_diverged_and_never_ranked(tmp_path):
     # noise.bearing_std_deg=1e-12: every number stays finite, but the update loses positive
     # definiteness to rounding (NIS of -1e22): the point is 'diverged', its metrics empty.

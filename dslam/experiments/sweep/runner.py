@@ -331,7 +331,10 @@ def group_evaluator(cfg0, n_points: int, ppc: int, devices, cache: dict, data_ca
     data = data_cache.get(dkey) if data_cache is not None else None
     if data is None:
         seq = load_data(cfg0)
-        data = seq, device_stream(seq.steps, dtype, cfg0.noise.use_stream_cov), jnp.asarray(seq.pose0, dtype)
+        stream = device_stream(
+            seq.steps, dtype, cfg0.noise.use_stream_cov, whole_frames=cfg0.assoc.mode == "jcbb"
+        )  # a group's points share assoc.mode (a structural key)
+        data = seq, stream, jnp.asarray(seq.pose0, dtype)
         if data_cache is not None:
             data_cache.clear()  # one group's data at a time
             data_cache[dkey] = data
