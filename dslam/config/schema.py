@@ -332,6 +332,13 @@ class LossConfig:
     landmark: float = _f(0.0, nonneg=True)
     nll: float = _f(0.0, nonneg=True)
     innovation_nll: float = _f(0.0, nonneg=True)
+    innovation_outlier_nll: Optional[float] = _f(
+        None,
+        positive=True,
+        doc="robust innovation_nll term: the NLL C0 of an outlier (a contaminated Gaussian: "
+        "each update -log(exp(-nll) + exp(-C0)), an unused observation of a mapped landmark "
+        "C0; docs/victoria_park.md, Rule 2); None = the plain Gaussian NLL per update",
+    )
 
 
 @dataclass(frozen=True)

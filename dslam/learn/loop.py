@@ -64,7 +64,15 @@ def validate(setup: Setup, model) -> tuple:
                 finite &= bool(ok)
                 total_terms = add(total_terms, terms)
             continue
-        terms, ok = eval_terms(model, v.steps, v.truth, v.pose0, setup.settings.mode, setup.settings.terms)
+        terms, ok = eval_terms(
+            model,
+            v.steps,
+            v.truth,
+            v.pose0,
+            setup.settings.mode,
+            setup.settings.terms,
+            setup.settings.loss.innovation_outlier_nll,
+        )
         finite &= bool(ok)
         total_terms = add(total_terms, terms)
     loss, parts = combine(total_terms, setup.cfg.loss)

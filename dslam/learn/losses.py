@@ -17,7 +17,11 @@ the means with :class:`dslam.config.schema.LossConfig`:
   posterior ``N(pose, pose_cov + NLL_JITTER I)``, 3-D (x, y, wrapped heading) where
   ``heading_mask``, else 2-D position, per step with ``pose_mask``;
 * ``innovation_nll``: the prediction-error decomposition, ``sum innov_nll`` over the
-  updates (``StepOutputs.innov_nll``) per update; needs no ground truth.
+  updates (``StepOutputs.innov_nll``) per update; needs no ground truth. With
+  ``loss.innovation_outlier_nll`` = C0 set, the robust version
+  (:func:`robust_innovation_nll`): a contaminated Gaussian, each update's NLL
+  ``-log(exp(-innov_nll) + exp(-C0))``, and every observation of a mapped landmark the
+  filter did not use (rejected, ambiguous, dropped, deferred) charged C0, per observation.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-from dslam.filter.state import UPDATE, FilterResult
+from dslam.filter.state import NEW, NONE, UPDATE, FilterResult
 from dslam.models.geometry import wrap_angle
 
 LOG_2PI = 1.8378770664093453
@@ -144,19 +148,42 @@ def pose_nll_term(pose, pose_cov, truth: Truth):
     return _safe_sum(nll, pm), jnp.sum(pm).astype(dtype)
 
 
-def innovation_nll_term(out, truth: Truth):
-    """Innovation NLL summed over the updates at the steps of ``truth.obs_mask`` (sum, count)."""
+def robust_innovation_nll(decision, innov_nll, obs_mask, outlier_nll: float):
+    """Contaminated-Gaussian innovation NLL (sum, count) over the steps of ``obs_mask``.
+
+    decision, innov_nll: (T, M) (``StepOutputs``); obs_mask (T,) bool; ``outlier_nll`` C0 > 0
+    the NLL of an outlier (``-log(eps / A)``: a mass ``eps`` spread uniformly over a measurement
+    space of volume ``A``). An update costs ``-log(exp(-innov_nll) + exp(-C0))`` (the NLL under
+    the Gaussian plus the outlier density, a smooth minimum of the two); an observation of a
+    mapped landmark that was not used (any decision but UPDATE, NEW and NONE) costs C0; the
+    count is both. Works on NumPy and JAX arrays; differentiable."""
+    dt = innov_nll.dtype
+    counted = (decision != NONE) & (decision != NEW) & obs_mask[:, None]
+    upd = (decision == UPDATE) & counted
+    c0 = jnp.asarray(outlier_nll, dt)
+    cost = -jnp.logaddexp(-jnp.where(upd, innov_nll, 0.0), -c0)
+    return jnp.sum(jnp.where(upd, cost, jnp.where(counted, c0, 0.0))), jnp.sum(counted).astype(dt)
+
+
+def innovation_nll_term(out, truth: Truth, outlier_nll=None):
+    """Innovation NLL summed over the updates at the steps of ``truth.obs_mask`` (sum, count);
+    with ``outlier_nll`` (C0) the robust version, :func:`robust_innovation_nll`."""
+    if outlier_nll is not None:
+        return robust_innovation_nll(out.decision, out.innov_nll, truth.obs_mask, outlier_nll)
     upd = (out.decision == UPDATE) & truth.obs_mask[:, None]
     return jnp.sum(jnp.where(upd, out.innov_nll, 0.0)), jnp.sum(upd).astype(out.innov_nll.dtype)
 
 
-def loss_terms(result: FilterResult, truth: Truth, mode: str = "known", terms=TERMS) -> dict:
-    """The requested terms (default all, see :data:`TERMS`) as (sum, count) pairs."""
+def loss_terms(
+    result: FilterResult, truth: Truth, mode: str = "known", terms=TERMS, outlier_nll=None
+) -> dict:
+    """The requested terms (default all, see :data:`TERMS`) as (sum, count) pairs;
+    ``outlier_nll``: ``loss.innovation_outlier_nll`` (None: the plain innovation NLL)."""
     out = result.out
     fns = {
         "landmark": lambda: landmark_term(result.final, truth, mode),
         "nll": lambda: pose_nll_term(out.pose, out.pose_cov, truth),
-        "innovation_nll": lambda: innovation_nll_term(out, truth),
+        "innovation_nll": lambda: innovation_nll_term(out, truth, outlier_nll),
     }
     res = {}
     if "pose" in terms or "heading" in terms:
@@ -200,4 +227,4 @@ def combine(terms: dict, loss_cfg) -> tuple:
 
 def total_loss(result: FilterResult, truth: Truth, loss_cfg, mode: str = "known"):
     """Weighted loss of one run: ``combine(loss_terms(...))[0]``."""
-    return combine(loss_terms(result, truth, mode), loss_cfg)[0]
+    return combine(loss_terms(result, truth, mode, outlier_nll=loss_cfg.innovation_outlier_nll), loss_cfg)[0]

@@ -41,7 +41,7 @@ def _where_tree(c, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
-def window_terms(model, steps, truth, pose0, state0, aux0, reinit, chunk, mode, terms):
+def window_terms(model, steps, truth, pose0, state0, aux0, reinit, chunk, mode, terms, outlier_nll=None):
     """Loss terms of one window: re-initialised at ``pose0`` (empty map) if ``reinit``,
     else continuing from ``(state0, aux0)`` (under stop_gradient)."""
     dtype = model.noise.log_init_std.dtype
@@ -49,7 +49,7 @@ def window_terms(model, steps, truth, pose0, state0, aux0, reinit, chunk, mode, 
     s0 = _where_tree(reinit, fresh, jax.lax.stop_gradient(state0))
     a0 = _where_tree(reinit, model.init_aux(dtype), jax.lax.stop_gradient(aux0))
     res = run_filter(model, steps, pose0, state0=s0, chunk=chunk, aux0=a0)
-    return loss_terms(res, truth, mode, terms), (res.final, res.aux)
+    return loss_terms(res, truth, mode, terms, outlier_nll), (res.final, res.aux)
 
 
 def batch_loss(trainable, static, batch, carry, settings: StepSettings):
@@ -67,6 +67,7 @@ def batch_loss(trainable, static, batch, carry, settings: StepSettings):
         settings.chunk,
         settings.mode,
         settings.terms,
+        settings.loss.innovation_outlier_nll,
     )
     args = (steps, truth, pose0, state0, aux0, reinit)
     if pose0.shape[0] == 1:  # one lane: no vmap (same numbers, a smaller program to compile)
@@ -113,12 +114,12 @@ def _psd(covs):
 
 
 @eqx.filter_jit
-def eval_terms(model, steps, truth, pose0, mode: str, terms: tuple):
+def eval_terms(model, steps, truth, pose0, mode: str, terms: tuple, outlier_nll=None):
     """Forward run of a whole sequence: (loss terms, all poses finite and pose covariances
-    positive semi-definite)."""
+    positive semi-definite); ``outlier_nll``: ``loss.innovation_outlier_nll``."""
     res = run_filter(model, steps, pose0)
     return (
-        loss_terms(res, truth, mode, terms),
+        loss_terms(res, truth, mode, terms, outlier_nll),
         _all_finite(res.out.pose) & _all_finite(res.out.pose_cov) & _psd(res.out.pose_cov),
     )
 

@@ -381,3 +381,53 @@ def test_training_step_calls_no_lapack_except_the_deferral_cholesky():
         )
         lapack = {c for c in calls if "lapack" in c or "potrf" in c or "trsm" in c or "getrf" in c}
         assert lapack == allowed, (extra, sorted(calls))
+
+
+def test_robust_innovation_nll_is_a_contaminated_gaussian_and_charges_unused_observations():
+    """loss.innovation_outlier_nll = C0: an update costs -log(exp(-nll) + exp(-C0)) (close to nll
+    for an inlier, to C0 for a gross outlier: one huge innovation no longer decides the mean), an
+    unused observation of a mapped landmark (rejected / ambiguous / dropped / deferred) costs C0, a
+    first sighting and padding nothing; only the steps of obs_mask count; the gradient of a
+    gross outlier's cost vanishes, an inlier's is ~1."""
+    from dslam.filter.state import AMBIGUOUS, NEW, NONE, REJECTED
+
+    c0 = 9.438
+    dec = jnp.array([[UPDATE, NEW], [UPDATE, REJECTED], [AMBIGUOUS, NONE], [UPDATE, DEFERRED]], jnp.int32)
+    nll = jnp.array([[-2.0, 0.0], [1000.0, 0.0], [0.0, 0.0], [3.0, 0.0]])
+    mask = jnp.array([True, True, True, False])
+    s, n = L.robust_innovation_nll(dec, nll, mask, c0)
+    want = -np.logaddexp(2.0, -c0) - np.logaddexp(-1000.0, -c0) + 2 * c0  # 2 updates, rejected, ambiguous
+    assert float(n) == 4 and float(s) == pytest.approx(want, rel=1e-12)
+    assert -np.logaddexp(2.0, -c0) == pytest.approx(-2.0, abs=1e-4)  # an inlier: its Gaussian NLL
+    assert -np.logaddexp(-1000.0, -c0) == pytest.approx(c0, abs=1e-12)  # a gross outlier: C0
+    # numpy arrays give the same (the report scripts score runs with it)
+    s_np, n_np = L.robust_innovation_nll(np.asarray(dec), np.asarray(nll), np.asarray(mask), c0)
+    assert float(s_np) == pytest.approx(float(s), rel=1e-12) and float(n_np) == 4
+    g = jax.grad(lambda x: L.robust_innovation_nll(dec, x, mask, c0)[0])(nll)
+    assert float(g[0, 0]) == pytest.approx(1.0, abs=1e-4) and abs(float(g[1, 0])) < 1e-12
+    assert float(g[3, 0]) == 0.0  # outside obs_mask
+    # through loss_terms: None is the plain mean over updates, as before
+    res = _result(
+        jnp.zeros((4, 3)),
+        jnp.broadcast_to(jnp.eye(3), (4, 3, 3)),
+        jnp.zeros(3 + 2 * 2),
+        jnp.array([True, False]),
+        jnp.array([0, -1], jnp.int32),
+        decision=dec,
+        nll=nll,
+    )
+    truth = L.Truth(
+        jnp.zeros((4, 3)),
+        jnp.zeros(4, bool),
+        jnp.zeros(4, bool),
+        jnp.zeros((1, 2)),
+        jnp.zeros(1, jnp.int32),
+        jnp.zeros(1, bool),
+        mask,
+    )
+    plain = L.loss_terms(res, truth, "known", ("innovation_nll",))["innovation_nll"]
+    assert float(plain[0]) == pytest.approx(998.0) and float(plain[1]) == 2
+    rob = L.loss_terms(res, truth, "known", ("innovation_nll",), outlier_nll=c0)["innovation_nll"]
+    assert float(rob[0]) == pytest.approx(want, rel=1e-12) and float(rob[1]) == 4
+    cfg = load_config(None, ["loss.innovation_outlier_nll=9.438", "loss.innovation_nll=1"])
+    assert cfg.loss.innovation_outlier_nll == 9.438 and load_config(None).loss.innovation_outlier_nll is None
