@@ -174,9 +174,7 @@ def innovation_nll_term(out, truth: Truth, outlier_nll=None):
     return jnp.sum(jnp.where(upd, out.innov_nll, 0.0)), jnp.sum(upd).astype(out.innov_nll.dtype)
 
 
-def loss_terms(
-    result: FilterResult, truth: Truth, mode: str = "known", terms=TERMS, outlier_nll=None
-) -> dict:
+def loss_terms(result: FilterResult, truth: Truth, mode: str = "known", terms=TERMS, outlier_nll=None) -> dict:
     """The requested terms (default all, see :data:`TERMS`) as (sum, count) pairs;
     ``outlier_nll``: ``loss.innovation_outlier_nll`` (None: the plain innovation NLL)."""
     out = result.out
