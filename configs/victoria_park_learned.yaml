@@ -4,10 +4,13 @@
 # enters neither training nor the choice of this config. Trained on the first 70 % of the
 # log (carried state, windows of 1000 poses), validated (early stopping, and the choice among
 # the candidates of docs/victoria_park.md) by the innovation likelihood on the last 30 %, the
-# filter run from the start. The rule (lowest held-out innovation NLL per update, written down
-# before any trained candidate was scored against the reference) picked candidate C: the
-# standard EKF (filter.fej false), the noise learned (results/victoria_park.md, written by
-# scripts/studies/victoria_park_report.py, has every candidate against the reference).
+# filter run from the start. This is candidate B2, picked by Rule 2 of docs/victoria_park.md
+# (a revision written after the first rule, the plain innovation NLL per update, failed: it
+# was decided by the few largest innovations): the lowest held-out contaminated-Gaussian
+# innovation NLL (loss.innovation_outlier_nll 9.438), which B2 is also trained and
+# early-stopped with: FEJ, heteroscedastic noise (per-step scales from the control and the
+# observation). results/victoria_park.md, written by scripts/studies/victoria_park_report.py,
+# has every candidate against the reference.
 # Starting point (issue 26): the file's loose constant information matrices not used
 # (noise.use_stream_cov false), control std [0.02 m, 0.01 m, 1.0 deg] per step, range 0.3 m,
 # bearing 1.5 deg.
@@ -18,7 +21,7 @@
 base: victoria_park.yaml
 name: victoria_park_learned
 filter:
-  fej: false                   # candidate C (FEJ, candidate A, lost on held-out likelihood)
+  fej: true                    # candidate B2 (Rule 2, docs/victoria_park.md)
   iterations: 1
   capacity: 200                # 151 landmarks + a margin for spurious ones without association
 noise:
@@ -32,7 +35,7 @@ assoc:
 net:
   motion: false
   measurement: false
-  hetero: false
+  hetero: true                 # per-step noise scales from the control and the observation
   width: 32
   depth: 2
   affine: both
@@ -44,6 +47,7 @@ loss:
   landmark: 0.0
   nll: 0.0
   innovation_nll: 1.0
+  innovation_outlier_nll: 9.438  # Rule 2's contaminated Gaussian: C0 = gate/2 + log(100 m * 2 pi)
 train:
   seed: 0
   epochs: 12

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 71b7fb887c46
+# dslam config, config_hash: 81eeef8bf519
 name: victoria_park_learned
 data:
   spec: victoria_park/full
@@ -11,6 +11,8 @@ data:
   laser_time_offset_s: 0.0
   camera_time_offset_s: 0.0
   drop_repeats_s: null
+  odom_scale: [1.0, 1.0]
+  odom_shift_s: 0.0
 sim:
   seed: 0
   duration_s: 120.0
@@ -27,6 +29,8 @@ sim:
   steer_bias_deg: 0.0
   speed_scale_error: 0.0
   range_bias_m: 0.0
+  clutter_per_frame: 0.0
+  twin_beacons_m: null
 motion:
   model: se2
   wheelbase_m: 2.83
@@ -52,19 +56,21 @@ assoc:
   new_gate: 40.0
   outlier_gate: null
   defer_new: null
+  jcbb_candidates: 4
+  jcbb_max_nodes: 2000
 filter:
   capacity: 200
   max_obs: null
   dtype: float64
   chunk: null
   full_cov: false
-  fej: false
+  fej: true
   iterations: 1
   iterate_when: null
 net:
   motion: false
   measurement: false
-  hetero: false
+  hetero: true
   width: 32
   depth: 2
   learn_noise: true
@@ -80,6 +86,7 @@ loss:
   landmark: 0.0
   nll: 0.0
   innovation_nll: 1.0
+  innovation_outlier_nll: 9.438
 train:
   seed: 0
   epochs: 12
@@ -106,3 +113,9 @@ train:
 output:
   root: results
   plots: true
+recover:
+  enable: false
+  frames: 10
+  min_rejected: 1
+  reject_frac: 1.0
+  pose_std: [1.0, 1.0, 20.0]

@@ -8,15 +8,17 @@ row from the reference) and ``results/victoria_park.png`` (reference vs estimate
 maps). The candidates of docs/victoria_park.md are ``configs/victoria_park_learned.yaml`` with
 the overrides of :data:`CANDIDATES`; their run folders are ``--runs/<key>/`` (committed:
 ``checkpoint.eqx``, ``train_summary.json``, ``config.yaml``); ``--train`` trains the missing
-ones there (``dslam train`` of that config and overrides). The rule: the lowest held-out
-innovation NLL per update (``best_loss``: the last 30 % of the log, the filter run from the
-start); the reference numbers are reported, never used to choose. The script checks that the
-winner is the committed ``configs/victoria_park_learned.yaml`` (its run is
-``results/victoria_park_learned/``).
+ones there (``dslam train`` of that config and overrides). The rule (docs/victoria_park.md,
+Rule 2, a revision written after the first rule failed): the lowest held-out score of
+:func:`rule2_score` (the contaminated-Gaussian innovation NLL per observation of a mapped
+landmark over the last 30 % of the log, the filter run from the start, C0 = 9.438); the
+reference numbers are reported, never used to choose. The script checks that the winner is the
+committed ``configs/victoria_park_learned.yaml`` (its run is ``results/victoria_park_learned/``).
 
-The held-out NLL column is recomputed here for every row (the untrained ones too) from the
-filter's own innovations: the mean ``innov_nll`` of the updates at steps >= the validation
-start (for a trained candidate it equals its ``best_loss``). Forward times are whole-run
+Both scores are computed here for every row (the untrained ones too) from the filter's own
+innovations over the steps >= the validation start: Rule 1's mean ``innov_nll`` per update
+(for A-D it equals their ``best_loss``) and Rule 2's (for the candidates trained with the
+robust loss it equals their ``best_loss``). Forward times are whole-run
 wall-clock seconds of one call after compiling, on whatever machine ran this (the shared
 2-core machine was loaded when the committed report was written: compare, do not quote).
 """
@@ -41,7 +43,11 @@ _BASE = {
     "net.motion": "false",
     "net.affine": "both",
     "net.residual": "true",
+    "loss.innovation_outlier_nll": "null",
 }
+#: Rule 2's outlier cost (docs/victoria_park.md): C0 = gate / 2 + log((range_max - range_min) 2 pi)
+C0 = 9.438
+_ROBUST = {"loss.innovation_outlier_nll": str(C0)}
 #: (key, label, overrides of _BASE) -- the candidates of docs/victoria_park.md
 CANDIDATES = [
     ("A", "FEJ, noise learned", {}),
@@ -58,6 +64,10 @@ CANDIDATES = [
         "FEJ + affine odometry correction (gain, offset on dx, dy, dθ)",
         {"net.motion": "true", "net.residual": "false", "train.lr": "0.002"},
     ),
+    # Rule 2's candidates: trained and early-stopped with the robust innovation loss
+    ("A2", "FEJ, noise learned, robust loss", dict(_ROBUST)),
+    ("B2", "FEJ + heteroscedastic noise (nets 32x2, lr 0.03), robust loss", {"net.hetero": "true", **_ROBUST}),
+    ("C2", "standard EKF, noise learned, robust loss", {"filter.fej": "false", **_ROBUST}),
 ]
 #: (label, config, overrides) of the untrained rows
 UNTRAINED = [
@@ -79,13 +89,32 @@ def overrides_of(key: str) -> list:
 
 
 def heldout_nll(seq, result, val_start: int) -> float:
-    """Mean innovation NLL of the updates at steps >= ``val_start`` (the validation part)."""
+    """Rule 1: mean innovation NLL of the updates at steps >= ``val_start`` (the validation part)."""
     from dslam.filter.state import UPDATE
 
     dec = np.asarray(result.out.decision)
     nll = np.asarray(result.out.innov_nll, np.float64)
     upd = (dec == UPDATE) & (np.arange(dec.shape[0]) >= val_start)[:, None]
     return float(nll[upd].mean())
+
+
+def outlier_nll_of(cfg) -> float:
+    """Rule 2's C0 from the config: -log(eps / A), eps = exp(-gate / 2), A = range span x 2 pi."""
+    import math
+
+    return cfg.assoc.gate / 2 + math.log((cfg.sensor.range_max_m - cfg.sensor.range_min_m) * 2 * math.pi)
+
+
+def rule2_score(result, val_start: int, c0: float = C0) -> float:
+    """Rule 2: the contaminated-Gaussian innovation NLL per observation of a mapped landmark at
+    steps >= ``val_start`` (:func:`dslam.learn.losses.robust_innovation_nll`)."""
+    from dslam.learn.losses import robust_innovation_nll
+
+    dec = np.asarray(result.out.decision)
+    s, n = robust_innovation_nll(
+        dec, np.asarray(result.out.innov_nll, np.float64), np.arange(dec.shape[0]) >= val_start, c0
+    )
+    return float(s) / max(float(n), 1.0)
 
 
 def run_row(cfg, seq, checkpoint=None):
@@ -219,14 +248,9 @@ def main(argv=None) -> int:
                 "epochs_done": ts["epochs_done"],
             }
         )
-    winner = min(cand, key=lambda c: c["best_loss"])
-    fw, fl = flat_keys(winner["cfg"]), flat_keys(learned_cfg)
-    same = all(fw[k] == fl[k] for k in fl if not k.startswith(("name", "output.")))
-    print(
-        f"[vp] rule: lowest held-out innovation NLL: {winner['key']} ({winner['best_loss']:.4f}); "
-        f"configs/victoria_park_learned.yaml is {'that candidate' if same else 'NOT that candidate'}",
-        flush=True,
-    )
+    c0 = outlier_nll_of(learned_cfg)
+    if abs(c0 - C0) > 5e-4:
+        raise SystemExit(f"victoria_park_report: C0 of {LEARNED} is {c0:.4f}, Rule 2 fixed {C0}")
 
     rows = []
     for label, config, ov in UNTRAINED:
@@ -238,6 +262,7 @@ def main(argv=None) -> int:
                 "kind": "untrained",
                 "summary": s,
                 "nll": heldout_nll(seq, res, val_start),
+                "rule2": rule2_score(res, val_start),
                 "res": res,
                 "map": mp,
             }
@@ -252,11 +277,21 @@ def main(argv=None) -> int:
                 "summary": s,
                 "cand": c,
                 "nll": heldout_nll(seq, res, val_start),
+                "rule2": rule2_score(res, val_start),
                 "res": res,
                 "map": mp,
             }
         )
+        c["rule2"] = rows[-1]["rule2"]
         print(f"[vp] {c['key']}: {s['reference_pose_rmse_m']:.3f} m / {s['reference_map_rmse_m']:.3f} m", flush=True)
+    winner = min(cand, key=lambda c: c["rule2"])  # list order breaks a tie
+    fw, fl = flat_keys(winner["cfg"]), flat_keys(learned_cfg)
+    same = all(fw[k] == fl[k] for k in fl if not k.startswith(("name", "output.")))
+    print(
+        f"[vp] Rule 2: lowest held-out robust innovation NLL: {winner['key']} ({winner['rule2']:.4f}); "
+        f"configs/victoria_park_learned.yaml is {'that candidate' if same else 'NOT that candidate'}",
+        flush=True,
+    )
     learned_ck = Path(args.learned_run) / "checkpoint.eqx"
     import filecmp
 
@@ -284,16 +319,19 @@ def main(argv=None) -> int:
         "whole graph (`batch_reference_*.csv`, datasets README); it is not ground truth, and it enters "
         "neither training nor selection (docs/victoria_park.md). Known association "
         f"(`victoria_park/full`, {seq.steps.num_steps} steps, 151 landmarks); the map paired by landmark id. "
-        f"Held-out NLL: the mean innovation NLL per update over steps {val_start}-{seq.steps.num_steps - 1} "
-        "(the last 30 %, the filter run from the start; lower is better; the selection score). "
+        f"Held-out scores, over steps {val_start}-{seq.steps.num_steps - 1} (the last 30 %, the filter run "
+        "from the start; lower is better): Rule 1, the mean innovation NLL per update (the first "
+        "selection score, which failed); Rule 2, the contaminated-Gaussian innovation NLL per "
+        f"observation (C0 = {C0}; the selection score, a revision written after Rule 1 failed: "
+        "docs/victoria_park.md). "
         "Forward: one whole run after compiling, wall clock on the shared machine while it was loaded "
         "(2 cores, 7 sessions): an upper bound, see scripts/bench.py for the timing.",
         "",
         "Targets (issue 26, known association): pose RMSE ≤ 1.0 m, map RMSE ≤ 1.5 m, forward ≤ 0.3 s.",
         "",
-        "| variant | trained | held-out NLL | pose RMSE [m] | pose max [m] | pose RMSE aligned [m] | "
-        "heading RMSE [°] | map RMSE [m] | map max [m] | NIS mean | forward [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| variant | trained | Rule 1 score | Rule 2 score | pose RMSE [m] | pose max [m] | "
+        "pose RMSE aligned [m] | heading RMSE [°] | map RMSE [m] | map max [m] | NIS mean | forward [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["summary"]
@@ -306,7 +344,7 @@ def main(argv=None) -> int:
             )
         )
         lines.append(
-            f"| {r['label']} | {tr} | {f(r['nll'])} | {f(s['reference_pose_rmse_m'])} | "
+            f"| {r['label']} | {tr} | {f(r['nll'])} | {f(r['rule2'])} | {f(s['reference_pose_rmse_m'])} | "
             f"{f(s['reference_pose_max_m'], 2)} | {f(s['reference_pose_aligned_rmse_m'])} | "
             f"{f(s['reference_heading_rmse_deg'], 2)} | {f(s['reference_map_rmse_m'])} | "
             f"{f(s['reference_map_max_m'], 2)} | {f(s['nis_mean'], 2)} | {f(s['runtime_s'], 2)} |"
@@ -314,12 +352,12 @@ def main(argv=None) -> int:
     for key, label in missing:
         lines.append(
             f"| {key}: {label} | training stopped without a checkpoint: NaN in the validation run after "
-            f"epoch 1, at train.lr 0.03 and at 0.002 (left out of the rule) | | | | | | | | | |"
+            f"epoch 1, at train.lr 0.03 and at 0.002 (left out of the rule) | | | | | | | | | | |"
         )
     lines += [
         "",
-        f"Selection (the rule of docs/victoria_park.md, applied by this script): **{winner['key']}** has the "
-        f"lowest held-out innovation NLL ({winner['best_loss']:.4f}); `configs/victoria_park_learned.yaml` "
+        f"Selection (Rule 2 of docs/victoria_park.md, applied by this script): **{winner['key']}** has the "
+        f"lowest Rule 2 score ({winner['rule2']:.4f}); `configs/victoria_park_learned.yaml` "
         f"{'is that candidate' if same else 'is NOT that candidate (fix the config)'} "
         f"(config hash {config_hash(learned_cfg)}, run `{args.learned_run}/`).",
         "",
@@ -379,6 +417,7 @@ def main(argv=None) -> int:
             {
                 "label": r["label"],
                 "heldout_nll": r["nll"],
+                "rule2_score": r["rule2"],
                 "best_loss": r["cand"]["best_loss"] if r["kind"] == "candidate" else None,
                 **{k: r["summary"].get(k) for k in keep},
             }

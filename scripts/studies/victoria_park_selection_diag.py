@@ -6,7 +6,8 @@
 For every row of ``scripts/studies/victoria_park_report.py`` (the untrained configs and the
 trained candidates of ``results/victoria_park_variants/``) one whole run of
 ``victoria_park/full``, and over the held-out part (steps >= the validation start, the last
-30 %) the observation decisions, the innovation NLL per update (the first rule's score), the
+30 %) the observation decisions, Rule 2's score (docs/victoria_park.md), the innovation NLL
+per update (the first rule's score), the
 score with every unused observation of a mapped landmark charged (``dslam.learn.calibrate.
 robust_score``), the NLL split into its NIS part and its log-determinant part, the NIS
 distribution and the innovations in metres and degrees. **Nothing here reads the batch
@@ -27,6 +28,17 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import victoria_park_report as vpr  # noqa: E402
+
+
+def out_as_result(out):
+    """A stand-in with ``.out`` for :func:`victoria_park_report.rule2_score`."""
+
+    class _R:
+        pass
+
+    r = _R()
+    r.out = out
+    return r
 
 
 def diag(out, val_start: int, gate: float) -> dict:
@@ -50,6 +62,7 @@ def diag(out, val_start: int, gate: float) -> dict:
     logdet = nll - 0.5 * nis
     charge = 0.5 * gate + logdet[upd].mean()
     d["nll_per_update"] = float(nll[upd].mean())
+    d["rule2_score"] = vpr.rule2_score(out_as_result(out), val_start)
     d["charged_score"] = float((nll[upd].sum() + (n_all - n_upd) * charge) / max(n_all, 1))
     d["unused_fraction"] = (n_all - n_upd) / max(n_all, 1)
     d["half_nis_mean"] = float(0.5 * nis[upd].mean())
@@ -99,7 +112,7 @@ def main(argv=None) -> int:
     outp = Path(args.out)
     done = json.loads(outp.read_text()) if outp.is_file() else {}
     for key, lab, cfgp, ov, ck in rows:
-        if key in done or (args.only is not None and key not in args.only):
+        if (key in done and "rule2_score" in done[key]) or (args.only is not None and key not in args.only):
             continue
         cfg = load_config(cfgp, list(ov) + ["output.plots=false"])
         model = None
@@ -116,7 +129,8 @@ def main(argv=None) -> int:
         tmp.write_text(json.dumps(done, indent=1))
         tmp.replace(outp)
         print(
-            f"[diag] {key}: counts {d['counts']} NLL/upd {d['nll_per_update']:.3f} charged {d['charged_score']:.3f} "
+            f"[diag] {key}: Rule 2 {d['rule2_score']:.4f}; counts {d['counts']} NLL/upd {d['nll_per_update']:.3f} "
+            f"charged {d['charged_score']:.3f} "
             f"(half NIS {d['half_nis_mean']:.3f} + logdet {d['logdet_part_mean']:.3f}) NIS mean {d['nis_mean']:.2f} "
             f"median {d['nis_median']:.2f} p99 {d['nis_p99']:.1f} max {d['nis_max']:.0f}; innov rms "
             f"{d['innov_range_rms_m']:.3f} m {d['innov_bearing_rms_deg']:.3f} deg [{ct:.0f} s compile]",

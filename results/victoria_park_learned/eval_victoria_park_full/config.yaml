@@ -1,4 +1,4 @@
-# dslam config, config_hash: 7c1344271557
+# dslam config, config_hash: 81eeef8bf519
 name: victoria_park_learned
 data:
   spec: victoria_park/full
@@ -29,6 +29,8 @@ sim:
   steer_bias_deg: 0.0
   speed_scale_error: 0.0
   range_bias_m: 0.0
+  clutter_per_frame: 0.0
+  twin_beacons_m: null
 motion:
   model: se2
   wheelbase_m: 2.83
@@ -62,13 +64,13 @@ filter:
   dtype: float64
   chunk: null
   full_cov: false
-  fej: false
+  fej: true
   iterations: 1
   iterate_when: null
 net:
   motion: false
   measurement: false
-  hetero: false
+  hetero: true
   width: 32
   depth: 2
   learn_noise: true
@@ -84,6 +86,7 @@ loss:
   landmark: 0.0
   nll: 0.0
   innovation_nll: 1.0
+  innovation_outlier_nll: 9.438
 train:
   seed: 0
   epochs: 12
@@ -110,3 +113,9 @@ train:
 output:
   root: results
   plots: true
+recover:
+  enable: false
+  frames: 10
+  min_rejected: 1
+  reject_frac: 1.0
+  pose_std: [1.0, 1.0, 20.0]
