@@ -98,11 +98,18 @@ def heldout_nll(seq, result, val_start: int) -> float:
     return float(nll[upd].mean())
 
 
+#: keys Rule 3 of docs/victoria_park.md chooses for noassoc (unused with the known association)
+RULE3_KEYS = ("assoc.gate", "assoc.new_gate")
+#: the gate Rule 2's eps was fixed with (assoc.gate of every candidate; Rule 3 may change the learned
+#: config's gate for noassoc, not C0)
+RULE2_GATE = 5.99
+
+
 def outlier_nll_of(cfg) -> float:
-    """Rule 2's C0 from the config: -log(eps / A), eps = exp(-gate / 2), A = range span x 2 pi."""
+    """Rule 2's C0: -log(eps / A), eps = exp(-RULE2_GATE / 2), A = the config's range span x 2 pi."""
     import math
 
-    return cfg.assoc.gate / 2 + math.log((cfg.sensor.range_max_m - cfg.sensor.range_min_m) * 2 * math.pi)
+    return RULE2_GATE / 2 + math.log((cfg.sensor.range_max_m - cfg.sensor.range_min_m) * 2 * math.pi)
 
 
 def rule2_score(result, val_start: int, c0: float = C0) -> float:
@@ -249,8 +256,11 @@ def main(argv=None) -> int:
             }
         )
     c0 = outlier_nll_of(learned_cfg)
-    if abs(c0 - C0) > 5e-4:
-        raise SystemExit(f"victoria_park_report: C0 of {LEARNED} is {c0:.4f}, Rule 2 fixed {C0}")
+    if abs(c0 - C0) > 5e-4 or learned_cfg.loss.innovation_outlier_nll != C0:
+        raise SystemExit(
+            f"victoria_park_report: C0 of {LEARNED} is {c0:.4f} (loss.innovation_outlier_nll "
+            f"{learned_cfg.loss.innovation_outlier_nll}), Rule 2 fixed {C0}"
+        )
 
     rows = []
     for label, config, ov in UNTRAINED:
@@ -286,7 +296,8 @@ def main(argv=None) -> int:
         print(f"[vp] {c['key']}: {s['reference_pose_rmse_m']:.3f} m / {s['reference_map_rmse_m']:.3f} m", flush=True)
     winner = min(cand, key=lambda c: c["rule2"])  # list order breaks a tie
     fw, fl = flat_keys(winner["cfg"]), flat_keys(learned_cfg)
-    same = all(fw[k] == fl[k] for k in fl if not k.startswith(("name", "output.")))
+    # the gates of Rule 3 (noassoc only: the known association ignores them) may differ
+    same = all(fw[k] == fl[k] for k in fl if not k.startswith(("name", "output.")) and k not in RULE3_KEYS)
     print(
         f"[vp] Rule 2: lowest held-out robust innovation NLL: {winner['key']} ({winner['rule2']:.4f}); "
         f"configs/victoria_park_learned.yaml is {'that candidate' if same else 'NOT that candidate'}",

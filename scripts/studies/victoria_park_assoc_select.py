@@ -1,0 +1,121 @@
+"""Rule 3 of docs/victoria_park.md: the association gates for ``victoria_park/noassoc``, chosen
+without the reference.
+
+    DSLAM_DATA=../shared/datasets python scripts/studies/victoria_park_assoc_select.py \
+        [--out results/victoria_park_assoc.md]
+
+The learned model (``configs/victoria_park_learned.yaml`` + its checkpoint) with
+``assoc.mode=jcbb`` on ``victoria_park/noassoc``, one whole run per grid point
+(:data:`GRID`: ``assoc.gate`` x ``assoc.new_gate``). Score (truth-free): the mean over every
+observation of the log of an update's contaminated-Gaussian cost ``-log(exp(-nll) + exp(-C0))``
+and C0 for any other decision, a new landmark included (:func:`score_all`). The lowest score is
+the choice; the batch-reference numbers of every point are computed after it and reported, not
+used. Writes ``--out`` (+ ``.json``, aggregate numbers only). Exit 1 when the learned config does
+not hold the chosen gates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import victoria_park_report as vpr  # noqa: E402
+
+GRID = [(g, n) for g in (5.99, 13.82) for n in (40.0, 100.0, 400.0)]
+
+
+def score_all(out, c0: float = vpr.C0) -> tuple:
+    """(score, updates, other decisions) over every observation of a run (StepOutputs ``out``)."""
+    from dslam.filter.state import NONE, UPDATE
+
+    dec = np.asarray(out.decision)
+    nll = np.asarray(out.innov_nll, np.float64)
+    counted = dec != NONE
+    upd = dec == UPDATE
+    cost = np.where(upd, -np.logaddexp(-np.where(upd, nll, 0.0), -c0), c0)
+    return float(cost[counted].mean()), int(upd.sum()), int((counted & ~upd).sum())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", default="results/victoria_park_learned/checkpoint.eqx")
+    ap.add_argument("--out", default="results/victoria_park_assoc.md")
+    args = ap.parse_args(argv)
+    from dslam.config import load_config
+    from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
+    from dslam.io import command_line, write_report
+    from dslam.learn.train import eval_model
+
+    cmd = command_line("python scripts/studies/victoria_park_assoc_select.py", argv)
+    learned = load_config(vpr.LEARNED)
+    enable_x64_if_needed(learned)
+    seq = load_data(learned, "victoria_park/noassoc")
+    rows = []
+    for g, n in GRID:
+        cfg = load_config(
+            vpr.LEARNED, ["assoc.mode=jcbb", f"assoc.gate={g}", f"assoc.new_gate={n}", "output.plots=false"]
+        )
+        model = eval_model(cfg, args.checkpoint)[0]
+        res, rt, ct = execute(cfg, seq, model=model)
+        sc, nu, no = score_all(res.out)
+        rows.append({"gate": g, "new_gate": n, "score": sc, "updates": nu, "other": no, "res": res, "rt": rt})
+        print(f"[assoc] gate {g} new_gate {n}: score {sc:.4f} ({nu} updates, {no} other decisions)", flush=True)
+    win = min(rows, key=lambda r: r["score"])  # grid order breaks a tie
+    same = learned.assoc.gate == win["gate"] and learned.assoc.new_gate == win["new_gate"]
+    print(
+        f"[assoc] Rule 3: gate {win['gate']} new_gate {win['new_gate']} (score {win['score']:.4f}); "
+        f"{vpr.LEARNED} {'holds it' if same else 'does NOT hold it'}",
+        flush=True,
+    )
+    # only now the reference, for the report
+    for r in rows:
+        r["summary"] = summarize(seq, r.pop("res"), r["rt"], None, assoc_mode="jcbb")
+    f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
+    lines = [
+        "# Victoria Park without association: the gates chosen by Rule 3",
+        "",
+        f"Command: `DSLAM_DATA=... {cmd}` (docs/victoria_park.md, Rule 3). The learned model, "
+        "`assoc.mode=jcbb`, `victoria_park/noassoc`; score: the mean over every observation of an "
+        f"update's contaminated-Gaussian cost and C0 = {vpr.C0} for any other decision (a new landmark "
+        "included); lower is better, the choice. Against the batch reference (not ground truth) for the "
+        "report only.",
+        "",
+        "| assoc.gate | assoc.new_gate | score | updates | other decisions | pose RMSE vs ref [m] | "
+        "ref landmarks within 5 m (of 151) | other estimated landmarks |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["summary"]
+        lines.append(
+            f"| {r['gate']} | {r['new_gate']} | {r['score']:.4f}{' **(chosen)**' if r is win else ''} | "
+            f"{r['updates']} | {r['other']} | {f(s['reference_pose_rmse_m'])} | "
+            f"{s['reference_landmarks_matched']} | {s['reference_landmarks_spurious']} |"
+        )
+    keep = (
+        "reference_pose_rmse_m",
+        "reference_map_rmse_m",
+        "reference_landmarks_matched",
+        "reference_landmarks_spurious",
+    )
+    data = {
+        "command": cmd,
+        "chosen": {"gate": win["gate"], "new_gate": win["new_gate"]},
+        "learned_holds_it": same,
+        "rows": [
+            {k: r[k] for k in ("gate", "new_gate", "score", "updates", "other")}
+            | {k: r["summary"].get(k) for k in keep}
+            for r in rows
+        ],
+    }
+    write_report(args.out, lines, data)
+    print(f"[assoc] wrote {args.out}")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
