@@ -17,7 +17,8 @@
 #   DSLAM_DATA=... dslam train configs/victoria_park_learned.yaml
 #   DSLAM_DATA=... dslam eval --config configs/victoria_park_learned.yaml \
 #       --checkpoint results/victoria_park_learned/checkpoint.eqx --data victoria_park/full
-# Without association: --data victoria_park/noassoc --set assoc.mode=nn (or =jcbb).
+# Without association: --data victoria_park/noassoc --set assoc.mode=nn (or =jcbb); the gates
+# for that were chosen by Rule 3 (truth-free): scripts/studies/victoria_park_assoc_select.py.
 base: victoria_park.yaml
 name: victoria_park_learned
 filter:
@@ -32,6 +33,8 @@ noise:
   init_std: [0.0, 0.0, 0.0]
 assoc:
   mode: known
+  gate: 13.82                  # noassoc only (ignored with the known association): Rule 3 of
+  new_gate: 100.0              # docs/victoria_park.md, results/victoria_park_assoc.md
 net:
   motion: false
   measurement: false

@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     cmd = command_line("python scripts/studies/victoria_park_assoc_select.py", argv)
     learned = load_config(vpr.LEARNED)
     enable_x64_if_needed(learned)
-    seq = load_data(learned, "victoria_park/noassoc")
+    seq = load_data(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), "victoria_park/noassoc")
     rows = []
     for g, n in GRID:
         cfg = load_config(

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 81eeef8bf519
+# dslam config, config_hash: e0b97577c207
 name: victoria_park_learned
 data:
   spec: victoria_park/full
@@ -52,8 +52,8 @@ noise:
   use_stream_cov: false
 assoc:
   mode: known
-  gate: 5.99
-  new_gate: 40.0
+  gate: 13.82
+  new_gate: 100.0
   outlier_gate: null
   defer_new: null
   jcbb_candidates: 4
