@@ -53,19 +53,20 @@ def _increments(motion, u, dt, u_cov, valid):
     Returns (d0, d1, d2) the body-frame increment, the six entries (xx, xy, xt, yy, yt, tt)
     of the control noise G0 Sigma_u G0^T in the body frame, and dt (0 on padding)."""
     e = jnp.zeros(3, dt.dtype)
-    d, _, G0 = jax.vmap(jax.vmap(lambda a, b: motion.step_and_jacobians(e, a, b)))(u, dt)
-    v = valid.T
+    T = lambda a: jnp.swapaxes(a, 0, 1)  # noqa: E731  (G, K, ...) -> (K, G, ...): small inputs
+    v, dtk, u_cov = T(valid), T(dt), T(u_cov)
+    d, _, G0 = jax.vmap(jax.vmap(lambda a, b: motion.step_and_jacobians(e, a, b)))(T(u), dtk)
     U = G0.shape[-1]
-    Gc = [[G0[..., a, i].T for i in range(U)] for a in range(3)]  # (K, G) each
-    Qc = [[u_cov[..., i, j].T for j in range(U)] for i in range(U)]
+    Gc = [[G0[..., a, i] for i in range(U)] for a in range(3)]  # (K, G) each
+    Qc = [[u_cov[..., i, j] for j in range(U)] for i in range(U)]
     GQ = [[sum(Gc[a][i] * Qc[i][j] for i in range(U)) for j in range(U)] for a in range(3)]
 
     def m(a, b):
         return jnp.where(v, sum(GQ[a][j] * Gc[b][j] for j in range(U)), 0.0)
 
     M = (m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2))
-    inc = tuple(jnp.where(v, d[..., i].T, 0.0) for i in range(3))
-    return inc, M, jnp.where(v, dt.T, 0.0)
+    inc = tuple(jnp.where(v, d[..., i], 0.0) for i in range(3))
+    return inc, M, jnp.where(v, dtk, 0.0)
 
 
 def _propagate(P, rx, ry):
@@ -187,7 +188,8 @@ def replay(incs, x0, P0, shift, pose_cov_rate):
 
     incs from :func:`increments`; x0 (G, 3), P0 (G, 3, 3): the states the groups start
     from; shift (G, 2) (FEJ) or (G, 0); pose_cov_rate (3, 3).
-    Returns poses (G, K, 3), pose covariances (G, K, 3, 3): the recursion of
+    Returns (K, G, 12): each sub-step's pose (3,) and row-major pose covariance (9,) (the
+    layout the filter gathers its per-step outputs from): the recursion of
     :func:`dslam.filter.ekf.predict_pose`, all groups at once.
     """
     inc, M, dts, v = incs
@@ -211,5 +213,5 @@ def replay(incs, x0, P0, shift, pose_cov_rate):
 
     c0 = (x0[:, 0], x0[:, 1], x0[:, 2], _comps(P0), jnp.zeros(x0.shape[:1], bool))
     _, ys = lax.scan(step, c0, (inc, M, dts, v))
-    ys = jnp.stack(ys, -1).transpose(1, 0, 2)  # (G, K, 9)
-    return ys[..., :3], _full(tuple(ys[..., 3 + i] for i in range(6)))
+    x, y, th, xx, xy, xt, yy, yt, tt = ys
+    return jnp.stack([x, y, th, xx, xy, xt, xy, yy, yt, xt, yt, tt], -1)

@@ -273,14 +273,17 @@ def run_filter(
     poses, pcovs, (innov, nis, nll, decision, slot, iterated), covs = ys[:4]
     if pre:  # every sub-step's pose and covariance, replayed from each group's start
         x_end, (P_end, sh_end) = poses, pcovs
+        G = x_end.shape[0]
         x0 = jnp.concatenate([state0.mean[None, :3], x_end[:-1]])
         P0 = jnp.concatenate([state0.cov[None, :3, :3], P_end[:-1]])
         shift = jnp.concatenate([_fej_shift(model, state0)[None], sh_end[:-1]])
-        poses, pcovs = preint.replay(incs, x0, P0, shift, model.noise.pose_cov_rate())
-        poses, pcovs = poses.at[:, -1].set(x_end), pcovs.at[:, -1].set(P_end)
+        rows = preint.replay(incs, x0, P0, shift, model.noise.pose_cov_rate())  # (K, G, 12)
+        rows = rows.at[K - 1].set(jnp.concatenate([x_end, P_end.reshape(G, 9)], axis=1))
+        both = rows.reshape(K * G, 12)[(groups.sub_index % K) * G + groups.sub_index // K]
         aux = aux_end
-    G = poses.shape[0]
-    both = jnp.concatenate([poses.reshape(G * K, 3), pcovs.reshape(G * K, 9)], axis=1)[groups.sub_index]
+    else:
+        G = poses.shape[0]
+        both = jnp.concatenate([poses.reshape(G * K, 3), pcovs.reshape(G * K, 9)], axis=1)[groups.sub_index]
     pose, pose_cov = both[:, :3], both[:, 3:].reshape(T, 3, 3)  # one gather of (T, 12) rows
 
     M = groups.max_obs
