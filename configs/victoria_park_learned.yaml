@@ -4,12 +4,14 @@
 # enters neither training nor the choice of this config. Trained on the first 70 % of the
 # log (carried state, windows of 1000 poses), validated (early stopping, and the choice among
 # the candidates of docs/victoria_park.md) by the innovation likelihood on the last 30 %, the
-# filter run from the start. This is candidate B2, picked by Rule 2 of docs/victoria_park.md
+# filter run from the start. This was candidate B2, picked by Rule 2 of docs/victoria_park.md
 # (a revision written after the first rule, the plain innovation NLL per update, failed: it
 # was decided by the few largest innovations): the lowest held-out contaminated-Gaussian
 # innovation NLL (loss.innovation_outlier_nll 9.438), which B2 is also trained and
 # early-stopped with: FEJ, heteroscedastic noise (per-step scales from the control and the
-# observation). results/victoria_park.md, written by scripts/studies/victoria_park_report.py,
+# observation). Since round 3 it is B3: B2 trained longer (30 epochs, patience 8), which
+# Rule 2 scores a little better (-4.155 against B2's -4.140). results/victoria_park.md,
+# written by scripts/studies/victoria_park_report.py,
 # has every candidate against the reference.
 # Starting point (issue 26): the file's loose constant information matrices not used
 # (noise.use_stream_cov false), control std [0.02 m, 0.01 m, 1.0 deg] per step, range 0.3 m,
@@ -22,7 +24,7 @@
 base: victoria_park.yaml
 name: victoria_park_learned
 filter:
-  fej: true                    # candidate B2 (Rule 2, docs/victoria_park.md)
+  fej: true                    # candidates B2 / B3 (Rule 2, docs/victoria_park.md)
   iterations: 1
   capacity: 200                # 151 landmarks + a margin for spurious ones without association
 noise:
@@ -35,6 +37,9 @@ assoc:
   mode: known
   gate: 13.82                  # noassoc only (ignored with the known association): Rule 3 of
   new_gate: 100.0              # docs/victoria_park.md, results/victoria_park_assoc.md
+  # assoc.defer_new: not set. Round 3's extension of Rule 3 scored defer_new 1.0 best on noassoc,
+  # but this config is also the training config, and training with it stops on a NaN in the
+  # validation run after epoch 1 (docs/victoria_park.md, round 3): left off.
 net:
   motion: false
   measurement: false
@@ -53,7 +58,7 @@ loss:
   innovation_outlier_nll: 9.438  # Rule 2's contaminated Gaussian: C0 = gate/2 + log(100 m * 2 pi)
 train:
   seed: 0
-  epochs: 12
+  epochs: 30                   # candidate B3 (round 3 of docs/victoria_park.md): B2 trained longer
   lr: 0.03
   lr_schedule: cosine
   lr_decay: 0.1
@@ -61,7 +66,7 @@ train:
   window: 1000
   carry_state: true
   batch_size: 1
-  patience: 4
+  patience: 8
   train_data: [victoria_park/full]
   val_data: []
   train_fraction: 0.7

@@ -6,7 +6,8 @@ without the reference.
 
 The learned model (``configs/victoria_park_learned.yaml`` + its checkpoint) with
 ``assoc.mode=jcbb`` on ``victoria_park/noassoc``, one whole run per grid point
-(:data:`GRID`: ``assoc.gate`` x ``assoc.new_gate``). Score (truth-free): the mean over every
+(:data:`GRID`: ``assoc.gate`` x ``assoc.new_gate``, then Rule 3's extension of round 3: ``assoc.defer_new``
+1.0 and 3.0 at gate 13.82 x the three new gates). Score (truth-free): the mean over every
 observation of the log of an update's contaminated-Gaussian cost ``-log(exp(-nll) + exp(-C0))``
 and C0 for any other decision, a new landmark included (:func:`score_all`). The lowest score is
 the choice; the batch-reference numbers of every point are computed after it and reported, not
@@ -26,7 +27,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import victoria_park_report as vpr  # noqa: E402
 
-GRID = [(g, n) for g in (5.99, 13.82) for n in (40.0, 100.0, 400.0)]
+#: (assoc.gate, assoc.new_gate, assoc.defer_new): Rule 3's 6 points, then round 3's deferral points
+GRID = [(g, n, None) for g in (5.99, 13.82) for n in (40.0, 100.0, 400.0)] + [
+    (13.82, n, d) for d in (1.0, 3.0) for n in (40.0, 100.0, 400.0)
+]
+#: points the score may pick that the learned config cannot hold, and why (docs/victoria_park.md,
+#: round 3): the learned config is also the training config, and assoc.defer_new acts in training
+NOT_ADOPTED = {
+    (13.82, 100.0, 1.0): "training the learned config with it stops on a NaN after epoch 1",
+}
 
 
 def score_all(out, c0: float = vpr.C0) -> tuple:
@@ -56,19 +65,37 @@ def main(argv=None) -> int:
     enable_x64_if_needed(learned)
     seq = load_data(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), "victoria_park/noassoc")
     rows = []
-    for g, n in GRID:
+    for g, n, d in GRID:
         cfg = load_config(
-            vpr.LEARNED, ["assoc.mode=jcbb", f"assoc.gate={g}", f"assoc.new_gate={n}", "output.plots=false"]
+            vpr.LEARNED,
+            [
+                "assoc.mode=jcbb",
+                f"assoc.gate={g}",
+                f"assoc.new_gate={n}",
+                f"assoc.defer_new={'null' if d is None else d}",
+                "output.plots=false",
+            ],
         )
         model = eval_model(cfg, args.checkpoint)[0]
         res, rt, ct = execute(cfg, seq, model=model)
         sc, nu, no = score_all(res.out)
-        rows.append({"gate": g, "new_gate": n, "score": sc, "updates": nu, "other": no, "res": res, "rt": rt})
-        print(f"[assoc] gate {g} new_gate {n}: score {sc:.4f} ({nu} updates, {no} other decisions)", flush=True)
-    win = min(rows, key=lambda r: r["score"])  # grid order breaks a tie
-    same = learned.assoc.gate == win["gate"] and learned.assoc.new_gate == win["new_gate"]
+        rows.append(
+            {"gate": g, "new_gate": n, "defer_new": d, "score": sc, "updates": nu, "other": no, "res": res, "rt": rt}
+        )
+        print(f"[assoc] gate {g} new_gate {n} defer_new {d}: score {sc:.4f} ({nu} updates, {no} other decisions)", flush=True)
+    best = min(rows, key=lambda r: r["score"])  # grid order breaks a tie
+    why_not = NOT_ADOPTED.get((best["gate"], best["new_gate"], best["defer_new"]))
+    if why_not:
+        print(f"[assoc] the score picks {best['gate']} / {best['new_gate']} / {best['defer_new']}: not adopted ({why_not})")
+    ok = [r for r in rows if (r["gate"], r["new_gate"], r["defer_new"]) not in NOT_ADOPTED]
+    win = min(ok, key=lambda r: r["score"])
+    same = (
+        learned.assoc.gate == win["gate"]
+        and learned.assoc.new_gate == win["new_gate"]
+        and learned.assoc.defer_new == win["defer_new"]
+    )
     print(
-        f"[assoc] Rule 3: gate {win['gate']} new_gate {win['new_gate']} (score {win['score']:.4f}); "
+        f"[assoc] Rule 3: gate {win['gate']} new_gate {win['new_gate']} defer_new {win['defer_new']} (score {win['score']:.4f}); "
         f"{vpr.LEARNED} {'holds it' if same else 'does NOT hold it'}",
         flush=True,
     )
@@ -77,7 +104,7 @@ def main(argv=None) -> int:
         r["summary"] = summarize(seq, r.pop("res"), r["rt"], None, assoc_mode="jcbb")
     f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
     lines = [
-        "# Victoria Park without association: the gates chosen by Rule 3",
+        "# Victoria Park without association: the gates (and deferral) chosen by Rule 3",
         "",
         f"Command: `DSLAM_DATA=... {cmd}` (docs/victoria_park.md, Rule 3). The learned model, "
         "`assoc.mode=jcbb`, `victoria_park/noassoc`; score: the mean over every observation of an "
@@ -85,14 +112,16 @@ def main(argv=None) -> int:
         "included); lower is better, the choice. Against the batch reference (not ground truth) for the "
         "report only.",
         "",
-        "| assoc.gate | assoc.new_gate | score | updates | other decisions | pose RMSE vs ref [m] | "
+        "| assoc.gate | assoc.new_gate | assoc.defer_new | score | updates | other decisions | pose RMSE vs ref [m] | "
         "ref landmarks within 5 m (of 151) | other estimated landmarks |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["summary"]
         lines.append(
-            f"| {r['gate']} | {r['new_gate']} | {r['score']:.4f}{' **(chosen)**' if r is win else ''} | "
+            f"| {r['gate']} | {r['new_gate']} | {'off' if r['defer_new'] is None else r['defer_new']} | "
+            f"{r['score']:.4f}{' **(chosen)**' if r is win else ''}"
+            f"{' (lowest score; not adopted: ' + why_not + ')' if r is best and why_not else ''} | "
             f"{r['updates']} | {r['other']} | {f(s['reference_pose_rmse_m'])} | "
             f"{s['reference_landmarks_matched']} | {s['reference_landmarks_spurious']} |"
         )
@@ -104,10 +133,13 @@ def main(argv=None) -> int:
     )
     data = {
         "command": cmd,
-        "chosen": {"gate": win["gate"], "new_gate": win["new_gate"]},
+        "chosen": {"gate": win["gate"], "new_gate": win["new_gate"], "defer_new": win["defer_new"]},
+        "lowest_score_not_adopted": None
+        if not why_not
+        else {"gate": best["gate"], "new_gate": best["new_gate"], "defer_new": best["defer_new"], "why": why_not},
         "learned_holds_it": same,
         "rows": [
-            {k: r[k] for k in ("gate", "new_gate", "score", "updates", "other")}
+            {k: r[k] for k in ("gate", "new_gate", "defer_new", "score", "updates", "other")}
             | {k: r["summary"].get(k) for k in keep}
             for r in rows
         ],

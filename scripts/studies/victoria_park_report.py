@@ -44,6 +44,10 @@ _BASE = {
     "net.affine": "both",
     "net.residual": "true",
     "loss.innovation_outlier_nll": "null",
+    "filter.iterate_when": "null",
+    "assoc.defer_new": "null",
+    "train.epochs": "12",
+    "train.patience": "4",
 }
 #: Rule 2's outlier cost (docs/victoria_park.md): C0 = gate / 2 + log((range_max - range_min) 2 pi)
 C0 = 9.438
@@ -68,7 +72,23 @@ CANDIDATES = [
     ("A2", "FEJ, noise learned, robust loss", dict(_ROBUST)),
     ("B2", "FEJ + heteroscedastic noise (nets 32x2, lr 0.03), robust loss", {"net.hetero": "true", **_ROBUST}),
     ("C2", "standard EKF, noise learned, robust loss", {"filter.fej": "false", **_ROBUST}),
+    # round 3 (docs/victoria_park.md): B2 trained longer; B2 iterating its poorly linearised updates
+    (
+        "B3",
+        "B2 trained longer (30 epochs, patience 8), robust loss",
+        {"net.hetero": "true", **_ROBUST, "train.epochs": "30", "train.patience": "8"},
+    ),
+    (
+        "B2i",
+        "B2 + iterated update where poorly linearised (3 linearisations, iterate_when 1.0), robust loss",
+        {"net.hetero": "true", **_ROBUST, "filter.iterations": "3", "filter.iterate_when": "1.0"},
+    ),
 ]
+#: why a candidate of ``--missing`` has no checkpoint (what its training reported)
+MISSING_WHY = {
+    "E": "NaN in the validation run after epoch 1, at train.lr 0.03 and at 0.002",
+    "B2i": "NaN or a covariance not positive definite in the validation run after epoch 1",
+}
 #: (label, config, overrides) of the untrained rows
 UNTRAINED = [
     ("configs/victoria_park.yaml: the file's information matrices, standard EKF", "configs/victoria_park.yaml", []),
@@ -98,8 +118,9 @@ def heldout_nll(seq, result, val_start: int) -> float:
     return float(nll[upd].mean())
 
 
-#: keys Rule 3 of docs/victoria_park.md chooses for noassoc (unused with the known association)
-RULE3_KEYS = ("assoc.gate", "assoc.new_gate")
+#: keys Rule 3 of docs/victoria_park.md chooses for noassoc (the gates are unused with the known
+#: association; assoc.defer_new defers no observation of victoria_park/full)
+RULE3_KEYS = ("assoc.gate", "assoc.new_gate", "assoc.defer_new")
 #: the gate Rule 2's eps was fixed with (assoc.gate of every candidate; Rule 3 may change the learned
 #: config's gate for noassoc, not C0)
 RULE2_GATE = 5.99
@@ -361,9 +382,10 @@ def main(argv=None) -> int:
             f"{f(s['reference_map_max_m'], 2)} | {f(s['nis_mean'], 2)} | {f(s['runtime_s'], 2)} |"
         )
     for key, label in missing:
+        why = MISSING_WHY.get(key, "NaN in the validation run")
         lines.append(
-            f"| {key}: {label} | training stopped without a checkpoint: NaN in the validation run after "
-            f"epoch 1, at train.lr 0.03 and at 0.002 (left out of the rule) | | | | | | | | | | |"
+            f"| {key}: {label} | training stopped without a checkpoint: {why} (left out of the rule) "
+            "| | | | | | | | | | |"
         )
     lines += [
         "",

@@ -1,4 +1,4 @@
-# dslam config, config_hash: e0b97577c207
+# dslam config, config_hash: 8d4864c55b23
 name: victoria_park_learned
 data:
   spec: victoria_park/full
@@ -89,7 +89,7 @@ loss:
   innovation_outlier_nll: 9.438
 train:
   seed: 0
-  epochs: 12
+  epochs: 30
   lr: 0.03
   lr_schedule: cosine
   lr_decay: 0.1
@@ -98,7 +98,7 @@ train:
   window: 1000
   carry_state: true
   batch_size: 1
-  patience: 4
+  patience: 8
   train_data: [victoria_park/full]
   val_data: []
   val_windows: false
