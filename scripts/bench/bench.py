@@ -41,6 +41,19 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/bench/bench.json")
     ap.add_argument("--checkpoint", default=None, help="time this trained model (dslam eval's build)")
     ap.add_argument(
+        "--tuned-numpy-repeats",
+        type=int,
+        default=1,
+        help="repeats of the speed-tuned plain NumPy EKF-SLAM (dslam.reference.tuned_numpy; known "
+        "association only, else skipped); 0 skips it",
+    )
+    ap.add_argument(
+        "--loop",
+        action="store_true",
+        help="also time the step-by-step prediction loop (run_filter(preintegrate=False)), the "
+        "filter before preintegration, in the same run",
+    )
+    ap.add_argument(
         "--no-grad",
         action="store_true",
         help="skip value_and_grad (a whole long run's gradient holds every step's covariance)",
@@ -59,7 +72,7 @@ def main(argv=None) -> int:
 
     from dslam.config import load_config
     from dslam.experiments.run import compile_filter, load_data, prepare_stream
-    from dslam.filter.build import build_model, dtype_of
+    from dslam.filter.build import build_model, dtype_of, fit_known_capacity
     from dslam.filter.scan import run_filter
     from dslam.io import command_line, write_json
     from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
@@ -74,6 +87,7 @@ def main(argv=None) -> int:
         model = eval_model(cfg, args.checkpoint)[0].astype(dtype)
     else:
         model = build_model(cfg).astype(dtype)
+    model = fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask)  # as dslam run / eval do
     steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov)
     pose0 = jnp.asarray(seq.pose0, dtype)
     if seq.truth is not None:
@@ -82,7 +96,7 @@ def main(argv=None) -> int:
         truth = jnp.broadcast_to(pose0[:2], (seq.steps.num_steps, 2))
     print(
         f"[bench] {seq.name}: T={seq.steps.num_steps} steps, M={seq.steps.max_obs}, "
-        f"capacity={cfg.filter.capacity}, {cfg.filter.dtype}",
+        f"capacity={model.capacity} (config {cfg.filter.capacity}), {cfg.filter.dtype}",
         flush=True,
     )
 
@@ -117,6 +131,14 @@ def main(argv=None) -> int:
         grad_s, grad_all = timed(lambda: vg(params.noise, params), args.repeats)
         print(f"[bench] value_and_grad median {grad_s * 1e3:.1f} ms (compile+first {grad_compile_s:.1f} s)", flush=True)
 
+    loop_s = None
+    if args.loop:
+        params_l, static_l = eqx.partition(model, eqx.is_array)
+        fl = jax.jit(lambda p, s, p0: run_filter(eqx.combine(p, static_l), s, p0, preintegrate=False))
+        jax.block_until_ready(fl(params_l, steps, pose0))
+        loop_s, _ = timed(lambda: fl(params_l, steps, pose0), args.repeats)
+        print(f"[bench] step-by-step loop forward median {loop_s * 1e3:.1f} ms", flush=True)
+
     noise_np = NumpyNoise.from_params(model.noise)
     mnp, znp = motion_np_from_config(cfg.motion), meas_np_from_config(cfg.sensor)
     numpy_s, np_all = None, []
@@ -137,12 +159,36 @@ def main(argv=None) -> int:
         )
         print(f"[bench] numpy reference {numpy_s:.2f} s", flush=True)
 
+    tuned_s, tuned_all = None, []
+    if args.tuned_numpy_repeats > 0 and cfg.assoc.mode == "known":
+        from dslam.reference.tuned_numpy import tuned_ekf_slam
+
+        tuned_s, tuned_all = timed(
+            lambda: tuned_ekf_slam(
+                seq.steps,
+                seq.pose0,
+                mnp,
+                znp,
+                noise_np.control_cov,
+                noise_np.meas_cov,
+                noise_np.pose_cov_rate,
+                cfg.filter.capacity,
+            ),
+            args.tuned_numpy_repeats,
+        )
+        print(f"[bench] tuned NumPy EKF-SLAM {tuned_s:.2f} s ({tuned_s / forward_s:.1f}x the forward)", flush=True)
+
     out = {
         "compile_s": compile_s,
         "forward_s": forward_s,
         "grad_s": grad_s,
         "numpy_s": numpy_s,
         "speedup_vs_numpy": None if numpy_s is None else numpy_s / forward_s,
+        "tuned_numpy_s": tuned_s,
+        "speedup_vs_tuned_numpy": None if tuned_s is None else tuned_s / forward_s,
+        "tuned_numpy_all_s": tuned_all,
+        "loop_forward_s": loop_s,
+        "preintegrated": bool(model.motion.se2_equivariant),
         "grad_over_forward": None if grad_s is None else grad_s / forward_s,
         "checkpoint": args.checkpoint,
         "use_stream_cov": cfg.noise.use_stream_cov,
@@ -153,7 +199,8 @@ def main(argv=None) -> int:
         "numpy_all_s": np_all,
         "steps": seq.steps.num_steps,
         "max_obs": seq.steps.max_obs,
-        "capacity": cfg.filter.capacity,
+        "capacity": model.capacity,
+        "config_capacity": cfg.filter.capacity,
         "dtype": cfg.filter.dtype,
         "dataset": seq.name,
         "repeats": args.repeats,
