@@ -15,22 +15,27 @@ Method (the criterion needs no truth; the association is known by barcode):
    divided by the observations. A diverged filter rejects most observations, so it scores
    badly however small the few accepted innovations are (the plain innovation NLL, which
    counts updates only, prefers such a filter).
-2. **Coarse-to-fine search** over the speed gain ``g_v``, the turn-rate gain ``g_w``
-   (multipliers of the checkpoint's learned gains) and a command time shift ``d`` (the
-   recorded commands moved ``d`` seconds later, whole 0.02 s steps), every stage one
-   ``jax.vmap`` over :data:`POINTS` grid points of one compiled whole-log filter run
-   (:data:`STAGES`): gains on a log grid 0.55-1.8 at ``d = 0``; then shifts -0.64..0.64 s
-   with a 3 x 3 gain neighbourhood; then a fine gain/shift grid round the best.
-3. **Gradient refinement** through the filter (optax Adam on the robust score) of the motion
-   correction (gains, offsets, lag time constant) from the best grid point, the checkpoint's
-   other parameters (noise, measurement correction, noise nets) as they were. The refined
-   point is kept only if its score is lower than the grid's best.
+2. **Search** over a command scale ``(m_v, m_w)`` and a command time shift ``d``, applied to the
+   recorded commands *before* the checkpoint's learned correction (multiplied, then moved ``d``
+   seconds later in whole 0.02 s steps): the learned gains, offsets, lag and residual net then
+   see the commands as they were trained on, so a robot whose commands are off by a scale and a
+   delay is undone exactly by the inverse scale and shift. Every stage is batches of
+   :data:`CHUNK` points of one compiled, ``jax.vmap``-ed filter run, :data:`THREADS` batches side
+   by side: (a) a profile over the shift on the first :data:`COARSE_WINDOW_S` s (every coarse shift
+   with a coarse gain grid: the gain that fits best at a wrong shift is biased, so the two are
+   searched jointly), (b) the full coarse gain grid at the best shift (same window), (c) a local
+   pattern search on the whole log (the full 3 x 3 x 3 neighbourhood, diagonal moves included,
+   re-centred until the centre is best) at two step sizes (:data:`LOCAL_STEPS`).
+3. **Gradient refinement** (optional, ``--refine-steps N``; none by default): optax Adam through
+   the filter on the robust score of the correction's gains, offsets and lag time constant at the
+   best point; kept only if it lowers the score.
 
-The gains and offsets are written into the correction (same pytree structure as the
-checkpoint, so ``dslam eval --config C --checkpoint DIR/checkpoint.eqx`` loads it). The time
-shift cannot be a model parameter (a causal filter cannot advance commands that arrive late),
-so it is a data-reading correction stored in the checkpoint header (``calibration.odom_shift_s``)
-that :func:`dslam.learn.train.evaluate` adds to ``data.odom_shift_s``.
+The command scale and shift are data-reading corrections stored in the checkpoint header
+(``calibration.odom_scale``, ``calibration.odom_shift_s``) that :func:`dslam.learn.train.evaluate`
+applies (``data.odom_scale`` multiplied, ``data.odom_shift_s`` added); the model in
+``DIR/checkpoint.eqx`` is the checkpoint's (with the refined correction if refined), so
+``dslam eval --config C --checkpoint DIR/checkpoint.eqx`` loads it. ``calibration.json`` reports
+the effective gains on the recorded commands (the scale times the correction's affine gain).
 
 Outputs (atomic): ``DIR/checkpoint.eqx``, ``DIR/calibration.json`` (gains, shift, lag, noise,
 the score and innovation NLL before and after, the search), ``DIR/calibration.png``.
@@ -67,19 +72,31 @@ from dslam.models.base import has_correction
 from dslam.pipeline.execute import enable_x64_if_needed
 from dslam.pipeline.load import load_data
 
-#: Grid points per batched run (every stage has this many, so one compiled function serves all).
-POINTS = 81
+#: Points per compiled batched run; a stage's points are run CHUNK at a time, THREADS chunks side
+#: by side (the 2 cores of the budget), the last chunk padded.
+CHUNK = 27
+THREADS = 2
 #: Shortest log [s] and fewest landmark observations that calibration accepts.
 MIN_DURATION_S = 60.0
 MIN_OBSERVATIONS = 100
 MIN_LANDMARKS = 3
 GRID_DT = 0.02
-#: Coarse gain grid (multipliers of the checkpoint's gains), 9 log-spaced values per control.
-GAIN_GRID = np.geomspace(0.55, 1.8, 9)
+#: Coarse gain grid (multipliers of the recorded commands), 9 log-spaced values per control, centre 1.
+GAIN_GRID = np.geomspace(1 / 1.8, 1.8, 9)
 #: Coarse shift grid [s] (multiples of 0.02 s).
 SHIFT_GRID = 0.16 * np.arange(-4, 5)
-#: Refinement: Adam steps and learning rate (on the correction's raw parameters).
-REFINE_STEPS = 8
+#: The profile stage's gain grid (every other value of GAIN_GRID) at every shift of SHIFT_GRID.
+PROFILE_GAINS = GAIN_GRID[::2]
+#: The coarse stages run on the first COARSE_WINDOW_S seconds of the log (the whole log if shorter):
+#: their grid steps (16 % in a gain, 0.16 s) are far coarser than what that much data resolves.
+COARSE_WINDOW_S = 500.0
+#: Local stages, on the whole log: the 3 x 3 x 3 neighbourhood (gains x step^{-1,0,1}, shift +-
+#: shift step) of the best point, re-centred on its best until the centre is best (at most
+#: LOCAL_PASSES passes), for each (gain step, shift step [s]) of LOCAL_STEPS in turn.
+LOCAL_STEPS = ((1.04, 0.06), (1.01, 0.02))
+LOCAL_PASSES = 4
+#: Refinement: Adam steps and learning rate (on the correction's raw parameters); 0 = none.
+REFINE_STEPS = 0
 REFINE_LR = 0.01
 
 
@@ -191,112 +208,184 @@ def _grouped_u(groups, u_steps):
     return flat.reshape(G, K, U)
 
 
-class Searcher:
-    """One compiled, vmapped whole-log run: scores of :data:`POINTS` (gain multipliers, shift) points."""
+def _cut(steps, n: int):
+    """The first ``n`` steps of ``steps`` (every per-step field cut; None fields stay None)."""
+    return steps._replace(**{f: v[:n] for f, v in steps._asdict().items() if v is not None})
 
-    def __init__(self, model, seq, cfg, log):
+
+class Searcher:
+    """Scores of (command scale, shift) points: one compiled, vmapped run of the filter over the
+    first ``n_steps`` steps of the log (all of it by default), evaluated :data:`CHUNK` points at a
+    time on :data:`THREADS` threads.
+
+    A point (m_v, m_w, d) runs the checkpoint's model on the recorded commands multiplied by
+    (m_v, m_w) and moved d seconds later (:func:`shift_controls`, on the whole log before the cut):
+    the calibration acts on the data, upstream of the learned correction (its gains, offsets,
+    lag and residual net see the commands as the training robots' would be)."""
+
+    def __init__(self, model, seq, cfg, log, n_steps: Optional[int] = None, compile_now: bool = True):
         self.dtype = dtype_of(cfg)
         self.model = model
         self.gate = float(cfg.assoc.outlier_gate) if cfg.assoc.outlier_gate is not None else 1e6
         steps = seq.steps
         if not cfg.noise.use_stream_cov:
             steps = steps._replace(u_cov=None, z_cov=None)
-        self.u = np.asarray(steps.u, np.float64)
+        self.u_full = np.asarray(steps.u, np.float64)
+        self.n_steps = steps.num_steps if n_steps is None else int(min(n_steps, steps.num_steps))
+        self.duration_s = float(np.sum(np.asarray(steps.dt)[: self.n_steps]))
+        steps = _cut(steps, self.n_steps)
         self.groups_np = group_steps(steps)
         self.groups = to_device(self.groups_np, self.dtype)
         self.pose0 = jnp.asarray(seq.pose0, self.dtype)
         self._u_cache: dict = {}
+        self._log = log
         params, static = eqx.partition(model, eqx.is_array)
-        groups, pose0, gate = self.groups, self.pose0, self.gate
+        gate = self.gate
+        # the log is an argument, not a constant of the compiled function (no constant folding of
+        # the whole log at compile time; logs of the same shape share the compiled function)
+        data = (self.groups._replace(u=None), self.pose0)
 
-        def one(p, gm, ug):
-            m = with_motion(eqx.combine(p, static), gm)
-            res = run_filter(m, groups._replace(u=ug), pose0)
+        def one(p, data, ug):
+            groups, pose0 = data
+            res = run_filter(eqx.combine(p, static), groups._replace(u=ug), pose0)
             return robust_score(res.out, gate)
 
-        self._batched = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
+        def single(p, data, ug):
+            groups, pose0 = data
+            res = run_filter(eqx.combine(p, static), groups._replace(u=ug), pose0)
+            return res.out.pose, robust_score(res.out, gate)
+
+        self._data = data
+        self._batched = jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
+        self._single = jax.jit(single)
         self._params = params
+        self._compiled = None
+        self._single_c = None
+        if compile_now:
+            self.compile()
+
+    def compile(self):
+        """Compile the batched run (:data:`CHUNK` points); returns the seconds it took."""
         t0 = time.perf_counter()
         self._compiled = self._batched.lower(
-            params, jnp.ones((POINTS, 2), self.dtype), jnp.zeros((POINTS,) + self.groups.u.shape, self.dtype)
+            self._params, self._data, jnp.zeros((CHUNK,) + self.groups.u.shape, self.dtype)
         ).compile()
-        log(f"[calibrate] compiled the batched filter ({POINTS} points) in {time.perf_counter() - t0:.1f} s")
+        dt = time.perf_counter() - t0
+        self._log(
+            f"[calibrate] compiled the batched filter ({CHUNK} points, {self.duration_s:.0f} s of log) in {dt:.1f} s"
+        )
+        return dt
 
-    def grouped_u(self, d: float):
+    def compile_single(self):
+        """Compile the one-point run (:meth:`run_one`)."""
+        u = jnp.zeros(self.groups.u.shape, self.dtype)
+        self._single_c = self._single.lower(self._params, self._data, u).compile()
+
+    def grouped_u(self, scale, d: float) -> np.ndarray:
+        """(G, K, U) commands scaled by ``scale`` (U,) and shifted ``d`` s (snapped to the grid)."""
         key = int(round(d / GRID_DT))
         if key not in self._u_cache:
-            self._u_cache[key] = _grouped_u(self.groups_np, shift_controls(self.u, key * GRID_DT))
-        return self._u_cache[key]
+            u = shift_controls(self.u_full, key * GRID_DT)[: self.n_steps]
+            self._u_cache[key] = _grouped_u(self.groups_np, u)
+        return self._u_cache[key] * np.asarray(scale, np.float64)[None, None, :]
 
     def scores(self, points: np.ndarray) -> np.ndarray:
-        """points (P <= POINTS, 3): (g_v mult, g_w mult, shift [s]) -> (P, 3) (score, NLL, unused fraction)."""
+        """points (P, 3): (m_v, m_w, shift [s]) -> (P, 3) (score, NLL, unused fraction)."""
+        from concurrent.futures import ThreadPoolExecutor
+
         P = points.shape[0]
-        pts = np.concatenate([points, np.repeat(points[-1:], POINTS - P, axis=0)]) if P < POINTS else points
-        gm = jnp.asarray(pts[:, :2], self.dtype)
-        ug = jnp.asarray(np.stack([self.grouped_u(d) for d in pts[:, 2]]), self.dtype)
-        s, nll, frac = self._compiled(self._params, gm, ug)
-        out = np.stack([np.asarray(s, np.float64), np.asarray(nll, np.float64), np.asarray(frac, np.float64)], 1)
+        n = -(-P // CHUNK) * CHUNK
+        pts = np.concatenate([points, np.repeat(points[-1:], n - P, axis=0)]) if P < n else points
+        chunks = [pts[i : i + CHUNK] for i in range(0, n, CHUNK)]
+
+        def run(c):
+            ug = jnp.asarray(np.stack([self.grouped_u(p[:2], p[2]) for p in c]), self.dtype)
+            s, nll, frac = self._compiled(self._params, self._data, ug)
+            return np.stack([np.asarray(s, np.float64), np.asarray(nll, np.float64), np.asarray(frac, np.float64)], 1)
+
+        with ThreadPoolExecutor(THREADS) as ex:
+            out = np.concatenate(list(ex.map(run, chunks)))
         out[~np.isfinite(out[:, 0]), 0] = np.inf
         return out[:P]
+
+    def run_one(self, model, scale, d: float):
+        """(poses (G, K, 3) as NumPy, score, NLL, unused fraction) of ``model`` at one point."""
+        params = eqx.filter(model, eqx.is_array)
+        f = self._single_c if self._single_c is not None else self._single
+        pose, (s, nll, frac) = f(params, self._data, jnp.asarray(self.grouped_u(scale, d), self.dtype))
+        return np.asarray(pose, np.float64), float(s), float(nll), float(frac)
 
 
 def _snap(d: float) -> float:
     return round(d / GRID_DT) * GRID_DT
 
 
-def search(searcher: Searcher, log: Callable = print) -> dict:
-    """The coarse-to-fine search (module docstring, step 2): best point and every stage's table."""
+def _best(pts: np.ndarray, res: np.ndarray):
+    i = int(np.argmin(res[:, 0]))
+    return i, pts[i].copy()
+
+
+def search(coarse, fine, log: Callable = print) -> dict:
+    """The search of the module docstring, step 2. ``coarse`` / ``fine``: objects with a
+    ``scores(points (P, 3)) -> (P, 3)`` method (:class:`Searcher` on the coarse window and on the
+    whole log). Returns the best point (m_v, m_w, d), its scores and every stage's table."""
     stages = []
     t0 = time.perf_counter()
-    # stage 1: gains at shift 0
+
+    def stage(name, ev, pts):
+        res = ev.scores(pts)
+        i, b = _best(pts, res)
+        stages.append({"name": name, "points": pts.tolist(), "scores": res.tolist()})
+        log(
+            f"[calibrate] {name}: best m_v x{b[0]:.3f}, m_w x{b[1]:.3f}, shift {b[2]:+.2f} s (score {res[i, 0]:.4f}, "
+            f"{100 * res[i, 2]:.0f} % of observations unused) [{time.perf_counter() - t0:.0f} s]"
+        )
+        return i, b, res
+
+    def gains_at(d):
+        gv, gw = np.meshgrid(GAIN_GRID, GAIN_GRID, indexing="ij")
+        return np.stack([gv.ravel(), gw.ravel(), np.full(gv.size, d)], 1)
+
+    # 1. profile over the shift (window): at every coarse shift a coarse gain grid, so that each
+    #    shift is judged with gains near its own best (a gain found at a wrong shift is biased: a
+    #    misaligned command explains less of the motion, so the gain and the shift are searched
+    #    jointly, not one after the other)
+    gv, gw, dd = np.meshgrid(PROFILE_GAINS, PROFILE_GAINS, SHIFT_GRID, indexing="ij")
+    _, b, _ = stage("coarse profile (gains x shifts)", coarse, np.stack([gv.ravel(), gw.ravel(), dd.ravel()], 1))
+    # 2. the whole coarse gain grid at that shift (window)
     gv, gw = np.meshgrid(GAIN_GRID, GAIN_GRID, indexing="ij")
-    pts = np.stack([gv.ravel(), gw.ravel(), np.zeros(gv.size)], 1)
-    res = searcher.scores(pts)
-    stages.append({"name": "gains", "points": pts.tolist(), "scores": res.tolist()})
-    b = pts[int(np.argmin(res[:, 0]))]
-    log(
-        f"[calibrate] stage 1/3 gains: best g_v x{b[0]:.3f}, g_w x{b[1]:.3f} (score {res[:, 0].min():.3f}, "
-        f"{100 * res[int(np.argmin(res[:, 0])), 2]:.0f} % of observations unused) [{time.perf_counter() - t0:.0f} s]"
+    _, b, _ = stage(
+        f"coarse gains (shift {b[2]:+.2f} s)", coarse, np.stack([gv.ravel(), gw.ravel(), np.full(gv.size, b[2])], 1)
     )
-    # stage 2: shifts with a 3 x 3 gain neighbourhood (one coarse grid step either side)
-    step = GAIN_GRID[1] / GAIN_GRID[0]
-    nb = np.array([1 / step, 1.0, step])
-    pts = np.array([[b[0] * a, b[1] * c, d] for d in SHIFT_GRID for a in nb for c in nb])
-    res = searcher.scores(pts)
-    stages.append({"name": "shift", "points": pts.tolist(), "scores": res.tolist()})
-    b = pts[int(np.argmin(res[:, 0]))]
-    log(
-        f"[calibrate] stage 2/3 shift: best shift {b[2]:+.2f} s, g_v x{b[0]:.3f}, g_w x{b[1]:.3f} "
-        f"(score {res[:, 0].min():.3f}) [{time.perf_counter() - t0:.0f} s]"
-    )
-    # stage 3: fine grid, gains x 1.035^{-1,0,1}, shifts +-0.08 s in 0.02 s steps
-    fine = np.array([1 / 1.035, 1.0, 1.035])
-    pts = np.array([[b[0] * a, b[1] * c, _snap(b[2] + 0.02 * k)] for k in range(-4, 5) for a in fine for c in fine])
-    res = searcher.scores(pts)
-    stages.append({"name": "fine", "points": pts.tolist(), "scores": res.tolist()})
-    i = int(np.argmin(res[:, 0]))
-    b = pts[i]
-    log(
-        f"[calibrate] stage 3/3 fine: best shift {b[2]:+.2f} s, g_v x{b[0]:.3f}, g_w x{b[1]:.3f} "
-        f"(score {res[i, 0]:.3f}) [{time.perf_counter() - t0:.0f} s]"
-    )
-    return {"best": b, "best_score": res[i].tolist(), "stages": stages}
+    # 3. local pattern search on the whole log: the full 3 x 3 x 3 neighbourhood (diagonal moves
+    #    too, so a valley along which the gains and the shift trade off is followed)
+    i = 0
+    res = None
+    for gstep, dstep in LOCAL_STEPS:
+        g3 = np.array([1 / gstep, 1.0, gstep])
+        for k in range(LOCAL_PASSES):
+            nbh = [(a, c, j) for a in g3 for c in g3 for j in (-dstep, 0.0, dstep)]
+            nbh.sort(key=lambda t: (t[0] != 1.0) + (t[1] != 1.0) + (t[2] != 0.0))  # the centre first
+            pts = np.array([[b[0] * a, b[1] * c, _snap(b[2] + j)] for a, c, j in nbh])
+            i, b, res = stage(f"local (x{gstep}, {dstep:.2f} s), pass {k + 1}", fine, pts)
+            if i == 0:
+                break
+    return {"best": b, "best_score": res[i].tolist(), "stages": stages, "search_s": time.perf_counter() - t0}
 
 
 # ------------------------------------------------------------------ refinement
 def refine(model, searcher: Searcher, best: np.ndarray, steps: int, lr: float, log: Callable = print):
-    """Adam on the robust score of the motion correction (gain, offset, log tau) from the best grid
-    point, its shift fixed. Returns (model, [(step, score)])."""
+    """Adam on the robust score of the motion correction (gain, offset, log tau) at the best grid
+    point (its command scale and shift fixed). Returns (model, [(step, score)], best score)."""
     import optax
 
-    start = with_motion(model, jnp.asarray(best[:2], searcher.dtype))
-    c = start.correction
+    c = model.correction
     theta = {"u_gain": c.u_gain, "u_offset": c.u_offset}
     if c.log_tau is not None:
         theta["log_tau"] = c.log_tau
-    ug = jnp.asarray(searcher.grouped_u(float(best[2])), searcher.dtype)
+    ug = jnp.asarray(searcher.grouped_u(best[:2], float(best[2])), searcher.dtype)
     groups = searcher.groups._replace(u=ug)
-    params, static = eqx.partition(start, eqx.is_array)
+    params, static = eqx.partition(model, eqx.is_array)
 
     def put(p, th):
         m = eqx.combine(p, static)
@@ -333,7 +422,7 @@ def refine(model, searcher: Searcher, best: np.ndarray, steps: int, lr: float, l
             log(f"[calibrate] refinement: compiled the gradient in {time.perf_counter() - t0:.1f} s")
         if k % 4 == 3 or k == steps - 1:
             log(f"[calibrate] refinement step {k + 1}/{steps}: score {v:.4f} [{time.perf_counter() - t0:.0f} s]")
-    final = float(jax.jit(loss)(theta, params))
+    final = searcher.run_one(put(params, theta), best[:2], float(best[2]))[1]
     hist.append((steps, final))
     if np.isfinite(final) and final < best_val:
         best_th, best_val = theta, final
@@ -341,13 +430,6 @@ def refine(model, searcher: Searcher, best: np.ndarray, steps: int, lr: float, l
 
 
 # ------------------------------------------------------------------ the command
-def _single_run(model, searcher: Searcher, d: float):
-    ug = jnp.asarray(searcher.grouped_u(d), searcher.dtype)
-    res = eqx.filter_jit(lambda m: run_filter(m, searcher.groups._replace(u=ug), searcher.pose0))(model)
-    s, nll, frac = robust_score(res.out, searcher.gate)
-    return np.asarray(res.out.pose, np.float64), float(s), float(nll), float(frac)
-
-
 def _motion_values(model) -> dict:
     lv = learned_values(model)
     return {"motion": lv.get("motion"), "lag_tau_s": lv.get("lag_tau_s"), "noise": lv.get("noise")}
@@ -374,7 +456,7 @@ def plot_calibration(path, stage1: dict, stage2: dict, traj_before, traj_after, 
     ax[0].set_yticks(np.arange(n) + 0.5, [f"{x:.2f}" for x in p[:n, 1]])
     ax[0].set_xlabel("speed gain multiplier")
     ax[0].set_ylabel("turn-rate gain multiplier")
-    ax[0].set_title("robust innovation score, stage 1")
+    ax[0].set_title("robust innovation score, coarse gains")
     fig.colorbar(im, ax=ax[0])
     p2 = np.asarray(stage2["points"])
     s2 = np.asarray(stage2["scores"])[:, 0]
@@ -382,7 +464,7 @@ def plot_calibration(path, stage1: dict, stage2: dict, traj_before, traj_after, 
     ax[1].plot(ds, [s2[p2[:, 2] == d].min() for d in ds], "o-")
     ax[1].set_xlabel("command shift [s] (commands moved later)")
     ax[1].set_ylabel("best score at that shift")
-    ax[1].set_title("stage 2")
+    ax[1].set_title("coarse profile over the shift (first window)")
     ax[2].plot(traj_before[:, 0], traj_before[:, 1], lw=0.8, label="before (checkpoint)")
     ax[2].plot(traj_after[:, 0], traj_after[:, 1], lw=0.8, label="after calibration")
     ax[2].set_aspect("equal")
@@ -420,34 +502,42 @@ def calibrate(
         f"[calibrate] {spec}: {dur:.0f} s, {seq.steps.num_steps} steps, {int(seq.steps.z_mask.sum())} landmark "
         f"observations (read: Barcodes.dat, Robot{spec.rsplit('Robot', 1)[1]}_Odometry.dat, _Measurement.dat)"
     )
-    searcher = Searcher(model, seq, cfg, log)
-    traj0, s0, nll0, frac0 = _single_run(model, searcher, 0.0)
-    log(
-        f"[calibrate] before: score {s0:.3f}, innovation NLL {nll0:.3f} per update, {100 * frac0:.1f} % of "
-        f"mapped-landmark observations unused"
-    )
-    found = search(searcher, log)
+    # the coarse window and the whole log: two compiled functions, compiled side by side
+    n_win = int(np.searchsorted(np.asarray(seq.steps.t) - float(seq.steps.t[0]), COARSE_WINDOW_S)) + 1
+    fine = Searcher(model, seq, cfg, log, compile_now=False)
+    coarse = fine if n_win >= seq.steps.num_steps else Searcher(model, seq, cfg, log, n_steps=n_win, compile_now=False)
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = [e.compile for e in {id(e): e for e in (coarse, fine)}.values()] + [fine.compile_single]
+    with ThreadPoolExecutor(THREADS) as ex:
+        list(ex.map(lambda f: f(), jobs))
+    found = search(coarse, fine, log)
     best = found["best"]
-    grid_model = with_motion(model, jnp.asarray(best[:2], searcher.dtype))
+    scale, shift = best[:2].astype(np.float64), float(_snap(best[2]))
     grid_score = float(found["best_score"][0])
     hist = []
-    new_model = grid_model
+    new_model = model
     if refine_steps > 0:
-        ref_model, hist, ref_score = refine(model, searcher, best, refine_steps, REFINE_LR, log)
+        ref_model, hist, ref_score = refine(model, fine, best, refine_steps, REFINE_LR, log)
         if ref_score < grid_score:
             new_model = ref_model
         else:
             log("[calibrate] refinement did not lower the score: the grid point is kept")
-    traj1, s1, nll1, frac1 = _single_run(new_model, searcher, float(best[2]))
-    log(f"[calibrate] after: score {s1:.3f}, innovation NLL {nll1:.3f} per update, {100 * frac1:.1f} % unused")
+    traj0, s0, nll0, frac0 = fine.run_one(model, np.ones(2), 0.0)
+    traj1, s1, nll1, frac1 = fine.run_one(new_model, scale, shift)
+    log(
+        f"[calibrate] before: score {s0:.4f}, innovation NLL {nll0:.3f} per update, {100 * frac0:.1f} % of "
+        f"mapped-landmark observations unused"
+    )
+    log(f"[calibrate] after: score {s1:.4f}, innovation NLL {nll1:.3f} per update, {100 * frac1:.1f} % unused")
     # the checkpoint: the checkpoint's own model skeleton with the new correction
     _, trained, _ = ckpt.load_model(checkpoint_path)
     cast = lambda t: jax.tree_util.tree_map(  # noqa: E731
         lambda x: x.astype(trained.correction.u_gain.dtype) if eqx.is_inexact_array(x) else x, t
     )
     out_model = eqx.tree_at(lambda m: m.correction, trained, cast(new_model.correction))
-    shift = float(_snap(best[2]))
-    before, after = _motion_values(model), _motion_values(new_model)
+    before = _motion_values(model)
+    after = _motion_values(with_motion(new_model, jnp.asarray(scale, fine.dtype)))
     report = {
         "data": spec,
         "checkpoint": str(checkpoint_path),
@@ -460,6 +550,7 @@ def calibrate(
         "duration_s": dur,
         "observations": int(seq.steps.z_mask.sum()),
         "odom_shift_s": shift,
+        "odom_scale": [float(x) for x in scale],
         "gain_multiplier": {
             "v": float(after["motion"]["v"]["gain"] / before["motion"]["v"]["gain"]),
             "omega": float(after["motion"]["omega"]["gain"] / before["motion"]["omega"]["gain"]),
@@ -469,6 +560,7 @@ def calibrate(
         "after": dict(after, score=s1, innovation_nll=nll1, unused_fraction=frac1),
         "refinement": [{"step": int(k), "score": float(v)} for k, v in hist],
         "search": found["stages"],
+        "search_s": found["search_s"],
         "runtime_s": None,
     }
     out = Path(out_dir) if out_dir is not None else Path(cfg.output.root) / cfg.name / "calibrate"
@@ -477,6 +569,7 @@ def calibrate(
     head = {k: v for k, v in header.items() if k not in ("format", "has_opt_state", "has_key")}
     head["calibration"] = {
         "odom_shift_s": shift,
+        "odom_scale": [float(x) for x in scale],
         "data": spec,
         "from_checkpoint": str(checkpoint_path),
         "score_before": s0,
@@ -487,8 +580,8 @@ def calibrate(
     if cfg.output.plots:
         plot_calibration(
             out / "calibration.png",
-            found["stages"][0],
-            found["stages"][1],
+            [st for st in found["stages"] if st["name"].startswith("coarse gains")][-1],
+            [st for st in found["stages"] if st["name"].startswith("coarse profile")][-1],
             traj0,
             traj1,
             f"dslam calibrate {spec}: shift {shift:+.2f} s, gains x{report['gain_multiplier']['v']:.3f} "
@@ -498,7 +591,8 @@ def calibrate(
         f"[calibrate] gains v x{report['gain_multiplier']['v']:.3f} ({before['motion']['v']['gain']:.3f} -> "
         f"{after['motion']['v']['gain']:.3f}), omega x{report['gain_multiplier']['omega']:.3f} "
         f"({before['motion']['omega']['gain']:.3f} -> {after['motion']['omega']['gain']:.3f}), command shift "
-        f"{shift:+.2f} s, lag {before['lag_tau_s']:.3f} -> {after['lag_tau_s']:.3f} s"
+        f"{shift:+.2f} s (recorded commands read x{scale[0]:.3f} / x{scale[1]:.3f}, {shift:+.2f} s later), "
+        f"lag {before['lag_tau_s']:.3f} -> {after['lag_tau_s']:.3f} s"
     )
     log(
         f"[calibrate] wrote {out}/ (checkpoint.eqx, calibration.json{', calibration.png' if cfg.output.plots else ''}) "

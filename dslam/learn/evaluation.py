@@ -106,6 +106,17 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
             f"{header['calibration'].get('data')}: its recorded commands are read {cal_shift:+.2f} s later "
             f"(data.odom_shift_s = {total:+.2f} s)"
         )
+    cal_scale = (header.get("calibration") or {}).get("odom_scale")
+    if cal_scale is not None and tuple(float(x) for x in cal_scale) != (1.0, 1.0):
+        # dslam calibrate's command scale, a data-reading correction like the shift
+        total_scale = tuple(float(a) * float(b) for a, b in zip(cfg.data.odom_scale, cal_scale))
+        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_scale=total_scale))
+        log(
+            f"[eval] note: the checkpoint was calibrated by dslam calibrate on "
+            f"{header['calibration'].get('data')}: its recorded commands are read x{float(cal_scale[0]):.4f} "
+            f"(speed) / x{float(cal_scale[1]):.4f} (turn rate) (data.odom_scale = "
+            f"[{total_scale[0]:.4f}, {total_scale[1]:.4f}])"
+        )
     seq = load_data(cfg, spec)
     # the filter variant is an evaluation choice, but the parameters were trained through one
     fc, fk = flat_keys(cfg), flat_keys(ck_cfg)

@@ -9,7 +9,10 @@ with ``data.odom_scale`` / ``data.odom_shift_s``): ``dslam calibrate`` (truth fi
 the committed checkpoint, and ``dslam eval`` of the calibrated checkpoint on the same modified
 log. Each case's result is kept in ``WORK/<robot>_<case>.json`` (an existing one is reused, so
 two processes can share the robots and a stopped run resumes); ``--out`` gets every result
-found and the pass rule's verdict (``--summarise-only`` writes it without running anything).
+found and the pass rule's verdict, and the same as a table next to it (``.md``);
+``--summarise-only`` writes them without running anything. The compiled filters are kept in a
+persistent JAX cache (``--jax-cache``): the cases of one robot have the same shapes, so only the
+first one compiles (``calibrate_wall_s`` of the others is mostly the search itself).
 """
 
 from __future__ import annotations
@@ -72,6 +75,7 @@ def run_case(spec: str, case: str, work: Path, log) -> dict:
         "gain_v": rep["after"]["motion"]["v"]["gain"],
         "gain_omega": rep["after"]["motion"]["omega"]["gain"],
         "odom_shift_s": rep["odom_shift_s"],
+        "odom_scale": rep.get("odom_scale"),
         "lag_tau_s": rep["after"]["lag_tau_s"],
         "score_before": rep["before"]["score"],
         "score_after": rep["after"]["score"],
@@ -155,7 +159,58 @@ def summarise(work: Path, out: Path) -> dict:
         "all_pass": bool(judged) and all(r["pass"] for r in judged) and len(judged) == len(ROBOTS) * (len(CASES) - 1),
     }
     write_json(out, doc)
+    write_table(doc, out.with_suffix(".md"))
     return doc
+
+
+def write_table(doc: dict, path: Path) -> None:
+    """The verdict as a markdown table (the rule stated, pass or fail per run)."""
+    from dslam.io import write_text
+
+    lines = [
+        "# `dslam calibrate` check on modified logs (issue 25 §1; protocol: docs/calibration.md)",
+        "",
+        "Command: `DSLAM_DATA=../shared/datasets taskset -c 1 python scripts/studies/utias_calibrate_check.py "
+        "--work W` (resumable). Each modified log (recorded commands scaled by kv, kw and moved s later) is "
+        f"calibrated from `{doc['checkpoint']}` with `{doc['config']}`, no truth file on disk, then evaluated.",
+        "",
+        "Rule, per modified run, against the same robot's calibration of its unmodified log (`ref`) and the "
+        f"committed model's ATE on the unmodified log (baseline): (1) gains within {100 * doc['gain_tol']:.0f} %: "
+        "|kv g_v / g_v,ref - 1| and |kw g_w / g_w,ref - 1| (g = the calibrated effective gain on the recorded "
+        f"commands); (2) shift: |d - d_ref + s| <= {doc['shift_tol_s']} s; (3) ATE after calibration <= "
+        f"{doc['ate_factor']} x baseline. A run passes when all three hold.",
+        "",
+        f"**Outcome: {doc['runs_passed']} of {doc['runs_judged']} judged runs pass ({doc['runs_planned']} planned); "
+        f"check {'PASSED' if doc['all_pass'] else 'NOT passed'}.**",
+        "",
+        "| robot | baseline ATE [m] | ref: g_v, g_w, shift [s] | ref ATE [m] |",
+        "|---|---|---|---|",
+    ]
+    for f in doc["refs"]:
+        b = doc["baselines"].get(f["robot"], {})
+        lines.append(
+            f"| {f['robot']} | {b.get('ate_rmse_m', float('nan')):.3f} | {f['gain_v']:.4f}, {f['gain_omega']:.4f}, "
+            f"{f['odom_shift_s']:+.2f} | {f['ate_rmse_m']:.3f} |"
+        )
+    lines += [
+        "",
+        "| robot | case (kv, kw, s) | gain err v | gain err omega | shift err [s] | ATE after [m] | x baseline | "
+        "calibrate [s] | verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in doc["runs"]:
+        head = f"| {r['robot']} | {r['case']} ({r['kv']}, {r['kw']}, {r['shift_s']:+.1f}) |"
+        if r["pass"] is None:
+            lines.append(head + " – | – | – | – | – | – | not judged (no ref / baseline) |")
+            continue
+        why = [k for k, ok in (("gain", r["pass_gain"]), ("shift", r["pass_shift"]), ("ATE", r["pass_ate"])) if not ok]
+        lines.append(
+            head + f" {100 * r['gain_v_err']:+.1f} % | {100 * r['gain_omega_err']:+.1f} % | {r['shift_err_s']:+.2f} | "
+            f"{r['ate_rmse_m']:.3f} | {r['ate_ratio']:.2f} | {r['calibrate_wall_s']:.0f} | "
+            + ("PASS" if r["pass"] else "FAIL (" + ", ".join(why) + ")")
+            + " |"
+        )
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def main(argv=None) -> int:
@@ -165,12 +220,16 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default="/tmp/calib_check")
     ap.add_argument("--out", default="results/utias_calibrate_check.json")
     ap.add_argument("--summarise-only", action="store_true")
+    ap.add_argument("--jax-cache", default="/tmp/calib_check_jax_cache", help="persistent compilation cache")
     args = ap.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     if not args.summarise_only:
+        import jax
+
         from dslam.experiments.run import enable_x64_if_needed
 
+        jax.config.update("jax_compilation_cache_dir", args.jax_cache)
         enable_x64_if_needed(None)
         for spec in args.robots:
             baseline(spec, work)
