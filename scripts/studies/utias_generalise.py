@@ -35,11 +35,10 @@ ROLE = {
     "utias/MRCLAM_Dataset1/Robot3": "train",
     "utias/MRCLAM_Dataset1/Robot4": "selection",
 }
-METHODS = ("plain", "committed", "recover", "calibrated")
+METHODS = ("plain", "committed", "calibrated")
 LABEL = {
     "plain": "hand-tuned configs/utias.yaml",
     "committed": "committed model",
-    "recover": "committed model with recover.enable=true (issue 25 §2)",
     "calibrated": "committed model after dslam calibrate",
 }
 KEYS = (
@@ -60,7 +59,7 @@ def _safe(spec: str) -> str:
     return spec.replace("utias/MRCLAM_", "").replace("/", "_")
 
 
-def run_one(method: str, spec: str, work: Path, log, reuse: Path = None) -> dict:
+def run_one(method: str, spec: str, work: Path, log, reuse: Path = None, reuse_recover: Path = None) -> dict:
     from dslam.config import load_config
     from dslam.io import write_json
 
@@ -73,11 +72,17 @@ def run_one(method: str, spec: str, work: Path, log, reuse: Path = None) -> dict
         from dslam.experiments.run import run_config
 
         s = run_config(load_config(PLAIN, ["output.plots=false"]), out_dir=d / "run", spec=spec, log=lambda m: None)
-    elif method in ("committed", "recover"):
+    elif method == "committed" and reuse_recover is not None and (reuse_recover / _safe(spec) / "result.json").exists():
+        # an earlier run of this script's former `recover` method: the committed model with
+        # recover.enable=true, which is what the shipped config runs now
+        s = json.loads((reuse_recover / _safe(spec) / "result.json").read_text())
+        extra = {"from": str(reuse_recover / _safe(spec))}
+    elif method == "committed":
         from dslam.learn.train import evaluate
 
-        sets = ["output.plots=false"] + (["recover.enable=true"] if method == "recover" else [])
-        s = evaluate(load_config(LEARNED, sets), CKPT, spec=spec, out_dir=d / "eval", log=lambda m: None)
+        s = evaluate(
+            load_config(LEARNED, ["output.plots=false"]), CKPT, spec=spec, out_dir=d / "eval", log=lambda m: None
+        )
     elif reuse is not None and (reuse / f"{_safe(spec)}_ref.json").exists():
         # the calibration check's unmodified case is this very run (same config, checkpoint and log)
         r = json.loads((reuse / f"{_safe(spec)}_ref.json").read_text())
@@ -175,9 +180,10 @@ def report(work: Path, out_md: Path, out_json: Path) -> dict:
         "results/utias_learned/checkpoint.eqx --data SPEC --out DIR` (no truth file read) then `dslam eval "
         "--config configs/utias_learned.yaml --checkpoint DIR/checkpoint.eqx --data SPEC`.",
         "",
-        "Recoveries: summary.json `recoveries`. The recovery of issue 25 §2 is off in the shipped configs "
-        "(`recover.enable: false`), so `plain`, `committed` and `calibrated` have none (–: not run with it); "
-        "`recover` is the committed model with `--set recover.enable=true`."
+        "Recoveries: summary.json `recoveries`. The divergence recovery of issue 25 §2 is on in the shipped "
+        "configs (`recover.enable: true` in configs/utias.yaml, inherited by configs/utias_learned.yaml), so every "
+        "method here runs with it. `calibrated` uses `dslam calibrate` as shipped (docs/calibration.md: command "
+        "scale and shift found by a profile and pattern search of the robust innovation score, no truth read)."
         + ("" if recov_available else " No run with it was made yet."),
         "",
         "## Targets (issue 25 §3), test runs with robot truth (Dataset1 robot 5, Datasets 6 and 7)",
@@ -248,8 +254,16 @@ def main(argv=None) -> int:
         help="the work folder of scripts/studies/utias_calibrate_check.py: its unmodified ('ref') calibrations "
         "are the calibrated runs of those robots",
     )
+    ap.add_argument(
+        "--reuse-recover",
+        default=None,
+        metavar="DIR",
+        help="WORK/recover of an earlier run of this script (committed model with recover.enable=true, what "
+        "the shipped config runs now): its results are the committed runs of those robots",
+    )
     args = ap.parse_args(argv)
     work = Path(args.work)
+    reuse_recover = None if args.reuse_recover is None else Path(args.reuse_recover)
     reuse = None if args.reuse_check is None else Path(args.reuse_check)
     if not args.summarise_only:
         from dslam.experiments.run import enable_x64_if_needed
@@ -258,7 +272,7 @@ def main(argv=None) -> int:
         for m in args.only.split(","):
             for spec in args.robots:
                 try:
-                    run_one(m, spec, work, log=lambda s: print(s, flush=True), reuse=reuse)
+                    run_one(m, spec, work, log=lambda s: print(s, flush=True), reuse=reuse, reuse_recover=reuse_recover)
                 except Exception as e:  # noqa: BLE001  (a failing run is reported, the others go on)
                     print(f"[generalise] {m} {spec}: FAILED: {type(e).__name__}: {e}", flush=True)
     out = Path(args.out)

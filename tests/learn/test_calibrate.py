@@ -54,6 +54,50 @@ def test_robust_score_charges_unused_observations():
     assert s_bad == pytest.approx((-4.0 + 3 * (18.0 + (-4.0 - 0.25))) / 4)
 
 
+class _FakeScores:
+    """A stand-in for the batched filter run: an analytic score of (m_v, m_w, shift) points."""
+
+    def __init__(self, f):
+        self.f, self.points = f, 0
+
+    def scores(self, pts):
+        import numpy as np
+
+        self.points += len(pts)
+        v = np.array([self.f(*p) for p in pts])
+        return np.stack([v, v, 0 * v], 1)
+
+
+def test_search_follows_a_gain_biased_by_a_wrong_shift():
+    """The coupling that made the turn-rate gain miss (a late command fits best with a smaller gain):
+    at shift 0 the best m_w is x1.55 * 0.72, at the true shift -0.46 s it is x1.55. The profile over
+    the shift and the diagonal pattern search find (0.72, 1.55, -0.46 s) within their last step;
+    a search that fixed the gains at shift 0 and then searched the shift near them does not."""
+    import numpy as np
+
+    from dslam.learn.calibrate import search
+
+    def f(mv, mw, d):
+        att = np.exp(-(((d + 0.46) / 0.8) ** 2))  # 0.72 at d = 0
+        return 20 * np.log(mv / 0.72) ** 2 + 20 * (np.log(mw) - np.log(1.55 * att)) ** 2 + 2 * (d + 0.46) ** 2
+
+    fake = _FakeScores(f)
+    found = search(fake, fake, log=lambda m: None)
+    mv, mw, d = found["best"]
+    assert abs(mv / 0.72 - 1) < 0.015 and abs(mw / 1.55 - 1) < 0.015 and abs(d + 0.46) < 0.021
+    assert found["best_score"][0] == pytest.approx(f(mv, mw, d))
+    assert [st["name"].split(" ")[0] for st in found["stages"]][:2] == ["coarse", "coarse"]
+    # the stage order of the earlier search: gains at shift 0, then the shift with the 3 x 3 gain
+    # neighbourhood of those gains: its best turn-rate gain is far off
+    from dslam.learn.calibrate import GAIN_GRID, SHIFT_GRID
+
+    g = [(a, c) for a in GAIN_GRID for c in GAIN_GRID]
+    a0, c0 = min(g, key=lambda t: f(t[0], t[1], 0.0))
+    step = GAIN_GRID[1] / GAIN_GRID[0]
+    nb = [(a0 * x, c0 * y, dd) for dd in SHIFT_GRID for x in (1 / step, 1, step) for y in (1 / step, 1, step)]
+    assert abs(min(nb, key=lambda t: f(*t))[1] / 1.55 - 1) > 0.05
+
+
 def test_truth_free_loading_reads_three_files(monkeypatch):
     """The calibration's data root holds only Barcodes, Odometry and Measurement: no truth at all."""
     root = require_dataset("utias")
@@ -165,9 +209,12 @@ def test_calibrate_recovers_a_gross_speed_gain_on_a_short_cut(tmp_path, monkeypa
     assert rc == 0
     s = json.loads((tmp_path / "ev" / "summary.json").read_text())
     assert s["ate_rmse_m"] is None and "absent" in s["trajectory_metrics"]  # no truth on disk here
-    assert s["landmark_rmse_m"] is None and s["learned"]["motion"]["v"]["gain"] == pytest.approx(
+    # the checkpoint keeps the model; the command scale is read from its header by dslam eval
+    scale = rep["odom_scale"]
+    assert s["landmark_rmse_m"] is None and s["learned"]["motion"]["v"]["gain"] * scale[0] == pytest.approx(
         rep["after"]["motion"]["v"]["gain"]
     )
+    assert s["data_report"]["odometry_modified"]["scale"] == pytest.approx([0.6 * scale[0], scale[1]])
 
 
 @pytest.mark.slow
