@@ -172,7 +172,9 @@ def report(work: Path, out_md: Path, out_json: Path) -> dict:
         "# UTIAS MRCLAM: generalisation to unseen robots and datasets, before and after `dslam calibrate`",
         "",
         "Command: `DSLAM_DATA=../shared/datasets python scripts/studies/utias_generalise.py` (runs kept under its "
-        "`--work` folder). Split fixed before the test numbers were looked at (docs/calibration.md): Dataset1 "
+        "`--work` folder; `--reuse-check W` takes the unmodified (`ref`) calibrations of "
+        "scripts/studies/utias_calibrate_check.py as the calibrated runs of those robots, `--reuse-recover DIR` the "
+        "rows of an earlier run with recover.enable=true as the committed runs). Split fixed before the test numbers were looked at (docs/calibration.md): Dataset1 "
         "robots 1-3 train the committed model, Dataset1 robot 4 selects (the model, and every design choice of "
         "`dslam calibrate`), all other robots are test runs. Datasets 3 and 4 have no robot truth: map RMSE "
         "only (the map moved onto the landmark truth by SE(2) on the landmark ids). "
