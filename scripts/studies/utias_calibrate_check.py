@@ -128,6 +128,7 @@ def verdict(results: list, baselines: dict) -> list:
         row["gain_omega_err"] = r["kw"] * r["gain_omega"] / f["gain_omega"] - 1.0
         row["shift_err_s"] = r["odom_shift_s"] - f["odom_shift_s"] + r["shift_s"]
         row["ate_ratio"] = r["ate_rmse_m"] / b["ate_rmse_m"]
+        row["ate_ratio_to_ref"] = r["ate_rmse_m"] / f["ate_rmse_m"]  # shown, not part of the rule
         row["pass_gain"] = abs(row["gain_v_err"]) <= GAIN_TOL and abs(row["gain_omega_err"]) <= GAIN_TOL
         row["pass_shift"] = abs(row["shift_err_s"]) <= SHIFT_TOL_S + 1e-9
         row["pass_ate"] = row["ate_ratio"] <= ATE_FACTOR
@@ -195,18 +196,18 @@ def write_table(doc: dict, path: Path) -> None:
     lines += [
         "",
         "| robot | case (kv, kw, s) | gain err v | gain err omega | shift err [s] | ATE after [m] | x baseline | "
-        "calibrate [s] | verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "x ref's ATE (not in the rule) | calibrate [s] | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in doc["runs"]:
         head = f"| {r['robot']} | {r['case']} ({r['kv']}, {r['kw']}, {r['shift_s']:+.1f}) |"
         if r["pass"] is None:
-            lines.append(head + " – | – | – | – | – | – | not judged (no ref / baseline) |")
+            lines.append(head + " – | – | – | – | – | – | – | not judged (no ref / baseline) |")
             continue
         why = [k for k, ok in (("gain", r["pass_gain"]), ("shift", r["pass_shift"]), ("ATE", r["pass_ate"])) if not ok]
         lines.append(
             head + f" {100 * r['gain_v_err']:+.1f} % | {100 * r['gain_omega_err']:+.1f} % | {r['shift_err_s']:+.2f} | "
-            f"{r['ate_rmse_m']:.3f} | {r['ate_ratio']:.2f} | {r['calibrate_wall_s']:.0f} | "
+            f"{r['ate_rmse_m']:.3f} | {r['ate_ratio']:.2f} | {r['ate_ratio_to_ref']:.2f} | {r['calibrate_wall_s']:.0f} | "
             + ("PASS" if r["pass"] else "FAIL (" + ", ".join(why) + ")")
             + " |"
         )
