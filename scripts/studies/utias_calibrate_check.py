@@ -184,6 +184,13 @@ def write_table(doc: dict, path: Path) -> None:
         f"**Outcome: {doc['runs_passed']} of {doc['runs_judged']} judged runs pass ({doc['runs_planned']} planned); "
         f"check {'PASSED' if doc['all_pass'] else 'NOT passed'}.**",
         "",
+        "Per criterion, of the judged runs: "
+        + ", ".join(
+            f"{name} {sum(bool(r[k]) for r in doc['runs'] if r['pass'] is not None)}"
+            for name, k in (("gains", "pass_gain"), ("shift", "pass_shift"), ("ATE", "pass_ate"))
+        )
+        + f" of {doc['runs_judged']} pass.",
+        "",
         "| robot | baseline ATE [m] | ref: g_v, g_w, shift [s] | ref ATE [m] |",
         "|---|---|---|---|",
     ]
