@@ -60,7 +60,7 @@ import numpy as np
 from dslam.data import paths
 from dslam.data.stream import DataError
 from dslam.data.utias import DATASET, parse_spec
-from dslam.filter.build import dtype_of
+from dslam.filter.build import dtype_of, fit_known_capacity
 from dslam.filter.groups import group_steps, to_device
 from dslam.filter.scan import run_filter
 from dslam.filter.state import NEW, NONE, UPDATE
@@ -502,6 +502,9 @@ def calibrate(
         f"[calibrate] {spec}: {dur:.0f} s, {seq.steps.num_steps} steps, {int(seq.steps.z_mask.sum())} landmark "
         f"observations (read: Barcodes.dat, Robot{spec.rsplit('Robot', 1)[1]}_Odometry.dat, _Measurement.dat)"
     )
+    # known association: no slot beyond the log's landmark ids (as dslam run / eval do; the
+    # checkpoint written below keeps the trained model's capacity)
+    model = fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask)
     # the coarse window and the whole log: two compiled functions, compiled side by side
     n_win = int(np.searchsorted(np.asarray(seq.steps.t) - float(seq.steps.t[0]), COARSE_WINDOW_S)) + 1
     fine = Searcher(model, seq, cfg, log, compile_now=False)
