@@ -406,6 +406,7 @@ def test_laser_time_offset_is_the_car_parks_only_and_bounded():
             load_data(load_config("configs/sim.yaml", ["data.laser_time_offset_s=0.05"]), spec)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_eval_says_when_the_checkpoint_read_the_laser_stamps_otherwise(carpark_root, tmp_path):
     """The committed car-park checkpoint was trained on stamps shifted by the config's offset;
     evaluated with the stamps as logged it runs, and the log says so."""

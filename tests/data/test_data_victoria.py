@@ -480,6 +480,7 @@ def test_real_aa3(victoria_root):
         load_aa3(max_time_s=0.5)  # the GPS starts first: a cut before the odometry
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_synthetic_summary_against_the_reference_or_says_there_is_none(tmp_data_root, tmp_path, monkeypatch):
     """summary.json scores the run against the batch reference under reference_* keys when
     the CSVs are there, and says there is no reference (no reference metrics) when not."""

@@ -198,6 +198,7 @@ def test_a_rerun_leaves_one_consistent_set(tmp_path):
     assert (out / "summary.json").read_text() == "new" and not stage.exists()
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_rerun_without_plots_removes_the_old_map_and_a_crash_keeps_the_old_set(tmp_path, capsys, monkeypatch):
     out = tmp_path / "sim"
     rc, _ = cli(capsys, ["run", SIM, "--set", "sim.duration_s=3", "--out", out])

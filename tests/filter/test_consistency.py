@@ -73,10 +73,12 @@ def _check_consistent(mode, min_inside):
     assert inside >= min_inside, (inside, min_inside)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_pose_nees_inside_95_percent_bounds_known_association():
     _check_consistent("known", 0.90)  # measured: mean 3.36, 95.9 % of the steps inside
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_pose_nees_inside_95_percent_bounds_nearest_neighbour():
     _check_consistent("nn", 0.80)  # measured: mean 3.50, 86.8 % inside (NN is a little
     # over-confident: its wrong or late associations)

@@ -95,6 +95,7 @@ def _blind_stretch(defer_new):
     return np.asarray(res.out.decision), res.final, lms, frames
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_deferral_places_a_landmark_seen_after_a_blind_stretch_in_the_maps_frame():
     dec0, final0, lms, frames = _blind_stretch(None)
     dec1, final1, _, _ = _blind_stretch(1.0)

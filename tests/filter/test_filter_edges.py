@@ -6,6 +6,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from dslam.data.sim import simulate
 from dslam.data.stream import Steps
@@ -38,6 +39,7 @@ def _loss_and_grad(cfg, seq):
     return val, res, g
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_empty_map_no_observations():
     cfg = sim_config("ackermann", "nn", duration=5.0, capacity=8)
     seq = simulate(cfg)
@@ -50,6 +52,7 @@ def test_empty_map_no_observations():
     assert float(jnp.abs(res.final.cov[3:, :]).max()) == 0.0
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_capacity_overflow_is_counted_and_safe():
     cfg = sim_config("ackermann", "nn", duration=20.0, capacity=4)
     res, ref, seq = run_both(cfg)

@@ -4,6 +4,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from dslam.data.sim import simulate
 from dslam.filter.build import build_model
@@ -57,6 +58,7 @@ def test_grad_matches_central_differences():
     assert _fd_check(model, loss) >= 8  # control, pose, measurement and initial noise all matter
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_grad_with_chunked_checkpointing_matches_unchunked():
     model, loss = _setup(duration=6.0)
     _, loss_c = _setup(duration=6.0, chunk=7)

@@ -37,6 +37,7 @@ def test_adaptive_iteration_matches_numpy_reference(model, fej):
         assert rel_err(res.final.mean, every.final.mean) > 1e-9
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_a_large_factor_never_iterates():
     res, ref, seq = run_both(
         sim_config(
@@ -96,6 +97,7 @@ def _drive_blind(filt, drift_deg=40.0, n_blind=1000, v=0.2):
     return pose[-2] - end, pose[-1] - end, float(np.sqrt(res.final.cov[2, 2]))
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_iterating_the_poorly_linearised_update_stops_the_heading_overshoot():
     before, _, _ = _drive_blind({"fej": True})
     assert np.degrees(before[2]) > 39.0 and np.hypot(*before[:2]) > 1.0  # 40 deg, 1.4 m off

@@ -217,6 +217,7 @@ CLUTTER = {
 }
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_jcbb_matches_numpy_reference_with_clutter_and_twins():
     """float64: the scan and the NumPy reference take the same decisions and agree to rounding."""
     cfg = sim_config("ackermann", "jcbb", duration=10.0, capacity=40, **CLUTTER)
@@ -238,6 +239,7 @@ def test_jcbb_split_frames_are_refused():
         run_filter(build_model(cfg), steps, jnp.asarray(seq.pose0))
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_jcbb_beats_nearest_neighbour_with_clutter_and_close_landmarks():
     """Twin beacons 1 m apart, clutter, large odometry noise: nearest neighbour pairs real
     observations with the wrong landmark (the twin, or one landmark for two observations);
@@ -258,6 +260,7 @@ def test_jcbb_beats_nearest_neighbour_with_clutter_and_close_landmarks():
     assert ate_j <= ate_nn * 1.1 + 0.05, out
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_jcbb_float32_runs_without_nan():
     from dslam.data.sim import simulate
 
@@ -268,6 +271,7 @@ def test_jcbb_float32_runs_without_nan():
     assert (np.asarray(res.out.decision) == 1).sum() > 100
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_grad_through_the_jcbb_scan():
     """The choice carries no gradient (stop_gradient); the updates it selects do: the gradient
     is finite and equals central differences (the decisions do not move for a small step)."""

@@ -54,6 +54,7 @@ def _err(res, seq):
     return np.linalg.norm(np.asarray(res.out.pose)[:, :2] - seq.truth.pose[:, :2], axis=1)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("model", ["unicycle", "se2"])
 def test_kidnapped_robot_recovers(model):
     """Without recovery the 90 deg jump loses the map for good (the gate rejects every sighting
@@ -79,6 +80,7 @@ def test_kidnapped_robot_recovers(model):
     assert (dec_on == 5).sum() < 0.1 * (dec_on == 1).sum()
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("model, fej", [("unicycle", False), ("se2", False), ("unicycle", True)])
 def test_recovery_matches_numpy_reference(model, fej):
     """The kidnapped run, recovery firing: the JAX filter equals the float64 NumPy reference
@@ -111,6 +113,7 @@ def test_reference_without_the_recovery_differs():
     assert np.max(np.abs(np.asarray(res.out.pose)[:, :2] - ref_off["pose"][:, :2])) > 1.0
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("model, fej", [("unicycle", False), ("ackermann", True), ("se2", False)])
 def test_run_that_never_diverges_is_unchanged_to_the_bit(model, fej):
     """Recovery on, never firing: every output equals the filter without it, bit for bit."""
@@ -193,6 +196,7 @@ def test_config_block_is_validated():
         build_model(load_config(None, ["recover.enable=true", "assoc.mode=known"]))
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_summary_counts_recoveries_and_trajectory_marks_them(tmp_path):
     """summary.json 'recoveries' (None with recovery off) and trajectory.npz 'recovered' (T,)."""
     import json

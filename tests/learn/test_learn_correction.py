@@ -26,6 +26,7 @@ def cfg_with(*extra):
     return load_config("configs/sim.yaml", BASE + list(extra))
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_untrained_correction_is_exactly_the_baseline():
     cfg = cfg_with(
         "net.motion=true",

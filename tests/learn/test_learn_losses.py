@@ -191,6 +191,7 @@ def problem_defer():
     return _problem(["assoc.defer_new=0.01"])
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("term", ["pose", "nll"])
 def test_deferred_initialisation_loss_gradient_matches_finite_differences(problem_defer, term):
     p = problem_defer
@@ -206,6 +207,7 @@ def problem_iterate_when():
     return _problem(["filter.fej=true", "filter.iterations=3", "filter.iterate_when=0.01"])
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("term", ["pose", "nll"])
 def test_adaptive_iteration_loss_gradient_matches_finite_differences(problem_iterate_when, term):
     p = problem_iterate_when
@@ -215,11 +217,13 @@ def test_adaptive_iteration_loss_gradient_matches_finite_differences(problem_ite
     _check_fd(p, term)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("term", L.TERMS)
 def test_loss_gradient_matches_finite_differences(problem, term):
     _check_fd(problem, term)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("term", ["pose", "nll", "innovation_nll"])
 def test_stream_covariance_loss_gradient_matches_finite_differences(problem_stream_cov, term):
     _check_fd(problem_stream_cov, term)
@@ -230,6 +234,7 @@ def test_stream_covariance_loss_gradient_matches_finite_differences(problem_stre
         assert float(jnp.min(jnp.abs(getattr(g.noise, name)))) > 0, (term, name)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("term", ["pose", "nll", "innovation_nll"])
 def test_fej_loss_gradient_matches_finite_differences(problem_fej, term):
     _check_fd(problem_fej, term)
@@ -318,6 +323,7 @@ def test_loss_values_by_hand():
     assert float(parts["innovation_nll"]) == pytest.approx(3.0)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("term", ["pose", "nll"])
 def test_iterated_ekf_loss_gradient_matches_finite_differences(problem_iekf, term):
     _check_fd(problem_iekf, term)

@@ -127,6 +127,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(cfg, tmp_path, monkey
     assert not (tmp_path / "last.eqx").exists() and not (tmp_path / "train_log.csv").exists()
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_cli_train_stop_after_and_eval(cfg_path, tmp_path, capsys):
     """`dslam train --stop-after` and `dslam eval` through the CLI (`--resume` through the CLI:
     tests/learn/test_watchdog.py; resume equals an uninterrupted run: test_resume_equals_uninterrupted)."""
@@ -232,6 +233,7 @@ def test_windows_cover_the_sequence_and_carry_plan(cfg):
     assert plan[-1][0][0] == (0 if n % 2 else 1)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_minibatch_of_windows_from_two_sequences_without_carry(cfg_path, tmp_path):
     import equinox as eqx
 
@@ -299,6 +301,7 @@ def test_split_points_keep_the_test_fraction_out_of_training_and_validation():
     assert (stop, vstart, vstop) == (800, 800, 1000)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_freeze_association_turns_nn_decisions_into_known_ids(monkeypatch):
     import numpy as np
     from dslam.config import load_config
@@ -347,6 +350,7 @@ def test_freeze_association_turns_nn_decisions_into_known_ids(monkeypatch):
     assert float(L.landmark_term(r2.final, tr, "known")[0]) / n > 100 * s_nn / n  # id-matched: nonsense
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_windowed_validation_equals_the_windows_run_one_by_one(cfg_path):
     """train.val_windows: the validation sequence is cut into windows of train.window steps,
     each re-initialised at the true pose with an empty map; the validation loss is the
@@ -417,6 +421,7 @@ def test_init_checkpoint_starts_from_the_trained_parameters(cfg_path, full_run):
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_freeze_keeps_the_frozen_group_and_trains_the_rest(cfg_path, full_run, tmp_path):
     out, _ = full_run
     _, trained, _ = ckpt.load_model(out / "checkpoint.eqx")
@@ -460,6 +465,7 @@ def test_fine_tuning_refusals(cfg_path, full_run):
         train_mod.prepare(load_config(cfg_path, ["train.init_checkpoint=nope.eqx"]), log=lambda *a: None)
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_init_checkpoint_with_learned_noise_needs_learn_noise(cfg_path, clip_runs):
     """A checkpoint whose noise was learned, fine-tuned with net.learn_noise false, would be
     evaluated with the config's noise: refused, naming the way out (train.freeze)."""
@@ -576,6 +582,7 @@ def clip_runs(cfg_path, tmp_path_factory):
     return runs
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg_path, clip_runs):
     """net.clip_inputs: the box is the training part's input range, so a residual net (which
     sees the raw controls) trains exactly as without it; the box travels in the checkpoint, and
@@ -605,6 +612,7 @@ def test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint(cfg
         train_mod.eval_model(load_config(cfg_path, CLIP_OVER), clip_dir / "checkpoint.eqx")
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_path):
     """A checkpoint that learned its noise runs its learned values; an eval config whose noise.*
     differs is told so (it used to be accepted silently)."""
@@ -621,6 +629,7 @@ def test_eval_says_when_the_configs_noise_is_not_used(cfg_path, clip_runs, tmp_p
         assert summary["learned"]["noise"] == train_mod.learned_values(ckpt.load_model(ck)[1])["noise"]
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(clip_runs, tmp_path, monkeypatch):
     """scripts/studies/nn_val_rescore.py: rescoring a run trained without frozen associations gives its own
     validation loss at the kept epoch (the same loss, the same code), and a rescore that disagrees
@@ -682,6 +691,7 @@ def test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off(c
         nv.decide([[{"seed": 0, "nn_val": 0.0}], [{"seed": 1, "nn_val": 0.0}]])
 
 
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured >= 13 s)
 @pytest.mark.parametrize("group", [False, True])
 def test_a_validation_segment_never_reads_the_held_out_part(group):
     """A training sequence's validation segment [vstart, vstop): the filter runs to vstop and
