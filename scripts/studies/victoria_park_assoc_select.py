@@ -82,11 +82,16 @@ def main(argv=None) -> int:
         rows.append(
             {"gate": g, "new_gate": n, "defer_new": d, "score": sc, "updates": nu, "other": no, "res": res, "rt": rt}
         )
-        print(f"[assoc] gate {g} new_gate {n} defer_new {d}: score {sc:.4f} ({nu} updates, {no} other decisions)", flush=True)
+        print(
+            f"[assoc] gate {g} new_gate {n} defer_new {d}: score {sc:.4f} ({nu} updates, {no} other decisions)",
+            flush=True,
+        )
     best = min(rows, key=lambda r: r["score"])  # grid order breaks a tie
     why_not = NOT_ADOPTED.get((best["gate"], best["new_gate"], best["defer_new"]))
     if why_not:
-        print(f"[assoc] the score picks {best['gate']} / {best['new_gate']} / {best['defer_new']}: not adopted ({why_not})")
+        print(
+            f"[assoc] the score picks {best['gate']} / {best['new_gate']} / {best['defer_new']}: not adopted ({why_not})"
+        )
     ok = [r for r in rows if (r["gate"], r["new_gate"], r["defer_new"]) not in NOT_ADOPTED]
     win = min(ok, key=lambda r: r["score"])
     same = (
