@@ -91,10 +91,13 @@ def fit_known_capacity(model: SlamModel, z_id, z_mask) -> SlamModel:
 
     A known-association filter takes one slot per distinct id and never frees it, so slots
     beyond the ids in z_id (T, M) (where z_mask) stay empty: they only carry zeros through
-    every O(D^2) pass. The results are the same (to rounding); other modes are unchanged.
+    every O(D^2) pass. The results are the same (to rounding); other modes, and streams with
+    observations that have no id, are unchanged.
     """
     if model.assoc.mode != "known":
         return model
     z_id, z_mask = np.asarray(z_id), np.asarray(z_mask, bool)
+    if np.any(z_mask & (z_id < 0)):  # an observation without an id is associated by nearest
+        return model  # neighbour and may take a slot of its own: nothing to cut
     n = max(1, int(np.unique(z_id[z_mask & (z_id >= 0)]).size))
     return dataclasses.replace(model, capacity=n) if n < model.capacity else model

@@ -166,7 +166,8 @@ def apply(pre: Preintegrated, x, Pxx, pose_cov_rate, fej_shift=None):
     """
     s, c = fastmath.sincos(x[2])
     d = pre.delta
-    new = jnp.stack([x[0] + c * d[0] - s * d[1], x[1] + s * d[0] + c * d[1], wrap_angle(x[2] + d[2])])
+    th = jnp.where(pre.any_valid, wrap_angle(x[2] + d[2]), x[2])  # no prediction: untouched
+    new = jnp.stack([x[0] + c * d[0] - s * d[1], x[1] + s * d[0] + c * d[1], th])
     zero, one = jnp.zeros_like(c), jnp.ones_like(c)
     J = jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])])
     phi = mm(mm(J, pre.phi), J.T)

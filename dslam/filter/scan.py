@@ -37,7 +37,7 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
 
 
 def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
-    """Process one frame (M observations, one after another) if it has any.
+    """Process one frame (M observations, one after another; an empty frame's are all masked).
 
     Returns (state, outputs) or, with ``model.recovery``, (state, (outputs, sightings)):
     sightings = (q (M, 2), m (M, 2), slot (M,)) of :func:`dslam.filter.recover.sighting`."""
@@ -136,7 +136,9 @@ def group_step(model: SlamModel, carry, g, full_cov: bool = False, pre: bool = F
     Returns the new carry and (poses (K,3), pose covs (K,3,3), frame outputs, full cov or
     placeholder) (with ``model.recovery``: + fired (), the recovery ran after this group);
     with ``pre`` the first two are the pose (3,) and (cov (3,3), FEJ shift) after its frame,
-    where the next group starts (the sub-steps are replayed by :func:`run_filter`).
+    where the next group starts (the sub-steps are replayed by :func:`run_filter`), and the
+    carry's aux is not advanced: the controls were corrected for the whole stream beforehand
+    (``correction.controls_sequence``), and :func:`run_filter` returns that final aux.
     """
     state, aux = carry[:2]
     if pre:

@@ -1,11 +1,12 @@
 """A plain EKF-SLAM in NumPy, written for speed: the comparator of the speed benchmarks.
 
 Not a reference for the maths (that is :mod:`dslam.reference.numpy_ekf`, written for
-clarity): this is what a careful NumPy user would write for one run. Every odometry tick
+clarity): this is what a careful NumPy user would write for one run. Every step
 predicts (the pose block and the pose rows only, O(N)); every observation is an EKF
 update on the five state entries it touches (P H^T from two column blocks, the
 covariance update as one rank-2 outer product). Association is by landmark id (known),
-a new id is initialised from the inverse measurement; no gate, no correction.
+a new id is initialised from the inverse measurement, an observation without an id is
+skipped; no gate, no correction.
 
 Shapes: steps as :class:`dslam.data.stream.Steps` (NumPy): dt (T,), u (T, U),
 z (T, M, 2), z_mask (T, M), z_id (T, M). Returns the (T, 3) poses.
@@ -36,19 +37,19 @@ def tuned_ekf_slam(steps, pose0, motion, meas, control_cov, meas_cov, pose_cov_r
     Qp = np.asarray(pose_cov_rate, float)
     n = 0  # slots in use
     for k in range(T):
-        dt = float(dt_all[k])
-        if dt > 0.0:
-            new, F, G = motion.step(x[:3], u_all[k], dt)
-            x[:3] = new
-            m = 3 + 2 * n
-            Pxl = F @ P[:3, 3:m]
-            Pxx = F @ P[:3, :3] @ F.T + G @ Qu @ G.T + Qp * dt
-            P[:3, :3] = Pxx
-            P[:3, 3:m] = Pxl
-            P[3:m, :3] = Pxl.T
+        dt = float(dt_all[k])  # every step predicts, as the filter does (odometry increments need no dt)
+        new, F, G = motion.step(x[:3], u_all[k], dt)
+        x[:3] = new
+        m = 3 + 2 * n
+        Pxl = F @ P[:3, 3:m]
+        P[:3, :3] = F @ P[:3, :3] @ F.T + G @ Qu @ G.T + Qp * dt
+        P[:3, 3:m] = Pxl
+        P[3:m, :3] = Pxl.T
         if has[k]:
             for j in np.nonzero(zm[k])[0]:
                 z, lid = zs[k, j], int(zi[k, j])
+                if lid < 0:  # no id: this comparator associates by id only
+                    continue
                 s = slot_of.get(lid)
                 if s is None:
                     if n == capacity:

@@ -39,3 +39,15 @@ def test_other_modes_and_enough_capacity_are_untouched():
     cfg = sim_config("unicycle", "known", duration=5.0, capacity=2)
     model = build_model(cfg)
     assert fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask) is model
+
+
+def test_observations_without_an_id_keep_the_capacity():
+    """In known mode an observation with id -1 is associated by nearest neighbour and may
+    take a slot of its own: the capacity is left as configured."""
+    cfg = sim_config("unicycle", "known", duration=5.0, capacity=40)
+    seq = simulate(cfg)
+    z_id = seq.steps.z_id.copy()
+    k = np.argwhere(seq.steps.z_mask)[0]
+    z_id[k[0], k[1]] = -1
+    model = build_model(cfg)
+    assert fit_known_capacity(model, z_id, seq.steps.z_mask) is model
