@@ -91,10 +91,11 @@ PROFILE_GAINS = GAIN_GRID[::2]
 #: their grid steps (16 % in a gain, 0.16 s) are far coarser than what that much data resolves.
 COARSE_WINDOW_S = 500.0
 #: Local stages, on the whole log: the 3 x 3 x 3 neighbourhood (gains x step^{-1,0,1}, shift +-
-#: shift step) of the best point, re-centred on its best until the centre is best (at most
-#: LOCAL_PASSES passes), for each (gain step, shift step [s]) of LOCAL_STEPS in turn.
+#: shift step) of the best point, re-centred on its best until the centre is best, for each
+#: (gain step, shift step [s]) of LOCAL_STEPS in turn. LOCAL_PASSES only caps a stage (a few
+#: seconds a pass on a 1500 s log): 4 stopped a walk that was still descending.
 LOCAL_STEPS = ((1.04, 0.06), (1.01, 0.02))
-LOCAL_PASSES = 4
+LOCAL_PASSES = 15
 #: Refinement: Adam steps and learning rate (on the correction's raw parameters); 0 = none.
 REFINE_STEPS = 0
 REFINE_LR = 0.01

@@ -98,6 +98,22 @@ def test_search_follows_a_gain_biased_by_a_wrong_shift():
     assert abs(min(nb, key=lambda t: f(*t))[1] / 1.55 - 1) > 0.05
 
 
+def test_local_search_runs_until_the_centre_is_best():
+    """The window's best (coarse stages) can lie several local steps from the whole log's best; the
+    pattern search must walk there, not stop after a fixed few passes (with 4 passes a stage,
+    as before, it stopped at m_w x1.22 here, still descending)."""
+    import numpy as np
+
+    from dslam.learn.calibrate import search
+
+    coarse = _FakeScores(lambda mv, mw, d: 20 * np.log(mv) ** 2 + 20 * np.log(mw) ** 2 + 2 * d**2)
+    target = 1.04**7  # 7 steps of the first local stage away from the coarse optimum
+    fine = _FakeScores(lambda mv, mw, d: 20 * np.log(mv) ** 2 + 20 * np.log(mw / target) ** 2 + 2 * d**2)
+    found = search(coarse, fine, log=lambda m: None)
+    assert abs(found["best"][1] / target - 1) < 0.011
+    names = [st["name"] for st in found["stages"]]
+    assert sum(n.startswith("local (x1.04") for n in names) >= 8  # 7 moves, then the centre best
+
 def test_truth_free_loading_reads_three_files(monkeypatch):
     """The calibration's data root holds only Barcodes, Odometry and Measurement: no truth at all."""
     root = require_dataset("utias")
