@@ -114,6 +114,7 @@ def test_local_search_runs_until_the_centre_is_best():
     names = [st["name"] for st in found["stages"]]
     assert sum(n.startswith("local (x1.04") for n in names) >= 8  # 7 moves, then the centre best
 
+
 def test_truth_free_loading_reads_three_files(monkeypatch):
     """The calibration's data root holds only Barcodes, Odometry and Measurement: no truth at all."""
     root = require_dataset("utias")
