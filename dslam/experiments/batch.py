@@ -17,8 +17,8 @@ compile serves every chunk). Several processes (``jax.distributed``) share one
 global mesh in the same way: see ``docs/sweeps.md``.
 
 Only what :func:`dslam.experiments.run.summarize` needs comes back to the host:
-the per-step ``pose``, ``pose_cov``, ``nis``, ``decision`` and the final
-:class:`SlamState` (see :data:`SUMMARY_OUTPUTS`); :meth:`BatchOutputs.result`
+the per-step ``pose``, ``pose_cov``, ``nis``, ``decision``, ``iterated``, ``recovered``
+(with ``recover.enable``) and the final :class:`SlamState` (see :data:`SUMMARY_OUTPUTS`); :meth:`BatchOutputs.result`
 turns row ``i`` into a :class:`FilterResult` for ``summarize``.
 """
 
@@ -55,7 +55,7 @@ NUMERIC_KEYS = frozenset(
 )
 
 #: Per-step outputs brought back to the host (``summarize`` needs these and the final state).
-SUMMARY_OUTPUTS = ("pose", "pose_cov", "nis", "decision", "iterated")
+SUMMARY_OUTPUTS = ("pose", "pose_cov", "nis", "decision", "iterated", "recovered")
 
 BATCH_AXIS = "batch"
 
@@ -231,7 +231,8 @@ class BatchEvaluator:
 
         def one(params, steps, pose0):
             res = run_filter(eqx.combine(params, static), steps, pose0)
-            return {k: getattr(res.out, k) for k in fields}, res.final
+            # a field the filter does not give (``recovered`` without recover.enable) stays None
+            return {k: getattr(res.out, k) for k in fields if getattr(res.out, k) is not None}, res.final
 
         batched = jax.vmap(one, in_axes=(0, None, None))
         if self.num_devices > 1:

@@ -249,3 +249,29 @@ def test_utias_commands_scaled_by_0_6_recover():
     assert off["ate_rmse_m"] > 2.5 and off["ate_aligned_rmse_m"] > 2.5 and frac(off) > 0.5
     assert on["ate_rmse_m"] < 0.5 * off["ate_rmse_m"] and on["ate_aligned_rmse_m"] < 0.5 * off["ate_aligned_rmse_m"]
     assert frac(on) < 0.25
+
+
+@pytest.mark.slow  # fast tier: pytest -m 'not slow' (measured 30 s on a loaded machine)
+def test_batched_sweep_counts_recoveries():
+    """The batched evaluator of sweeps brings ``recovered`` back (it gave ``recoveries: None``
+    before): on the kidnapped run, with recovery on, each row's recoveries equal the single run's;
+    with recovery off the field stays None."""
+    from dslam.config import replace_path
+    from dslam.experiments.batch import BatchEvaluator
+    from dslam.pipeline.summary import summarize
+
+    cfg_on = sim_config("unicycle", "known", duration=30.0, **ON)
+    seq, _ = kidnapped(simulate(cfg_on))
+    steps = to_device(group_steps(seq.steps), jnp.float64)
+    pose0 = jnp.asarray(seq.pose0)
+    cfgs = [cfg_on, replace_path(cfg_on, "noise.range_std_m", 0.2)]
+    models = [build_model(c) for c in cfgs]
+    got = BatchEvaluator(models[0], steps, pose0, batch_size=2)(models)
+    for i, c in enumerate(cfgs):
+        ref = _run(c, seq)
+        np.testing.assert_array_equal(got.result(i).out.recovered, np.asarray(ref.out.recovered))
+        assert summarize(seq, got.result(i), 1.0, 1.0)["recoveries"] == int((np.asarray(ref.out.recovered) > 0).sum())
+        assert summarize(seq, got.result(i), 1.0, 1.0)["recoveries"] >= 1
+    off = build_model(sim_config("unicycle", "known", duration=30.0, **GATE))
+    assert got.result(0).out.recovered is not None
+    assert BatchEvaluator(off, steps, pose0, batch_size=1)([off]).result(0).out.recovered is None
