@@ -27,8 +27,9 @@ Recovery (re-localisation against the map), at the end of the frame that declare
 * the detector restarts. The following frames' updates (under the same gate) then pull
   the pose in; if they are still rejected, the detector fires again.
 
-Everything is one branch of a ``lax.cond`` on the trigger, so a run in which it never
-fires computes the same numbers as the filter without recovery, to the bit. The
+The recovery is selected by the trigger (``jnp.where`` on the pose entries and the pose rows
+and columns of ``P``), so a run in which it never fires computes the same numbers as the filter
+without recovery, to the bit. The
 detector's statistics carry no gradient; the moved pose does (R p + t with R, t constant).
 The NumPy reference (:func:`dslam.reference.numpy_ekf.numpy_ekf_slam`, ``recover=``)
 implements the same rules.
@@ -144,9 +145,14 @@ def procrustes(n, sq, sm, sqm):
     return theta, mm_ - R @ mq
 
 
-def relocalise(settings: RecoverySettings, state: SlamState, rec: RecoveryState, fej: bool) -> SlamState:
+def relocalise(settings: RecoverySettings, state: SlamState, rec: RecoveryState, fej: bool, fired=True) -> SlamState:
     """The recovery: the pose moved by the pairs' rigid transform, its covariance the
-    re-localisation prior, no cross terms (the landmark blocks are kept)."""
+    re-localisation prior, no cross terms (the landmark blocks are kept).
+
+    ``fired`` (bool ()): where false the state comes back unchanged, to the bit. Only the pose
+    entries and the pose rows / columns of ``P`` are selected (O(D)): a ``lax.cond`` over the
+    whole state made XLA:CPU copy ``P`` at every group (UTIAS Dataset1 robot 1: 132 -> 78 ms
+    forward without the recovery's per-group work, measured under load)."""
     theta, t = lax.stop_gradient(procrustes(rec.n, rec.sq, rec.sm, rec.sqm))
     c, s = jnp.cos(theta), jnp.sin(theta)
     x = state.mean[:3]
@@ -156,9 +162,11 @@ def relocalise(settings: RecoverySettings, state: SlamState, rec: RecoveryState,
     D = state.cov.shape[0]
     prior = jnp.diag(jnp.asarray(settings.pose_std, dtype) ** 2)
     rows = jnp.concatenate([prior, jnp.zeros((3, D - 3), dtype)], axis=1)
-    P = state.cov.at[:3, :].set(rows).at[:, :3].set(rows.T)
+    P = state.cov
+    P = P.at[:3, :].set(jnp.where(fired, rows, P[:3, :])).at[:, :3].set(jnp.where(fired, rows.T, P[:, :3]))
+    pose = jnp.where(fired, pose, x)
     mean = state.mean.at[:3].set(pose)
-    fe = state.fe.at[:3].set(pose) if fej else state.fe
+    fe = state.fe.at[:3].set(jnp.where(fired, pose, state.fe[:3])) if fej else state.fe
     return state._replace(mean=mean, cov=P, fe=fe)
 
 
@@ -176,7 +184,7 @@ def end_of_group(settings: RecoverySettings, state: SlamState, rec: RecoveryStat
     after = after._replace(
         frame_seen=jnp.where(frame_end, zero, rec.frame_seen), frame_rej=jnp.where(frame_end, zero, rec.frame_rej)
     )
-    state = lax.cond(fired, lambda s: relocalise(settings, s, rec, fej), lambda s: s, state)
+    state = relocalise(settings, state, rec, fej, fired)  # a select, not a cond over the state
     return state, after, fired
 
 
