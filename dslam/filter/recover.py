@@ -151,9 +151,11 @@ def relocalise(settings: RecoverySettings, state: SlamState, rec: RecoveryState,
 
     ``fired`` (bool ()): where false the state comes back unchanged, to the bit. Only the pose
     entries and the pose rows / columns of ``P`` are selected (O(D)): a ``lax.cond`` over the
-    whole state made XLA:CPU copy ``P`` at every group (UTIAS Dataset1 robot 1: 132 -> 78 ms
-    forward without the recovery's per-group work, measured under load)."""
+    whole state made XLA:CPU copy ``P`` at every group (UTIAS Dataset1 robot 1, configs/utias.yaml,
+    one core under load: 132 -> 93 ms forward; 78 ms with the recovery off)."""
     theta, t = lax.stop_gradient(procrustes(rec.n, rec.sq, rec.sm, rec.sqm))
+    # an unselected transform must stay finite: its zero cotangent times a NaN would be NaN
+    theta, t = jnp.where(fired, theta, 0.0), jnp.where(fired, t, 0.0)
     c, s = jnp.cos(theta), jnp.sin(theta)
     x = state.mean[:3]
     pos = jnp.stack([c * x[0] - s * x[1], s * x[0] + c * x[1]]) + t

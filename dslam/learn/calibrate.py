@@ -371,6 +371,9 @@ def search(coarse, fine, log: Callable = print) -> dict:
             i, b, res = stage(f"local (x{gstep}, {dstep:.2f} s), pass {k + 1}", fine, pts)
             if i == 0:
                 break
+        else:
+            log(f"[calibrate] local (x{gstep}): stopped at the cap of {LOCAL_PASSES} passes, still moving")
+            stages[-1]["stopped_at_cap"] = True
     return {"best": b, "best_score": res[i].tolist(), "stages": stages, "search_s": time.perf_counter() - t0}
 
 

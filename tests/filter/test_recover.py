@@ -152,7 +152,7 @@ def test_grad_vmap_and_float32_through_a_recovery():
     leaves = jax.tree_util.tree_leaves(g.noise)
     assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
     assert any(float(jnp.abs(x).max()) > 0 for x in leaves)
-    # vmap over two outlier gates (their runs differ: the cond of the recovery becomes a select)
+    # vmap over two outlier gates (their runs differ: one member recovers where the other does not)
     import equinox as eqx
 
     params, static = eqx.partition(model, eqx.is_array)
