@@ -33,6 +33,8 @@ GRID = [(g, n, None) for g in (5.99, 13.82) for n in (40.0, 100.0, 400.0)] + [
 ]
 #: points the score may pick that the learned config cannot hold, and why (docs/victoria_park.md,
 #: round 3): the learned config is also the training config, and assoc.defer_new acts in training
+#: Rule 4 (round 4 of docs/victoria_park.md): wider individual gates, chi2(2) at 1 - 10^-k
+GRID4 = [(g, n, None) for g in (13.82, 18.42, 23.03, 27.63, 36.84, 46.05) for n in (100.0, 400.0)]
 NOT_ADOPTED = {
     (13.82, 100.0, 1.0): "training the learned config with it stops on a NaN after epoch 1",
 }
@@ -53,8 +55,12 @@ def score_all(out, c0: float = vpr.C0) -> tuple:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default="results/victoria_park_learned/checkpoint.eqx")
-    ap.add_argument("--out", default="results/victoria_park_assoc.md")
+    ap.add_argument("--out", default=None, help="default results/victoria_park_assoc.md (round 4: _assoc4.md)")
+    ap.add_argument("--round", type=int, default=3, choices=(3, 4), help="3: Rule 3 and its extension; 4: Rule 4")
     args = ap.parse_args(argv)
+    grid = GRID4 if args.round == 4 else GRID
+    if args.out is None:
+        args.out = "results/victoria_park_assoc4.md" if args.round == 4 else "results/victoria_park_assoc.md"
     from dslam.config import load_config
     from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
     from dslam.io import command_line, write_report
@@ -65,7 +71,7 @@ def main(argv=None) -> int:
     enable_x64_if_needed(learned)
     seq = load_data(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), "victoria_park/noassoc")
     rows = []
-    for g, n, d in GRID:
+    for g, n, d in grid:
         cfg = load_config(
             vpr.LEARNED,
             [
@@ -100,7 +106,7 @@ def main(argv=None) -> int:
         and learned.assoc.defer_new == win["defer_new"]
     )
     print(
-        f"[assoc] Rule 3: gate {win['gate']} new_gate {win['new_gate']} defer_new {win['defer_new']} (score {win['score']:.4f}); "
+        f"[assoc] Rule {args.round}: gate {win['gate']} new_gate {win['new_gate']} defer_new {win['defer_new']} (score {win['score']:.4f}); "
         f"{vpr.LEARNED} {'holds it' if same else 'does NOT hold it'}",
         flush=True,
     )
@@ -109,9 +115,10 @@ def main(argv=None) -> int:
         r["summary"] = summarize(seq, r.pop("res"), r["rt"], None, assoc_mode="jcbb")
     f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
     lines = [
-        "# Victoria Park without association: the gates (and deferral) chosen by Rule 3",
+        "# Victoria Park without association: the gates (and deferral) chosen by Rule "
+        + ("4" if args.round == 4 else "3"),
         "",
-        f"Command: `DSLAM_DATA=... {cmd}` (docs/victoria_park.md, Rule 3). The learned model, "
+        f"Command: `DSLAM_DATA=... {cmd}` (docs/victoria_park.md, Rule {args.round}). The learned model, "
         "`assoc.mode=jcbb`, `victoria_park/noassoc`; score: the mean over every observation of an "
         f"update's contaminated-Gaussian cost and C0 = {vpr.C0} for any other decision (a new landmark "
         "included); lower is better, the choice. Against the batch reference (not ground truth) for the "
