@@ -11,7 +11,7 @@ import numpy as np
 from dslam.config import Config, config_from_dict, config_to_dict
 from dslam.data.sim import simulate
 from dslam.experiments.run import to_jax_steps
-from dslam.filter.build import build_model
+from dslam.filter.build import build_model, effective_defer_new
 from dslam.filter.groups import group_steps, to_device
 from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
 from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
@@ -64,7 +64,7 @@ def run_both(cfg, grouped=True, seq=None, model=None):
         outlier_gate=a.outlier_gate,
         fej=cfg.filter.fej,
         iterations=cfg.filter.iterations,
-        defer_new=a.defer_new,
+        defer_new=effective_defer_new(a),
         iterate_when=cfg.filter.iterate_when,
         jcbb_candidates=a.jcbb_candidates,
         jcbb_max_nodes=a.jcbb_max_nodes,

@@ -202,6 +202,12 @@ class AssocConfig:
         "blind stretch; a robot that never re-observes a mapped landmark maps "
         "nothing new while it holds",
     )
+    defer_new_known: bool = _f(
+        True,
+        doc="assoc.defer_new acts with assoc.mode known too (true); false: only without the "
+        "known association (nn, jcbb), so that a config can train with the known association "
+        "and defer new landmarks when evaluated without it",
+    )
     jcbb_candidates: int = _f(
         4, range=(1, 64), doc="jcbb: individually compatible landmarks kept per observation (those of lowest NIS)"
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Optional
 
 import jax.numpy as jnp
 import numpy as np
@@ -27,6 +28,14 @@ def gates_from_config(cfg):
     return make_gates(a.gate, a.new_gate, a.outlier_gate, dtype_of(cfg))
 
 
+def effective_defer_new(assoc) -> Optional[float]:
+    """``assoc.defer_new`` where it acts (``AssocConfig``): None with ``assoc.mode`` known and
+    ``assoc.defer_new_known`` false (deferral only without the known association), else as set."""
+    if assoc.mode == "known" and not assoc.defer_new_known:
+        return None
+    return assoc.defer_new
+
+
 def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
     f = cfg.filter
@@ -46,7 +55,7 @@ def build_model(cfg, correction=None) -> SlamModel:
     noise = noise_from_config(cfg.noise, motion, dtype_of(cfg))
     assoc = AssocSettings(
         mode=cfg.assoc.mode,
-        defer_new=cfg.assoc.defer_new,
+        defer_new=effective_defer_new(cfg.assoc),
         jcbb_candidates=cfg.assoc.jcbb_candidates,
         jcbb_max_nodes=cfg.assoc.jcbb_max_nodes,
     )

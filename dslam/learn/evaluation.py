@@ -24,7 +24,7 @@ from dslam.pipeline.summary import format_summary, summarize
 
 #: Filter and association settings that change the filter a model was trained through (not its structure:
 #: ``dslam eval`` may run another, and says so).
-FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new")
+FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new", "assoc.defer_new_known")
 
 
 #: How the data are read (not the model): ``dslam eval`` runs the config's, and says so when the

@@ -35,6 +35,8 @@ GRID = [(g, n, None) for g in (5.99, 13.82) for n in (40.0, 100.0, 400.0)] + [
 #: round 3): the learned config is also the training config, and assoc.defer_new acts in training
 #: Rule 4 (round 4 of docs/victoria_park.md): wider individual gates, chi2(2) at 1 - 10^-k
 GRID4 = [(g, n, None) for g in (13.82, 18.42, 23.03, 27.63, 36.84, 46.05) for n in (100.0, 400.0)]
+#: Rule 5: deferral at Rule 4's gates (with assoc.defer_new_known false: inert with the known association)
+GRID5 = [(27.63, 100.0, d) for d in (None, 1.0, 3.0)]
 NOT_ADOPTED = {
     (13.82, 100.0, 1.0): "training the learned config with it stops on a NaN after epoch 1",
 }
@@ -56,11 +58,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default="results/victoria_park_learned/checkpoint.eqx")
     ap.add_argument("--out", default=None, help="default results/victoria_park_assoc.md (round 4: _assoc4.md)")
-    ap.add_argument("--round", type=int, default=3, choices=(3, 4), help="3: Rule 3 and its extension; 4: Rule 4")
+    ap.add_argument("--round", type=int, default=3, choices=(3, 4, 5), help="3: Rule 3 and its extension; 4: Rule 4; 5: Rule 5")
     args = ap.parse_args(argv)
-    grid = GRID4 if args.round == 4 else GRID
+    grid = {3: GRID, 4: GRID4, 5: GRID5}[args.round]
     if args.out is None:
-        args.out = "results/victoria_park_assoc4.md" if args.round == 4 else "results/victoria_park_assoc.md"
+        args.out = "results/victoria_park_assoc.md" if args.round == 3 else f"results/victoria_park_assoc{args.round}.md"
     from dslam.config import load_config
     from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
     from dslam.io import command_line, write_report
@@ -115,8 +117,7 @@ def main(argv=None) -> int:
         r["summary"] = summarize(seq, r.pop("res"), r["rt"], None, assoc_mode="jcbb")
     f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
     lines = [
-        "# Victoria Park without association: the gates (and deferral) chosen by Rule "
-        + ("4" if args.round == 4 else "3"),
+        f"# Victoria Park without association: the gates (and deferral) chosen by Rule {args.round}",
         "",
         f"Command: `DSLAM_DATA=... {cmd}` (docs/victoria_park.md, Rule {args.round}). The learned model, "
         "`assoc.mode=jcbb`, `victoria_park/noassoc`; score: the mean over every observation of an "

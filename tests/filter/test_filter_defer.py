@@ -56,7 +56,7 @@ def test_defer_needs_two_mapped_landmarks_and_a_large_enough_error():
     assert not bool(poorly_linearised(P, one, jnp.asarray([1e3 * r_edge, 0.0]), R, 1.0))
 
 
-def _blind_stretch(defer_new):
+def _blind_stretch(defer_new, defer_new_known=True):
     """A robot at rest at the origin maps landmarks 0 and 1, then sees nothing for 20 s while
     its odometry claims a slow turn (the heading estimate drifts by 23 deg); then one frame
     sees the new landmark 2 first and the mapped 0 and 1 after it, and the next frame sees
@@ -71,7 +71,7 @@ def _blind_stretch(defer_new):
         bearing_std_deg=0.5,
         init_std=[0.0, 0.0, 0.0],
     )
-    d["assoc"].update(mode="known", defer_new=defer_new)
+    d["assoc"].update(mode="known", defer_new=defer_new, defer_new_known=defer_new_known)
     d["filter"]["capacity"] = 4
     cfg = config_from_dict(d)
     lms = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 1.0]])
@@ -123,3 +123,30 @@ def test_defer_new_must_be_positive():
     d["assoc"]["defer_new"] = -1.0
     with pytest.raises(ConfigError, match="assoc.defer_new"):
         config_from_dict(d)
+
+
+@pytest.mark.parametrize("mode", ["known", "nn", "jcbb"])
+@pytest.mark.parametrize("known_too", [True, False])
+def test_defer_new_known_false_switches_deferral_off_only_with_the_known_association(mode, known_too):
+    """assoc.defer_new_known: false leaves assoc.defer_new out of the filter built for
+    assoc.mode known (a training config with the known association), and in for nn / jcbb."""
+    d = config_to_dict(Config())
+    d["assoc"].update(mode=mode, defer_new=1.0, defer_new_known=known_too)
+    got = build_model(config_from_dict(d)).assoc.defer_new
+    assert got == (None if (mode == "known" and not known_too) else 1.0)
+    d["assoc"]["defer_new"] = None
+    assert build_model(config_from_dict(d)).assoc.defer_new is None
+
+
+@pytest.mark.slow  # the blind stretch compiles a 1000-step scan
+def test_defer_new_known_false_is_the_filter_without_deferral_with_the_known_association():
+    """The blind stretch (known association), where deferral changes the decisions: with
+    assoc.defer_new_known false and assoc.defer_new 1.0 every decision and the final state are
+    those of assoc.defer_new null, to the bit."""
+    dec0, final0, _, _ = _blind_stretch(None)
+    dec1, final1, _, _ = _blind_stretch(1.0, defer_new_known=False)
+    dec2, _, _, _ = _blind_stretch(1.0)
+    assert np.array_equal(dec0, dec1)
+    assert (dec2 == DEFERRED).any() and not (dec1 == DEFERRED).any()
+    for a, b in zip(jax.tree_util.tree_leaves(final0), jax.tree_util.tree_leaves(final1)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))

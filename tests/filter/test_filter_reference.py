@@ -136,18 +136,33 @@ def test_iterated_ekf_and_fej_exclude_each_other():
         build_model(sim_config("unicycle", "nn", **{"filter.iterations": 3, "filter.fej": True}))
 
 
-@pytest.mark.parametrize("model,mode", [("unicycle", "known"), ("ackermann", "nn"), ("se2", "nn")])
-def test_deferred_initialisation_matches_numpy_reference(model, mode):
+@pytest.mark.parametrize(
+    "model,mode,known_too",
+    [("unicycle", "known", True), ("ackermann", "nn", True), ("se2", "nn", True), ("se2", "jcbb", False)],
+)
+def test_deferred_initialisation_matches_numpy_reference(model, mode, known_too):
     """assoc.defer_new: the deferral decisions (and so everything after them) equal the
     NumPy reference's, which takes the relative heading variance by a dense solve. A small
     factor makes the simulator defer often; both decisions must occur."""
-    cfg = sim_config(model, mode, duration=20.0, **{"assoc.defer_new": 0.01})
+    cfg = sim_config(model, mode, duration=20.0, **{"assoc.defer_new": 0.01, "assoc.defer_new_known": known_too})
     res, ref, seq = run_both(cfg)
     _assert_matches_reference(res, ref)
     dec = np.asarray(res.out.decision)
     assert (dec == 6).sum() >= 20 and (dec == 2).sum() >= 10, ((dec == 6).sum(), (dec == 2).sum())
     std, _, _ = run_both(sim_config(model, mode, duration=20.0), seq=seq)
     assert (np.asarray(std.out.decision) == 6).sum() == 0  # off by default
+
+
+def test_deferral_off_with_the_known_association_matches_numpy_reference():
+    """assoc.defer_new_known false with assoc.mode known: no deferral, in the scan and in the
+    NumPy reference (given the same effective setting), and the run is the one without deferral."""
+    kw = {"assoc.defer_new": 0.01, "assoc.defer_new_known": False}
+    res, ref, seq = run_both(sim_config("unicycle", "known", duration=20.0, **kw))
+    _assert_matches_reference(res, ref)
+    assert (np.asarray(res.out.decision) == 6).sum() == 0
+    std, _, _ = run_both(sim_config("unicycle", "known", duration=20.0), seq=seq)
+    assert np.array_equal(np.asarray(std.out.decision), np.asarray(res.out.decision))
+    assert np.array_equal(np.asarray(std.out.pose), np.asarray(res.out.pose))
 
 
 def _with_stream_covariances(cfg, seed: int = 0):
