@@ -58,11 +58,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default="results/victoria_park_learned/checkpoint.eqx")
     ap.add_argument("--out", default=None, help="default results/victoria_park_assoc.md (round 4: _assoc4.md)")
-    ap.add_argument("--round", type=int, default=3, choices=(3, 4, 5), help="3: Rule 3 and its extension; 4: Rule 4; 5: Rule 5")
+    ap.add_argument(
+        "--round", type=int, default=3, choices=(3, 4, 5), help="3: Rule 3 and its extension; 4: Rule 4; 5: Rule 5"
+    )
     args = ap.parse_args(argv)
     grid = {3: GRID, 4: GRID4, 5: GRID5}[args.round]
     if args.out is None:
-        args.out = "results/victoria_park_assoc.md" if args.round == 3 else f"results/victoria_park_assoc{args.round}.md"
+        args.out = (
+            "results/victoria_park_assoc.md" if args.round == 3 else f"results/victoria_park_assoc{args.round}.md"
+        )
     from dslam.config import load_config
     from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
     from dslam.io import command_line, write_report
