@@ -69,6 +69,7 @@ def run_both(cfg, grouped=True, seq=None, model=None):
         jcbb_candidates=a.jcbb_candidates,
         jcbb_max_nodes=a.jcbb_max_nodes,
         recover=model.recovery,
+        gate_inflation=model.assoc.gate_inflation,
     )
     return res, ref, seq
 

@@ -202,6 +202,16 @@ class AssocConfig:
         "blind stretch; a robot that never re-observes a mapped landmark maps "
         "nothing new while it holds",
     )
+    gate_inflation_range_m: float = _f(
+        0.0,
+        nonneg=True,
+        doc="nn / jcbb: added (squared) to the range variance of R in the association's chi2 "
+        "tests only (gate, new_gate, JCBB's joint test), not the update: a soft floor under S "
+        "for gating an overconfident filter; 0 = off; ignored with assoc.mode known",
+    )
+    gate_inflation_bearing_deg: float = _f(
+        0.0, nonneg=True, doc="nn / jcbb: the same for the bearing variance [deg]; 0 = off"
+    )
     defer_new_known: bool = _f(
         True,
         doc="assoc.defer_new acts with assoc.mode known too (true); false: only without the "

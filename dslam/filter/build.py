@@ -36,6 +36,15 @@ def effective_defer_new(assoc) -> Optional[float]:
     return assoc.defer_new
 
 
+def gate_inflation_of(assoc) -> Optional[tuple]:
+    """(range variance, bearing variance [rad^2]) of ``assoc.gate_inflation_*`` for the
+    association tests, or None: both 0, or ``assoc.mode`` known (which gates by id)."""
+    r, b = float(assoc.gate_inflation_range_m), math.radians(float(assoc.gate_inflation_bearing_deg))
+    if assoc.mode == "known" or (r == 0.0 and b == 0.0):
+        return None
+    return (r * r, b * b)
+
+
 def build_model(cfg, correction=None) -> SlamModel:
     """SlamModel (noise in the config's dtype) for ``cfg``; ``correction`` optional."""
     f = cfg.filter
@@ -56,6 +65,7 @@ def build_model(cfg, correction=None) -> SlamModel:
     assoc = AssocSettings(
         mode=cfg.assoc.mode,
         defer_new=effective_defer_new(cfg.assoc),
+        gate_inflation=gate_inflation_of(cfg.assoc),
         jcbb_candidates=cfg.assoc.jcbb_candidates,
         jcbb_max_nodes=cfg.assoc.jcbb_max_nodes,
     )

@@ -31,6 +31,9 @@ class AssocSettings(eqx.Module):
 
     mode: str = eqx.field(static=True, default="nn")
     defer_new: Optional[float] = eqx.field(static=True, default=None)
+    #: (range variance [m^2], bearing variance [rad^2]) added to R in the association tests only
+    #: (``assoc.gate_inflation_*``; None = off; never with the known association)
+    gate_inflation: Optional[tuple] = eqx.field(static=True, default=None)
     jcbb_candidates: int = eqx.field(static=True, default=4)  # assoc.jcbb_candidates
     jcbb_max_nodes: int = eqx.field(static=True, default=2000)  # assoc.jcbb_max_nodes
 

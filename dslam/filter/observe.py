@@ -220,7 +220,16 @@ def _blocks(rows, i0):
     )
 
 
-def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_new=None, iterate_when=None):
+def inflate(R, gate_inflation):
+    """``R`` (..., 2, 2) plus ``diag(gate_inflation)`` (the association tests' covariance), or ``R``."""
+    if gate_inflation is None:
+        return R
+    return R + jnp.diag(jnp.asarray(gate_inflation, R.dtype))
+
+
+def make_observe(
+    meas, mode: str, fej: bool = False, iterations: int = 1, defer_new=None, iterate_when=None, gate_inflation=None
+):
     """The observation step for measurement model ``meas`` and association ``mode``.
 
     observe(mean (D,), cov (D, D), fe, z (2,), R (2, 2), active (N,), ids (N,),
@@ -235,6 +244,9 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
     iterate only the updates for which :func:`poorly_linearised` holds with that factor
     (a decision: no gradient), the others keep one (FEJ or standard) linearisation.
     ``defer_new``: deferred landmark initialisation (see :func:`decide`), None = off.
+    ``gate_inflation`` (range variance, bearing variance) or None: the association decision's
+    Mahalanobis distances are taken with R + diag(gate_inflation) (:func:`inflate`); the update,
+    its NIS and NLL with R.
     """
     if fej and iterations > 1 and iterate_when is None:
         raise ValueError("make_observe: FEJ and the iterated EKF on every update exclude each other")
@@ -252,7 +264,7 @@ def make_observe(meas, mode: str, fej: bool = False, iterations: int = 1, defer_
 
     def associate(mean, P, fe, z, R, active, ids, mask, zid, gates):
         state = SlamState(mean, P, active, ids)
-        stats = ekf.assoc_stats(state, meas, z, R)
+        stats = ekf.assoc_stats(state, meas, z, inflate(R, gate_inflation))
         decision, j, free = decide(state, stats, mode, gates, mask, zid, z, R, defer_new)
         seen = (decision != NONE) & jnp.any(active)
         is_upd, is_new = decision == UPDATE, decision == NEW

@@ -17,7 +17,7 @@ from jax import lax
 from dslam.filter import ekf, jcbb, preint, recover
 from dslam.filter.groups import GroupedSteps, flat_groups, pad_groups
 from dslam.filter.model import SlamModel
-from dslam.filter.observe import make_observe
+from dslam.filter.observe import inflate, make_observe
 from dslam.filter.state import NONE, FilterResult, SlamState, StepOutputs, init_state
 
 
@@ -27,7 +27,13 @@ def process_observation(model: SlamModel, state: SlamState, z, mask, zid, R):
     Returns (state, ObsOutputs(innov (2,), nis, innov_nll, decision, slot, iterated)).
     """
     observe = make_observe(
-        model.meas, model.assoc.mode, model.fej, model.iterations, model.assoc.defer_new, model.iterate_when
+        model.meas,
+        model.assoc.mode,
+        model.fej,
+        model.iterations,
+        model.assoc.defer_new,
+        model.iterate_when,
+        model.assoc.gate_inflation,
     )
     fe = state.fe if model.fej else jnp.zeros((0,), state.mean.dtype)
     (mean, cov, fe, active, ids), outs = observe(
@@ -57,7 +63,7 @@ def _frame(model: SlamModel, state: SlamState, z, zmask, zid, zcov):
                 s.cov,
                 s.active,
                 zc,
-                jax.vmap(model.meas_cov)(zc, zcov),
+                inflate(jax.vmap(model.meas_cov)(zc, zcov), model.assoc.gate_inflation),
                 zmask,
                 model.meas,
                 model.gates[0],

@@ -239,6 +239,7 @@ def numpy_ekf_slam(
     jcbb_candidates=4,
     jcbb_max_nodes=2000,
     recover=None,
+    gate_inflation=None,
 ) -> dict:
     """Run the reference filter.
 
@@ -249,6 +250,8 @@ def numpy_ekf_slam(
         fej, iterations, defer_new, iterate_when: the filter variants of the module docstring
             (``filter.fej``, ``filter.iterations``, ``assoc.defer_new``, ``filter.iterate_when``);
             jcbb_candidates, jcbb_max_nodes: ``assoc.*`` of ``assoc_mode="jcbb"``.
+        gate_inflation: (range variance, bearing variance) added to R in the association
+            tests only (nn / jcbb: the gates and JCBB), not the update; None = off.
         recover: ``recover.*`` (module docstring): an object with ``frames``, ``min_rejected``,
             ``reject_frac`` and ``pose_std`` [m, m, rad], or None.
     Returns:
@@ -327,6 +330,8 @@ def numpy_ekf_slam(
             return noise.meas_cov
 
         pair = -np.ones(M, dtype=np.int64)
+        # the association tests' extra covariance (never with the known association)
+        Fg = np.diag(gate_inflation) if (gate_inflation is not None and assoc_mode != "known") else np.zeros((2, 2))
         if assoc_mode == "jcbb":
             nodes = 0
             if np.any(steps.z_mask[k]):
@@ -335,7 +340,7 @@ def numpy_ekf_slam(
                     P,
                     active,
                     np.asarray(steps.z[k], np.float64),
-                    np.stack([meas_cov(m) for m in range(M)]),
+                    np.stack([meas_cov(m) + Fg for m in range(M)]),
                     steps.z_mask[k],
                     meas,
                     gate,
@@ -365,8 +370,9 @@ def numpy_ekf_slam(
                 nu[1] = wrap(nu[1])
                 d = float(nu @ np.linalg.solve(S, nu))
                 stats[j] = (nu, S, H, d)
-                if d < best_d:
-                    best, best_d = j, d
+                dg = d if not Fg.any() else float(nu @ np.linalg.solve(S + Fg, nu))  # the gating distance
+                if dg < best_d:
+                    best, best_d = j, dg
             n_active = int(active.sum())
             free = int(np.argmin(active)) if n_active < N else -1
             new_or_drop = DROPPED if n_active >= N else NEW

@@ -37,6 +37,8 @@ GRID = [(g, n, None) for g in (5.99, 13.82) for n in (40.0, 100.0, 400.0)] + [
 GRID4 = [(g, n, None) for g in (13.82, 18.42, 23.03, 27.63, 36.84, 46.05) for n in (100.0, 400.0)]
 #: Rule 5: deferral at Rule 4's gates (with assoc.defer_new_known false: inert with the known association)
 GRID5 = [(27.63, 100.0, d) for d in (None, 1.0, 3.0)]
+#: Rule 6: assoc.gate_inflation_* [m, deg] (None: off), new gate 100; (gate, inflation)
+GRID6 = [(27.63, None)] + [(g, i) for g in (13.82, 27.63) for i in ((0.5, 1.0), (1.0, 2.0), (2.0, 4.0))]
 NOT_ADOPTED = {
     (13.82, 100.0, 1.0): "training the learned config with it stops on a NaN after epoch 1",
 }
@@ -62,6 +64,8 @@ def main(argv=None) -> int:
         "--round", type=int, default=3, choices=(3, 4, 5), help="3: Rule 3 and its extension; 4: Rule 4; 5: Rule 5"
     )
     args = ap.parse_args(argv)
+    if args.round == 6:
+        return round6(args, argv)
     grid = {3: GRID, 4: GRID4, 5: GRID5}[args.round]
     if args.out is None:
         args.out = (
@@ -163,6 +167,85 @@ def main(argv=None) -> int:
     }
     write_report(args.out, lines, data)
     print(f"[assoc] wrote {args.out}")
+    return 0 if same else 1
+
+
+def round6(args, argv) -> int:
+    """Rule 6: the gating-only inflation of R (assoc.gate_inflation_*), scored like Rules 3-5."""
+    from dslam.config import load_config
+    from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
+    from dslam.io import command_line, write_report
+    from dslam.learn.train import eval_model
+
+    cmd = command_line("python scripts/studies/victoria_park_assoc_select.py", argv)
+    learned = load_config(vpr.LEARNED)
+    enable_x64_if_needed(learned)
+    seq = load_data(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), "victoria_park/noassoc")
+    rows = []
+    for g, infl in GRID6:
+        r_m, b_deg = (0.0, 0.0) if infl is None else infl
+        ov = [
+            "assoc.mode=jcbb",
+            f"assoc.gate={g}",
+            "assoc.new_gate=100.0",
+            f"assoc.gate_inflation_range_m={r_m}",
+            f"assoc.gate_inflation_bearing_deg={b_deg}",
+            "output.plots=false",
+        ]
+        cfg = load_config(vpr.LEARNED, ov)
+        res, rt, _ = execute(cfg, seq, model=eval_model(cfg, args.checkpoint)[0])
+        sc, nu, no = score_all(res.out)
+        rows.append({"gate": g, "inflation": infl, "score": sc, "updates": nu, "other": no, "res": res, "rt": rt})
+        print(f"[assoc] gate {g} inflation {infl}: score {sc:.4f} ({nu} updates, {no} other decisions)", flush=True)
+    win = min(rows, key=lambda r: r["score"])  # grid order breaks a tie
+    a = learned.assoc
+    held = (a.gate_inflation_range_m, a.gate_inflation_bearing_deg)
+    same = a.gate == win["gate"] and a.new_gate == 100.0 and held == (win["inflation"] or (0.0, 0.0))
+    print(
+        f"[assoc] Rule 6: gate {win['gate']} inflation {win['inflation']} (score {win['score']:.4f}); "
+        f"{vpr.LEARNED} {'holds it' if same else 'does NOT hold it'}",
+        flush=True,
+    )
+    for r in rows:  # only now the reference, for the report
+        r["summary"] = summarize(seq, r.pop("res"), r["rt"], None, assoc_mode="jcbb")
+    f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
+    lines = [
+        "# Victoria Park without association: gating-only inflation of R, Rule 6",
+        "",
+        f"Command: `DSLAM_DATA=... {cmd}` (docs/victoria_park.md, Rule 6). The learned model, "
+        "`assoc.mode=jcbb`, `assoc.new_gate` 100, `victoria_park/noassoc`; score as Rules 3-5 (lower is "
+        f"better, the choice; C0 = {vpr.C0}). Against the batch reference (not ground truth) for the report only.",
+        "",
+        "| assoc.gate | gate inflation [m, deg] | score | updates | other decisions | pose RMSE vs ref [m] | "
+        "ref landmarks within 5 m (of 151) | other estimated landmarks |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["summary"]
+        lines.append(
+            f"| {r['gate']} | {'off' if r['inflation'] is None else list(r['inflation'])} | "
+            f"{r['score']:.4f}{' **(chosen)**' if r is win else ''} | {r['updates']} | {r['other']} | "
+            f"{f(s['reference_pose_rmse_m'])} | {s['reference_landmarks_matched']} | "
+            f"{s['reference_landmarks_spurious']} |"
+        )
+    keep = (
+        "reference_pose_rmse_m",
+        "reference_map_rmse_m",
+        "reference_landmarks_matched",
+        "reference_landmarks_spurious",
+    )
+    data = {
+        "command": cmd,
+        "chosen": {"gate": win["gate"], "inflation": win["inflation"]},
+        "learned_holds_it": same,
+        "rows": [
+            {k: r[k] for k in ("gate", "inflation", "score", "updates", "other")}
+            | {k: r["summary"].get(k) for k in keep}
+            for r in rows
+        ],
+    }
+    write_report(args.out or "results/victoria_park_assoc6.md", lines, data)
+    print(f"[assoc] wrote {args.out or 'results/victoria_park_assoc6.md'}")
     return 0 if same else 1
 
 
