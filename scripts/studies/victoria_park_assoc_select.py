@@ -59,9 +59,9 @@ def score_all(out, c0: float = vpr.C0) -> tuple:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default="results/victoria_park_learned/checkpoint.eqx")
-    ap.add_argument("--out", default=None, help="default results/victoria_park_assoc.md (round 4: _assoc4.md)")
+    ap.add_argument("--out", default=None, help="default results/victoria_park_assoc.md (round N: _assocN.md)")
     ap.add_argument(
-        "--round", type=int, default=3, choices=(3, 4, 5), help="3: Rule 3 and its extension; 4: Rule 4; 5: Rule 5"
+        "--round", type=int, default=3, choices=(3, 4, 5, 6), help="the rule of docs/victoria_park.md (3-6)"
     )
     args = ap.parse_args(argv)
     if args.round == 6:
