@@ -204,7 +204,8 @@ def main(argv=None) -> int:
         "dtype": cfg.filter.dtype,
         "dataset": seq.name,
         "repeats": args.repeats,
-        "targets": {"speedup_vs_numpy": ">= 50", "grad_over_forward": "<= 4", "compile_s": "<= 30"},
+        # issue 28's targets (the tuned NumPy EKF-SLAM is the comparator; the project's reference is reported)
+        "targets": {"speedup_vs_tuned_numpy": ">= 50 (goal 150)", "grad_over_forward": "<= 3", "compile_s": "<= 30"},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "pinned_cpus": cpus,
         "machine": {
@@ -217,10 +218,11 @@ def main(argv=None) -> int:
     }
     write_json(args.out, out)
     sp = "-" if numpy_s is None else f"{out['speedup_vs_numpy']:.1f}x"
+    st = "-" if out.get("speedup_vs_tuned_numpy") is None else f"{out['speedup_vs_tuned_numpy']:.1f}x"
     gf = "-" if grad_s is None else f"{out['grad_over_forward']:.2f}"
     print(
-        f"[bench] speedup vs NumPy {sp} (target >= 50); "
-        f"grad/forward {gf} (target <= 4); compile {compile_s:.2f} s (target <= 30)"
+        f"[bench] speedup vs the tuned NumPy EKF-SLAM {st} (target >= 50, goal 150); vs the NumPy reference {sp}; "
+        f"grad/forward {gf} (target <= 3); compile {compile_s:.2f} s (target <= 30)"
     )
     print(f"[bench] wrote {args.out}")
     return 0
