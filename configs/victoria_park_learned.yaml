@@ -35,7 +35,7 @@ noise:
   init_std: [0.0, 0.0, 0.0]
 assoc:
   mode: known
-  gate: 27.63                  # noassoc only (ignored with the known association): Rule 4 of
+  gate: 27.63                  # noassoc only (known association: only for observations without an id): Rule 4 of
   new_gate: 100.0              # docs/victoria_park.md (Rule 3: 13.82 / 100), results/victoria_park_assoc4.md
   # assoc.defer_new: not set. Round 3's extension of Rule 3 scored defer_new 1.0 best on noassoc,
   # but this config is also the training config, and training with it stops on a NaN in the

@@ -11,7 +11,7 @@ import equinox as eqx
 import jax
 
 from dslam.config import flat_keys
-from dslam.filter.build import build_model, dtype_of
+from dslam.filter.build import build_model, dtype_of, effective_defer_new
 from dslam.io import check_output_dir
 from dslam.learn import checkpoint as ckpt
 from dslam.learn.correction import learned_values
@@ -25,6 +25,22 @@ from dslam.pipeline.summary import format_summary, summarize
 #: Filter and association settings that change the filter a model was trained through (not its structure:
 #: ``dslam eval`` may run another, and says so).
 FILTER_VARIANT = ("filter.fej", "filter.iterations", "filter.iterate_when", "assoc.defer_new", "assoc.defer_new_known")
+
+
+def trained_mode(ck_cfg) -> str:
+    """The association mode the checkpoint was trained with (``train.freeze_association`` turns nn into known)."""
+    if ck_cfg.train.freeze_association and ck_cfg.assoc.mode == "nn":
+        return "known"
+    return ck_cfg.assoc.mode
+
+
+def trained_deferral(ck_cfg):
+    """``assoc.defer_new`` as it acted in training (None: off), see :func:`effective_defer_new`."""
+    return effective_defer_new(dataclasses.replace(ck_cfg.assoc, mode=trained_mode(ck_cfg)))
+
+
+def _defer_words(f) -> str:
+    return "off" if f is None else f"on (factor {f})"
 
 
 #: How the data are read (not the model): ``dslam eval`` runs the config's, and says so when the
@@ -123,6 +139,14 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
     for k in FILTER_VARIANT:
         if fk[k] != fc[k]:
             log(f"[eval] note: the checkpoint was trained with {k}={fk[k]}; this evaluation runs {k}={fc[k]}")
+    # the deferral that acts depends on the association mode too (assoc.defer_new_known)
+    trained_defer, eval_defer = trained_deferral(ck_cfg), effective_defer_new(cfg.assoc)
+    if trained_defer != eval_defer and all(fk[k] == fc[k] for k in ("assoc.defer_new", "assoc.defer_new_known")):
+        log(
+            f"[eval] note: the checkpoint was trained with deferral {_defer_words(trained_defer)} "
+            f"(assoc.mode {trained_mode(ck_cfg)}); this evaluation runs with it {_defer_words(eval_defer)} "
+            f"(assoc.mode {cfg.assoc.mode}, assoc.defer_new_known={cfg.assoc.defer_new_known})"
+        )
     for k in DATA_READING:
         if fk[k] != fc[k]:
             log(
@@ -147,6 +171,8 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
         "best_val": header["best_val"],
         "train_data": header.get("train_data"),
         "trained_filter": {k: fk[k] for k in FILTER_VARIANT},
+        # the assoc.defer_new that acted in training (None: no deferral), and the one that runs here
+        "deferral": {"trained": trained_defer, "evaluated": eval_defer},
     }
     write_outputs(
         out_dir, cfg, seq, result, summary, plots=cfg.output.plots, title=f"{cfg.name} (trained) on {seq.name}"

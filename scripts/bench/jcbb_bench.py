@@ -129,6 +129,7 @@ def main(argv=None) -> int:
         if args.nodes and mode == "jcbb":
             from dslam.reference.models_np import meas_np_from_config, motion_np_from_config
             from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
+            from dslam.filter.build import effective_defer_new
 
             a = cfg.assoc
             st = seq.steps if cfg.noise.use_stream_cov else seq.steps._replace(u_cov=None, z_cov=None)
@@ -144,7 +145,8 @@ def main(argv=None) -> int:
                 new_gate=a.new_gate,
                 fej=cfg.filter.fej,
                 iterations=cfg.filter.iterations,
-                defer_new=a.defer_new,
+                defer_new=effective_defer_new(a),
+                gate_inflation=model.assoc.gate_inflation,
                 iterate_when=cfg.filter.iterate_when,
                 jcbb_candidates=a.jcbb_candidates,
                 jcbb_max_nodes=a.jcbb_max_nodes,

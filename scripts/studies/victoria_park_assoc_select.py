@@ -35,7 +35,9 @@ GRID = [(g, n, None) for g in (5.99, 13.82) for n in (40.0, 100.0, 400.0)] + [
 #: round 3): the learned config is also the training config, and assoc.defer_new acts in training
 #: Rule 4 (round 4 of docs/victoria_park.md): wider individual gates, chi2(2) at 1 - 10^-k
 GRID4 = [(g, n, None) for g in (13.82, 18.42, 23.03, 27.63, 36.84, 46.05) for n in (100.0, 400.0)]
-#: Rule 5: deferral at Rule 4's gates (with assoc.defer_new_known false: inert with the known association)
+#: Rule 5: deferral at Rule 4's gates, run with assoc.mode jcbb (where it acts whatever
+#: assoc.defer_new_known says); adopting a point would also need assoc.defer_new_known false in the
+#: learned config, so that its known-association training does not defer
 GRID5 = [(27.63, 100.0, d) for d in (None, 1.0, 3.0)]
 #: Rule 6: assoc.gate_inflation_* [m, deg] (None: off), new gate 100; (gate, inflation)
 GRID6 = [(27.63, None)] + [(g, i) for g in (13.82, 27.63) for i in ((0.5, 1.0), (1.0, 2.0), (2.0, 4.0))]

@@ -120,7 +120,15 @@ def heldout_nll(seq, result, val_start: int) -> float:
 
 #: keys Rule 3 of docs/victoria_park.md chooses for noassoc (the gates are unused with the known
 #: association; assoc.defer_new defers no observation of victoria_park/full)
-RULE3_KEYS = ("assoc.gate", "assoc.new_gate", "assoc.defer_new")
+#: (Rules 5 and 6 added the deferral switch and the gating inflation: not adopted, at their defaults)
+RULE3_KEYS = (
+    "assoc.gate",
+    "assoc.new_gate",
+    "assoc.defer_new",
+    "assoc.defer_new_known",
+    "assoc.gate_inflation_range_m",
+    "assoc.gate_inflation_bearing_deg",
+)
 #: the gate Rule 2's eps was fixed with (assoc.gate of every candidate; Rule 3 may change the learned
 #: config's gate for noassoc, not C0)
 RULE2_GATE = 5.99

@@ -83,10 +83,16 @@ def test_inflation_changes_the_decision_and_nothing_else():
 
 
 def test_inflation_keeps_a_far_observation_new():
-    """Far outside the inflated new-landmark gate an observation still becomes a landmark."""
-    run, (mean, P, z, R) = _one((0.5**2, np.radians(3.0) ** 2), 5.99, new_gate=40.0)
+    """Far outside the inflated new-landmark gate an observation still becomes a landmark; nearer,
+    one that is new to the plain test is ambiguous to the inflated one (2 m off in range: plain
+    NIS 4 / 0.04 = 100, inflated 4 / 0.29 = 13.8, new gate 40)."""
+    infl = (0.5**2, np.radians(3.0) ** 2)
+    run, (mean, P, z, R) = _one(infl, 5.99, new_gate=40.0)
     (_, _, _, active, _), out = run(mean, P, z.at[0].add(20.0), R)
     assert int(out.decision) == NEW and bool(active[1])
+    run0, _ = _one(None, 5.99, new_gate=40.0)
+    assert int(run0(mean, P, z.at[0].add(1.0), R)[1].decision) == NEW
+    assert int(run(mean, P, z.at[0].add(1.0), R)[1].decision) == AMBIGUOUS
 
 
 @pytest.mark.slow  # measured 14-26 s

@@ -17,7 +17,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from dslam.cli import main  # noqa: E402
-from dslam.config import load_config  # noqa: E402
+from dslam.config import load_config, replace_path  # noqa: E402
+from dslam.filter.build import effective_defer_new  # noqa: E402
+from dslam.learn.evaluation import trained_deferral, trained_mode  # noqa: E402
 from dslam.learn import checkpoint as ckpt  # noqa: E402
 from dslam.learn import loop as loop_mod  # noqa: E402  (monkeypatch a name where it is used)
 from dslam.learn import setup as setup_mod  # noqa: E402
@@ -179,7 +181,9 @@ def test_cli_train_stop_after_and_eval(cfg_path, tmp_path, capsys):
         "filter.iterations": 1,
         "filter.iterate_when": None,
         "assoc.defer_new": None,
+        "assoc.defer_new_known": True,
     }
+    assert s["checkpoint"]["deferral"] == {"trained": None, "evaluated": None}
     assert (
         main(
             [
@@ -744,3 +748,19 @@ def test_a_validation_segment_never_reads_the_held_out_part(group):
     dec = np.asarray(run_filter(model, v.steps, v.pose0).out.decision)
     assert base["innovation_nll"][1] == float((dec[vstart:vstop] == UPDATE).sum())
     assert (dec[:vstart] == UPDATE).sum() > 0  # ... and the steps before had updates
+
+
+def test_acting_deferral_of_a_checkpoint_follows_its_training_mode():
+    """The deferral ``dslam eval`` compares is the one that acted: a model trained with the known
+    association and ``assoc.defer_new_known`` false trained without deferral, and an nn
+    evaluation of the same settings defers; ``train.freeze_association`` trains nn as known."""
+    cfg = load_config("configs/sim.yaml")
+    cfg = replace_path(replace_path(cfg, "assoc.defer_new", 1.0), "assoc.defer_new_known", False)
+    known = replace_path(cfg, "assoc.mode", "known")
+    assert trained_mode(known) == "known" and trained_deferral(known) is None
+    nn = replace_path(cfg, "assoc.mode", "nn")
+    assert effective_defer_new(nn.assoc) == 1.0
+    frozen = replace_path(nn, "train.freeze_association", True)
+    assert trained_mode(frozen) == "known" and trained_deferral(frozen) is None
+    assert trained_deferral(replace_path(nn, "train.freeze_association", False)) == 1.0
+    assert trained_deferral(replace_path(frozen, "assoc.defer_new_known", True)) == 1.0
