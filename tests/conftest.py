@@ -75,7 +75,7 @@ def load_script(name: str):
         (d / f"{name}.py" for d in (scripts, scripts / "studies", scripts / "bench") if (d / f"{name}.py").is_file()),
         scripts / f"{name}.py",
     )
-    spec = importlib.util.spec_from_file_location(f"script_{name}", path)
+    spec = importlib.util.spec_from_file_location("script_" + name.replace("/", "_"), path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -126,3 +126,50 @@ def tmp_data_root(tmp_path, monkeypatch) -> Path:
     """An empty data root under ``tmp_path``, with ``DSLAM_DATA`` pointing at it."""
     monkeypatch.setenv(ENV_VAR, str(tmp_path))
     return tmp_path
+
+
+#: Parametrised cases left out of the fast tier (``-m "not slow"``): the same code paths as the
+#: case of each family that stays (named after the arrow), measured at 7-18 s each with a cold
+#: compilation cache (fast tier from a fresh clone: 7 min 56 s, then 5 min 18 s, on 2 cores). The whole
+#: suite runs them.
+SLOW_CASES = {
+    "test_fej_matches_numpy_reference": {"known-ackermann", "nn-unicycle", "known-unicycle", "nn-se2", "known-se2"},
+    # -> nn-ackermann
+    "test_observation_vjp_equals_autodiff": {
+        "new-iekf3",
+        "first-iekf3",
+        "padded-iekf3",
+        "update-iekf3",
+        "first-fej",
+        "new-fej",
+    },
+    # -> every ekf case, update-fej, padded-fej (the iterated update: test_iterated_ekf_matches_numpy_reference)
+    "test_observation_vmap_of_grad_matches_loop": {
+        "fej",
+        "ekf",
+    },  # -> test_vmap_over_8_parameter_sets_equals_separate_runs
+    "test_iterated_ekf_matches_numpy_reference": {"ackermann", "unicycle"},  # -> se2
+    "test_adaptive_iteration_matches_numpy_reference": {"se2-True", "unicycle-True", "ackermann-False"},
+    # -> test_iterated_ekf_matches_numpy_reference[se2]
+    "test_deferred_initialisation_matches_numpy_reference": {"se2-jcbb-False", "se2-nn-True", "unicycle-known-True"},
+    # -> ackermann-nn-True
+    "test_preintegrated_equals_step_by_step": {"se2-nn-over2", "ackermann-known-over3", "unicycle-known-over1"},
+    # -> ackermann-nn-over0
+    "test_stream_covariances_match_numpy_reference": {"se2-known"},  # -> ackermann-nn
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    seen: dict[str, set[str]] = {}
+    for item in items:
+        name, _, case = item.name.partition("[")
+        case = case.rstrip("]")
+        seen.setdefault(name, set()).add(case)
+        if case in SLOW_CASES.get(name, ()):
+            item.add_marker(pytest.mark.slow)
+    for name, cases in SLOW_CASES.items():
+        # a renamed case must not drop silently into the fast tier or out of the table
+        if name in seen and not cases <= seen[name]:
+            raise pytest.UsageError(
+                f"tests/conftest.py SLOW_CASES[{name!r}]: no such case {sorted(cases - seen[name])}"
+            )

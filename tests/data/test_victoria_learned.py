@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from dslam.config import load_config
 from test_data_victoria import full_lines, write, write_reference
@@ -35,6 +36,7 @@ class _Poison:
         raise AssertionError("training read seq.reference")
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_training_never_reads_the_reference(tmp_data_root, tmp_path):
     """Train the learned config (shrunk) on a small graph whose reference is a poison: any
     read of it, in training or in validation, fails the test."""

@@ -187,6 +187,7 @@ def test_inverse_jacobians_match_autodiff():
     np.testing.assert_allclose(Gz, aGz, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_iterated_update_reaches_the_map_estimate():
     """The iterated EKF is Gauss-Newton on the update's MAP problem, min (x - x0)^T P^-1
     (x - x0) + (z - h(x))^T R^-1 (z - h(x)): after enough iterations its mean is a

@@ -36,6 +36,7 @@ def test_jax_matches_numpy_reference(model, mode):
     _assert_matches_reference(res, ref)
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_grouped_and_flat_scans_agree():
     cfg = sim_config("ackermann", "nn", duration=15.0)
     g, ref, seq = run_both(cfg, grouped=True)
@@ -66,6 +67,7 @@ def test_fej_matches_numpy_reference(model, mode):
     assert rel_err(res.final.cov, std.final.cov) > 1e-4
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_fej_gains_no_spurious_heading_information():
     """Range-bearing measurements of landmarks that the filter itself mapped say
     nothing about the global frame (a rotation and a translation of everything is
@@ -84,6 +86,7 @@ def test_fej_gains_no_spurious_heading_information():
     assert v_fej.min() >= (1.0 - 1e-6) * bound, (v_fej.min(), bound)
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_fej_state_carried_across_windows_equals_one_run():
     """The first estimates travel in the state (SlamState.fe): a run continued from an
     earlier run's final state (training windows with train.carry_state) equals one run."""

@@ -95,6 +95,7 @@ def test_preintegrated_equals_step_by_step(motion, mode, over):
     _assert_same(a, b)
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_preintegrated_equals_step_by_step_with_a_lagged_correction():
     """The lag's associative scan (Correction.controls_sequence) against the loop's
     step-by-step recursion, through the whole filter, from a carried aux too."""
@@ -115,6 +116,7 @@ def test_preintegrated_equals_step_by_step_with_a_lagged_correction():
     _assert_same(a, b)
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_lag_sequence_equals_the_default_scan():
     """Correction.controls_sequence against AbstractCorrection's scan of controls, with
     padding, zero-length steps and a sequence that starts before the robot moves."""
@@ -135,6 +137,7 @@ def test_lag_sequence_equals_the_default_scan():
             np.testing.assert_allclose(np.asarray(y), np.asarray(x), atol=1e-12)
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_gradients_of_both_paths_agree():
     cfg = sim_config("unicycle", "known", duration=20.0, **{"noise.pose_std": [0.02, 0.01, 0.3]})
     seq = simulate(cfg)
@@ -154,6 +157,7 @@ def test_gradients_of_both_paths_agree():
         assert np.all(np.isfinite(np.asarray(y)))
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_float32_preintegrated_runs_without_nan():
     cfg = sim_config("ackermann", "nn", duration=30.0)
     seq = simulate(cfg)

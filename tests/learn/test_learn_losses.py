@@ -368,6 +368,7 @@ def test_gauss_nll_written_out_equals_the_lapack_cholesky(k):
         np.testing.assert_allclose(np.asarray(g_new), np.asarray(g_old), rtol=1e-8, atol=1e-10)
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_training_step_calls_no_lapack_except_the_deferral_cholesky():
     """The deadlock of the README's Known problems: LAPACK kernels that split their batch
     over XLA's CPU thread pool, two at a time. The losses call none; the only LAPACK call

@@ -84,6 +84,7 @@ def test_the_filter_runs_a_new_motion_model_like_the_shipped_one():
     assert ate is not None and ate < 0.5
 
 
+@pytest.mark.slow  # fast tier, cold compilation cache: 10-25 s
 def test_a_gradient_flows_through_the_new_motion_model():
     cfg = sim_config("unicycle", mode="known", duration=3.0, capacity=8)
     seq = simulate(cfg)
