@@ -32,6 +32,38 @@ import time
 import numpy as np
 
 
+#: Issue 28's targets by dataset: key -> (bound as written, test on the record). The UTIAS run is
+#: compared with the tuned NumPy EKF-SLAM timed in the same run, the car park with the project's
+#: NumPy reference.
+TARGETS = {
+    "utias": {
+        "speedup_vs_tuned_numpy": (">= 50 (goal 150)", lambda v: v is not None and v >= 50.0),
+        "grad_over_forward": ("<= 3", lambda v: v is not None and v <= 3.0),
+    },
+    "carpark": {
+        "forward_s": ("<= 0.006", lambda v: v <= 0.006),
+        "speedup_vs_numpy": (">= 150", lambda v: v is not None and v >= 150.0),
+    },
+    "victoria_park": {"forward_s": ("<= 0.3", lambda v: v <= 0.3)},
+}
+COMMON_TARGETS = {"compile_s": ("<= 30", lambda v: v <= 30.0)}
+
+
+def _targets(dataset: str) -> dict:
+    family = next((k for k in TARGETS if dataset.startswith(k)), None)
+    return {**TARGETS.get(family, {}), **COMMON_TARGETS}
+
+
+def targets_for(dataset: str) -> dict[str, str]:
+    """The targets that apply to ``dataset``'s record, as written in the issue."""
+    return {k: bound for k, (bound, _) in _targets(dataset).items()}
+
+
+def targets_met(out: dict) -> dict[str, bool]:
+    """Whether each target of ``out['dataset']`` holds on the record ``out``."""
+    return {k: bool(test(out[k])) for k, (_, test) in _targets(out["dataset"]).items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/sim.yaml")
@@ -204,8 +236,7 @@ def main(argv=None) -> int:
         "dtype": cfg.filter.dtype,
         "dataset": seq.name,
         "repeats": args.repeats,
-        # issue 28's targets (the tuned NumPy EKF-SLAM is the comparator; the project's reference is reported)
-        "targets": {"speedup_vs_tuned_numpy": ">= 50 (goal 150)", "grad_over_forward": "<= 3", "compile_s": "<= 30"},
+        "targets": targets_for(seq.name),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "pinned_cpus": cpus,
         "machine": {
@@ -216,14 +247,17 @@ def main(argv=None) -> int:
         },
         "command": command_line("python " + sys.argv[0], argv),
     }
+    out["targets_met"] = targets_met(out)
     write_json(args.out, out)
     sp = "-" if numpy_s is None else f"{out['speedup_vs_numpy']:.1f}x"
     st = "-" if out.get("speedup_vs_tuned_numpy") is None else f"{out['speedup_vs_tuned_numpy']:.1f}x"
     gf = "-" if grad_s is None else f"{out['grad_over_forward']:.2f}"
     print(
-        f"[bench] speedup vs the tuned NumPy EKF-SLAM {st} (target >= 50, goal 150); vs the NumPy reference {sp}; "
-        f"grad/forward {gf} (target <= 3); compile {compile_s:.2f} s (target <= 30)"
+        f"[bench] forward {forward_s * 1e3:.1f} ms; speedup vs the tuned NumPy EKF-SLAM {st}; "
+        f"vs the NumPy reference {sp}; grad/forward {gf}; compile {compile_s:.2f} s"
     )
+    for key, met in out["targets_met"].items():
+        print(f"[bench] target {key} {out['targets'][key]}: {'met' if met else 'NOT met'}")
     print(f"[bench] wrote {args.out}")
     return 0
 
