@@ -11,7 +11,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,8 +29,7 @@ def test_the_block_finder_reads_the_first_python_block_only():
 
 def test_readme_python_example_runs(tmp_path):
     code = first_python_block((ROOT / "README.md").read_text(encoding="utf-8"))
-    if code is None:
-        pytest.skip("README.md has no ```python block yet (the Python API example is pasted in at the merge)")
+    assert code is not None, "README.md must show the Python API example in a ```python block (issue 27)"
     env = dict(
         os.environ,
         PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),

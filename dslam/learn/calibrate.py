@@ -20,8 +20,9 @@ Method (the criterion needs no truth; the association is known by barcode):
    seconds later in whole 0.02 s steps): the learned gains, offsets, lag and residual net then
    see the commands as they were trained on, so a robot whose commands are off by a scale and a
    delay is undone exactly by the inverse scale and shift. Every stage is batches of
-   :data:`CHUNK` points of one compiled, ``jax.vmap``-ed filter run, :data:`THREADS` batches side
-   by side: (a) a profile over the shift on the first :data:`COARSE_WINDOW_S` s (every coarse shift
+   :data:`CHUNK` points of one compiled, ``jax.vmap``-ed filter run, one batch after another
+   (from one Python thread: two threads running compiled batches side by side deadlocked inside
+   XLA:CPU's runtime in the test suite, and the ``dslam`` command runs on one CPU anyway): (a) a profile over the shift on the first :data:`COARSE_WINDOW_S` s (every coarse shift
    with a coarse gain grid: the gain that fits best at a wrong shift is biased, so the two are
    searched jointly), (b) the full coarse gain grid at the best shift (same window), (c) a local
    pattern search on the whole log (the full 3 x 3 x 3 neighbourhood, diagonal moves included,
@@ -72,10 +73,8 @@ from dslam.models.base import has_correction
 from dslam.pipeline.execute import enable_x64_if_needed
 from dslam.pipeline.load import load_data
 
-#: Points per compiled batched run; a stage's points are run CHUNK at a time, THREADS chunks side
-#: by side (the 2 cores of the budget), the last chunk padded.
+#: Points per compiled batched run; a stage's points are run CHUNK at a time, the last chunk padded.
 CHUNK = 27
-THREADS = 2
 #: Shortest log [s] and fewest landmark observations that calibration accepts.
 MIN_DURATION_S = 60.0
 MIN_OBSERVATIONS = 100
@@ -217,7 +216,7 @@ def _cut(steps, n: int):
 class Searcher:
     """Scores of (command scale, shift) points: one compiled, vmapped run of the filter over the
     first ``n_steps`` steps of the log (all of it by default), evaluated :data:`CHUNK` points at a
-    time on :data:`THREADS` threads.
+    time.
 
     A point (m_v, m_w, d) runs the checkpoint's model on the recorded commands multiplied by
     (m_v, m_w) and moved d seconds later (:func:`shift_controls`, on the whole log before the cut):
@@ -292,8 +291,6 @@ class Searcher:
 
     def scores(self, points: np.ndarray) -> np.ndarray:
         """points (P, 3): (m_v, m_w, shift [s]) -> (P, 3) (score, NLL, unused fraction)."""
-        from concurrent.futures import ThreadPoolExecutor
-
         P = points.shape[0]
         n = -(-P // CHUNK) * CHUNK
         pts = np.concatenate([points, np.repeat(points[-1:], n - P, axis=0)]) if P < n else points
@@ -304,8 +301,7 @@ class Searcher:
             s, nll, frac = self._compiled(self._params, self._data, ug)
             return np.stack([np.asarray(s, np.float64), np.asarray(nll, np.float64), np.asarray(frac, np.float64)], 1)
 
-        with ThreadPoolExecutor(THREADS) as ex:
-            out = np.concatenate(list(ex.map(run, chunks)))
+        out = np.concatenate([run(c) for c in chunks])
         out[~np.isfinite(out[:, 0]), 0] = np.inf
         return out[:P]
 
@@ -509,15 +505,12 @@ def calibrate(
     # known association: no slot beyond the log's landmark ids (as dslam run / eval do; the
     # checkpoint written below keeps the trained model's capacity)
     model = fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask)
-    # the coarse window and the whole log: two compiled functions, compiled side by side
+    # the coarse window and the whole log: two compiled functions, compiled one after the other
     n_win = int(np.searchsorted(np.asarray(seq.steps.t) - float(seq.steps.t[0]), COARSE_WINDOW_S)) + 1
     fine = Searcher(model, seq, cfg, log, compile_now=False)
     coarse = fine if n_win >= seq.steps.num_steps else Searcher(model, seq, cfg, log, n_steps=n_win, compile_now=False)
-    from concurrent.futures import ThreadPoolExecutor
-
-    jobs = [e.compile for e in {id(e): e for e in (coarse, fine)}.values()] + [fine.compile_single]
-    with ThreadPoolExecutor(THREADS) as ex:
-        list(ex.map(lambda f: f(), jobs))
+    for job in [e.compile for e in {id(e): e for e in (coarse, fine)}.values()] + [fine.compile_single]:
+        job()
     found = search(coarse, fine, log)
     best = found["best"]
     scale, shift = best[:2].astype(np.float64), float(_snap(best[2]))
