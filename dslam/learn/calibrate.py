@@ -21,8 +21,8 @@ Method (the criterion needs no truth; the association is known by barcode):
    see the commands as they were trained on, so a robot whose commands are off by a scale and a
    delay is undone exactly by the inverse scale and shift. Every stage is batches of
    :data:`CHUNK` points of one compiled, ``jax.vmap``-ed filter run, one batch after another
-   (from one Python thread: two threads running compiled batches side by side deadlocked inside
-   XLA:CPU's runtime in the test suite, and the ``dslam`` command runs on one CPU anyway): (a) a profile over the shift on the first :data:`COARSE_WINDOW_S` s (every coarse shift
+   from one Python thread (docs/known_problems.md: two threads deadlocked inside XLA:CPU):
+   (a) a profile over the shift on the first :data:`COARSE_WINDOW_S` s (every coarse shift
    with a coarse gain grid: the gain that fits best at a wrong shift is biased, so the two are
    searched jointly), (b) the full coarse gain grid at the best shift (same window), (c) a local
    pattern search on the whole log (the full 3 x 3 x 3 neighbourhood, diagonal moves included,
@@ -509,8 +509,9 @@ def calibrate(
     n_win = int(np.searchsorted(np.asarray(seq.steps.t) - float(seq.steps.t[0]), COARSE_WINDOW_S)) + 1
     fine = Searcher(model, seq, cfg, log, compile_now=False)
     coarse = fine if n_win >= seq.steps.num_steps else Searcher(model, seq, cfg, log, n_steps=n_win, compile_now=False)
-    for job in [e.compile for e in {id(e): e for e in (coarse, fine)}.values()] + [fine.compile_single]:
-        job()
+    for searcher in {id(e): e for e in (coarse, fine)}.values():
+        searcher.compile()
+    fine.compile_single()
     found = search(coarse, fine, log)
     best = found["best"]
     scale, shift = best[:2].astype(np.float64), float(_snap(best[2]))

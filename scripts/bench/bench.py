@@ -44,7 +44,7 @@ TARGETS = {
         "forward_s": ("<= 0.006", lambda v: v <= 0.006),
         "speedup_vs_numpy": (">= 150", lambda v: v is not None and v >= 150.0),
     },
-    "victoria_park": {"forward_s": ("<= 0.3", lambda v: v <= 0.3)},
+    "victoria_park/full": {"forward_s": ("<= 0.3", lambda v: v <= 0.3)},  # known association only
 }
 COMMON_TARGETS = {"compile_s": ("<= 30", lambda v: v <= 30.0)}
 

@@ -46,6 +46,15 @@ NOT_ADOPTED = {
 }
 
 
+#: The reference numbers each round's JSON rows keep (for the report only, never the choice).
+REF_KEYS = (
+    "reference_pose_rmse_m",
+    "reference_map_rmse_m",
+    "reference_landmarks_matched",
+    "reference_landmarks_spurious",
+)
+
+
 def score_all(out, c0: float = vpr.C0) -> tuple:
     """(score, updates, other decisions) over every observation of a run (StepOutputs ``out``)."""
     from dslam.filter.state import NONE, UPDATE
@@ -125,7 +134,7 @@ def main(argv=None) -> int:
     # only now the reference, for the report
     for r in rows:
         r["summary"] = summarize(seq, r.pop("res"), r["rt"], None, assoc_mode="jcbb")
-    f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
+    f = vpr.fmt
     lines = [
         f"# Victoria Park without association: the gates (and deferral) chosen by Rule {args.round}",
         "",
@@ -148,12 +157,6 @@ def main(argv=None) -> int:
             f"{r['updates']} | {r['other']} | {f(s['reference_pose_rmse_m'])} | "
             f"{s['reference_landmarks_matched']} | {s['reference_landmarks_spurious']} |"
         )
-    keep = (
-        "reference_pose_rmse_m",
-        "reference_map_rmse_m",
-        "reference_landmarks_matched",
-        "reference_landmarks_spurious",
-    )
     data = {
         "command": cmd,
         "chosen": {"gate": win["gate"], "new_gate": win["new_gate"], "defer_new": win["defer_new"]},
@@ -163,7 +166,7 @@ def main(argv=None) -> int:
         "learned_holds_it": same,
         "rows": [
             {k: r[k] for k in ("gate", "new_gate", "defer_new", "score", "updates", "other")}
-            | {k: r["summary"].get(k) for k in keep}
+            | {k: r["summary"].get(k) for k in REF_KEYS}
             for r in rows
         ],
     }
@@ -210,7 +213,7 @@ def round6(args, argv) -> int:
     )
     for r in rows:  # only now the reference, for the report
         r["summary"] = summarize(seq, r.pop("res"), r["rt"], None, assoc_mode="jcbb")
-    f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
+    f = vpr.fmt
     lines = [
         "# Victoria Park without association: gating-only inflation of R, Rule 6",
         "",
@@ -230,19 +233,13 @@ def round6(args, argv) -> int:
             f"{f(s['reference_pose_rmse_m'])} | {s['reference_landmarks_matched']} | "
             f"{s['reference_landmarks_spurious']} |"
         )
-    keep = (
-        "reference_pose_rmse_m",
-        "reference_map_rmse_m",
-        "reference_landmarks_matched",
-        "reference_landmarks_spurious",
-    )
     data = {
         "command": cmd,
         "chosen": {"gate": win["gate"], "inflation": win["inflation"]},
         "learned_holds_it": same,
         "rows": [
             {k: r[k] for k in ("gate", "inflation", "score", "updates", "other")}
-            | {k: r["summary"].get(k) for k in keep}
+            | {k: r["summary"].get(k) for k in REF_KEYS}
             for r in rows
         ],
     }

@@ -102,6 +102,11 @@ UNTRAINED = [
 ]
 
 
+def fmt(v, p: int = 3) -> str:
+    """A report cell: ``v`` to ``p`` decimals, or a dash for a missing value."""
+    return "–" if v is None else f"{v:.{p}f}"
+
+
 def overrides_of(key: str) -> list:
     ov = dict(_BASE)
     ov.update(next(c for c in CANDIDATES if c[0] == key)[2])
@@ -351,7 +356,7 @@ def main(argv=None) -> int:
         s, _, _ = run_row(cfg, sq, learned_ck)
         noassoc.append({"mode": mode, "summary": s})
 
-    f = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
+    f = fmt
     lines = [
         "# Victoria Park against the batch reference",
         "",

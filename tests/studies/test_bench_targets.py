@@ -12,6 +12,7 @@ def test_each_dataset_is_judged_by_its_own_targets():
     }
     assert set(bench.targets_for("carpark")) == {"forward_s", "speedup_vs_numpy", "compile_s"}
     assert set(bench.targets_for("victoria_park/full")) == {"forward_s", "compile_s"}
+    assert set(bench.targets_for("victoria_park/noassoc")) == {"compile_s"}  # the 0.3 s is for known association
     assert set(bench.targets_for("sim")) == {"compile_s"}
 
 
