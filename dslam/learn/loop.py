@@ -334,7 +334,7 @@ def train(
         train_loss, train_parts = combine(sums, cfg.loss)
         train_loss = float(train_loss)
         model = eqx.combine(trainable if ema is None else ema, static)  # the model validated and kept
-        beat(f"validation after epoch {epoch}")
+        beat(f"validation after epoch {epoch}{' (compiling)' if n_this_call == 0 else ''}")
         val_loss, val_parts, vfin = validate(setup, model)
         beat(f"checkpoints after epoch {epoch}")
         if not vfin:

@@ -3,7 +3,9 @@ trainings hung inside XLA with every thread asleep, a deadlock of its thread poo
 cause is removed; this guards against that and any other hang).
 
 The training loop calls ``beat(what)`` at every optimiser step and around every
-validation run. Two ways to act on a stall (no beat for ``timeout_s`` seconds):
+validation run. Two ways to act on a stall (no beat for ``timeout_s`` seconds; after a
+beat that names a compile, ``... (compiling)``, :data:`COMPILE_SLACK` times that, since a
+cold XLA compile on a loaded machine can take longer than a step ever does):
 
 * :class:`Watchdog` (in the training process): a daemon thread that, on a stall, calls
   ``on_stall(message)``; the CLI's handler prints the message and ends the process with
@@ -28,26 +30,41 @@ from typing import Callable, Optional, Sequence
 
 #: Exit status of a ``dslam train`` that stopped on a stall (EX_TEMPFAIL: try again).
 EXIT_STALLED = 75
+#: How many times ``timeout_s`` the silence after a ``(compiling)`` beat may last.
+COMPILE_SLACK = 4.0
+
+
+def slack_of(what: str) -> float:
+    """The factor on ``timeout_s`` for the silence that follows the beat ``what``."""
+    return COMPILE_SLACK if what.endswith("(compiling)") else 1.0
 
 
 class Heartbeat:
     """Last sign of life of a training loop: ``beat(what)`` records the time and what was
-    being done; with ``path`` it also touches that file (at most once a second)."""
+    being done; with ``path`` it also writes that file (at most once a second, and at once
+    when the slack changes): its content is the slack of the last beat, its age the
+    silence, for :func:`supervise` in another process."""
 
     def __init__(self, path: Optional[str] = None):
         self.path = None if path is None else Path(path)
         self.last = time.monotonic()
         self.what = "starting"
-        self._touched = -1e9
+        self.slack = COMPILE_SLACK  # the start of a process imports and compiles
+        self._touched, self._written = -1e9, None
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.path.touch()
+            self._write()
+
+    def _write(self) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(f"{self.slack:g}\n")
+        os.replace(tmp, self.path)  # the reader never sees a half-written file
+        self._touched, self._written = self.last, self.slack
 
     def beat(self, what: str) -> None:
-        self.last, self.what = time.monotonic(), what
-        if self.path is not None and self.last - self._touched >= 1.0:
-            self.path.touch()
-            self._touched = self.last
+        self.last, self.what, self.slack = time.monotonic(), what, slack_of(what)
+        if self.path is not None and (self.last - self._touched >= 1.0 or self.slack != self._written):
+            self._write()
 
     def silent_for(self) -> float:
         """Seconds since the last beat."""
@@ -85,9 +102,9 @@ class Watchdog:
 
     def _run(self) -> None:
         while not self._stop.wait(self.poll_s):
-            if self.hb.silent_for() > self.timeout_s:
+            if self.hb.silent_for() > self.timeout_s * self.hb.slack:
                 self.fired = True
-                self.on_stall(stall_message(self.timeout_s, self.hb.what, self.hint))
+                self.on_stall(stall_message(self.timeout_s * self.hb.slack, self.hb.what, self.hint))
                 return
 
     def __enter__(self) -> "Watchdog":
@@ -117,28 +134,28 @@ def supervise(
     resume: bool = False,
 ) -> int:
     """Run ``child_argv(resume, heartbeat_path)`` as a child process (``resume`` as given
-    the first time); kill it when the heartbeat file is older than ``timeout_s`` (or when it
-    exits with :data:`EXIT_STALLED`) and start it again, resuming when ``can_resume()`` (a
+    the first time); when the heartbeat file is older than ``timeout_s`` times the slack
+    written in it (see :class:`Heartbeat`), kill it, and when it is killed or exits with
+    :data:`EXIT_STALLED`, start it again, resuming when ``can_resume()`` (a
     ``last.eqx`` exists), at most ``restarts`` times. Returns the last child's exit status
     (:data:`EXIT_STALLED` if the restarts ran out)."""
     attempt = 0
     while True:
-        Path(heartbeat_path).touch()
+        Path(heartbeat_path).write_text(f"{COMPILE_SLACK:g}\n")  # until the child's first beat
         proc = subprocess.Popen(list(child_argv(resume, heartbeat_path)))
         stalled = False
         while proc.poll() is None:
             time.sleep(poll_s)
-            try:
-                age = time.time() - os.path.getmtime(heartbeat_path)
-            except OSError:
-                age = 0.0
-            if age > timeout_s:
+            age, slack = _heartbeat_file(heartbeat_path)
+            if age > timeout_s * slack:
                 stalled = True
                 proc.kill()
                 proc.wait()
                 log(
                     stall_message(
-                        timeout_s, f"heartbeat file {heartbeat_path} {age:.0f} s old", "The child process was killed."
+                        timeout_s * slack,
+                        f"heartbeat file {heartbeat_path} {age:.0f} s old",
+                        "The child process was killed.",
                     )
                 )
         rc = proc.returncode
@@ -156,3 +173,16 @@ def supervise(
             f"dslam train: restart {attempt} of {restarts}"
             f"{' with --resume (the same numbers as an uninterrupted run)' if resume else ' from the start'}"
         )
+
+
+def _heartbeat_file(path: str) -> tuple:
+    """(age in seconds, slack) of a heartbeat file; (0, 1) while it cannot be read."""
+    try:
+        age = time.time() - os.path.getmtime(path)
+        text = Path(path).read_text().strip()
+    except OSError:
+        return 0.0, 1.0
+    try:
+        return age, max(1.0, float(text))
+    except ValueError:  # an older child that only touched the file
+        return age, 1.0

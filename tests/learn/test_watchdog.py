@@ -20,15 +20,16 @@ from dslam.config import load_config  # noqa: E402
 from dslam.learn import checkpoint as ckpt  # noqa: E402
 from dslam.learn import cli as learn_cli  # noqa: E402
 from dslam.learn import train as train_mod  # noqa: E402
-from dslam.learn.watchdog import EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
+from dslam.learn.watchdog import COMPILE_SLACK, EXIT_STALLED, Heartbeat, Watchdog, supervise  # noqa: E402
 from helpers_sim import learn_config_text  # noqa: E402
 
 pytestmark = pytest.mark.slow  # trainings in subprocesses made to hang
 
-# The first training step's compile is the longest silence of a healthy run: 10-13 s for this
-# config in a fresh process on a lightly loaded 2-core machine. The children share a compilation
-# cache (cache_env), so only the first one compiles cold.
-STALL_S = 25.0
+# A step or a validation run of this config takes well under a second. The compiles (10-13 s in
+# a fresh process on a lightly loaded 2-core machine, over 25 s in a loaded CI run) are silences
+# the watchdog allows COMPILE_SLACK times this. The children share a compilation cache
+# (cache_env), so only the first one compiles cold.
+STALL_S = 15.0
 # A child `dslam train` whose N-th validation run sleeps (once: a marker file records it).
 HANGING_CHILD = textwrap.dedent("""
     import os, sys, time
@@ -59,6 +60,38 @@ def test_watchdog_fires_once_after_silence_and_not_while_beating():
         time.sleep(1.0)
     assert len(got) == 1 and wd.fired
     assert "no training progress for 0.3 s" in got[0] and "epoch 7, window 2 of 5" in got[0] and "HINT" in got[0]
+
+
+def test_a_compile_may_be_silent_for_longer(tmp_path):
+    """After a ``(compiling)`` beat the allowed silence is COMPILE_SLACK times the timeout, in
+    the process (Watchdog) and in the heartbeat file that a supervising parent reads."""
+    assert COMPILE_SLACK >= 2
+    hb = Heartbeat(str(tmp_path / "beat"))
+    got = []
+    with Watchdog(hb, 0.3, got.append, poll_s=0.02) as wd:
+        hb.beat("epoch 1, batch 1 of 3 (compiling)")
+        assert (tmp_path / "beat").read_text().strip() == f"{COMPILE_SLACK:g}"
+        time.sleep(0.3 * COMPILE_SLACK * 0.6)
+        assert got == [] and not wd.fired  # longer than the timeout, shorter than the slack
+        hb.beat("epoch 1, batch 2 of 3")
+        assert (tmp_path / "beat").read_text().strip() == "1"  # written at once: the slack changed
+        time.sleep(0.3 * 3)
+    assert len(got) == 1 and "no training progress for 0.3 s" in got[0] and "batch 2 of 3" in got[0]
+    # the parent: a child whose heartbeat file says a compile runs (as Heartbeat writes it) and
+    # that stays silent longer than the timeout is not killed; one silent after a plain beat is
+    for slack, killed in ((f"{COMPILE_SLACK:g}", False), ("1", True)):
+        code = f"import sys, time; open(sys.argv[1], 'w').write('{slack}\\n'); time.sleep(2.0)"
+        logs = []
+        rc = supervise(
+            lambda r, hbp: [sys.executable, "-c", code, hbp],
+            restarts=0,
+            timeout_s=1.0,
+            can_resume=lambda: False,
+            heartbeat_path=str(tmp_path / "b_sup"),
+            log=logs.append,
+            poll_s=0.1,
+        )
+        assert (rc == EXIT_STALLED) is killed, (slack, rc, logs)
 
 
 def test_supervise_kills_a_silent_child_and_restarts_it(tmp_path):
@@ -142,13 +175,14 @@ def test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly(tmp
     assert "stalled" in p.stderr and "validation after epoch 2" in p.stderr and "--resume" in p.stderr
     assert ckpt.read_header(out / "last.eqx")[0]["epoch"] == 1
     # 2. supervised: the child's own watchdog is off, so only the parent's heartbeat check can
-    #    catch its hang (the first validation of the resumed child, after epoch 2)
+    #    catch its hang (the second validation of the resumed child, after epoch 3; its first,
+    #    after epoch 2, compiles and has the longer allowance)
     real_argv = learn_cli._child_argv
 
     def child_argv(a, resume, hb):
         cmd = real_argv(a, resume, hb)[3:]  # drop "python -m dslam.cli"
         cmd[cmd.index("--stall-timeout") + 1] = "0"
-        return [sys.executable, str(script), str(tmp_path / "m2"), "1", *cmd]
+        return [sys.executable, str(script), str(tmp_path / "m2"), "2", *cmd]
 
     monkeypatch.setattr(learn_cli, "_child_argv", child_argv)
     capsys.readouterr()
