@@ -130,8 +130,8 @@ def tmp_data_root(tmp_path, monkeypatch) -> Path:
 
 #: Parametrised cases left out of the fast tier (``-m "not slow"``): the same code paths as the
 #: case of each family that stays (named after the arrow), measured at 7-18 s each with a cold
-#: compilation cache (fast tier from a fresh clone: 7 min 56 s, then 5 min 18 s, on 2 cores). The whole
-#: suite runs them.
+#: compilation cache (fast tier from a fresh clone: 7 min 56 s, then 5 min 18 s, on 2 cores). They
+#: are in the heavy tier too (see HEAVY).
 SLOW_CASES = {
     "test_fej_matches_numpy_reference": {"known-ackermann", "nn-unicycle", "known-unicycle", "nn-se2", "known-se2"},
     # -> nn-ackermann
@@ -159,17 +159,113 @@ SLOW_CASES = {
 }
 
 
-def pytest_collection_modifyitems(config, items):
-    seen: dict[str, set[str]] = {}
-    for item in items:
-        name, _, case = item.name.partition("[")
-        case = case.rstrip("]")
-        seen.setdefault(name, set()).add(case)
-        if case in SLOW_CASES.get(name, ()):
-            item.add_marker(pytest.mark.slow)
+#: The heavy tier (``-m heavy``, also ``slow``), which CI's command (``-m "not heavy"``) leaves out
+#: to stay under 15 minutes on 2 cores: ``{"file::test": cases}`` (``None``: every case). Each either reruns
+#: a study script against its committed rows, runs a whole long log, or checks again a code path
+#: that a CI test of the same family covers (named after the arrow). Measured in the stop-31
+#: whole-suite run (1655 s, -n 2): these 1830 of its 3262 worker-seconds.
+HEAVY = {
+    # study scripts rerun against their committed reports (results/studies/<study>/)
+    "tests/studies/test_sim_recovery.py::test_script_trains_each_draw_and_reports_what_it_learned": None,  # sim_recovery, 74 s
+    "tests/studies/test_utias_select.py::test_utias_adapt_script_trains_without_truth_and_reports": None,  # 97 s
+    "tests/studies/test_utias_latency_scan.py::test_the_scan_reproduces_its_committed_rows": None,  # 51 s
+    "tests/studies/test_carpark_latency_scan.py::test_the_scan_reproduces_its_committed_rows": None,
+    "tests/studies/test_utias_shift.py::test_shift_script_on_a_cut_of_robot_4": None,
+    "tests/studies/test_targets.py::test_the_hand_tuned_robot5_baseline_it_reads_is_reproduced": None,
+    "tests/studies/test_targets.py::test_the_learned_bias_it_reads_is_the_committed_sim_checkpoints": None,
+    "tests/learn/test_thesis_ann.py::test_script_smoke": None,  # scripts/thesis_ann.py
+    # whole runs: -> test_calibrate_recovers_a_gross_speed_gain_on_a_short_cut, the watchdog unit tests
+    "tests/learn/test_calibrate.py::test_calibrate_check_dataset1_mixed_case": None,  # 131 s
+    "tests/learn/test_watchdog.py::test_stalled_training_exits_75_and_the_supervised_run_resumes_it_exactly": None,  # 111 s
+    # finite-difference checks of the filter variants -> test_loss_gradient_matches_finite_differences
+    # (the plain filter, every loss) and test_grad_matches_central_differences
+    "tests/learn/test_learn_losses.py::test_adaptive_iteration_loss_gradient_matches_finite_differences": None,
+    "tests/learn/test_learn_losses.py::test_deferred_initialisation_loss_gradient_matches_finite_differences": None,
+    "tests/learn/test_learn_losses.py::test_iterated_ekf_loss_gradient_matches_finite_differences": None,
+    "tests/learn/test_learn_losses.py::test_stream_covariance_loss_gradient_matches_finite_differences": None,
+    "tests/learn/test_learn_losses.py::test_fej_loss_gradient_matches_finite_differences": None,
+    # training: -> test_a_validation_segment_never_reads_the_held_out_part[False],
+    # test_cli_train_stop_after_and_eval, test_clip_inputs_leaves_training_unchanged_...
+    "tests/learn/test_learn_train.py::test_windowed_validation_equals_the_windows_run_one_by_one": None,
+    "tests/learn/test_learn_train.py::test_init_checkpoint_with_learned_noise_needs_learn_noise": None,
+    "tests/learn/test_learn_train.py::test_minibatch_of_windows_from_two_sequences_without_carry": None,
+    "tests/learn/test_learn_train.py::test_freeze_keeps_the_frozen_group_and_trains_the_rest": None,
+    "tests/learn/test_learn_train.py::test_freeze_association_turns_nn_decisions_into_known_ids": None,
+    "tests/learn/test_learn_train.py::test_a_validation_segment_never_reads_the_held_out_part": {"True"},
+    "tests/learn/test_learn_train.py::test_eval_says_when_the_configs_noise_is_not_used": None,
+    "tests/learn/test_learn_train.py::test_nn_val_rescore_is_the_runs_own_validation_loss_and_turns_freezing_off": None,
+    # sweeps: -> test_batched_equals_separate_runs, test_cli_sweep_end_to_end,
+    # test_ctrl_c_stops_workers_keeps_finished_chunks_and_a_rerun_completes (resume, workers)
+    "tests/experiments/test_sweep_run.py::test_resume_evaluates_no_point_twice_and_gives_the_same_csv": None,
+    "tests/experiments/test_sweep_run.py::test_two_processes_with_jax_distributed_match_one_process": None,
+    "tests/experiments/test_sweep_run.py::test_a_jcbb_sweep_keeps_frames_whole_and_equals_separate_runs": None,
+    "tests/experiments/test_sweep_run.py::test_sharded_equals_one_device_in_a_subprocess": None,
+    "tests/experiments/test_sweep_run.py::test_a_finished_sweep_cut_down_moves_the_dropped_rows_out_of_points_csv": None,
+    "tests/experiments/test_workers.py::test_sweep_on_two_workers_equals_in_process_and_resumes": None,
+    # recovery: -> the unicycle-True reference case, ackermann-True bit-identity, kidnapped se2
+    "tests/filter/test_recover.py::test_run_that_never_diverges_is_unchanged_to_the_bit": {
+        "unicycle-False",
+        "se2-False",
+    },
+    "tests/filter/test_recover.py::test_kidnapped_robot_recovers": {"unicycle"},
+    "tests/filter/test_recover.py::test_recovery_matches_numpy_reference": {"se2-False", "unicycle-False"},
+    "tests/filter/test_recover.py::test_batched_sweep_counts_recoveries": None,
+    # filter: -> test_iterating_the_poorly_linearised_update_..., the nearest-neighbour NEES case,
+    # test_inflation_matches_numpy_reference[jcbb], test_preintegrated_equals_step_by_step_with_a_lagged_correction
+    "tests/filter/test_filter_iterate_when.py::test_a_large_factor_never_iterates": None,
+    "tests/filter/test_consistency.py::test_pose_nees_inside_95_percent_bounds_known_association": None,
+    "tests/filter/test_gate_inflation.py::test_inflation_matches_numpy_reference": {"nn"},
+    "tests/filter/test_gate_inflation.py::test_inflation_changes_the_decision_and_nothing_else": None,
+    "tests/filter/test_preint.py::test_gradients_of_both_paths_agree": None,
+    "tests/filter/test_preint.py::test_lag_sequence_equals_the_default_scan": None,
+    # real data: -> the float32 cases of the same runs
+    "tests/experiments/test_real_runs.py::test_victoria_park_full_graph_completes": {"float64"},
+    "tests/experiments/test_real_runs.py::test_utias_robot_runs_with_ground_truth": {"float64"},
+}
+#: Committed car-park checkpoints whose float32 run is heavy (-> test_carpark_runs_in_both_precisions[float32]).
+HEAVY_PREFIXES = (
+    "tests/experiments/test_real_runs.py::test_committed_checkpoints_run_in_float32[configs/carpark_map.yaml",
+    "tests/experiments/test_real_runs.py::test_committed_checkpoints_run_in_float32[configs/carpark_learned.yaml",
+)
+
+
+def _check_tables(seen: dict, files: set, prefixes: set) -> None:
+    """A renamed test or case must not drop silently into a faster tier or out of a table.
+    ``seen``: test -> its cases, ``files``: the collected test files."""
     for name, cases in SLOW_CASES.items():
-        # a renamed case must not drop silently into the fast tier or out of the table
         if name in seen and not cases <= seen[name]:
             raise pytest.UsageError(
                 f"tests/conftest.py SLOW_CASES[{name!r}]: no such case {sorted(cases - seen[name])}"
             )
+    for key, cases in HEAVY.items():
+        if key.split("::")[0] not in files:
+            continue  # its file was not collected (a run of other files)
+        if key not in seen:
+            raise pytest.UsageError(f"tests/conftest.py HEAVY[{key!r}]: no such test")
+        if cases is not None and not cases <= seen[key]:
+            raise pytest.UsageError(f"tests/conftest.py HEAVY[{key!r}]: no such case {sorted(cases - seen[key])}")
+    for p in HEAVY_PREFIXES:
+        if p.split("::")[0] in files and p not in prefixes:
+            raise pytest.UsageError(f"tests/conftest.py HEAVY_PREFIXES: no test starts with {p!r}")
+
+
+def pytest_collection_modifyitems(config, items):
+    seen: dict[str, set[str]] = {}
+    files, prefixes = set(), set()
+    for item in items:
+        test, _, case = item.nodeid.partition("[")
+        case = case[:-1] if case.endswith("]") else case
+        path, _, name = test.rpartition("::")
+        files.add(path)
+        seen.setdefault(name, set()).add(case)
+        seen.setdefault(test, set()).add(case)
+        slow_case = case in SLOW_CASES.get(name, ())
+        if slow_case:
+            item.add_marker(pytest.mark.slow)
+        heavy = HEAVY.get(test, ())
+        hit = [p for p in HEAVY_PREFIXES if item.nodeid.startswith(p)]
+        prefixes.update(hit)
+        if heavy is None or case in heavy or slow_case or hit:
+            item.add_marker(pytest.mark.heavy)
+            item.add_marker(pytest.mark.slow)
+    _check_tables(seen, files, prefixes)
