@@ -41,3 +41,17 @@ def test_readme_python_example_runs(tmp_path):
     assert proc.returncode == 0, f"the README example failed:\n{proc.stdout}\n{proc.stderr}"
     numbers = [float(x) for x in re.findall(r"-?\d+\.\d+(?:e[-+]?\d+)?", proc.stdout)]
     assert numbers and np.all(np.isfinite(numbers)), proc.stdout
+
+
+def test_ci_runs_the_readmes_test_command():
+    """.ci/run's pytest line is the one the README prints after its install (the brief: CI
+    installs exactly as the README says and runs the README's test command)."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    commands = re.findall(r"^python3 -m venv \.venv && (.*)$", readme, flags=re.M)
+    tests = [c for c in commands if "pytest" in c]
+    assert len(tests) == 1, f"README.md should print one test command, found {tests}"
+    install, run = tests[0].split(" && ")[0], tests[0].split(" && ")[-1]
+    assert install.replace(".venv/bin/pip install -e", ".venv/bin/pip install -q -e") in ci, (install, ci)
+    pytest_args = run.split("-m pytest", 1)[1].strip()
+    assert f".venv/bin/python -m pytest {pytest_args}\n" in ci, (pytest_args, ci)
