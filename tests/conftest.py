@@ -163,7 +163,7 @@ SLOW_CASES = {
 #: to stay under 15 minutes on 2 cores: ``{"file::test": cases}`` (``None``: every case). Each either reruns
 #: a study script against its committed rows, runs a whole long log, or checks again a code path
 #: that a CI test of the same family covers (named after the arrow). Measured in the stop-31
-#: whole-suite run (1655 s, -n 2): these 1830 of its 3262 worker-seconds.
+#: whole-suite run (1655 s, -n 2): these 1933 of its 3262 worker-seconds.
 HEAVY = {
     # study scripts rerun against their committed reports (results/studies/<study>/)
     "tests/studies/test_sim_recovery.py::test_script_trains_each_draw_and_reports_what_it_learned": None,  # sim_recovery, 74 s
@@ -218,6 +218,18 @@ HEAVY = {
     "tests/filter/test_gate_inflation.py::test_inflation_changes_the_decision_and_nothing_else": None,
     "tests/filter/test_preint.py::test_gradients_of_both_paths_agree": None,
     "tests/filter/test_preint.py::test_lag_sequence_equals_the_default_scan": None,
+    # second checks moved out after the first CI run of the tier measured 1550 worker-seconds (799 s):
+    # -> test_training_reduces_loss_and_moves_bias_and_scale (the clip runs train twice),
+    # test_grad_matches_central_differences, the float32 real-data runs, the fast tier's new-model run,
+    # test_fej_matches_numpy_reference[nn-ackermann], test_jcbb_beats_nearest_neighbour_...
+    "tests/learn/test_learn_train.py::test_clip_inputs_leaves_training_unchanged_and_is_part_of_the_checkpoint": None,
+    "tests/filter/test_filter_grad_vmap.py::test_grad_with_chunked_checkpointing_matches_unchunked": None,
+    "tests/filter/test_preint.py::test_float32_preintegrated_runs_without_nan": None,
+    "tests/models/test_extending.py::test_a_gradient_flows_through_the_new_motion_model": None,
+    "tests/filter/test_filter_reference.py::test_fej_state_carried_across_windows_equals_one_run": None,
+    "tests/filter/test_jcbb.py::test_carpark_with_jcbb_maps_the_15_beacons": None,
+    "tests/filter/test_jcbb.py::test_jcbb_float32_runs_without_nan": None,
+    "tests/learn/test_learn_losses.py::test_training_step_calls_no_lapack_except_the_deferral_cholesky": None,
     # real data: -> the float32 cases of the same runs
     "tests/experiments/test_real_runs.py::test_victoria_park_full_graph_completes": {"float64"},
     "tests/experiments/test_real_runs.py::test_utias_robot_runs_with_ground_truth": {"float64"},
