@@ -10,7 +10,8 @@ the run folder is ``--out`` or ``<output.root>/<name>/``. ``eval`` without
 ``<output.root>/<name>/eval_<spec>/``.
 
 ``train`` stops with exit status 75 when no optimiser step or validation run has
-finished for ``--stall-timeout`` seconds (default 900; 0 = never), naming what it was
+finished for ``--stall-timeout`` seconds (default 900; 0 = never; a compile may take
+:data:`~dslam.learn.watchdog.COMPILE_SLACK` times that), naming what it was
 doing; with ``--restarts N`` it runs the training in a child process and restarts a
 stalled child with ``--resume`` up to N times (:mod:`dslam.learn.watchdog`).
 """
@@ -31,7 +32,7 @@ from dslam.learn.calibrate import REFINE_STEPS, calibrate
 from dslam.learn.checkpoint import LAST, CheckpointError
 from dslam.learn.evaluation import evaluate
 from dslam.learn.loop import TrainingError, train
-from dslam.learn.watchdog import Heartbeat, Watchdog, exit_on_stall, supervise
+from dslam.learn.watchdog import COMPILE_SLACK, Heartbeat, Watchdog, exit_on_stall, supervise
 
 
 def _train_parser(sub, add_common):
@@ -69,7 +70,8 @@ def _train_parser(sub, add_common):
         metavar="S",
         help="stop (exit status 75) when no training step or validation run has finished for S "
         "seconds, a guard against hangs such as the XLA CPU deadlock in the README's Known "
-        "problems (0 = never; default 900; must exceed the first step's compile time)",
+        "problems (0 = never; default 900; a compile, the first step or validation run of a process, "
+        f"may take {COMPILE_SLACK:g} times S)",
     )
     p.add_argument(
         "--restarts",
