@@ -249,7 +249,10 @@ def _check_tables(seen: dict, files: set, prefixes: set) -> None:
             raise pytest.UsageError(
                 f"tests/conftest.py SLOW_CASES[{name!r}]: no such case {sorted(cases - seen[name])}"
             )
+    root = Path(__file__).resolve().parents[1]
     for key, cases in HEAVY.items():
+        if not (root / key.split("::")[0]).is_file():
+            raise pytest.UsageError(f"tests/conftest.py HEAVY[{key!r}]: no such file")
         if key.split("::")[0] not in files:
             continue  # its file was not collected (a run of other files)
         if key not in seen:
@@ -280,4 +283,11 @@ def pytest_collection_modifyitems(config, items):
         if heavy is None or case in heavy or slow_case or hit:
             item.add_marker(pytest.mark.heavy)
             item.add_marker(pytest.mark.slow)
-    _check_tables(seen, files, prefixes)
+    # a run of chosen tests (file::test, --lf, --ff) collects part of a file: nothing to check
+    partial = (
+        any("::" in str(a) for a in config.args)
+        or config.getoption("lf", False)
+        or config.getoption("failedfirst", False)
+    )
+    if not partial:
+        _check_tables(seen, files, prefixes)

@@ -52,6 +52,7 @@ def test_ci_runs_the_readmes_test_command():
     tests = [c for c in commands if "pytest" in c]
     assert len(tests) == 1, f"README.md should print one test command, found {tests}"
     install, run = tests[0].split(" && ")[0], tests[0].split(" && ")[-1]
-    assert install.replace(".venv/bin/pip install -e", ".venv/bin/pip install -q -e") in ci, (install, ci)
+    lines = [line.strip() for line in ci.splitlines() if not line.strip().startswith("#")]
+    assert install.replace(".venv/bin/pip install -e", ".venv/bin/pip install -q -e") in lines, (install, ci)
     pytest_args = run.split("-m pytest", 1)[1].strip()
-    assert f".venv/bin/python -m pytest {pytest_args}\n" in ci, (pytest_args, ci)
+    assert f".venv/bin/python -m pytest {pytest_args}" in lines, (pytest_args, ci)

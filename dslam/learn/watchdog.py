@@ -12,7 +12,7 @@ cold XLA compile on a loaded machine can take longer than a step ever does):
   :data:`EXIT_STALLED`. The checkpoints written so far are complete files (atomic
   writes), so ``--resume`` continues from the last finished epoch.
 * :func:`supervise` (``dslam train --restarts N``): runs the training in a child process
-  that touches a heartbeat file at every beat; a child whose file goes stale is killed,
+  that writes a heartbeat file at every beat; a child whose file goes stale is killed,
   and the run is started again with ``--resume`` (which reproduces the uninterrupted
   run exactly), at most ``N`` times. This does not depend on the child's Python thread
   getting to run during the hang.
@@ -47,28 +47,37 @@ class Heartbeat:
 
     def __init__(self, path: Optional[str] = None):
         self.path = None if path is None else Path(path)
-        self.last = time.monotonic()
-        self.what = "starting"
-        self.slack = COMPILE_SLACK  # the start of a process imports and compiles
+        # (time, what, slack) of the last beat, one tuple so that the watchdog thread never
+        # pairs one beat's time with another's slack; the start of a process imports and compiles
+        self.state = (time.monotonic(), "starting", COMPILE_SLACK)
         self._touched, self._written = -1e9, None
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._write()
 
+    @property
+    def what(self) -> str:
+        return self.state[1]
+
+    @property
+    def slack(self) -> float:
+        return self.state[2]
+
     def _write(self) -> None:
+        t, _, slack = self.state
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(f"{self.slack:g}\n")
-        os.replace(tmp, self.path)  # the reader never sees a half-written file
-        self._touched, self._written = self.last, self.slack
+        tmp.write_text(f"{slack:g}\n")
+        os.replace(tmp, self.path)  # a new file each time: its time and content always match
+        self._touched, self._written = t, slack
 
     def beat(self, what: str) -> None:
-        self.last, self.what, self.slack = time.monotonic(), what, slack_of(what)
-        if self.path is not None and (self.last - self._touched >= 1.0 or self.slack != self._written):
+        self.state = (time.monotonic(), what, slack_of(what))
+        if self.path is not None and (self.state[0] - self._touched >= 1.0 or self.slack != self._written):
             self._write()
 
     def silent_for(self) -> float:
         """Seconds since the last beat."""
-        return time.monotonic() - self.last
+        return time.monotonic() - self.state[0]
 
 
 def stall_message(timeout_s: float, what: str, resume_hint: str) -> str:
@@ -102,9 +111,10 @@ class Watchdog:
 
     def _run(self) -> None:
         while not self._stop.wait(self.poll_s):
-            if self.hb.silent_for() > self.timeout_s * self.hb.slack:
+            t, what, slack = self.hb.state  # one read: a beat in between cannot mix two beats
+            if time.monotonic() - t > self.timeout_s * slack:
                 self.fired = True
-                self.on_stall(stall_message(self.timeout_s * self.hb.slack, self.hb.what, self.hint))
+                self.on_stall(stall_message(self.timeout_s * slack, what, self.hint))
                 return
 
     def __enter__(self) -> "Watchdog":
@@ -178,8 +188,9 @@ def supervise(
 def _heartbeat_file(path: str) -> tuple:
     """(age in seconds, slack) of a heartbeat file; (0, 1) while it cannot be read."""
     try:
-        age = time.time() - os.path.getmtime(path)
-        text = Path(path).read_text().strip()
+        with open(path) as fh:  # one open file: its time and content are of the same write
+            age = time.time() - os.fstat(fh.fileno()).st_mtime
+            text = fh.read().strip()
     except OSError:
         return 0.0, 1.0
     try:

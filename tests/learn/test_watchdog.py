@@ -77,6 +77,12 @@ def test_a_compile_may_be_silent_for_longer(tmp_path):
         assert (tmp_path / "beat").read_text().strip() == "1"  # written at once: the slack changed
         time.sleep(0.3 * 3)
     assert len(got) == 1 and "no training progress for 0.3 s" in got[0] and "batch 2 of 3" in got[0]
+    got.clear()  # a compile that outlasts its slack is a stall too, reported with its allowance
+    with Watchdog(hb, 0.3, got.append, poll_s=0.02):
+        hb.beat("validation after epoch 1 (compiling)")
+        time.sleep(0.3 * COMPILE_SLACK + 1.0)
+    assert len(got) == 1 and f"no training progress for {0.3 * COMPILE_SLACK:g} s" in got[0]
+    assert "(last: validation after epoch 1 (compiling))" in got[0]
     # the parent: a child whose heartbeat file says a compile runs (as Heartbeat writes it) and
     # that stays silent longer than the timeout is not killed; one silent after a plain beat is
     for slack, killed in ((f"{COMPILE_SLACK:g}", False), ("1", True)):
