@@ -185,7 +185,7 @@ HEAVY = {
     "tests/learn/test_learn_losses.py::test_stream_covariance_loss_gradient_matches_finite_differences": None,
     "tests/learn/test_learn_losses.py::test_fej_loss_gradient_matches_finite_differences": None,
     # training: -> test_a_validation_segment_never_reads_the_held_out_part[False],
-    # test_cli_train_stop_after_and_eval, test_clip_inputs_leaves_training_unchanged_...
+    # test_cli_train_stop_after_and_eval, test_training_reduces_loss_and_moves_bias_and_scale
     "tests/learn/test_learn_train.py::test_windowed_validation_equals_the_windows_run_one_by_one": None,
     "tests/learn/test_learn_train.py::test_init_checkpoint_with_learned_noise_needs_learn_noise": None,
     "tests/learn/test_learn_train.py::test_minibatch_of_windows_from_two_sequences_without_carry": None,
@@ -275,8 +275,6 @@ def pytest_collection_modifyitems(config, items):
         seen.setdefault(name, set()).add(case)
         seen.setdefault(test, set()).add(case)
         slow_case = case in SLOW_CASES.get(name, ())
-        if slow_case:
-            item.add_marker(pytest.mark.slow)
         heavy = HEAVY.get(test, ())
         hit = [p for p in HEAVY_PREFIXES if item.nodeid.startswith(p)]
         prefixes.update(hit)

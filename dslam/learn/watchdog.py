@@ -40,8 +40,8 @@ def slack_of(what: str) -> float:
 
 
 class Heartbeat:
-    """Last sign of life of a training loop: ``beat(what)`` records the time and what was
-    being done; with ``path`` it also writes that file (at most once a second, and at once
+    """Last sign of life of a training loop: ``beat(what)`` records ``state`` = (time, what,
+    slack) of the beat; with ``path`` it also writes that file (at most once a second, and at once
     when the slack changes): its content is the slack of the last beat, its age the
     silence, for :func:`supervise` in another process."""
 
@@ -55,14 +55,6 @@ class Heartbeat:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._write()
 
-    @property
-    def what(self) -> str:
-        return self.state[1]
-
-    @property
-    def slack(self) -> float:
-        return self.state[2]
-
     def _write(self) -> None:
         t, _, slack = self.state
         tmp = self.path.with_name(self.path.name + ".tmp")
@@ -71,13 +63,10 @@ class Heartbeat:
         self._touched, self._written = t, slack
 
     def beat(self, what: str) -> None:
-        self.state = (time.monotonic(), what, slack_of(what))
-        if self.path is not None and (self.state[0] - self._touched >= 1.0 or self.slack != self._written):
+        t, slack = time.monotonic(), slack_of(what)
+        self.state = (t, what, slack)
+        if self.path is not None and (t - self._touched >= 1.0 or slack != self._written):
             self._write()
-
-    def silent_for(self) -> float:
-        """Seconds since the last beat."""
-        return time.monotonic() - self.state[0]
 
 
 def stall_message(timeout_s: float, what: str, resume_hint: str) -> str:
