@@ -112,7 +112,7 @@ def _calibrate_parser(sub, add_common):
         type=int,
         default=None,
         metavar="N",
-        help="gradient refinement steps after the grid search (default 12; 0 = none)",
+        help=f"gradient refinement steps after the grid search (default {REFINE_STEPS}; 0 = none)",
     )
     p.set_defaults(func=cmd_calibrate)
 
