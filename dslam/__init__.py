@@ -23,17 +23,12 @@ Layers (lowest first; a module imports only its own layer or lower ones, checked
 ``experiments`` -> ``cli``; this package entry sits above them all.
 
 Importing dslam switches on JAX's float64 mode (:func:`dslam.device.enable_x64`, the one
-place that does): float64 configs need it, float32 configs cast explicitly. It also makes
-glibc keep freed memory for reuse (:func:`dslam.device.keep_heap_memory`; off with
-``DSLAM_MALLOC_TUNING=0``): XLA:CPU's large per-call buffers are then not page-faulted in
-afresh on every call.
+place that does): float64 configs need it, float32 configs cast explicitly.
 """
 
 from dslam.device import enable_x64 as _enable_x64
-from dslam.device import keep_heap_memory as _keep_heap_memory
 
 _enable_x64()
-_keep_heap_memory()
 
 from dslam import metrics  # noqa: E402
 from dslam.config import Config, ConfigError, load_config  # noqa: E402
