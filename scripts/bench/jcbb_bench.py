@@ -23,6 +23,7 @@ compile; the machine's load inflates it) over the frames with observations, and 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -166,13 +167,19 @@ def main(argv=None) -> int:
             f"{r.get('reference_landmarks_spurious')}, {row['forward_per_frame_ms']:.3f} ms/frame",
             flush=True,
         )
+    # what the machine was doing, measured, not assumed (an earlier version said "loaded" always)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    note = "wall times" + (
+        f", load average {load:.2f} (1 min) on {os.cpu_count()} CPUs when the runs ended" if load is not None else ""
+    )
     out = {
         "command": command_line("python scripts/bench/jcbb_bench.py", argv),
         "config": args.config,
         "checkpoint": args.checkpoint,
         "overrides": args.overrides,
         "modes": rows,
-        "note": "wall times measured on a shared, loaded machine (inflated)",
+        "note": note,
+        "load_average_1min": load,
     }
     json_path = write_report(args.out, report_lines(out), out)
     print(f"[jcbb_bench] wrote {args.out} and {json_path}")
