@@ -26,6 +26,7 @@ wall-clock seconds of one call after compiling, on whatever machine ran this (th
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -369,8 +370,13 @@ def main(argv=None) -> int:
         "selection score, which failed); Rule 2, the contaminated-Gaussian innovation NLL per "
         f"observation (C0 = {C0}; the selection score, a revision written after Rule 1 failed: "
         "docs/victoria_park.md). "
-        "Forward: one whole run after compiling, wall clock on the shared machine while it was loaded "
-        "(2 cores, 7 sessions): an upper bound, see scripts/bench.py for the timing.",
+        "Forward: one whole run after compiling, wall clock"
+        + (
+            f" (load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs when the report was written)"
+            if hasattr(os, "getloadavg")
+            else ""
+        )
+        + "; scripts/bench/bench.py times it properly.",
         "",
         "Targets (issue 26, known association): pose RMSE ≤ 1.0 m, map RMSE ≤ 1.5 m, forward ≤ 0.3 s.",
         "",
