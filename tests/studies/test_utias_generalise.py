@@ -10,11 +10,13 @@ from conftest import load_script
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _seed(gen, rows, work: Path) -> None:
+def _seed(gen, rows, work: Path) -> Path:
+    """A work folder holding ``rows`` as the script's runs would have left them."""
     for r in rows:
         p = work / r["method"] / gen._safe(r["robot"]) / "result.json"
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(json.dumps(r))
+    return work
 
 
 def test_the_committed_report_renders_from_its_rows(tmp_path):
@@ -38,13 +40,8 @@ def test_a_changed_row_changes_the_targets(tmp_path):
     i = next(
         k for k, r in enumerate(rows) if r["method"] == "calibrated" and r["role"] == "test" and r["has_robot_truth"]
     )
-    before = gen.report(_seeded(gen, rows, tmp_path / "a"), tmp_path / "a.md", tmp_path / "a.json")["summary"]
+    before = gen.report(_seed(gen, rows, tmp_path / "a"), tmp_path / "a.md", tmp_path / "a.json")["summary"]
     rows[i] = dict(rows[i], ate_rmse_m=rows[i]["ate_rmse_m"] + 11.0)
-    after = gen.report(_seeded(gen, rows, tmp_path / "b"), tmp_path / "b.md", tmp_path / "b.json")["summary"]
+    after = gen.report(_seed(gen, rows, tmp_path / "b"), tmp_path / "b.md", tmp_path / "b.json")["summary"]
     n = before["calibrated"]["runs"]
     assert abs(after["calibrated"]["mean_ate_m"] - before["calibrated"]["mean_ate_m"] - 11.0 / n) < 1e-9
-
-
-def _seeded(gen, rows, work: Path) -> Path:
-    _seed(gen, rows, work)
-    return work
