@@ -75,8 +75,10 @@ class DataConfig:
     odom_scale: tuple[float, float] = _f(
         (1.0, 1.0),
         range=(0.05, 20.0),
-        doc="UTIAS: multiply the recorded commands (v, omega) by these factors, "
-        "a synthetic calibration error for tests and studies (1, 1 = as logged)",
+        doc="UTIAS: multiply the recorded commands (v, omega) by these factors; Victoria Park "
+        "(g2o): the odometry increments' (dx, dy) by the first and dtheta by the second. A "
+        "synthetic calibration error for tests and studies, or the scale a calibration found "
+        "(1, 1 = as logged)",
     )
     odom_shift_s: float = _f(
         0.0,

@@ -55,9 +55,9 @@ DATASET_ONLY = {
         "utias/MRCLAM_DatasetK/RobotN",
     ),
     "odom_scale": (
-        lambda s: s == "utias" or s.startswith("utias/"),
-        "scales a UTIAS robot's recorded commands",
-        "utias/MRCLAM_DatasetK/RobotN",
+        lambda s: s == "utias" or s.startswith("utias/") or s in ("victoria_park/full", "victoria_park/noassoc"),
+        "scales the recorded odometry (a UTIAS robot's commands, Victoria Park's g2o increments)",
+        "utias/MRCLAM_DatasetK/RobotN, victoria_park/full, victoria_park/noassoc",
     ),
 }
 
@@ -121,7 +121,7 @@ def load_sequence(
             ),
         )
     if s in ("victoria_park/full", "victoria_park/noassoc"):
-        return load_g2o(s.split("/")[1], max_time_s=cfg.max_time_s)
+        return load_g2o(s.split("/")[1], max_time_s=cfg.max_time_s, odom_scale=cfg.odom_scale)
     if s == "victoria_park/aa3":
         return load_aa3(max_time_s=cfg.max_time_s)
     if s.startswith("utias/") or s == "utias":

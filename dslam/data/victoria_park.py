@@ -290,7 +290,21 @@ def rb_from_xy(xy: np.ndarray, cov_xy: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return z, J @ cov_xy @ np.swapaxes(J, 1, 2)
 
 
-def load_g2o(variant: str = "full", max_time_s: Optional[float] = None, with_reference: bool = True) -> Sequence:
+def scale_increments(u: np.ndarray, u_cov: Optional[np.ndarray], scale) -> tuple:
+    """SE(2) odometry increments ``u`` (T, 3) = (dx, dy, dtheta) with dx, dy multiplied by
+    ``scale[0]`` and dtheta by ``scale[1]``; their covariances ``u_cov`` (T, 3, 3) or None
+    scaled to match (D C D, D = diag(s_t, s_t, s_r)). Returns (u, u_cov), new arrays."""
+    s_t, s_r = (float(x) for x in scale)
+    d = np.array([s_t, s_t, s_r])
+    return u * d, (None if u_cov is None else u_cov * d[:, None] * d[None, :])
+
+
+def load_g2o(
+    variant: str = "full",
+    max_time_s: Optional[float] = None,
+    with_reference: bool = True,
+    odom_scale: tuple = (1.0, 1.0),
+) -> Sequence:
     """Victoria Park g2o graph (``variant`` ``"full"`` or ``"noassoc"``) as an ``se2`` stream.
 
     Pose order is the file order of the ``VERTEX_SE2`` lines; the first is ``pose0``
@@ -301,6 +315,12 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None, with_ref
     prediction) at ``t = 0``.
 
     ``max_time_s`` keeps poses with index <= max_time_s (time = pose index here).
+
+    ``odom_scale = (s_t, s_r)`` multiplies every odometry increment's ``dx``, ``dy`` by
+    ``s_t`` and its ``dtheta`` by ``s_r`` (their ``u_cov`` by the same factors on both
+    sides): a scale error to undo, as ``dslam eval`` does with a checkpoint's
+    ``calibration.odom_scale`` (default: as in the file). Recorded in
+    ``report['odometry_modified']``.
 
     With ``with_reference`` and both batch reference CSVs present
     (:func:`read_batch_reference`), ``seq.reference`` holds the reference pose at the
@@ -374,6 +394,10 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None, with_ref
         )
     u = g["edge_meas"][eidx]
     u_cov = _info_to_cov(g["edge_info"][eidx], g["edge_line"][eidx], 3, DATASET, rel, "EDGE_SE2")
+    odometry_modified = None
+    if tuple(float(x) for x in odom_scale) != (1.0, 1.0):
+        u, u_cov = scale_increments(u, u_cov, odom_scale)
+        odometry_modified = {"scale": [float(x) for x in odom_scale]}
 
     # observations
     obs_pose = np.array([index_of.get(int(p), -1) for p in g["obs"][:, 0]], dtype=np.int64)
@@ -465,6 +489,8 @@ def load_g2o(variant: str = "full", max_time_s: Optional[float] = None, with_ref
             "unknown_lines_skipped": int(sum(g["skipped"].values())),
         }
     )
+    if odometry_modified is not None:
+        report["odometry_modified"] = odometry_modified
     meta = {
         "bearing_offset_deg": 0.0,
         "time_unit": "pose index",

@@ -103,6 +103,35 @@ def eval_model(eval_cfg, checkpoint_path, against: str = "the evaluation config"
     return model, header, ck_cfg
 
 
+def calibrated_config(cfg, header: dict, log: Optional[Callable] = None):
+    """``cfg`` with a calibrated checkpoint's data-reading corrections applied: the command shift
+    and scale in ``header['calibration']`` (``dslam calibrate``, or a study that wrote one: its
+    ``method``) added to ``data.odom_shift_s`` and multiplied into ``data.odom_scale``. A checkpoint
+    without a calibration returns ``cfg`` itself. ``log`` gets one note per correction applied."""
+    cal = header.get("calibration") or {}
+    by = cal.get("method") or "dslam calibrate"
+    say = log if log is not None else (lambda _m: None)
+    cal_shift = float(cal.get("odom_shift_s") or 0.0)
+    if cal_shift != 0.0:  # a command time shift, a data-reading correction
+        total = round((cfg.data.odom_shift_s + cal_shift) / 0.02) * 0.02
+        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_shift_s=total))
+        say(
+            f"[eval] note: the checkpoint was calibrated by {by} on {cal.get('data')}: its recorded "
+            f"commands are read {cal_shift:+.2f} s later (data.odom_shift_s = {total:+.2f} s)"
+        )
+    cal_scale = cal.get("odom_scale")
+    if cal_scale is not None and tuple(float(x) for x in cal_scale) != (1.0, 1.0):
+        # a command scale, a data-reading correction like the shift
+        total_scale = tuple(float(a) * float(b) for a, b in zip(cfg.data.odom_scale, cal_scale))
+        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_scale=total_scale))
+        say(
+            f"[eval] note: the checkpoint was calibrated by {by} on {cal.get('data')}: its recorded "
+            f"odometry is read x{float(cal_scale[0]):.4f} (speed, or translation) / x{float(cal_scale[1]):.4f} "
+            f"(turn rate, or rotation) (data.odom_scale = [{total_scale[0]:.4f}, {total_scale[1]:.4f}])"
+        )
+    return cfg
+
+
 def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log: Callable = print) -> dict:
     """Run the trained filter on a dataset; writes summary.json (+ "learned"),
     trajectory.npz, config.yaml and map.png like ``dslam run``."""
@@ -113,26 +142,8 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
         safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
         out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
     out_dir = check_output_dir(out_dir)  # before the run, not after it
-    cal_shift = float((header.get("calibration") or {}).get("odom_shift_s") or 0.0)
-    if cal_shift != 0.0:  # dslam calibrate's command time shift, a data-reading correction
-        total = round((cfg.data.odom_shift_s + cal_shift) / 0.02) * 0.02
-        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_shift_s=total))
-        log(
-            f"[eval] note: the checkpoint was calibrated by dslam calibrate on "
-            f"{header['calibration'].get('data')}: its recorded commands are read {cal_shift:+.2f} s later "
-            f"(data.odom_shift_s = {total:+.2f} s)"
-        )
-    cal_scale = (header.get("calibration") or {}).get("odom_scale")
-    if cal_scale is not None and tuple(float(x) for x in cal_scale) != (1.0, 1.0):
-        # dslam calibrate's command scale, a data-reading correction like the shift
-        total_scale = tuple(float(a) * float(b) for a, b in zip(cfg.data.odom_scale, cal_scale))
-        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, odom_scale=total_scale))
-        log(
-            f"[eval] note: the checkpoint was calibrated by dslam calibrate on "
-            f"{header['calibration'].get('data')}: its recorded commands are read x{float(cal_scale[0]):.4f} "
-            f"(speed) / x{float(cal_scale[1]):.4f} (turn rate) (data.odom_scale = "
-            f"[{total_scale[0]:.4f}, {total_scale[1]:.4f}])"
-        )
+    asked = flat_keys(cfg)  # before the checkpoint's own calibration (noted by calibrated_config)
+    cfg = calibrated_config(cfg, header, log)
     seq = load_data(cfg, spec)
     # the filter variant is an evaluation choice, but the parameters were trained through one
     fc, fk = flat_keys(cfg), flat_keys(ck_cfg)
@@ -148,10 +159,10 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
             f"(assoc.mode {cfg.assoc.mode}, assoc.defer_new_known={cfg.assoc.defer_new_known})"
         )
     for k in DATA_READING:
-        if fk[k] != fc[k]:
+        if fk[k] != asked[k]:
             log(
                 f"[eval] note: the checkpoint was trained on data read with {k}={fk[k]}; this evaluation reads "
-                f"them with {k}={fc[k]}"
+                f"them with {k}={asked[k]}"
             )
     ignored = [k for k in fc if k.startswith("noise.") and fc[k] != fk[k]] if ck_cfg.net.learn_noise else []
     if ignored:

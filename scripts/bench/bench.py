@@ -111,14 +111,17 @@ def main(argv=None) -> int:
     from dslam.reference.numpy_ekf import NumpyNoise, numpy_ekf_slam
 
     cfg = load_config(args.config, args.overrides)
-    seq = load_data(cfg)
     dtype = dtype_of(cfg)
-    if args.checkpoint:
+    if args.checkpoint:  # as dslam eval: the checkpoint's calibration (if any) read into the data
+        from dslam.learn.evaluation import calibrated_config
         from dslam.learn.train import eval_model
 
-        model = eval_model(cfg, args.checkpoint)[0].astype(dtype)
+        model, header, _ = eval_model(cfg, args.checkpoint)
+        model = model.astype(dtype)
+        cfg = calibrated_config(cfg, header, print)
     else:
         model = build_model(cfg).astype(dtype)
+    seq = load_data(cfg)
     model = fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask)  # as dslam run / eval do
     steps = prepare_stream(seq.steps, dtype, cfg.noise.use_stream_cov, grouped=not cfg.filter.full_cov)
     pose0 = jnp.asarray(seq.pose0, dtype)

@@ -101,16 +101,18 @@ def main(argv=None) -> int:
     for mode in args.modes:
         cfg = load_config(args.config, list(args.overrides) + [f"assoc.mode={mode}"])
         enable_x64_if_needed(cfg)
+        if args.checkpoint:  # as dslam eval: the checkpoint's calibration (if any) read into the data
+            from dslam.learn.evaluation import calibrated_config
+            from dslam.learn.train import eval_model
+
+            model, header, _ = eval_model(cfg, args.checkpoint)
+            cfg = calibrated_config(cfg, header, print)
+        else:
+            model = build_model(cfg)
         full = load_data(cfg, "victoria_park/full")
         # "known": the baseline with the full file's ids (the same observations, associated)
         seq = full if mode == "known" else load_data(cfg, "victoria_park/noassoc")
         ids = true_ids(seq.steps, full.steps)
-        if args.checkpoint:
-            from dslam.learn.train import eval_model
-
-            model = eval_model(cfg, args.checkpoint)[0]
-        else:
-            model = build_model(cfg)
         print(f"[jcbb_bench] {mode}: running ...", flush=True)
         t0 = time.perf_counter()
         result, runtime_s, compile_s = execute(cfg, seq, model=model)

@@ -131,6 +131,29 @@ def test_synthetic_max_time(tmp_data_root):
         load_g2o("full", max_time_s=0.5)
 
 
+def test_synthetic_odom_scale_scales_the_increments_and_their_covariances(tmp_data_root):
+    """data.odom_scale (s_t, s_r) on a g2o graph: dx, dy x s_t, dtheta x s_r, u_cov D C D; the
+    observations untouched; reachable through the registry for full and noassoc, refused elsewhere."""
+    from dslam.config.schema import DataConfig
+    from dslam.data.registry import load_sequence
+
+    write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
+    write(tmp_data_root, "victoriaPark-noassoc.g2o", noassoc_lines())
+    a = load_g2o("full")
+    b = load_g2o("full", odom_scale=(0.9, 1.2))
+    d = np.array([0.9, 0.9, 1.2])
+    np.testing.assert_allclose(b.steps.u, a.steps.u * d)
+    np.testing.assert_allclose(b.steps.u_cov, a.steps.u_cov * np.outer(d, d)[None])
+    np.testing.assert_array_equal(b.steps.z, a.steps.z)
+    assert b.report["odometry_modified"] == {"scale": [0.9, 1.2]} and "odometry_modified" not in a.report
+    for spec in ("victoria_park/full", "victoria_park/noassoc"):
+        c = load_sequence(spec, DataConfig(spec=spec, odom_scale=(0.9, 1.2)))
+        plain = load_sequence(spec, DataConfig(spec=spec))
+        np.testing.assert_allclose(c.steps.u, plain.steps.u * d)
+    with pytest.raises(DataError, match="odom_scale"):
+        load_sequence("sim", DataConfig(spec="sim", odom_scale=(0.9, 1.2)))
+
+
 def test_synthetic_noassoc_reference(tmp_data_root):
     write(tmp_data_root, "victoriaPark-noassoc.g2o", noassoc_lines())
     alone = load_g2o("noassoc")
