@@ -160,19 +160,26 @@ def rule2_score(result, val_start: int, c0: float = C0) -> float:
 
 
 def run_row(cfg, seq, checkpoint=None):
-    from dslam.experiments.run import execute, final_map, summarize
+    """(summary, result, final map) of ``cfg`` (with ``checkpoint``'s model) on ``seq``; a checkpoint's
+    calibration (Rule 7's odometry scale) is read into the data as ``dslam eval`` does."""
+    from dslam.experiments.run import execute, final_map, load_data, summarize
 
     model = None
     if checkpoint is not None:
+        from dslam.learn.evaluation import calibrated_config
         from dslam.learn.train import eval_model
 
-        model = eval_model(cfg, checkpoint)[0]
+        model, header, _ = eval_model(cfg, checkpoint)
+        cal = calibrated_config(cfg, header, print)
+        if cal.data != cfg.data:
+            cfg, seq = cal, load_data(cal, seq.name)
     res, rt, ct = execute(cfg, seq, model=model)
     s = summarize(seq, res, rt, ct, assoc_mode=cfg.assoc.mode)
     if model is not None:
         from dslam.learn.correction import learned_values
 
         s["learned"] = learned_values(model)
+        s["calibration"] = header.get("calibration")
     return s, res, final_map(res)
 
 
@@ -423,6 +430,13 @@ def main(argv=None) -> int:
         f"- map RMSE {f(s_l['reference_map_rmse_m'])} m ({s_l['reference_landmarks_matched']} of 151 by id; "
         f"target ≤ 1.5 m: {'met' if s_l['reference_map_rmse_m'] <= 1.5 else 'not met'})",
         f"- learned: `{s_l['learned']}`",
+        (
+            f"- odometry scale read into the data (Rule 7 of docs/victoria_park.md, "
+            f"`results/victoria_park_scale.md`): dx, dy x{s_l['calibration']['odom_scale'][0]:.3f}, "
+            f"dθ x{s_l['calibration']['odom_scale'][1]:.3f} (checkpoint header `calibration`)"
+            if s_l.get("calibration")
+            else "- no odometry scale (the checkpoint has no calibration)"
+        ),
         "",
         "![paths and maps](victoria_park.png)",
         "",
@@ -476,6 +490,7 @@ def main(argv=None) -> int:
             for r in rows
         ],
         "learned": {k: s_l.get(k) for k in keep},
+        "learned_calibration": s_l.get("calibration"),
         "noassoc": [
             {"mode": n["mode"], **({"error": n["error"]} if "error" in n else {k: n["summary"].get(k) for k in keep})}
             for n in noassoc

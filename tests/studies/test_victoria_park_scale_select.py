@@ -1,0 +1,108 @@
+"""Rule 7 (scripts/studies/victoria_park_scale_select.py): an odometry scale chosen by the
+innovation score on the training part, written into the checkpoint's header, and applied by
+``dslam eval`` exactly as if the data had been read with it."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import load_script
+from dslam.config import load_config
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tests" / "data"))
+from test_data_victoria import full_lines, write  # noqa: E402
+
+CONFIG = "configs/victoria_park_learned.yaml"
+
+
+def test_choose_takes_the_lowest_training_score_and_breaks_a_tie_towards_unity():
+    sel = load_script("victoria_park_scale_select")
+    rows = [
+        {"s_t": 1.0, "s_r": 1.0, "train_score": -1.0, "val_score": 0.0},
+        {"s_t": 1.0, "s_r": 1.05, "train_score": -2.0, "val_score": 5.0},
+        {"s_t": 0.98, "s_r": 1.02, "train_score": -2.0, "val_score": 5.0},
+        {"s_t": 1.0, "s_r": 1.02, "train_score": -1.5, "val_score": -9.0},
+    ]
+    # the validation score does not enter the choice; of the two equal lowest, the nearer to (1, 1)
+    assert sel.choose(rows) is rows[2]
+    # the committed grid is the rule's: 9 x 21 points, steps of 0.005
+    assert len(sel.GRID_T) == 9 and len(sel.GRID_R) == 21
+    assert sel.GRID_T[0] == 0.98 and sel.GRID_T[-1] == 1.02 and sel.GRID_R[0] == 0.97 and sel.GRID_R[-1] == 1.07
+
+
+def test_the_committed_choice_follows_the_rule():
+    """results/victoria_park_scale.json: the winner is the lowest training score of its rows, it is
+    adopted only because its validation score beats the unscaled model's, and the learned
+    checkpoint's header holds that scale."""
+    from dslam.learn.checkpoint import read_header
+
+    sel = load_script("victoria_park_scale_select")
+    data = json.loads((ROOT / "results/victoria_park_scale.json").read_text())
+    rows = data["rows"]
+    assert len(rows) == len(sel.GRID_T) * len(sel.GRID_R)
+    win = sel.choose(rows)
+    assert (win["s_t"], win["s_r"]) == (data["winner"]["s_t"], data["winner"]["s_r"])
+    base = next(r for r in rows if (r["s_t"], r["s_r"]) == (1.0, 1.0))
+    assert data["adopted"] == (win["val_score"] < base["val_score"])
+    header, _ = read_header(ROOT / "results/victoria_park_learned/checkpoint.eqx")
+    cal = header.get("calibration")
+    if data["applied"]:
+        assert cal["odom_scale"] == [win["s_t"], win["s_r"]] and cal["data"] == "victoria_park/full"
+    else:
+        assert cal is None
+
+
+@pytest.mark.slow  # trains the learned config, shrunk, for 2 epochs (10-25 s cold)
+def test_a_calibrated_header_is_read_into_the_data_like_the_option(tmp_data_root, tmp_path):
+    """A checkpoint whose header holds calibration.odom_scale gives, under ``dslam eval``, the run of
+    the plain checkpoint on data read with that data.odom_scale; and the study writes such a header."""
+    from dslam.learn import checkpoint as ckpt
+    from dslam.learn.evaluation import evaluate
+    from dslam.learn.train import train
+
+    write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
+    shrink = ["filter.capacity=4", "train.window=2", "train.epochs=2", "output.plots=false"]
+    shrink += ["train.train_fraction=0.5", "train.val_fraction=0.5"]
+    cfg = load_config(CONFIG, shrink)
+    train(cfg, out_dir=tmp_path / "a", log=lambda m: None)
+    plain = tmp_path / "a" / "checkpoint.eqx"
+    header, model, _ = ckpt.load_model(plain)
+    head = {k: v for k, v in header.items() if k not in ("format", "has_opt_state", "has_key")}
+    head["calibration"] = {"odom_scale": [1.0, 1.5], "data": "victoria_park/full", "method": "a test"}
+    cal = tmp_path / "cal.eqx"
+    ckpt.save(cal, head, model)
+
+    logs = []
+    a = evaluate(cfg, cal, "victoria_park/full", out_dir=tmp_path / "ea", log=logs.append)
+    b = evaluate(
+        load_config(CONFIG, shrink + ["data.odom_scale=[1.0,1.5]"]),
+        plain,
+        "victoria_park/full",
+        out_dir=tmp_path / "eb",
+        log=lambda m: None,
+    )
+    c = evaluate(cfg, plain, "victoria_park/full", out_dir=tmp_path / "ec", log=lambda m: None)
+    pa, pb, pc = (np.load(tmp_path / d / "trajectory.npz")["pose"] for d in ("ea", "eb", "ec"))
+    np.testing.assert_array_equal(pa, pb)
+    assert np.abs(pa - pc).max() > 1e-3  # the scale acted
+    assert any("calibrated by a test" in m and "x1.5000" in m for m in logs)
+    assert a["steps"] == b["steps"] == c["steps"]
+
+    # the study on this graph: a two-point grid, --apply writes the header when the rule adopts
+    sel = load_script("victoria_park_scale_select")
+    out = tmp_path / "scale.md"
+    learned = tmp_path / "learned.eqx"
+    sel.main(["--base", str(plain), "--learned", str(learned), "--apply", "--out", str(out), "--grid", "1.0;1.0,1.5"])
+    data = json.loads(out.with_suffix(".json").read_text())
+    assert len(data["rows"]) == 2 and out.is_file()
+    if data["adopted"]:
+        h, _ = ckpt.read_header(learned)
+        assert h["calibration"]["odom_scale"] == [data["winner"]["s_t"], data["winner"]["s_r"]]
+    else:
+        assert not learned.exists()
