@@ -15,7 +15,8 @@
 # has every candidate against the reference.
 # The checkpoint also carries an odometry scale (dtheta x1.02) in its header, chosen by Rule 7
 # of docs/victoria_park.md (the same innovation score on the training part, confirmed on the
-# validation part; scripts/studies/victoria_park_scale_select.py --apply, after dslam train):
+# validation part; after dslam train: scripts/studies/victoria_park_scale_select.py --apply
+# --base <the trained checkpoint>):
 # dslam eval reads the data with it (results/victoria_park_scale.md).
 # Starting point (issue 26): the file's loose constant information matrices not used
 # (noise.use_stream_cov false), control std [0.02 m, 0.01 m, 1.0 deg] per step, range 0.3 m,

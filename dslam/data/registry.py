@@ -86,7 +86,8 @@ def load_sequence(
         data_cfg: cut and extraction options (``max_time_s``; car park:
             ``initial_heading_deg``, ``heading_from_gps_s``, ``heading_method``, ``pole_radius_m``,
             ``min_intensity``, ``laser_time_offset_s``; UTIAS: ``drop_repeats_s``,
-            ``camera_time_offset_s``; a time offset set for another dataset is a DataError). Default: ``DataConfig()``.
+            ``camera_time_offset_s``, ``odom_scale``, ``odom_shift_s``; Victoria Park g2o:
+            ``odom_scale``; an option set for a dataset it does not apply to is a DataError). Default: ``DataConfig()``.
         sim_fn: optional callable producing the simulated sequence for ``"sim"``.
         sensor_cfg: optional :class:`~dslam.config.schema.SensorConfig`: the car park's beacon
             extraction keeps detections within its ``range_min_m`` .. ``range_max_m``

@@ -142,8 +142,9 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
         safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
         out_dir = Path(cfg.output.root) / cfg.name / f"eval_{safe}"
     out_dir = check_output_dir(out_dir)  # before the run, not after it
-    asked = flat_keys(cfg)  # before the checkpoint's own calibration (noted by calibrated_config)
-    cfg = calibrated_config(cfg, header, log)
+    asked_cfg = cfg  # as the caller asked: config.yaml is written from it (a rerun with it gets the same run)
+    asked = flat_keys(cfg)
+    cfg = calibrated_config(cfg, header, log)  # the checkpoint's own calibration, noted there
     seq = load_data(cfg, spec)
     # the filter variant is an evaluation choice, but the parameters were trained through one
     fc, fk = flat_keys(cfg), flat_keys(ck_cfg)
@@ -159,10 +160,11 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
             f"(assoc.mode {cfg.assoc.mode}, assoc.defer_new_known={cfg.assoc.defer_new_known})"
         )
     for k in DATA_READING:
-        if fk[k] != asked[k]:
+        if fk[k] != asked[k]:  # a difference the caller asked for (the calibration's is noted above)
+            with_cal = f" ({fc[k]} with the checkpoint's calibration)" if fc[k] != asked[k] else ""
             log(
                 f"[eval] note: the checkpoint was trained on data read with {k}={fk[k]}; this evaluation reads "
-                f"them with {k}={asked[k]}"
+                f"them with {k}={asked[k]}{with_cal}"
             )
     ignored = [k for k in fc if k.startswith("noise.") and fc[k] != fk[k]] if ck_cfg.net.learn_noise else []
     if ignored:
@@ -184,9 +186,11 @@ def evaluate(cfg, checkpoint_path, spec: Optional[str] = None, out_dir=None, log
         "trained_filter": {k: fk[k] for k in FILTER_VARIANT},
         # the assoc.defer_new that acted in training (None: no deferral), and the one that runs here
         "deferral": {"trained": trained_defer, "evaluated": eval_defer},
+        # the data-reading corrections read from the header (calibrated_config); None: none
+        "calibration": header.get("calibration"),
     }
     write_outputs(
-        out_dir, cfg, seq, result, summary, plots=cfg.output.plots, title=f"{cfg.name} (trained) on {seq.name}"
+        out_dir, asked_cfg, seq, result, summary, plots=cfg.output.plots, title=f"{cfg.name} (trained) on {seq.name}"
     )
     log(format_summary(summary))
     log(f"[eval] wrote {out_dir}/ (summary.json, trajectory.npz, config.yaml{', map.png' if cfg.output.plots else ''})")

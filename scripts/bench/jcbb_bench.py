@@ -98,6 +98,7 @@ def main(argv=None) -> int:
     from dslam.io import command_line, write_report
 
     rows = {}
+    calibration = None
     for mode in args.modes:
         cfg = load_config(args.config, list(args.overrides) + [f"assoc.mode={mode}"])
         enable_x64_if_needed(cfg)
@@ -107,6 +108,7 @@ def main(argv=None) -> int:
 
             model, header, _ = eval_model(cfg, args.checkpoint)
             cfg = calibrated_config(cfg, header, print)
+            calibration = header.get("calibration")
         else:
             model = build_model(cfg)
         full = load_data(cfg, "victoria_park/full")
@@ -178,6 +180,7 @@ def main(argv=None) -> int:
         "command": command_line("python scripts/bench/jcbb_bench.py", argv),
         "config": args.config,
         "checkpoint": args.checkpoint,
+        "calibration": calibration,
         "overrides": args.overrides,
         "modes": rows,
         "note": note,
@@ -203,6 +206,15 @@ def report_lines(out) -> list:
         "",
         f"Command: `{out['command']}`",
         "",
+    ]
+    cal = out.get("calibration")
+    if cal:
+        lines += [
+            f"The checkpoint's calibration was read into the data, as `dslam eval` does: odometry scale "
+            f"{cal.get('odom_scale')} ({cal.get('method') or 'dslam calibrate'}).",
+            "",
+        ]
+    lines += [
         "| mode | precision | recall | updates | pose RMSE vs ref [m] | ref landmarks within 5 m (of 151) "
         "| spurious | forward [ms/frame] |",
         "|---|---|---|---|---|---|---|---|",

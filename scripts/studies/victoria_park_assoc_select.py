@@ -67,9 +67,19 @@ def score_all(out, c0: float = vpr.C0) -> tuple:
     return float(cost[counted].mean()), int(upd.sum()), int((counted & ~upd).sum())
 
 
+def _calibrated(cfg, checkpoint):
+    """``cfg`` with ``checkpoint``'s calibration (if any) read into the data, as ``dslam eval`` does."""
+    from dslam.learn.checkpoint import read_header
+    from dslam.learn.evaluation import calibrated_config
+
+    return calibrated_config(cfg, read_header(checkpoint)[0], print)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default="results/victoria_park_learned/checkpoint.eqx")
+    # B3, the model Rules 3-6 chose for (the learned checkpoint is B3 plus Rule 7's odometry scale,
+    # which a run with --checkpoint results/victoria_park_learned/checkpoint.eqx reads into the data)
+    ap.add_argument("--checkpoint", default="results/victoria_park_variants/B3/checkpoint.eqx")
     ap.add_argument("--out", default=None, help="default results/victoria_park_assoc.md (round N: _assocN.md)")
     ap.add_argument(
         "--round", type=int, default=3, choices=(3, 4, 5, 6), help="the rule of docs/victoria_park.md (3-6)"
@@ -90,7 +100,9 @@ def main(argv=None) -> int:
     cmd = command_line("python scripts/studies/victoria_park_assoc_select.py", argv)
     learned = load_config(vpr.LEARNED)
     enable_x64_if_needed(learned)
-    seq = load_data(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), "victoria_park/noassoc")
+    seq = load_data(
+        _calibrated(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), args.checkpoint), "victoria_park/noassoc"
+    )
     rows = []
     for g, n, d in grid:
         cfg = load_config(
@@ -185,7 +197,9 @@ def round6(args, argv) -> int:
     cmd = command_line("python scripts/studies/victoria_park_assoc_select.py", argv)
     learned = load_config(vpr.LEARNED)
     enable_x64_if_needed(learned)
-    seq = load_data(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), "victoria_park/noassoc")
+    seq = load_data(
+        _calibrated(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), args.checkpoint), "victoria_park/noassoc"
+    )
     rows = []
     for g, infl in GRID6:
         r_m, b_deg = (0.0, 0.0) if infl is None else infl

@@ -35,12 +35,15 @@ def main(argv=None) -> int:
     from dslam.filter.state import AMBIGUOUS, DEFERRED, DROPPED, NEW, UPDATE
     from dslam.learn.train import eval_model
 
+    from dslam.learn.evaluation import calibrated_config
+
     cfg = load_config(args.config, ["assoc.mode=jcbb", "output.plots=false"] + args.overrides)
     enable_x64_if_needed(cfg)
+    model, header, _ = eval_model(cfg, args.checkpoint)
+    cfg = calibrated_config(cfg, header, print)  # as dslam eval: the checkpoint's odometry scale, if any
     seq = load_data(cfg, "victoria_park/noassoc")
     full = load_data(cfg, "victoria_park/full")
     ids = true_ids(seq.steps, full.steps)
-    model = eval_model(cfg, args.checkpoint)[0]
     res, rt, ct = execute(cfg, seq, model=model)
     s = summarize(seq, res, rt, ct, assoc_mode="jcbb")
     print(

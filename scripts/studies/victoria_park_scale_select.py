@@ -10,9 +10,11 @@ unscaled model's. The reference numbers are computed for the report after the ch
 
 With ``--apply`` and an adopted winner, the learned checkpoint (``--learned``) is written as the
 base checkpoint's weights with the scale in its header (``calibration.odom_scale``), which
-``dslam eval`` applies to the data it reads.
+``dslam eval`` applies to the data it reads. The base (``--base``) is candidate B3's checkpoint;
+after retraining (``dslam train configs/victoria_park_learned.yaml``) pass the new checkpoint as
+``--base`` (a base that already carries a calibration is refused).
 
-    DSLAM_DATA=... python scripts/studies/victoria_park_scale_select.py [--apply]
+    DSLAM_DATA=... python scripts/studies/victoria_park_scale_select.py [--apply] [--base CK]
 """
 
 from __future__ import annotations
@@ -47,6 +49,28 @@ def rule2_parts(result, val_start: int, c0: float) -> tuple[float, float]:
     return out[0], out[1]
 
 
+def write_calibrated(base, learned, win: dict, unscaled: dict) -> dict:
+    """Write ``learned``: the checkpoint ``base`` (weights and header) with Rule 7's winner ``win``
+    in its header (``calibration``); ``unscaled`` is the (1, 1) row. Returns the calibration."""
+    from dslam.learn import checkpoint as ckpt
+
+    header, trained, _ = ckpt.load_model(base)
+    head = {k: v for k, v in header.items() if k not in ("format", "has_opt_state", "has_key")}
+    head["calibration"] = {
+        "odom_scale": [win["s_t"], win["s_r"]],
+        "odom_shift_s": 0.0,
+        "data": "victoria_park/full",
+        "method": "Rule 7 of docs/victoria_park.md (scripts/studies/victoria_park_scale_select.py)",
+        "from_checkpoint": str(base),
+        "train_score_before": unscaled["train_score"],
+        "train_score_after": win["train_score"],
+        "val_score_before": unscaled["val_score"],
+        "val_score_after": win["val_score"],
+    }
+    ckpt.save(learned, head, trained)
+    return head["calibration"]
+
+
 def choose(rows: list) -> dict:
     """Rule 7: the lowest training-part score (a tie goes to the point nearer (1, 1))."""
     return min(rows, key=lambda r: (r["train_score"], abs(r["s_t"] - 1) + abs(r["s_r"] - 1)))
@@ -71,7 +95,6 @@ def main(argv=None) -> int:
     from dslam.experiments.run import enable_x64_if_needed, load_data, summarize
     from dslam.filter.build import dtype_of, fit_known_capacity
     from dslam.io import command_line, write_report
-    from dslam.learn import checkpoint as ckpt
     from dslam.learn.train import eval_model, split_points
     from dslam.pipeline.execute import compile_filter, prepare_stream
     from victoria_park_report import C0
@@ -84,7 +107,12 @@ def main(argv=None) -> int:
     seq = load_data(cfg)
     tc = cfg.train
     _, val_start, _ = split_points(seq.steps.num_steps, tc.train_fraction, tc.val_fraction, tc.test_fraction)
-    model = eval_model(cfg, args.base)[0]
+    model, base_header, _ = eval_model(cfg, args.base)
+    if base_header.get("calibration"):
+        raise SystemExit(
+            f"victoria_park_scale_select: {args.base} already carries a calibration "
+            f"({base_header['calibration'].get('odom_scale')}): pass the uncalibrated checkpoint as --base"
+        )
     dtype = dtype_of(cfg)
     model = fit_known_capacity(model, seq.steps.z_id, seq.steps.z_mask).astype(dtype)
     if args.grid:
@@ -106,7 +134,7 @@ def main(argv=None) -> int:
     for i, sc in enumerate(points):
         res = jax.block_until_ready(fn(model, stream(sc), pose0))
         tr, va = rule2_parts(res, val_start, C0)
-        ok = bool(np.isfinite(np.asarray(res.out.pose)).all())
+        ok = bool(np.isfinite(np.asarray(res.out.pose)).all()) and np.isfinite(tr)
         rows.append({"s_t": sc[0], "s_r": sc[1], "train_score": tr if ok else float("inf"), "val_score": va})
         if sc == (1.0, 1.0):
             results[sc] = res
@@ -125,21 +153,8 @@ def main(argv=None) -> int:
     results[(win["s_t"], win["s_r"])] = fn(model, stream((win["s_t"], win["s_r"])), pose0)
     ref_base, ref_win = against_reference((1.0, 1.0)), against_reference((win["s_t"], win["s_r"]))
     if args.apply and adopted:
-        header, trained, _ = ckpt.load_model(args.base)
-        head = {k: v for k, v in header.items() if k not in ("format", "has_opt_state", "has_key")}
-        head["calibration"] = {
-            "odom_scale": [win["s_t"], win["s_r"]],
-            "odom_shift_s": 0.0,
-            "data": "victoria_park/full",
-            "method": "Rule 7 of docs/victoria_park.md (scripts/studies/victoria_park_scale_select.py)",
-            "from_checkpoint": str(args.base),
-            "train_score_before": base["train_score"],
-            "train_score_after": win["train_score"],
-            "val_score_before": base["val_score"],
-            "val_score_after": win["val_score"],
-        }
-        ckpt.save(args.learned, head, trained)
-        print(f"[rule7] wrote {args.learned} with calibration.odom_scale {head['calibration']['odom_scale']}")
+        cal = write_calibrated(args.base, args.learned, win, base)
+        print(f"[rule7] wrote {args.learned} with calibration.odom_scale {cal['odom_scale']}")
 
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [

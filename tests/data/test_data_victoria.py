@@ -150,8 +150,9 @@ def test_synthetic_odom_scale_scales_the_increments_and_their_covariances(tmp_da
         c = load_sequence(spec, DataConfig(spec=spec, odom_scale=(0.9, 1.2)))
         plain = load_sequence(spec, DataConfig(spec=spec))
         np.testing.assert_allclose(c.steps.u, plain.steps.u * d)
-    with pytest.raises(DataError, match="odom_scale"):
-        load_sequence("sim", DataConfig(spec="sim", odom_scale=(0.9, 1.2)))
+    for spec in ("sim", "victoria_park/aa3", "carpark"):  # no odometry increments it could scale
+        with pytest.raises(DataError, match="odom_scale"):
+            load_sequence(spec, DataConfig(spec=spec, odom_scale=(0.9, 1.2)))
 
 
 def test_synthetic_noassoc_reference(tmp_data_root):

@@ -94,15 +94,35 @@ def test_a_calibrated_header_is_read_into_the_data_like_the_option(tmp_data_root
     assert any("calibrated by a test" in m and "x1.5000" in m for m in logs)
     assert a["steps"] == b["steps"] == c["steps"]
 
-    # the study on this graph: a two-point grid, --apply writes the header when the rule adopts
+    # config.yaml is the config as asked: rerunning with it does not apply the scale twice
+    from dslam.config import load_config as reload
+
+    again = evaluate(reload(str(tmp_path / "ea" / "config.yaml")), cal, "victoria_park/full", out_dir=tmp_path / "ed")
+    np.testing.assert_array_equal(np.load(tmp_path / "ed" / "trajectory.npz")["pose"], pa)
+    assert again["checkpoint"]["calibration"]["odom_scale"] == [1.0, 1.5]
+    assert c["checkpoint"]["calibration"] is None
+
+    # the study on this graph (a two-point grid): its rows, and no checkpoint unless adopted
     sel = load_script("victoria_park_scale_select")
     out = tmp_path / "scale.md"
     learned = tmp_path / "learned.eqx"
     sel.main(["--base", str(plain), "--learned", str(learned), "--apply", "--out", str(out), "--grid", "1.0;1.0,1.5"])
     data = json.loads(out.with_suffix(".json").read_text())
     assert len(data["rows"]) == 2 and out.is_file()
-    if data["adopted"]:
-        h, _ = ckpt.read_header(learned)
-        assert h["calibration"]["odom_scale"] == [data["winner"]["s_t"], data["winner"]["s_r"]]
-    else:
-        assert not learned.exists()
+    assert data["applied"] == learned.exists() == data["adopted"]
+    # what --apply writes for an adopted winner: the base's weights, the winner in the header
+    win, unscaled = {"s_t": 1.0, "s_r": 1.5, "train_score": -2.0, "val_score": -3.0}, data["rows"][0]
+    sel.write_calibrated(plain, learned, win, unscaled)
+    h, m, _ = ckpt.load_model(learned)
+    assert h["calibration"]["odom_scale"] == [1.0, 1.5] and h["calibration"]["from_checkpoint"] == str(plain)
+    assert h["calibration"]["val_score_before"] == unscaled["val_score"]
+    import equinox as eqx
+    import jax
+
+    same = jax.tree_util.tree_map(
+        lambda a, b: bool(np.array_equal(a, b)), eqx.filter(m, eqx.is_array), eqx.filter(model, eqx.is_array)
+    )
+    assert all(jax.tree_util.tree_leaves(same))
+    # a base that already carries a calibration is refused (it would be applied twice)
+    with pytest.raises(SystemExit, match="already carries a calibration"):
+        sel.main(["--base", str(learned), "--out", str(tmp_path / "x.md"), "--grid", "1.0;1.0"])
