@@ -13,11 +13,11 @@
 # Rule 2 scores a little better (-4.155 against B2's -4.140). results/victoria_park.md,
 # written by scripts/studies/victoria_park_report.py,
 # has every candidate against the reference.
-# The checkpoint also carries an odometry scale (dtheta x1.02) in its header, chosen by Rule 7
-# of docs/victoria_park.md (the same innovation score on the training part, confirmed on the
-# validation part; after dslam train: scripts/studies/victoria_park_scale_select.py --apply
-# --base <the trained checkpoint>):
-# dslam eval reads the data with it (results/victoria_park_scale.md).
+# The odometry is read with dtheta x1.02 (data.odom_scale below): the scale Rule 7 of
+# docs/victoria_park.md chose for B3 by the innovation score (results/victoria_park_scale.md),
+# and since Rule 8 the model is B3's recipe retrained on data read at that scale (candidate
+# B3s; Rule 2 on the validation part, -4.2027 against -4.2022 for B3 with the scale:
+# results/victoria_park_rule8.md), so dslam train of this config makes it.
 # Starting point (issue 26): the file's loose constant information matrices not used
 # (noise.use_stream_cov false), control std [0.02 m, 0.01 m, 1.0 deg] per step, range 0.3 m,
 # bearing 1.5 deg.
@@ -28,6 +28,8 @@
 # for that were chosen by Rule 3 (truth-free): scripts/studies/victoria_park_assoc_select.py.
 base: victoria_park.yaml
 name: victoria_park_learned
+data:
+  odom_scale: [1.0, 1.02]      # Rules 7 and 8 of docs/victoria_park.md (dx, dy x1; dtheta x1.02)
 filter:
   fej: true                    # candidates B2 / B3 (Rule 2, docs/victoria_park.md)
   iterations: 1

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 8d4864c55b23
+# dslam config, config_hash: 5be84ff9705a
 name: victoria_park_learned
 data:
   spec: victoria_park/full
@@ -11,7 +11,7 @@ data:
   laser_time_offset_s: 0.0
   camera_time_offset_s: 0.0
   drop_repeats_s: null
-  odom_scale: [1.0, 1.0]
+  odom_scale: [1.0, 1.02]
   odom_shift_s: 0.0
 sim:
   seed: 0
@@ -52,10 +52,13 @@ noise:
   use_stream_cov: false
 assoc:
   mode: known
-  gate: 13.82
+  gate: 27.63
   new_gate: 100.0
   outlier_gate: null
   defer_new: null
+  gate_inflation_range_m: 0.0
+  gate_inflation_bearing_deg: 0.0
+  defer_new_known: true
   jcbb_candidates: 4
   jcbb_max_nodes: 2000
 filter:

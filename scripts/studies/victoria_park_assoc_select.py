@@ -67,6 +67,11 @@ def score_all(out, c0: float = vpr.C0) -> tuple:
     return float(cost[counted].mean()), int(upd.sum()), int((counted & ~upd).sum())
 
 
+#: Rules 3-6 were run on the odometry as in the file (B3); the learned config reads it scaled since
+#: Rules 7-8, and a calibrated --checkpoint brings its own scale (:func:`_calibrated`)
+ODOMETRY_AS_IN_FILE = "data.odom_scale=[1.0,1.0]"
+
+
 def _calibrated(cfg, checkpoint):
     """``cfg`` with ``checkpoint``'s calibration (if any) read into the data, as ``dslam eval`` does."""
     from dslam.learn.checkpoint import read_header
@@ -101,7 +106,8 @@ def main(argv=None) -> int:
     learned = load_config(vpr.LEARNED)
     enable_x64_if_needed(learned)
     seq = load_data(
-        _calibrated(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), args.checkpoint), "victoria_park/noassoc"
+        _calibrated(load_config(vpr.LEARNED, ["assoc.mode=jcbb", ODOMETRY_AS_IN_FILE]), args.checkpoint),
+        "victoria_park/noassoc",
     )
     rows = []
     for g, n, d in grid:
@@ -198,7 +204,8 @@ def round6(args, argv) -> int:
     learned = load_config(vpr.LEARNED)
     enable_x64_if_needed(learned)
     seq = load_data(
-        _calibrated(load_config(vpr.LEARNED, ["assoc.mode=jcbb"]), args.checkpoint), "victoria_park/noassoc"
+        _calibrated(load_config(vpr.LEARNED, ["assoc.mode=jcbb", ODOMETRY_AS_IN_FILE]), args.checkpoint),
+        "victoria_park/noassoc",
     )
     rows = []
     for g, infl in GRID6:

@@ -35,6 +35,9 @@ import numpy as np
 LEARNED = "configs/victoria_park_learned.yaml"
 #: every key a candidate sets, so that a candidate does not depend on what the learned config holds
 _BASE = {
+    # the candidates of Rules 1-2 were trained and scored on the odometry as in the file (the
+    # learned config reads it with Rule 7's scale since Rules 7-8)
+    "data.odom_scale": "[1.0,1.0]",
     "filter.fej": "true",
     "filter.iterations": "1",
     "net.hetero": "false",
@@ -96,10 +99,14 @@ UNTRAINED = [
     (
         "start point (issue 26): FEJ, control std [0.02 m, 0.01 m, 1.0°], range 0.3 m, bearing 1.5°",
         LEARNED,
-        ["filter.fej=true"],
+        ["filter.fej=true", "data.odom_scale=[1.0,1.0]"],
     ),
-    ("start point, standard EKF", LEARNED, ["filter.fej=false"]),
-    ("start point, iterated EKF (3 linearisations)", LEARNED, ["filter.fej=false", "filter.iterations=3"]),
+    ("start point, standard EKF", LEARNED, ["filter.fej=false", "data.odom_scale=[1.0,1.0]"]),
+    (
+        "start point, iterated EKF (3 linearisations)",
+        LEARNED,
+        ["filter.fej=false", "filter.iterations=3", "data.odom_scale=[1.0,1.0]"],
+    ),
 ]
 
 
@@ -255,7 +262,8 @@ def main(argv=None) -> int:
     cmd = command_line("python scripts/studies/victoria_park_report.py", argv)
     learned_cfg = load_config(LEARNED)
     enable_x64_if_needed(learned_cfg)
-    seq = load_data(learned_cfg)
+    # the candidates' data: the odometry as in the file (_BASE); the learned config's own below
+    seq = load_data(load_config(LEARNED, ["data.odom_scale=[1.0,1.0]"]))
     if seq.reference is None:
         raise SystemExit(
             f"victoria_park_report: {seq.meta.get('reference_status')}: this report scores against the batch reference"
@@ -339,7 +347,12 @@ def main(argv=None) -> int:
     winner = min(cand, key=lambda c: c["rule2"])  # list order breaks a tie
     fw, fl = flat_keys(winner["cfg"]), flat_keys(learned_cfg)
     # the gates of Rule 3 (noassoc only: the known association ignores them) may differ
-    same = all(fw[k] == fl[k] for k in fl if not k.startswith(("name", "output.")) and k not in RULE3_KEYS)
+    # and the odometry scale of Rules 7-8 (data.odom_scale) is read on top of the Rule 2 winner's recipe
+    same = all(
+        fw[k] == fl[k]
+        for k in fl
+        if not k.startswith(("name", "output.")) and k not in RULE3_KEYS and k != "data.odom_scale"
+    )
     print(
         f"[vp] Rule 2: lowest held-out robust innovation NLL: {winner['key']} ({winner['rule2']:.4f}); "
         f"configs/victoria_park_learned.yaml is {'that candidate' if same else 'NOT that candidate'}",
@@ -352,7 +365,7 @@ def main(argv=None) -> int:
     if same and filecmp.cmp(learned_ck, winner["run"] / "checkpoint.eqx", shallow=False):
         s_l, res_l, mp_l = win_row["summary"], win_row["res"], win_row["map"]  # the same model
     else:
-        s_l, res_l, mp_l = run_row(learned_cfg, seq, learned_ck)
+        s_l, res_l, mp_l = run_row(learned_cfg, load_data(learned_cfg), learned_ck)
     noassoc = []
     for mode in ("nn", "jcbb"):
         try:
@@ -435,7 +448,9 @@ def main(argv=None) -> int:
             f"`results/victoria_park_scale.md`): dx, dy x{s_l['calibration']['odom_scale'][0]:.3f}, "
             f"dθ x{s_l['calibration']['odom_scale'][1]:.3f} (checkpoint header `calibration`)"
             if s_l.get("calibration")
-            else "- no odometry scale (the checkpoint has no calibration)"
+            else f"- odometry read with data.odom_scale = {list(learned_cfg.data.odom_scale)} (the config's; "
+            "Rules 7-8 of docs/victoria_park.md: `results/victoria_park_scale.md`, `results/victoria_park_rule8.md`); "
+            "the model is B3's recipe trained on data read so (candidate B3s)"
         ),
         "",
         "![paths and maps](victoria_park.png)",

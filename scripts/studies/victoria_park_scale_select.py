@@ -79,7 +79,8 @@ def choose(rows: list) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--base", default=BASE, help="the checkpoint whose weights are kept (candidate B3)")
-    ap.add_argument("--learned", default="results/victoria_park_learned/checkpoint.eqx")
+    # where Rule 7 wrote its checkpoint; since Rule 8 the shipped model is B3s (results/victoria_park_rule8.md)
+    ap.add_argument("--learned", default="results/victoria_park_variants/B3_rule7/checkpoint.eqx")
     ap.add_argument("--apply", action="store_true", help="write --learned if the winner is adopted")
     ap.add_argument("--out", default="results/victoria_park_scale.md")
     ap.add_argument("--grid", default=None, help="'T1,T2,..;R1,R2,..' instead of Rule 7's grid (tests)")
@@ -100,10 +101,9 @@ def main(argv=None) -> int:
     from victoria_park_report import C0
 
     cmd = command_line("python scripts/studies/victoria_park_scale_select.py", argv)
-    cfg = load_config(LEARNED)
+    # Rule 7 starts from the odometry as in the file (the learned config reads it scaled since Rule 8)
+    cfg = load_config(LEARNED, ["data.odom_scale=[1.0,1.0]"])
     enable_x64_if_needed(cfg)
-    if tuple(cfg.data.odom_scale) != (1.0, 1.0):
-        raise SystemExit(f"victoria_park_scale_select: {LEARNED} sets data.odom_scale; Rule 7 starts from (1, 1)")
     seq = load_data(cfg)
     tc = cfg.train
     _, val_start, _ = split_points(seq.steps.num_steps, tc.train_fraction, tc.val_fraction, tc.test_fraction)

@@ -36,10 +36,12 @@ def test_choose_takes_the_lowest_training_score_and_breaks_a_tie_towards_unity()
     assert sel.GRID_T[0] == 0.98 and sel.GRID_T[-1] == 1.02 and sel.GRID_R[0] == 0.97 and sel.GRID_R[-1] == 1.07
 
 
-def test_the_committed_choice_follows_the_rule():
-    """results/victoria_park_scale.json: the winner is the lowest training score of its rows, it is
-    adopted only because its validation score beats the unscaled model's, and the learned
-    checkpoint's header holds that scale."""
+def test_the_committed_choices_follow_rules_7_and_8():
+    """results/victoria_park_scale.json: the winner is the lowest training score of its rows, adopted
+    only because its validation score beats the unscaled model's, and Rule 7's checkpoint holds that
+    scale in its header. results/victoria_park_rule8.json: the lower validation score wins, and the
+    learned config and checkpoint are that model (the scale applied once: by the config for B3s,
+    by the header for Rule 7's checkpoint)."""
     from dslam.learn.checkpoint import read_header
 
     sel = load_script("victoria_park_scale_select")
@@ -49,13 +51,22 @@ def test_the_committed_choice_follows_the_rule():
     win = sel.choose(rows)
     assert (win["s_t"], win["s_r"]) == (data["winner"]["s_t"], data["winner"]["s_r"])
     base = next(r for r in rows if (r["s_t"], r["s_r"]) == (1.0, 1.0))
-    assert data["adopted"] == (win["val_score"] < base["val_score"])
-    header, _ = read_header(ROOT / "results/victoria_park_learned/checkpoint.eqx")
-    cal = header.get("calibration")
-    if data["applied"]:
-        assert cal["odom_scale"] == [win["s_t"], win["s_r"]] and cal["data"] == "victoria_park/full"
+    assert data["adopted"] == (win["val_score"] < base["val_score"]) and data["applied"]
+    rule7 = ROOT / "results/victoria_park_variants/B3_rule7/checkpoint.eqx"
+    assert read_header(rule7)[0]["calibration"]["odom_scale"] == [win["s_t"], win["s_r"]]
+
+    r8 = json.loads((ROOT / "results/victoria_park_rule8.json").read_text())
+    shipped, cand = r8["rows"]
+    chosen = cand if cand["rule2"] < shipped["rule2"] else shipped
+    assert r8["winner"] == chosen["label"]
+    learned = ROOT / "results/victoria_park_learned/checkpoint.eqx"
+    cfg = load_config(CONFIG)
+    assert (ROOT / chosen["checkpoint"]).read_bytes() == learned.read_bytes()
+    if chosen is cand:
+        assert list(cfg.data.odom_scale) == [win["s_t"], win["s_r"]]
+        assert read_header(learned)[0].get("calibration") is None
     else:
-        assert cal is None
+        assert list(cfg.data.odom_scale) == [1.0, 1.0]
 
 
 @pytest.mark.slow  # trains the learned config, shrunk, for 2 epochs (10-25 s cold)
@@ -68,7 +79,7 @@ def test_a_calibrated_header_is_read_into_the_data_like_the_option(tmp_data_root
 
     write(tmp_data_root, "victoriaPark-full.g2o", full_lines())
     shrink = ["filter.capacity=4", "train.window=2", "train.epochs=2", "output.plots=false"]
-    shrink += ["train.train_fraction=0.5", "train.val_fraction=0.5"]
+    shrink += ["train.train_fraction=0.5", "train.val_fraction=0.5", "data.odom_scale=[1.0,1.0]"]
     cfg = load_config(CONFIG, shrink)
     train(cfg, out_dir=tmp_path / "a", log=lambda m: None)
     plain = tmp_path / "a" / "checkpoint.eqx"

@@ -1,4 +1,4 @@
-# dslam config, config_hash: 4732c8c7dba9
+# dslam config, config_hash: 5be84ff9705a
 name: victoria_park_learned
 data:
   spec: victoria_park/full
@@ -11,7 +11,7 @@ data:
   laser_time_offset_s: 0.0
   camera_time_offset_s: 0.0
   drop_repeats_s: null
-  odom_scale: [1.0, 1.0]
+  odom_scale: [1.0, 1.02]
   odom_shift_s: 0.0
 sim:
   seed: 0
