@@ -71,9 +71,11 @@ def check_finite(result: FilterResult, steps: Steps, where: str) -> None:
         )
 
 
-def execute(cfg, seq: Sequence, model=None, state0=None):
+def execute(cfg, seq: Sequence, model=None, state0=None, repeats: int = 1):
     """Compile and run the filter of ``cfg`` (or ``model``) on ``seq``.
 
+    ``repeats``: run the compiled filter that many times and report the median wall time
+    (benchmarks; the result is the last run's, every run being the same computation).
     Returns (result, runtime_s, compile_s) with NumPy-convertible JAX outputs.
     """
     enable_x64_if_needed(cfg)
@@ -93,9 +95,12 @@ def execute(cfg, seq: Sequence, model=None, state0=None):
     )
     pose0 = jnp.asarray(seq.pose0, dtype)
     fn, compile_s = compile_filter(model, steps, pose0, full_cov=cfg.filter.full_cov)
-    t0 = time.perf_counter()
-    result = jax.block_until_ready(fn(model, steps, pose0))
-    runtime_s = time.perf_counter() - t0
+    times = []
+    for _ in range(max(1, int(repeats))):
+        t0 = time.perf_counter()
+        result = jax.block_until_ready(fn(model, steps, pose0))
+        times.append(time.perf_counter() - t0)
+    runtime_s = float(np.median(times))
     check_finite(result, seq.steps, f"dataset '{seq.name}' ({cfg.filter.dtype})")
     check_covariance(result, seq.steps.t, f"dataset '{seq.name}' ({cfg.filter.dtype})", dtype)
     return result, runtime_s, compile_s

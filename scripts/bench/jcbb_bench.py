@@ -90,7 +90,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--nodes", action="store_true", help="count JCBB's search iterations per frame (NumPy, slow)")
     ap.add_argument("--out", default="results/victoria_park_jcbb.md", help="the report (.md; the JSON beside it)")
+    ap.add_argument("--repeats", type=int, default=7, help="timed runs per mode after compiling (median)")
+    from dslam.experiments.cpus import add_cpus_argument, pin_from_arg
+
+    add_cpus_argument(ap)
     args = ap.parse_args(argv)
+    cpus = pin_from_arg(args.cpus)  # before JAX starts (one XLA thread, as the dslam command and bench.py)
 
     from dslam.config import load_config
     from dslam.experiments.run import enable_x64_if_needed, execute, load_data, summarize
@@ -117,7 +122,7 @@ def main(argv=None) -> int:
         ids = true_ids(seq.steps, full.steps)
         print(f"[jcbb_bench] {mode}: running ...", flush=True)
         t0 = time.perf_counter()
-        result, runtime_s, compile_s = execute(cfg, seq, model=model)
+        result, runtime_s, compile_s = execute(cfg, seq, model=model, repeats=args.repeats)
         summary = summarize(seq, result, runtime_s, compile_s, assoc_mode=mode)
         dec, slot = np.asarray(result.out.decision), np.asarray(result.out.slot)
         frames = int(seq.steps.z_mask.any(axis=1).sum())
@@ -178,6 +183,8 @@ def main(argv=None) -> int:
     )
     out = {
         "command": command_line("python scripts/bench/jcbb_bench.py", argv),
+        "repeats": args.repeats,
+        "pinned_cpus": cpus,
         "config": args.config,
         "checkpoint": args.checkpoint,
         "calibration": calibration,
@@ -241,8 +248,11 @@ def report_lines(out) -> list:
         "",
         "Precision: correct updates / updates (a filter landmark's identity is the true id of the "
         "observation that created it). Recall: correct updates / observations whose true landmark "
-        "was already mapped. Forward time: one run after compilation over the frames with "
-        "observations, " + out["note"] + ".",
+        "was already mapped. Forward time: the median of "
+        + str(out.get("repeats", 1))
+        + " runs after compilation, over the frames with observations, "
+        + out["note"]
+        + ".",
     ]
     return lines
 
