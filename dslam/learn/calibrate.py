@@ -491,7 +491,15 @@ def calibrate(
     enable_x64_if_needed(cfg)
     spec = spec or cfg.data.spec
     if not (spec.startswith("utias/")):
-        raise DataError(f"dslam calibrate: supports UTIAS MRCLAM logs (utias/MRCLAM_DatasetK/RobotN), got {spec!r}")
+        hint = (
+            " (for a Victoria Park graph, scripts/studies/victoria_park_scale_select.py chooses an odometry "
+            "scale by the same kind of truth-free score: docs/victoria_park.md, Rule 7)"
+            if spec.strip().startswith("victoria_park/")
+            else ""
+        )
+        raise DataError(
+            f"dslam calibrate: supports UTIAS MRCLAM logs (utias/MRCLAM_DatasetK/RobotN), got {spec!r}{hint}"
+        )
     model, header, ck_cfg = eval_model(cfg, checkpoint_path)
     if not has_correction(model) or model.correction.u_gain is None:
         raise ckpt.CheckpointError(f"{checkpoint_path}: the model has no motion correction (net.motion) to calibrate")

@@ -142,6 +142,21 @@ def _calibrate_robot4(out, max_time_s):
     return main(args + ["--set", f"data.max_time_s={max_time_s}", "--out", str(out)])
 
 
+def test_calibrate_refuses_a_dataset_it_cannot_calibrate_and_names_the_alternative(tmp_path):
+    """Not a UTIAS log: a DataError before anything is read; for Victoria Park it names the study
+    that chooses an odometry scale without the reference."""
+    from dslam.config import load_config
+    from dslam.data.stream import DataError
+    from dslam.learn.calibrate import calibrate
+
+    cfg = load_config("configs/victoria_park_learned.yaml")
+    with pytest.raises(DataError, match="supports UTIAS MRCLAM logs.*victoria_park_scale_select"):
+        calibrate(cfg, tmp_path / "missing.eqx", "victoria_park/full", tmp_path / "out", log=lambda m: None)
+    with pytest.raises(DataError, match=r"supports UTIAS MRCLAM logs \(utias/MRCLAM_DatasetK/RobotN\), got 'carpark'$"):
+        calibrate(cfg, tmp_path / "missing.eqx", "carpark", tmp_path / "out", log=lambda m: None)
+    assert not (tmp_path / "out").exists()
+
+
 def test_calibrate_refuses_a_short_log(tmp_path, monkeypatch, capsys):
     root = require_dataset("utias")
     monkeypatch.setenv("DSLAM_DATA", str(root))
