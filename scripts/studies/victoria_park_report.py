@@ -154,16 +154,29 @@ def outlier_nll_of(cfg) -> float:
     return RULE2_GATE / 2 + math.log((cfg.sensor.range_max_m - cfg.sensor.range_min_m) * 2 * math.pi)
 
 
-def rule2_score(result, val_start: int, c0: float = C0) -> float:
-    """Rule 2: the contaminated-Gaussian innovation NLL per observation of a mapped landmark at
-    steps >= ``val_start`` (:func:`dslam.learn.losses.robust_innovation_nll`)."""
+def rule2_over(result, steps_mask, c0: float = C0) -> float:
+    """Rule 2's score per observation of a mapped landmark over the steps where ``steps_mask`` (T,)
+    holds (:func:`dslam.learn.losses.robust_innovation_nll`)."""
     from dslam.learn.losses import robust_innovation_nll
 
     dec = np.asarray(result.out.decision)
-    s, n = robust_innovation_nll(
-        dec, np.asarray(result.out.innov_nll, np.float64), np.arange(dec.shape[0]) >= val_start, c0
-    )
+    s, n = robust_innovation_nll(dec, np.asarray(result.out.innov_nll, np.float64), steps_mask, c0)
     return float(s) / max(float(n), 1.0)
+
+
+def rule2_score(result, val_start: int, c0: float = C0) -> float:
+    """Rule 2: the contaminated-Gaussian innovation NLL per observation of a mapped landmark at
+    steps >= ``val_start``."""
+    return rule2_over(result, np.arange(np.shape(result.out.decision)[0]) >= val_start, c0)
+
+
+#: the reference columns of the Rule 7 and Rule 8 reports (pose RMSE, pose max, map RMSE)
+REFERENCE_COLUMNS = ("reference_pose_rmse_m", "reference_pose_max_m", "reference_map_rmse_m")
+
+
+def reference_cells(summary: dict) -> str:
+    """``summary``'s :data:`REFERENCE_COLUMNS` as markdown table cells ("a | b | c")."""
+    return " | ".join(fmt(summary.get(k)) for k in REFERENCE_COLUMNS)
 
 
 def run_row(cfg, seq, checkpoint=None):

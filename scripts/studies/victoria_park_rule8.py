@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     from dslam.experiments.run import enable_x64_if_needed, load_data
     from dslam.io import command_line, write_report
     from dslam.learn.train import split_points
-    from victoria_park_report import rule2_score, run_row
+    from victoria_park_report import REFERENCE_COLUMNS, reference_cells, rule2_score, run_row
 
     cmd = command_line("python scripts/studies/victoria_park_rule8.py", argv)
     shipped_cfg = load_config(LEARNED, ["output.plots=false", "data.odom_scale=[1.0,1.0]"])  # + its header's scale
@@ -53,7 +53,6 @@ def main(argv=None) -> int:
         rows.append({"label": label, "checkpoint": ck, "rule2": rule2_score(res, val_start), "summary": s})
         print(f"[rule8] {label}: Rule 2 {rows[-1]['rule2']:.4f}", flush=True)
     win = rows[1] if rows[1]["rule2"] < rows[0]["rule2"] else rows[0]
-    f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [
         "# Victoria Park: Rule 8 (docs/victoria_park.md)",
         "",
@@ -65,12 +64,9 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|",
     ]
     for r in rows:
-        s = r["summary"]
         lines.append(
-            f"| {r['label']}{' **(chosen)**' if r is win else ''} | {r['rule2']:.4f} | "
-            f"{f(s['reference_pose_rmse_m'])} | {f(s['reference_pose_max_m'])} | {f(s['reference_map_rmse_m'])} |"
+            f"| {r['label']}{' **(chosen)**' if r is win else ''} | {r['rule2']:.4f} | {reference_cells(r['summary'])} |"
         )
-    keep = ("reference_pose_rmse_m", "reference_pose_max_m", "reference_map_rmse_m")
     data = {
         "command": cmd,
         "val_start": int(val_start),
@@ -79,7 +75,7 @@ def main(argv=None) -> int:
                 "label": r["label"],
                 "checkpoint": r["checkpoint"],
                 "rule2": r["rule2"],
-                **{k: r["summary"].get(k) for k in keep},
+                **{k: r["summary"].get(k) for k in REFERENCE_COLUMNS},
             }
             for r in rows
         ],

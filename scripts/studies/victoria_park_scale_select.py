@@ -37,16 +37,10 @@ GRID_R = np.round(np.arange(0.970, 1.070 + 1e-9, 0.005), 3)
 
 def rule2_parts(result, val_start: int, c0: float) -> tuple[float, float]:
     """Rule 2's score per observation over the steps < ``val_start`` and over the steps >= it."""
-    from dslam.learn.losses import robust_innovation_nll
+    from victoria_park_report import rule2_over
 
-    dec = np.asarray(result.out.decision)
-    nll = np.asarray(result.out.innov_nll, np.float64)
-    late = np.arange(dec.shape[0]) >= val_start
-    out = []
-    for part in (~late, late):
-        s, n = robust_innovation_nll(dec, nll, part, c0)
-        out.append(float(s) / max(float(n), 1.0))
-    return out[0], out[1]
+    late = np.arange(np.shape(result.out.decision)[0]) >= val_start
+    return rule2_over(result, ~late, c0), rule2_over(result, late, c0)
 
 
 def write_calibrated(base, learned, win: dict, unscaled: dict) -> dict:
@@ -98,7 +92,7 @@ def main(argv=None) -> int:
     from dslam.io import command_line, write_report
     from dslam.learn.train import eval_model, split_points
     from dslam.pipeline.execute import compile_filter, prepare_stream
-    from victoria_park_report import C0
+    from victoria_park_report import C0, REFERENCE_COLUMNS, reference_cells
 
     cmd = command_line("python scripts/studies/victoria_park_scale_select.py", argv)
     # Rule 7 starts from the odometry as in the file (the learned config reads it scaled since Rule 8)
@@ -148,7 +142,7 @@ def main(argv=None) -> int:
     def against_reference(sc):
         s2 = dataclasses.replace(seq, steps=seq.steps._replace(u=scale_increments(seq.steps.u, None, sc)[0]))
         s = summarize(s2, results[sc], 0.0, 0.0, assoc_mode=cfg.assoc.mode)
-        return {k: s.get(k) for k in ("reference_pose_rmse_m", "reference_pose_max_m", "reference_map_rmse_m")}
+        return {k: s.get(k) for k in REFERENCE_COLUMNS}
 
     results[(win["s_t"], win["s_r"])] = fn(model, stream((win["s_t"], win["s_r"])), pose0)
     ref_base, ref_win = against_reference((1.0, 1.0)), against_reference((win["s_t"], win["s_r"]))
@@ -156,7 +150,6 @@ def main(argv=None) -> int:
         cal = write_calibrated(args.base, args.learned, win, base)
         print(f"[rule7] wrote {args.learned} with calibration.odom_scale {cal['odom_scale']}")
 
-    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [
         "# Victoria Park: the odometry scale of Rule 7 (docs/victoria_park.md)",
         "",
@@ -178,11 +171,9 @@ def main(argv=None) -> int:
         "| | s_t | s_r | training score | validation score | reference pose RMSE [m] | pose max [m] | map RMSE [m] |",
         "|---|---|---|---|---|---|---|---|",
         f"| unscaled | 1.000 | 1.000 | {base['train_score']:.4f} | {base['val_score']:.4f} | "
-        f"{fmt(ref_base['reference_pose_rmse_m'])} | {fmt(ref_base['reference_pose_max_m'])} | "
-        f"{fmt(ref_base['reference_map_rmse_m'])} |",
+        f"{reference_cells(ref_base)} |",
         f"| winner | {win['s_t']:.3f} | {win['s_r']:.3f} | {win['train_score']:.4f} | {win['val_score']:.4f} | "
-        f"{fmt(ref_win['reference_pose_rmse_m'])} | {fmt(ref_win['reference_pose_max_m'])} | "
-        f"{fmt(ref_win['reference_map_rmse_m'])} |",
+        f"{reference_cells(ref_win)} |",
         "",
         "Training-part score of every point (rows s_t, columns s_r):",
         "",
